@@ -1,0 +1,10 @@
+//! The grid world (MiniGrid-exact), its door tasks, layouts, text rendering, a vectorised form
+//! for training, and the instructor that plans optimal demonstrations.
+
+pub mod grid;
+pub mod layout;
+pub mod task;
+
+pub use grid::{Action, Cell, Color, DoorState, OBS_LEN, OBS_MAX, World};
+pub use layout::Layout;
+pub use task::{Episode, FEATURE_NAMES, TaskKind, TaskSpec, Transition};

@@ -1,0 +1,6 @@
+//! firl: Fast Imitation and policy Reuse Learning.
+//!
+//! A pool of frozen skills (small policy nets trained with PPO) is steered by a controller fitted
+//! from one human demonstration; see the README for the method and the service.
+
+pub mod env;
