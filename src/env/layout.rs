@@ -25,6 +25,9 @@ pub struct Layout {
     /// Door colours to open, in order. Without it the world has MiniGrid dynamics only.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub task: Option<Vec<Color>>,
+    /// Step limit of the task; defaults to `(N+1)·(size−2)` for N task doors.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_steps: Option<usize>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -90,6 +93,8 @@ pub enum LayoutError {
     RepeatedTaskColor(Color),
     #[error("task must list at least one colour")]
     EmptyTask,
+    #[error("max_steps must be at least 1 and needs a task")]
+    MaxSteps,
 }
 
 fn pickable(kind: PickableKind, color: Color) -> Cell {
@@ -108,6 +113,9 @@ impl Layout {
 
     pub fn validate(&self) -> Result<(), LayoutError> {
         self.build_world().map(|_| ())?;
+        if self.max_steps == Some(0) || (self.max_steps.is_some() && self.task.is_none()) {
+            return Err(LayoutError::MaxSteps);
+        }
         if let Some(task) = &self.task {
             if task.is_empty() {
                 return Err(LayoutError::EmptyTask);
@@ -227,6 +235,7 @@ impl Layout {
             objects,
             carrying,
             task,
+            max_steps: None,
         }
     }
 }

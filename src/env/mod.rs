@@ -2,8 +2,11 @@
 //! for training, and the instructor that plans optimal demonstrations.
 
 pub mod grid;
+pub mod instructor;
 pub mod layout;
+pub mod render;
 pub mod task;
+pub mod vec_env;
 
 pub use grid::{Action, Cell, Color, DoorState, OBS_LEN, OBS_MAX, World};
 pub use layout::Layout;

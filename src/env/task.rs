@@ -248,7 +248,9 @@ impl Episode {
         layout.validate()?;
         let world = layout.build_world()?;
         let order = layout.task.clone().unwrap_or_default();
-        let max_steps = (order.len() + 1) * (layout.size - 2);
+        let max_steps = layout
+            .max_steps
+            .unwrap_or((order.len() + 1) * (layout.size - 2));
         Ok(Episode::new(world, order, max_steps))
     }
 

@@ -1,0 +1,252 @@
+//! Demonstrations: trajectories of (observation, minimal observation, features, action,
+//! reward), their versioned JSON file format, and recording them with the instructor.
+
+use crate::env::instructor::plan_within_limit;
+use crate::env::{Action, Episode, FEATURE_NAMES, Layout, TaskSpec};
+use serde::{Deserialize, Serialize};
+
+/// `format` field of a demonstrations file.
+pub const DEMO_FORMAT: &str = "firl-demos";
+/// Current `version`; readers reject newer files.
+pub const DEMO_VERSION: u32 = 1;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DemoFile {
+    pub format: String,
+    pub version: u32,
+    /// The task the demonstrations solve.
+    pub task: TaskSpec,
+    /// Names of `features` entries.
+    pub feature_names: Vec<String>,
+    /// Names of `minimal_obs` entries (the task's door flags in order).
+    pub minimal_obs_names: Vec<String>,
+    /// Names of action indices.
+    pub action_names: Vec<String>,
+    /// Who produced them, e.g. "instructor-bfs".
+    pub recorder: String,
+    /// Base seed; episode `i` uses `seed + i`.
+    pub seed: u64,
+    /// Episodes tried; `skipped` of them could not be solved within `max_steps`.
+    pub attempted: usize,
+    pub skipped: usize,
+    pub demonstrations: Vec<Demonstration>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Demonstration {
+    pub seed: u64,
+    /// The world at the first step, so the episode can be replayed exactly.
+    pub layout: Layout,
+    pub steps: Vec<DemoStep>,
+    pub total_reward: f32,
+    pub success: bool,
+}
+
+/// One step: what was observed before acting, the action taken and the reward it earned.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DemoStep {
+    pub obs: Vec<u8>,
+    pub minimal_obs: Vec<f32>,
+    pub features: Vec<f32>,
+    pub action: u8,
+    pub reward: f32,
+}
+
+impl DemoFile {
+    pub fn load(path: &std::path::Path) -> anyhow::Result<DemoFile> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| anyhow::anyhow!("reading demonstrations {}: {e}", path.display()))?;
+        let file: DemoFile = serde_json::from_str(&text)
+            .map_err(|e| anyhow::anyhow!("parsing demonstrations {}: {e}", path.display()))?;
+        anyhow::ensure!(
+            file.format == DEMO_FORMAT,
+            "{}: format is {:?}, expected {DEMO_FORMAT:?}",
+            path.display(),
+            file.format
+        );
+        anyhow::ensure!(
+            file.version <= DEMO_VERSION,
+            "{}: version {} is newer than this firl understands ({DEMO_VERSION})",
+            path.display(),
+            file.version
+        );
+        Ok(file)
+    }
+
+    pub fn save(&self, path: &std::path::Path) -> anyhow::Result<()> {
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)?;
+        }
+        std::fs::write(path, serde_json::to_string(self)?)?;
+        Ok(())
+    }
+}
+
+/// Runs `actions` from the episode's current state, recording every step.
+pub fn record_episode(mut episode: Episode, seed: u64, actions: &[Action]) -> Demonstration {
+    let layout = episode.layout();
+    let mut steps = Vec::with_capacity(actions.len());
+    let mut total = 0.0;
+    for &action in actions {
+        let obs = episode.observe().to_vec();
+        let (minimal_obs, features) = (episode.minimal_obs(), episode.features());
+        let t = episode.step(action);
+        total += t.reward;
+        steps.push(DemoStep {
+            obs,
+            minimal_obs,
+            features,
+            action: action as u8,
+            reward: t.reward,
+        });
+        if t.done() {
+            break;
+        }
+    }
+    Demonstration {
+        seed,
+        layout,
+        steps,
+        total_reward: total,
+        success: episode.is_success(),
+    }
+}
+
+/// Records `count` optimal demonstrations of `spec` with the instructor, skipping (and
+/// counting) layouts it cannot solve within the step limit, like a person would.
+pub fn record_with_instructor(spec: &TaskSpec, count: usize, seed: u64) -> DemoFile {
+    let mut demonstrations = Vec::with_capacity(count);
+    let mut attempted = 0;
+    while demonstrations.len() < count {
+        let episode_seed = seed.wrapping_add(attempted as u64);
+        attempted += 1;
+        assert!(
+            attempted <= 1000 * count.max(1),
+            "the instructor solved almost no episodes of this task"
+        );
+        let episode = spec.generate(episode_seed);
+        if let Some(actions) = plan_within_limit(&episode) {
+            let demo = record_episode(episode, episode_seed, &actions);
+            debug_assert!(demo.success);
+            demonstrations.push(demo);
+        }
+    }
+    DemoFile {
+        format: DEMO_FORMAT.into(),
+        version: DEMO_VERSION,
+        task: spec.clone(),
+        feature_names: FEATURE_NAMES.iter().map(|s| s.to_string()).collect(),
+        minimal_obs_names: spec
+            .order()
+            .iter()
+            .map(|c| format!("door_open.{c}"))
+            .collect(),
+        action_names: Action::ALL.iter().map(|a| a.name().to_string()).collect(),
+        recorder: "instructor-bfs".into(),
+        seed,
+        attempted,
+        skipped: attempted - demonstrations.len(),
+        demonstrations,
+    }
+}
+
+/// Optimal episode lengths over seeded episodes: the instructor's optimum success rate.
+#[derive(Clone, Debug, Serialize)]
+pub struct OptimumStats {
+    pub episodes: usize,
+    /// Solvable within `max_steps`.
+    pub solvable: usize,
+    /// Solvable only with more than `max_steps` steps.
+    pub too_long: usize,
+    /// No solution at all (e.g. a door walled in by other doors).
+    pub unsolvable: usize,
+    pub max_steps: usize,
+    /// `histogram[L]` = episodes whose optimal length is L (any length, even over the limit).
+    pub histogram: Vec<usize>,
+}
+
+impl OptimumStats {
+    pub fn success_rate(&self) -> f64 {
+        self.solvable as f64 / self.episodes.max(1) as f64
+    }
+
+    /// Length at quantile `q` of the solvable-at-all episodes.
+    pub fn quantile(&self, q: f64) -> usize {
+        let total: usize = self.histogram.iter().sum();
+        let goal = ((total as f64) * q).ceil().max(1.0) as usize;
+        let mut seen = 0;
+        for (len, &n) in self.histogram.iter().enumerate() {
+            seen += n;
+            if seen >= goal {
+                return len;
+            }
+        }
+        0
+    }
+
+    pub fn mean_length(&self) -> f64 {
+        let total: usize = self.histogram.iter().sum();
+        let sum: usize = self.histogram.iter().enumerate().map(|(l, n)| l * n).sum();
+        sum as f64 / total.max(1) as f64
+    }
+}
+
+pub fn optimum_stats(spec: &TaskSpec, episodes: usize, seed: u64) -> OptimumStats {
+    let max_steps = spec.max_steps();
+    let mut stats = OptimumStats {
+        episodes,
+        solvable: 0,
+        too_long: 0,
+        unsolvable: 0,
+        max_steps,
+        histogram: Vec::new(),
+    };
+    for i in 0..episodes {
+        match crate::env::instructor::plan(&spec.generate(seed.wrapping_add(i as u64))) {
+            None => stats.unsolvable += 1,
+            Some(p) => {
+                if p.len() <= max_steps {
+                    stats.solvable += 1;
+                } else {
+                    stats.too_long += 1;
+                }
+                if stats.histogram.len() <= p.len() {
+                    stats.histogram.resize(p.len() + 1, 0);
+                }
+                stats.histogram[p.len()] += 1;
+            }
+        }
+    }
+    stats
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::Color;
+
+    #[test]
+    fn recorded_demos_replay_to_the_same_rewards() {
+        let spec = TaskSpec::open_doors(vec![Color::Red, Color::Blue, Color::Yellow]);
+        let file = record_with_instructor(&spec, 3, 11);
+        assert_eq!(file.demonstrations.len(), 3);
+        assert_eq!(file.attempted, 3 + file.skipped);
+        for demo in &file.demonstrations {
+            assert!(demo.success);
+            assert_eq!(demo.total_reward, 3.0);
+            let mut ep = Episode::from_layout(&demo.layout).unwrap();
+            for step in &demo.steps {
+                assert_eq!(ep.observe().to_vec(), step.obs);
+                assert_eq!(ep.minimal_obs(), step.minimal_obs);
+                assert_eq!(
+                    ep.step(Action::from_index(step.action as usize).unwrap())
+                        .reward,
+                    step.reward
+                );
+            }
+            assert!(ep.is_success());
+        }
+        let text = serde_json::to_string(&file).unwrap();
+        assert_eq!(serde_json::from_str::<DemoFile>(&text).unwrap(), file);
+    }
+}

@@ -1,0 +1,89 @@
+//! A batch of independent episodes stepped together, with automatic resets, for training.
+
+use super::grid::{Action, OBS_LEN, OBS_MAX};
+use super::task::{Episode, TaskSpec};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Scales a MiniGrid observation by the per-channel maxima, as networks expect.
+pub fn scale_obs(raw: &[u8], out: &mut [f32]) {
+    for (k, (&v, o)) in raw.iter().zip(out.iter_mut()).enumerate() {
+        *o = v as f32 / OBS_MAX[k % 3];
+    }
+}
+
+/// Outcome of one batched step for one environment.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct VecStep {
+    pub reward: f32,
+    pub terminated: bool,
+    pub truncated: bool,
+    /// Set when the episode ended on this step: its return, length and success.
+    pub finished: Option<(f32, usize, bool)>,
+}
+
+pub struct VecEnv {
+    spec: TaskSpec,
+    episodes: Vec<Episode>,
+    returns: Vec<f32>,
+    seeds: ChaCha8Rng,
+    raw: [u8; OBS_LEN],
+}
+
+impl VecEnv {
+    /// `n` episodes of `spec`; every episode seed is drawn from a stream seeded by `seed`.
+    pub fn new(spec: TaskSpec, n: usize, seed: u64) -> VecEnv {
+        let mut seeds = ChaCha8Rng::seed_from_u64(seed);
+        let episodes = (0..n).map(|_| spec.generate(seeds.random())).collect();
+        VecEnv {
+            spec,
+            episodes,
+            returns: vec![0.0; n],
+            seeds,
+            raw: [0; OBS_LEN],
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.episodes.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.episodes.is_empty()
+    }
+
+    pub fn episodes(&self) -> &[Episode] {
+        &self.episodes
+    }
+
+    /// Writes every environment's scaled observation into `out` (`len() × 147`, row-major).
+    pub fn observe(&mut self, out: &mut [f32]) {
+        for (k, ep) in self.episodes.iter().enumerate() {
+            ep.observe_into(&mut self.raw);
+            scale_obs(&self.raw, &mut out[k * OBS_LEN..(k + 1) * OBS_LEN]);
+        }
+    }
+
+    /// Steps every environment; finished episodes are replaced by fresh seeded ones.
+    pub fn step(&mut self, actions: &[Action], out: &mut Vec<VecStep>) {
+        assert_eq!(actions.len(), self.episodes.len());
+        out.clear();
+        for (k, &action) in actions.iter().enumerate() {
+            let t = self.episodes[k].step(action);
+            self.returns[k] += t.reward;
+            let mut s = VecStep {
+                reward: t.reward,
+                terminated: t.terminated,
+                truncated: t.truncated,
+                finished: None,
+            };
+            if t.done() {
+                let ep = &self.episodes[k];
+                s.finished = Some((self.returns[k], ep.steps(), ep.is_success()));
+                self.returns[k] = 0.0;
+                self.episodes[k] = self.spec.generate(self.seeds.random());
+            }
+            out.push(s);
+        }
+    }
+}

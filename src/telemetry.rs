@@ -1,0 +1,19 @@
+//! Tracing setup: `RUST_LOG`-style filtering with noisy transport crates quieted by default.
+
+use tracing_subscriber::EnvFilter;
+
+const DEFAULT_FILTER: &str = "info,h2=warn,hyper=warn,tower=warn";
+
+/// Installs the global subscriber (once); logs go to stderr so stdout stays machine-readable.
+pub fn init_tracing(json: bool) {
+    let filter =
+        EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(DEFAULT_FILTER));
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
+    let _ = if json {
+        builder.json().try_init()
+    } else {
+        builder.try_init()
+    };
+}
