@@ -3,6 +3,8 @@
 use crate::demo::{self, DemoFile};
 use crate::env::render::{Charset, legend, render};
 use crate::env::{Action, Color, Episode, Layout, TaskKind, TaskSpec};
+use crate::learn::ppo::{CurvePoint, PpoConfig};
+use crate::policy::{Skill, SkillPackage};
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use std::path::PathBuf;
@@ -26,6 +28,83 @@ pub enum Command {
     /// Demonstrations recorded by the instructor.
     #[command(subcommand)]
     Demo(DemoCommand),
+    /// Benchmarks (printed figures; compare numbers from one run only).
+    #[command(subcommand)]
+    Bench(BenchCommand),
+    /// Train an OpenOneDoor(colour) skill with PPO and write a skill package.
+    TrainSkill(TrainSkillArgs),
+    /// Evaluate a skill package greedily on fresh seeded OpenOneDoor episodes.
+    EvalSkill {
+        /// The skill package folder.
+        skill: PathBuf,
+        #[arg(long, default_value_t = 1000)]
+        episodes: usize,
+        /// Seed of the first episode (default: the evaluation seeds used at training time).
+        #[arg(long, default_value_t = crate::learn::skills::EVAL_SEED)]
+        seed: u64,
+        /// Evaluate on OpenDoors with this order instead of the skill's own task.
+        #[arg(long, value_delimiter = ',')]
+        task: Option<Vec<Color>>,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+pub enum BenchCommand {
+    /// Environment steps per second (step, step + observation, reset, vectorised).
+    Env {
+        #[arg(long, default_value_t = 2_000_000)]
+        iters: usize,
+    },
+}
+
+#[derive(Args, Debug)]
+pub struct TrainSkillArgs {
+    /// The door colour the skill opens.
+    #[arg(long)]
+    pub color: Color,
+    /// Output folder of the skill package.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Environment steps to train for (the run stops earlier with --stop-at).
+    #[arg(long, default_value_t = 1_000_000)]
+    pub steps: u64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Stop once a periodic greedy evaluation (200 episodes) reaches this success rate.
+    #[arg(long)]
+    pub stop_at: Option<f64>,
+    /// Episodes of each periodic greedy evaluation (used to keep the best checkpoint).
+    #[arg(long, default_value_t = 500)]
+    pub val_episodes: usize,
+    /// Env steps between periodic greedy evaluations.
+    #[arg(long, default_value_t = 50_000)]
+    pub eval_every: u64,
+    /// Final greedy evaluation episodes (fresh seeds).
+    #[arg(long, default_value_t = 1000)]
+    pub eval_episodes: usize,
+    /// Parallel environments per rollout.
+    #[arg(long, default_value_t = 16)]
+    pub envs: usize,
+    #[arg(long, default_value_t = 5e-4)]
+    pub lr: f64,
+    /// Hidden layer widths.
+    #[arg(long, value_delimiter = ',', default_value = "64,64")]
+    pub hidden: Vec<usize>,
+    /// Features per view cell of the shared first layer (0: plain MLP).
+    #[arg(long, default_value_t = 8)]
+    pub cell_embed: usize,
+    /// Grid side including walls.
+    #[arg(long, default_value_t = 9)]
+    pub size: usize,
+    /// Fewest and most doors of other colours in each training episode (a curriculum: the
+    /// skill is evaluated on the standard 2..=5).
+    #[arg(long, default_value_t = 0)]
+    pub min_others: usize,
+    #[arg(long, default_value_t = 5)]
+    pub max_others: usize,
+    /// Do not print the learning curve.
+    #[arg(long)]
+    pub quiet: bool,
 }
 
 #[derive(Subcommand, Debug)]
@@ -152,6 +231,39 @@ pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Env(cmd) => run_env(cmd),
         Command::Demo(cmd) => run_demo(cmd),
+        Command::TrainSkill(args) => run_train_skill(args),
+        Command::Bench(BenchCommand::Env { iters }) => {
+            crate::bench::print_env_bench(iters);
+            Ok(())
+        }
+        Command::EvalSkill {
+            skill,
+            episodes,
+            seed,
+            task,
+        } => {
+            let package = SkillPackage::load(&skill)?;
+            let spec = match task {
+                Some(order) => TaskSpec::open_doors(order),
+                None => package.meta.eval.as_ref().map(|e| e.task.clone()).context(
+                    "the skill has no evaluation task in its metadata; pass --task to choose one",
+                )?,
+            };
+            let mut agent = Skill::new(package)?;
+            let r = crate::learn::eval::evaluate(&mut agent, &spec, episodes, seed);
+            println!(
+                "{}: success {:.1}% over {} episodes (seeds {}..{}), mean return {:.3} ± {:.3}, mean length {:.2}",
+                agent.name(),
+                100.0 * r.success_rate,
+                r.episodes,
+                seed,
+                seed + episodes as u64,
+                r.mean_return,
+                r.std_return,
+                r.mean_length
+            );
+            Ok(())
+        }
     }
 }
 
@@ -287,4 +399,120 @@ fn run_demo(cmd: DemoCommand) -> Result<()> {
             Ok(())
         }
     }
+}
+
+fn run_train_skill(args: TrainSkillArgs) -> Result<()> {
+    let mut eval_spec = TaskSpec::open_one_door(args.color);
+    eval_spec.size = args.size;
+    eval_spec.validate().map_err(anyhow::Error::msg)?;
+    let mut spec = eval_spec.clone();
+    spec.kind = TaskKind::OpenOneDoor {
+        target: args.color,
+        min_others: args.min_others,
+        max_others: args.max_others,
+    };
+    spec.validate()
+        .map_err(anyhow::Error::msg)
+        .context("--min-others/--max-others")?;
+    let cfg = PpoConfig {
+        total_steps: args.steps,
+        n_envs: args.envs,
+        learning_rate: args.lr,
+        hidden: args.hidden.clone(),
+        cell_embed: args.cell_embed,
+        seed: args.seed,
+        stop_at_success: args.stop_at,
+        eval_every: args.eval_every,
+        eval_episodes: args.val_episodes,
+        ..PpoConfig::default()
+    };
+    let bar = if args.quiet {
+        indicatif::ProgressBar::hidden()
+    } else {
+        indicatif::ProgressBar::new(args.steps)
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} steps {per_sec} eta {eta}")
+            .expect("static template"),
+    );
+    if !args.quiet {
+        bar.suspend(|| {
+            println!(
+                "{:>9} {:>8} {:>8} {:>8} {:>8}  greedy",
+                "steps", "secs", "return", "success", "entropy"
+            )
+        });
+    }
+    let quiet = args.quiet;
+    let mut last_print = 0u64;
+    let mut on_point = |p: &CurvePoint| {
+        bar.set_position(p.env_steps);
+        if quiet || (p.greedy.is_none() && p.env_steps < last_print + 20_000) {
+            return;
+        }
+        last_print = p.env_steps;
+        let greedy = p.greedy.as_ref().map_or(String::new(), |g| {
+            format!("{:.1}% (len {:.1})", 100.0 * g.success_rate, g.mean_length)
+        });
+        bar.suspend(|| {
+            println!(
+                "{:>9} {:>8.1} {:>8.3} {:>7.1}% {:>8.3}  {greedy}",
+                p.env_steps,
+                p.wall_seconds,
+                p.mean_return,
+                100.0 * p.success_rate,
+                p.entropy
+            )
+        });
+    };
+    let trained = crate::learn::skills::train_color_skill(
+        &spec,
+        &eval_spec,
+        &cfg,
+        args.eval_episodes,
+        &mut on_point,
+    );
+    bar.finish_and_clear();
+    trained.package.save(&args.out)?;
+    let mut csv = String::from(
+        "env_steps,wall_seconds,mean_return,success_rate,episodes,policy_loss,value_loss,entropy,greedy_success\n",
+    );
+    for p in &trained.curve {
+        csv += &format!(
+            "{},{:.3},{:.4},{:.4},{},{:.5},{:.5},{:.4},{}\n",
+            p.env_steps,
+            p.wall_seconds,
+            p.mean_return,
+            p.success_rate,
+            p.episodes,
+            p.policy_loss,
+            p.value_loss,
+            p.entropy,
+            p.greedy
+                .as_ref()
+                .map_or(String::new(), |g| format!("{:.4}", g.success_rate))
+        );
+    }
+    std::fs::write(args.out.join("curve.csv"), csv)?;
+    let meta = &trained.package.meta;
+    let (train, eval) = (
+        meta.training.as_ref().expect("set"),
+        meta.eval.as_ref().expect("set"),
+    );
+    if let Some((steps, secs)) = trained.steps_to_target {
+        println!("reached the --stop-at target at {steps} env steps after {secs:.1} s");
+    }
+    println!(
+        "{}: {} env steps in {:.1} s ({:.0} steps/s); greedy success {:.1}% over {} fresh episodes, mean return {:.3}, mean length {:.2}; wrote {}",
+        meta.name,
+        train.env_steps,
+        train.wall_seconds,
+        train.env_steps as f64 / train.wall_seconds,
+        100.0 * eval.success_rate,
+        eval.episodes,
+        eval.mean_return,
+        eval.mean_length,
+        args.out.display()
+    );
+    Ok(())
 }

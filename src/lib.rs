@@ -3,7 +3,10 @@
 //! A pool of frozen skills (small policy nets trained with PPO) is steered by a controller fitted
 //! from one human demonstration; see the README for the method and the service.
 
+pub mod bench;
 pub mod cli;
 pub mod demo;
 pub mod env;
+pub mod learn;
+pub mod policy;
 pub mod telemetry;

@@ -1,0 +1,383 @@
+//! Proximal Policy Optimization (Schulman et al. 2017) on burn's flex backend: separate
+//! actor and critic MLPs over the scaled 147-value observation, vectorised seeded
+//! environments, GAE, clipped surrogate, value loss, entropy bonus, minibatch epochs,
+//! advantage normalisation, global gradient-norm clipping and a linearly annealed learning rate.
+
+use super::eval::{Agent, EvalResult, evaluate};
+use super::grad::clip_grad_norm;
+use crate::env::grid::VIEW;
+use crate::env::vec_env::{VecEnv, VecStep};
+use crate::env::{Action, Episode, OBS_LEN, TaskSpec};
+use crate::policy::{Activation, CellMlp, CellMlpConfig, Mlp, MlpConfig, argmax};
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::prelude::*;
+use burn::tensor::activation::log_softmax;
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PpoConfig {
+    pub total_steps: u64,
+    pub n_envs: usize,
+    pub n_steps: usize,
+    pub epochs: usize,
+    pub minibatches: usize,
+    pub learning_rate: f64,
+    pub anneal_lr: bool,
+    pub gamma: f32,
+    pub gae_lambda: f32,
+    pub clip: f32,
+    pub entropy_coef: f32,
+    pub value_coef: f32,
+    pub max_grad_norm: f32,
+    pub hidden: Vec<usize>,
+    /// Features per view cell of a shared first layer (0: plain MLP); see `policy::cell_mlp`.
+    pub cell_embed: usize,
+    /// MiniGrid-style speed shaping for training only: a success pays `1 − 0.9·steps/max_steps`
+    /// instead of 1, so the shortest route is preferred.
+    pub speed_shaping: bool,
+    pub seed: u64,
+    /// Greedy evaluation every this many env steps (0: never) on `eval_episodes` episodes.
+    pub eval_every: u64,
+    pub eval_episodes: usize,
+    /// Stop early once a periodic greedy evaluation reaches this success rate.
+    pub stop_at_success: Option<f64>,
+    /// Return the actor of the best periodic greedy evaluation rather than the last one.
+    pub keep_best: bool,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        PpoConfig {
+            total_steps: 1_000_000,
+            n_envs: 16,
+            n_steps: 128,
+            epochs: 4,
+            minibatches: 8,
+            learning_rate: 5e-4,
+            anneal_lr: true,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            clip: 0.2,
+            entropy_coef: 0.01,
+            value_coef: 0.5,
+            max_grad_norm: 0.5,
+            hidden: vec![64, 64],
+            cell_embed: 8,
+            speed_shaping: true,
+            seed: 0,
+            eval_every: 50_000,
+            eval_episodes: 500,
+            stop_at_success: None,
+            keep_best: true,
+        }
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct ActorCritic {
+    pub actor: CellMlp,
+    pub critic: CellMlp,
+}
+
+/// One row of the learning curve.
+#[derive(Clone, Debug, Serialize)]
+pub struct CurvePoint {
+    pub env_steps: u64,
+    pub wall_seconds: f64,
+    /// Over training episodes finished since the previous point (stochastic policy).
+    pub mean_return: f64,
+    pub success_rate: f64,
+    pub episodes: usize,
+    pub policy_loss: f32,
+    pub value_loss: f32,
+    pub entropy: f32,
+    /// Periodic greedy evaluation, when one ran at this point.
+    pub greedy: Option<EvalResult>,
+}
+
+pub struct PpoOutcome {
+    pub actor: Mlp,
+    /// Env steps at which the returned actor was taken (the best periodic evaluation).
+    pub selected_at: u64,
+    pub actor_config: MlpConfig,
+    pub env_steps: u64,
+    pub wall_seconds: f64,
+    pub curve: Vec<CurvePoint>,
+    /// Env steps at the first greedy evaluation that reached `stop_at_success` (if any).
+    pub steps_to_target: Option<(u64, f64)>,
+}
+
+/// Greedy actor over raw observations, usable by [`evaluate`].
+pub struct GreedyActor<'a> {
+    pub net: &'a Mlp,
+    pub device: &'a Device,
+}
+
+impl Agent for GreedyActor<'_> {
+    fn act(&mut self, episodes: &[&Episode]) -> Vec<Action> {
+        let mut rows = vec![0f32; episodes.len() * OBS_LEN];
+        let mut raw = [0u8; OBS_LEN];
+        for (k, ep) in episodes.iter().enumerate() {
+            ep.observe_into(&mut raw);
+            crate::env::vec_env::scale_obs(&raw, &mut rows[k * OBS_LEN..(k + 1) * OBS_LEN]);
+        }
+        self.net
+            .forward_rows(&rows, episodes.len(), self.device)
+            .chunks(Action::COUNT)
+            .map(|l| Action::ALL[argmax(l)])
+            .collect()
+    }
+}
+
+/// Seeds for the periodic greedy evaluations (disjoint from the final evaluation's default).
+pub const PERIODIC_EVAL_SEED: u64 = 500_000_000;
+
+fn scalar(t: Tensor<1>) -> f32 {
+    t.into_scalar::<f32>()
+}
+
+/// Trains a policy for `spec`; `on_point` sees every curve point as it is produced.
+///
+/// Periodic greedy evaluations run on `eval_spec` (the distribution the skill is meant for,
+/// which may be harder than the training curriculum `spec`) with their own seeds.
+pub fn train(
+    spec: &TaskSpec,
+    eval_spec: &TaskSpec,
+    cfg: &PpoConfig,
+    on_point: &mut dyn FnMut(&CurvePoint),
+) -> PpoOutcome {
+    let started = std::time::Instant::now();
+    let train_dev = Device::flex().autodiff();
+    let infer_dev = Device::flex();
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let n_actions = Action::COUNT;
+    let net_config = |out: usize| {
+        CellMlpConfig::new(
+            VIEW * VIEW,
+            3,
+            cfg.cell_embed,
+            [cfg.hidden.clone(), vec![out]].concat(),
+        )
+    };
+    let (actor_config, critic_config) = (net_config(n_actions), net_config(1));
+    let (embed, body) = actor_config.init_layers(0.01, &mut rng);
+    let actor = actor_config.init_with(embed.as_ref(), &body, &train_dev);
+    let (embed, body) = critic_config.init_layers(1.0, &mut rng);
+    let critic = critic_config.init_with(embed.as_ref(), &body, &train_dev);
+    let mut model = ActorCritic { actor, critic };
+    let mut optim = AdamConfig::new().with_epsilon(1e-5).init();
+
+    let (n, t_len) = (cfg.n_envs, cfg.n_steps);
+    let batch = n * t_len;
+    let minibatch = batch / cfg.minibatches.max(1);
+    let mut envs = VecEnv::new(spec.clone(), n, rng.random());
+    let max_steps = spec.max_steps() as f32;
+    let mut obs = vec![0f32; (t_len + 1) * n * OBS_LEN];
+    let (mut actions, mut logps, mut values) = (
+        vec![0usize; batch],
+        vec![0f32; batch],
+        vec![0f32; (t_len + 1) * n],
+    );
+    let (mut rewards, mut ended) = (vec![0f32; batch], vec![false; batch]);
+    let mut step_out: Vec<VecStep> = Vec::with_capacity(n);
+    let mut chosen = vec![Action::Done; n];
+    let updates = cfg.total_steps.div_ceil(batch as u64).max(1);
+    let mut env_steps = 0u64;
+    let mut curve = Vec::new();
+    let mut steps_to_target = None;
+    let (mut ep_returns, mut ep_successes) = (Vec::new(), 0usize);
+    let mut next_eval = cfg.eval_every;
+    let mut best: Option<(f64, Mlp, u64)> = None;
+    envs.observe(&mut obs[..n * OBS_LEN]);
+
+    for update in 0..updates {
+        let lr = if cfg.anneal_lr {
+            cfg.learning_rate * (1.0 - update as f64 / updates as f64)
+        } else {
+            cfg.learning_rate
+        };
+        // Rollout with a frozen copy on the inference device.
+        let actor_inf = model.actor.valid();
+        let critic_inf = model.critic.valid();
+        for t in 0..t_len {
+            let rows = &obs[t * n * OBS_LEN..(t + 1) * n * OBS_LEN];
+            let logits = actor_inf.forward_rows(rows, n, &infer_dev);
+            let v = critic_inf.forward_rows(rows, n, &infer_dev);
+            values[t * n..(t + 1) * n].copy_from_slice(&v);
+            for k in 0..n {
+                let l = &logits[k * n_actions..(k + 1) * n_actions];
+                let m = l.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+                let z: f32 = l.iter().map(|x| (x - m).exp()).sum();
+                let mut u = rng.random::<f32>() * z;
+                let mut a = n_actions - 1;
+                for (j, x) in l.iter().enumerate() {
+                    u -= (x - m).exp();
+                    if u <= 0.0 {
+                        a = j;
+                        break;
+                    }
+                }
+                actions[t * n + k] = a;
+                logps[t * n + k] = l[a] - m - z.ln();
+                chosen[k] = Action::ALL[a];
+            }
+            envs.step(&chosen, &mut step_out);
+            for (k, s) in step_out.iter().enumerate() {
+                let mut r = s.reward;
+                if let Some((ret, len, success)) = s.finished {
+                    ep_returns.push(ret as f64);
+                    ep_successes += success as usize;
+                    if success && cfg.speed_shaping {
+                        r = r - 1.0 + (1.0 - 0.9 * len as f32 / max_steps);
+                    }
+                }
+                rewards[t * n + k] = r;
+                ended[t * n + k] = s.finished.is_some();
+            }
+            envs.observe(&mut obs[(t + 1) * n * OBS_LEN..(t + 2) * n * OBS_LEN]);
+        }
+        env_steps += batch as u64;
+        let last = critic_inf.forward_rows(&obs[t_len * n * OBS_LEN..], n, &infer_dev);
+        values[t_len * n..].copy_from_slice(&last);
+
+        // Generalised advantage estimation; truncation is treated as termination (the
+        // observation carries no clock).
+        let mut adv = vec![0f32; batch];
+        for k in 0..n {
+            let mut gae = 0.0;
+            for t in (0..t_len).rev() {
+                let i = t * n + k;
+                let nonterminal = if ended[i] { 0.0 } else { 1.0 };
+                let delta = rewards[i] + cfg.gamma * values[i + n] * nonterminal - values[i];
+                gae = delta + cfg.gamma * cfg.gae_lambda * nonterminal * gae;
+                adv[i] = gae;
+            }
+        }
+        let returns: Vec<f32> = adv.iter().zip(&values).map(|(a, v)| a + v).collect();
+
+        let mut order: Vec<usize> = (0..batch).collect();
+        let (mut pl, mut vl, mut en) = (0.0, 0.0, 0.0);
+        for _ in 0..cfg.epochs {
+            order.shuffle(&mut rng);
+            for mb in order.chunks(minibatch) {
+                let m = mb.len();
+                let mut x = Vec::with_capacity(m * OBS_LEN);
+                for &i in mb {
+                    x.extend_from_slice(&obs[i * OBS_LEN..(i + 1) * OBS_LEN]);
+                }
+                let mut mb_adv: Vec<f32> = mb.iter().map(|&i| adv[i]).collect();
+                let mean = mb_adv.iter().sum::<f32>() / m as f32;
+                let std = (mb_adv.iter().map(|a| (a - mean).powi(2)).sum::<f32>()
+                    / (m as f32 - 1.0).max(1.0))
+                .sqrt();
+                mb_adv
+                    .iter_mut()
+                    .for_each(|a| *a = (*a - mean) / (std + 1e-8));
+                let x = Tensor::<2>::from_data(TensorData::new(x, [m, OBS_LEN]), &train_dev);
+                let act = Tensor::<1, Int>::from_data(
+                    TensorData::new(
+                        mb.iter().map(|&i| actions[i] as i64).collect::<Vec<_>>(),
+                        [m],
+                    ),
+                    &train_dev,
+                );
+                let f = |v: Vec<f32>| Tensor::<1>::from_data(TensorData::new(v, [m]), &train_dev);
+                let old_logp = f(mb.iter().map(|&i| logps[i]).collect());
+                let ret = f(mb.iter().map(|&i| returns[i]).collect());
+                let adv_t = f(mb_adv);
+
+                let logp_all = log_softmax(model.actor.forward(x.clone()), 1);
+                let logp = logp_all.clone().gather(1, act.reshape([m, 1])).reshape([m]);
+                let ratio = (logp - old_logp).exp();
+                let surr1 = ratio.clone() * adv_t.clone();
+                let surr2 = ratio.clamp(1.0 - cfg.clip, 1.0 + cfg.clip) * adv_t;
+                let policy_loss = surr1.min_pair(surr2).mean().neg();
+                let entropy = (logp_all.clone().exp() * logp_all)
+                    .sum_dim(1)
+                    .mean()
+                    .neg()
+                    .reshape([1]);
+                let value = model.critic.forward(x).reshape([m]);
+                let value_loss = (value - ret).square().mean().mul_scalar(0.5);
+                let loss = policy_loss.clone() + value_loss.clone().mul_scalar(cfg.value_coef)
+                    - entropy.clone().mul_scalar(cfg.entropy_coef);
+                let mut grads = GradientsParams::from_grads(loss.backward(), &model);
+                clip_grad_norm(&model, &mut grads, cfg.max_grad_norm);
+                model = optim.step(lr, model, grads);
+                pl = scalar(policy_loss);
+                vl = scalar(value_loss);
+                en = scalar(entropy);
+            }
+        }
+
+        let mut greedy = None;
+        if cfg.eval_every > 0 && env_steps >= next_eval {
+            next_eval += cfg.eval_every;
+            let (mlp_config, weights) = model.actor.valid().export();
+            let net = mlp_config
+                .init_with(&weights, &infer_dev)
+                .expect("exported shapes");
+            let mut agent = GreedyActor {
+                net: &net,
+                device: &infer_dev,
+            };
+            let r = evaluate(&mut agent, eval_spec, cfg.eval_episodes, PERIODIC_EVAL_SEED);
+            if steps_to_target.is_none() && cfg.stop_at_success.is_some_and(|s| r.success_rate >= s)
+            {
+                steps_to_target = Some((env_steps, started.elapsed().as_secs_f64()));
+            }
+            if cfg.keep_best
+                && best
+                    .as_ref()
+                    .is_none_or(|(score, _, _)| r.success_rate >= *score)
+            {
+                best = Some((r.success_rate, net.clone(), env_steps));
+            }
+            greedy = Some(r);
+        }
+        let point = CurvePoint {
+            env_steps,
+            wall_seconds: started.elapsed().as_secs_f64(),
+            mean_return: ep_returns.iter().sum::<f64>() / ep_returns.len().max(1) as f64,
+            success_rate: ep_successes as f64 / ep_returns.len().max(1) as f64,
+            episodes: ep_returns.len(),
+            policy_loss: pl,
+            value_loss: vl,
+            entropy: en,
+            greedy,
+        };
+        ep_returns.clear();
+        ep_successes = 0;
+        on_point(&point);
+        curve.push(point);
+        if steps_to_target.is_some() {
+            break;
+        }
+    }
+    let (actor, selected_at) = match best {
+        Some((_, net, at)) => (net, at),
+        None => {
+            let (mlp_config, weights) = model.actor.valid().export();
+            (
+                mlp_config
+                    .init_with(&weights, &infer_dev)
+                    .expect("exported shapes"),
+                env_steps,
+            )
+        }
+    };
+    let actor_config =
+        MlpConfig::new(actor_config.exported_sizes()).with_activation(Activation::Tanh);
+    PpoOutcome {
+        actor,
+        selected_at,
+        actor_config,
+        env_steps,
+        wall_seconds: started.elapsed().as_secs_f64(),
+        curve,
+        steps_to_target,
+    }
+}

@@ -1,0 +1,80 @@
+//! Training and evaluating colour skills (`OpenOneDoor(colour)`) as skill packages.
+
+use super::eval::{EvalResult, evaluate};
+use super::ppo::{CurvePoint, PpoConfig, train};
+use crate::env::{Color, TaskSpec};
+use crate::policy::skill::{
+    ActionSpec, EvalInfo, ObservationSpec, SKILL_FORMAT, SKILL_VERSION, TrainingInfo,
+};
+use crate::policy::{Skill, SkillMeta, SkillPackage};
+
+/// Seed of the first final-evaluation episode; training draws its seeds from its own stream.
+pub const EVAL_SEED: u64 = 1_000_000_000;
+
+pub struct TrainedSkill {
+    pub package: SkillPackage,
+    pub curve: Vec<CurvePoint>,
+    pub steps_to_target: Option<(u64, f64)>,
+}
+
+pub fn skill_name(color: Color) -> String {
+    format!("open-{color}")
+}
+
+/// Trains `OpenOneDoor(color)` with PPO, evaluates it greedily on `eval_episodes` fresh seeds
+/// and returns the package with training and evaluation metadata.
+///
+/// `spec` is the training distribution (a curriculum may include easier episodes);
+/// `eval_spec` is the task the skill is judged on, for model selection and the final numbers.
+pub fn train_color_skill(
+    spec: &TaskSpec,
+    eval_spec: &TaskSpec,
+    cfg: &PpoConfig,
+    eval_episodes: usize,
+    on_point: &mut dyn FnMut(&CurvePoint),
+) -> TrainedSkill {
+    let target = spec.order()[0];
+    let outcome = train(spec, eval_spec, cfg, on_point);
+    let meta = SkillMeta {
+        format: SKILL_FORMAT.into(),
+        version: SKILL_VERSION,
+        name: skill_name(target),
+        description: format!(
+            "Open the {target} door among doors of other colours (MiniGrid OpenOneDoor, PPO)"
+        ),
+        observation: ObservationSpec::minigrid(),
+        action: ActionSpec::Discrete {
+            n: crate::env::Action::COUNT,
+        },
+        weights_sha256: String::new(),
+        training: Some(TrainingInfo {
+            algorithm: "ppo".into(),
+            task: spec.clone(),
+            env_steps: outcome.env_steps,
+            selected_at_env_steps: outcome.selected_at,
+            seed: cfg.seed,
+            wall_seconds: outcome.wall_seconds,
+            hyperparameters: serde_json::to_value(cfg).expect("config serialises"),
+        }),
+        eval: None,
+    };
+    let mut skill = Skill::from_net(meta, outcome.actor_config, outcome.actor);
+    let result = evaluate(&mut skill, eval_spec, eval_episodes, EVAL_SEED);
+    skill.package.meta.eval = Some(eval_info(eval_spec, &result));
+    TrainedSkill {
+        package: skill.package,
+        curve: outcome.curve,
+        steps_to_target: outcome.steps_to_target,
+    }
+}
+
+pub fn eval_info(task: &TaskSpec, r: &EvalResult) -> EvalInfo {
+    EvalInfo {
+        task: task.clone(),
+        episodes: r.episodes,
+        seed: r.seed,
+        success_rate: r.success_rate,
+        mean_return: r.mean_return,
+        mean_length: r.mean_length,
+    }
+}

@@ -1,0 +1,338 @@
+//! Skill packages: a frozen policy network stored as a folder of
+//! `skill.json` (metadata), `network.json` (the `MlpConfig`) and `weights.safetensors`
+//! (full-precision f32 in PyTorch's `[out, in]` layout, checksummed with SHA-256).
+
+use super::mlp::{LayerWeights, Mlp, MlpConfig, argmax};
+use crate::env::{Action, OBS_LEN, vec_env::scale_obs};
+use anyhow::{Context, Result, bail, ensure};
+use burn::prelude::Device;
+use safetensors::{Dtype, SafeTensors, tensor::TensorView};
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use std::collections::HashMap;
+use std::path::Path;
+
+pub const SKILL_FORMAT: &str = "firl-skill";
+pub const SKILL_VERSION: u32 = 1;
+const META_FILE: &str = "skill.json";
+const NETWORK_FILE: &str = "network.json";
+const WEIGHTS_FILE: &str = "weights.safetensors";
+
+/// What a skill reads.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ObservationSpec {
+    /// `minigrid-egocentric` for MiniGrid's 7×7×3 image flattened in C order.
+    pub kind: String,
+    pub shape: Vec<usize>,
+    /// Each value is divided by `scale[index % scale.len()]` before the network sees it.
+    pub scale: Vec<f32>,
+}
+
+impl ObservationSpec {
+    pub fn minigrid() -> ObservationSpec {
+        ObservationSpec {
+            kind: "minigrid-egocentric".into(),
+            shape: vec![7, 7, 3],
+            scale: crate::env::OBS_MAX.to_vec(),
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.shape.iter().product()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// What a skill outputs.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ActionSpec {
+    /// Logits over `n` actions; the greedy action is their argmax.
+    Discrete { n: usize },
+    /// A box; the network outputs the action itself.
+    Continuous { low: Vec<f32>, high: Vec<f32> },
+}
+
+impl ActionSpec {
+    pub fn output_len(&self) -> usize {
+        match self {
+            ActionSpec::Discrete { n } => *n,
+            ActionSpec::Continuous { low, .. } => low.len(),
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainingInfo {
+    pub algorithm: String,
+    pub task: crate::env::TaskSpec,
+    pub env_steps: u64,
+    /// Env steps at which the stored weights were taken (best periodic evaluation).
+    #[serde(default)]
+    pub selected_at_env_steps: u64,
+    pub seed: u64,
+    pub wall_seconds: f64,
+    pub hyperparameters: serde_json::Value,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalInfo {
+    pub task: crate::env::TaskSpec,
+    pub episodes: usize,
+    pub seed: u64,
+    pub success_rate: f64,
+    pub mean_return: f64,
+    pub mean_length: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SkillMeta {
+    pub format: String,
+    pub version: u32,
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    pub observation: ObservationSpec,
+    pub action: ActionSpec,
+    /// SHA-256 of `weights.safetensors`, hex.
+    pub weights_sha256: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub training: Option<TrainingInfo>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub eval: Option<EvalInfo>,
+}
+
+/// A skill package in memory: metadata, network config and weights (PyTorch layout).
+#[derive(Clone, Debug, PartialEq)]
+pub struct SkillPackage {
+    pub meta: SkillMeta,
+    pub network: MlpConfig,
+    pub weights: Vec<LayerWeights>,
+}
+
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    hex::encode(Sha256::digest(bytes))
+}
+
+/// Serialises weights as safetensors named `layers.{k}.weight` / `layers.{k}.bias`.
+pub fn weights_to_safetensors(weights: &[LayerWeights]) -> Vec<u8> {
+    let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = weights
+        .iter()
+        .enumerate()
+        .flat_map(|(k, l)| {
+            let enc = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+            [
+                (
+                    format!("layers.{k}.weight"),
+                    vec![l.outputs, l.inputs],
+                    enc(&l.weight),
+                ),
+                (format!("layers.{k}.bias"), vec![l.outputs], enc(&l.bias)),
+            ]
+        })
+        .collect();
+    let views: Vec<(String, TensorView<'_>)> = bytes
+        .iter()
+        .map(|(name, shape, data)| {
+            (
+                name.clone(),
+                TensorView::new(Dtype::F32, shape.clone(), data).expect("consistent tensor view"),
+            )
+        })
+        .collect();
+    let info = HashMap::from([("layout".to_string(), "pytorch-linear-out-in".to_string())]);
+    safetensors::serialize(views, Some(info)).expect("serialising in-memory tensors")
+}
+
+fn f32s(view: &TensorView<'_>, name: &str) -> Result<Vec<f32>> {
+    ensure!(
+        view.dtype() == Dtype::F32,
+        "tensor {name}: dtype {:?}, expected F32",
+        view.dtype()
+    );
+    Ok(view
+        .data()
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect())
+}
+
+/// Reads weights written by [`weights_to_safetensors`].
+pub fn weights_from_safetensors(bytes: &[u8]) -> Result<Vec<LayerWeights>> {
+    let st = SafeTensors::deserialize(bytes).context("weights are not valid safetensors")?;
+    let mut layers = Vec::new();
+    while let Ok(w) = st.tensor(&format!("layers.{}.weight", layers.len())) {
+        let k = layers.len();
+        let b = st
+            .tensor(&format!("layers.{k}.bias"))
+            .with_context(|| format!("missing tensor layers.{k}.bias"))?;
+        ensure!(
+            w.shape().len() == 2,
+            "tensor layers.{k}.weight must be 2-D, is {:?}",
+            w.shape()
+        );
+        let (outputs, inputs) = (w.shape()[0], w.shape()[1]);
+        ensure!(
+            b.shape() == [outputs],
+            "tensor layers.{k}.bias shape {:?}, expected [{outputs}]",
+            b.shape()
+        );
+        layers.push(LayerWeights {
+            inputs,
+            outputs,
+            weight: f32s(&w, &format!("layers.{k}.weight"))?,
+            bias: f32s(&b, &format!("layers.{k}.bias"))?,
+        });
+    }
+    ensure!(!layers.is_empty(), "no tensor named layers.0.weight");
+    ensure!(
+        st.len() == 2 * layers.len(),
+        "unexpected extra tensors in weights"
+    );
+    Ok(layers)
+}
+
+impl SkillPackage {
+    /// Checks that metadata, config and weights agree.
+    pub fn validate(&self) -> Result<()> {
+        ensure!(
+            self.meta.format == SKILL_FORMAT,
+            "format is {:?}, expected {SKILL_FORMAT:?}",
+            self.meta.format
+        );
+        ensure!(
+            self.meta.version <= SKILL_VERSION,
+            "skill version {} is newer than supported",
+            self.meta.version
+        );
+        self.network
+            .validate()
+            .map_err(anyhow::Error::msg)
+            .context("network")?;
+        let sizes = &self.network.sizes;
+        ensure!(
+            sizes[0] == self.meta.observation.len(),
+            "network input {} does not match observation size {}",
+            sizes[0],
+            self.meta.observation.len()
+        );
+        ensure!(
+            sizes[sizes.len() - 1] == self.meta.action.output_len(),
+            "network output {} does not match action size {}",
+            sizes[sizes.len() - 1],
+            self.meta.action.output_len()
+        );
+        self.network
+            .init_with(&self.weights, &Device::flex())
+            .map_err(anyhow::Error::msg)
+            .context("weights")?;
+        Ok(())
+    }
+
+    pub fn save(&self, dir: &Path) -> Result<()> {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        let weights = weights_to_safetensors(&self.weights);
+        let mut meta = self.meta.clone();
+        meta.weights_sha256 = sha256_hex(&weights);
+        std::fs::write(dir.join(WEIGHTS_FILE), &weights)?;
+        std::fs::write(
+            dir.join(NETWORK_FILE),
+            serde_json::to_string_pretty(&self.network)? + "\n",
+        )?;
+        std::fs::write(
+            dir.join(META_FILE),
+            serde_json::to_string_pretty(&meta)? + "\n",
+        )?;
+        Ok(())
+    }
+
+    pub fn load(dir: &Path) -> Result<SkillPackage> {
+        let read = |f: &str| {
+            std::fs::read(dir.join(f)).with_context(|| format!("reading {}", dir.join(f).display()))
+        };
+        let meta: SkillMeta =
+            serde_json::from_slice(&read(META_FILE)?).context("parsing skill.json")?;
+        let network: MlpConfig =
+            serde_json::from_slice(&read(NETWORK_FILE)?).context("parsing network.json")?;
+        let bytes = read(WEIGHTS_FILE)?;
+        let actual = sha256_hex(&bytes);
+        if actual != meta.weights_sha256 {
+            bail!(
+                "checksum mismatch for {}: skill.json says {}, file is {actual}",
+                dir.display(),
+                meta.weights_sha256
+            );
+        }
+        let package = SkillPackage {
+            meta,
+            network,
+            weights: weights_from_safetensors(&bytes)?,
+        };
+        package.validate()?;
+        Ok(package)
+    }
+}
+
+/// A loaded skill ready for inference on the CPU.
+pub struct Skill {
+    pub package: SkillPackage,
+    net: Mlp,
+    device: Device,
+}
+
+impl Skill {
+    pub fn new(package: SkillPackage) -> Result<Skill> {
+        let device = Device::flex();
+        let net = package
+            .network
+            .init_with(&package.weights, &device)
+            .map_err(anyhow::Error::msg)?;
+        Ok(Skill {
+            package,
+            net,
+            device,
+        })
+    }
+
+    pub fn from_net(package_meta: SkillMeta, network: MlpConfig, net: Mlp) -> Skill {
+        let weights = net.export();
+        Skill {
+            package: SkillPackage {
+                meta: package_meta,
+                network,
+                weights,
+            },
+            net,
+            device: Device::flex(),
+        }
+    }
+
+    pub fn name(&self) -> &str {
+        &self.package.meta.name
+    }
+
+    /// Raw outputs for a batch of already scaled observations (row-major).
+    pub fn forward(&self, scaled: &[f32], batch: usize) -> Vec<f32> {
+        self.net.forward_rows(scaled, batch, &self.device)
+    }
+
+    /// Greedy actions for a batch of raw MiniGrid observations.
+    pub fn act_batch(&self, raw: &[[u8; OBS_LEN]]) -> Vec<Action> {
+        let mut scaled = vec![0.0; raw.len() * OBS_LEN];
+        for (k, obs) in raw.iter().enumerate() {
+            scale_obs(obs, &mut scaled[k * OBS_LEN..(k + 1) * OBS_LEN]);
+        }
+        let n = self.package.meta.action.output_len();
+        self.forward(&scaled, raw.len())
+            .chunks(n)
+            .map(|logits| Action::from_index(argmax(logits)).unwrap_or(Action::Done))
+            .collect()
+    }
+
+    pub fn act(&self, raw: &[u8; OBS_LEN]) -> Action {
+        self.act_batch(std::slice::from_ref(raw))[0]
+    }
+}

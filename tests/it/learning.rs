@@ -1,0 +1,63 @@
+//! A real learning check: a small PPO run must clearly beat a random policy.
+
+use firl::env::{Color, TaskKind, TaskSpec};
+use firl::learn::eval::{RandomAgent, evaluate};
+use firl::learn::ppo::PpoConfig;
+use firl::learn::skills::train_color_skill;
+use firl::policy::{Skill, SkillPackage};
+use rand::SeedableRng;
+
+#[test]
+fn ppo_skill_beats_random_and_round_trips_as_a_package() {
+    let mut spec = TaskSpec::open_one_door(Color::Green);
+    spec.kind = TaskKind::OpenOneDoor {
+        target: Color::Green,
+        min_others: 0,
+        max_others: 0,
+    };
+    let cfg = PpoConfig {
+        total_steps: 150_000,
+        seed: 3,
+        learning_rate: 1e-3,
+        eval_every: 50_000,
+        eval_episodes: 100,
+        ..PpoConfig::default()
+    };
+    let trained = train_color_skill(&spec, &spec, &cfg, 300, &mut |_| {});
+    let learned = trained.package.meta.eval.clone().expect("evaluated");
+    let random = evaluate(
+        &mut RandomAgent(rand_chacha::ChaCha8Rng::seed_from_u64(9)),
+        &spec,
+        300,
+        learned.seed,
+    );
+    assert!(
+        learned.success_rate >= 0.6 && learned.success_rate >= random.success_rate + 0.4,
+        "PPO {:.3} vs random {:.3}",
+        learned.success_rate,
+        random.success_rate
+    );
+    assert!(learned.mean_return > random.mean_return + 0.4);
+
+    // The package written to disk reloads bit-exactly (checksum verified) and acts the same.
+    let dir = tempfile::tempdir().unwrap();
+    trained.package.save(dir.path()).unwrap();
+    let loaded = SkillPackage::load(dir.path()).unwrap();
+    assert_eq!(loaded.weights, trained.package.weights);
+    let mut reloaded = Skill::new(loaded).unwrap();
+    let again = evaluate(&mut reloaded, &spec, 300, learned.seed);
+    assert_eq!(again.success_rate, learned.success_rate);
+
+    // A flipped byte in the weights is caught by the checksum.
+    let path = dir.path().join("weights.safetensors");
+    let mut bytes = std::fs::read(&path).unwrap();
+    let last = bytes.len() - 1;
+    bytes[last] ^= 1;
+    std::fs::write(&path, bytes).unwrap();
+    assert!(
+        SkillPackage::load(dir.path())
+            .unwrap_err()
+            .to_string()
+            .contains("checksum")
+    );
+}
