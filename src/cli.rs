@@ -96,10 +96,8 @@ pub struct TrainSkillArgs {
     /// Grid side including walls.
     #[arg(long, default_value_t = 9)]
     pub size: usize,
-    /// Fewest and most doors of other colours in each training episode (a curriculum: the
-    /// skill is evaluated on the standard 2..=5).
-    #[arg(long, default_value_t = 0)]
-    pub min_others: usize,
+    /// Most doors of other colours in the last curriculum stage (stages: 0 from the start,
+    /// up to 2 from 150k steps, up to this from 400k; evaluation uses the standard 2..=5).
     #[arg(long, default_value_t = 5)]
     pub max_others: usize,
     /// Do not print the learning curve.
@@ -405,15 +403,12 @@ fn run_train_skill(args: TrainSkillArgs) -> Result<()> {
     let mut eval_spec = TaskSpec::open_one_door(args.color);
     eval_spec.size = args.size;
     eval_spec.validate().map_err(anyhow::Error::msg)?;
-    let mut spec = eval_spec.clone();
-    spec.kind = TaskKind::OpenOneDoor {
-        target: args.color,
-        min_others: args.min_others,
-        max_others: args.max_others,
-    };
-    spec.validate()
-        .map_err(anyhow::Error::msg)
-        .context("--min-others/--max-others")?;
+    let curriculum = crate::learn::skills::default_curriculum(&eval_spec, args.max_others);
+    for (_, spec) in &curriculum {
+        spec.validate()
+            .map_err(anyhow::Error::msg)
+            .context("--max-others")?;
+    }
     let cfg = PpoConfig {
         total_steps: args.steps,
         n_envs: args.envs,
@@ -466,7 +461,7 @@ fn run_train_skill(args: TrainSkillArgs) -> Result<()> {
         });
     };
     let trained = crate::learn::skills::train_color_skill(
-        &spec,
+        &curriculum,
         &eval_spec,
         &cfg,
         args.eval_episodes,

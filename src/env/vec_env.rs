@@ -44,6 +44,11 @@ impl VecEnv {
         }
     }
 
+    /// Episodes started from now on follow `spec` (running ones finish as they are).
+    pub fn set_spec(&mut self, spec: TaskSpec) {
+        self.spec = spec;
+    }
+
     pub fn len(&self) -> usize {
         self.episodes.len()
     }

@@ -139,12 +139,15 @@ fn scalar(t: Tensor<1>) -> f32 {
     t.into_scalar::<f32>()
 }
 
-/// Trains a policy for `spec`; `on_point` sees every curve point as it is produced.
+/// A training curriculum: `(first env step, task)` stages in increasing order, the first at 0.
+pub type Curriculum = [(u64, TaskSpec)];
+
+/// Trains a policy on the `curriculum`; `on_point` sees every curve point as it is produced.
 ///
 /// Periodic greedy evaluations run on `eval_spec` (the distribution the skill is meant for,
-/// which may be harder than the training curriculum `spec`) with their own seeds.
+/// which may be harder than the curriculum's stages) with their own seeds.
 pub fn train(
-    spec: &TaskSpec,
+    curriculum: &Curriculum,
     eval_spec: &TaskSpec,
     cfg: &PpoConfig,
     on_point: &mut dyn FnMut(&CurvePoint),
@@ -173,8 +176,13 @@ pub fn train(
     let (n, t_len) = (cfg.n_envs, cfg.n_steps);
     let batch = n * t_len;
     let minibatch = batch / cfg.minibatches.max(1);
-    let mut envs = VecEnv::new(spec.clone(), n, rng.random());
-    let max_steps = spec.max_steps() as f32;
+    assert!(
+        curriculum.first().is_some_and(|(start, _)| *start == 0),
+        "curriculum starts at step 0"
+    );
+    let mut stage = 0;
+    let mut envs = VecEnv::new(curriculum[0].1.clone(), n, rng.random());
+    let max_steps = curriculum[0].1.max_steps() as f32;
     let mut obs = vec![0f32; (t_len + 1) * n * OBS_LEN];
     let (mut actions, mut logps, mut values) = (
         vec![0usize; batch],
@@ -194,6 +202,10 @@ pub fn train(
     envs.observe(&mut obs[..n * OBS_LEN]);
 
     for update in 0..updates {
+        while stage + 1 < curriculum.len() && env_steps >= curriculum[stage + 1].0 {
+            stage += 1;
+            envs.set_spec(curriculum[stage].1.clone());
+        }
         let lr = if cfg.anneal_lr {
             cfg.learning_rate * (1.0 - update as f64 / updates as f64)
         } else {

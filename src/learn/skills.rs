@@ -1,7 +1,7 @@
 //! Training and evaluating colour skills (`OpenOneDoor(colour)`) as skill packages.
 
 use super::eval::{EvalResult, evaluate};
-use super::ppo::{CurvePoint, PpoConfig, train};
+use super::ppo::{Curriculum, CurvePoint, PpoConfig, train};
 use crate::env::{Color, TaskSpec};
 use crate::policy::skill::{
     ActionSpec, EvalInfo, ObservationSpec, SKILL_FORMAT, SKILL_VERSION, TrainingInfo,
@@ -24,17 +24,17 @@ pub fn skill_name(color: Color) -> String {
 /// Trains `OpenOneDoor(color)` with PPO, evaluates it greedily on `eval_episodes` fresh seeds
 /// and returns the package with training and evaluation metadata.
 ///
-/// `spec` is the training distribution (a curriculum may include easier episodes);
+/// `curriculum` is the training distribution over time (easier episodes first);
 /// `eval_spec` is the task the skill is judged on, for model selection and the final numbers.
 pub fn train_color_skill(
-    spec: &TaskSpec,
+    curriculum: &Curriculum,
     eval_spec: &TaskSpec,
     cfg: &PpoConfig,
     eval_episodes: usize,
     on_point: &mut dyn FnMut(&CurvePoint),
 ) -> TrainedSkill {
-    let target = spec.order()[0];
-    let outcome = train(spec, eval_spec, cfg, on_point);
+    let target = eval_spec.order()[0];
+    let outcome = train(curriculum, eval_spec, cfg, on_point);
     let meta = SkillMeta {
         format: SKILL_FORMAT.into(),
         version: SKILL_VERSION,
@@ -49,7 +49,8 @@ pub fn train_color_skill(
         weights_sha256: String::new(),
         training: Some(TrainingInfo {
             algorithm: "ppo".into(),
-            task: spec.clone(),
+            task: eval_spec.clone(),
+            curriculum: curriculum.to_vec(),
             env_steps: outcome.env_steps,
             selected_at_env_steps: outcome.selected_at,
             seed: cfg.seed,
@@ -77,4 +78,23 @@ pub fn eval_info(task: &TaskSpec, r: &EvalResult) -> EvalInfo {
         mean_return: r.mean_return,
         mean_length: r.mean_length,
     }
+}
+
+/// The skills' default curriculum: first doors of the target colour only (any toggle of a
+/// door pays, so approaching and opening doors is learned before the −1 of a wrong colour
+/// can teach the policy never to toggle), then up to 2, then up to `max_others` other doors.
+pub fn default_curriculum(eval_spec: &TaskSpec, max_others: usize) -> Vec<(u64, TaskSpec)> {
+    let target = eval_spec.order()[0];
+    [(0, 0), (150_000, 2), (400_000, max_others)]
+        .into_iter()
+        .map(|(start, others)| {
+            let mut spec = eval_spec.clone();
+            spec.kind = crate::env::TaskKind::OpenOneDoor {
+                target,
+                min_others: 0,
+                max_others: others,
+            };
+            (start, spec)
+        })
+        .collect()
 }

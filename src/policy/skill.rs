@@ -69,6 +69,9 @@ impl ActionSpec {
 pub struct TrainingInfo {
     pub algorithm: String,
     pub task: crate::env::TaskSpec,
+    /// Training stages: `(first env step, task)`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub curriculum: Vec<(u64, crate::env::TaskSpec)>,
     pub env_steps: u64,
     /// Env steps at which the stored weights were taken (best periodic evaluation).
     #[serde(default)]
