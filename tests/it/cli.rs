@@ -1,0 +1,126 @@
+//! The `firl` binary's documented outputs: replay lines, demo files, stats.
+
+use firl::demo::DemoFile;
+use firl::env::{Action, Episode, Layout};
+use std::process::Command;
+
+fn firl(args: &[&str]) -> String {
+    let out = Command::new(env!("CARGO_BIN_EXE_firl"))
+        .args(args)
+        .output()
+        .expect("runs firl");
+    assert!(
+        out.status.success(),
+        "firl {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).expect("utf-8")
+}
+
+const LAYOUT: &str = r#"{"size": 9, "see_through_walls": false, "agent": {"pos": [2, 3], "dir": 0},
+  "doors": [{"pos": [4, 3], "color": "red", "state": "closed"}, {"pos": [6, 6], "color": "blue", "state": "closed"}],
+  "objects": [{"type": "key", "color": "blue", "pos": [2, 5]}], "task": ["red", "blue"]}"#;
+
+#[test]
+fn replay_prints_one_json_line_per_state() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("layout.json");
+    std::fs::write(&path, LAYOUT).unwrap();
+    let stdout = firl(&[
+        "env",
+        "replay",
+        "--layout",
+        path.to_str().unwrap(),
+        "--actions",
+        "forward,toggle,left,5",
+    ]);
+    let lines: Vec<serde_json::Value> = stdout
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 5);
+    let mut ep = Episode::from_layout(&Layout::from_json(LAYOUT).unwrap()).unwrap();
+    let actions = [
+        Action::Forward,
+        Action::Toggle,
+        Action::Left,
+        Action::Toggle,
+    ];
+    for (t, line) in lines.iter().enumerate() {
+        let mut reward = 0.0;
+        if t > 0 {
+            reward = ep.step(actions[t - 1]).reward;
+        }
+        assert_eq!(line["step"], t);
+        let obs: Vec<u8> = serde_json::from_value(line["obs"].clone()).unwrap();
+        assert_eq!(obs, ep.observe().to_vec());
+        assert_eq!(line["reward"].as_f64().unwrap() as f32, reward);
+        assert_eq!(line["done"], false);
+    }
+    assert_eq!(
+        lines[2]["reward"], 1.0,
+        "facing red after one step forward, toggle opens it in order"
+    );
+}
+
+#[test]
+fn bad_layout_is_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("bad.json");
+    std::fs::write(&path, r#"{"size": 9, "agent": {"pos": [0, 3], "dir": 0}}"#).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_firl"))
+        .args(["env", "replay", "--layout", path.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("agent.pos"), "{stderr}");
+}
+
+#[test]
+fn demo_record_writes_loadable_successful_demos() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("demos.json");
+    let stdout = firl(&[
+        "demo",
+        "record",
+        "--task",
+        "red,blue,yellow",
+        "--episodes",
+        "5",
+        "--seed",
+        "42",
+        "--out",
+        path.to_str().unwrap(),
+    ]);
+    assert!(stdout.contains("recorded 5 demonstrations"), "{stdout}");
+    let file = DemoFile::load(&path).unwrap();
+    assert_eq!(file.demonstrations.len(), 5);
+    assert!(
+        file.demonstrations
+            .iter()
+            .all(|d| d.success && d.total_reward == 3.0 && d.steps.len() <= 28)
+    );
+    assert_eq!(
+        file.minimal_obs_names,
+        ["door_open.red", "door_open.blue", "door_open.yellow"]
+    );
+}
+
+#[test]
+fn stats_report_the_instructor_optimum() {
+    let stdout = firl(&[
+        "env",
+        "stats",
+        "--task",
+        "red,blue,yellow",
+        "--episodes",
+        "2000",
+        "--json",
+    ]);
+    let stats: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let solvable = stats["solvable"].as_u64().unwrap() as f64 / 2000.0;
+    // An exact BFS finds ~1% of 3-door 9x9 layouts need more than 28 steps.
+    assert!((0.97..0.999).contains(&solvable), "optimum {solvable}");
+    assert_eq!(stats["max_steps"], 28);
+}
