@@ -66,11 +66,11 @@ pub struct TrainSkillArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Environment steps to train for (the run stops earlier with --stop-at).
-    #[arg(long, default_value_t = 1_000_000)]
+    #[arg(long, default_value_t = 3_000_000)]
     pub steps: u64,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Stop once a periodic greedy evaluation (200 episodes) reaches this success rate.
+    /// Stop once a periodic greedy evaluation (--val-episodes episodes) reaches this success rate.
     #[arg(long)]
     pub stop_at: Option<f64>,
     /// Episodes of each periodic greedy evaluation (used to keep the best checkpoint).
@@ -83,9 +83,10 @@ pub struct TrainSkillArgs {
     #[arg(long, default_value_t = 1000)]
     pub eval_episodes: usize,
     /// Parallel environments per rollout.
-    #[arg(long, default_value_t = 16)]
+    #[arg(long, default_value_t = 32)]
     pub envs: usize,
-    #[arg(long, default_value_t = 5e-4)]
+    /// Adam learning rate (annealed linearly to 0).
+    #[arg(long, default_value_t = 1e-3)]
     pub lr: f64,
     /// Hidden layer widths.
     #[arg(long, value_delimiter = ',', default_value = "64,64")]
