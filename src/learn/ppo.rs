@@ -8,7 +8,8 @@ use super::grad::clip_grad_norm;
 use crate::env::grid::VIEW;
 use crate::env::vec_env::{VecEnv, VecStep};
 use crate::env::{Action, Episode, OBS_LEN, TaskSpec};
-use crate::policy::{Activation, CellMlp, CellMlpConfig, Mlp, MlpConfig, argmax};
+use crate::policy::skill::greedy_actions;
+use crate::policy::{Activation, CellMlp, CellMlpConfig, Mlp, MlpConfig};
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
 use burn::tensor::activation::log_softmax;
@@ -118,17 +119,8 @@ pub struct GreedyActor<'a> {
 
 impl Agent for GreedyActor<'_> {
     fn act(&mut self, episodes: &[&Episode]) -> Vec<Action> {
-        let mut rows = vec![0f32; episodes.len() * OBS_LEN];
-        let mut raw = [0u8; OBS_LEN];
-        for (k, ep) in episodes.iter().enumerate() {
-            ep.observe_into(&mut raw);
-            crate::env::vec_env::scale_obs(&raw, &mut rows[k * OBS_LEN..(k + 1) * OBS_LEN]);
-        }
-        self.net
-            .forward_rows(&rows, episodes.len(), self.device)
-            .chunks(Action::COUNT)
-            .map(|l| Action::ALL[argmax(l)])
-            .collect()
+        let raw: Vec<_> = episodes.iter().map(|e| e.observe()).collect();
+        greedy_actions(self.net, self.device, &raw)
     }
 }
 

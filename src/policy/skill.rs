@@ -324,18 +324,24 @@ impl Skill {
 
     /// Greedy actions for a batch of raw MiniGrid observations.
     pub fn act_batch(&self, raw: &[[u8; OBS_LEN]]) -> Vec<Action> {
-        let mut scaled = vec![0.0; raw.len() * OBS_LEN];
-        for (k, obs) in raw.iter().enumerate() {
-            scale_obs(obs, &mut scaled[k * OBS_LEN..(k + 1) * OBS_LEN]);
-        }
-        let n = self.package.meta.action.output_len();
-        self.forward(&scaled, raw.len())
-            .chunks(n)
-            .map(|logits| Action::from_index(argmax(logits)).unwrap_or(Action::Done))
-            .collect()
+        greedy_actions(&self.net, &self.device, raw)
     }
 
     pub fn act(&self, raw: &[u8; OBS_LEN]) -> Action {
         self.act_batch(std::slice::from_ref(raw))[0]
     }
+}
+
+/// Greedy MiniGrid actions of a discrete policy net for a batch of raw observations: scale by
+/// Minigrid's maxima, forward, argmax (ties to the lowest index).
+pub fn greedy_actions(net: &Mlp, device: &Device, raw: &[[u8; OBS_LEN]]) -> Vec<Action> {
+    let mut scaled = vec![0.0; raw.len() * OBS_LEN];
+    for (k, obs) in raw.iter().enumerate() {
+        scale_obs(obs, &mut scaled[k * OBS_LEN..(k + 1) * OBS_LEN]);
+    }
+    let outputs = net.forward_rows(&scaled, raw.len(), device);
+    outputs
+        .chunks(outputs.len() / raw.len().max(1))
+        .map(|logits| Action::from_index(argmax(logits)).unwrap_or(Action::Done))
+        .collect()
 }
