@@ -11,7 +11,7 @@ mkdir -p "$out"
 train() {
   local color=$1 seed=$2
   ./target/release/firl train-skill --color "$color" --seed "$seed" --steps "$steps" \
-    --lr 1e-3 --envs 32 --hidden 64,64 --cell-embed 8 --eval-episodes 1000 \
+    --lr 1e-3 --envs 32 --hidden 64,64 --cell-embed 20 --eval-episodes 1000 \
     --out "$out/$color" > "$out/$color.log" 2>&1
   tail -n 1 "$out/$color.log"
 }

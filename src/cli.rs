@@ -33,6 +33,12 @@ pub enum Command {
     Bench(BenchCommand),
     /// Train an OpenOneDoor(colour) skill with PPO and write a skill package.
     TrainSkill(TrainSkillArgs),
+    /// Fit a FIRL controller over the six colour skills from a demonstration file and print
+    /// the match table, the chosen features and the fit; optionally evaluate it.
+    Fit(FitArgs),
+    /// Regenerate the paper's tables (Table 2, ablation, automatic minimization, harder tasks)
+    /// into a results folder (Markdown, CSV, PNG).
+    Reproduce(ReproduceArgs),
     /// Evaluate a skill package greedily on fresh seeded OpenOneDoor episodes.
     EvalSkill {
         /// The skill package folder.
@@ -46,6 +52,76 @@ pub enum Command {
         #[arg(long, value_delimiter = ',')]
         task: Option<Vec<Color>>,
     },
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum FitInput {
+    /// The task's minimal observation s^m (target doors' open flags).
+    Minimal,
+    /// The full 147-value observation.
+    Full,
+    /// Features chosen automatically from the named feature vector.
+    Auto,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum FitLoss {
+    /// L: every step weighs 1.
+    Plain,
+    /// L': each step weighs its reward (the paper's reward-augmented loss).
+    Reward,
+    /// max(r, 0) per step.
+    PositiveReward,
+    /// Discounted return to go (gamma 0.9) per step.
+    ReturnToGo,
+}
+
+#[derive(Args, Debug)]
+pub struct FitArgs {
+    /// Demonstrations (firl-demos JSON, e.g. from `firl demo record`).
+    #[arg(long)]
+    pub demos: PathBuf,
+    /// Folder with the six colour skill packages.
+    #[arg(long, default_value = "skills")]
+    pub skills: PathBuf,
+    #[arg(long, value_enum, default_value = "minimal")]
+    pub input: FitInput,
+    #[arg(long, value_enum, default_value = "reward")]
+    pub loss: FitLoss,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Then play this many episodes of the demos' task (held-out seeds) and print success.
+    #[arg(long, default_value_t = 0)]
+    pub eval_episodes: usize,
+}
+
+#[derive(Args, Debug)]
+pub struct ReproduceArgs {
+    /// Folder with the six colour skill packages (`<dir>/<colour>/`).
+    #[arg(long, default_value = "skills")]
+    pub skills: PathBuf,
+    /// Results folder (results.md, one CSV per table, PNG plots).
+    #[arg(long, default_value = "results")]
+    pub out: PathBuf,
+    /// CI-sized run: 2 seeds × 50 episodes, 1–2 demos in the ablation, 20k-step baselines,
+    /// one harder task. Flags below override either preset.
+    #[arg(long)]
+    pub quick: bool,
+    /// Seeds per configuration (default 5; 2 with --quick).
+    #[arg(long)]
+    pub seeds: Option<usize>,
+    /// Held-out evaluation episodes per seed (default 200; 50 with --quick).
+    #[arg(long)]
+    pub episodes: Option<usize>,
+    /// Flat PPO environment steps per seed (default 300000, as in the paper).
+    #[arg(long)]
+    pub ppo_steps: Option<u64>,
+    /// APEX-DQN environment steps per seed (default 2400000, as in the paper).
+    #[arg(long)]
+    pub apex_steps: Option<u64>,
+    /// Largest number of demonstrations in the ablation (default 5).
+    #[arg(long)]
+    pub max_demos: Option<usize>,
 }
 
 #[derive(Subcommand, Debug)]
@@ -92,8 +168,11 @@ pub struct TrainSkillArgs {
     #[arg(long, value_delimiter = ',', default_value = "64,64")]
     pub hidden: Vec<usize>,
     /// Features per view cell of the shared first layer (0: plain MLP).
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = 20)]
     pub cell_embed: usize,
+    /// Start the shared layer with random units only, not the 17 value-threshold detectors.
+    #[arg(long)]
+    pub no_cell_detectors: bool,
     /// Grid side including walls.
     #[arg(long, default_value_t = 9)]
     pub size: usize,
@@ -231,6 +310,8 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Env(cmd) => run_env(cmd),
         Command::Demo(cmd) => run_demo(cmd),
         Command::TrainSkill(args) => run_train_skill(args),
+        Command::Reproduce(args) => run_reproduce(args),
+        Command::Fit(args) => run_fit(args),
         Command::Bench(BenchCommand::Env { iters }) => {
             crate::bench::print_env_bench(iters);
             Ok(())
@@ -400,6 +481,107 @@ fn run_demo(cmd: DemoCommand) -> Result<()> {
     }
 }
 
+fn run_fit(args: FitArgs) -> Result<()> {
+    use crate::learn::firl::{self, FirlOptions, InputChoice, StepWeighting};
+    let file = DemoFile::load(&args.demos)?;
+    let pool = crate::learn::skills::load_color_pool(&args.skills)?;
+    let refs: Vec<&Skill> = pool.iter().collect();
+    let mut opts = FirlOptions {
+        input: match args.input {
+            FitInput::Minimal => InputChoice::Minimal,
+            FitInput::Full => InputChoice::Full,
+            FitInput::Auto => InputChoice::Automatic { max_features: 4 },
+        },
+        weighting: match args.loss {
+            FitLoss::Plain => StepWeighting::Uniform,
+            FitLoss::Reward => StepWeighting::Reward,
+            FitLoss::PositiveReward => StepWeighting::PositiveReward,
+            FitLoss::ReturnToGo => StepWeighting::ReturnToGo { gamma: 0.9 },
+        },
+        ..FirlOptions::default()
+    };
+    opts.fit.seed = args.seed;
+    let table = firl::match_table(&refs, &file.demonstrations, opts.action_match)?;
+    println!("step  action   reward  matching skills");
+    let mut t = 0;
+    for (d, demo) in file.demonstrations.iter().enumerate() {
+        for (k, step) in demo.steps.iter().enumerate() {
+            let names: Vec<&str> = (0..table.skills)
+                .filter(|&i| table.is_match(t, i))
+                .map(|i| pool[i].name())
+                .collect();
+            let action = Action::from_index(step.action.into()).map_or("?", |a| a.name());
+            println!(
+                "{d}:{k:<3} {action:<8} {:>6.1}  {}",
+                step.reward,
+                names.join(" ")
+            );
+            t += 1;
+        }
+    }
+    let model = firl::fit_model(&refs, &file.demonstrations, &opts)?;
+    if let Some(sel) = &model.selection {
+        println!(
+            "selected features: {:?} (conflicts {}, groups {})",
+            sel.names, sel.conflicts, sel.groups
+        );
+    }
+    let r = &model.report;
+    println!(
+        "fit: {} epochs, final loss {:.3e} ({}), matched {:.1}% of steps, decisive {:.1}%, skill coverage {:.1}%, {:.1} ms",
+        r.epochs,
+        r.final_loss,
+        r.stop_reason,
+        100.0 * r.matched_fraction,
+        100.0 * r.decisive_accuracy,
+        100.0 * model.coverage,
+        r.wall_ms
+    );
+    if args.eval_episodes > 0 {
+        let mut agent = firl::FirlAgent::new(refs, &model, firl::Selection::Greedy, args.seed);
+        let res = crate::learn::eval::evaluate(
+            &mut agent,
+            &file.task,
+            args.eval_episodes,
+            crate::reproduce::held_out_seed(args.seed),
+        );
+        println!(
+            "eval: success {:.1}% over {} held-out episodes, mean return {:.3}, mean length {:.2}",
+            100.0 * res.success_rate,
+            res.episodes,
+            res.mean_return,
+            res.mean_length
+        );
+    }
+    Ok(())
+}
+
+fn run_reproduce(args: ReproduceArgs) -> Result<()> {
+    use crate::reproduce::{ReproduceConfig, run};
+    let (skills, out) = (args.skills.clone(), args.out.clone());
+    let mut cfg = if args.quick {
+        ReproduceConfig::quick(skills, out)
+    } else {
+        ReproduceConfig::full(skills, out)
+    };
+    cfg.seeds = args.seeds.unwrap_or(cfg.seeds);
+    cfg.episodes = args.episodes.unwrap_or(cfg.episodes);
+    cfg.ppo_steps = args.ppo_steps.unwrap_or(cfg.ppo_steps);
+    cfg.apex_steps = args.apex_steps.unwrap_or(cfg.apex_steps);
+    cfg.max_demos = args.max_demos.unwrap_or(cfg.max_demos);
+    if cfg.seeds == 0 || cfg.episodes == 0 || cfg.max_demos == 0 {
+        bail!("--seeds, --episodes and --max-demos must be at least 1");
+    }
+    let result = run(&cfg, &mut |table| println!("{}", table.markdown()))?;
+    println!(
+        "wrote {} ({} tables) in {:.0} s",
+        cfg.out.join("results.md").display(),
+        result.tables.len(),
+        result.wall_seconds
+    );
+    Ok(())
+}
+
 fn run_train_skill(args: TrainSkillArgs) -> Result<()> {
     let mut eval_spec = TaskSpec::open_one_door(args.color);
     eval_spec.size = args.size;
@@ -416,6 +598,7 @@ fn run_train_skill(args: TrainSkillArgs) -> Result<()> {
         learning_rate: args.lr,
         hidden: args.hidden.clone(),
         cell_embed: args.cell_embed,
+        cell_detectors: !args.no_cell_detectors,
         seed: args.seed,
         stop_at_success: args.stop_at,
         eval_every: args.eval_every,

@@ -9,4 +9,5 @@ pub mod demo;
 pub mod env;
 pub mod learn;
 pub mod policy;
+pub mod reproduce;
 pub mod telemetry;

@@ -1,6 +1,9 @@
 //! Learning: PPO for skills, evaluation, initialisation and gradient utilities.
 
+pub mod apex;
+pub mod bc;
 pub mod eval;
+pub mod firl;
 pub mod grad;
 pub mod init;
 pub mod ppo;

@@ -36,6 +36,9 @@ pub struct PpoConfig {
     pub hidden: Vec<usize>,
     /// Features per view cell of a shared first layer (0: plain MLP); see `policy::cell_mlp`.
     pub cell_embed: usize,
+    /// Start the shared per-cell layer as value-threshold detectors (`policy::threshold_detectors`).
+    #[serde(default)]
+    pub cell_detectors: bool,
     /// MiniGrid-style speed shaping for training only: a success pays `1 − 0.9·steps/max_steps`
     /// instead of 1, so the shortest route is preferred.
     pub speed_shaping: bool,
@@ -66,7 +69,8 @@ impl Default for PpoConfig {
             value_coef: 0.5,
             max_grad_norm: 0.5,
             hidden: vec![64, 64],
-            cell_embed: 8,
+            cell_embed: 20,
+            cell_detectors: true,
             speed_shaping: true,
             seed: 0,
             eval_every: 50_000,
@@ -156,6 +160,7 @@ pub fn train(
             cfg.cell_embed,
             [cfg.hidden.clone(), vec![out]].concat(),
         )
+        .with_detectors(cfg.cell_detectors)
     };
     let (actor_config, critic_config) = (net_config(n_actions), net_config(1));
     let (embed, body) = actor_config.init_layers(0.01, &mut rng);

@@ -98,3 +98,17 @@ pub fn default_curriculum(eval_spec: &TaskSpec, max_others: usize) -> Vec<(u64, 
         })
         .collect()
 }
+
+/// Loads the six colour skills `dir/<colour>/` (red, green, blue, purple, yellow, grey: the
+/// pool's order, MiniGrid's colour order).
+pub fn load_color_pool(dir: &std::path::Path) -> anyhow::Result<Vec<Skill>> {
+    Color::ALL
+        .iter()
+        .map(|c| {
+            let path = dir.join(c.name());
+            let package = SkillPackage::load(&path)
+                .map_err(|e| anyhow::anyhow!("loading skill {}: {e:#}", path.display()))?;
+            Skill::new(package)
+        })
+        .collect()
+}

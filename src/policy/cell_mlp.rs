@@ -17,6 +17,10 @@ pub struct CellMlpConfig {
     pub embed: usize,
     /// Widths after the shared layer, ending with the output size.
     pub body: Vec<usize>,
+    /// Start the shared layer's first units as steep threshold detectors, one between each
+    /// pair of neighbouring values of each channel (see `threshold_detectors`).
+    #[config(default = false)]
+    pub detectors: bool,
 }
 
 #[derive(Module, Debug)]
@@ -89,11 +93,40 @@ impl CellMlpConfig {
         rng: &mut impl rand::Rng,
     ) -> (Option<LayerWeights>, Vec<LayerWeights>) {
         let embed = (self.embed > 0).then(|| {
-            crate::learn::init::orthogonal_mlp(&[self.channels, self.embed], 2f32.sqrt(), rng)
-                .remove(0)
+            let mut layer =
+                crate::learn::init::orthogonal_mlp(&[self.channels, self.embed], 2f32.sqrt(), rng)
+                    .remove(0);
+            if self.detectors {
+                threshold_detectors(&mut layer, &crate::env::grid::OBS_MAX);
+            }
+            layer
         });
         let body = crate::learn::init::orthogonal_mlp(&self.body_config().sizes, out_gain, rng);
         (embed, body)
+    }
+}
+
+/// Overwrites the first units of a per-cell layer (`[units, channels]`) with detectors
+/// `tanh(s·(x − t))` at every midpoint `t = (k + ½)/max` between neighbouring scaled values
+/// of each channel, steep enough (±3 at the neighbours) to act as steps. Differences of
+/// neighbouring steps are one-hot indicators, so the next layer can single out any one colour
+/// or object linearly. Plain tanh units on the scaled value are monotonic in it, and PPO then
+/// struggles to tell the middle colours (green … yellow) apart from their neighbours.
+pub fn threshold_detectors(layer: &mut LayerWeights, channel_max: &[f32]) {
+    let mut unit = 0;
+    for (ch, &max) in channel_max.iter().enumerate().take(layer.inputs) {
+        let steepness = 6.0 * max;
+        for k in 0..max.round() as usize {
+            if unit == layer.outputs {
+                return;
+            }
+            let threshold = (k as f32 + 0.5) / max;
+            let row = &mut layer.weight[unit * layer.inputs..(unit + 1) * layer.inputs];
+            row.iter_mut().for_each(|w| *w = 0.0);
+            row[ch] = steepness;
+            layer.bias[unit] = -steepness * threshold;
+            unit += 1;
+        }
     }
 }
 
@@ -165,7 +198,7 @@ mod tests {
     #[test]
     fn exported_plain_mlp_computes_the_same_function() {
         let device = Device::flex();
-        let cfg = CellMlpConfig::new(49, 3, 4, vec![16, 7]);
+        let cfg = CellMlpConfig::new(49, 3, 20, vec![16, 7]).with_detectors(true);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
         let (embed, body) = cfg.init_layers(1.0, &mut rng);
         let net = cfg.init_with(embed.as_ref(), &body, &device);
@@ -180,5 +213,26 @@ mod tests {
         for (x, y) in a.iter().zip(&b) {
             assert!((x - y).abs() < 1e-5, "{a:?} vs {b:?}");
         }
+    }
+
+    #[test]
+    fn threshold_detectors_separate_every_colour() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let mut layer = crate::learn::init::orthogonal_mlp(&[3, 20], 1.0, &mut rng).remove(0);
+        threshold_detectors(&mut layer, &crate::env::grid::OBS_MAX);
+        let unit = |u: usize, x: [f32; 3]| {
+            let row = &layer.weight[u * 3..u * 3 + 3];
+            (row.iter().zip(&x).map(|(w, v)| w * v).sum::<f32>() + layer.bias[u]).tanh()
+        };
+        // Colour detectors are units 10..15; colour c (scaled c/5) lies above exactly c of them.
+        for colour in 0..6u8 {
+            let x = [0.4, f32::from(colour) / 5.0, 0.0];
+            let above: Vec<bool> = (10..15).map(|u| unit(u, x) > 0.99).collect();
+            let below = (10..15).filter(|&u| unit(u, x) < -0.99).count();
+            assert_eq!(above.iter().filter(|&&a| a).count(), usize::from(colour));
+            assert_eq!(below, 5 - usize::from(colour));
+        }
+        // Units past the 17 detectors keep their random initialisation.
+        assert!(layer.weight[17 * 3..].iter().any(|w| *w != 0.0));
     }
 }

@@ -1,0 +1,26 @@
+//! FIRL (Fast Imitation and policy Reuse Learning): a controller over a pool of frozen skills,
+//! fitted from a few demonstrations with the (reward-augmented) imitation loss.
+//!
+//! The pieces, in the order a fit uses them:
+//! - [`matching`]: the indicator `I(a_{t,i}, a^d_t)`, computed once per demonstration;
+//! - [`select`]: automatic observation minimization (which named features the controller reads);
+//! - [`loss`]: `L`, the paper's reward-augmented `L'`, and documented variants;
+//! - [`controller`]: the controller network `π_φ(w | s^m)` and skill selection;
+//! - [`fit`]: the training loop with early stopping;
+//! - [`agent`]: a fitted controller plus its pool, acting in the world.
+
+pub mod agent;
+pub mod controller;
+pub mod fit;
+pub mod loss;
+pub mod matching;
+pub mod select;
+
+pub use agent::{
+    ControllerInput, FirlAgent, FirlModel, FirlOptions, InputChoice, fit_model, match_table,
+};
+pub use controller::{Controller, ControllerConfig, Selection};
+pub use fit::{FitConfig, FitData, FitReport, fit_controller};
+pub use loss::StepWeighting;
+pub use matching::{ActionMatch, MatchTable, SkillAction};
+pub use select::{FeatureSelection, select_features};

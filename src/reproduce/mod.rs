@@ -1,0 +1,628 @@
+//! `firl reproduce`: regenerates the paper's evidence (Table 2, the ablation, automatic
+//! observation minimization, harder tasks) and writes Markdown, CSV and PNG results.
+//!
+//! Seeds: run `s` of a configuration records its demonstrations from instructor episode seeds
+//! `DEMO_SEED + 10_000·s …`, fits with seed `s`, and is evaluated on held-out episodes
+//! `HELD_OUT_SEED + 100_000·s …`, disjoint from every demonstration and training seed.
+
+pub mod plots;
+pub mod report;
+
+use crate::demo::{Demonstration, record_with_instructor};
+use crate::env::instructor::plan_within_limit;
+use crate::env::{Color, TaskKind, TaskSpec};
+use crate::learn::apex::{self, ApexConfig};
+use crate::learn::bc::{BcConfig, train_bc};
+use crate::learn::eval::{EvalResult, evaluate};
+use crate::learn::firl::fit::FitReport;
+use crate::learn::firl::{
+    FirlAgent, FirlOptions, InputChoice, Selection, StepWeighting, fit_model,
+};
+use crate::learn::ppo::{self, GreedyActor, PpoConfig};
+use crate::policy::Skill;
+use anyhow::{Context, Result};
+use report::{Table, mean_std, pct, pm};
+use serde::Serialize;
+use std::path::PathBuf;
+
+pub const DEMO_SEED: u64 = 2_000_000_000;
+pub const HELD_OUT_SEED: u64 = 3_000_000_000;
+
+#[derive(Clone, Debug, Serialize)]
+pub struct ReproduceConfig {
+    /// Folder with the six colour skills (`<dir>/<colour>/`).
+    pub skills: PathBuf,
+    pub out: PathBuf,
+    pub seeds: usize,
+    pub episodes: usize,
+    /// Demonstrations for the ablation: 1..=max_demos.
+    pub max_demos: usize,
+    pub ppo_steps: u64,
+    pub apex_steps: u64,
+    pub bc_demos: usize,
+    pub quick: bool,
+}
+
+impl ReproduceConfig {
+    pub fn full(skills: PathBuf, out: PathBuf) -> Self {
+        ReproduceConfig {
+            skills,
+            out,
+            seeds: 5,
+            episodes: 200,
+            max_demos: 5,
+            ppo_steps: 300_000,
+            apex_steps: 2_400_000,
+            bc_demos: 5,
+            quick: false,
+        }
+    }
+
+    /// A CI-sized run: fewer seeds and episodes, short baselines, one harder task.
+    pub fn quick(skills: PathBuf, out: PathBuf) -> Self {
+        ReproduceConfig {
+            seeds: 2,
+            episodes: 50,
+            max_demos: 2,
+            ppo_steps: 20_000,
+            apex_steps: 20_000,
+            quick: true,
+            ..ReproduceConfig::full(skills, out)
+        }
+    }
+}
+
+/// The paper's task: open red, then blue, then yellow on a 9×9 grid.
+pub fn paper_task() -> TaskSpec {
+    TaskSpec::open_doors(vec![Color::Red, Color::Blue, Color::Yellow])
+}
+
+/// The four ablation groups, by their names: O = observation minimization (the controller
+/// reads `s^m`, otherwise the full observation), R = reward-augmented loss `L'` (otherwise `L`).
+pub fn ablation_variant(minimize: bool, reward: bool) -> FirlOptions {
+    FirlOptions {
+        input: if minimize {
+            InputChoice::Minimal
+        } else {
+            InputChoice::Full
+        },
+        weighting: if reward {
+            StepWeighting::Reward
+        } else {
+            StepWeighting::Uniform
+        },
+        ..FirlOptions::default()
+    }
+}
+
+pub fn variant_name(minimize: bool, reward: bool) -> &'static str {
+    match (minimize, reward) {
+        (false, false) => "FIRL(∅)",
+        (true, false) => "FIRL(O)",
+        (false, true) => "FIRL(R)",
+        (true, true) => "FIRL(O+R)",
+    }
+}
+
+pub fn demos_for(spec: &TaskSpec, count: usize, seed: u64) -> Vec<Demonstration> {
+    record_with_instructor(spec, count, DEMO_SEED + 10_000 * seed).demonstrations
+}
+
+pub fn held_out_seed(seed: u64) -> u64 {
+    HELD_OUT_SEED + 100_000 * seed
+}
+
+/// One FIRL run: record demos, fit (0 environment steps), evaluate on held-out episodes.
+#[derive(Clone, Debug, Serialize)]
+pub struct FirlRun {
+    pub eval: EvalResult,
+    pub fit: FitReport,
+    pub selected: Option<Vec<String>>,
+}
+
+pub fn firl_run(
+    pool: &[Skill],
+    spec: &TaskSpec,
+    demos: usize,
+    seed: u64,
+    opts: &FirlOptions,
+    episodes: usize,
+) -> Result<FirlRun> {
+    let demos = demos_for(spec, demos, seed);
+    let mut opts = opts.clone();
+    opts.fit.seed = seed;
+    let refs: Vec<&Skill> = pool.iter().collect();
+    let model = fit_model(&refs, &demos, &opts)?;
+    let mut agent = FirlAgent::new(refs, &model, Selection::Greedy, seed);
+    let eval = evaluate(&mut agent, spec, episodes, held_out_seed(seed));
+    Ok(FirlRun {
+        eval,
+        fit: model.report.clone(),
+        selected: model.selection.as_ref().map(|s| s.names.clone()),
+    })
+}
+
+/// The instructor's success on the same held-out episodes (the optimum: some layouts cannot
+/// be solved within the step limit).
+pub fn optimum(spec: &TaskSpec, episodes: usize, seed: u64) -> f64 {
+    let start = held_out_seed(seed);
+    let solved = (0..episodes as u64)
+        .filter(|k| plan_within_limit(&spec.generate(start + k)).is_some())
+        .count();
+    solved as f64 / episodes.max(1) as f64
+}
+
+/// Everything a reproduction produced, for the caller to print.
+pub struct Reproduction {
+    pub tables: Vec<Table>,
+    pub wall_seconds: f64,
+}
+
+/// FIRL(O+R) from one demonstration on `spec`, over all seeds: (success, reward, optimum).
+fn firl_seeds(
+    cfg: &ReproduceConfig,
+    pool: &[Skill],
+    spec: &TaskSpec,
+    opts: &FirlOptions,
+    demos: usize,
+) -> Result<Vec<(FirlRun, f64)>> {
+    (0..cfg.seeds as u64)
+        .map(|s| {
+            let run = firl_run(pool, spec, demos, s, opts, cfg.episodes)?;
+            Ok((run, optimum(spec, cfg.episodes, s)))
+        })
+        .collect()
+}
+
+fn success_row(name: &str, runs: &[(FirlRun, f64)], extra: &str) -> Vec<String> {
+    let succ: Vec<f64> = runs.iter().map(|(r, _)| r.eval.success_rate).collect();
+    let rew: Vec<f64> = runs.iter().map(|(r, _)| r.eval.mean_return).collect();
+    let opt: Vec<f64> = runs.iter().map(|(_, o)| *o).collect();
+    let of_opt: Vec<f64> = succ
+        .iter()
+        .zip(&opt)
+        .map(|(s, o)| s / o.max(1e-9))
+        .collect();
+    vec![
+        name.to_string(),
+        extra.to_string(),
+        pm(&rew),
+        pct(&succ),
+        format!("{:.1}", 100.0 * mean_std(&opt).0),
+        format!("{:.1}", 100.0 * mean_std(&of_opt).0),
+    ]
+}
+
+pub fn ablation(cfg: &ReproduceConfig, pool: &[Skill]) -> Result<Table> {
+    let spec = paper_task();
+    let mut t = Table::new(
+        "Ablation: FIRL variants × demonstrations (3-door task)",
+        &[
+            "variant",
+            "demos",
+            "avg reward ± std",
+            "success % ± std",
+            "epochs to fit decisive steps",
+            "fit epochs",
+            "fit ms",
+        ],
+    );
+    let variants = [(false, false), (true, false), (false, true), (true, true)];
+    let mut bars: Vec<(String, Vec<f64>)> = (1..=cfg.max_demos)
+        .map(|d| {
+            (
+                format!("{d} demo{}", if d > 1 { "s" } else { "" }),
+                Vec::new(),
+            )
+        })
+        .collect();
+    for (minimize, reward) in variants {
+        let opts = ablation_variant(minimize, reward);
+        for demos in 1..=cfg.max_demos {
+            let runs: Vec<FirlRun> = (0..cfg.seeds as u64)
+                .map(|s| firl_run(pool, &spec, demos, s, &opts, cfg.episodes))
+                .collect::<Result<_>>()?;
+            let rew: Vec<f64> = runs.iter().map(|r| r.eval.mean_return).collect();
+            let succ: Vec<f64> = runs.iter().map(|r| r.eval.success_rate).collect();
+            let reached: Vec<f64> = runs
+                .iter()
+                .filter_map(|r| r.fit.epochs_to_decisive.map(|e| e as f64))
+                .collect();
+            let epochs: Vec<f64> = runs.iter().map(|r| r.fit.epochs as f64).collect();
+            let ms: Vec<f64> = runs.iter().map(|r| r.fit.wall_ms).collect();
+            bars[demos - 1].1.push(mean_std(&rew).0);
+            t.row(vec![
+                variant_name(minimize, reward).into(),
+                demos.to_string(),
+                pm(&rew),
+                pct(&succ),
+                if reached.len() == runs.len() {
+                    format!("{:.0}", mean_std(&reached).0)
+                } else {
+                    format!(
+                        "{:.0} ({} of {} runs never)",
+                        mean_std(&reached).0,
+                        runs.len() - reached.len(),
+                        runs.len()
+                    )
+                },
+                format!("{:.0}", mean_std(&epochs).0),
+                format!("{:.1}", mean_std(&ms).0),
+            ]);
+        }
+    }
+    let legend: Vec<String> = variants
+        .iter()
+        .map(|&(m, r)| variant_name(m, r).to_string())
+        .collect();
+    plots::bar_chart(
+        &cfg.out.join("ablation.png"),
+        "Ablation: average reward (3-door task)",
+        "average reward",
+        &legend,
+        &bars,
+    )?;
+    t.notes.push("Epochs to fit decisive steps: first epoch at which the controller's greedy skill matches the demonstrator on every rewarded step (the same criterion for all variants, since L and L' are not on one scale).".into());
+    Ok(t)
+}
+
+pub fn auto_minimization(cfg: &ReproduceConfig, pool: &[Skill]) -> Result<Table> {
+    let spec = paper_task();
+    let mut t = Table::new(
+        "Automatic observation minimization vs hand-picked s^m (3-door task, 1 demo, L')",
+        &[
+            "controller input",
+            "features picked (per seed)",
+            "avg reward ± std",
+            "success % ± std",
+            "optimum %",
+            "of optimum %",
+        ],
+    );
+    let hand = FirlOptions::default();
+    let auto = FirlOptions {
+        input: InputChoice::Automatic { max_features: 4 },
+        ..FirlOptions::default()
+    };
+    let runs = firl_seeds(cfg, pool, &spec, &hand, 1)?;
+    let mut row = success_row(
+        "hand-picked s^m",
+        &runs,
+        "door_open.red, door_open.blue, door_open.yellow",
+    );
+    row.remove(1);
+    row.insert(1, "door_open.{red,blue,yellow} (task order)".into());
+    t.row(row);
+    let runs = firl_seeds(cfg, pool, &spec, &auto, 1)?;
+    let picked: Vec<String> = runs
+        .iter()
+        .map(|(r, _)| r.selected.clone().unwrap_or_default().join("+"))
+        .collect();
+    t.row(success_row(
+        "automatic (greedy, ≤ 4 of 11 features)",
+        &runs,
+        &picked.join("; "),
+    ));
+    Ok(t)
+}
+
+pub fn harder(cfg: &ReproduceConfig, pool: &[Skill]) -> Result<Table> {
+    let mut t = Table::new(
+        "Harder than the paper: FIRL(O+R) from 1 demo",
+        &[
+            "task",
+            "max steps",
+            "avg reward ± std",
+            "success % ± std",
+            "optimum %",
+            "of optimum %",
+        ],
+    );
+    let mut tasks: Vec<(String, TaskSpec)> = Vec::new();
+    let order = |cs: &[Color]| TaskSpec::open_doors(cs.to_vec());
+    use Color::*;
+    tasks.push(("4 doors, 9×9".into(), order(&[Red, Blue, Yellow, Green])));
+    if !cfg.quick {
+        tasks.push((
+            "6 doors, 9×9".into(),
+            order(&[Purple, Red, Grey, Blue, Yellow, Green]),
+        ));
+        let mut big = paper_task();
+        big.size = 11;
+        tasks.push(("3 doors, 11×11".into(), big));
+        let mut distract = paper_task();
+        if let TaskKind::OpenDoors { distractors, .. } = &mut distract.kind {
+            *distractors = 2;
+        }
+        tasks.push(("3 doors + 2 distractor doors, 9×9".into(), distract));
+    }
+    for (name, spec) in tasks {
+        spec.validate()
+            .map_err(anyhow::Error::msg)
+            .context(name.clone())?;
+        let runs = firl_seeds(cfg, pool, &spec, &FirlOptions::default(), 1)?;
+        let mut row = success_row(&name, &runs, &spec.max_steps().to_string());
+        row.truncate(6);
+        t.row(row);
+    }
+    Ok(t)
+}
+
+/// Runs everything `cfg` asks for and writes the results folder.
+pub fn run(cfg: &ReproduceConfig, on_table: &mut dyn FnMut(&Table)) -> Result<Reproduction> {
+    let started = std::time::Instant::now();
+    std::fs::create_dir_all(&cfg.out).with_context(|| format!("creating {}", cfg.out.display()))?;
+    let pool = crate::learn::skills::load_color_pool(&cfg.skills)?;
+    let mut tables = Vec::new();
+    let mut emit = |t: Table, stem: &str, tables: &mut Vec<Table>| -> Result<()> {
+        t.save_csv(&cfg.out, stem)?;
+        on_table(&t);
+        tables.push(t);
+        Ok(())
+    };
+    emit(table2(cfg, &pool)?, "table2", &mut tables)?;
+    emit(ablation(cfg, &pool)?, "ablation", &mut tables)?;
+    emit(
+        auto_minimization(cfg, &pool)?,
+        "auto_minimization",
+        &mut tables,
+    )?;
+    emit(harder(cfg, &pool)?, "harder", &mut tables)?;
+    let wall_seconds = started.elapsed().as_secs_f64();
+    let mut md = format!(
+        "# firl reproduce results\n\nConfiguration: `{}`\n\nWall time: {wall_seconds:.0} s\n\n",
+        serde_json::to_string(cfg)?
+    );
+    for t in &tables {
+        md.push_str(&t.markdown());
+        md.push('\n');
+    }
+    std::fs::write(cfg.out.join("results.md"), md)?;
+    Ok(Reproduction {
+        tables,
+        wall_seconds,
+    })
+}
+
+/// Per-seed results of one method in Table 2.
+struct MethodRuns {
+    name: String,
+    demos: String,
+    env_steps: String,
+    evals: Vec<EvalResult>,
+    /// Greedy success over env steps, averaged over seeds (learning methods only).
+    curve: Vec<(f64, f64)>,
+}
+
+fn average_curves(curves: &[Vec<(f64, f64)>]) -> Vec<(f64, f64)> {
+    let len = curves.iter().map(Vec::len).min().unwrap_or(0);
+    (0..len)
+        .map(|i| {
+            let x = curves[0][i].0;
+            let y = curves.iter().map(|c| c[i].1).sum::<f64>() / curves.len() as f64;
+            (x, y)
+        })
+        .collect()
+}
+
+fn ppo_baseline(cfg: &ReproduceConfig, spec: &TaskSpec) -> MethodRuns {
+    let (mut evals, mut curves) = (Vec::new(), Vec::new());
+    for seed in 0..cfg.seeds as u64 {
+        let ppo = PpoConfig {
+            total_steps: cfg.ppo_steps,
+            seed,
+            keep_best: false,
+            eval_every: (cfg.ppo_steps / 10).max(1),
+            eval_episodes: if cfg.quick { 20 } else { 100 },
+            ..PpoConfig::default()
+        };
+        let out = ppo::train(&[(0, spec.clone())], spec, &ppo, &mut |_| {});
+        let device = burn::prelude::Device::flex();
+        let mut agent = GreedyActor {
+            net: &out.actor,
+            device: &device,
+        };
+        evals.push(evaluate(
+            &mut agent,
+            spec,
+            cfg.episodes,
+            held_out_seed(seed),
+        ));
+        curves.push(
+            out.curve
+                .iter()
+                .filter_map(|p| {
+                    p.greedy
+                        .as_ref()
+                        .map(|g| (p.env_steps as f64, g.success_rate))
+                })
+                .collect(),
+        );
+    }
+    MethodRuns {
+        name: "PPO (flat, 147-dim obs)".into(),
+        demos: "0".into(),
+        env_steps: cfg.ppo_steps.to_string(),
+        evals,
+        curve: average_curves(&curves),
+    }
+}
+
+fn apex_baseline(cfg: &ReproduceConfig, spec: &TaskSpec) -> MethodRuns {
+    let (mut evals, mut curves) = (Vec::new(), Vec::new());
+    let mut used = 0;
+    for seed in 0..cfg.seeds as u64 {
+        let apex_cfg = ApexConfig {
+            total_steps: cfg.apex_steps,
+            seed,
+            eval_every: (cfg.apex_steps / 10).max(1),
+            eval_episodes: if cfg.quick { 20 } else { 100 },
+            learning_starts: if cfg.quick { 2_000 } else { 10_000 },
+            ..ApexConfig::default()
+        };
+        let out = apex::train(
+            spec,
+            &apex_cfg,
+            crate::learn::ppo::PERIODIC_EVAL_SEED,
+            &mut |_| {},
+        );
+        used = out.env_steps;
+        let mut agent = out.greedy_policy();
+        evals.push(evaluate(
+            &mut agent,
+            spec,
+            cfg.episodes,
+            held_out_seed(seed),
+        ));
+        curves.push(
+            out.curve
+                .iter()
+                .filter_map(|p| {
+                    p.greedy
+                        .as_ref()
+                        .map(|g| (p.env_steps as f64, g.success_rate))
+                })
+                .collect(),
+        );
+    }
+    MethodRuns {
+        name: "APEX-DQN (4 actors, dueling, 3-step double Q, PER)".into(),
+        demos: "0".into(),
+        env_steps: used.to_string(),
+        evals,
+        curve: average_curves(&curves),
+    }
+}
+
+fn bc_baseline(cfg: &ReproduceConfig, spec: &TaskSpec) -> MethodRuns {
+    let evals = (0..cfg.seeds as u64)
+        .map(|seed| {
+            let demos = demos_for(spec, cfg.bc_demos, seed);
+            let out = train_bc(
+                &demos,
+                &BcConfig {
+                    seed,
+                    ..BcConfig::default()
+                },
+            );
+            let device = burn::prelude::Device::flex();
+            let mut agent = GreedyActor {
+                net: &out.policy,
+                device: &device,
+            };
+            evaluate(&mut agent, spec, cfg.episodes, held_out_seed(seed))
+        })
+        .collect();
+    MethodRuns {
+        name: "BC (full obs, cross-entropy)".into(),
+        demos: cfg.bc_demos.to_string(),
+        env_steps: "0".into(),
+        evals,
+        curve: Vec::new(),
+    }
+}
+
+fn method_row(m: &MethodRuns, optimum: &[f64]) -> Vec<String> {
+    let succ: Vec<f64> = m.evals.iter().map(|e| e.success_rate).collect();
+    let rew: Vec<f64> = m.evals.iter().map(|e| e.mean_return).collect();
+    let of_opt: Vec<f64> = succ
+        .iter()
+        .zip(optimum)
+        .map(|(s, o)| s / o.max(1e-9))
+        .collect();
+    vec![
+        m.name.clone(),
+        m.demos.clone(),
+        m.env_steps.clone(),
+        pm(&rew),
+        pct(&succ),
+        format!("{:.1}", 100.0 * mean_std(optimum).0),
+        format!("{:.1}", 100.0 * mean_std(&of_opt).0),
+    ]
+}
+
+/// Table 2 and the learning-curve plot.
+pub fn table2(cfg: &ReproduceConfig, pool: &[Skill]) -> Result<Table> {
+    let spec = paper_task();
+    let mut t = Table::new(
+        "Table 2: 3-door task (red → blue → yellow, 9×9, 28 steps)",
+        &[
+            "method",
+            "demos",
+            "env steps",
+            "avg reward ± std",
+            "success % ± std",
+            "optimum %",
+            "of optimum %",
+        ],
+    );
+    let optimum_per_seed: Vec<f64> = (0..cfg.seeds as u64)
+        .map(|s| optimum(&spec, cfg.episodes, s))
+        .collect();
+    let firl_runs = firl_seeds(cfg, pool, &spec, &FirlOptions::default(), 1)?;
+    let firl = MethodRuns {
+        name: "FIRL(O+R)".into(),
+        demos: "1".into(),
+        env_steps: "0".into(),
+        evals: firl_runs.iter().map(|(r, _)| r.eval.clone()).collect(),
+        curve: Vec::new(),
+    };
+    let methods = [
+        firl,
+        ppo_baseline(cfg, &spec),
+        apex_baseline(cfg, &spec),
+        bc_baseline(cfg, &spec),
+    ];
+    for m in &methods {
+        t.row(method_row(m, &optimum_per_seed));
+    }
+    let ones = vec![1.0; optimum_per_seed.len()];
+    let instructor_success = mean_std(&optimum_per_seed).0;
+    t.row(vec![
+        "instructor (exact BFS, full state)".into(),
+        "–".into(),
+        "–".into(),
+        "–".into(),
+        format!("{:.1}", 100.0 * instructor_success),
+        format!("{:.1}", 100.0 * instructor_success),
+        format!("{:.1}", 100.0 * mean_std(&ones).0),
+    ]);
+    t.notes.push(format!(
+        "{} seeds × {} held-out episodes. avg reward is the episode return (+1 per door opened in order, −1 for a wrong door) averaged per seed, then mean ± std over seeds. \
+         Optimum: the instructor's success on the same episodes (some layouts cannot be solved within 28 steps). \
+         FIRL uses 0 environment steps: its controller is fitted from the demonstration alone (the skills were trained beforehand on OpenOneDoor).",
+        cfg.seeds, cfg.episodes
+    ));
+    let series: Vec<plots::Series> = methods
+        .iter()
+        .filter(|m| !m.curve.is_empty())
+        .map(|m| plots::Series {
+            name: m.name.clone(),
+            points: m.curve.clone(),
+        })
+        .collect();
+    let level =
+        |m: &MethodRuns| mean_std(&m.evals.iter().map(|e| e.success_rate).collect::<Vec<_>>()).0;
+    plots::line_chart(
+        &cfg.out.join("learning_curves.png"),
+        "3-door task: greedy success vs environment steps",
+        "success rate",
+        &series,
+        &[
+            ("FIRL(O+R), 1 demo, 0 steps".to_string(), level(&methods[0])),
+            (format!("BC, {} demos", cfg.bc_demos), level(&methods[3])),
+            ("instructor optimum".into(), instructor_success),
+        ],
+    )?;
+    let mut curves = Table::new(
+        "Learning curves (greedy success, mean over seeds)",
+        &["method", "env steps", "success"],
+    );
+    for m in &methods {
+        for (x, y) in &m.curve {
+            curves.row(vec![m.name.clone(), format!("{x:.0}"), format!("{y:.4}")]);
+        }
+    }
+    curves.save_csv(&cfg.out, "learning_curves")?;
+    Ok(t)
+}
