@@ -501,7 +501,12 @@ fn run_fit(args: FitArgs) -> Result<()> {
         ..FirlOptions::default()
     };
     opts.fit.seed = args.seed;
-    let table = firl::match_table(&refs, &file.demonstrations, opts.action_match)?;
+    let steps: Vec<&[demo::DemoStep]> = file
+        .demonstrations
+        .iter()
+        .map(|d| d.steps.as_slice())
+        .collect();
+    let table = firl::match_table(&refs, &steps, opts.action_match)?;
     println!("step  action   reward  matching skills");
     let mut t = 0;
     for (d, demo) in file.demonstrations.iter().enumerate() {
@@ -519,7 +524,7 @@ fn run_fit(args: FitArgs) -> Result<()> {
             t += 1;
         }
     }
-    let model = firl::fit_model(&refs, &file.demonstrations, &opts)?;
+    let model = firl::fit_model(&refs, &steps, &opts)?;
     if let Some(sel) = &model.selection {
         println!(
             "selected features: {:?} (conflicts {}, groups {})",

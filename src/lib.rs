@@ -3,6 +3,7 @@
 //! A pool of frozen skills (small policy nets trained with PPO) is steered by a controller fitted
 //! from one human demonstration; see the README for the method and the service.
 
+pub mod api;
 pub mod bench;
 pub mod cli;
 pub mod demo;
@@ -10,4 +11,6 @@ pub mod env;
 pub mod learn;
 pub mod policy;
 pub mod reproduce;
+pub mod service;
+pub mod store;
 pub mod telemetry;

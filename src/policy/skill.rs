@@ -345,3 +345,76 @@ pub fn greedy_actions(net: &Mlp, device: &Device, raw: &[[u8; OBS_LEN]]) -> Vec<
         .map(|logits| Action::from_index(argmax(logits)).unwrap_or(Action::Done))
         .collect()
 }
+
+/// Reads the safetensors of a PyTorch `nn.Sequential` of `Linear` + activation modules:
+/// tensors `<prefix><i>.weight` (`[out, in]`, PyTorch's layout, kept as is) and
+/// `<prefix><i>.bias`, ordered by the module index `i` (activations have no tensors, so
+/// indices skip). One common prefix such as `policy_net.` or none is accepted; f32 only.
+pub fn weights_from_torch_sequential(bytes: &[u8]) -> Result<Vec<LayerWeights>> {
+    let st = SafeTensors::deserialize(bytes).context("weights are not valid safetensors")?;
+    let mut found: Vec<(String, usize)> = Vec::new();
+    for name in st.names() {
+        let Some(stem) = name.strip_suffix(".weight") else {
+            continue;
+        };
+        let (prefix, index) = match stem.rfind('.') {
+            Some(dot) => (&stem[..=dot], &stem[dot + 1..]),
+            None => ("", stem),
+        };
+        let index: usize = index
+            .parse()
+            .with_context(|| format!("tensor {name}: expected <prefix><index>.weight"))?;
+        found.push((prefix.to_string(), index));
+    }
+    ensure!(
+        !found.is_empty(),
+        "no tensor named <index>.weight in the weights"
+    );
+    let prefix = found[0].0.clone();
+    ensure!(
+        found.iter().all(|(p, _)| *p == prefix),
+        "tensors have different prefixes ({:?}); expected one nn.Sequential",
+        found
+            .iter()
+            .map(|(p, _)| p.as_str())
+            .collect::<std::collections::BTreeSet<_>>()
+    );
+    found.sort_by_key(|(_, i)| *i);
+    let mut layers = Vec::with_capacity(found.len());
+    for (_, i) in &found {
+        let wname = format!("{prefix}{i}.weight");
+        let bname = format!("{prefix}{i}.bias");
+        let w = st.tensor(&wname)?;
+        let b = st
+            .tensor(&bname)
+            .with_context(|| format!("missing tensor {bname}"))?;
+        ensure!(
+            w.shape().len() == 2,
+            "tensor {wname} must be 2-D, is {:?}",
+            w.shape()
+        );
+        let (outputs, inputs) = (w.shape()[0], w.shape()[1]);
+        ensure!(
+            b.shape() == [outputs],
+            "tensor {bname} shape {:?}, expected [{outputs}]",
+            b.shape()
+        );
+        if let Some(prev) = layers.last().map(|l: &LayerWeights| l.outputs) {
+            ensure!(
+                prev == inputs,
+                "tensor {wname} takes {inputs} inputs but the previous layer gives {prev}"
+            );
+        }
+        layers.push(LayerWeights {
+            inputs,
+            outputs,
+            weight: f32s(&w, &wname)?,
+            bias: f32s(&b, &bname)?,
+        });
+    }
+    ensure!(
+        st.len() == 2 * layers.len(),
+        "unexpected extra tensors in weights"
+    );
+    Ok(layers)
+}

@@ -132,7 +132,8 @@ pub fn firl_run(
     let mut opts = opts.clone();
     opts.fit.seed = seed;
     let refs: Vec<&Skill> = pool.iter().collect();
-    let model = fit_model(&refs, &demos, &opts)?;
+    let steps: Vec<&[crate::demo::DemoStep]> = demos.iter().map(|d| d.steps.as_slice()).collect();
+    let model = fit_model(&refs, &steps, &opts)?;
     let mut agent = FirlAgent::new(refs, &model, Selection::Greedy, seed);
     let eval = evaluate(&mut agent, spec, episodes, held_out_seed(seed));
     Ok(FirlRun {

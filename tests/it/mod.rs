@@ -1,3 +1,4 @@
 mod cli;
 mod golden;
 mod learning;
+mod library;

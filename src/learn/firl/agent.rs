@@ -6,7 +6,7 @@ use super::fit::{FitConfig, FitData, FitReport, fit_controller};
 use super::loss::StepWeighting;
 use super::matching::{ActionMatch, MatchTable, SkillAction};
 use super::select::{FeatureSelection, decisive_steps, select_features};
-use crate::demo::Demonstration;
+use crate::demo::DemoStep;
 use crate::env::task::FEATURE_NAMES;
 use crate::env::vec_env::scale_obs;
 use crate::env::{Action, Episode, OBS_LEN};
@@ -115,13 +115,13 @@ pub struct FirlModel {
 /// batch, on every demonstration step.
 pub fn match_table(
     pool: &[&Skill],
-    demos: &[Demonstration],
+    demos: &[&[DemoStep]],
     rule: ActionMatch,
 ) -> Result<MatchTable> {
     let mut obs = Vec::new();
     let mut demo_actions = Vec::new();
     for (d, demo) in demos.iter().enumerate() {
-        for (t, step) in demo.steps.iter().enumerate() {
+        for (t, step) in demo.iter().enumerate() {
             let raw: [u8; OBS_LEN] = step.obs.as_slice().try_into().with_context(|| {
                 format!(
                     "demonstrations[{d}].steps[{t}].obs has {} values, expected {OBS_LEN}",
@@ -146,18 +146,14 @@ pub fn match_table(
 }
 
 /// Fits a controller for `pool` from `demos`.
-pub fn fit_model(
-    pool: &[&Skill],
-    demos: &[Demonstration],
-    opts: &FirlOptions,
-) -> Result<FirlModel> {
+pub fn fit_model(pool: &[&Skill], demos: &[&[DemoStep]], opts: &FirlOptions) -> Result<FirlModel> {
     fit_model_with(pool, demos, opts, &mut |_| true)
 }
 
 /// [`fit_model`] with a progress callback (return `false` to cancel).
 pub fn fit_model_with(
     pool: &[&Skill],
-    demos: &[Demonstration],
+    demos: &[&[DemoStep]],
     opts: &FirlOptions,
     on_epoch: &mut dyn FnMut(&super::fit::EpochProgress) -> bool,
 ) -> Result<FirlModel> {
@@ -171,14 +167,14 @@ pub fn fit_model_with(
 /// The fit proper, from a precomputed match table (refits reuse columns of kept skills).
 pub fn fit_on_table(
     matches: MatchTable,
-    demos: &[Demonstration],
+    demos: &[&[DemoStep]],
     opts: &FirlOptions,
     on_epoch: &mut dyn FnMut(&super::fit::EpochProgress) -> bool,
 ) -> Result<FirlModel> {
-    let steps = demos.iter().flat_map(|d| &d.steps);
+    let steps = demos.iter().flat_map(|d| d.iter());
     let rewards: Vec<f32> = steps.clone().map(|s| s.reward).collect();
-    let lengths: Vec<usize> = demos.iter().map(|d| d.steps.len()).collect();
-    let minimal_len = demos[0].steps.first().map_or(0, |s| s.minimal_obs.len());
+    let lengths: Vec<usize> = demos.iter().map(|d| d.len()).collect();
+    let minimal_len = demos[0].first().map_or(0, |s| s.minimal_obs.len());
     let (input, selection) = match &opts.input {
         InputChoice::Minimal => (ControllerInput::Minimal { len: minimal_len }, None),
         InputChoice::Full => (ControllerInput::Full, None),
@@ -208,7 +204,7 @@ pub fn fit_on_table(
     };
     let mut inputs = Vec::with_capacity(matches.steps * input.len());
     for (d, demo) in demos.iter().enumerate() {
-        for (t, s) in demo.steps.iter().enumerate() {
+        for (t, s) in demo.iter().enumerate() {
             let before = inputs.len();
             input.row(&s.obs, &s.minimal_obs, &s.features, &mut inputs);
             if inputs.len() - before != input.len() {
@@ -218,7 +214,7 @@ pub fn fit_on_table(
     }
     let mut step_weights = Vec::with_capacity(rewards.len());
     for demo in demos {
-        let r: Vec<f32> = demo.steps.iter().map(|s| s.reward).collect();
+        let r: Vec<f32> = demo.iter().map(|s| s.reward).collect();
         step_weights.extend(opts.weighting.weights(&r).map_err(anyhow::Error::msg)?);
     }
     let coverage = matches.coverage();
@@ -242,13 +238,13 @@ pub fn fit_on_table(
     })
 }
 
-fn features_input(indices: Vec<usize>, demos: &[Demonstration]) -> ControllerInput {
+fn features_input(indices: Vec<usize>, demos: &[&[DemoStep]]) -> ControllerInput {
     let scale = indices
         .iter()
         .map(|&i| {
             let max = demos
                 .iter()
-                .flat_map(|d| &d.steps)
+                .flat_map(|d| d.iter())
                 .map(|s| s.features[i].abs())
                 .fold(0.0f32, f32::max);
             if max > 0.0 { max } else { 1.0 }
@@ -265,6 +261,25 @@ fn features_input(indices: Vec<usize>, demos: &[Demonstration]) -> ControllerInp
 }
 
 impl FirlModel {
+    /// Rebuilds a stored controller (no fit report: it was fitted elsewhere).
+    pub fn from_parts(
+        config: ControllerConfig,
+        layers: &[crate::policy::LayerWeights],
+        input: ControllerInput,
+    ) -> Result<FirlModel, String> {
+        let device = Device::flex();
+        let controller = config.init_with(layers, &device)?;
+        Ok(FirlModel {
+            controller,
+            config,
+            input,
+            selection: None,
+            report: FitReport::default(),
+            coverage: 0.0,
+            device,
+        })
+    }
+
     /// Skill weights `w` for a batch of input rows.
     pub fn weights(&self, rows: &[f32], batch: usize) -> Vec<f32> {
         self.controller.weights(rows, batch, &self.device)

@@ -57,7 +57,7 @@ impl FitData {
     }
 }
 
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct FitReport {
     pub epochs: usize,
     pub final_loss: f64,

@@ -1,0 +1,154 @@
+//! What the service stores, one JSON record per key, each with a `v` format marker.
+
+use crate::learn::firl::{ControllerInput, FirlOptions, InputChoice};
+use crate::policy::skill::{ActionSpec, ObservationSpec};
+use crate::policy::{LayerWeights, MlpConfig};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+pub fn now_ms() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as u64)
+}
+
+/// `skills` tree: the latest version number of a skill.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct SkillHead {
+    pub v: u32,
+    pub name: String,
+    pub latest: u32,
+}
+
+/// `versions` tree: one immutable skill version; weights live in the blob store.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct SkillVersionRecord {
+    pub v: u32,
+    pub name: String,
+    pub version: u32,
+    pub description: String,
+    pub labels: BTreeMap<String, String>,
+    pub observation: ObservationSpec,
+    pub action: ActionSpec,
+    pub network: MlpConfig,
+    /// SHA-256 of the firl safetensors encoding (the blob's address).
+    pub weights_sha256: String,
+    pub weights_bytes: u64,
+    pub deprecated: bool,
+    pub created_ms: u64,
+}
+
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SkillRefRecord {
+    pub name: String,
+    /// 0: follow the latest non-deprecated version.
+    pub version: u32,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct TaskRecord {
+    pub v: u32,
+    pub name: String,
+    pub description: String,
+    pub pool: Vec<SkillRefRecord>,
+    pub input: InputChoice,
+    pub options: FirlOptions,
+    pub auto_refit: bool,
+    pub controller_version: u32,
+    pub created_ms: u64,
+    pub updated_ms: u64,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct DemoRecord {
+    pub v: u32,
+    pub task: String,
+    pub id: u64,
+    pub description: String,
+    pub feature_names: Vec<String>,
+    pub total_reward: f32,
+    pub steps_count: u32,
+    /// Steps inline when small, else the blob holding them (JSON).
+    pub steps: Option<Vec<crate::demo::DemoStep>>,
+    pub steps_blob: Option<String>,
+    pub created_ms: u64,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct ControllerRecord {
+    pub v: u32,
+    pub task: String,
+    pub version: u32,
+    /// Pinned skill versions, in pool order.
+    pub skills: Vec<SkillRefRecord>,
+    pub input: ControllerInput,
+    pub hidden: Vec<usize>,
+    pub layers: Vec<StoredLayer>,
+    pub selected_features: Vec<String>,
+    pub final_loss: f64,
+    pub matched_fraction: f64,
+    pub epochs: u32,
+    pub job_id: u64,
+    pub created_ms: u64,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct StoredLayer {
+    pub inputs: usize,
+    pub outputs: usize,
+    pub weight: Vec<f32>,
+    pub bias: Vec<f32>,
+}
+
+impl From<&LayerWeights> for StoredLayer {
+    fn from(l: &LayerWeights) -> Self {
+        StoredLayer {
+            inputs: l.inputs,
+            outputs: l.outputs,
+            weight: l.weight.clone(),
+            bias: l.bias.clone(),
+        }
+    }
+}
+
+impl From<&StoredLayer> for LayerWeights {
+    fn from(l: &StoredLayer) -> Self {
+        LayerWeights {
+            inputs: l.inputs,
+            outputs: l.outputs,
+            weight: l.weight.clone(),
+            bias: l.bias.clone(),
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum JobStateRecord {
+    Queued,
+    Running,
+    Succeeded,
+    Failed,
+    Cancelled,
+}
+
+impl JobStateRecord {
+    pub fn is_final(self) -> bool {
+        matches!(self, Self::Succeeded | Self::Failed | Self::Cancelled)
+    }
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct JobRecord {
+    pub v: u32,
+    pub id: u64,
+    pub task: String,
+    pub state: JobStateRecord,
+    pub epoch: u32,
+    pub loss: f64,
+    pub controller_version: u32,
+    pub error: String,
+    pub trigger: String,
+    pub created_ms: u64,
+    pub finished_ms: u64,
+}

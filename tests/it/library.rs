@@ -1,0 +1,174 @@
+//! The service's domain layer on a real sled database in a temp dir: migrations, skills,
+//! tasks, demonstrations, a fit, acting, and a restart that finds everything again.
+
+use firl::demo::record_with_instructor;
+use firl::env::{Color, OBS_LEN, TaskSpec};
+use firl::learn::firl::{FirlOptions, InputChoice};
+use firl::policy::SkillPackage;
+use firl::service::library::NewSkill;
+use firl::service::records::{SkillRefRecord, TaskRecord, now_ms};
+use firl::service::{Library, Limits, ServiceError};
+use firl::store::{BlobStore, Store, migrate};
+
+fn block<F: std::future::Future>(f: F) -> F::Output {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap()
+        .block_on(f)
+}
+
+fn new_skill(color: Color) -> NewSkill {
+    let package = SkillPackage::load(&std::path::Path::new("skills").join(color.name())).unwrap();
+    NewSkill {
+        name: package.meta.name.clone(),
+        description: package.meta.description.clone(),
+        labels: [("world".to_string(), "opendoors".to_string())].into(),
+        observation: package.meta.observation,
+        action: package.meta.action,
+        network: package.network,
+        weights: package.weights,
+    }
+}
+
+#[test]
+fn migrates_a_schema_1_database_with_inline_weights() {
+    let dir = tempfile::tempdir().unwrap();
+    {
+        let db = sled::Config::new()
+            .path(dir.path().join("db"))
+            .open()
+            .unwrap();
+        let blobs = BlobStore::open(&dir.path().join("blobs")).unwrap();
+        migrate::create_at_version(&db, &blobs, 1).unwrap();
+        // A schema-1 record: weights inline.
+        let record =
+            serde_json::json!({"v": 1, "name": "s", "version": 1, "weights_inline": [1, 2, 3]});
+        db.open_tree("versions")
+            .unwrap()
+            .insert(b"s\0\0\0\0\x01", serde_json::to_vec(&record).unwrap())
+            .unwrap();
+        db.flush().unwrap();
+    }
+    let store = Store::open(dir.path()).unwrap();
+    assert_eq!(store.schema_version().unwrap(), migrate::SCHEMA_VERSION);
+    let migrated: serde_json::Value = Store::get(&store.versions, b"s\0\0\0\0\x01")
+        .unwrap()
+        .unwrap();
+    assert!(migrated.get("weights_inline").is_none());
+    let digest = migrated["weights_sha256"].as_str().unwrap();
+    assert_eq!(store.blobs.get(digest).unwrap(), vec![1, 2, 3]);
+    assert_eq!(migrated["weights_bytes"], 3);
+}
+
+#[test]
+fn refuses_a_database_newer_than_the_binary() {
+    let dir = tempfile::tempdir().unwrap();
+    {
+        let db = sled::Config::new()
+            .path(dir.path().join("db"))
+            .open()
+            .unwrap();
+        db.open_tree("meta")
+            .unwrap()
+            .insert(b"schema_version", &99u32.to_be_bytes())
+            .unwrap();
+        db.flush().unwrap();
+    }
+    let err = Store::open(dir.path()).err().expect("refused");
+    assert!(format!("{err:#}").contains("schema version 99"), "{err:#}");
+}
+
+#[test]
+fn skills_tasks_demos_fit_act_and_restart() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = TaskSpec::open_doors(vec![Color::Red]);
+    let controller_version = {
+        let lib = Library::new(Store::open(dir.path()).unwrap(), Limits::default());
+        let v1 = block(lib.put_skill(new_skill(Color::Red))).unwrap();
+        let v2 = block(lib.put_skill(new_skill(Color::Red))).unwrap();
+        assert_eq!((v1.version, v2.version), (1, 2));
+        block(lib.put_skill(new_skill(Color::Blue))).unwrap();
+        let task = TaskRecord {
+            v: 1,
+            name: "red-door".into(),
+            description: String::new(),
+            pool: vec![
+                SkillRefRecord {
+                    name: "open-red".into(),
+                    version: 0,
+                },
+                SkillRefRecord {
+                    name: "open-blue".into(),
+                    version: 1,
+                },
+            ],
+            input: InputChoice::Minimal,
+            options: FirlOptions::default(),
+            auto_refit: false,
+            controller_version: 0,
+            created_ms: now_ms(),
+            updated_ms: now_ms(),
+        };
+        block(lib.create_task(task.clone())).unwrap();
+        assert!(matches!(
+            block(lib.create_task(task)),
+            Err(ServiceError::AlreadyExists(_))
+        ));
+        let demo = record_with_instructor(&spec, 1, 7).demonstrations.remove(0);
+        // Bad input is refused with the field named, and nothing is stored.
+        let mut bad = demo.steps.clone();
+        bad[0].obs.pop();
+        let err = block(lib.add_demo("red-door", String::new(), vec![], bad))
+            .err()
+            .unwrap();
+        assert!(err.to_string().contains("steps[0].observation"), "{err}");
+        block(lib.add_demo("red-door", "instructor".into(), vec![], demo.steps.clone())).unwrap();
+        assert_eq!(lib.demos("red-door").unwrap().len(), 1);
+
+        let record = lib.fit_blocking("red-door", 1, &mut |_, _| true).unwrap();
+        assert_eq!(
+            record.skills[0],
+            SkillRefRecord {
+                name: "open-red".into(),
+                version: 2
+            }
+        );
+        block(lib.set_current_controller("red-door", record.version)).unwrap();
+        let live = lib.live_controller("red-door", 0).unwrap();
+        // Play episodes through the controller: it must pick the red skill and succeed.
+        let mut successes = 0;
+        for seed in 0..40 {
+            let mut ep = spec.generate(900_000 + seed);
+            while !ep.is_done() {
+                let obs: [u8; OBS_LEN] = ep.observe();
+                let d = live
+                    .decide(&[obs], &[ep.minimal_obs()], &[ep.features()])
+                    .unwrap()
+                    .remove(0);
+                assert_eq!(d.skill, 0, "weights {:?}", d.weights);
+                ep.step(firl::env::Action::from_index(d.action).unwrap());
+            }
+            successes += ep.is_success() as usize;
+        }
+        assert!(successes >= 30, "{successes}/40");
+        record.version
+    };
+    // Restart on the same directory: everything acknowledged is there.
+    let lib = Library::new(Store::open(dir.path()).unwrap(), Limits::default());
+    assert_eq!(lib.skill_versions("open-red").unwrap().len(), 2);
+    assert_eq!(
+        lib.task("red-door").unwrap().controller_version,
+        controller_version
+    );
+    assert_eq!(
+        lib.demos("red-door").unwrap()[0].steps_count as usize,
+        lib.demo_steps(&lib.demos("red-door").unwrap()[0])
+            .unwrap()
+            .len()
+    );
+    lib.live_controller("red-door", 0).unwrap();
+    let (skills, next) = lib.list_skills(&Default::default(), "", 1).unwrap();
+    assert_eq!((skills.len(), skills[0].name.as_str()), (1, "open-blue"));
+    assert_eq!(next.as_deref(), Some("open-blue"));
+}
