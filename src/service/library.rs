@@ -6,7 +6,7 @@ use super::error::{ServiceError, ServiceResult, invalid, not_found, precondition
 use super::records::*;
 use crate::demo::DemoStep;
 use crate::env::OBS_LEN;
-use crate::learn::firl::{self, ControllerConfig, ControllerInput, FirlModel, FirlOptions};
+use crate::learn::firl::{self, ControllerConfig, ControllerInput, FirlModel};
 use crate::policy::skill::{
     ActionSpec, ObservationSpec, weights_from_safetensors, weights_to_safetensors,
 };
