@@ -22,6 +22,11 @@ pub struct Cli {
 
 #[derive(Subcommand, Debug)]
 pub enum Command {
+    /// Run the skill-library gRPC server (firl.v1, health, reflection) until SIGINT/SIGTERM.
+    Serve(ServeArgs),
+    /// Client walkthrough against a running server: record an instructor demo, create a
+    /// 3-door task over the built-in skills, fit it, play episodes and print the success rate.
+    Quickstart(QuickstartArgs),
     /// The grid world: replay, show, statistics.
     #[command(subcommand)]
     Env(EnvCommand),
@@ -93,6 +98,45 @@ pub struct FitArgs {
     /// Then play this many episodes of the demos' task (held-out seeds) and print success.
     #[arg(long, default_value_t = 0)]
     pub eval_episodes: usize,
+}
+
+#[derive(Args, Debug)]
+pub struct ServeArgs {
+    /// TOML config file (every key documented in deploy/firl.toml); FIRL_* environment
+    /// variables override it and these flags override both.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Listen address [default: 127.0.0.1:50051].
+    #[arg(long)]
+    pub listen: Option<std::net::SocketAddr>,
+    /// Data directory for the database and blobs [default: ./firl-data].
+    #[arg(long)]
+    pub data_dir: Option<PathBuf>,
+    /// Do not seed the built-in skills into an empty database.
+    #[arg(long)]
+    pub no_seed: bool,
+    /// Log JSON lines.
+    #[arg(long)]
+    pub json_logs: bool,
+}
+
+#[derive(Args, Debug)]
+pub struct QuickstartArgs {
+    /// Server URL.
+    #[arg(long, default_value = "http://127.0.0.1:50051")]
+    pub server: String,
+    /// Task name to create (reused if it exists).
+    #[arg(long, default_value = "opendoors-red-blue-yellow")]
+    pub task_name: String,
+    /// Door order.
+    #[arg(long, value_delimiter = ',', default_value = "red,blue,yellow")]
+    pub order: Vec<Color>,
+    /// Episodes to play through ActStream.
+    #[arg(long, default_value_t = 100)]
+    pub episodes: usize,
+    /// Seed of the demonstration (and of the held-out episodes).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
 }
 
 #[derive(Args, Debug)]
@@ -306,7 +350,23 @@ fn load_layout(path: &PathBuf) -> Result<Episode> {
 }
 
 pub fn run(cli: Cli) -> Result<()> {
+    if let Command::Serve(args) = &cli.command {
+        return run_serve(args);
+    }
+    crate::telemetry::init_tracing(false);
     match cli.command {
+        Command::Serve(_) => unreachable!("handled above"),
+        Command::Quickstart(args) => {
+            let rt = tokio::runtime::Runtime::new()?;
+            rt.block_on(crate::client::quickstart(
+                &args.server,
+                &args.task_name,
+                args.order,
+                args.episodes,
+                args.seed,
+            ))?;
+            Ok(())
+        }
         Command::Env(cmd) => run_env(cmd),
         Command::Demo(cmd) => run_demo(cmd),
         Command::TrainSkill(args) => run_train_skill(args),
@@ -479,6 +539,43 @@ fn run_demo(cmd: DemoCommand) -> Result<()> {
             Ok(())
         }
     }
+}
+
+/// The effective server configuration: defaults < file < environment < flags.
+pub fn serve_config(
+    args: &ServeArgs,
+    env: impl Fn(&str) -> Option<String>,
+) -> Result<crate::server::ServeConfig> {
+    let mut cfg = match &args.config {
+        Some(path) => crate::server::ServeConfig::from_toml(
+            &std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?,
+        )
+        .with_context(|| format!("in {}", path.display()))?,
+        None => crate::server::ServeConfig::default(),
+    };
+    cfg.apply_env(env)?;
+    if let Some(l) = args.listen {
+        cfg.listen = l;
+    }
+    if let Some(d) = &args.data_dir {
+        cfg.data_dir = d.clone();
+    }
+    if args.no_seed {
+        cfg.seed_builtin_skills = false;
+    }
+    if args.json_logs {
+        cfg.json_logs = true;
+    }
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+fn run_serve(args: &ServeArgs) -> Result<()> {
+    let cfg = serve_config(args, |k| std::env::var(k).ok())?;
+    crate::telemetry::init_tracing(cfg.json_logs);
+    let rt = tokio::runtime::Runtime::new()?;
+    rt.block_on(crate::server::serve(cfg))
 }
 
 fn run_fit(args: FitArgs) -> Result<()> {

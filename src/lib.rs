@@ -6,11 +6,13 @@
 pub mod api;
 pub mod bench;
 pub mod cli;
+pub mod client;
 pub mod demo;
 pub mod env;
 pub mod learn;
 pub mod policy;
 pub mod reproduce;
+pub mod server;
 pub mod service;
 pub mod store;
 pub mod telemetry;

@@ -2,7 +2,6 @@ use clap::Parser;
 
 fn main() -> std::process::ExitCode {
     let cli = firl::cli::Cli::parse();
-    firl::telemetry::init_tracing(false);
     match firl::cli::run(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(err) => {

@@ -256,23 +256,29 @@ impl SkillPackage {
         let read = |f: &str| {
             std::fs::read(dir.join(f)).with_context(|| format!("reading {}", dir.join(f).display()))
         };
-        let meta: SkillMeta =
-            serde_json::from_slice(&read(META_FILE)?).context("parsing skill.json")?;
-        let network: MlpConfig =
-            serde_json::from_slice(&read(NETWORK_FILE)?).context("parsing network.json")?;
-        let bytes = read(WEIGHTS_FILE)?;
-        let actual = sha256_hex(&bytes);
+        SkillPackage::from_files(
+            &read(META_FILE)?,
+            &read(NETWORK_FILE)?,
+            &read(WEIGHTS_FILE)?,
+        )
+        .with_context(|| format!("skill package {}", dir.display()))
+    }
+
+    /// A package from the contents of its three files (checksum verified).
+    pub fn from_files(meta: &[u8], network: &[u8], bytes: &[u8]) -> Result<SkillPackage> {
+        let meta: SkillMeta = serde_json::from_slice(meta).context("parsing skill.json")?;
+        let network: MlpConfig = serde_json::from_slice(network).context("parsing network.json")?;
+        let actual = sha256_hex(bytes);
         if actual != meta.weights_sha256 {
             bail!(
-                "checksum mismatch for {}: skill.json says {}, file is {actual}",
-                dir.display(),
+                "checksum mismatch: skill.json says {}, weights are {actual}",
                 meta.weights_sha256
             );
         }
         let package = SkillPackage {
             meta,
             network,
-            weights: weights_from_safetensors(&bytes)?,
+            weights: weights_from_safetensors(bytes)?,
         };
         package.validate()?;
         Ok(package)

@@ -1,0 +1,237 @@
+//! A small firl.v1 client: what `firl quickstart`, the benchmarks and the tests use to drive a
+//! server (any firl server, local or remote).
+
+use crate::api::v1 as pb;
+use crate::api::v1::{acting_client::ActingClient, demonstrations_client::DemonstrationsClient};
+use crate::api::v1::{
+    fits_client::FitsClient, skills_client::SkillsClient, tasks_client::TasksClient,
+};
+use crate::demo::Demonstration;
+use crate::env::{Action, Episode, TaskSpec};
+use anyhow::{Context, Result, bail};
+use tonic::transport::Channel;
+
+#[derive(Clone)]
+pub struct Client {
+    pub skills: SkillsClient<Channel>,
+    pub tasks: TasksClient<Channel>,
+    pub demos: DemonstrationsClient<Channel>,
+    pub fits: FitsClient<Channel>,
+    pub acting: ActingClient<Channel>,
+}
+
+impl Client {
+    pub async fn connect(url: &str) -> Result<Client> {
+        let channel = tonic::transport::Endpoint::from_shared(url.to_string())?
+            .connect()
+            .await
+            .with_context(|| format!("connecting to {url}"))?;
+        Ok(Client::from_channel(channel))
+    }
+
+    pub fn from_channel(channel: Channel) -> Client {
+        let max = 64 * 1024 * 1024;
+        Client {
+            skills: SkillsClient::new(channel.clone()).max_decoding_message_size(max),
+            tasks: TasksClient::new(channel.clone()),
+            demos: DemonstrationsClient::new(channel.clone()),
+            fits: FitsClient::new(channel.clone()),
+            acting: ActingClient::new(channel),
+        }
+    }
+
+    /// Uploads one demonstration in chunks of `chunk` steps.
+    pub async fn upload_demo(
+        &mut self,
+        task: &str,
+        demo: &Demonstration,
+        chunk: usize,
+    ) -> Result<pb::Demonstration> {
+        let mut messages = vec![pb::UploadDemonstrationRequest {
+            header: Some(pb::DemoHeader {
+                task: task.into(),
+                feature_names: crate::env::FEATURE_NAMES
+                    .iter()
+                    .map(|s| s.to_string())
+                    .collect(),
+                description: format!("instructor demonstration, episode seed {}", demo.seed),
+            }),
+            steps: Vec::new(),
+        }];
+        for c in demo.steps.chunks(chunk.max(1)) {
+            messages.push(pb::UploadDemonstrationRequest {
+                header: None,
+                steps: c.iter().map(crate::server::convert::pb_demo_step).collect(),
+            });
+        }
+        Ok(self
+            .demos
+            .upload_demonstration(tokio_stream::iter(messages))
+            .await?
+            .into_inner())
+    }
+
+    /// Starts a fit and follows it to its end; returns the final job.
+    pub async fn fit(&mut self, task: &str) -> Result<pb::Job> {
+        let job = self
+            .fits
+            .start_fit(pb::StartFitRequest { task: task.into() })
+            .await?
+            .into_inner();
+        self.wait(&job.id).await
+    }
+
+    pub async fn wait(&mut self, id: &str) -> Result<pb::Job> {
+        let mut stream = self
+            .fits
+            .watch_job(pb::GetJobRequest { id: id.into() })
+            .await?
+            .into_inner();
+        let mut last = None;
+        while let Some(j) = stream.message().await? {
+            last = Some(j);
+        }
+        last.context("the watch stream ended without a job")
+    }
+
+    /// Plays `episodes` seeded episodes of `spec` through one `ActStream` session; returns the
+    /// number of successes and the controller versions used.
+    pub async fn play(
+        &mut self,
+        task: &str,
+        spec: &TaskSpec,
+        episodes: usize,
+        seed: u64,
+    ) -> Result<(usize, Vec<u32>)> {
+        let (tx, rx) = tokio::sync::mpsc::channel::<pb::ActStreamRequest>(1);
+        let mut replies = self
+            .acting
+            .act_stream(tokio_stream::wrappers::ReceiverStream::new(rx))
+            .await?
+            .into_inner();
+        let (mut successes, mut versions) = (0, Vec::new());
+        for k in 0..episodes as u64 {
+            let mut ep: Episode = spec.generate(seed + k);
+            let mut first = true;
+            while !ep.is_done() {
+                tx.send(pb::ActStreamRequest {
+                    task: if first { task.into() } else { String::new() },
+                    observation: Some(observation(&ep)),
+                    episode_start: first,
+                })
+                .await
+                .context("the session closed")?;
+                let reply = replies
+                    .message()
+                    .await?
+                    .context("the session ended early")?;
+                if first {
+                    versions.push(reply.controller_version);
+                }
+                first = false;
+                let Some(action) = Action::from_index(reply.action as usize) else {
+                    bail!(
+                        "server returned action {} outside MiniGrid's seven",
+                        reply.action
+                    );
+                };
+                ep.step(action);
+            }
+            successes += ep.is_success() as usize;
+        }
+        Ok((successes, versions))
+    }
+}
+
+/// The wire form of an episode's current observation.
+pub fn observation(ep: &Episode) -> pb::Observation {
+    pb::Observation {
+        observation: ep.observe().iter().map(|&v| f32::from(v)).collect(),
+        minimal: ep.minimal_obs(),
+        features: ep.features(),
+    }
+}
+
+/// The built-in pool as task skill refs following the latest versions.
+pub fn builtin_pool() -> Vec<pb::SkillRef> {
+    crate::env::Color::ALL
+        .iter()
+        .map(|c| pb::SkillRef {
+            name: crate::learn::skills::skill_name(*c),
+            version: 0,
+        })
+        .collect()
+}
+
+/// `firl quickstart`: demo → task → fit → episodes, against a running server.
+pub async fn quickstart(
+    url: &str,
+    task_name: &str,
+    order: Vec<crate::env::Color>,
+    episodes: usize,
+    seed: u64,
+) -> Result<f64> {
+    let mut client = Client::connect(url).await?;
+    let spec = TaskSpec::open_doors(order);
+    spec.validate().map_err(anyhow::Error::msg)?;
+    let demo = crate::demo::record_with_instructor(&spec, 1, seed)
+        .demonstrations
+        .remove(0);
+    println!(
+        "recorded an instructor demonstration: {} steps, return {}",
+        demo.steps.len(),
+        demo.total_reward
+    );
+    let spec_msg = pb::TaskSpec {
+        name: task_name.into(),
+        description: format!("open the doors in the order {:?}", spec.order()),
+        pool: builtin_pool(),
+        observation: Some(pb::ObservationSelection {
+            kind: Some(pb::observation_selection::Kind::Minimal(true)),
+        }),
+        fit: None,
+        auto_refit: true,
+    };
+    match client
+        .tasks
+        .create_task(pb::CreateTaskRequest {
+            spec: Some(spec_msg),
+        })
+        .await
+    {
+        Ok(_) => println!("created task {task_name:?} over the six built-in skills"),
+        Err(s) if s.code() == tonic::Code::AlreadyExists => {
+            println!("task {task_name:?} exists; adding to it")
+        }
+        Err(s) => return Err(s).context("creating the task"),
+    }
+    let d = client.upload_demo(task_name, &demo, 8).await?;
+    println!("uploaded demonstration {} ({} steps)", d.id, d.steps);
+    let job = client.fit(task_name).await?;
+    if job.state != pb::JobState::Succeeded as i32 {
+        bail!(
+            "fit job {} ended in state {} ({})",
+            job.id,
+            job.state,
+            job.error
+        );
+    }
+    println!(
+        "fit job {} succeeded: controller version {}, loss {:.2e}",
+        job.id, job.controller_version, job.loss
+    );
+    let (ok, _) = client
+        .play(
+            task_name,
+            &spec,
+            episodes,
+            crate::reproduce::held_out_seed(seed),
+        )
+        .await?;
+    let rate = ok as f64 / episodes.max(1) as f64;
+    println!(
+        "success: {ok}/{episodes} held-out episodes ({:.1}%)",
+        100.0 * rate
+    );
+    Ok(rate)
+}

@@ -1,0 +1,128 @@
+//! `firl serve` configuration: embedded defaults, then a TOML file, then `FIRL_*`
+//! environment variables, then command-line flags (each overrides the one before).
+
+use crate::service::Limits;
+use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize};
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ServeConfig {
+    /// Address to listen on.
+    pub listen: SocketAddr,
+    /// Where the database and blobs live.
+    pub data_dir: PathBuf,
+    /// Seed the six built-in OpenDoors colour skills into an empty database.
+    pub seed_builtin_skills: bool,
+    /// Concurrent background fits.
+    pub fit_workers: usize,
+    /// Concurrent acting computations (0: one per CPU core).
+    pub act_workers: usize,
+    /// Largest gRPC message in bytes (requests and replies).
+    pub max_message_bytes: usize,
+    /// Seconds to finish in-flight work after SIGINT/SIGTERM before exiting anyway.
+    pub shutdown_grace_seconds: u64,
+    /// Log as JSON lines instead of text.
+    pub json_logs: bool,
+    pub limits: Limits,
+}
+
+impl Default for ServeConfig {
+    fn default() -> Self {
+        ServeConfig {
+            listen: "127.0.0.1:50051".parse().expect("valid default address"),
+            data_dir: PathBuf::from("./firl-data"),
+            seed_builtin_skills: true,
+            fit_workers: 1,
+            act_workers: 0,
+            max_message_bytes: 16 * 1024 * 1024,
+            shutdown_grace_seconds: 10,
+            json_logs: false,
+            limits: Limits::default(),
+        }
+    }
+}
+
+/// The environment variables `firl serve` reads (each maps to one config key).
+pub const ENV_VARS: [(&str, &str); 6] = [
+    ("FIRL_LISTEN", "listen"),
+    ("FIRL_DATA_DIR", "data_dir"),
+    ("FIRL_SEED_BUILTIN_SKILLS", "seed_builtin_skills"),
+    ("FIRL_FIT_WORKERS", "fit_workers"),
+    ("FIRL_JSON_LOGS", "json_logs"),
+    ("FIRL_SHUTDOWN_GRACE_SECONDS", "shutdown_grace_seconds"),
+];
+
+impl ServeConfig {
+    pub fn from_toml(text: &str) -> Result<ServeConfig> {
+        toml::from_str(text).context("parsing the config file")
+    }
+
+    /// Applies `FIRL_*` variables from `lookup` (the process environment in `firl serve`).
+    pub fn apply_env(&mut self, lookup: impl Fn(&str) -> Option<String>) -> Result<()> {
+        for (var, key) in ENV_VARS {
+            let Some(value) = lookup(var) else { continue };
+            let bad = |e: &dyn std::fmt::Display| anyhow::anyhow!("{var}={value:?}: {e}");
+            match key {
+                "listen" => self.listen = value.parse().map_err(|e| bad(&e))?,
+                "data_dir" => self.data_dir = PathBuf::from(&value),
+                "seed_builtin_skills" => {
+                    self.seed_builtin_skills = parse_bool(&value).map_err(|e| bad(&e))?
+                }
+                "fit_workers" => self.fit_workers = value.parse().map_err(|e| bad(&e))?,
+                "json_logs" => self.json_logs = parse_bool(&value).map_err(|e| bad(&e))?,
+                "shutdown_grace_seconds" => {
+                    self.shutdown_grace_seconds = value.parse().map_err(|e| bad(&e))?
+                }
+                _ => unreachable!("every variable maps to a key"),
+            }
+        }
+        Ok(())
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        if self.fit_workers == 0 {
+            bail!("fit_workers must be at least 1");
+        }
+        if self.max_message_bytes < 1024 {
+            bail!("max_message_bytes must be at least 1024");
+        }
+        Ok(())
+    }
+}
+
+fn parse_bool(v: &str) -> Result<bool, String> {
+    match v.to_ascii_lowercase().as_str() {
+        "1" | "true" | "yes" | "on" => Ok(true),
+        "0" | "false" | "no" | "off" => Ok(false),
+        _ => Err("expected true or false".into()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_file_and_env_layer_in_order() {
+        let d = ServeConfig::default();
+        assert_eq!(d.listen.to_string(), "127.0.0.1:50051");
+        assert_eq!(d.data_dir, PathBuf::from("./firl-data"));
+        // The documented example config parses and equals the defaults.
+        let example = include_str!("../../deploy/firl.toml");
+        assert_eq!(ServeConfig::from_toml(example).unwrap(), d);
+        let mut c =
+            ServeConfig::from_toml("fit_workers = 3\n[limits]\nmax_demo_steps = 10\n").unwrap();
+        assert_eq!((c.fit_workers, c.limits.max_demo_steps), (3, 10));
+        c.apply_env(|k| (k == "FIRL_FIT_WORKERS").then(|| "5".to_string()))
+            .unwrap();
+        assert_eq!(c.fit_workers, 5);
+        let err = c
+            .apply_env(|k| (k == "FIRL_JSON_LOGS").then(|| "maybe".to_string()))
+            .unwrap_err();
+        assert!(err.to_string().contains("FIRL_JSON_LOGS"));
+        assert!(ServeConfig::from_toml("no_such_key = 1").is_err());
+    }
+}

@@ -1,0 +1,508 @@
+//! Thin tonic adapters: decode and validate requests, call the library, encode replies.
+//! Request spans carry task and skill names, never payloads.
+
+use super::convert::{self, raw_obs};
+use super::jobs::Jobs;
+use crate::api::v1 as pb;
+use crate::api::v1::{
+    acting_server, demonstrations_server, fits_server, skills_server, tasks_server,
+};
+use crate::policy::skill::{weights_from_safetensors, weights_from_torch_sequential};
+use crate::service::Library;
+use crate::service::error::{ServiceError, invalid};
+use crate::service::library::{LiveController, NewSkill};
+use crate::service::records::SkillRefRecord;
+use std::pin::Pin;
+use std::sync::Arc;
+use tokio::sync::Semaphore;
+use tokio_stream::{Stream, StreamExt};
+use tonic::{Request, Response, Status, Streaming};
+
+type Rpc<T> = Result<Response<T>, Status>;
+type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send>>;
+
+#[derive(Clone)]
+pub struct Api {
+    pub lib: Arc<Library>,
+    pub jobs: Arc<Jobs>,
+    /// Bounds concurrent acting CPU work (it runs on the blocking pool, not async threads).
+    pub act_slots: Arc<Semaphore>,
+}
+
+fn err(e: ServiceError) -> Status {
+    e.into()
+}
+
+// ---------------------------------------------------------------- skills
+
+#[tonic::async_trait]
+impl skills_server::Skills for Api {
+    #[tracing::instrument(skip_all)]
+    async fn put_skill(
+        &self,
+        request: Request<Streaming<pb::PutSkillRequest>>,
+    ) -> Rpc<pb::SkillVersion> {
+        let mut stream = request.into_inner();
+        let mut manifest: Option<pb::SkillManifest> = None;
+        let mut weights = Vec::new();
+        while let Some(msg) = stream.next().await {
+            let msg = msg?;
+            if let Some(m) = msg.manifest {
+                if manifest.is_some() {
+                    return Err(err(invalid(
+                        "manifest: sent twice; send it in the first message only",
+                    )));
+                }
+                manifest = Some(m);
+            } else if manifest.is_none() {
+                return Err(err(invalid(
+                    "manifest: the first message must carry the manifest",
+                )));
+            }
+            weights.extend_from_slice(&msg.weights_chunk);
+            if weights.len() as u64 > self.lib.limits.max_weights_bytes {
+                return Err(err(ServiceError::ResourceExhausted(format!(
+                    "weights_chunk: more than {} bytes of weights",
+                    self.lib.limits.max_weights_bytes
+                ))));
+            }
+        }
+        let m = manifest.ok_or_else(|| err(invalid("manifest: the stream was empty")))?;
+        tracing::Span::current().record("skill", m.name.as_str());
+        if m.weights_sha256.is_empty() {
+            return Err(err(invalid(
+                "manifest.weights_sha256: required (hex SHA-256 of the weights bytes)",
+            )));
+        }
+        let actual = crate::policy::skill::sha256_hex(&weights);
+        if !actual.eq_ignore_ascii_case(&m.weights_sha256) {
+            return Err(err(invalid(format!(
+                "manifest.weights_sha256: {} does not match the uploaded weights ({actual}, {} bytes)",
+                m.weights_sha256,
+                weights.len()
+            ))));
+        }
+        let layers = match pb::WeightsFormat::try_from(m.weights_format) {
+            Ok(pb::WeightsFormat::FirlSafetensors) => weights_from_safetensors(&weights),
+            Ok(pb::WeightsFormat::TorchSequentialSafetensors) => weights_from_torch_sequential(&weights),
+            _ => return Err(err(invalid("manifest.weights_format: choose FIRL_SAFETENSORS or TORCH_SEQUENTIAL_SAFETENSORS"))),
+        }
+        .map_err(|e| err(invalid(format!("weights_chunk: {e:#}"))))?;
+        let new = NewSkill {
+            name: m.name.clone(),
+            description: m.description.clone(),
+            labels: m.labels.clone().into_iter().collect(),
+            observation: convert::observation_spec(m.observation.as_ref()).map_err(err)?,
+            action: convert::parse_action_spec(m.action.as_ref()).map_err(err)?,
+            network: convert::network(m.network.as_ref()).map_err(err)?,
+            weights: layers,
+        };
+        let record = self.lib.put_skill(new).await.map_err(err)?;
+        self.jobs.skill_changed(&record.name).await.map_err(err)?;
+        Ok(Response::new(convert::skill_version(&record)))
+    }
+
+    async fn get_skill(&self, request: Request<pb::GetSkillRequest>) -> Rpc<pb::GetSkillResponse> {
+        let r = request.into_inner();
+        let record = self.lib.skill_version(&r.name, r.version).map_err(err)?;
+        let weights = if r.include_weights {
+            self.lib.skill_weights(&record).map_err(err)?
+        } else {
+            Vec::new()
+        };
+        Ok(Response::new(pb::GetSkillResponse {
+            skill: Some(convert::skill_version(&record)),
+            weights,
+        }))
+    }
+
+    async fn list_skills(
+        &self,
+        request: Request<pb::ListSkillsRequest>,
+    ) -> Rpc<pb::ListSkillsResponse> {
+        let r = request.into_inner();
+        let limit = if r.page_size == 0 {
+            100
+        } else {
+            r.page_size.min(1000) as usize
+        };
+        let labels = r.label_filter.into_iter().collect();
+        let (skills, next) = self
+            .lib
+            .list_skills(&labels, &r.page_token, limit)
+            .map_err(err)?;
+        Ok(Response::new(pb::ListSkillsResponse {
+            skills: skills.iter().map(convert::skill_version).collect(),
+            next_page_token: next.unwrap_or_default(),
+        }))
+    }
+
+    async fn list_skill_versions(
+        &self,
+        request: Request<pb::ListSkillVersionsRequest>,
+    ) -> Rpc<pb::ListSkillVersionsResponse> {
+        let versions = self
+            .lib
+            .skill_versions(&request.into_inner().name)
+            .map_err(err)?;
+        Ok(Response::new(pb::ListSkillVersionsResponse {
+            versions: versions.iter().map(convert::skill_version).collect(),
+        }))
+    }
+
+    async fn deprecate_skill_version(
+        &self,
+        request: Request<pb::DeprecateSkillVersionRequest>,
+    ) -> Rpc<pb::SkillVersion> {
+        let r = request.into_inner();
+        let record = self.lib.deprecate(&r.name, r.version).await.map_err(err)?;
+        Ok(Response::new(convert::skill_version(&record)))
+    }
+}
+
+// ---------------------------------------------------------------- tasks
+
+#[tonic::async_trait]
+impl tasks_server::Tasks for Api {
+    async fn create_task(&self, request: Request<pb::CreateTaskRequest>) -> Rpc<pb::Task> {
+        let spec = request
+            .into_inner()
+            .spec
+            .ok_or_else(|| err(invalid("spec: required")))?;
+        let record = convert::task_record(&spec).map_err(err)?;
+        let task = self.lib.create_task(record).await.map_err(err)?;
+        Ok(Response::new(convert::task(&task)))
+    }
+
+    async fn get_task(&self, request: Request<pb::GetTaskRequest>) -> Rpc<pb::Task> {
+        let task = self.lib.task(&request.into_inner().name).map_err(err)?;
+        Ok(Response::new(convert::task(&task)))
+    }
+
+    async fn list_tasks(
+        &self,
+        request: Request<pb::ListTasksRequest>,
+    ) -> Rpc<pb::ListTasksResponse> {
+        let r = request.into_inner();
+        let limit = if r.page_size == 0 {
+            100
+        } else {
+            r.page_size.min(1000) as usize
+        };
+        let all = self.lib.list_tasks().map_err(err)?;
+        let rest: Vec<_> = all
+            .into_iter()
+            .filter(|t| r.page_token.is_empty() || t.name > r.page_token)
+            .collect();
+        let next = if rest.len() > limit {
+            rest[limit - 1].name.clone()
+        } else {
+            String::new()
+        };
+        Ok(Response::new(pb::ListTasksResponse {
+            tasks: rest.iter().take(limit).map(convert::task).collect(),
+            next_page_token: next,
+        }))
+    }
+
+    async fn update_pool(&self, request: Request<pb::UpdatePoolRequest>) -> Rpc<pb::Task> {
+        let r = request.into_inner();
+        let pool: Vec<SkillRefRecord> = r.pool.iter().map(convert::skill_ref).collect();
+        let task = self.lib.update_pool(&r.task, pool).await.map_err(err)?;
+        if task.auto_refit && !self.lib.demos(&task.name).map_err(err)?.is_empty() {
+            self.jobs
+                .start(&task.name, "auto-refit")
+                .await
+                .map_err(err)?;
+        }
+        Ok(Response::new(convert::task(&task)))
+    }
+
+    async fn get_controller(
+        &self,
+        request: Request<pb::GetControllerRequest>,
+    ) -> Rpc<pb::Controller> {
+        let r = request.into_inner();
+        let c = self
+            .lib
+            .controller_record(&r.task, r.version)
+            .map_err(err)?;
+        Ok(Response::new(convert::controller(&c)))
+    }
+}
+
+// ---------------------------------------------------------------- demonstrations
+
+#[tonic::async_trait]
+impl demonstrations_server::Demonstrations for Api {
+    async fn upload_demonstration(
+        &self,
+        request: Request<Streaming<pb::UploadDemonstrationRequest>>,
+    ) -> Rpc<pb::Demonstration> {
+        let mut stream = request.into_inner();
+        let mut header: Option<pb::DemoHeader> = None;
+        let mut steps = Vec::new();
+        while let Some(msg) = stream.next().await {
+            let msg = msg?;
+            if let Some(h) = msg.header {
+                if header.is_some() {
+                    return Err(err(invalid("header: sent twice")));
+                }
+                header = Some(h);
+            } else if header.is_none() {
+                return Err(err(invalid(
+                    "header: the first message must carry the header",
+                )));
+            }
+            for s in &msg.steps {
+                if steps.len() >= self.lib.limits.max_demo_steps {
+                    return Err(err(ServiceError::ResourceExhausted(format!(
+                        "steps: more than {} steps",
+                        self.lib.limits.max_demo_steps
+                    ))));
+                }
+                steps.push(convert::demo_step(steps.len(), s).map_err(err)?);
+            }
+        }
+        let h = header.ok_or_else(|| err(invalid("header: the stream was empty")))?;
+        let record = self
+            .lib
+            .add_demo(&h.task, h.description, h.feature_names, steps)
+            .await
+            .map_err(err)?;
+        Ok(Response::new(convert::demo(&record)))
+    }
+
+    async fn list_demonstrations(
+        &self,
+        request: Request<pb::ListDemonstrationsRequest>,
+    ) -> Rpc<pb::ListDemonstrationsResponse> {
+        let demos = self.lib.demos(&request.into_inner().task).map_err(err)?;
+        Ok(Response::new(pb::ListDemonstrationsResponse {
+            demonstrations: demos.iter().map(convert::demo).collect(),
+        }))
+    }
+
+    async fn delete_demonstration(
+        &self,
+        request: Request<pb::DeleteDemonstrationRequest>,
+    ) -> Rpc<pb::DeleteDemonstrationResponse> {
+        let r = request.into_inner();
+        self.lib.delete_demo(&r.task, r.id).await.map_err(err)?;
+        Ok(Response::new(pb::DeleteDemonstrationResponse {}))
+    }
+}
+
+// ---------------------------------------------------------------- fits
+
+#[tonic::async_trait]
+impl fits_server::Fits for Api {
+    async fn start_fit(&self, request: Request<pb::StartFitRequest>) -> Rpc<pb::Job> {
+        let job = self
+            .jobs
+            .start(&request.into_inner().task, "user")
+            .await
+            .map_err(err)?;
+        Ok(Response::new(convert::job(&job)))
+    }
+
+    async fn get_job(&self, request: Request<pb::GetJobRequest>) -> Rpc<pb::Job> {
+        let id = convert::job_id("id", &request.into_inner().id).map_err(err)?;
+        Ok(Response::new(convert::job(
+            &self.jobs.get(id).map_err(err)?,
+        )))
+    }
+
+    async fn list_jobs(&self, request: Request<pb::ListJobsRequest>) -> Rpc<pb::ListJobsResponse> {
+        let jobs = self.jobs.list(&request.into_inner().task).map_err(err)?;
+        Ok(Response::new(pb::ListJobsResponse {
+            jobs: jobs.iter().map(convert::job).collect(),
+        }))
+    }
+
+    type WatchJobStream = BoxStream<pb::Job>;
+
+    async fn watch_job(&self, request: Request<pb::GetJobRequest>) -> Rpc<Self::WatchJobStream> {
+        let id = convert::job_id("id", &request.into_inner().id).map_err(err)?;
+        let mut rx = self.jobs.watch(id).map_err(err)?;
+        let jobs = self.jobs.clone();
+        let stream = async_stream(move |tx| async move {
+            loop {
+                let current = rx.borrow_and_update().clone();
+                if tx.send(Ok(convert::job(&current))).await.is_err() {
+                    return;
+                }
+                if current.state.is_final() {
+                    return;
+                }
+                if rx.changed().await.is_err() {
+                    // The sender went away: report the stored final state.
+                    if let Ok(j) = jobs.get(id) {
+                        let _ = tx.send(Ok(convert::job(&j))).await;
+                    }
+                    return;
+                }
+            }
+        });
+        Ok(Response::new(stream))
+    }
+
+    async fn cancel_job(&self, request: Request<pb::CancelJobRequest>) -> Rpc<pb::Job> {
+        let id = convert::job_id("id", &request.into_inner().id).map_err(err)?;
+        Ok(Response::new(convert::job(
+            &self.jobs.cancel(id).await.map_err(err)?,
+        )))
+    }
+}
+
+/// A response stream fed by a task through a bounded channel.
+fn async_stream<T, F, Fut>(body: F) -> BoxStream<T>
+where
+    T: Send + 'static,
+    F: FnOnce(tokio::sync::mpsc::Sender<Result<T, Status>>) -> Fut,
+    Fut: std::future::Future<Output = ()> + Send + 'static,
+{
+    let (tx, rx) = tokio::sync::mpsc::channel(16);
+    tokio::spawn(body(tx));
+    Box::pin(tokio_stream::wrappers::ReceiverStream::new(rx))
+}
+
+// ---------------------------------------------------------------- acting
+
+/// One decoded step: raw MiniGrid observation, minimal observation, named features.
+type StepInput = ([u8; crate::env::OBS_LEN], Vec<f32>, Vec<f32>);
+
+fn decode_obs(field: &str, o: Option<&pb::Observation>) -> Result<StepInput, ServiceError> {
+    let o = o.ok_or_else(|| invalid(format!("{field}: required")))?;
+    let raw = raw_obs(&format!("{field}.observation"), &o.observation)?;
+    convert::finite(&format!("{field}.minimal"), &o.minimal)?;
+    convert::finite(&format!("{field}.features"), &o.features)?;
+    Ok((raw, o.minimal.clone(), o.features.clone()))
+}
+
+impl Api {
+    async fn decide(
+        &self,
+        live: Arc<LiveController>,
+        obs: Vec<StepInput>,
+    ) -> Result<Vec<pb::ActResponse>, Status> {
+        let _slot = self
+            .act_slots
+            .acquire()
+            .await
+            .map_err(|_| Status::unavailable("shutting down"))?;
+        tokio::task::spawn_blocking(move || {
+            let raw: Vec<_> = obs.iter().map(|o| o.0).collect();
+            let minimal: Vec<_> = obs.iter().map(|o| o.1.clone()).collect();
+            let features: Vec<_> = obs.iter().map(|o| o.2.clone()).collect();
+            let decisions = live.decide(&raw, &minimal, &features)?;
+            Ok::<_, ServiceError>(
+                decisions
+                    .into_iter()
+                    .map(|d| pb::ActResponse {
+                        action: d.action as u32,
+                        continuous_action: Vec::new(),
+                        skill: Some(convert::pb_skill_ref(&live.record.skills[d.skill])),
+                        weights: d.weights,
+                        controller_version: live.record.version,
+                    })
+                    .collect(),
+            )
+        })
+        .await
+        .map_err(|e| Status::internal(format!("acting task failed: {e}")))?
+        .map_err(err)
+    }
+
+    fn live(&self, task: &str, version: u32) -> Result<Arc<LiveController>, Status> {
+        let lib = self.lib.clone();
+        lib.live_controller(task, version).map_err(err)
+    }
+}
+
+#[tonic::async_trait]
+impl acting_server::Acting for Api {
+    async fn act(&self, request: Request<pb::ActRequest>) -> Rpc<pb::ActResponse> {
+        let r = request.into_inner();
+        let live = self.live(&r.task, r.controller_version)?;
+        let obs = decode_obs("observation", r.observation.as_ref()).map_err(err)?;
+        let mut out = self.decide(live, vec![obs]).await?;
+        Ok(Response::new(out.remove(0)))
+    }
+
+    async fn act_batch(&self, request: Request<pb::ActBatchRequest>) -> Rpc<pb::ActBatchResponse> {
+        let r = request.into_inner();
+        if r.observations.is_empty() {
+            return Err(err(invalid("observations: at least one is needed")));
+        }
+        if r.observations.len() > self.lib.limits.max_batch {
+            return Err(err(ServiceError::ResourceExhausted(format!(
+                "observations: {} exceed the batch limit of {}",
+                r.observations.len(),
+                self.lib.limits.max_batch
+            ))));
+        }
+        let live = self.live(&r.task, r.controller_version)?;
+        let obs = r
+            .observations
+            .iter()
+            .enumerate()
+            .map(|(i, o)| decode_obs(&format!("observations[{i}]"), Some(o)))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(err)?;
+        Ok(Response::new(pb::ActBatchResponse {
+            actions: self.decide(live, obs).await?,
+        }))
+    }
+
+    type ActStreamStream = BoxStream<pb::ActResponse>;
+
+    /// Sessions switch to the task's current controller only at `episode_start` (and at the
+    /// first message), so a refit never changes the controller in the middle of an episode.
+    async fn act_stream(
+        &self,
+        request: Request<Streaming<pb::ActStreamRequest>>,
+    ) -> Rpc<Self::ActStreamStream> {
+        let mut input = request.into_inner();
+        let api = self.clone();
+        let stream = async_stream(move |tx| async move {
+            let mut session: Option<(String, Arc<LiveController>)> = None;
+            while let Some(msg) = input.next().await {
+                let reply = async {
+                    let msg = msg?;
+                    let switch = match &session {
+                        None => true,
+                        Some((task, _)) => {
+                            msg.episode_start || (!msg.task.is_empty() && msg.task != *task)
+                        }
+                    };
+                    if switch {
+                        let task = if msg.task.is_empty() {
+                            session.as_ref().map(|s| s.0.clone()).ok_or_else(|| {
+                                err(invalid("task: the first message must name the task"))
+                            })?
+                        } else {
+                            msg.task.clone()
+                        };
+                        let live = api.live(&task, 0)?;
+                        session = Some((task, live));
+                    }
+                    let live = session.as_ref().expect("session set").1.clone();
+                    let obs = decode_obs("observation", msg.observation.as_ref()).map_err(err)?;
+                    let mut out = api.decide(live, vec![obs]).await?;
+                    Ok::<_, Status>(out.remove(0))
+                }
+                .await;
+                let failed = reply.is_err();
+                if tx.send(reply).await.is_err() || failed {
+                    return;
+                }
+            }
+        });
+        Ok(Response::new(stream))
+    }
+
+    async fn ping(&self, _request: Request<pb::PingRequest>) -> Rpc<pb::PingResponse> {
+        Ok(Response::new(pb::PingResponse {}))
+    }
+}

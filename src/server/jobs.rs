@@ -1,0 +1,230 @@
+//! Background fits. A job is persisted before it is acknowledged, runs on the blocking pool
+//! (never on the async threads), reports progress on a watch channel, and its final state is
+//! written durably. Jobs found queued or running at start-up (a crash or restart) run again.
+
+use crate::service::error::{ServiceResult, not_found, precondition};
+use crate::service::records::{JobRecord, JobStateRecord, TaskRecord, now_ms};
+use crate::service::{Library, ServiceError};
+use crate::store::Store;
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use tokio::sync::{Semaphore, watch};
+
+pub struct Jobs {
+    lib: Arc<Library>,
+    watchers: Mutex<HashMap<u64, watch::Sender<JobRecord>>>,
+    cancels: Mutex<HashMap<u64, Arc<AtomicBool>>>,
+    slots: Arc<Semaphore>,
+    /// Fits in flight (for graceful shutdown).
+    running: Arc<tokio::sync::RwLock<()>>,
+}
+
+fn job_key(id: u64) -> [u8; 8] {
+    id.to_be_bytes()
+}
+
+impl Jobs {
+    pub fn new(lib: Arc<Library>, workers: usize) -> Arc<Jobs> {
+        Arc::new(Jobs {
+            lib,
+            watchers: Mutex::default(),
+            cancels: Mutex::default(),
+            slots: Arc::new(Semaphore::new(workers.max(1))),
+            running: Arc::default(),
+        })
+    }
+
+    pub fn get(&self, id: u64) -> ServiceResult<JobRecord> {
+        Store::get(&self.lib.store.jobs, &job_key(id))?
+            .ok_or_else(|| not_found(format!("id: no job {id}")))
+    }
+
+    pub fn list(&self, task: &str) -> ServiceResult<Vec<JobRecord>> {
+        let all: Vec<JobRecord> = Store::scan(&self.lib.store.jobs, &[])?;
+        Ok(all
+            .into_iter()
+            .filter(|j| task.is_empty() || j.task == task)
+            .collect())
+    }
+
+    async fn save(&self, job: &JobRecord) -> ServiceResult<()> {
+        Store::put(&self.lib.store.jobs, &job_key(job.id), job)?;
+        self.lib.store.durable().await?;
+        if let Some(tx) = self.watchers.lock().expect("lock").get(&job.id) {
+            tx.send_replace(job.clone());
+        }
+        Ok(())
+    }
+
+    /// Queues a fit of `task`; returns the job at once (durably recorded).
+    pub async fn start(self: &Arc<Self>, task: &str, trigger: &str) -> ServiceResult<JobRecord> {
+        let t: TaskRecord = self.lib.task(task)?;
+        if self.lib.demos(task)?.is_empty() {
+            return Err(precondition(format!(
+                "task {task:?} has no demonstrations; upload one first"
+            )));
+        }
+        let id = self.lib.store.next_id("job")?;
+        let job = JobRecord {
+            v: 1,
+            id,
+            task: t.name,
+            state: JobStateRecord::Queued,
+            epoch: 0,
+            loss: 0.0,
+            controller_version: 0,
+            error: String::new(),
+            trigger: trigger.into(),
+            created_ms: now_ms(),
+            finished_ms: 0,
+        };
+        self.save(&job).await?;
+        self.spawn(job.clone());
+        Ok(job)
+    }
+
+    /// Runs again every job a previous process left queued or running.
+    pub async fn resume(self: &Arc<Self>) -> ServiceResult<usize> {
+        let pending: Vec<JobRecord> = self
+            .list("")?
+            .into_iter()
+            .filter(|j| !j.state.is_final())
+            .collect();
+        for mut job in pending.iter().cloned() {
+            tracing::info!(job = job.id, task = %job.task, "resuming an unfinished fit");
+            job.state = JobStateRecord::Queued;
+            self.save(&job).await?;
+            self.spawn(job);
+        }
+        Ok(pending.len())
+    }
+
+    pub fn watch(&self, id: u64) -> ServiceResult<watch::Receiver<JobRecord>> {
+        let job = self.get(id)?;
+        let mut w = self.watchers.lock().expect("lock");
+        let tx = w.entry(id).or_insert_with(|| watch::channel(job.clone()).0);
+        Ok(tx.subscribe())
+    }
+
+    pub async fn cancel(&self, id: u64) -> ServiceResult<JobRecord> {
+        let mut job = self.get(id)?;
+        if job.state.is_final() {
+            return Ok(job);
+        }
+        if let Some(flag) = self.cancels.lock().expect("lock").get(&id) {
+            flag.store(true, Ordering::SeqCst);
+        }
+        if job.state == JobStateRecord::Queued {
+            job.state = JobStateRecord::Cancelled;
+            job.finished_ms = now_ms();
+            self.save(&job).await?;
+        }
+        Ok(job)
+    }
+
+    /// Cancels everything in flight and waits for running fits to stop.
+    pub async fn shutdown(&self) {
+        for flag in self.cancels.lock().expect("lock").values() {
+            flag.store(true, Ordering::SeqCst);
+        }
+        let _ = self.running.write().await;
+    }
+
+    fn spawn(self: &Arc<Self>, job: JobRecord) {
+        let this = self.clone();
+        let cancel = Arc::new(AtomicBool::new(false));
+        self.cancels
+            .lock()
+            .expect("lock")
+            .insert(job.id, cancel.clone());
+        self.watchers
+            .lock()
+            .expect("lock")
+            .entry(job.id)
+            .or_insert_with(|| watch::channel(job.clone()).0);
+        tokio::spawn(async move {
+            let Ok(_slot) = this.slots.clone().acquire_owned().await else {
+                return;
+            };
+            let _running = this.running.clone().read_owned().await;
+            let id = job.id;
+            if let Err(e) = this.run(job, cancel).await {
+                tracing::error!(job = id, error = %e, "fit job could not record its result");
+            }
+            this.cancels.lock().expect("lock").remove(&id);
+        });
+    }
+
+    async fn run(
+        self: &Arc<Self>,
+        mut job: JobRecord,
+        cancel: Arc<AtomicBool>,
+    ) -> ServiceResult<()> {
+        if cancel.load(Ordering::SeqCst) || self.get(job.id)?.state == JobStateRecord::Cancelled {
+            return Ok(());
+        }
+        job.state = JobStateRecord::Running;
+        self.save(&job).await?;
+        let span = tracing::info_span!("fit", job = job.id, task = %job.task);
+        let (lib, task, id) = (self.lib.clone(), job.task.clone(), job.id);
+        let progress = self.watchers.lock().expect("lock").get(&id).cloned();
+        let base = job.clone();
+        let flag = cancel.clone();
+        let result = tokio::task::spawn_blocking(move || {
+            let _e = span.enter();
+            let mut last = std::time::Instant::now();
+            lib.fit_blocking(&task, id, &mut |epoch, loss| {
+                if let Some(tx) = &progress
+                    && last.elapsed().as_millis() >= 20
+                {
+                    last = std::time::Instant::now();
+                    let mut p = base.clone();
+                    (p.epoch, p.loss) = (epoch, loss);
+                    tx.send_replace(p);
+                }
+                !flag.load(Ordering::SeqCst)
+            })
+        })
+        .await
+        .map_err(|e| ServiceError::Internal(anyhow::anyhow!("fit task panicked: {e}")))?;
+        job.finished_ms = now_ms();
+        match result {
+            Ok(controller) => {
+                self.lib
+                    .set_current_controller(&job.task, controller.version)
+                    .await?;
+                job.state = JobStateRecord::Succeeded;
+                job.controller_version = controller.version;
+                job.epoch = controller.epochs;
+                job.loss = controller.final_loss;
+                tracing::info!(
+                    controller = controller.version,
+                    loss = controller.final_loss,
+                    "fit succeeded"
+                );
+            }
+            Err(_) if cancel.load(Ordering::SeqCst) => {
+                job.state = JobStateRecord::Cancelled;
+            }
+            Err(e) => {
+                job.state = JobStateRecord::Failed;
+                job.error = e.to_string();
+                tracing::warn!(error = %job.error, "fit failed");
+            }
+        }
+        self.save(&job).await
+    }
+
+    /// Lifelong learning: refits every auto-refit task whose pool follows `skill` (latest).
+    pub async fn skill_changed(self: &Arc<Self>, skill: &str) -> ServiceResult<Vec<JobRecord>> {
+        let mut jobs = Vec::new();
+        for task in self.lib.list_tasks()? {
+            let follows = task.pool.iter().any(|r| r.name == skill && r.version == 0);
+            if task.auto_refit && follows && !self.lib.demos(&task.name)?.is_empty() {
+                jobs.push(self.start(&task.name, "auto-refit").await?);
+            }
+        }
+        Ok(jobs)
+    }
+}

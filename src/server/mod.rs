@@ -1,0 +1,210 @@
+//! `firl serve`: the gRPC server (firl.v1 services, grpc.health.v1, server reflection v1 and
+//! v1alpha) over the skill library, with background fits and graceful shutdown.
+
+pub mod builtin;
+pub mod config;
+pub mod convert;
+pub mod grpc;
+pub mod jobs;
+
+use crate::api::v1::{
+    acting_server, demonstrations_server, fits_server, skills_server, tasks_server,
+};
+use crate::service::{Library, ServiceError};
+use crate::store::Store;
+use anyhow::{Context, Result};
+pub use config::ServeConfig;
+use grpc::Api;
+use jobs::Jobs;
+use std::net::SocketAddr;
+use std::sync::Arc;
+use tokio::net::TcpListener;
+
+/// A running server (for tests and embedding): its address and a way to stop it.
+pub struct Running {
+    pub addr: SocketAddr,
+    pub lib: Arc<Library>,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    handle: tokio::task::JoinHandle<Result<()>>,
+}
+
+impl Running {
+    /// Graceful stop: NOT_SERVING, stop accepting, cancel fits, flush; waits for the end.
+    pub async fn stop(mut self) -> Result<()> {
+        if let Some(tx) = self.stop.take() {
+            let _ = tx.send(());
+        }
+        self.handle.await.context("server task")?
+    }
+}
+
+/// Opens the store, seeds the built-in pool if asked, binds `cfg.listen` and serves in the
+/// background until [`Running::stop`] (or until `shutdown` resolves, for `firl serve`).
+pub async fn start(cfg: &ServeConfig) -> Result<Running> {
+    start_with_shutdown(cfg, std::future::pending()).await
+}
+
+pub async fn start_with_shutdown(
+    cfg: &ServeConfig,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> Result<Running> {
+    cfg.validate()?;
+    let (reporter, health) = tonic_health::server::health_reporter();
+    for name in SERVICE_NAMES {
+        reporter
+            .set_service_status(name, tonic_health::ServingStatus::NotServing)
+            .await;
+    }
+    reporter
+        .set_service_status("", tonic_health::ServingStatus::NotServing)
+        .await;
+    let store = {
+        let dir = cfg.data_dir.clone();
+        tokio::task::spawn_blocking(move || Store::open(&dir)).await??
+    };
+    let lib = Arc::new(Library::new(store, cfg.limits.clone()));
+    if cfg.seed_builtin_skills {
+        let seeded = builtin::seed(&lib)
+            .await
+            .map_err(|e| anyhow::anyhow!("seeding built-in skills: {e}"))?;
+        if seeded > 0 {
+            tracing::info!(skills = seeded, "seeded the built-in OpenDoors skill pool");
+        }
+    }
+    let jobs = Jobs::new(lib.clone(), cfg.fit_workers);
+    let resumed = jobs
+        .resume()
+        .await
+        .map_err(|e: ServiceError| anyhow::anyhow!("resuming jobs: {e}"))?;
+    if resumed > 0 {
+        tracing::info!(jobs = resumed, "resumed unfinished fits");
+    }
+    let act_workers = if cfg.act_workers == 0 {
+        std::thread::available_parallelism().map_or(2, |n| n.get())
+    } else {
+        cfg.act_workers
+    };
+    let api = Api {
+        lib: lib.clone(),
+        jobs: jobs.clone(),
+        act_slots: Arc::new(tokio::sync::Semaphore::new(act_workers)),
+    };
+    let reflection_v1 = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(crate::api::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()?;
+    let reflection_v1alpha = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(crate::api::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1alpha()?;
+    let listener = TcpListener::bind(cfg.listen)
+        .await
+        .with_context(|| format!("binding {}", cfg.listen))?;
+    let addr = listener.local_addr()?;
+    let max = cfg.max_message_bytes;
+    let router = tonic::transport::Server::builder()
+        .add_service(health)
+        .add_service(reflection_v1)
+        .add_service(reflection_v1alpha)
+        .add_service(
+            skills_server::SkillsServer::new(api.clone())
+                .max_decoding_message_size(max)
+                .max_encoding_message_size(max),
+        )
+        .add_service(tasks_server::TasksServer::new(api.clone()).max_decoding_message_size(max))
+        .add_service(
+            demonstrations_server::DemonstrationsServer::new(api.clone())
+                .max_decoding_message_size(max),
+        )
+        .add_service(fits_server::FitsServer::new(api.clone()).max_decoding_message_size(max))
+        .add_service(
+            acting_server::ActingServer::new(api.clone())
+                .max_decoding_message_size(max)
+                .max_encoding_message_size(max),
+        );
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let grace = std::time::Duration::from_secs(cfg.shutdown_grace_seconds);
+    let lib_for_task = lib.clone();
+    let serving = reporter.clone();
+    let handle = tokio::spawn(async move {
+        let reporter = reporter;
+        let signal = async move {
+            tokio::select! {
+                _ = stop_rx => {}
+                _ = shutdown => {}
+            }
+            tracing::info!(
+                "shutting down: NOT_SERVING, no new connections, finishing in-flight work"
+            );
+            for name in SERVICE_NAMES {
+                reporter
+                    .set_service_status(name, tonic_health::ServingStatus::NotServing)
+                    .await;
+            }
+            reporter
+                .set_service_status("", tonic_health::ServingStatus::NotServing)
+                .await;
+        };
+        let serve = router.serve_with_incoming_shutdown(
+            tokio_stream::wrappers::TcpListenerStream::new(listener),
+            signal,
+        );
+        serve.await.context("serving")?;
+        if tokio::time::timeout(grace, jobs.shutdown()).await.is_err() {
+            tracing::warn!(
+                "fits did not stop within the grace period; their jobs will resume at the next start"
+            );
+        }
+        lib_for_task.store.durable().await?;
+        tracing::info!("stopped");
+        Ok(())
+    });
+    // The listener is bound, so connections queue until the router runs: report SERVING.
+    for name in SERVICE_NAMES {
+        serving
+            .set_service_status(name, tonic_health::ServingStatus::Serving)
+            .await;
+    }
+    serving
+        .set_service_status("", tonic_health::ServingStatus::Serving)
+        .await;
+    tracing::info!(%addr, data_dir = %cfg.data_dir.display(), "firl serving");
+    Ok(Running {
+        addr,
+        lib,
+        stop: Some(stop_tx),
+        handle,
+    })
+}
+
+/// Fully qualified names of the firl.v1 services (as health checks and reflection name them).
+pub const SERVICE_NAMES: [&str; 5] = [
+    "firl.v1.Skills",
+    "firl.v1.Tasks",
+    "firl.v1.Demonstrations",
+    "firl.v1.Fits",
+    "firl.v1.Acting",
+];
+
+/// `firl serve`: runs until SIGINT or SIGTERM.
+pub async fn serve(cfg: ServeConfig) -> Result<()> {
+    let shutdown = async {
+        let ctrl_c = tokio::signal::ctrl_c();
+        #[cfg(unix)]
+        {
+            let mut term =
+                tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+                    .expect("installing the SIGTERM handler");
+            tokio::select! {
+                _ = ctrl_c => {}
+                _ = term.recv() => {}
+            }
+        }
+        #[cfg(not(unix))]
+        {
+            let _ = ctrl_c.await;
+        }
+    };
+    let running = start_with_shutdown(&cfg, shutdown).await?;
+    running.handle.await.context("server task")?
+}
