@@ -85,3 +85,162 @@ pub fn print_env_bench(iters: usize) {
         println!("{name:<72} {ns:>10.1} {:>14.0}", 1e9 / ns);
     }
 }
+
+/// FIRL fit latency from one demonstration, skill queries included (`firl bench fit`).
+pub fn fit_bench(skills: &std::path::Path, repeats: usize) -> anyhow::Result<()> {
+    use crate::learn::firl::{FirlOptions, fit_model};
+    let all = crate::learn::skills::load_color_pool(skills)?;
+    let spec = TaskSpec::open_doors(vec![Color::Red, Color::Blue, Color::Yellow]);
+    let demo = crate::demo::record_with_instructor(&spec, 1, crate::reproduce::DEMO_SEED)
+        .demonstrations
+        .remove(0);
+    let steps = [demo.steps.as_slice()];
+    for (label, pool) in [
+        ("k=3 (red, blue, yellow)", vec![&all[0], &all[2], &all[4]]),
+        ("k=6 (all colours)", all.iter().collect::<Vec<_>>()),
+    ] {
+        let mut ms = Vec::new();
+        let mut last = None;
+        for seed in 0..repeats.max(1) as u64 {
+            let mut opts = FirlOptions::default();
+            opts.fit.seed = seed;
+            let t = Instant::now();
+            let model = fit_model(&pool, &steps, &opts)?;
+            ms.push(t.elapsed().as_secs_f64() * 1e3);
+            last = Some(model.report);
+        }
+        ms.sort_by(f64::total_cmp);
+        let r = last.expect("at least one fit");
+        println!(
+            "fit {label}: median {:.1} ms, min {:.1} ms over {} fits of a {}-step demo (skill queries included); last fit {} epochs, final loss {:.2e} ({})",
+            ms[ms.len() / 2],
+            ms[0],
+            ms.len(),
+            demo.steps.len(),
+            r.epochs,
+            r.final_loss,
+            r.stop_reason
+        );
+    }
+    Ok(())
+}
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+/// gRPC latency and throughput against an in-process server on loopback (`firl bench service`).
+pub fn service_bench(requests: usize, seconds: f64) -> anyhow::Result<()> {
+    use crate::api::v1 as pb;
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    rt.block_on(async move {
+        let dir = tempfile_dir()?;
+        let cfg = crate::server::ServeConfig {
+            listen: "127.0.0.1:0".parse()?,
+            data_dir: dir.clone(),
+            ..Default::default()
+        };
+        let server = crate::server::start(&cfg).await?;
+        let url = format!("http://{}", server.addr);
+        let mut client = crate::client::Client::connect(&url).await?;
+        let spec = TaskSpec::open_doors(vec![Color::Red, Color::Blue, Color::Yellow]);
+        let mut task = pb::TaskSpec {
+            name: "bench".into(),
+            pool: crate::client::builtin_pool(),
+            ..Default::default()
+        };
+        task.observation = Some(pb::ObservationSelection { kind: Some(pb::observation_selection::Kind::Minimal(true)) });
+        client.tasks.create_task(pb::CreateTaskRequest { spec: Some(task) }).await?;
+        let demos = crate::demo::record_with_instructor(&spec, 6, 42).demonstrations;
+        // Fit latency: upload → StartFit → controller version visible.
+        let mut fit_ms = Vec::new();
+        for d in &demos {
+            let t = Instant::now();
+            client.upload_demo("bench", d, 16).await?;
+            client.fit("bench").await?;
+            fit_ms.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        fit_ms.sort_by(f64::total_cmp);
+        let ep = spec.generate(1);
+        let obs = crate::client::observation(&ep);
+        let time = |label: &str, lat: &mut Vec<f64>| {
+            lat.sort_by(f64::total_cmp);
+            let (p50, p99) = (percentile(lat, 0.5), percentile(lat, 0.99));
+            println!("{label:<28} p50 {p50:>8.1} µs   p99 {p99:>8.1} µs");
+            p50
+        };
+        let mut lat = Vec::with_capacity(requests);
+        for _ in 0..requests {
+            let t = Instant::now();
+            client.acting.ping(pb::PingRequest {}).await?;
+            lat.push(t.elapsed().as_secs_f64() * 1e6);
+        }
+        let floor = time("Ping (gRPC floor, unary)", &mut lat);
+        lat.clear();
+        for _ in 0..requests {
+            let t = Instant::now();
+            client
+                .acting
+                .act(pb::ActRequest { task: "bench".into(), controller_version: 0, observation: Some(obs.clone()) })
+                .await?;
+            lat.push(t.elapsed().as_secs_f64() * 1e6);
+        }
+        let act = time("Act (unary)", &mut lat);
+        lat.clear();
+        let (tx, rx) = tokio::sync::mpsc::channel::<pb::ActStreamRequest>(1);
+        let mut replies = client.acting.act_stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await?.into_inner();
+        for k in 0..requests {
+            let t = Instant::now();
+            tx.send(pb::ActStreamRequest { task: "bench".into(), observation: Some(obs.clone()), episode_start: k == 0 }).await?;
+            replies.message().await?;
+            lat.push(t.elapsed().as_secs_f64() * 1e6);
+        }
+        drop(tx);
+        let stream = time("ActStream (per step)", &mut lat);
+        println!("ratios to the floor: Act {:.2}x, ActStream {:.2}x", act / floor, stream / floor);
+        for clients in [1usize, 8, 64] {
+            let deadline = Instant::now() + std::time::Duration::from_secs_f64(seconds);
+            let mut handles = Vec::new();
+            for _ in 0..clients {
+                let mut c = client.clone();
+                let obs = obs.clone();
+                handles.push(tokio::spawn(async move {
+                    let mut n = 0u64;
+                    while Instant::now() < deadline {
+                        c.acting
+                            .act(pb::ActRequest { task: "bench".into(), controller_version: 0, observation: Some(obs.clone()) })
+                            .await?;
+                        n += 1;
+                    }
+                    Ok::<u64, anyhow::Error>(n)
+                }));
+            }
+            let mut total = 0;
+            for h in handles {
+                total += h.await??;
+            }
+            println!("Act throughput, {clients:>2} concurrent clients: {:>8.0} actions/s", total as f64 / seconds);
+        }
+        println!(
+            "fit latency, upload of one demo → new controller version ({} fits, 1–6 demos): p50 {:.1} ms, max {:.1} ms",
+            fit_ms.len(),
+            percentile(&fit_ms, 0.5),
+            fit_ms[fit_ms.len() - 1]
+        );
+        server.stop().await?;
+        let _ = std::fs::remove_dir_all(&dir);
+        Ok(())
+    })
+}
+
+fn tempfile_dir() -> anyhow::Result<std::path::PathBuf> {
+    let dir = std::env::temp_dir().join(format!(
+        "firl-bench-{}-{}",
+        std::process::id(),
+        crate::service::records::now_ms()
+    ));
+    std::fs::create_dir_all(&dir)?;
+    Ok(dir)
+}

@@ -170,6 +170,22 @@ pub struct ReproduceArgs {
 
 #[derive(Subcommand, Debug)]
 pub enum BenchCommand {
+    /// FIRL fit latency from one demonstration (k = 3 and k = 6), skill queries included.
+    Fit {
+        #[arg(long, default_value = "skills")]
+        skills: PathBuf,
+        #[arg(long, default_value_t = 21)]
+        repeats: usize,
+    },
+    /// gRPC Act/ActStream latency next to an empty RPC, Act throughput with 1/8/64 clients,
+    /// and fit latency, against an in-process server on loopback.
+    Service {
+        #[arg(long, default_value_t = 2000)]
+        requests: usize,
+        /// Seconds per throughput measurement.
+        #[arg(long, default_value_t = 2.0)]
+        seconds: f64,
+    },
     /// Environment steps per second (step, step + observation, reset, vectorised).
     Env {
         #[arg(long, default_value_t = 2_000_000)]
@@ -372,6 +388,12 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::TrainSkill(args) => run_train_skill(args),
         Command::Reproduce(args) => run_reproduce(args),
         Command::Fit(args) => run_fit(args),
+        Command::Bench(BenchCommand::Fit { skills, repeats }) => {
+            crate::bench::fit_bench(&skills, repeats)
+        }
+        Command::Bench(BenchCommand::Service { requests, seconds }) => {
+            crate::bench::service_bench(requests, seconds)
+        }
         Command::Bench(BenchCommand::Env { iters }) => {
             crate::bench::print_env_bench(iters);
             Ok(())
