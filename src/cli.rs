@@ -670,11 +670,13 @@ fn run_fit(args: FitArgs) -> Result<()> {
             crate::reproduce::held_out_seed(args.seed),
         );
         println!(
-            "eval: success {:.1}% over {} held-out episodes, mean return {:.3}, mean length {:.2}",
+            "eval: success {:.1}% over {} held-out episodes, mean return {:.3}, mean length {:.2}; failures: {} timeouts, {} wrong doors",
             100.0 * res.success_rate,
             res.episodes,
             res.mean_return,
-            res.mean_length
+            res.mean_length,
+            res.timeouts,
+            res.wrong_doors
         );
     }
     Ok(())

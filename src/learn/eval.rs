@@ -24,12 +24,16 @@ pub struct EvalResult {
     pub mean_return: f64,
     pub std_return: f64,
     pub mean_length: f64,
+    /// Failed episodes that ran out of steps, and those ended by opening a wrong door.
+    pub timeouts: usize,
+    pub wrong_doors: usize,
 }
 
 /// Plays `episodes` episodes (episode `i` from seed `seed + i`), `batch` at a time.
 pub fn evaluate(agent: &mut dyn Agent, spec: &TaskSpec, episodes: usize, seed: u64) -> EvalResult {
     const BATCH: usize = 64;
     let (mut returns, mut lengths, mut successes) = (Vec::new(), Vec::new(), 0usize);
+    let (mut timeouts, mut wrong_doors) = (0usize, 0usize);
     let mut next = 0;
     while next < episodes {
         let n = BATCH.min(episodes - next);
@@ -42,7 +46,10 @@ pub fn evaluate(agent: &mut dyn Agent, spec: &TaskSpec, episodes: usize, seed: u
             let refs: Vec<&Episode> = idx.iter().map(|&k| &live[k]).collect();
             let actions = agent.act(&refs);
             for (&k, action) in idx.iter().zip(actions) {
-                ret[k] += live[k].step(action).reward;
+                let t = live[k].step(action);
+                ret[k] += t.reward;
+                timeouts += t.truncated as usize;
+                wrong_doors += (t.reward < 0.0) as usize;
             }
         }
         for (k, ep) in live.iter().enumerate() {
@@ -66,6 +73,8 @@ pub fn evaluate(agent: &mut dyn Agent, spec: &TaskSpec, episodes: usize, seed: u
         mean_return,
         std_return: var.sqrt(),
         mean_length: mean(&lengths),
+        timeouts,
+        wrong_doors,
     }
 }
 

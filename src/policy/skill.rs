@@ -261,7 +261,7 @@ impl SkillPackage {
             &read(NETWORK_FILE)?,
             &read(WEIGHTS_FILE)?,
         )
-        .with_context(|| format!("skill package {}", dir.display()))
+        .map_err(|e| anyhow::anyhow!("skill package {}: {e:#}", dir.display()))
     }
 
     /// A package from the contents of its three files (checksum verified).

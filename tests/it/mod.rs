@@ -2,3 +2,5 @@ mod cli;
 mod golden;
 mod learning;
 mod library;
+mod reproduce;
+mod service;

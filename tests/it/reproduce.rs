@@ -1,0 +1,44 @@
+//! `firl reproduce --quick`: the whole pipeline at CI size, and FIRL's one-demo result.
+
+use std::process::Command;
+
+#[test]
+fn quick_reproduction_writes_every_table_and_firl_succeeds_from_one_demo() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_firl"))
+        .args(["reproduce", "--quick", "--out"])
+        .arg(dir.path())
+        .output()
+        .expect("runs firl");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for f in [
+        "results.md",
+        "table2.csv",
+        "ablation.csv",
+        "auto_minimization.csv",
+        "harder.csv",
+        "learning_curves.csv",
+        "learning_curves.png",
+        "ablation.png",
+    ] {
+        assert!(dir.path().join(f).is_file(), "{f} missing");
+    }
+    // table2.csv: the FIRL(O+R) row's success column is "mean ± std" in percent, over held-out
+    // episodes (seeds disjoint from the demonstration's).
+    let csv = std::fs::read_to_string(dir.path().join("table2.csv")).unwrap();
+    let row = csv
+        .lines()
+        .find(|l| l.starts_with("FIRL(O+R),"))
+        .expect("FIRL row");
+    let cells: Vec<&str> = row.split(',').collect();
+    assert_eq!(cells[1], "1", "one demonstration");
+    assert_eq!(cells[2], "0", "no environment steps");
+    let success: f64 = cells[4].split(' ').next().unwrap().parse().unwrap();
+    assert!(success > 60.0, "FIRL success {success}% from one demo");
+    let md = std::fs::read_to_string(dir.path().join("results.md")).unwrap();
+    assert!(md.contains("Ablation") && md.contains("Harder than the paper"));
+}
