@@ -50,14 +50,7 @@ pub async fn start_with_shutdown(
 ) -> Result<Running> {
     cfg.validate()?;
     let (reporter, health) = tonic_health::server::health_reporter();
-    for name in SERVICE_NAMES {
-        reporter
-            .set_service_status(name, tonic_health::ServingStatus::NotServing)
-            .await;
-    }
-    reporter
-        .set_service_status("", tonic_health::ServingStatus::NotServing)
-        .await;
+    set_health(&reporter, tonic_health::ServingStatus::NotServing).await;
     let store = {
         let dir = cfg.data_dir.clone();
         tokio::task::spawn_blocking(move || Store::open(&dir)).await??
@@ -136,14 +129,7 @@ pub async fn start_with_shutdown(
             tracing::info!(
                 "shutting down: NOT_SERVING, no new connections, finishing in-flight work"
             );
-            for name in SERVICE_NAMES {
-                reporter
-                    .set_service_status(name, tonic_health::ServingStatus::NotServing)
-                    .await;
-            }
-            reporter
-                .set_service_status("", tonic_health::ServingStatus::NotServing)
-                .await;
+            set_health(&reporter, tonic_health::ServingStatus::NotServing).await;
         };
         let serve = router.serve_with_incoming_shutdown(
             tokio_stream::wrappers::TcpListenerStream::new(listener),
@@ -160,14 +146,7 @@ pub async fn start_with_shutdown(
         Ok(())
     });
     // The listener is bound, so connections queue until the router runs: report SERVING.
-    for name in SERVICE_NAMES {
-        serving
-            .set_service_status(name, tonic_health::ServingStatus::Serving)
-            .await;
-    }
-    serving
-        .set_service_status("", tonic_health::ServingStatus::Serving)
-        .await;
+    set_health(&serving, tonic_health::ServingStatus::Serving).await;
     tracing::info!(%addr, data_dir = %cfg.data_dir.display(), "firl serving");
     Ok(Running {
         addr,
@@ -175,6 +154,16 @@ pub async fn start_with_shutdown(
         stop: Some(stop_tx),
         handle,
     })
+}
+
+/// Sets every firl.v1 service and the server as a whole ("") to `status`.
+async fn set_health(
+    reporter: &tonic_health::server::HealthReporter,
+    status: tonic_health::ServingStatus,
+) {
+    for name in SERVICE_NAMES.into_iter().chain([""]) {
+        reporter.set_service_status(name, status).await;
+    }
 }
 
 /// Fully qualified names of the firl.v1 services (as health checks and reflection name them).

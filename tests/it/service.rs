@@ -33,13 +33,31 @@ fn paper_task_spec(name: &str) -> pb::TaskSpec {
     }
 }
 
+/// safetensors bytes of named f32 tensors `(name, shape, values)`.
+fn safetensors_of(tensors: Vec<(String, Vec<usize>, &[f32])>) -> Vec<u8> {
+    use safetensors::{Dtype, tensor::TensorView};
+    let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
+        .into_iter()
+        .map(|(n, s, v)| (n, s, v.iter().flat_map(|x| x.to_le_bytes()).collect()))
+        .collect();
+    let views: Vec<(String, TensorView<'_>)> = bytes
+        .iter()
+        .map(|(n, s, d)| {
+            (
+                n.clone(),
+                TensorView::new(Dtype::F32, s.clone(), d).unwrap(),
+            )
+        })
+        .collect();
+    safetensors::serialize(views, None).unwrap()
+}
+
 /// One PyTorch Linear layer: weight [out, in] row-major, bias, in, out.
 type TorchLayer = (Vec<f32>, Vec<f32>, usize, usize);
 
 /// safetensors of a PyTorch `nn.Sequential(Linear(147, 16), Tanh(), Linear(16, 7))` with
 /// seeded weights, named as PyTorch names them ("0.weight", "2.weight", ...).
 fn torch_sequential() -> (Vec<u8>, Vec<TorchLayer>) {
-    use safetensors::{Dtype, tensor::TensorView};
     let mut state = 12345u64;
     let mut next = || {
         state = state
@@ -58,27 +76,17 @@ fn torch_sequential() -> (Vec<u8>, Vec<TorchLayer>) {
             )
         })
         .collect();
-    let enc = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
-    let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = layers
+    let tensors = layers
         .iter()
         .zip([0, 2])
         .flat_map(|((w, b, i, o), idx)| {
             [
-                (format!("{idx}.weight"), vec![*o, *i], enc(w)),
-                (format!("{idx}.bias"), vec![*o], enc(b)),
+                (format!("{idx}.weight"), vec![*o, *i], w.as_slice()),
+                (format!("{idx}.bias"), vec![*o], b.as_slice()),
             ]
         })
         .collect();
-    let views: Vec<(String, TensorView<'_>)> = bytes
-        .iter()
-        .map(|(n, s, d)| {
-            (
-                n.clone(),
-                TensorView::new(Dtype::F32, s.clone(), d).unwrap(),
-            )
-        })
-        .collect();
-    (safetensors::serialize(views, None).unwrap(), layers)
+    (safetensors_of(tensors), layers)
 }
 
 /// The reference forward pass of that network (PyTorch semantics: y = W x + b).
@@ -372,9 +380,7 @@ async fn one_demo_fit_act_stream_live_skill_restart() {
 /// The firl weights re-encoded the way PyTorch names an nn.Sequential's Linear layers
 /// (indices 0, 2, 4, … with activations in between).
 fn torch_layout(weights: &[firl::policy::LayerWeights]) -> Vec<u8> {
-    use safetensors::{Dtype, tensor::TensorView};
-    let enc = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
-    let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = weights
+    let tensors = weights
         .iter()
         .enumerate()
         .flat_map(|(k, l)| {
@@ -382,26 +388,17 @@ fn torch_layout(weights: &[firl::policy::LayerWeights]) -> Vec<u8> {
                 (
                     format!("policy_net.{}.weight", 2 * k),
                     vec![l.outputs, l.inputs],
-                    enc(&l.weight),
+                    l.weight.as_slice(),
                 ),
                 (
                     format!("policy_net.{}.bias", 2 * k),
                     vec![l.outputs],
-                    enc(&l.bias),
+                    l.bias.as_slice(),
                 ),
             ]
         })
         .collect();
-    let views: Vec<(String, TensorView<'_>)> = bytes
-        .iter()
-        .map(|(n, s, d)| {
-            (
-                n.clone(),
-                TensorView::new(Dtype::F32, s.clone(), d).unwrap(),
-            )
-        })
-        .collect();
-    safetensors::serialize(views, None).unwrap()
+    safetensors_of(tensors)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
