@@ -33,11 +33,22 @@ fn err(e: ServiceError) -> Status {
     e.into()
 }
 
+/// Records the task and skill a request concerns on its span (created per request in
+/// `server::start`; payloads are never logged).
+fn note_ids(task: &str, skill: &str) {
+    let span = tracing::Span::current();
+    if !task.is_empty() {
+        span.record("task", task);
+    }
+    if !skill.is_empty() {
+        span.record("skill", skill);
+    }
+}
+
 // ---------------------------------------------------------------- skills
 
 #[tonic::async_trait]
 impl skills_server::Skills for Api {
-    #[tracing::instrument(skip_all)]
     async fn put_skill(
         &self,
         request: Request<Streaming<pb::PutSkillRequest>>,
@@ -68,7 +79,7 @@ impl skills_server::Skills for Api {
             }
         }
         let m = manifest.ok_or_else(|| err(invalid("manifest: the stream was empty")))?;
-        tracing::Span::current().record("skill", m.name.as_str());
+        note_ids("", &m.name);
         if m.weights_sha256.is_empty() {
             return Err(err(invalid(
                 "manifest.weights_sha256: required (hex SHA-256 of the weights bytes)",
@@ -104,6 +115,7 @@ impl skills_server::Skills for Api {
 
     async fn get_skill(&self, request: Request<pb::GetSkillRequest>) -> Rpc<pb::GetSkillResponse> {
         let r = request.into_inner();
+        note_ids("", &r.name);
         let record = self.lib.skill_version(&r.name, r.version).map_err(err)?;
         let weights = if r.include_weights {
             self.lib.skill_weights(&record).map_err(err)?
@@ -155,6 +167,7 @@ impl skills_server::Skills for Api {
         request: Request<pb::DeprecateSkillVersionRequest>,
     ) -> Rpc<pb::SkillVersion> {
         let r = request.into_inner();
+        note_ids("", &r.name);
         let record = self.lib.deprecate(&r.name, r.version).await.map_err(err)?;
         Ok(Response::new(convert::skill_version(&record)))
     }
@@ -169,6 +182,7 @@ impl tasks_server::Tasks for Api {
             .into_inner()
             .spec
             .ok_or_else(|| err(invalid("spec: required")))?;
+        note_ids(&spec.name, "");
         let record = convert::task_record(&spec).map_err(err)?;
         let task = self.lib.create_task(record).await.map_err(err)?;
         Ok(Response::new(convert::task(&task)))
@@ -207,6 +221,7 @@ impl tasks_server::Tasks for Api {
 
     async fn update_pool(&self, request: Request<pb::UpdatePoolRequest>) -> Rpc<pb::Task> {
         let r = request.into_inner();
+        note_ids(&r.task, "");
         let pool: Vec<SkillRefRecord> = r.pool.iter().map(convert::skill_ref).collect();
         let task = self.lib.update_pool(&r.task, pool).await.map_err(err)?;
         if task.auto_refit && !self.lib.demos(&task.name).map_err(err)?.is_empty() {
@@ -223,6 +238,7 @@ impl tasks_server::Tasks for Api {
         request: Request<pb::GetControllerRequest>,
     ) -> Rpc<pb::Controller> {
         let r = request.into_inner();
+        note_ids(&r.task, "");
         let c = self
             .lib
             .controller_record(&r.task, r.version)
@@ -265,6 +281,7 @@ impl demonstrations_server::Demonstrations for Api {
             }
         }
         let h = header.ok_or_else(|| err(invalid("header: the stream was empty")))?;
+        note_ids(&h.task, "");
         let record = self
             .lib
             .add_demo(&h.task, h.description, h.feature_names, steps)
@@ -288,6 +305,7 @@ impl demonstrations_server::Demonstrations for Api {
         request: Request<pb::DeleteDemonstrationRequest>,
     ) -> Rpc<pb::DeleteDemonstrationResponse> {
         let r = request.into_inner();
+        note_ids(&r.task, "");
         self.lib.delete_demo(&r.task, r.id).await.map_err(err)?;
         Ok(Response::new(pb::DeleteDemonstrationResponse {}))
     }
@@ -424,6 +442,7 @@ impl Api {
 impl acting_server::Acting for Api {
     async fn act(&self, request: Request<pb::ActRequest>) -> Rpc<pb::ActResponse> {
         let r = request.into_inner();
+        note_ids(&r.task, "");
         let live = self.live(&r.task, r.controller_version)?;
         let obs = decode_obs("observation", r.observation.as_ref()).map_err(err)?;
         let mut out = self.decide(live, vec![obs]).await?;
@@ -432,6 +451,7 @@ impl acting_server::Acting for Api {
 
     async fn act_batch(&self, request: Request<pb::ActBatchRequest>) -> Rpc<pb::ActBatchResponse> {
         let r = request.into_inner();
+        note_ids(&r.task, "");
         if r.observations.is_empty() {
             return Err(err(invalid("observations: at least one is needed")));
         }

@@ -96,6 +96,14 @@ pub async fn start_with_shutdown(
     let addr = listener.local_addr()?;
     let max = cfg.max_message_bytes;
     let router = tonic::transport::Server::builder()
+        .trace_fn(|req| {
+            tracing::info_span!(
+                "rpc",
+                method = %req.uri().path(),
+                task = tracing::field::Empty,
+                skill = tracing::field::Empty
+            )
+        })
         .add_service(health)
         .add_service(reflection_v1)
         .add_service(reflection_v1alpha)

@@ -642,3 +642,148 @@ async fn bad_input_gets_the_right_status_and_loses_nothing() {
 fn status(e: anyhow::Error) -> tonic::Status {
     e.downcast::<tonic::Status>().expect("a gRPC status")
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn reflection_lists_every_service_in_v1_and_v1alpha() {
+    use tonic_reflection::pb::{v1, v1alpha};
+    let dir = tempfile::tempdir().unwrap();
+    let server = start(&config(dir.path())).await.unwrap();
+    let channel = tonic::transport::Endpoint::from_shared(format!("http://{}", server.addr))
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
+    let mut client = v1::server_reflection_client::ServerReflectionClient::new(channel.clone());
+    let request = v1::ServerReflectionRequest {
+        host: String::new(),
+        message_request: Some(v1::server_reflection_request::MessageRequest::ListServices(
+            String::new(),
+        )),
+    };
+    let mut replies = client
+        .server_reflection_info(tokio_stream::iter([request]))
+        .await
+        .unwrap()
+        .into_inner();
+    let reply = replies.message().await.unwrap().unwrap();
+    let Some(v1::server_reflection_response::MessageResponse::ListServicesResponse(list)) =
+        reply.message_response
+    else {
+        panic!("unexpected reply {reply:?}");
+    };
+    let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
+    for name in firl::server::SERVICE_NAMES
+        .iter()
+        .chain(&["grpc.health.v1.Health"])
+    {
+        assert!(
+            names.iter().any(|n| n == name),
+            "{name} missing from {names:?}"
+        );
+    }
+    let mut alpha = v1alpha::server_reflection_client::ServerReflectionClient::new(channel);
+    let request = v1alpha::ServerReflectionRequest {
+        host: String::new(),
+        message_request: Some(
+            v1alpha::server_reflection_request::MessageRequest::FileContainingSymbol(
+                "firl.v1.Acting".into(),
+            ),
+        ),
+    };
+    let mut replies = alpha
+        .server_reflection_info(tokio_stream::iter([request]))
+        .await
+        .unwrap()
+        .into_inner();
+    let reply = replies.message().await.unwrap().unwrap();
+    assert!(
+        matches!(
+            reply.message_response,
+            Some(v1alpha::server_reflection_response::MessageResponse::FileDescriptorResponse(_))
+        ),
+        "{reply:?}"
+    );
+    server.stop().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_job_left_running_by_a_crash_runs_again_at_start() {
+    use firl::service::records::{JobRecord, JobStateRecord, now_ms};
+    let dir = tempfile::tempdir().unwrap();
+    let spec = TaskSpec::open_doors(vec![Color::Red]);
+    {
+        let server = start(&config(dir.path())).await.unwrap();
+        let mut client = connect(server.addr).await;
+        client
+            .tasks
+            .create_task(pb::CreateTaskRequest {
+                spec: Some(paper_task_spec("crash")),
+            })
+            .await
+            .unwrap();
+        let demo = firl::demo::record_with_instructor(&spec, 1, 3)
+            .demonstrations
+            .remove(0);
+        client.upload_demo("crash", &demo, 8).await.unwrap();
+        server.stop().await.unwrap();
+    }
+    // What a crash mid-fit leaves behind: a job recorded as running, no controller.
+    let id = {
+        let store = firl::store::Store::open(dir.path()).unwrap();
+        let id = store.next_id("job").unwrap();
+        let job = JobRecord {
+            v: 1,
+            id,
+            task: "crash".into(),
+            state: JobStateRecord::Running,
+            epoch: 17,
+            loss: 0.5,
+            controller_version: 0,
+            error: String::new(),
+            trigger: "user".into(),
+            created_ms: now_ms(),
+            finished_ms: 0,
+        };
+        firl::store::Store::put(&store.jobs, &id.to_be_bytes(), &job).unwrap();
+        store.flush_blocking().unwrap();
+        id
+    };
+    let server = start(&config(dir.path())).await.unwrap();
+    let mut client = connect(server.addr).await;
+    let job = client.wait(&id.to_string()).await.unwrap();
+    assert_eq!(job.state, pb::JobState::Succeeded as i32, "{job:?}");
+    let task = client
+        .tasks
+        .get_task(pb::GetTaskRequest {
+            name: "crash".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(task.controller_version, 1);
+    server.stop().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn quickstart_runs_against_a_fresh_server() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = start(&config(dir.path())).await.unwrap();
+    let url = format!("http://{}", server.addr);
+    let rate = firl::client::quickstart(&url, "qs", vec![Color::Red, Color::Blue], 30, 0)
+        .await
+        .unwrap();
+    assert!(rate >= 0.8, "quickstart success {rate}");
+    // Running it again reuses the task, adds a demonstration and refits.
+    firl::client::quickstart(&url, "qs", vec![Color::Red, Color::Blue], 5, 1)
+        .await
+        .unwrap();
+    let mut client = connect(server.addr).await;
+    let demos = client
+        .demos
+        .list_demonstrations(pb::ListDemonstrationsRequest { task: "qs".into() })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(demos.demonstrations.len(), 2);
+    server.stop().await.unwrap();
+}
