@@ -200,6 +200,29 @@ pub fn service_bench(requests: usize, seconds: f64) -> anyhow::Result<()> {
         drop(tx);
         let stream = time("ActStream (per step)", &mut lat);
         println!("ratios to the floor: Act {:.2}x, ActStream {:.2}x", act / floor, stream / floor);
+        // Act while fits run back to back in the background (fits use the blocking pool).
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let (mut fitter, flag) = (client.clone(), stop.clone());
+        let fits = tokio::spawn(async move {
+            let mut n = 0u32;
+            while !flag.load(std::sync::atomic::Ordering::Relaxed) {
+                fitter.fit("bench").await?;
+                n += 1;
+            }
+            Ok::<u32, anyhow::Error>(n)
+        });
+        lat.clear();
+        for _ in 0..requests {
+            let t = Instant::now();
+            client
+                .acting
+                .act(pb::ActRequest { task: "bench".into(), controller_version: 0, observation: Some(obs.clone()) })
+                .await?;
+            lat.push(t.elapsed().as_secs_f64() * 1e6);
+        }
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        let during = time("Act (unary) while fitting", &mut lat);
+        println!("  ({} fits ran meanwhile; {:.2}x the idle Act p50)", fits.await??, during / act);
         for clients in [1usize, 8, 64] {
             let deadline = Instant::now() + std::time::Duration::from_secs_f64(seconds);
             let mut handles = Vec::new();

@@ -139,10 +139,10 @@ pub async fn start_with_shutdown(
             );
             set_health(&reporter, tonic_health::ServingStatus::NotServing).await;
         };
-        let serve = router.serve_with_incoming_shutdown(
-            tokio_stream::wrappers::TcpListenerStream::new(listener),
-            signal,
-        );
+        // No Nagle: small replies must not wait for delayed ACKs (40 ms stalls otherwise).
+        let incoming =
+            tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true));
+        let serve = router.serve_with_incoming_shutdown(incoming, signal);
         serve.await.context("serving")?;
         if tokio::time::timeout(grace, jobs.shutdown()).await.is_err() {
             tracing::warn!(
