@@ -18,6 +18,8 @@ pub struct Jobs {
     slots: Arc<Semaphore>,
     /// Fits in flight (for graceful shutdown).
     running: Arc<tokio::sync::RwLock<()>>,
+    /// Set by [`Jobs::shutdown`]: interrupted fits go back to queued and resume at next start.
+    stopping: AtomicBool,
 }
 
 fn job_key(id: u64) -> [u8; 8] {
@@ -32,6 +34,7 @@ impl Jobs {
             cancels: Mutex::default(),
             slots: Arc::new(Semaphore::new(workers.max(1))),
             running: Arc::default(),
+            stopping: AtomicBool::new(false),
         })
     }
 
@@ -125,6 +128,7 @@ impl Jobs {
 
     /// Cancels everything in flight and waits for running fits to stop.
     pub async fn shutdown(&self) {
+        self.stopping.store(true, Ordering::SeqCst);
         for flag in self.cancels.lock().expect("lock").values() {
             flag.store(true, Ordering::SeqCst);
         }
@@ -203,6 +207,12 @@ impl Jobs {
                     loss = controller.final_loss,
                     "fit succeeded"
                 );
+            }
+            Err(_) if self.stopping.load(Ordering::SeqCst) => {
+                // Interrupted by shutdown, not by a user: run it again at the next start.
+                job.state = JobStateRecord::Queued;
+                job.finished_ms = 0;
+                tracing::info!("fit interrupted by shutdown; it will resume at the next start");
             }
             Err(_) if cancel.load(Ordering::SeqCst) => {
                 job.state = JobStateRecord::Cancelled;

@@ -518,6 +518,8 @@ impl Library {
                 precondition(format!("fit failed: {msg}"))
             }
         })?;
+        // Version allocation and insert under one lock: concurrent fits get distinct versions.
+        let _guard = self.task_lock.lock().expect("lock");
         let version = {
             let existing: Vec<ControllerRecord> =
                 Store::scan(&self.store.controllers, &prefix(task_name))?;
