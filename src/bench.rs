@@ -178,15 +178,7 @@ pub fn service_bench(requests: usize, seconds: f64) -> anyhow::Result<()> {
             lat.push(t.elapsed().as_secs_f64() * 1e6);
         }
         let floor = time("Ping (gRPC floor, unary)", &mut lat);
-        lat.clear();
-        for _ in 0..requests {
-            let t = Instant::now();
-            client
-                .acting
-                .act(pb::ActRequest { task: "bench".into(), controller_version: 0, observation: Some(obs.clone()) })
-                .await?;
-            lat.push(t.elapsed().as_secs_f64() * 1e6);
-        }
+        let mut lat = act_latencies(&mut client, &obs, requests).await?;
         let act = time("Act (unary)", &mut lat);
         lat.clear();
         let (tx, rx) = tokio::sync::mpsc::channel::<pb::ActStreamRequest>(1);
@@ -211,15 +203,7 @@ pub fn service_bench(requests: usize, seconds: f64) -> anyhow::Result<()> {
             }
             Ok::<u32, anyhow::Error>(n)
         });
-        lat.clear();
-        for _ in 0..requests {
-            let t = Instant::now();
-            client
-                .acting
-                .act(pb::ActRequest { task: "bench".into(), controller_version: 0, observation: Some(obs.clone()) })
-                .await?;
-            lat.push(t.elapsed().as_secs_f64() * 1e6);
-        }
+        let mut lat = act_latencies(&mut client, &obs, requests).await?;
         stop.store(true, std::sync::atomic::Ordering::Relaxed);
         let during = time("Act (unary) while fitting", &mut lat);
         println!("  ({} fits ran meanwhile; {:.2}x the idle Act p50)", fits.await??, during / act);
@@ -256,6 +240,26 @@ pub fn service_bench(requests: usize, seconds: f64) -> anyhow::Result<()> {
         let _ = std::fs::remove_dir_all(&dir);
         Ok(())
     })
+}
+
+/// Latencies (µs) of `n` sequential unary Act calls on the bench task.
+async fn act_latencies(
+    client: &mut crate::client::Client,
+    obs: &crate::api::v1::Observation,
+    n: usize,
+) -> anyhow::Result<Vec<f64>> {
+    let mut lat = Vec::with_capacity(n);
+    for _ in 0..n {
+        let t = Instant::now();
+        let request = crate::api::v1::ActRequest {
+            task: "bench".into(),
+            controller_version: 0,
+            observation: Some(obs.clone()),
+        };
+        client.acting.act(request).await?;
+        lat.push(t.elapsed().as_secs_f64() * 1e6);
+    }
+    Ok(lat)
 }
 
 fn tempfile_dir() -> anyhow::Result<std::path::PathBuf> {

@@ -406,6 +406,15 @@ fn average_curves(curves: &[Vec<(f64, f64)>]) -> Vec<(f64, f64)> {
         .collect()
 }
 
+/// `(env steps, greedy success)` of the points that had a periodic greedy evaluation.
+fn greedy_curve<'a>(
+    points: impl Iterator<Item = (u64, Option<&'a EvalResult>)>,
+) -> Vec<(f64, f64)> {
+    points
+        .filter_map(|(steps, g)| g.map(|g| (steps as f64, g.success_rate)))
+        .collect()
+}
+
 fn ppo_baseline(cfg: &ReproduceConfig, spec: &TaskSpec) -> MethodRuns {
     let (mut evals, mut curves) = (Vec::new(), Vec::new());
     for seed in 0..cfg.seeds as u64 {
@@ -429,16 +438,9 @@ fn ppo_baseline(cfg: &ReproduceConfig, spec: &TaskSpec) -> MethodRuns {
             cfg.episodes,
             held_out_seed(seed),
         ));
-        curves.push(
-            out.curve
-                .iter()
-                .filter_map(|p| {
-                    p.greedy
-                        .as_ref()
-                        .map(|g| (p.env_steps as f64, g.success_rate))
-                })
-                .collect(),
-        );
+        curves.push(greedy_curve(
+            out.curve.iter().map(|p| (p.env_steps, p.greedy.as_ref())),
+        ));
     }
     MethodRuns {
         name: "PPO (flat, 147-dim obs)".into(),
@@ -475,16 +477,9 @@ fn apex_baseline(cfg: &ReproduceConfig, spec: &TaskSpec) -> MethodRuns {
             cfg.episodes,
             held_out_seed(seed),
         ));
-        curves.push(
-            out.curve
-                .iter()
-                .filter_map(|p| {
-                    p.greedy
-                        .as_ref()
-                        .map(|g| (p.env_steps as f64, g.success_rate))
-                })
-                .collect(),
-        );
+        curves.push(greedy_curve(
+            out.curve.iter().map(|p| (p.env_steps, p.greedy.as_ref())),
+        ));
     }
     MethodRuns {
         name: "APEX-DQN (4 actors, dueling, 3-step double Q, PER)".into(),
