@@ -224,6 +224,9 @@ pub struct TrainSkillArgs {
     /// Adam learning rate (annealed linearly to 0).
     #[arg(long, default_value_t = 1e-3)]
     pub lr: f64,
+    /// Entropy bonus coefficient.
+    #[arg(long, default_value_t = 0.01)]
+    pub entropy_coef: f32,
     /// Hidden layer widths.
     #[arg(long, value_delimiter = ',', default_value = "64,64")]
     pub hidden: Vec<usize>,
@@ -722,6 +725,7 @@ fn run_train_skill(args: TrainSkillArgs) -> Result<()> {
         total_steps: args.steps,
         n_envs: args.envs,
         learning_rate: args.lr,
+        entropy_coef: args.entropy_coef,
         hidden: args.hidden.clone(),
         cell_embed: args.cell_embed,
         cell_detectors: !args.no_cell_detectors,
