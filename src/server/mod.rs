@@ -34,7 +34,18 @@ impl Running {
         if let Some(tx) = self.stop.take() {
             let _ = tx.send(());
         }
-        self.handle.await.context("server task")?
+        (&mut self.handle).await.context("server task")??;
+        // Streams and jobs spawned by requests may still hold the library for a moment after
+        // the last connection closed; the database closes (and its lock is released) only when
+        // the last holder is gone, so wait for that before reporting the server stopped.
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+        while Arc::strong_count(&self.lib) > 1 {
+            if std::time::Instant::now() > deadline {
+                anyhow::bail!("the store is still in use 10 s after shutdown");
+            }
+            tokio::time::sleep(std::time::Duration::from_millis(5)).await;
+        }
+        Ok(())
     }
 }
 
