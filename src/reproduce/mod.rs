@@ -175,23 +175,32 @@ fn firl_seeds(
         .collect()
 }
 
-fn success_row(name: &str, runs: &[(FirlRun, f64)], extra: &str) -> Vec<String> {
-    let succ: Vec<f64> = runs.iter().map(|(r, _)| r.eval.success_rate).collect();
-    let rew: Vec<f64> = runs.iter().map(|(r, _)| r.eval.mean_return).collect();
-    let opt: Vec<f64> = runs.iter().map(|(_, o)| *o).collect();
+/// The outcome columns shared by every table: avg reward ± std, success % ± std, the
+/// instructor's optimum % and success as a share of it (all over seeds).
+fn outcome_cells(evals: &[&EvalResult], optimum: &[f64]) -> Vec<String> {
+    let succ: Vec<f64> = evals.iter().map(|e| e.success_rate).collect();
+    let rew: Vec<f64> = evals.iter().map(|e| e.mean_return).collect();
     let of_opt: Vec<f64> = succ
         .iter()
-        .zip(&opt)
+        .zip(optimum)
         .map(|(s, o)| s / o.max(1e-9))
         .collect();
     vec![
-        name.to_string(),
-        extra.to_string(),
         pm(&rew),
         pct(&succ),
-        format!("{:.1}", 100.0 * mean_std(&opt).0),
+        format!("{:.1}", 100.0 * mean_std(optimum).0),
         format!("{:.1}", 100.0 * mean_std(&of_opt).0),
     ]
+}
+
+fn success_row(name: &str, runs: &[(FirlRun, f64)], extra: &str) -> Vec<String> {
+    let evals: Vec<&EvalResult> = runs.iter().map(|(r, _)| &r.eval).collect();
+    let opt: Vec<f64> = runs.iter().map(|(_, o)| *o).collect();
+    [
+        vec![name.to_string(), extra.to_string()],
+        outcome_cells(&evals, &opt),
+    ]
+    .concat()
 }
 
 pub fn ablation(cfg: &ReproduceConfig, pool: &[Skill]) -> Result<Table> {
@@ -342,9 +351,7 @@ pub fn harder(cfg: &ReproduceConfig, pool: &[Skill]) -> Result<Table> {
             .map_err(anyhow::Error::msg)
             .context(name.clone())?;
         let runs = firl_seeds(cfg, pool, &spec, &FirlOptions::default(), 1)?;
-        let mut row = success_row(&name, &runs, &spec.max_steps().to_string());
-        row.truncate(6);
-        t.row(row);
+        t.row(success_row(&name, &runs, &spec.max_steps().to_string()));
     }
     Ok(t)
 }
@@ -519,22 +526,12 @@ fn bc_baseline(cfg: &ReproduceConfig, spec: &TaskSpec) -> MethodRuns {
 }
 
 fn method_row(m: &MethodRuns, optimum: &[f64]) -> Vec<String> {
-    let succ: Vec<f64> = m.evals.iter().map(|e| e.success_rate).collect();
-    let rew: Vec<f64> = m.evals.iter().map(|e| e.mean_return).collect();
-    let of_opt: Vec<f64> = succ
-        .iter()
-        .zip(optimum)
-        .map(|(s, o)| s / o.max(1e-9))
-        .collect();
-    vec![
-        m.name.clone(),
-        m.demos.clone(),
-        m.env_steps.clone(),
-        pm(&rew),
-        pct(&succ),
-        format!("{:.1}", 100.0 * mean_std(optimum).0),
-        format!("{:.1}", 100.0 * mean_std(&of_opt).0),
+    let evals: Vec<&EvalResult> = m.evals.iter().collect();
+    [
+        vec![m.name.clone(), m.demos.clone(), m.env_steps.clone()],
+        outcome_cells(&evals, optimum),
     ]
+    .concat()
 }
 
 /// Table 2 and the learning-curve plot.
