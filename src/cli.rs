@@ -239,6 +239,17 @@ pub struct TrainSkillArgs {
     /// Grid side including walls.
     #[arg(long, default_value_t = 9)]
     pub size: usize,
+    /// Shaping for training only: subtracted from each step's reward when it returns to a state
+    /// already visited in the episode (a greedy memoryless policy that does so loops forever).
+    #[arg(long, default_value_t = 0.0)]
+    pub revisit_penalty: f32,
+    /// Continue training from this skill package's weights (same --hidden and --cell-embed)
+    /// on the last curriculum stage only; the critic starts fresh.
+    #[arg(long)]
+    pub init: Option<PathBuf>,
+    /// Updates at the start that train only the critic (useful with --init).
+    #[arg(long, default_value_t = 0)]
+    pub critic_warmup: usize,
     /// Most doors of other colours in the last curriculum stage (stages: 0 from the start,
     /// up to 2 from 150k steps, up to this from 400k; evaluation uses the standard 2..=5).
     #[arg(long, default_value_t = 5)]
@@ -715,7 +726,17 @@ fn run_train_skill(args: TrainSkillArgs) -> Result<()> {
     let mut eval_spec = TaskSpec::open_one_door(args.color);
     eval_spec.size = args.size;
     eval_spec.validate().map_err(anyhow::Error::msg)?;
-    let curriculum = crate::learn::skills::default_curriculum(&eval_spec, args.max_others);
+    let mut curriculum = crate::learn::skills::default_curriculum(&eval_spec, args.max_others);
+    let init = args
+        .init
+        .as_deref()
+        .map(crate::policy::SkillPackage::load)
+        .transpose()?;
+    if init.is_some() {
+        // A trained skill needs no easy stages.
+        let (_, last) = curriculum.pop().expect("curriculum has stages");
+        curriculum = vec![(0, last)];
+    }
     for (_, spec) in &curriculum {
         spec.validate()
             .map_err(anyhow::Error::msg)
@@ -729,6 +750,8 @@ fn run_train_skill(args: TrainSkillArgs) -> Result<()> {
         hidden: args.hidden.clone(),
         cell_embed: args.cell_embed,
         cell_detectors: !args.no_cell_detectors,
+        revisit_penalty: args.revisit_penalty,
+        critic_warmup_updates: args.critic_warmup,
         seed: args.seed,
         stop_at_success: args.stop_at,
         eval_every: args.eval_every,
@@ -778,9 +801,10 @@ fn run_train_skill(args: TrainSkillArgs) -> Result<()> {
         &curriculum,
         &eval_spec,
         &cfg,
+        init.as_ref(),
         args.eval_episodes,
         &mut on_point,
-    );
+    )?;
     bar.finish_and_clear();
     trained.package.save(&args.out)?;
     let mut csv = String::from(

@@ -216,7 +216,7 @@ pub struct StepEvent {
 }
 
 /// A square MiniGrid world with its agent.
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq, Eq, Hash)]
 pub struct World {
     size: usize,
     cells: Vec<Cell>,
@@ -249,6 +249,14 @@ impl World {
 
     pub fn size(&self) -> usize {
         self.size
+    }
+
+    /// A fingerprint of the whole state (cells, agent, carried object), to spot revisits.
+    pub fn state_key(&self) -> u64 {
+        use std::hash::{Hash, Hasher};
+        let mut h = std::collections::hash_map::DefaultHasher::new();
+        self.hash(&mut h);
+        h.finish()
     }
 
     #[inline]

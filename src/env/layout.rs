@@ -159,7 +159,6 @@ impl Layout {
             }
             Ok(())
         };
-        place("agent.pos".into(), self.agent.pos)?;
         for (k, pos) in self.walls.iter().enumerate() {
             place(format!("walls[{k}]"), *pos)?;
             world.set(pos[0], pos[1], Cell::Wall);
@@ -179,7 +178,21 @@ impl Layout {
             place(format!("objects[{k}].pos"), obj.pos)?;
             world.set(obj.pos[0], obj.pos[1], pickable(obj.kind, obj.color));
         }
-        world.agent_pos = (self.agent.pos[0], self.agent.pos[1]);
+        // The agent may stand in an open door (MiniGrid lets it walk through), nowhere else taken.
+        let [ax, ay] = self.agent.pos;
+        let in_open_door = ax < n
+            && ay < n
+            && matches!(
+                world.get(ax, ay),
+                Cell::Door {
+                    state: DoorState::Open,
+                    ..
+                }
+            );
+        if !in_open_door {
+            place("agent.pos".into(), self.agent.pos)?;
+        }
+        world.agent_pos = (ax, ay);
         world.agent_dir = self.agent.dir;
         world.carrying = self.carrying.map(|c| pickable(c.kind, c.color));
         Ok(world)
@@ -265,10 +278,23 @@ mod tests {
     }
 
     #[test]
+    fn an_agent_in_an_open_door_round_trips() {
+        // Walking through an open door is a reachable state, so its layout must load again.
+        let text = r#"{"size": 6, "agent": {"pos": [2, 1], "dir": 0}, "doors": [{"pos": [2, 1], "color": "red", "state": "open"}]}"#;
+        let layout = Layout::from_json(text).unwrap();
+        let world = layout.build_world().unwrap();
+        assert_eq!(world.agent_pos, (2, 1));
+        assert_eq!(Layout::from_world(&world, None), layout);
+    }
+
+    #[test]
     fn rejects_bad_layouts_naming_the_field() {
-        let base = r#"{"size": 6, "agent": {"pos": [1, 1], "dir": 0}, "doors": [{"pos": [1, 1], "color": "red", "state": "open"}]}"#;
-        let err = Layout::from_json(base).unwrap_err().to_string();
-        assert!(err.contains("doors[0].pos"), "{err}");
+        let closed = r#"{"size": 6, "agent": {"pos": [1, 1], "dir": 0}, "doors": [{"pos": [1, 1], "color": "red", "state": "closed"}]}"#;
+        let err = Layout::from_json(closed).unwrap_err().to_string();
+        assert!(err.contains("agent.pos"), "{err}");
+        let two_doors = r#"{"size": 6, "agent": {"pos": [1, 1], "dir": 0}, "doors": [{"pos": [2, 1], "color": "red", "state": "open"}, {"pos": [2, 1], "color": "blue", "state": "open"}]}"#;
+        let err = Layout::from_json(two_doors).unwrap_err().to_string();
+        assert!(err.contains("doors[1].pos"), "{err}");
         let edge = r#"{"size": 6, "agent": {"pos": [5, 1], "dir": 0}}"#;
         assert!(
             Layout::from_json(edge)

@@ -18,6 +18,8 @@ pub struct VecStep {
     pub reward: f32,
     pub terminated: bool,
     pub truncated: bool,
+    /// The step led to a state (whole world and agent) already visited in this episode.
+    pub revisit: bool,
     /// Set when the episode ended on this step: its return, length and success.
     pub finished: Option<(f32, usize, bool)>,
 }
@@ -26,6 +28,8 @@ pub struct VecEnv {
     spec: TaskSpec,
     episodes: Vec<Episode>,
     returns: Vec<f32>,
+    /// State keys visited by each running episode (episodes are short, so a list will do).
+    visited: Vec<Vec<u64>>,
     seeds: ChaCha8Rng,
     raw: [u8; OBS_LEN],
 }
@@ -34,11 +38,13 @@ impl VecEnv {
     /// `n` episodes of `spec`; every episode seed is drawn from a stream seeded by `seed`.
     pub fn new(spec: TaskSpec, n: usize, seed: u64) -> VecEnv {
         let mut seeds = ChaCha8Rng::seed_from_u64(seed);
-        let episodes = (0..n).map(|_| spec.generate(seeds.random())).collect();
+        let episodes: Vec<Episode> = (0..n).map(|_| spec.generate(seeds.random())).collect();
+        let visited = episodes.iter().map(|e| vec![e.world.state_key()]).collect();
         VecEnv {
             spec,
             episodes,
             returns: vec![0.0; n],
+            visited,
             seeds,
             raw: [0; OBS_LEN],
         }
@@ -76,10 +82,16 @@ impl VecEnv {
         for (k, &action) in actions.iter().enumerate() {
             let t = self.episodes[k].step(action);
             self.returns[k] += t.reward;
+            let key = self.episodes[k].world.state_key();
+            let revisit = self.visited[k].contains(&key);
+            if !revisit {
+                self.visited[k].push(key);
+            }
             let mut s = VecStep {
                 reward: t.reward,
                 terminated: t.terminated,
                 truncated: t.truncated,
+                revisit,
                 finished: None,
             };
             if t.done() {
@@ -87,8 +99,32 @@ impl VecEnv {
                 s.finished = Some((self.returns[k], ep.steps(), ep.is_success()));
                 self.returns[k] = 0.0;
                 self.episodes[k] = self.spec.generate(self.seeds.random());
+                self.visited[k].clear();
+                self.visited[k].push(self.episodes[k].world.state_key());
             }
             out.push(s);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::Color;
+
+    #[test]
+    fn flags_steps_that_return_to_a_visited_state() {
+        let mut envs = VecEnv::new(TaskSpec::open_one_door(Color::Red), 2, 7);
+        let mut out = Vec::new();
+        let mut revisits = Vec::new();
+        // Four left turns bring the agent back to where it started; the fifth turn is a
+        // direction it already faced.
+        for _ in 0..5 {
+            envs.step(&[Action::Left, Action::Right], &mut out);
+            assert!(out.iter().all(|s| s.finished.is_none()));
+            revisits.push(out[0].revisit);
+            assert_eq!(out[0].revisit, out[1].revisit);
+        }
+        assert_eq!(revisits, [false, false, false, true, true]);
     }
 }

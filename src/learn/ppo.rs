@@ -9,7 +9,7 @@ use crate::env::grid::VIEW;
 use crate::env::vec_env::{VecEnv, VecStep};
 use crate::env::{Action, Episode, OBS_LEN, TaskSpec};
 use crate::policy::skill::greedy_actions;
-use crate::policy::{Activation, CellMlp, CellMlpConfig, Mlp, MlpConfig};
+use crate::policy::{Activation, CellMlp, CellMlpConfig, LayerWeights, Mlp, MlpConfig};
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
 use burn::tensor::activation::log_softmax;
@@ -42,6 +42,15 @@ pub struct PpoConfig {
     /// MiniGrid-style speed shaping for training only: a success pays `1 − 0.9·steps/max_steps`
     /// instead of 1, so the shortest route is preferred.
     pub speed_shaping: bool,
+    /// Training-only shaping: subtracted from the reward of every step that returns to a state
+    /// (whole world and agent) already visited in the episode. A memoryless greedy policy
+    /// that revisits a state loops forever, so this teaches the greedy policy not to loop.
+    #[serde(default)]
+    pub revisit_penalty: f32,
+    /// Updates at the start that train only the critic (for a warm-started actor, so a fresh
+    /// critic's advantages do not undo it).
+    #[serde(default)]
+    pub critic_warmup_updates: usize,
     pub seed: u64,
     /// Greedy evaluation every this many env steps (0: never) on `eval_episodes` episodes.
     pub eval_every: u64,
@@ -72,6 +81,8 @@ impl Default for PpoConfig {
             cell_embed: 20,
             cell_detectors: true,
             speed_shaping: true,
+            revisit_penalty: 0.0,
+            critic_warmup_updates: 0,
             seed: 0,
             eval_every: 50_000,
             eval_episodes: 500,
@@ -138,6 +149,17 @@ fn scalar(t: Tensor<1>) -> f32 {
 /// A training curriculum: `(first env step, task)` stages in increasing order, the first at 0.
 pub type Curriculum = [(u64, TaskSpec)];
 
+/// The actor (`outputs` = 7) or critic (1) network a config trains.
+pub fn net_config(cfg: &PpoConfig, outputs: usize) -> CellMlpConfig {
+    CellMlpConfig::new(
+        VIEW * VIEW,
+        3,
+        cfg.cell_embed,
+        [cfg.hidden.clone(), vec![outputs]].concat(),
+    )
+    .with_detectors(cfg.cell_detectors)
+}
+
 /// Trains a policy on the `curriculum`; `on_point` sees every curve point as it is produced.
 ///
 /// Periodic greedy evaluations run on `eval_spec` (the distribution the skill is meant for,
@@ -148,22 +170,29 @@ pub fn train(
     cfg: &PpoConfig,
     on_point: &mut dyn FnMut(&CurvePoint),
 ) -> PpoOutcome {
+    train_from(curriculum, eval_spec, cfg, None, on_point)
+}
+
+/// [`train`], with the actor optionally starting from given weights (the shared per-cell
+/// layer and the body, as [`CellMlp::split_exported`] returns them) instead of fresh ones.
+pub fn train_from(
+    curriculum: &Curriculum,
+    eval_spec: &TaskSpec,
+    cfg: &PpoConfig,
+    init_actor: Option<&(Option<LayerWeights>, Vec<LayerWeights>)>,
+    on_point: &mut dyn FnMut(&CurvePoint),
+) -> PpoOutcome {
     let started = std::time::Instant::now();
     let train_dev = Device::flex().autodiff();
     let infer_dev = Device::flex();
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let n_actions = Action::COUNT;
-    let net_config = |out: usize| {
-        CellMlpConfig::new(
-            VIEW * VIEW,
-            3,
-            cfg.cell_embed,
-            [cfg.hidden.clone(), vec![out]].concat(),
-        )
-        .with_detectors(cfg.cell_detectors)
-    };
-    let (actor_config, critic_config) = (net_config(n_actions), net_config(1));
+    let (actor_config, critic_config) = (net_config(cfg, n_actions), net_config(cfg, 1));
     let (embed, body) = actor_config.init_layers(0.01, &mut rng);
+    let (embed, body) = match init_actor {
+        Some((e, b)) => (e.clone(), b.clone()),
+        None => (embed, body),
+    };
     let actor = actor_config.init_with(embed.as_ref(), &body, &train_dev);
     let (embed, body) = critic_config.init_layers(1.0, &mut rng);
     let critic = critic_config.init_with(embed.as_ref(), &body, &train_dev);
@@ -243,6 +272,9 @@ pub fn train(
                         r = r - 1.0 + (1.0 - 0.9 * len as f32 / max_steps);
                     }
                 }
+                if s.revisit {
+                    r -= cfg.revisit_penalty;
+                }
                 rewards[t * n + k] = r;
                 ended[t * n + k] = s.finished.is_some();
             }
@@ -311,8 +343,14 @@ pub fn train(
                     .reshape([1]);
                 let value = model.critic.forward(x).reshape([m]);
                 let value_loss = (value - ret).square().mean().mul_scalar(0.5);
-                let loss = policy_loss.clone() + value_loss.clone().mul_scalar(cfg.value_coef)
-                    - entropy.clone().mul_scalar(cfg.entropy_coef);
+                let actor_weight = if update < cfg.critic_warmup_updates as u64 {
+                    0.0
+                } else {
+                    1.0
+                };
+                let loss = (policy_loss.clone() - entropy.clone().mul_scalar(cfg.entropy_coef))
+                    .mul_scalar(actor_weight)
+                    + value_loss.clone().mul_scalar(cfg.value_coef);
                 let mut grads = GradientsParams::from_grads(loss.backward(), &model);
                 clip_grad_norm(&model, &mut grads, cfg.max_grad_norm);
                 model = optim.step(lr, model, grads);

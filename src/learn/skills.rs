@@ -1,7 +1,7 @@
 //! Training and evaluating colour skills (`OpenOneDoor(colour)`) as skill packages.
 
 use super::eval::{EvalResult, evaluate};
-use super::ppo::{Curriculum, CurvePoint, PpoConfig, train};
+use super::ppo::{Curriculum, CurvePoint, PpoConfig, train_from};
 use crate::env::{Color, TaskSpec};
 use crate::policy::skill::{
     ActionSpec, EvalInfo, ObservationSpec, SKILL_FORMAT, SKILL_VERSION, TrainingInfo,
@@ -25,16 +25,25 @@ pub fn skill_name(color: Color) -> String {
 /// and returns the package with training and evaluation metadata.
 ///
 /// `curriculum` is the training distribution over time (easier episodes first);
-/// `eval_spec` is the task the skill is judged on, for model selection and the final numbers.
+/// `eval_spec` is the task the skill is judged on, for model selection and the final numbers;
+/// `init`, when given, is a package whose actor training continues from (same network shape).
 pub fn train_color_skill(
     curriculum: &Curriculum,
     eval_spec: &TaskSpec,
     cfg: &PpoConfig,
+    init: Option<&SkillPackage>,
     eval_episodes: usize,
     on_point: &mut dyn FnMut(&CurvePoint),
-) -> TrainedSkill {
+) -> anyhow::Result<TrainedSkill> {
     let target = eval_spec.order()[0];
-    let outcome = train(curriculum, eval_spec, cfg, on_point);
+    let init_actor = init
+        .map(|p| {
+            super::ppo::net_config(cfg, crate::env::Action::COUNT)
+                .split_exported(&p.weights)
+                .map_err(|e| anyhow::anyhow!("--init {}: {e}", p.meta.name))
+        })
+        .transpose()?;
+    let outcome = train_from(curriculum, eval_spec, cfg, init_actor.as_ref(), on_point);
     let meta = SkillMeta {
         format: SKILL_FORMAT.into(),
         version: SKILL_VERSION,
@@ -56,17 +65,18 @@ pub fn train_color_skill(
             seed: cfg.seed,
             wall_seconds: outcome.wall_seconds,
             hyperparameters: serde_json::to_value(cfg).expect("config serialises"),
+            init_weights_sha256: init.map(|p| p.meta.weights_sha256.clone()),
         }),
         eval: None,
     };
     let mut skill = Skill::from_net(meta, outcome.actor_config, outcome.actor);
     let result = evaluate(&mut skill, eval_spec, eval_episodes, EVAL_SEED);
     skill.package.meta.eval = Some(eval_info(eval_spec, &result));
-    TrainedSkill {
+    Ok(TrainedSkill {
         package: skill.package,
         curve: outcome.curve,
         steps_to_target: outcome.steps_to_target,
-    }
+    })
 }
 
 pub fn eval_info(task: &TaskSpec, r: &EvalResult) -> EvalInfo {

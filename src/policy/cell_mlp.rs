@@ -47,6 +47,57 @@ impl CellMlpConfig {
         sizes
     }
 
+    /// The inverse of [`CellMlp::export`]: the shared layer and the body from an exported
+    /// plain MLP's layers, or an error if the shapes differ from this config's or the first
+    /// layer is not one per-cell layer repeated block-diagonally.
+    pub fn split_exported(
+        &self,
+        layers: &[LayerWeights],
+    ) -> Result<(Option<LayerWeights>, Vec<LayerWeights>), String> {
+        let sizes = self.exported_sizes();
+        let actual: Vec<usize> = layers
+            .first()
+            .map(|l| l.inputs)
+            .into_iter()
+            .chain(layers.iter().map(|l| l.outputs))
+            .collect();
+        if actual != sizes {
+            return Err(format!("layer sizes {actual:?}, expected {sizes:?}"));
+        }
+        if self.embed == 0 {
+            return Ok((None, layers.to_vec()));
+        }
+        let first = &layers[0];
+        let (d, c, inputs) = (self.embed, self.channels, first.inputs);
+        let mut embed = LayerWeights {
+            inputs: c,
+            outputs: d,
+            weight: vec![0.0; d * c],
+            bias: first.bias[..d].to_vec(),
+        };
+        for f in 0..d {
+            embed.weight[f * c..(f + 1) * c]
+                .copy_from_slice(&first.weight[f * inputs..f * inputs + c]);
+        }
+        for out in 0..first.outputs {
+            let (cell, f) = (out / d, out % d);
+            for i in 0..inputs {
+                let expected = if i / c == cell {
+                    embed.weight[f * c + i % c]
+                } else {
+                    0.0
+                };
+                if first.weight[out * inputs + i] != expected {
+                    return Err("first layer is not a shared per-cell layer".into());
+                }
+            }
+            if first.bias[out] != embed.bias[f] {
+                return Err("first layer biases differ between cells".into());
+            }
+        }
+        Ok((Some(embed), layers[1..].to_vec()))
+    }
+
     fn body_config(&self) -> MlpConfig {
         let first = if self.embed > 0 {
             self.cells * self.embed
@@ -213,6 +264,25 @@ mod tests {
         for (x, y) in a.iter().zip(&b) {
             assert!((x - y).abs() < 1e-5, "{a:?} vs {b:?}");
         }
+    }
+
+    #[test]
+    fn split_exported_inverts_export() {
+        let device = Device::flex();
+        let cfg = CellMlpConfig::new(49, 3, 20, vec![16, 7]).with_detectors(true);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(6);
+        let (embed, body) = cfg.init_layers(1.0, &mut rng);
+        let net = cfg.init_with(embed.as_ref(), &body, &device);
+        let (_, exported) = net.export();
+        let (embed2, body2) = cfg.split_exported(&exported).unwrap();
+        assert_eq!(embed2.as_ref(), embed.as_ref());
+        assert_eq!(body2, body);
+        // A first layer that mixes cells is not a shared per-cell layer.
+        let mut mixed = exported.clone();
+        mixed[0].weight[5] = 0.5;
+        assert!(cfg.split_exported(&mixed).is_err());
+        let wrong = CellMlpConfig::new(49, 3, 20, vec![32, 7]);
+        assert!(wrong.split_exported(&exported).is_err());
     }
 
     #[test]

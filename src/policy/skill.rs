@@ -79,6 +79,9 @@ pub struct TrainingInfo {
     pub seed: u64,
     pub wall_seconds: f64,
     pub hyperparameters: serde_json::Value,
+    /// Training continued from this skill package (its weights' SHA-256), not fresh weights.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init_weights_sha256: Option<String>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

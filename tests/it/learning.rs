@@ -23,7 +23,8 @@ fn ppo_skill_beats_random_and_round_trips_as_a_package() {
         eval_episodes: 100,
         ..PpoConfig::default()
     };
-    let trained = train_color_skill(&[(0, spec.clone())], &spec, &cfg, 300, &mut |_| {});
+    let trained =
+        train_color_skill(&[(0, spec.clone())], &spec, &cfg, None, 300, &mut |_| {}).unwrap();
     let learned = trained.package.meta.eval.clone().expect("evaluated");
     let random = evaluate(
         &mut RandomAgent(rand_chacha::ChaCha8Rng::seed_from_u64(9)),
