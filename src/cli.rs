@@ -57,6 +57,26 @@ pub enum Command {
         #[arg(long, value_delimiter = ',')]
         task: Option<Vec<Color>>,
     },
+    /// Check a skill pool for a task before fitting: play each episode with the skill of the
+    /// next door in order (what a perfectly fitted controller does) and explain the failures
+    /// (loops, running out of steps, wrong doors) and the steps lost per stage.
+    EvalPool {
+        /// Folder with the six colour skill packages.
+        #[arg(long, default_value = "skills")]
+        skills: PathBuf,
+        #[command(flatten)]
+        task: TaskArgs,
+        #[arg(long, default_value_t = 1000)]
+        episodes: usize,
+        /// Seed of the first episode (default: a range no training, demonstration or
+        /// reproduce evaluation uses).
+        #[arg(long, default_value_t = 4_000_000_000)]
+        seed: u64,
+        /// Use full-information single-door planners instead of the skills: the ceiling of
+        /// one skill per door.
+        #[arg(long)]
+        planners: bool,
+    },
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -437,6 +457,58 @@ pub fn run(cli: Cli) -> Result<()> {
                 r.mean_return,
                 r.std_return,
                 r.mean_length
+            );
+            Ok(())
+        }
+        Command::EvalPool {
+            skills,
+            task,
+            episodes,
+            seed,
+            planners,
+        } => {
+            use crate::learn::pool_check::{check_planners, check_pool};
+            let spec = task.spec()?;
+            let c = if planners {
+                check_planners(&spec, episodes, seed)
+            } else {
+                check_pool(
+                    &crate::learn::skills::load_color_pool(&skills)?,
+                    &spec,
+                    episodes,
+                    seed,
+                )
+            };
+            let who = if planners {
+                "single-door planners"
+            } else {
+                "the next door's skill"
+            };
+            let pct = |n: usize| 100.0 * n as f64 / c.episodes.max(1) as f64;
+            println!(
+                "{spec} with {who}, {} episodes (seeds {seed}..{}):",
+                c.episodes,
+                seed + episodes as u64
+            );
+            println!(
+                "  success {:.1}% (instructor's optimum {:.1}%; {:.1}% of it), mean length {:.2} (optimum {:.2} on the same episodes)",
+                100.0 * c.success_rate(),
+                100.0 * c.optimum_rate(),
+                100.0 * c.success_rate() / c.optimum_rate().max(f64::MIN_POSITIVE),
+                c.mean_length,
+                c.optimum_length
+            );
+            println!(
+                "  failures: {} loops ({:.1}%: revisited a state, so never leaves it), {} slow ({:.1}%: out of steps without a loop), {} wrong doors",
+                c.loops,
+                pct(c.loops),
+                c.slow,
+                pct(c.slow),
+                c.wrong_doors
+            );
+            println!(
+                "  steps beyond the single-door optimum per stage: {:.2} with the door in view at the stage's start ({} stages), {:.2} out of view ({} stages)",
+                c.excess_in_view, c.stages_in_view, c.excess_out_of_view, c.stages_out_of_view
             );
             Ok(())
         }

@@ -37,6 +37,26 @@ pub enum TaskKind {
     },
 }
 
+impl std::fmt::Display for TaskSpec {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match &self.kind {
+            TaskKind::OpenDoors { order, distractors } => {
+                let names: Vec<&str> = order.iter().map(|c| c.name()).collect();
+                write!(f, "OpenDoors({})", names.join(", "))?;
+                if *distractors > 0 {
+                    write!(f, " + {distractors} distractors")?;
+                }
+            }
+            TaskKind::OpenOneDoor {
+                target,
+                min_others,
+                max_others,
+            } => write!(f, "OpenOneDoor({target}, {min_others}–{max_others} others)")?,
+        }
+        write!(f, " {0}x{0}", self.size)
+    }
+}
+
 impl TaskSpec {
     pub fn open_doors(order: Vec<Color>) -> TaskSpec {
         TaskSpec {

@@ -4,7 +4,7 @@ use super::eval::{EvalResult, evaluate};
 use super::ppo::{Curriculum, CurvePoint, PpoConfig, train_from};
 use crate::env::{Color, TaskSpec};
 use crate::policy::skill::{
-    ActionSpec, EvalInfo, ObservationSpec, SKILL_FORMAT, SKILL_VERSION, TrainingInfo,
+    ActionSpec, EvalInfo, InitFrom, ObservationSpec, SKILL_FORMAT, SKILL_VERSION, TrainingInfo,
 };
 use crate::policy::{Skill, SkillMeta, SkillPackage};
 
@@ -65,7 +65,19 @@ pub fn train_color_skill(
             seed: cfg.seed,
             wall_seconds: outcome.wall_seconds,
             hyperparameters: serde_json::to_value(cfg).expect("config serialises"),
-            init_weights_sha256: init.map(|p| p.meta.weights_sha256.clone()),
+            init: init.map(|p| {
+                let (env_steps, wall_seconds) = p
+                    .meta
+                    .training
+                    .as_ref()
+                    .map_or((0, 0.0), TrainingInfo::total_env_steps);
+                InitFrom {
+                    name: p.meta.name.clone(),
+                    weights_sha256: p.meta.weights_sha256.clone(),
+                    env_steps,
+                    wall_seconds,
+                }
+            }),
         }),
         eval: None,
     };

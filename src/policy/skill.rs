@@ -79,9 +79,31 @@ pub struct TrainingInfo {
     pub seed: u64,
     pub wall_seconds: f64,
     pub hyperparameters: serde_json::Value,
-    /// Training continued from this skill package (its weights' SHA-256), not fresh weights.
+    /// Training continued from another skill package instead of fresh weights.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub init_weights_sha256: Option<String>,
+    pub init: Option<InitFrom>,
+}
+
+/// The package a training run continued from, and the training behind it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct InitFrom {
+    pub name: String,
+    pub weights_sha256: String,
+    /// Env steps and wall time of all training behind the starting weights (its own run and
+    /// whatever that one continued from).
+    pub env_steps: u64,
+    pub wall_seconds: f64,
+}
+
+impl TrainingInfo {
+    /// Env steps and wall time of this run plus all runs it continued from.
+    pub fn total_env_steps(&self) -> (u64, f64) {
+        let (steps, secs) = self
+            .init
+            .as_ref()
+            .map_or((0, 0.0), |i| (i.env_steps, i.wall_seconds));
+        (steps + self.env_steps, secs + self.wall_seconds)
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

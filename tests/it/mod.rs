@@ -2,5 +2,6 @@ mod cli;
 mod golden;
 mod learning;
 mod library;
+mod pool_check;
 mod reproduce;
 mod service;
