@@ -62,3 +62,90 @@ fn ppo_skill_beats_random_and_round_trips_as_a_package() {
             .contains("checksum")
     );
 }
+
+fn tiny_ppo(seed: u64) -> PpoConfig {
+    PpoConfig {
+        total_steps: 4096,
+        n_envs: 8,
+        n_steps: 64,
+        hidden: vec![16],
+        cell_embed: 20,
+        eval_every: 0,
+        revisit_penalty: 0.1,
+        seed,
+        ..PpoConfig::default()
+    }
+}
+
+#[test]
+fn ppo_runs_reproduce_from_their_seed() {
+    let spec = TaskSpec::open_one_door(Color::Red);
+    let run = |seed| {
+        train_color_skill(
+            &[(0, spec.clone())],
+            &spec,
+            &tiny_ppo(seed),
+            None,
+            10,
+            &mut |_| {},
+        )
+        .unwrap()
+        .package
+        .weights
+    };
+    let first = run(4);
+    assert_eq!(first, run(4), "same seed, same weights");
+    assert_ne!(first, run(5), "another seed, other weights");
+}
+
+#[test]
+fn continuing_from_a_package_starts_from_its_weights() {
+    let spec = TaskSpec::open_one_door(Color::Red);
+    let trained = train_color_skill(
+        &[(0, spec.clone())],
+        &spec,
+        &tiny_ppo(4),
+        None,
+        10,
+        &mut |_| {},
+    )
+    .unwrap()
+    .package;
+    let dir = tempfile::tempdir().unwrap();
+    trained.save(dir.path()).unwrap();
+    let base = SkillPackage::load(dir.path()).unwrap();
+    assert!(!base.meta.weights_sha256.is_empty());
+    // With every update spent on the critic the actor must come back unchanged, which checks
+    // that the exported weights are split back into the training network exactly.
+    let frozen = PpoConfig {
+        critic_warmup_updates: 100,
+        ..tiny_ppo(8)
+    };
+    let cont = train_color_skill(
+        &[(0, spec.clone())],
+        &spec,
+        &frozen,
+        Some(&base),
+        10,
+        &mut |_| {},
+    )
+    .unwrap()
+    .package;
+    assert_eq!(cont.weights, base.weights);
+    let init = cont.meta.training.as_ref().unwrap().init.clone().unwrap();
+    assert_eq!(init.weights_sha256, base.meta.weights_sha256);
+    let (steps, _) = cont.meta.training.as_ref().unwrap().total_env_steps();
+    assert_eq!(steps, 2 * 4096);
+    // Training the actor too moves it.
+    let moved = train_color_skill(
+        &[(0, spec.clone())],
+        &spec,
+        &tiny_ppo(8),
+        Some(&base),
+        10,
+        &mut |_| {},
+    )
+    .unwrap()
+    .package;
+    assert_ne!(moved.weights, base.weights);
+}
