@@ -75,6 +75,16 @@ pub fn env_bench(iters: usize) -> Vec<(String, f64)> {
         format!("vectorised step + scaled f32 observation ({n} envs, auto-reset), per env"),
         vec_step,
     ));
+    venv.track_revisits();
+    let tracked = best_ns(5, iters / n, || {
+        venv.step(&batch, &mut out);
+        venv.observe(&mut scaled);
+        black_box(&scaled);
+    }) / n as f64;
+    rows.push((
+        "  the same with revisit tracking (--revisit-penalty)".to_string(),
+        tracked,
+    ));
     rows
 }
 

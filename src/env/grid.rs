@@ -216,7 +216,7 @@ pub struct StepEvent {
 }
 
 /// A square MiniGrid world with its agent.
-#[derive(Clone, Debug, PartialEq, Eq, Hash)]
+#[derive(Clone, Debug, PartialEq, Eq)]
 pub struct World {
     size: usize,
     cells: Vec<Cell>,
@@ -252,11 +252,22 @@ impl World {
     }
 
     /// A fingerprint of the whole state (cells, agent, carried object), to spot revisits.
+    /// A multiply-rotate hash (FxHash's step) over the cells' encodings: a few ns per cell,
+    /// against ~4 for SipHash, since training calls it on every step.
     pub fn state_key(&self) -> u64 {
-        use std::hash::{Hash, Hasher};
-        let mut h = std::collections::hash_map::DefaultHasher::new();
-        self.hash(&mut h);
-        h.finish()
+        const K: u64 = 0x517c_c1b7_2722_0a95;
+        let mix = |h: u64, v: u64| (h.rotate_left(5) ^ v).wrapping_mul(K);
+        let pack = |c: Cell| {
+            let [a, b, s] = c.encode();
+            u64::from(a) | u64::from(b) << 8 | u64::from(s) << 16
+        };
+        let agent = self.agent_pos.0 as u64
+            | (self.agent_pos.1 as u64) << 16
+            | u64::from(self.agent_dir) << 32
+            | self.carrying.map_or(0, |c| pack(c) | 1 << 24) << 40;
+        self.cells
+            .iter()
+            .fold(mix(0, agent), |h, &c| mix(h, pack(c)))
     }
 
     #[inline]

@@ -28,8 +28,10 @@ pub struct VecEnv {
     spec: TaskSpec,
     episodes: Vec<Episode>,
     returns: Vec<f32>,
-    /// State keys visited by each running episode (episodes are short, so a list will do).
+    /// State keys visited by each running episode (episodes are short, so a list will do);
+    /// empty lists unless [`VecEnv::track_revisits`] turned tracking on.
     visited: Vec<Vec<u64>>,
+    track_revisits: bool,
     seeds: ChaCha8Rng,
     raw: [u8; OBS_LEN],
 }
@@ -39,14 +41,23 @@ impl VecEnv {
     pub fn new(spec: TaskSpec, n: usize, seed: u64) -> VecEnv {
         let mut seeds = ChaCha8Rng::seed_from_u64(seed);
         let episodes: Vec<Episode> = (0..n).map(|_| spec.generate(seeds.random())).collect();
-        let visited = episodes.iter().map(|e| vec![e.world.state_key()]).collect();
         VecEnv {
             spec,
+            visited: vec![Vec::new(); episodes.len()],
             episodes,
             returns: vec![0.0; n],
-            visited,
+            track_revisits: false,
             seeds,
             raw: [0; OBS_LEN],
+        }
+    }
+
+    /// Sets [`VecStep::revisit`] from now on (from each running episode's current state).
+    /// Off by default: it costs about as much as a step.
+    pub fn track_revisits(&mut self) {
+        self.track_revisits = true;
+        for (seen, ep) in self.visited.iter_mut().zip(&self.episodes) {
+            *seen = vec![ep.world.state_key()];
         }
     }
 
@@ -82,10 +93,13 @@ impl VecEnv {
         for (k, &action) in actions.iter().enumerate() {
             let t = self.episodes[k].step(action);
             self.returns[k] += t.reward;
-            let key = self.episodes[k].world.state_key();
-            let revisit = self.visited[k].contains(&key);
-            if !revisit {
-                self.visited[k].push(key);
+            let mut revisit = false;
+            if self.track_revisits {
+                let key = self.episodes[k].world.state_key();
+                revisit = self.visited[k].contains(&key);
+                if !revisit {
+                    self.visited[k].push(key);
+                }
             }
             let mut s = VecStep {
                 reward: t.reward,
@@ -99,8 +113,9 @@ impl VecEnv {
                 s.finished = Some((self.returns[k], ep.steps(), ep.is_success()));
                 self.returns[k] = 0.0;
                 self.episodes[k] = self.spec.generate(self.seeds.random());
-                self.visited[k].clear();
-                self.visited[k].push(self.episodes[k].world.state_key());
+                if self.track_revisits {
+                    self.visited[k] = vec![self.episodes[k].world.state_key()];
+                }
             }
             out.push(s);
         }
@@ -110,11 +125,12 @@ impl VecEnv {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::Color;
+    use crate::env::{Cell, Color, DoorState};
 
     #[test]
     fn flags_steps_that_return_to_a_visited_state() {
         let mut envs = VecEnv::new(TaskSpec::open_one_door(Color::Red), 2, 7);
+        envs.track_revisits();
         let mut out = Vec::new();
         let mut revisits = Vec::new();
         // Four left turns bring the agent back to where it started; the fifth turn is a
@@ -126,5 +142,44 @@ mod tests {
             assert_eq!(out[0].revisit, out[1].revisit);
         }
         assert_eq!(revisits, [false, false, false, true, true]);
+        // Without tracking nothing is flagged.
+        let mut plain = VecEnv::new(TaskSpec::open_one_door(Color::Red), 1, 7);
+        for _ in 0..5 {
+            plain.step(&[Action::Left], &mut out);
+            assert!(!out[0].revisit);
+        }
+    }
+
+    #[test]
+    fn state_keys_tell_states_apart() {
+        let ep = TaskSpec::open_one_door(Color::Red).generate(3);
+        let mut world = ep.world.clone();
+        let start = world.state_key();
+        world.step(Action::Left);
+        let turned = world.state_key();
+        assert_ne!(start, turned);
+        world.step(Action::Right);
+        assert_eq!(world.state_key(), start);
+        // A door changing state changes the key.
+        let (pos, color, _) = world.doors().next().unwrap();
+        let mut toggled = world.clone();
+        toggled.set(
+            pos.0,
+            pos.1,
+            Cell::Door {
+                color,
+                state: DoorState::Open,
+            },
+        );
+        let mut closed = world.clone();
+        closed.set(
+            pos.0,
+            pos.1,
+            Cell::Door {
+                color,
+                state: DoorState::Closed,
+            },
+        );
+        assert_ne!(toggled.state_key(), closed.state_key());
     }
 }

@@ -208,6 +208,9 @@ pub fn train_from(
     );
     let mut stage = 0;
     let mut envs = VecEnv::new(curriculum[0].1.clone(), n, rng.random());
+    if cfg.revisit_penalty != 0.0 {
+        envs.track_revisits();
+    }
     let max_steps = curriculum[0].1.max_steps() as f32;
     let mut obs = vec![0f32; (t_len + 1) * n * OBS_LEN];
     let (mut actions, mut logps, mut values) = (
