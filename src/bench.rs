@@ -66,24 +66,21 @@ pub fn env_bench(iters: usize) -> Vec<(String, f64)> {
     let mut out: Vec<VecStep> = Vec::with_capacity(n);
     let mut scaled = vec![0f32; n * OBS_LEN];
     let batch: Vec<Action> = actions[..n].to_vec();
-    let vec_step = best_ns(5, iters / n, || {
-        venv.step(&batch, &mut out);
-        venv.observe(&mut scaled);
-        black_box(&scaled);
-    }) / n as f64;
+    let mut per_env_step = |venv: &mut VecEnv| {
+        best_ns(5, iters / n, || {
+            venv.step(&batch, &mut out);
+            venv.observe(&mut scaled);
+            black_box(&scaled);
+        }) / n as f64
+    };
     rows.push((
         format!("vectorised step + scaled f32 observation ({n} envs, auto-reset), per env"),
-        vec_step,
+        per_env_step(&mut venv),
     ));
     venv.track_revisits();
-    let tracked = best_ns(5, iters / n, || {
-        venv.step(&batch, &mut out);
-        venv.observe(&mut scaled);
-        black_box(&scaled);
-    }) / n as f64;
     rows.push((
         "  the same with revisit tracking (--revisit-penalty)".to_string(),
-        tracked,
+        per_env_step(&mut venv),
     ));
     rows
 }

@@ -188,32 +188,47 @@ fn f32s(view: &TensorView<'_>, name: &str) -> Result<Vec<f32>> {
         .collect())
 }
 
+/// One `Linear` layer from its weight (`[out, in]`) and bias (`[out]`) tensors.
+fn linear_layer(st: &SafeTensors<'_>, wname: &str, bname: &str) -> Result<LayerWeights> {
+    let w = st
+        .tensor(wname)
+        .with_context(|| format!("missing tensor {wname}"))?;
+    let b = st
+        .tensor(bname)
+        .with_context(|| format!("missing tensor {bname}"))?;
+    ensure!(
+        w.shape().len() == 2,
+        "tensor {wname} must be 2-D, is {:?}",
+        w.shape()
+    );
+    let (outputs, inputs) = (w.shape()[0], w.shape()[1]);
+    ensure!(
+        b.shape() == [outputs],
+        "tensor {bname} shape {:?}, expected [{outputs}]",
+        b.shape()
+    );
+    Ok(LayerWeights {
+        inputs,
+        outputs,
+        weight: f32s(&w, wname)?,
+        bias: f32s(&b, bname)?,
+    })
+}
+
 /// Reads weights written by [`weights_to_safetensors`].
 pub fn weights_from_safetensors(bytes: &[u8]) -> Result<Vec<LayerWeights>> {
     let st = SafeTensors::deserialize(bytes).context("weights are not valid safetensors")?;
     let mut layers = Vec::new();
-    while let Ok(w) = st.tensor(&format!("layers.{}.weight", layers.len())) {
+    while st
+        .tensor(&format!("layers.{}.weight", layers.len()))
+        .is_ok()
+    {
         let k = layers.len();
-        let b = st
-            .tensor(&format!("layers.{k}.bias"))
-            .with_context(|| format!("missing tensor layers.{k}.bias"))?;
-        ensure!(
-            w.shape().len() == 2,
-            "tensor layers.{k}.weight must be 2-D, is {:?}",
-            w.shape()
-        );
-        let (outputs, inputs) = (w.shape()[0], w.shape()[1]);
-        ensure!(
-            b.shape() == [outputs],
-            "tensor layers.{k}.bias shape {:?}, expected [{outputs}]",
-            b.shape()
-        );
-        layers.push(LayerWeights {
-            inputs,
-            outputs,
-            weight: f32s(&w, &format!("layers.{k}.weight"))?,
-            bias: f32s(&b, &format!("layers.{k}.bias"))?,
-        });
+        layers.push(linear_layer(
+            &st,
+            &format!("layers.{k}.weight"),
+            &format!("layers.{k}.bias"),
+        )?);
     }
     ensure!(!layers.is_empty(), "no tensor named layers.0.weight");
     ensure!(
@@ -414,34 +429,15 @@ pub fn weights_from_torch_sequential(bytes: &[u8]) -> Result<Vec<LayerWeights>> 
     let mut layers = Vec::with_capacity(found.len());
     for (_, i) in &found {
         let wname = format!("{prefix}{i}.weight");
-        let bname = format!("{prefix}{i}.bias");
-        let w = st.tensor(&wname)?;
-        let b = st
-            .tensor(&bname)
-            .with_context(|| format!("missing tensor {bname}"))?;
-        ensure!(
-            w.shape().len() == 2,
-            "tensor {wname} must be 2-D, is {:?}",
-            w.shape()
-        );
-        let (outputs, inputs) = (w.shape()[0], w.shape()[1]);
-        ensure!(
-            b.shape() == [outputs],
-            "tensor {bname} shape {:?}, expected [{outputs}]",
-            b.shape()
-        );
+        let layer = linear_layer(&st, &wname, &format!("{prefix}{i}.bias"))?;
         if let Some(prev) = layers.last().map(|l: &LayerWeights| l.outputs) {
             ensure!(
-                prev == inputs,
-                "tensor {wname} takes {inputs} inputs but the previous layer gives {prev}"
+                prev == layer.inputs,
+                "tensor {wname} takes {} inputs but the previous layer gives {prev}",
+                layer.inputs
             );
         }
-        layers.push(LayerWeights {
-            inputs,
-            outputs,
-            weight: f32s(&w, &wname)?,
-            bias: f32s(&b, &bname)?,
-        });
+        layers.push(layer);
     }
     ensure!(
         st.len() == 2 * layers.len(),
