@@ -263,6 +263,10 @@ pub struct TrainSkillArgs {
     /// already visited in the episode (a greedy memoryless policy that does so loops forever).
     #[arg(long, default_value_t = 0.0)]
     pub revisit_penalty: f32,
+    /// Share of training episodes redrawn until the target door starts out of the agent's view
+    /// (0 to 1), to train the search for a door it cannot see; evaluation is unchanged.
+    #[arg(long, default_value_t = 0.0)]
+    pub hidden_starts: f64,
     /// Continue training from this skill package's weights (same --hidden and --cell-embed)
     /// on the last curriculum stage only; the critic starts fresh.
     #[arg(long)]
@@ -823,6 +827,7 @@ fn run_train_skill(args: TrainSkillArgs) -> Result<()> {
         cell_embed: args.cell_embed,
         cell_detectors: !args.no_cell_detectors,
         revisit_penalty: args.revisit_penalty,
+        hidden_start_share: args.hidden_starts,
         critic_warmup_updates: args.critic_warmup,
         seed: args.seed,
         stop_at_success: args.stop_at,

@@ -363,6 +363,14 @@ impl Episode {
         self.world.observe()
     }
 
+    /// Whether the agent can see a door of `color` (it is among the visible view cells).
+    pub fn sees_door(&self, color: Color) -> bool {
+        let door = super::grid::ObjectKind::Door as u8;
+        self.observe()
+            .chunks_exact(3)
+            .any(|cell| cell[0] == door && cell[1] == color.index() as u8)
+    }
+
     /// The minimal observation `s^m`: open flags of the target doors, in task order.
     pub fn minimal_obs(&self) -> Vec<f32> {
         self.targets

@@ -32,6 +32,8 @@ pub struct VecEnv {
     /// empty lists unless [`VecEnv::track_revisits`] turned tracking on.
     visited: Vec<Vec<u64>>,
     track_revisits: bool,
+    /// Share of new episodes redrawn until the next target door starts out of view.
+    hidden_start_share: f64,
     seeds: ChaCha8Rng,
     raw: [u8; OBS_LEN],
 }
@@ -47,6 +49,7 @@ impl VecEnv {
             episodes,
             returns: vec![0.0; n],
             track_revisits: false,
+            hidden_start_share: 0.0,
             seeds,
             raw: [0; OBS_LEN],
         }
@@ -59,6 +62,28 @@ impl VecEnv {
         for (seen, ep) in self.visited.iter_mut().zip(&self.episodes) {
             *seen = vec![ep.world.state_key()];
         }
+    }
+
+    /// From now on a `share` of new episodes (drawn with the seed stream) are redrawn until
+    /// the next target door is out of the agent's view at the start, to train the search for
+    /// a door the agent cannot see. Training only; evaluation uses the task as it is.
+    pub fn hidden_starts(&mut self, share: f64) {
+        self.hidden_start_share = share.clamp(0.0, 1.0);
+    }
+
+    fn next_episode(&mut self) -> Episode {
+        let mut ep = self.spec.generate(self.seeds.random());
+        if self.hidden_start_share > 0.0 && self.seeds.random_bool(self.hidden_start_share) {
+            // A few draws suffice (about half of the starts have the door out of view); the
+            // cap keeps a task whose door is always in view from spinning.
+            for _ in 0..64 {
+                match ep.order().get(ep.progress()) {
+                    Some(&c) if ep.sees_door(c) => ep = self.spec.generate(self.seeds.random()),
+                    _ => break,
+                }
+            }
+        }
+        ep
     }
 
     /// Episodes started from now on follow `spec` (running ones finish as they are).
@@ -112,7 +137,7 @@ impl VecEnv {
                 let ep = &self.episodes[k];
                 s.finished = Some((self.returns[k], ep.steps(), ep.is_success()));
                 self.returns[k] = 0.0;
-                self.episodes[k] = self.spec.generate(self.seeds.random());
+                self.episodes[k] = self.next_episode();
                 if self.track_revisits {
                     self.visited[k] = vec![self.episodes[k].world.state_key()];
                 }
@@ -148,6 +173,26 @@ mod tests {
             plain.step(&[Action::Left], &mut out);
             assert!(!out[0].revisit);
         }
+    }
+
+    #[test]
+    fn hidden_starts_put_the_target_out_of_view() {
+        let spec = TaskSpec::open_one_door(Color::Red);
+        let seen = |share: f64| {
+            let mut envs = VecEnv::new(spec.clone(), 1, 11);
+            envs.hidden_starts(share);
+            (0..100)
+                .filter(|_| envs.next_episode().sees_door(Color::Red))
+                .count()
+        };
+        assert_eq!(seen(1.0), 0);
+        let plain = seen(0.0);
+        assert!(
+            (20..80).contains(&plain),
+            "{plain} of 100 start with the door in view"
+        );
+        let half = seen(0.5);
+        assert!(half > 0 && half < plain, "{half} vs {plain}");
     }
 
     #[test]

@@ -5,9 +5,8 @@
 //! compares the steps used with the single-door optimum from the stage's start, split by
 //! whether the door was in view then, which separates slow search from slow walking.
 
-use crate::env::grid::ObjectKind;
 use crate::env::instructor::plan;
-use crate::env::{Action, Color, Episode, OBS_LEN, TaskSpec};
+use crate::env::{Action, Color, Episode, TaskSpec};
 use crate::policy::Skill;
 use serde::Serialize;
 use std::collections::HashSet;
@@ -99,7 +98,7 @@ pub fn check_with(
             let color = ep.order()[stage];
             let start_steps = ep.steps();
             let single_door = single_door_plan(&ep, color).map(|p| p.len());
-            let in_view = door_in_view(&ep.observe(), color);
+            let in_view = ep.sees_door(color);
             while !ep.is_done() && ep.progress() == stage {
                 let t = ep.step(act(&ep, color));
                 wrong_door |= t.reward < 0.0;
@@ -144,10 +143,4 @@ fn single_door_plan(ep: &Episode, color: Color) -> Option<Vec<Action>> {
     layout.task = Some(vec![color]);
     layout.max_steps = None;
     plan(&Episode::from_layout(&layout).ok()?)
-}
-
-/// Whether a door of `color` is among the visible cells of an observation.
-pub fn door_in_view(obs: &[u8; OBS_LEN], color: Color) -> bool {
-    obs.chunks_exact(3)
-        .any(|cell| cell[0] == ObjectKind::Door as u8 && cell[1] == color.index() as u8)
 }

@@ -47,6 +47,10 @@ pub struct PpoConfig {
     /// that revisits a state loops forever, so this teaches the greedy policy not to loop.
     #[serde(default)]
     pub revisit_penalty: f32,
+    /// Training only: this share of new episodes is redrawn until the target door starts out
+    /// of view, to train the search for a door the agent cannot see.
+    #[serde(default)]
+    pub hidden_start_share: f64,
     /// Updates at the start that train only the critic (for a warm-started actor, so a fresh
     /// critic's advantages do not undo it).
     #[serde(default)]
@@ -82,6 +86,7 @@ impl Default for PpoConfig {
             cell_detectors: true,
             speed_shaping: true,
             revisit_penalty: 0.0,
+            hidden_start_share: 0.0,
             critic_warmup_updates: 0,
             seed: 0,
             eval_every: 50_000,
@@ -211,6 +216,7 @@ pub fn train_from(
     if cfg.revisit_penalty != 0.0 {
         envs.track_revisits();
     }
+    envs.hidden_starts(cfg.hidden_start_share);
     let max_steps = curriculum[0].1.max_steps() as f32;
     let mut obs = vec![0f32; (t_len + 1) * n * OBS_LEN];
     let (mut actions, mut logps, mut values) = (
