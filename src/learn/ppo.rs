@@ -193,6 +193,8 @@ pub fn train_from(
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let n_actions = Action::COUNT;
     let (actor_config, critic_config) = (net_config(cfg, n_actions), net_config(cfg, 1));
+    // Fresh actor layers are drawn even when they are replaced, so that the critic's
+    // initialisation and every later draw do not depend on whether training continues.
     let (embed, body) = actor_config.init_layers(0.01, &mut rng);
     let (embed, body) = match init_actor {
         Some((e, b)) => (e.clone(), b.clone()),
@@ -308,6 +310,12 @@ pub fn train_from(
         }
         let returns: Vec<f32> = adv.iter().zip(&values).map(|(a, v)| a + v).collect();
 
+        // During the critic warm-up the actor's loss terms weigh nothing.
+        let actor_weight = if update < cfg.critic_warmup_updates as u64 {
+            0.0
+        } else {
+            1.0
+        };
         let mut order: Vec<usize> = (0..batch).collect();
         let (mut pl, mut vl, mut en) = (0.0, 0.0, 0.0);
         for _ in 0..cfg.epochs {
@@ -352,11 +360,6 @@ pub fn train_from(
                     .reshape([1]);
                 let value = model.critic.forward(x).reshape([m]);
                 let value_loss = (value - ret).square().mean().mul_scalar(0.5);
-                let actor_weight = if update < cfg.critic_warmup_updates as u64 {
-                    0.0
-                } else {
-                    1.0
-                };
                 let loss = (policy_loss.clone() - entropy.clone().mul_scalar(cfg.entropy_coef))
                     .mul_scalar(actor_weight)
                     + value_loss.clone().mul_scalar(cfg.value_coef);

@@ -67,33 +67,21 @@ impl CellMlpConfig {
         if self.embed == 0 {
             return Ok((None, layers.to_vec()));
         }
+        // Cell 0's block is the shared layer; every other block must repeat it exactly.
         let first = &layers[0];
         let (d, c, inputs) = (self.embed, self.channels, first.inputs);
-        let mut embed = LayerWeights {
+        let embed = LayerWeights {
             inputs: c,
             outputs: d,
-            weight: vec![0.0; d * c],
+            weight: (0..d)
+                .flat_map(|f| first.weight[f * inputs..f * inputs + c].iter().copied())
+                .collect(),
             bias: first.bias[..d].to_vec(),
         };
-        for f in 0..d {
-            embed.weight[f * c..(f + 1) * c]
-                .copy_from_slice(&first.weight[f * inputs..f * inputs + c]);
-        }
-        for out in 0..first.outputs {
-            let (cell, f) = (out / d, out % d);
-            for i in 0..inputs {
-                let expected = if i / c == cell {
-                    embed.weight[f * c + i % c]
-                } else {
-                    0.0
-                };
-                if first.weight[out * inputs + i] != expected {
-                    return Err("first layer is not a shared per-cell layer".into());
-                }
-            }
-            if first.bias[out] != embed.bias[f] {
-                return Err("first layer biases differ between cells".into());
-            }
+        if block_diagonal(&embed, self.cells) != *first {
+            return Err(
+                "first layer is not one shared per-cell layer repeated over the cells".into(),
+            );
         }
         Ok((Some(embed), layers[1..].to_vec()))
     }
@@ -157,6 +145,29 @@ impl CellMlpConfig {
     }
 }
 
+/// The plain `Linear(cells·channels → cells·features)` that applies one per-cell layer
+/// (`[features, channels]`) to every cell: block-diagonal, the same block on each cell.
+fn block_diagonal(e: &LayerWeights, cells: usize) -> LayerWeights {
+    let (d, c) = (e.outputs, e.inputs);
+    let (inputs, outputs) = (cells * c, cells * d);
+    let mut weight = vec![0f32; outputs * inputs];
+    let mut bias = vec![0f32; outputs];
+    for cell in 0..cells {
+        for f in 0..d {
+            for ch in 0..c {
+                weight[(cell * d + f) * inputs + cell * c + ch] = e.weight[f * c + ch];
+            }
+            bias[cell * d + f] = e.bias[f];
+        }
+    }
+    LayerWeights {
+        inputs,
+        outputs,
+        weight,
+        bias,
+    }
+}
+
 /// Overwrites the first units of a per-cell layer (`[units, channels]`) with detectors
 /// `tanh(s·(x − t))` at every midpoint `t = (k + ½)/max` between neighbouring scaled values
 /// of each channel, steep enough (±3 at the neighbours) to act as steps. Differences of
@@ -202,24 +213,9 @@ impl CellMlp {
         let mut sizes = vec![self.cells * self.channels];
         if let Some(embed) = self.embed.first() {
             let e = &Mlp::from_layers(vec![embed.clone()]).export()[0];
-            let (d, c, cells) = (e.outputs, self.channels, self.cells);
-            let (inputs, outputs) = (cells * c, cells * d);
-            let mut weight = vec![0f32; outputs * inputs];
-            let mut bias = vec![0f32; outputs];
-            for cell in 0..cells {
-                for f in 0..d {
-                    for ch in 0..c {
-                        weight[(cell * d + f) * inputs + cell * c + ch] = e.weight[f * c + ch];
-                    }
-                    bias[cell * d + f] = e.bias[f];
-                }
-            }
-            layers.push(LayerWeights {
-                inputs,
-                outputs,
-                weight,
-                bias,
-            });
+            let layer = block_diagonal(e, self.cells);
+            let outputs = layer.outputs;
+            layers.push(layer);
             sizes.push(outputs);
         }
         let body = self.body.export();

@@ -4,7 +4,8 @@ use firl::demo::DemoFile;
 use firl::env::{Action, Episode, Layout};
 use std::process::Command;
 
-fn firl(args: &[&str]) -> String {
+/// Runs the `firl` binary, requires it to succeed and returns its stdout.
+pub(super) fn firl(args: &[&str]) -> String {
     let out = Command::new(env!("CARGO_BIN_EXE_firl"))
         .args(args)
         .output()

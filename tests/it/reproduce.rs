@@ -1,20 +1,10 @@
 //! `firl reproduce --quick`: the whole pipeline at CI size, and FIRL's one-demo result.
 
-use std::process::Command;
-
 #[test]
 fn quick_reproduction_writes_every_table_and_firl_succeeds_from_one_demo() {
     let dir = tempfile::tempdir().unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_firl"))
-        .args(["reproduce", "--quick", "--out"])
-        .arg(dir.path())
-        .output()
-        .expect("runs firl");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = dir.path().to_str().expect("utf-8 temp path");
+    super::cli::firl(&["reproduce", "--quick", "--out", out]);
     for f in [
         "results.md",
         "table2.csv",
