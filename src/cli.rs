@@ -267,6 +267,15 @@ pub struct TrainSkillArgs {
     /// (0 to 1), to train the search for a door it cannot see; evaluation is unchanged.
     #[arg(long, default_value_t = 0.0)]
     pub hidden_starts: f64,
+    /// The skill also reads the episode's door memory (where each door colour was last seen,
+    /// relative to the agent; see README, "Door memory"). With --init from a skill without
+    /// memory, it starts as that skill exactly (the memory's weights start at zero).
+    #[arg(long)]
+    pub door_memory: bool,
+    /// With --door-memory, training only: each door of a training episode counts as seen
+    /// before the start with this probability (0 to 1), as on a later stage of a multi-door task.
+    #[arg(long, default_value_t = 0.0, requires = "door_memory")]
+    pub prior_sightings: f64,
     /// Continue training from this skill package's weights (same --hidden and --cell-embed)
     /// on the last curriculum stage only; the critic starts fresh.
     #[arg(long)]
@@ -829,6 +838,8 @@ fn run_train_skill(args: TrainSkillArgs) -> Result<()> {
         revisit_penalty: args.revisit_penalty,
         hidden_start_share: args.hidden_starts,
         critic_warmup_updates: args.critic_warmup,
+        door_memory: args.door_memory,
+        prior_sighting_share: args.prior_sightings,
         seed: args.seed,
         stop_at_success: args.stop_at,
         eval_every: args.eval_every,

@@ -50,6 +50,10 @@ pub struct DemoStep {
     pub features: Vec<f32>,
     pub action: u8,
     pub reward: f32,
+    /// The raw door memory (`env::memory`) before acting, for skills that read it; empty in
+    /// demonstrations from clients that do not track it.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub door_memory: Vec<i32>,
 }
 
 impl DemoFile {
@@ -90,6 +94,7 @@ pub fn record_episode(mut episode: Episode, seed: u64, actions: &[Action]) -> De
     for &action in actions {
         let obs = episode.observe().to_vec();
         let (minimal_obs, features) = (episode.minimal_obs(), episode.features());
+        let door_memory = episode.door_memory().raw(&episode.world).to_vec();
         let t = episode.step(action);
         total += t.reward;
         steps.push(DemoStep {
@@ -98,6 +103,7 @@ pub fn record_episode(mut episode: Episode, seed: u64, actions: &[Action]) -> De
             features,
             action: action as u8,
             reward: t.reward,
+            door_memory,
         });
         if t.done() {
             break;

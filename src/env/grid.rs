@@ -412,6 +412,31 @@ impl World {
         obs
     }
 
+    /// The doors the agent sees now: those the observation shows (inside the 7×7 view and
+    /// not occluded), with their world positions.
+    pub fn visible_doors(&self) -> Vec<((usize, usize), Color, DoorState)> {
+        let view = self.view_cells();
+        let visible = if self.see_through_walls {
+            [[true; VIEW]; VIEW]
+        } else {
+            process_vis(&view)
+        };
+        let mut doors = Vec::new();
+        for (i, column) in view.iter().enumerate() {
+            for (j, cell) in column.iter().enumerate() {
+                // The agent's own cell shows what it carries, never the door it stands in.
+                let agent_cell = i == VIEW / 2 && j == VIEW - 1;
+                if let (Cell::Door { color, state }, true, false) =
+                    (*cell, visible[i][j], agent_cell)
+                {
+                    let (x, y) = self.view_to_world(i, j);
+                    doors.push(((x as usize, y as usize), color, state));
+                }
+            }
+        }
+        doors
+    }
+
     /// All doors in row-major order.
     pub fn doors(&self) -> impl Iterator<Item = ((usize, usize), Color, DoorState)> + '_ {
         self.cells.iter().enumerate().filter_map(|(k, c)| match *c {

@@ -4,6 +4,7 @@
 pub mod grid;
 pub mod instructor;
 pub mod layout;
+pub mod memory;
 pub mod render;
 pub mod task;
 pub mod vec_env;

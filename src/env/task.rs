@@ -3,6 +3,7 @@
 
 use super::grid::{Action, Cell, Color, DoorState, OBS_LEN, World};
 use super::layout::Layout;
+use super::memory::DoorMemory;
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -236,6 +237,9 @@ pub struct Episode {
     max_steps: Option<usize>,
     done: bool,
     success: bool,
+    /// The doors seen so far this episode (see `memory`); part of the agent's record, not of
+    /// the world, so a layout does not carry it.
+    memory: DoorMemory,
 }
 
 impl Episode {
@@ -251,6 +255,8 @@ impl Episode {
             })
             .collect();
         let free = order.is_empty();
+        let mut memory = DoorMemory::default();
+        memory.observe(&world);
         Episode {
             world,
             order,
@@ -260,6 +266,7 @@ impl Episode {
             max_steps: (!free).then_some(max_steps),
             done: false,
             success: false,
+            memory,
         }
     }
 
@@ -315,6 +322,7 @@ impl Episode {
         assert!(!self.done, "step called on a finished episode");
         let event = self.world.step(action);
         self.steps += 1;
+        self.memory.observe(&self.world);
         let mut t = Transition::default();
         if self.order.is_empty() {
             return t;
@@ -361,6 +369,22 @@ impl Episode {
 
     pub fn observe(&self) -> [u8; OBS_LEN] {
         self.world.observe()
+    }
+
+    /// The doors the agent has seen this episode.
+    pub fn door_memory(&self) -> &DoorMemory {
+        &self.memory
+    }
+
+    /// Marks a door as seen before the episode started (training starts some episodes with
+    /// prior sightings, as a later stage of a multi-door task has).
+    pub fn remember_door(&mut self, color: Color, pos: (usize, usize), open: bool) {
+        self.memory.remember(color, pos, open);
+    }
+
+    /// The scaled door memory relative to the agent now (`memory::MEMORY_LEN` values).
+    pub fn door_memory_into(&self, out: &mut [f32]) {
+        self.memory.write_scaled(&self.world, out)
     }
 
     /// Whether the agent can see a door of `color` (it is among the visible view cells).

@@ -1,6 +1,7 @@
 //! A batch of independent episodes stepped together, with automatic resets, for training.
 
-use super::grid::{Action, OBS_LEN, OBS_MAX};
+use super::grid::{Action, DoorState, OBS_LEN, OBS_MAX};
+use super::memory::MEMORY_LEN;
 use super::task::{Episode, TaskSpec};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -34,6 +35,10 @@ pub struct VecEnv {
     track_revisits: bool,
     /// Share of new episodes redrawn until the next target door starts out of view.
     hidden_start_share: f64,
+    /// Observations carry the door memory; each door of a new episode counts as seen before
+    /// the start with probability `prior_sighting_share`.
+    door_memory: bool,
+    prior_sighting_share: f64,
     seeds: ChaCha8Rng,
     raw: [u8; OBS_LEN],
 }
@@ -50,6 +55,8 @@ impl VecEnv {
             returns: vec![0.0; n],
             track_revisits: false,
             hidden_start_share: 0.0,
+            door_memory: false,
+            prior_sighting_share: 0.0,
             seeds,
             raw: [0; OBS_LEN],
         }
@@ -71,6 +78,37 @@ impl VecEnv {
         self.hidden_start_share = share.clamp(0.0, 1.0);
     }
 
+    /// From now on observations are the image followed by the episode's scaled door memory
+    /// (`len() × (147 + 24)`), and each door of a new episode (running ones included) is
+    /// marked as seen before the start with probability `prior_sighting_share`: a later stage
+    /// of a multi-door task starts with the doors the earlier stages saw. Training only.
+    pub fn door_memory(&mut self, prior_sighting_share: f64) {
+        self.door_memory = true;
+        self.prior_sighting_share = prior_sighting_share.clamp(0.0, 1.0);
+        for k in 0..self.episodes.len() {
+            let mut ep = self.episodes[k].clone();
+            self.add_prior_sightings(&mut ep);
+            self.episodes[k] = ep;
+        }
+    }
+
+    /// Width of one observation row.
+    pub fn obs_len(&self) -> usize {
+        OBS_LEN + if self.door_memory { MEMORY_LEN } else { 0 }
+    }
+
+    fn add_prior_sightings(&mut self, ep: &mut Episode) {
+        if self.prior_sighting_share <= 0.0 {
+            return;
+        }
+        let doors: Vec<_> = ep.world.doors().collect();
+        for (pos, color, state) in doors {
+            if self.seeds.random_bool(self.prior_sighting_share) {
+                ep.remember_door(color, pos, state == DoorState::Open);
+            }
+        }
+    }
+
     fn next_episode(&mut self) -> Episode {
         let mut ep = self.spec.generate(self.seeds.random());
         if self.hidden_start_share > 0.0 && self.seeds.random_bool(self.hidden_start_share) {
@@ -82,6 +120,9 @@ impl VecEnv {
                     _ => break,
                 }
             }
+        }
+        if self.door_memory {
+            self.add_prior_sightings(&mut ep);
         }
         ep
     }
@@ -103,11 +144,17 @@ impl VecEnv {
         &self.episodes
     }
 
-    /// Writes every environment's scaled observation into `out` (`len() × 147`, row-major).
+    /// Writes every environment's scaled observation into `out` (`len() × obs_len()`,
+    /// row-major).
     pub fn observe(&mut self, out: &mut [f32]) {
+        let len = self.obs_len();
         for (k, ep) in self.episodes.iter().enumerate() {
+            let row = &mut out[k * len..(k + 1) * len];
             ep.observe_into(&mut self.raw);
-            scale_obs(&self.raw, &mut out[k * OBS_LEN..(k + 1) * OBS_LEN]);
+            scale_obs(&self.raw, &mut row[..OBS_LEN]);
+            if self.door_memory {
+                ep.door_memory_into(&mut row[OBS_LEN..]);
+            }
         }
     }
 
@@ -193,6 +240,42 @@ mod tests {
         );
         let half = seen(0.5);
         assert!(half > 0 && half < plain, "{half} vs {plain}");
+    }
+
+    #[test]
+    fn door_memory_rows_carry_prior_sightings() {
+        let spec = TaskSpec::open_one_door(Color::Red);
+        let known = |share: f64| {
+            let mut envs = VecEnv::new(spec.clone(), 200, 12);
+            envs.door_memory(share);
+            assert_eq!(envs.obs_len(), OBS_LEN + MEMORY_LEN);
+            let mut rows = vec![0f32; 200 * envs.obs_len()];
+            envs.observe(&mut rows);
+            let mut hidden_known = 0;
+            for (ep, row) in envs.episodes().iter().zip(rows.chunks(envs.obs_len())) {
+                let mut memory = [0f32; MEMORY_LEN];
+                ep.door_memory_into(&mut memory);
+                assert_eq!(&row[OBS_LEN..], &memory);
+                let red_known = row[OBS_LEN + 4 * Color::Red.index()] == 1.0;
+                assert_eq!(red_known, ep.door_memory().knows(Color::Red));
+                if ep.sees_door(Color::Red) {
+                    assert!(red_known, "a door in view is always known");
+                }
+                hidden_known += (red_known && !ep.sees_door(Color::Red)) as usize;
+            }
+            hidden_known
+        };
+        assert_eq!(
+            known(0.0),
+            0,
+            "without prior sightings only seen doors are known"
+        );
+        let half = known(0.5);
+        assert!(
+            (20..110).contains(&half),
+            "{half} of 200 know an unseen red door"
+        );
+        assert!(known(1.0) > half);
     }
 
     #[test]

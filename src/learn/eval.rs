@@ -11,8 +11,7 @@ pub trait Agent {
 
 impl Agent for Skill {
     fn act(&mut self, episodes: &[&Episode]) -> Vec<Action> {
-        let raw: Vec<_> = episodes.iter().map(|e| e.observe()).collect();
-        self.act_batch(&raw)
+        self.act_episodes(episodes)
     }
 }
 

@@ -49,7 +49,7 @@ impl PoolCheck {
 pub fn check_pool(pool: &[Skill], spec: &TaskSpec, episodes: usize, seed: u64) -> PoolCheck {
     assert_eq!(pool.len(), Color::ALL.len(), "one skill per colour");
     check_with(
-        &mut |ep, color| pool[color.index()].act(&ep.observe()),
+        &mut |ep, color| pool[color.index()].act_episodes(&[ep])[0],
         spec,
         episodes,
         seed,

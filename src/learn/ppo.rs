@@ -6,10 +6,11 @@
 use super::eval::{Agent, EvalResult, evaluate};
 use super::grad::clip_grad_norm;
 use crate::env::grid::VIEW;
+use crate::env::memory::MEMORY_LEN;
 use crate::env::vec_env::{VecEnv, VecStep};
-use crate::env::{Action, Episode, OBS_LEN, TaskSpec};
-use crate::policy::skill::greedy_actions;
-use crate::policy::{Activation, CellMlp, CellMlpConfig, LayerWeights, Mlp, MlpConfig};
+use crate::env::{Action, Episode, TaskSpec};
+use crate::policy::skill::{ObservationSpec, greedy_from_scaled};
+use crate::policy::{Activation, CellMlp, CellMlpConfig, CellMlpWeights, Mlp, MlpConfig};
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
 use burn::tensor::activation::log_softmax;
@@ -55,6 +56,13 @@ pub struct PpoConfig {
     /// critic's advantages do not undo it).
     #[serde(default)]
     pub critic_warmup_updates: usize,
+    /// The policy reads the episode's door memory (`env::memory`) after the image.
+    #[serde(default)]
+    pub door_memory: bool,
+    /// Training only, with `door_memory`: each door of a new episode is marked as seen before
+    /// the start with this probability, as on a later stage of a multi-door task.
+    #[serde(default)]
+    pub prior_sighting_share: f64,
     pub seed: u64,
     /// Greedy evaluation every this many env steps (0: never) on `eval_episodes` episodes.
     pub eval_every: u64,
@@ -88,6 +96,8 @@ impl Default for PpoConfig {
             revisit_penalty: 0.0,
             hidden_start_share: 0.0,
             critic_warmup_updates: 0,
+            door_memory: false,
+            prior_sighting_share: 0.0,
             seed: 0,
             eval_every: 50_000,
             eval_episodes: 500,
@@ -131,18 +141,35 @@ pub struct PpoOutcome {
     pub steps_to_target: Option<(u64, f64)>,
 }
 
-/// Greedy actor over raw observations, usable by [`evaluate`].
+/// Greedy actor over the observation `spec` describes, usable by [`evaluate`].
 pub struct GreedyActor<'a> {
     pub net: &'a Mlp,
     pub device: &'a Device,
+    pub spec: ObservationSpec,
 }
 
 impl Agent for GreedyActor<'_> {
     fn act(&mut self, episodes: &[&Episode]) -> Vec<Action> {
-        let raw: Vec<_> = episodes.iter().map(|e| e.observe()).collect();
-        greedy_actions(self.net, self.device, &raw)
+        let len = self.spec.len();
+        let mut rows = vec![0.0; episodes.len() * len];
+        for (ep, row) in episodes.iter().zip(rows.chunks_exact_mut(len)) {
+            self.spec.write_scaled(ep, row);
+        }
+        greedy_from_scaled(self.net, self.device, &rows, episodes.len())
     }
 }
+
+/// What a policy trained with `cfg` reads.
+pub fn observation_spec(cfg: &PpoConfig) -> ObservationSpec {
+    if cfg.door_memory {
+        ObservationSpec::minigrid_with_door_memory()
+    } else {
+        ObservationSpec::minigrid()
+    }
+}
+
+/// Features of the layer over the door memory.
+const MEMORY_FEATURES: usize = 16;
 
 /// Seeds for the periodic greedy evaluations (disjoint from the final evaluation's default).
 pub const PERIODIC_EVAL_SEED: u64 = 500_000_000;
@@ -156,13 +183,20 @@ pub type Curriculum = [(u64, TaskSpec)];
 
 /// The actor (`outputs` = 7) or critic (1) network a config trains.
 pub fn net_config(cfg: &PpoConfig, outputs: usize) -> CellMlpConfig {
-    CellMlpConfig::new(
+    let cfg_net = CellMlpConfig::new(
         VIEW * VIEW,
         3,
         cfg.cell_embed,
         [cfg.hidden.clone(), vec![outputs]].concat(),
     )
-    .with_detectors(cfg.cell_detectors)
+    .with_detectors(cfg.cell_detectors);
+    if cfg.door_memory {
+        cfg_net
+            .with_extra(MEMORY_LEN)
+            .with_extra_embed(MEMORY_FEATURES)
+    } else {
+        cfg_net
+    }
 }
 
 /// Trains a policy on the `curriculum`; `on_point` sees every curve point as it is produced.
@@ -178,13 +212,13 @@ pub fn train(
     train_from(curriculum, eval_spec, cfg, None, on_point)
 }
 
-/// [`train`], with the actor optionally starting from given weights (the shared per-cell
-/// layer and the body, as [`CellMlp::split_exported`] returns them) instead of fresh ones.
+/// [`train`], with the actor optionally starting from given weights (as
+/// [`CellMlpConfig::split_exported`] returns them) instead of fresh ones.
 pub fn train_from(
     curriculum: &Curriculum,
     eval_spec: &TaskSpec,
     cfg: &PpoConfig,
-    init_actor: Option<&(Option<LayerWeights>, Vec<LayerWeights>)>,
+    init_actor: Option<&CellMlpWeights>,
     on_point: &mut dyn FnMut(&CurvePoint),
 ) -> PpoOutcome {
     let started = std::time::Instant::now();
@@ -195,14 +229,12 @@ pub fn train_from(
     let (actor_config, critic_config) = (net_config(cfg, n_actions), net_config(cfg, 1));
     // Fresh actor layers are drawn even when they are replaced, so that the critic's
     // initialisation and every later draw do not depend on whether training continues.
-    let (embed, body) = actor_config.init_layers(0.01, &mut rng);
-    let (embed, body) = match init_actor {
-        Some((e, b)) => (e.clone(), b.clone()),
-        None => (embed, body),
-    };
-    let actor = actor_config.init_with(embed.as_ref(), &body, &train_dev);
-    let (embed, body) = critic_config.init_layers(1.0, &mut rng);
-    let critic = critic_config.init_with(embed.as_ref(), &body, &train_dev);
+    let fresh = actor_config.init_layers(0.01, &mut rng);
+    let actor = actor_config.init_with(init_actor.unwrap_or(&fresh), &train_dev);
+    let critic_weights = critic_config.init_layers(1.0, &mut rng);
+    let critic = critic_config.init_with(&critic_weights, &train_dev);
+    let spec = observation_spec(cfg);
+    let obs_len = spec.len();
     let mut model = ActorCritic { actor, critic };
     let mut optim = AdamConfig::new().with_epsilon(1e-5).init();
 
@@ -219,8 +251,11 @@ pub fn train_from(
         envs.track_revisits();
     }
     envs.hidden_starts(cfg.hidden_start_share);
+    if cfg.door_memory {
+        envs.door_memory(cfg.prior_sighting_share);
+    }
     let max_steps = curriculum[0].1.max_steps() as f32;
-    let mut obs = vec![0f32; (t_len + 1) * n * OBS_LEN];
+    let mut obs = vec![0f32; (t_len + 1) * n * obs_len];
     let (mut actions, mut logps, mut values) = (
         vec![0usize; batch],
         vec![0f32; batch],
@@ -236,7 +271,7 @@ pub fn train_from(
     let (mut ep_returns, mut ep_successes) = (Vec::new(), 0usize);
     let mut next_eval = cfg.eval_every;
     let mut best: Option<(f64, Mlp, u64)> = None;
-    envs.observe(&mut obs[..n * OBS_LEN]);
+    envs.observe(&mut obs[..n * obs_len]);
 
     for update in 0..updates {
         while stage + 1 < curriculum.len() && env_steps >= curriculum[stage + 1].0 {
@@ -252,7 +287,7 @@ pub fn train_from(
         let actor_inf = model.actor.valid();
         let critic_inf = model.critic.valid();
         for t in 0..t_len {
-            let rows = &obs[t * n * OBS_LEN..(t + 1) * n * OBS_LEN];
+            let rows = &obs[t * n * obs_len..(t + 1) * n * obs_len];
             let logits = actor_inf.forward_rows(rows, n, &infer_dev);
             let v = critic_inf.forward_rows(rows, n, &infer_dev);
             values[t * n..(t + 1) * n].copy_from_slice(&v);
@@ -289,10 +324,10 @@ pub fn train_from(
                 rewards[t * n + k] = r;
                 ended[t * n + k] = s.finished.is_some();
             }
-            envs.observe(&mut obs[(t + 1) * n * OBS_LEN..(t + 2) * n * OBS_LEN]);
+            envs.observe(&mut obs[(t + 1) * n * obs_len..(t + 2) * n * obs_len]);
         }
         env_steps += batch as u64;
-        let last = critic_inf.forward_rows(&obs[t_len * n * OBS_LEN..], n, &infer_dev);
+        let last = critic_inf.forward_rows(&obs[t_len * n * obs_len..], n, &infer_dev);
         values[t_len * n..].copy_from_slice(&last);
 
         // Generalised advantage estimation; truncation is treated as termination (the
@@ -322,9 +357,9 @@ pub fn train_from(
             order.shuffle(&mut rng);
             for mb in order.chunks(minibatch) {
                 let m = mb.len();
-                let mut x = Vec::with_capacity(m * OBS_LEN);
+                let mut x = Vec::with_capacity(m * obs_len);
                 for &i in mb {
-                    x.extend_from_slice(&obs[i * OBS_LEN..(i + 1) * OBS_LEN]);
+                    x.extend_from_slice(&obs[i * obs_len..(i + 1) * obs_len]);
                 }
                 let mut mb_adv: Vec<f32> = mb.iter().map(|&i| adv[i]).collect();
                 let mean = mb_adv.iter().sum::<f32>() / m as f32;
@@ -334,7 +369,7 @@ pub fn train_from(
                 mb_adv
                     .iter_mut()
                     .for_each(|a| *a = (*a - mean) / (std + 1e-8));
-                let x = Tensor::<2>::from_data(TensorData::new(x, [m, OBS_LEN]), &train_dev);
+                let x = Tensor::<2>::from_data(TensorData::new(x, [m, obs_len]), &train_dev);
                 let act = Tensor::<1, Int>::from_data(
                     TensorData::new(
                         mb.iter().map(|&i| actions[i] as i64).collect::<Vec<_>>(),
@@ -382,6 +417,7 @@ pub fn train_from(
             let mut agent = GreedyActor {
                 net: &net,
                 device: &infer_dev,
+                spec: spec.clone(),
             };
             let r = evaluate(&mut agent, eval_spec, cfg.eval_episodes, PERIODIC_EVAL_SEED);
             if steps_to_target.is_none() && cfg.stop_at_success.is_some_and(|s| r.success_rate >= s)

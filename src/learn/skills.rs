@@ -4,9 +4,10 @@ use super::eval::{EvalResult, evaluate};
 use super::ppo::{Curriculum, CurvePoint, PpoConfig, train_from};
 use crate::env::{Color, TaskSpec};
 use crate::policy::skill::{
-    ActionSpec, EvalInfo, InitFrom, ObservationSpec, SKILL_FORMAT, SKILL_VERSION, TrainingInfo,
+    ActionSpec, EvalInfo, InitFrom, SKILL_FORMAT, SKILL_VERSION, TrainingInfo,
 };
-use crate::policy::{Skill, SkillMeta, SkillPackage};
+use crate::policy::{CellMlpConfig, Skill, SkillMeta, SkillPackage};
+use rand::SeedableRng;
 
 /// Seed of the first final-evaluation episode; training draws its seeds from its own stream.
 pub const EVAL_SEED: u64 = 1_000_000_000;
@@ -16,6 +17,9 @@ pub struct TrainedSkill {
     pub curve: Vec<CurvePoint>,
     pub steps_to_target: Option<(u64, f64)>,
 }
+
+/// Mixed into the training seed for the fresh door-memory layer of a widened skill.
+const WIDEN_SEED: u64 = 0x5749_4445_4e00_0000;
 
 pub fn skill_name(color: Color) -> String {
     format!("open-{color}")
@@ -36,11 +40,26 @@ pub fn train_color_skill(
     on_point: &mut dyn FnMut(&CurvePoint),
 ) -> anyhow::Result<TrainedSkill> {
     let target = eval_spec.order()[0];
+    let net = super::ppo::net_config(cfg, crate::env::Action::COUNT);
     let init_actor = init
         .map(|p| {
-            super::ppo::net_config(cfg, crate::env::Action::COUNT)
-                .split_exported(&p.weights)
-                .map_err(|e| anyhow::anyhow!("--init {}: {e}", p.meta.name))
+            let widen = cfg.door_memory && !p.meta.observation.reads_door_memory();
+            let weights = if widen {
+                // Continue a memoryless skill with memory: same outputs until training
+                // teaches it to read the memory.
+                let narrow = CellMlpConfig {
+                    extra: 0,
+                    extra_embed: 0,
+                    ..net.clone()
+                };
+                let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(cfg.seed ^ WIDEN_SEED);
+                narrow
+                    .split_exported(&p.weights)
+                    .map(|w| net.widen(&w, &mut rng))
+            } else {
+                net.split_exported(&p.weights)
+            };
+            weights.map_err(|e| anyhow::anyhow!("--init {}: {e}", p.meta.name))
         })
         .transpose()?;
     let outcome = train_from(curriculum, eval_spec, cfg, init_actor.as_ref(), on_point);
@@ -51,7 +70,7 @@ pub fn train_color_skill(
         description: format!(
             "Open the {target} door among doors of other colours (MiniGrid OpenOneDoor, PPO)"
         ),
-        observation: ObservationSpec::minigrid(),
+        observation: super::ppo::observation_spec(cfg),
         action: ActionSpec::Discrete {
             n: crate::env::Action::COUNT,
         },

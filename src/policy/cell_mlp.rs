@@ -21,39 +21,67 @@ pub struct CellMlpConfig {
     /// pair of neighbouring values of each channel (see `threshold_detectors`).
     #[config(default = false)]
     pub detectors: bool,
+    /// Inputs after the cells (e.g. the door memory), read by their own layer of
+    /// `extra_embed` tanh features beside the per-cell ones. Needs a shared per-cell layer.
+    #[config(default = 0)]
+    pub extra: usize,
+    #[config(default = 0)]
+    pub extra_embed: usize,
+}
+
+/// A [`CellMlp`]'s weights (PyTorch `[out, in]` layout): the shared per-cell layer, the layer
+/// over the extra inputs, and the body.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CellMlpWeights {
+    pub embed: Option<LayerWeights>,
+    pub extra: Option<LayerWeights>,
+    pub body: Vec<LayerWeights>,
 }
 
 #[derive(Module, Debug)]
 pub struct CellMlp {
     /// Empty, or the one shared per-cell layer.
     embed: Vec<Linear>,
+    /// Empty, or the layer over the extra inputs.
+    extra: Vec<Linear>,
     body: Mlp,
     cells: usize,
     channels: usize,
+    extra_inputs: usize,
 }
 
 impl CellMlpConfig {
     pub fn inputs(&self) -> usize {
-        self.cells * self.channels
+        self.cells * self.channels + self.extra
+    }
+
+    /// Width of the features the body reads when there is a shared per-cell layer.
+    fn embedded(&self) -> usize {
+        self.cells * self.embed + self.extra_embed
+    }
+
+    fn check(&self) {
+        assert!(
+            self.extra == 0 || (self.embed > 0 && self.extra_embed > 0),
+            "extra inputs need a shared per-cell layer and extra_embed > 0"
+        );
     }
 
     /// Layer sizes of the equivalent plain MLP.
     pub fn exported_sizes(&self) -> Vec<usize> {
         let mut sizes = vec![self.inputs()];
         if self.embed > 0 {
-            sizes.push(self.cells * self.embed);
+            sizes.push(self.embedded());
         }
         sizes.extend(&self.body);
         sizes
     }
 
-    /// The inverse of [`CellMlp::export`]: the shared layer and the body from an exported
-    /// plain MLP's layers, or an error if the shapes differ from this config's or the first
-    /// layer is not one per-cell layer repeated block-diagonally.
-    pub fn split_exported(
-        &self,
-        layers: &[LayerWeights],
-    ) -> Result<(Option<LayerWeights>, Vec<LayerWeights>), String> {
+    /// The inverse of [`CellMlp::export`]: the shared layer, the extra layer and the body
+    /// from an exported plain MLP's layers, or an error if the shapes differ from this
+    /// config's or the first layer is not one per-cell layer repeated block-diagonally (plus
+    /// the extra block).
+    pub fn split_exported(&self, layers: &[LayerWeights]) -> Result<CellMlpWeights, String> {
         let sizes = self.exported_sizes();
         let actual: Vec<usize> = layers
             .first()
@@ -65,72 +93,118 @@ impl CellMlpConfig {
             return Err(format!("layer sizes {actual:?}, expected {sizes:?}"));
         }
         if self.embed == 0 {
-            return Ok((None, layers.to_vec()));
+            return Ok(CellMlpWeights {
+                embed: None,
+                extra: None,
+                body: layers.to_vec(),
+            });
         }
         // Cell 0's block is the shared layer; every other block must repeat it exactly.
         let first = &layers[0];
-        let (d, c, inputs) = (self.embed, self.channels, first.inputs);
-        let embed = LayerWeights {
-            inputs: c,
-            outputs: d,
-            weight: (0..d)
-                .flat_map(|f| first.weight[f * inputs..f * inputs + c].iter().copied())
+        let block = |row0: usize, rows: usize, col0: usize, cols: usize| LayerWeights {
+            inputs: cols,
+            outputs: rows,
+            weight: (row0..row0 + rows)
+                .flat_map(|f| {
+                    first.weight[f * first.inputs + col0..f * first.inputs + col0 + cols]
+                        .iter()
+                        .copied()
+                })
                 .collect(),
-            bias: first.bias[..d].to_vec(),
+            bias: first.bias[row0..row0 + rows].to_vec(),
         };
-        if block_diagonal(&embed, self.cells) != *first {
+        let embed = block(0, self.embed, 0, self.channels);
+        let extra = (self.extra > 0).then(|| {
+            block(
+                self.cells * self.embed,
+                self.extra_embed,
+                self.cells * self.channels,
+                self.extra,
+            )
+        });
+        if first_layer(&embed, extra.as_ref(), self.cells) != *first {
             return Err(
                 "first layer is not one shared per-cell layer repeated over the cells".into(),
             );
         }
-        Ok((Some(embed), layers[1..].to_vec()))
+        Ok(CellMlpWeights {
+            embed: Some(embed),
+            extra,
+            body: layers[1..].to_vec(),
+        })
+    }
+
+    /// Weights for this config (which has extra inputs) from those of the same network
+    /// without them: a fresh extra layer whose features the body's first layer ignores (zero
+    /// weights), so the widened network computes exactly what the original did.
+    pub fn widen(&self, narrow: &CellMlpWeights, rng: &mut impl rand::Rng) -> CellMlpWeights {
+        self.check();
+        assert!(narrow.extra.is_none(), "already has extra inputs");
+        let extra =
+            crate::learn::init::orthogonal_mlp(&[self.extra, self.extra_embed], 2f32.sqrt(), rng)
+                .remove(0);
+        let mut body = narrow.body.clone();
+        let old = body[0].clone();
+        let inputs = old.inputs + self.extra_embed;
+        body[0] = LayerWeights {
+            inputs,
+            outputs: old.outputs,
+            weight: old
+                .weight
+                .chunks_exact(old.inputs)
+                .flat_map(|row| {
+                    row.iter()
+                        .copied()
+                        .chain(std::iter::repeat_n(0.0, self.extra_embed))
+                })
+                .collect(),
+            bias: old.bias,
+        };
+        CellMlpWeights {
+            embed: narrow.embed.clone(),
+            extra: Some(extra),
+            body,
+        }
     }
 
     fn body_config(&self) -> MlpConfig {
         let first = if self.embed > 0 {
-            self.cells * self.embed
+            self.embedded()
         } else {
             self.inputs()
         };
         MlpConfig::new([vec![first], self.body.clone()].concat()).with_activation(Activation::Tanh)
     }
 
-    /// Builds the network from the shared layer's weights (`[embed, channels]`, PyTorch
-    /// layout) and the body's layers.
-    pub fn init_with(
-        &self,
-        embed: Option<&LayerWeights>,
-        body: &[LayerWeights],
-        device: &Device,
-    ) -> CellMlp {
-        let embed = embed
-            .map(|e| {
-                MlpConfig::new(vec![self.channels, self.embed])
-                    .init_with(std::slice::from_ref(e), device)
-                    .expect("embed shape")
-                    .layers
-                    .remove(0)
-            })
-            .into_iter()
-            .collect();
+    /// Builds the network from its weights.
+    pub fn init_with(&self, weights: &CellMlpWeights, device: &Device) -> CellMlp {
+        self.check();
+        let single = |w: &LayerWeights| {
+            MlpConfig::new(vec![w.inputs, w.outputs])
+                .init_with(std::slice::from_ref(w), device)
+                .expect("layer shape")
+                .layers
+                .remove(0)
+        };
+        let embed = weights.embed.as_ref().map(single).into_iter().collect();
+        let extra = weights.extra.as_ref().map(single).into_iter().collect();
         let body = self
             .body_config()
-            .init_with(body, device)
+            .init_with(&weights.body, device)
             .expect("body shapes");
         CellMlp {
             embed,
+            extra,
             body,
             cells: self.cells,
             channels: self.channels,
+            extra_inputs: self.extra,
         }
     }
 
     /// Fresh, seeded layers (orthogonal, see `learn::init`).
-    pub fn init_layers(
-        &self,
-        out_gain: f32,
-        rng: &mut impl rand::Rng,
-    ) -> (Option<LayerWeights>, Vec<LayerWeights>) {
+    pub fn init_layers(&self, out_gain: f32, rng: &mut impl rand::Rng) -> CellMlpWeights {
+        self.check();
         let embed = (self.embed > 0).then(|| {
             let mut layer =
                 crate::learn::init::orthogonal_mlp(&[self.channels, self.embed], 2f32.sqrt(), rng)
@@ -141,15 +215,22 @@ impl CellMlpConfig {
             layer
         });
         let body = crate::learn::init::orthogonal_mlp(&self.body_config().sizes, out_gain, rng);
-        (embed, body)
+        // Drawn last, so configs without extra inputs draw exactly what they always did.
+        let extra = (self.extra > 0).then(|| {
+            crate::learn::init::orthogonal_mlp(&[self.extra, self.extra_embed], 2f32.sqrt(), rng)
+                .remove(0)
+        });
+        CellMlpWeights { embed, extra, body }
     }
 }
 
-/// The plain `Linear(cells·channels → cells·features)` that applies one per-cell layer
-/// (`[features, channels]`) to every cell: block-diagonal, the same block on each cell.
-fn block_diagonal(e: &LayerWeights, cells: usize) -> LayerWeights {
+/// The plain first layer `Linear(cells·channels + extra → cells·features + extra features)`
+/// that applies one per-cell layer (`[features, channels]`) to every cell and the extra layer
+/// to the extra inputs: block-diagonal, the same block on each cell, the extra block last.
+fn first_layer(e: &LayerWeights, extra: Option<&LayerWeights>, cells: usize) -> LayerWeights {
     let (d, c) = (e.outputs, e.inputs);
-    let (inputs, outputs) = (cells * c, cells * d);
+    let (xi, xo) = extra.map_or((0, 0), |x| (x.inputs, x.outputs));
+    let (inputs, outputs) = (cells * c + xi, cells * d + xo);
     let mut weight = vec![0f32; outputs * inputs];
     let mut bias = vec![0f32; outputs];
     for cell in 0..cells {
@@ -158,6 +239,14 @@ fn block_diagonal(e: &LayerWeights, cells: usize) -> LayerWeights {
                 weight[(cell * d + f) * inputs + cell * c + ch] = e.weight[f * c + ch];
             }
             bias[cell * d + f] = e.bias[f];
+        }
+    }
+    if let Some(x) = extra {
+        for f in 0..xo {
+            for k in 0..xi {
+                weight[(cells * d + f) * inputs + cells * c + k] = x.weight[f * xi + k];
+            }
+            bias[cells * d + f] = x.bias[f];
         }
     }
     LayerWeights {
@@ -195,12 +284,25 @@ pub fn threshold_detectors(layer: &mut LayerWeights, channel_max: &[f32]) {
 impl CellMlp {
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
         let [batch, _] = x.dims();
+        let image = self.cells * self.channels;
         let x = match self.embed.first() {
             Some(embed) => {
-                let per_cell = x.reshape([batch * self.cells, self.channels]);
+                let cells = if self.extra_inputs > 0 {
+                    x.clone().slice([0..batch, 0..image])
+                } else {
+                    x.clone()
+                };
+                let per_cell = cells.reshape([batch * self.cells, self.channels]);
                 let features = tanh(embed.forward(per_cell));
                 let width = features.dims()[1];
-                features.reshape([batch, self.cells * width])
+                let features = features.reshape([batch, self.cells * width]);
+                match self.extra.first() {
+                    Some(extra) => {
+                        let rest = x.slice([0..batch, image..image + self.extra_inputs]);
+                        Tensor::cat(vec![features, tanh(extra.forward(rest))], 1)
+                    }
+                    None => features,
+                }
             }
             None => x,
         };
@@ -210,10 +312,11 @@ impl CellMlp {
     /// The equivalent plain MLP (config and PyTorch-layout weights).
     pub fn export(&self) -> (MlpConfig, Vec<LayerWeights>) {
         let mut layers = Vec::new();
-        let mut sizes = vec![self.cells * self.channels];
+        let mut sizes = vec![self.cells * self.channels + self.extra_inputs];
         if let Some(embed) = self.embed.first() {
-            let e = &Mlp::from_layers(vec![embed.clone()]).export()[0];
-            let layer = block_diagonal(e, self.cells);
+            let plain = |l: &Linear| Mlp::from_layers(vec![l.clone()]).export().remove(0);
+            let extra = self.extra.first().map(plain);
+            let layer = first_layer(&plain(embed), extra.as_ref(), self.cells);
             let outputs = layer.outputs;
             layers.push(layer);
             sizes.push(outputs);
@@ -228,7 +331,7 @@ impl CellMlp {
     }
 
     pub fn forward_rows(&self, rows: &[f32], batch: usize, device: &Device) -> Vec<f32> {
-        let d_in = self.cells * self.channels;
+        let d_in = self.cells * self.channels + self.extra_inputs;
         let x = Tensor::<2>::from_data(TensorData::new(rows.to_vec(), [batch, d_in]), device);
         self.forward(x)
             .into_data()
@@ -247,8 +350,8 @@ mod tests {
         let device = Device::flex();
         let cfg = CellMlpConfig::new(49, 3, 20, vec![16, 7]).with_detectors(true);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
-        let (embed, body) = cfg.init_layers(1.0, &mut rng);
-        let net = cfg.init_with(embed.as_ref(), &body, &device);
+        let weights = cfg.init_layers(1.0, &mut rng);
+        let net = cfg.init_with(&weights, &device);
         let (mlp_cfg, weights) = net.export();
         assert_eq!(mlp_cfg.sizes, cfg.exported_sizes());
         let plain = mlp_cfg.init_with(&weights, &device).unwrap();
@@ -267,18 +370,82 @@ mod tests {
         let device = Device::flex();
         let cfg = CellMlpConfig::new(49, 3, 20, vec![16, 7]).with_detectors(true);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(6);
-        let (embed, body) = cfg.init_layers(1.0, &mut rng);
-        let net = cfg.init_with(embed.as_ref(), &body, &device);
+        let weights = cfg.init_layers(1.0, &mut rng);
+        let net = cfg.init_with(&weights, &device);
         let (_, exported) = net.export();
-        let (embed2, body2) = cfg.split_exported(&exported).unwrap();
-        assert_eq!(embed2.as_ref(), embed.as_ref());
-        assert_eq!(body2, body);
+        assert_eq!(cfg.split_exported(&exported).unwrap(), weights);
         // A first layer that mixes cells is not a shared per-cell layer.
         let mut mixed = exported.clone();
         mixed[0].weight[5] = 0.5;
         assert!(cfg.split_exported(&mixed).is_err());
         let wrong = CellMlpConfig::new(49, 3, 20, vec![32, 7]);
         assert!(wrong.split_exported(&exported).is_err());
+    }
+
+    fn memory_config() -> CellMlpConfig {
+        CellMlpConfig::new(49, 3, 20, vec![16, 7])
+            .with_detectors(true)
+            .with_extra(24)
+            .with_extra_embed(8)
+    }
+
+    fn rows(batch: usize, inputs: usize) -> Vec<f32> {
+        (0..batch * inputs)
+            .map(|k| ((k * 37) % 11) as f32 / 10.0 - 0.3)
+            .collect()
+    }
+
+    #[test]
+    fn extra_inputs_export_and_split_back_exactly() {
+        let device = Device::flex();
+        let cfg = memory_config();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(8);
+        let weights = cfg.init_layers(1.0, &mut rng);
+        let net = cfg.init_with(&weights, &device);
+        let (mlp_cfg, exported) = net.export();
+        assert_eq!(mlp_cfg.sizes, vec![171, 49 * 20 + 8, 16, 7]);
+        let plain = mlp_cfg.init_with(&exported, &device).unwrap();
+        let x = rows(3, 171);
+        let (a, b) = (
+            net.forward_rows(&x, 3, &device),
+            plain.forward_rows(&x, 3, &device),
+        );
+        for (p, q) in a.iter().zip(&b) {
+            assert!((p - q).abs() < 1e-5, "{a:?} vs {b:?}");
+        }
+        // The extra inputs matter.
+        let mut y = x.clone();
+        y[147] += 1.0;
+        assert_ne!(net.forward_rows(&y, 3, &device)[..7], a[..7]);
+        assert_eq!(cfg.split_exported(&exported).unwrap(), weights);
+        // A weight linking an extra input to a cell feature breaks the block structure.
+        let mut mixed = exported.clone();
+        mixed[0].weight[150] = 0.5;
+        assert!(cfg.split_exported(&mixed).is_err());
+    }
+
+    #[test]
+    fn widening_keeps_the_narrow_networks_outputs() {
+        let device = Device::flex();
+        let narrow_cfg = CellMlpConfig::new(49, 3, 20, vec![16, 7]).with_detectors(true);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let narrow = narrow_cfg.init_layers(1.0, &mut rng);
+        let wide_cfg = memory_config();
+        let wide = wide_cfg.widen(&narrow, &mut rng);
+        let (narrow_net, wide_net) = (
+            narrow_cfg.init_with(&narrow, &device),
+            wide_cfg.init_with(&wide, &device),
+        );
+        let x = rows(2, 147);
+        let mut with_memory = Vec::new();
+        for row in x.chunks(147) {
+            with_memory.extend_from_slice(row);
+            with_memory.extend((0..24).map(|k| k as f32 / 24.0));
+        }
+        assert_eq!(
+            narrow_net.forward_rows(&x, 2, &device),
+            wide_net.forward_rows(&with_memory, 2, &device)
+        );
     }
 
     #[test]

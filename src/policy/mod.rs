@@ -4,6 +4,6 @@ pub mod cell_mlp;
 pub mod mlp;
 pub mod skill;
 
-pub use cell_mlp::{CellMlp, CellMlpConfig};
+pub use cell_mlp::{CellMlp, CellMlpConfig, CellMlpWeights};
 pub use mlp::{Activation, LayerWeights, Mlp, MlpConfig, argmax};
 pub use skill::{Skill, SkillMeta, SkillPackage};

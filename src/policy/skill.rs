@@ -3,7 +3,8 @@
 //! (full-precision f32 in PyTorch's `[out, in]` layout, checksummed with SHA-256).
 
 use super::mlp::{LayerWeights, Mlp, MlpConfig, argmax};
-use crate::env::{Action, OBS_LEN, vec_env::scale_obs};
+use crate::env::memory::{MEMORY_LEN, MEMORY_SCALE};
+use crate::env::{Action, Episode, OBS_LEN, vec_env::scale_obs};
 use anyhow::{Context, Result, bail, ensure};
 use burn::prelude::Device;
 use safetensors::{Dtype, SafeTensors, tensor::TensorView};
@@ -13,6 +14,8 @@ use std::collections::HashMap;
 use std::path::Path;
 
 pub const SKILL_FORMAT: &str = "firl-skill";
+/// Observation kind of skills that read the door memory after the MiniGrid image.
+pub const DOOR_MEMORY_KIND: &str = "minigrid-egocentric+door-memory";
 pub const SKILL_VERSION: u32 = 1;
 const META_FILE: &str = "skill.json";
 const NETWORK_FILE: &str = "network.json";
@@ -34,6 +37,33 @@ impl ObservationSpec {
             kind: "minigrid-egocentric".into(),
             shape: vec![7, 7, 3],
             scale: crate::env::OBS_MAX.to_vec(),
+        }
+    }
+
+    /// The MiniGrid image followed by the episode's door memory (`env::memory`): 147 + 24
+    /// values, the image scaled by MiniGrid's maxima and the memory by `MEMORY_SCALE`.
+    pub fn minigrid_with_door_memory() -> ObservationSpec {
+        let image = crate::env::OBS_MAX.iter().cycle().take(OBS_LEN);
+        let memory = MEMORY_SCALE.iter().cycle().take(MEMORY_LEN);
+        ObservationSpec {
+            kind: DOOR_MEMORY_KIND.into(),
+            shape: vec![OBS_LEN + MEMORY_LEN],
+            scale: image.chain(memory).copied().collect(),
+        }
+    }
+
+    /// Whether skills with this spec read the door memory after the image.
+    pub fn reads_door_memory(&self) -> bool {
+        self.kind == DOOR_MEMORY_KIND
+    }
+
+    /// Writes the scaled input of a skill with this spec for `episode`'s current state.
+    pub fn write_scaled(&self, episode: &Episode, out: &mut [f32]) {
+        let mut raw = [0u8; OBS_LEN];
+        episode.observe_into(&mut raw);
+        scale_obs(&raw, &mut out[..OBS_LEN]);
+        if self.reads_door_memory() {
+            episode.door_memory_into(&mut out[OBS_LEN..OBS_LEN + MEMORY_LEN]);
         }
     }
 
@@ -262,6 +292,12 @@ impl SkillPackage {
             sizes[0],
             self.meta.observation.len()
         );
+        let obs = &self.meta.observation;
+        ensure!(
+            !obs.reads_door_memory() || *obs == ObservationSpec::minigrid_with_door_memory(),
+            "observation {DOOR_MEMORY_KIND:?} must have shape [{}] and its fixed scale",
+            OBS_LEN + MEMORY_LEN
+        );
         ensure!(
             sizes[sizes.len() - 1] == self.meta.action.output_len(),
             "network output {} does not match action size {}",
@@ -368,9 +404,36 @@ impl Skill {
         self.net.forward_rows(scaled, batch, &self.device)
     }
 
-    /// Greedy actions for a batch of raw MiniGrid observations.
+    /// Whether the skill reads the door memory as well as the image (then it needs the
+    /// episode, see [`Skill::act_episodes`]).
+    pub fn reads_door_memory(&self) -> bool {
+        self.package.meta.observation.reads_door_memory()
+    }
+
+    /// Greedy actions for a batch of raw MiniGrid observations (image-only skills).
     pub fn act_batch(&self, raw: &[[u8; OBS_LEN]]) -> Vec<Action> {
+        assert!(
+            !self.reads_door_memory(),
+            "skill {} reads the door memory; act on episodes",
+            self.name()
+        );
         greedy_actions(&self.net, &self.device, raw)
+    }
+
+    /// Greedy actions for live episodes, from whatever the skill's observation spec reads.
+    pub fn act_episodes(&self, episodes: &[&Episode]) -> Vec<Action> {
+        let spec = &self.package.meta.observation;
+        let len = spec.len();
+        let mut scaled = vec![0.0; episodes.len() * len];
+        for (ep, row) in episodes.iter().zip(scaled.chunks_exact_mut(len)) {
+            spec.write_scaled(ep, row);
+        }
+        greedy_from_scaled(&self.net, &self.device, &scaled, episodes.len())
+    }
+
+    /// Greedy actions for already scaled inputs (row-major, the spec's length each).
+    pub fn act_scaled(&self, scaled: &[f32], batch: usize) -> Vec<Action> {
+        greedy_from_scaled(&self.net, &self.device, scaled, batch)
     }
 
     pub fn act(&self, raw: &[u8; OBS_LEN]) -> Action {
@@ -385,9 +448,18 @@ pub fn greedy_actions(net: &Mlp, device: &Device, raw: &[[u8; OBS_LEN]]) -> Vec<
     for (k, obs) in raw.iter().enumerate() {
         scale_obs(obs, &mut scaled[k * OBS_LEN..(k + 1) * OBS_LEN]);
     }
-    let outputs = net.forward_rows(&scaled, raw.len(), device);
+    greedy_from_scaled(net, device, &scaled, raw.len())
+}
+
+/// Greedy actions of a discrete policy net for `batch` scaled input rows (ties to the lowest
+/// index).
+pub fn greedy_from_scaled(net: &Mlp, device: &Device, scaled: &[f32], batch: usize) -> Vec<Action> {
+    if batch == 0 {
+        return Vec::new();
+    }
+    let outputs = net.forward_rows(scaled, batch, device);
     outputs
-        .chunks(outputs.len() / raw.len().max(1))
+        .chunks(outputs.len() / batch)
         .map(|logits| Action::from_index(argmax(logits)).unwrap_or(Action::Done))
         .collect()
 }

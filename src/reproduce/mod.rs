@@ -438,6 +438,7 @@ fn ppo_baseline(cfg: &ReproduceConfig, spec: &TaskSpec) -> MethodRuns {
         let mut agent = GreedyActor {
             net: &out.actor,
             device: &device,
+            spec: ppo::observation_spec(&ppo),
         };
         evals.push(evaluate(
             &mut agent,
@@ -512,6 +513,7 @@ fn bc_baseline(cfg: &ReproduceConfig, spec: &TaskSpec) -> MethodRuns {
             let mut agent = GreedyActor {
                 net: &out.policy,
                 device: &device,
+                spec: crate::policy::skill::ObservationSpec::minigrid(),
             };
             evaluate(&mut agent, spec, cfg.episodes, held_out_seed(seed))
         })

@@ -308,6 +308,7 @@ pub fn demo_step(i: usize, s: &pb::DemoStep) -> ServiceResult<DemoStep> {
         features: s.features.clone(),
         action,
         reward: s.reward,
+        door_memory: Vec::new(),
     })
 }
 

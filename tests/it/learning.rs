@@ -1,7 +1,9 @@
 //! A real learning check: a small PPO run must clearly beat a random policy.
 
-use firl::env::{Color, TaskKind, TaskSpec};
+use firl::demo::record_with_instructor;
+use firl::env::{Color, Episode, TaskKind, TaskSpec};
 use firl::learn::eval::{RandomAgent, evaluate};
+use firl::learn::firl::{ActionMatch, match_table};
 use firl::learn::ppo::PpoConfig;
 use firl::learn::skills::train_color_skill;
 use firl::policy::{Skill, SkillPackage};
@@ -148,4 +150,124 @@ fn continuing_from_a_package_starts_from_its_weights() {
     .unwrap()
     .package;
     assert_ne!(moved.weights, base.weights);
+}
+
+#[test]
+fn a_skill_widened_with_door_memory_acts_as_before_until_trained() {
+    let spec = TaskSpec::open_one_door(Color::Red);
+    let base = train_color_skill(
+        &[(0, spec.clone())],
+        &spec,
+        &tiny_ppo(4),
+        None,
+        10,
+        &mut |_| {},
+    )
+    .unwrap()
+    .package;
+    let memory = |critic_warmup_updates| PpoConfig {
+        door_memory: true,
+        prior_sighting_share: 0.5,
+        critic_warmup_updates,
+        ..tiny_ppo(8)
+    };
+    let widened = train_color_skill(
+        &[(0, spec.clone())],
+        &spec,
+        &memory(100),
+        Some(&base),
+        10,
+        &mut |_| {},
+    )
+    .unwrap()
+    .package;
+    assert!(widened.meta.observation.reads_door_memory());
+    assert_eq!(widened.network.sizes[0], 147 + 24);
+    let (old, new) = (
+        Skill::new(base.clone()).unwrap(),
+        Skill::new(widened).unwrap(),
+    );
+    // Same actions on every step of some episodes, whatever the memory holds.
+    let mut live: Vec<Episode> = (0..40).map(|k| spec.generate(700 + k)).collect();
+    for _ in 0..10 {
+        let refs: Vec<&Episode> = live.iter().filter(|e| !e.is_done()).collect();
+        if refs.is_empty() {
+            break;
+        }
+        assert_eq!(old.act_episodes(&refs), new.act_episodes(&refs));
+        let actions = old.act_episodes(&refs);
+        for (ep, action) in live.iter_mut().filter(|e| !e.is_done()).zip(actions) {
+            ep.step(action);
+        }
+    }
+    // Training the actor makes the body read the memory features.
+    let trained = train_color_skill(
+        &[(0, spec.clone())],
+        &spec,
+        &memory(0),
+        Some(&base),
+        10,
+        &mut |_| {},
+    )
+    .unwrap()
+    .package;
+    let body = &trained.weights[1];
+    let memory_columns = (0..body.outputs)
+        .flat_map(|o| body.weight[o * body.inputs + 980..(o + 1) * body.inputs].iter())
+        .filter(|w| **w != 0.0)
+        .count();
+    assert!(memory_columns > 0, "the memory features are still ignored");
+}
+
+#[test]
+fn demonstrations_carry_the_door_memory_memory_skills_need() {
+    let spec = TaskSpec::open_one_door(Color::Red);
+    let base = train_color_skill(
+        &[(0, spec.clone())],
+        &spec,
+        &tiny_ppo(4),
+        None,
+        10,
+        &mut |_| {},
+    )
+    .unwrap()
+    .package;
+    let cfg = PpoConfig {
+        door_memory: true,
+        ..tiny_ppo(9)
+    };
+    let skill = Skill::new(
+        train_color_skill(
+            &[(0, spec.clone())],
+            &spec,
+            &cfg,
+            Some(&base),
+            10,
+            &mut |_| {},
+        )
+        .unwrap()
+        .package,
+    )
+    .unwrap();
+    let task = TaskSpec::open_doors(vec![Color::Red, Color::Blue]);
+    let demos = record_with_instructor(&task, 1, 31);
+    let steps = &demos.demonstrations[0].steps;
+    assert!(steps.iter().all(|s| s.door_memory.len() == 24));
+    // The match table queries the skill on the recorded image and memory: the same actions
+    // as the skill playing the replayed episode.
+    let table = match_table(&[&skill], &[steps], ActionMatch::Discrete).unwrap();
+    let mut ep = Episode::from_layout(&demos.demonstrations[0].layout).unwrap();
+    for (t, step) in steps.iter().enumerate() {
+        let acted = skill.act_episodes(&[&ep])[0] as u8;
+        assert_eq!(table.matched[t] == 1.0, acted == step.action, "step {t}");
+        ep.step(firl::env::Action::from_index(step.action.into()).unwrap());
+    }
+    // Without the memory the error names the field.
+    let mut bare = steps.clone();
+    bare[1].door_memory.clear();
+    let err = match_table(&[&skill], &[&bare], ActionMatch::Discrete)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("steps[1].door_memory"), "{err}");
 }

@@ -7,12 +7,13 @@ use super::loss::StepWeighting;
 use super::matching::{ActionMatch, MatchTable, SkillAction};
 use super::select::{FeatureSelection, decisive_steps, select_features};
 use crate::demo::DemoStep;
+use crate::env::memory::{MEMORY_LEN, MEMORY_SCALE};
 use crate::env::task::FEATURE_NAMES;
 use crate::env::vec_env::scale_obs;
 use crate::env::{Action, Episode, OBS_LEN};
 use crate::learn::eval::Agent;
 use crate::policy::Skill;
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result, bail, ensure};
 use burn::prelude::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -119,7 +120,9 @@ pub fn match_table(
     rule: ActionMatch,
 ) -> Result<MatchTable> {
     let mut obs = Vec::new();
+    let mut memory = Vec::new();
     let mut demo_actions = Vec::new();
+    let needs_memory = pool.iter().find(|s| s.reads_door_memory());
     for (d, demo) in demos.iter().enumerate() {
         for (t, step) in demo.iter().enumerate() {
             let raw: [u8; OBS_LEN] = step.obs.as_slice().try_into().with_context(|| {
@@ -129,14 +132,38 @@ pub fn match_table(
                 )
             })?;
             obs.push(raw);
+            if let Some(skill) = needs_memory {
+                ensure!(
+                    step.door_memory.len() == MEMORY_LEN,
+                    "demonstrations[{d}].steps[{t}].door_memory has {} values, expected {MEMORY_LEN}: skill {} reads the door memory",
+                    step.door_memory.len(),
+                    skill.name()
+                );
+                memory.extend(
+                    step.door_memory
+                        .iter()
+                        .enumerate()
+                        .map(|(k, &v)| v as f32 / MEMORY_SCALE[k % MEMORY_SCALE.len()]),
+                );
+            }
             demo_actions.push(SkillAction::Discrete(usize::from(step.action)));
         }
     }
     let columns: Vec<Vec<SkillAction>> = pool
         .iter()
         .map(|skill| {
-            skill
-                .act_batch(&obs)
+            let actions = if skill.reads_door_memory() {
+                let len = OBS_LEN + MEMORY_LEN;
+                let mut scaled = vec![0f32; obs.len() * len];
+                for (k, row) in scaled.chunks_exact_mut(len).enumerate() {
+                    scale_obs(&obs[k], &mut row[..OBS_LEN]);
+                    row[OBS_LEN..].copy_from_slice(&memory[k * MEMORY_LEN..(k + 1) * MEMORY_LEN]);
+                }
+                skill.act_scaled(&scaled, obs.len())
+            } else {
+                skill.act_batch(&obs)
+            };
+            actions
                 .into_iter()
                 .map(|a| SkillAction::Discrete(a as usize))
                 .collect()
@@ -350,8 +377,8 @@ impl Agent for FirlAgent<'_> {
                 continue;
             }
             self.chosen[skill_index] += members.len() as u64;
-            let batch: Vec<[u8; OBS_LEN]> = members.iter().map(|&b| obs[b]).collect();
-            for (&b, a) in members.iter().zip(skill.act_batch(&batch)) {
+            let batch: Vec<&Episode> = members.iter().map(|&b| episodes[b]).collect();
+            for (&b, a) in members.iter().zip(skill.act_episodes(&batch)) {
                 actions[b] = a;
             }
         }
