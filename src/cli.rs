@@ -276,6 +276,10 @@ pub struct TrainSkillArgs {
     /// before the start with this probability (0 to 1), as on a later stage of a multi-door task.
     #[arg(long, default_value_t = 0.0, requires = "door_memory")]
     pub prior_sightings: f64,
+    /// Store the final weights rather than those of the best periodic greedy evaluation (whose
+    /// episodes start without prior sightings, so they do not measure the use of the memory).
+    #[arg(long)]
+    pub keep_last: bool,
     /// Continue training from this skill package's weights (same --hidden and --cell-embed)
     /// on the last curriculum stage only; the critic starts fresh.
     #[arg(long)]
@@ -840,6 +844,7 @@ fn run_train_skill(args: TrainSkillArgs) -> Result<()> {
         critic_warmup_updates: args.critic_warmup,
         door_memory: args.door_memory,
         prior_sighting_share: args.prior_sightings,
+        keep_best: !args.keep_last,
         seed: args.seed,
         stop_at_success: args.stop_at,
         eval_every: args.eval_every,

@@ -25,15 +25,40 @@ pub const MEMORY_LEN: usize = Color::ALL.len() * MEMORY_PER_COLOR;
 /// Divisors applied to (known, open, ahead, right): offsets are in units of the view's reach.
 pub const MEMORY_SCALE: [f32; MEMORY_PER_COLOR] = [1.0, 1.0, (VIEW - 1) as f32, (VIEW - 1) as f32];
 
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct DoorMemory {
     /// Per colour: where its door was last seen, and whether it was open then.
     last_seen: [Option<((usize, usize), bool)>; Color::ALL.len()],
+    /// Where the world's doors are (doors never move), to skip the visibility computation
+    /// on the many steps where none is inside the view.
+    doors: Vec<(usize, usize)>,
 }
 
 impl DoorMemory {
+    /// An empty memory for `world` (whose doors are found now), then what it sees.
+    pub fn new(world: &World) -> DoorMemory {
+        let mut memory = DoorMemory {
+            last_seen: Default::default(),
+            doors: world.doors().map(|(pos, _, _)| pos).collect(),
+        };
+        memory.observe(world);
+        memory
+    }
+
     /// Records the doors the agent sees in `world` now.
     pub fn observe(&mut self, world: &World) {
+        let (fx, fy) = DIR_TO_VEC[world.agent_dir as usize];
+        let (rx, ry) = DIR_TO_VEC[(world.agent_dir as usize + 1) % 4];
+        let (ax, ay) = (world.agent_pos.0 as i32, world.agent_pos.1 as i32);
+        let reach = (VIEW - 1) as i32;
+        let in_window = |&(x, y): &(usize, usize)| {
+            let (dx, dy) = (x as i32 - ax, y as i32 - ay);
+            let (ahead, right) = (dx * fx + dy * fy, dx * rx + dy * ry);
+            (0..=reach).contains(&ahead) && right.abs() <= reach / 2
+        };
+        if !self.doors.iter().any(in_window) {
+            return;
+        }
         for (pos, color, state) in world.visible_doors() {
             self.remember(color, pos, state == DoorState::Open);
         }
@@ -102,8 +127,7 @@ mod tests {
         w.set(4, 1, door(Color::Red, DoorState::Closed));
         w.agent_pos = (4, 5);
         w.agent_dir = 3; // facing north (towards y = 0)
-        let mut m = DoorMemory::default();
-        m.observe(&w);
+        let mut m = DoorMemory::new(&w);
         assert_eq!(values(&m, &w, Color::Red), [1, 0, 4, 0]);
         // Turning right (east): the door is now 4 cells to the left.
         w.step(Action::Right);
@@ -135,8 +159,7 @@ mod tests {
         w.set(4, 7, door(Color::Yellow, DoorState::Closed));
         w.agent_pos = (4, 5);
         w.agent_dir = 3;
-        let mut m = DoorMemory::default();
-        m.observe(&w);
+        let mut m = DoorMemory::new(&w);
         assert!(m.knows(Color::Blue));
         assert!(!m.knows(Color::Green), "occluded by the closed door");
         assert!(!m.knows(Color::Yellow), "behind the agent");
@@ -149,13 +172,33 @@ mod tests {
     }
 
     #[test]
+    fn skipping_steps_without_a_door_in_the_window_changes_nothing() {
+        use crate::env::TaskSpec;
+        use rand::SeedableRng;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let spec = TaskSpec::open_one_door(Color::Blue);
+        for seed in 0..200 {
+            let mut world = spec.generate(seed).world;
+            let mut fast = DoorMemory::new(&world);
+            let mut full = DoorMemory::default();
+            for _ in 0..30 {
+                for (pos, color, state) in world.visible_doors() {
+                    full.remember(color, pos, state == DoorState::Open);
+                }
+                assert_eq!(fast.last_seen, full.last_seen, "seed {seed}");
+                world.step(crate::env::task::random_action(&mut rng));
+                fast.observe(&world);
+            }
+        }
+    }
+
+    #[test]
     fn scaled_values_divide_offsets_by_the_view_reach() {
         let mut w = World::new(9, false);
         w.set(1, 2, door(Color::Grey, DoorState::Open));
         w.agent_pos = (4, 2);
         w.agent_dir = 2; // facing west
-        let mut m = DoorMemory::default();
-        m.observe(&w);
+        let m = DoorMemory::new(&w);
         let mut scaled = [0f32; MEMORY_LEN];
         m.write_scaled(&w, &mut scaled);
         let k = Color::Grey.index() * MEMORY_PER_COLOR;

@@ -238,7 +238,8 @@ pub struct Episode {
     done: bool,
     success: bool,
     /// The doors seen so far this episode (see `memory`); part of the agent's record, not of
-    /// the world, so a layout does not carry it.
+    /// the world, so a layout does not carry it. Doors added to `world` after the start are
+    /// not tracked.
     memory: DoorMemory,
 }
 
@@ -255,8 +256,7 @@ impl Episode {
             })
             .collect();
         let free = order.is_empty();
-        let mut memory = DoorMemory::default();
-        memory.observe(&world);
+        let memory = DoorMemory::new(&world);
         Episode {
             world,
             order,
