@@ -164,6 +164,9 @@ pub struct ReproduceArgs {
     /// Folder with the six colour skill packages (`<dir>/<colour>/`).
     #[arg(long, default_value = "skills")]
     pub skills: PathBuf,
+    /// A second pool whose FIRL(O+R) result Table 2 shows beside the first ("none" to skip).
+    #[arg(long, default_value = "none")]
+    pub compare_skills: PathBuf,
     /// Results folder (results.md, one CSV per table, PNG plots).
     #[arg(long, default_value = "results")]
     pub out: PathBuf,
@@ -524,8 +527,13 @@ pub fn run(cli: Cli) -> Result<()> {
                 c.wrong_doors
             );
             println!(
-                "  steps beyond the single-door optimum per stage: {:.2} with the door in view at the stage's start ({} stages), {:.2} out of view ({} stages)",
-                c.excess_in_view, c.stages_in_view, c.excess_out_of_view, c.stages_out_of_view
+                "  steps beyond the single-door optimum per stage: {:.2} with the door in view at the stage's start ({} stages), {:.2} out of view ({} stages; {:.2} for the {} of them whose door was seen earlier in the episode)",
+                c.excess_in_view,
+                c.stages_in_view,
+                c.excess_out_of_view,
+                c.stages_out_of_view,
+                c.excess_remembered,
+                c.stages_remembered
             );
             Ok(())
         }
@@ -793,6 +801,7 @@ fn run_reproduce(args: ReproduceArgs) -> Result<()> {
     } else {
         ReproduceConfig::full(skills, out)
     };
+    cfg.compare_skills = (args.compare_skills.as_os_str() != "none").then_some(args.compare_skills);
     cfg.seeds = args.seeds.unwrap_or(cfg.seeds);
     cfg.episodes = args.episodes.unwrap_or(cfg.episodes);
     cfg.ppo_steps = args.ppo_steps.unwrap_or(cfg.ppo_steps);

@@ -3,7 +3,8 @@
 //! does) and explains every failure: a loop (a greedy memoryless agent that revisits a state
 //! never leaves it), running out of steps without looping, or a wrong door. Per stage it
 //! compares the steps used with the single-door optimum from the stage's start, split by
-//! whether the door was in view then, which separates slow search from slow walking.
+//! whether the door was in view then, which separates slow search from slow walking, and
+//! counts apart the out-of-view stages whose door was seen earlier (a remembered door).
 
 use crate::env::instructor::plan;
 use crate::env::{Action, Color, Episode, TaskSpec};
@@ -32,6 +33,10 @@ pub struct PoolCheck {
     pub excess_in_view: f64,
     pub stages_out_of_view: usize,
     pub excess_out_of_view: f64,
+    /// Of the out-of-view stages, those whose door the agent had seen earlier in the episode
+    /// (what a skill with door memory can use), and their mean excess steps.
+    pub stages_remembered: usize,
+    pub excess_remembered: f64,
 }
 
 impl PoolCheck {
@@ -85,7 +90,7 @@ pub fn check_with(
         ..PoolCheck::default()
     };
     let (mut lengths, mut optimum_lengths) = (0usize, 0usize);
-    let (mut excess_in, mut excess_out) = (0usize, 0usize);
+    let (mut excess_in, mut excess_out, mut excess_remembered) = (0usize, 0usize, 0usize);
     for i in 0..episodes {
         let mut ep = spec.generate(seed.wrapping_add(i as u64));
         let limit = ep.max_steps().expect("a task episode has a step limit");
@@ -99,6 +104,7 @@ pub fn check_with(
             let start_steps = ep.steps();
             let single_door = single_door_plan(&ep, color).map(|p| p.len());
             let in_view = ep.sees_door(color);
+            let remembered = !in_view && ep.door_memory().knows(color);
             while !ep.is_done() && ep.progress() == stage {
                 let t = ep.step(act(&ep, color));
                 wrong_door |= t.reward < 0.0;
@@ -113,6 +119,10 @@ pub fn check_with(
                 } else {
                     c.stages_out_of_view += 1;
                     excess_out += excess;
+                }
+                if remembered {
+                    c.stages_remembered += 1;
+                    excess_remembered += excess;
                 }
             }
         }
@@ -133,6 +143,7 @@ pub fn check_with(
     c.optimum_length = per(optimum_lengths, c.successes);
     c.excess_in_view = per(excess_in, c.stages_in_view);
     c.excess_out_of_view = per(excess_out, c.stages_out_of_view);
+    c.excess_remembered = per(excess_remembered, c.stages_remembered);
     c
 }
 

@@ -32,6 +32,8 @@ pub const HELD_OUT_SEED: u64 = 3_000_000_000;
 pub struct ReproduceConfig {
     /// Folder with the six colour skills (`<dir>/<colour>/`).
     pub skills: PathBuf,
+    /// Another pool whose FIRL(O+R) result Table 2 shows beside the main one.
+    pub compare_skills: Option<PathBuf>,
     pub out: PathBuf,
     pub seeds: usize,
     pub episodes: usize,
@@ -47,6 +49,7 @@ impl ReproduceConfig {
     pub fn full(skills: PathBuf, out: PathBuf) -> Self {
         ReproduceConfig {
             skills,
+            compare_skills: None,
             out,
             seeds: 5,
             episodes: 200,
@@ -361,6 +364,11 @@ pub fn run(cfg: &ReproduceConfig, on_table: &mut dyn FnMut(&Table)) -> Result<Re
     let started = std::time::Instant::now();
     std::fs::create_dir_all(&cfg.out).with_context(|| format!("creating {}", cfg.out.display()))?;
     let pool = crate::learn::skills::load_color_pool(&cfg.skills)?;
+    let compare = cfg
+        .compare_skills
+        .as_deref()
+        .map(crate::learn::skills::load_color_pool)
+        .transpose()?;
     let mut tables = Vec::new();
     let mut emit = |t: Table, stem: &str, tables: &mut Vec<Table>| -> Result<()> {
         t.save_csv(&cfg.out, stem)?;
@@ -368,7 +376,11 @@ pub fn run(cfg: &ReproduceConfig, on_table: &mut dyn FnMut(&Table)) -> Result<Re
         tables.push(t);
         Ok(())
     };
-    emit(table2(cfg, &pool)?, "table2", &mut tables)?;
+    emit(
+        table2(cfg, &pool, compare.as_deref())?,
+        "table2",
+        &mut tables,
+    )?;
     emit(ablation(cfg, &pool)?, "ablation", &mut tables)?;
     emit(
         auto_minimization(cfg, &pool)?,
@@ -537,7 +549,19 @@ fn method_row(m: &MethodRuns, optimum: &[f64]) -> Vec<String> {
 }
 
 /// Table 2 and the learning-curve plot.
-pub fn table2(cfg: &ReproduceConfig, pool: &[Skill]) -> Result<Table> {
+/// How Table 2 names a pool: by whether its skills read the door memory.
+fn pool_name(pool: &[Skill]) -> &'static str {
+    if pool.iter().all(Skill::reads_door_memory) {
+        "door-memory skills"
+    } else if pool.iter().any(Skill::reads_door_memory) {
+        "partly door-memory skills"
+    } else {
+        "memoryless skills"
+    }
+}
+
+/// Table 2; `compare` is a second pool whose FIRL(O+R) row follows the main one.
+pub fn table2(cfg: &ReproduceConfig, pool: &[Skill], compare: Option<&[Skill]>) -> Result<Table> {
     let spec = paper_task();
     let mut t = Table::new(
         "Table 2: 3-door task (red → blue → yellow, 9×9, 28 steps)",
@@ -554,20 +578,25 @@ pub fn table2(cfg: &ReproduceConfig, pool: &[Skill]) -> Result<Table> {
     let optimum_per_seed: Vec<f64> = (0..cfg.seeds as u64)
         .map(|s| optimum(&spec, cfg.episodes, s))
         .collect();
-    let firl_runs = firl_seeds(cfg, pool, &spec, &FirlOptions::default(), 1)?;
-    let firl = MethodRuns {
-        name: "FIRL(O+R)".into(),
-        demos: "1".into(),
-        env_steps: "0".into(),
-        evals: firl_runs.iter().map(|(r, _)| r.eval.clone()).collect(),
-        curve: Vec::new(),
+    let firl = |pool: &[Skill]| -> Result<MethodRuns> {
+        let runs = firl_seeds(cfg, pool, &spec, &FirlOptions::default(), 1)?;
+        Ok(MethodRuns {
+            name: format!("FIRL(O+R) ({})", pool_name(pool)),
+            demos: "1".into(),
+            env_steps: "0".into(),
+            evals: runs.iter().map(|(r, _)| r.eval.clone()).collect(),
+            curve: Vec::new(),
+        })
     };
-    let methods = [
-        firl,
+    let mut methods = vec![firl(pool)?];
+    if let Some(other) = compare {
+        methods.push(firl(other)?);
+    }
+    methods.extend([
         ppo_baseline(cfg, &spec),
         apex_baseline(cfg, &spec),
         bc_baseline(cfg, &spec),
-    ];
+    ]);
     for m in &methods {
         t.row(method_row(m, &optimum_per_seed));
     }
@@ -605,7 +634,10 @@ pub fn table2(cfg: &ReproduceConfig, pool: &[Skill]) -> Result<Table> {
         &series,
         &[
             ("FIRL(O+R), 1 demo, 0 steps".to_string(), level(&methods[0])),
-            (format!("BC, {} demos", cfg.bc_demos), level(&methods[3])),
+            (
+                format!("BC, {} demos", cfg.bc_demos),
+                level(methods.last().expect("BC is the last method")),
+            ),
             ("instructor optimum".into(), instructor_success),
         ],
     )?;

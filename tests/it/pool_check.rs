@@ -37,6 +37,8 @@ fn committed_pool_accounts_for_every_episode() {
     assert!(c.mean_length >= c.optimum_length);
     assert!(c.success_rate() > 0.85, "{c:?}");
     assert!(c.stages_in_view + c.stages_out_of_view >= 2 * c.successes);
+    // The second door is often out of view but was seen during the first stage.
+    assert!(c.stages_remembered > 0 && c.stages_remembered <= c.stages_out_of_view);
 }
 
 #[test]

@@ -22,7 +22,7 @@ fn quick_reproduction_writes_every_table_and_firl_succeeds_from_one_demo() {
     let csv = std::fs::read_to_string(dir.path().join("table2.csv")).unwrap();
     let row = csv
         .lines()
-        .find(|l| l.starts_with("FIRL(O+R),"))
+        .find(|l| l.starts_with("FIRL(O+R) ("))
         .expect("FIRL row");
     let cells: Vec<&str> = row.split(',').collect();
     assert_eq!(cells[1], "1", "one demonstration");
