@@ -42,6 +42,18 @@ pub fn env_bench(iters: usize) -> Vec<(String, f64)> {
     });
     rows.push(("step (no observation)".to_string(), step_only));
 
+    // The world's dynamics alone: the rest of an episode step is the task's scoring and the
+    // door memory's update.
+    let mut world = spec.generate(0).world;
+    let world_only = best_ns(5, iters, || {
+        black_box(world.step(actions[k % actions.len()]));
+        k += 1;
+    });
+    rows.push((
+        "  of which the world's dynamics (no scoring, no door memory)".to_string(),
+        world_only,
+    ));
+
     let mut obs = [0u8; OBS_LEN];
     let step_obs = best_ns(5, iters, || {
         if ep.is_done() {
@@ -81,6 +93,17 @@ pub fn env_bench(iters: usize) -> Vec<(String, f64)> {
     rows.push((
         "  the same with revisit tracking (--revisit-penalty)".to_string(),
         per_env_step(&mut venv),
+    ));
+    let mut with_memory = VecEnv::new(spec.clone(), n, 3);
+    with_memory.door_memory(0.0);
+    let mut memory_rows = vec![0f32; n * with_memory.obs_len()];
+    rows.push((
+        "  the same with the door memory in the observation (171 values)".to_string(),
+        best_ns(5, iters / n, || {
+            with_memory.step(&batch, &mut out);
+            with_memory.observe(&mut memory_rows);
+            black_box(&memory_rows);
+        }) / n as f64,
     ));
     rows
 }

@@ -107,3 +107,71 @@ fn observations_match_real_minigrid() {
     }
     assert!(compared > 10_000, "compared only {compared} observations");
 }
+
+/// The door memory as any MiniGrid client computes it from what Minigrid returns (the image
+/// and the agent's pose), following the README's recipe: every door cell the image shows,
+/// except the agent's own cell, is recorded at `agent + ahead·f + right·r`, later cells in
+/// image order overwriting earlier ones of the same colour.
+fn client_side_memory(memory: &mut [Option<((i32, i32), bool)>; 6], obs: &[u8], agent: [usize; 3]) {
+    const DIR: [(i32, i32); 4] = [(1, 0), (0, 1), (-1, 0), (0, -1)];
+    let (f, r) = (DIR[agent[2]], DIR[(agent[2] + 1) % 4]);
+    for i in 0..7 {
+        for j in 0..7 {
+            let cell = &obs[(i * 7 + j) * 3..(i * 7 + j) * 3 + 3];
+            if cell[0] != 4 || (i, j) == (3, 6) {
+                continue;
+            }
+            let (ahead, right) = (6 - j as i32, i as i32 - 3);
+            let pos = (
+                agent[0] as i32 + ahead * f.0 + right * r.0,
+                agent[1] as i32 + ahead * f.1 + right * r.1,
+            );
+            memory[usize::from(cell[1])] = Some((pos, cell[2] == 0));
+        }
+    }
+}
+
+fn client_side_values(memory: &[Option<((i32, i32), bool)>; 6], agent: [usize; 3]) -> Vec<i32> {
+    const DIR: [(i32, i32); 4] = [(1, 0), (0, 1), (-1, 0), (0, -1)];
+    let (f, r) = (DIR[agent[2]], DIR[(agent[2] + 1) % 4]);
+    memory
+        .iter()
+        .flat_map(|seen| match *seen {
+            None => [0, 0, 0, 0],
+            Some(((x, y), open)) => {
+                let (dx, dy) = (x - agent[0] as i32, y - agent[1] as i32);
+                [1, open as i32, dx * f.0 + dy * f.1, dx * r.0 + dy * r.1]
+            }
+        })
+        .collect()
+}
+
+#[test]
+fn door_memory_matches_the_recipe_applied_to_real_minigrid_output() {
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/minigrid_golden.json"
+    ))
+    .expect("fixture present");
+    let fixture: Fixture = serde_json::from_str(&text).expect("fixture parses");
+    let (mut compared, mut remembered) = (0, 0);
+    for case in &fixture.cases {
+        let mut episode = Episode::from_layout(&case.layout).unwrap();
+        let mut memory = [None; 6];
+        for (t, expected) in case.steps.iter().enumerate() {
+            if t > 0 {
+                episode.step(Action::from_index(case.actions[t - 1]).unwrap());
+            }
+            client_side_memory(&mut memory, &expected.obs, expected.agent);
+            let want = client_side_values(&memory, expected.agent);
+            let got = episode.door_memory().raw(&episode.world).to_vec();
+            assert_eq!(got, want, "case {} ({}), step {t}", case.id, case.name);
+            compared += 1;
+            remembered += want.chunks(4).filter(|v| v[0] == 1).count();
+        }
+    }
+    assert!(
+        compared > 10_000 && remembered > 1_000,
+        "{compared} steps, {remembered} doors remembered"
+    );
+}
