@@ -18,6 +18,8 @@ pub struct Client {
     pub demos: DemonstrationsClient<Channel>,
     pub fits: FitsClient<Channel>,
     pub acting: ActingClient<Channel>,
+    /// Send the door memory after the image (for tasks whose skills read it); off by default.
+    pub door_memory: bool,
 }
 
 impl Client {
@@ -37,6 +39,7 @@ impl Client {
             demos: DemonstrationsClient::new(channel.clone()),
             fits: FitsClient::new(channel.clone()),
             acting: ActingClient::new(channel),
+            door_memory: false,
         }
     }
 
@@ -61,7 +64,16 @@ impl Client {
         for c in demo.steps.chunks(chunk.max(1)) {
             messages.push(pb::UploadDemonstrationRequest {
                 header: None,
-                steps: c.iter().map(crate::server::convert::pb_demo_step).collect(),
+                steps: c
+                    .iter()
+                    .map(|s| {
+                        let mut step = crate::server::convert::pb_demo_step(s);
+                        if !self.door_memory {
+                            step.observation.truncate(crate::env::OBS_LEN);
+                        }
+                        step
+                    })
+                    .collect(),
             });
         }
         Ok(self
@@ -116,7 +128,11 @@ impl Client {
             while !ep.is_done() {
                 tx.send(pb::ActStreamRequest {
                     task: if first { task.into() } else { String::new() },
-                    observation: Some(observation(&ep)),
+                    observation: Some(if self.door_memory {
+                        observation_with_memory(&ep)
+                    } else {
+                        observation(&ep)
+                    }),
                     episode_start: first,
                 })
                 .await
@@ -150,6 +166,15 @@ pub fn observation(ep: &Episode) -> pb::Observation {
         minimal: ep.minimal_obs(),
         features: ep.features(),
     }
+}
+
+/// [`observation`] with the episode's raw door memory after the image (171 values), for
+/// tasks whose skills read it.
+pub fn observation_with_memory(ep: &Episode) -> pb::Observation {
+    let mut o = observation(ep);
+    o.observation
+        .extend(ep.door_memory().raw(&ep.world).iter().map(|&v| v as f32));
+    o
 }
 
 /// The built-in pool as task skill refs following the latest versions.

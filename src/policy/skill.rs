@@ -431,6 +431,33 @@ impl Skill {
         greedy_from_scaled(&self.net, &self.device, &scaled, episodes.len())
     }
 
+    /// Greedy actions for raw inputs as clients send them: MiniGrid images and, for a skill
+    /// that reads the door memory, `memory` with the raw memory values (`MEMORY_LEN` per image,
+    /// see `env::memory`; ignored by image-only skills).
+    pub fn act_raw(&self, images: &[[u8; OBS_LEN]], memory: &[i32]) -> Vec<Action> {
+        if !self.reads_door_memory() {
+            return self.act_batch(images);
+        }
+        assert_eq!(
+            memory.len(),
+            images.len() * MEMORY_LEN,
+            "door memory for every image"
+        );
+        let len = OBS_LEN + MEMORY_LEN;
+        let mut scaled = vec![0f32; images.len() * len];
+        for (k, row) in scaled.chunks_exact_mut(len).enumerate() {
+            scale_obs(&images[k], &mut row[..OBS_LEN]);
+            for (m, (o, &v)) in row[OBS_LEN..]
+                .iter_mut()
+                .zip(&memory[k * MEMORY_LEN..(k + 1) * MEMORY_LEN])
+                .enumerate()
+            {
+                *o = v as f32 / MEMORY_SCALE[m % MEMORY_SCALE.len()];
+            }
+        }
+        self.act_scaled(&scaled, images.len())
+    }
+
     /// Greedy actions for already scaled inputs (row-major, the spec's length each).
     pub fn act_scaled(&self, scaled: &[f32], batch: usize) -> Vec<Action> {
         greedy_from_scaled(&self.net, &self.device, scaled, batch)

@@ -4,8 +4,9 @@
 use crate::api::v1 as pb;
 use crate::demo::DemoStep;
 use crate::env::OBS_LEN;
+use crate::env::memory::{MEMORY_LEN, MEMORY_PER_COLOR};
 use crate::learn::firl::{FirlOptions, InputChoice, StepWeighting};
-use crate::policy::skill::{ActionSpec, ObservationSpec};
+use crate::policy::skill::{ActionSpec, DOOR_MEMORY_KIND, ObservationSpec};
 use crate::policy::{Activation, MlpConfig};
 use crate::service::error::{ServiceResult, invalid};
 use crate::service::records::*;
@@ -67,6 +68,13 @@ pub fn observation_spec(o: Option<&pb::ObservationSpec>) -> ServiceResult<Observ
         return Err(invalid(
             "manifest.observation.scale: values must be finite and non-zero",
         ));
+    }
+    if o.kind == DOOR_MEMORY_KIND && o.scale.is_empty() {
+        // The kind fixes the scale; clients need not spell out its 171 divisors.
+        return Ok(ObservationSpec {
+            shape: o.shape.iter().map(|&s| s as usize).collect(),
+            ..ObservationSpec::minigrid_with_door_memory()
+        });
     }
     Ok(ObservationSpec {
         kind: if o.kind.is_empty() {
@@ -275,6 +283,51 @@ pub fn raw_obs(field: &str, values: &[f32]) -> ServiceResult<[u8; OBS_LEN]> {
     Ok(out)
 }
 
+/// One step's observation as clients send it: MiniGrid's 147 image values, followed, for a
+/// pool whose skills read the door memory, by its 24 raw values (`env::memory`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ClientObs {
+    pub image: [u8; OBS_LEN],
+    /// Empty when the client sent the image only.
+    pub door_memory: Vec<i32>,
+}
+
+/// Parses 147 image values or 147 + 24 (image, then door memory: per colour known and open
+/// as 0/1, the offsets ahead and right as integers of at most 31 cells).
+pub fn client_obs(field: &str, values: &[f32]) -> ServiceResult<ClientObs> {
+    let with_memory = OBS_LEN + MEMORY_LEN;
+    if values.len() != OBS_LEN && values.len() != with_memory {
+        return Err(invalid(format!(
+            "{field}: {} values, expected {OBS_LEN} (the MiniGrid image) or {with_memory} (the image, then the door memory)",
+            values.len()
+        )));
+    }
+    let image = raw_obs(field, &values[..OBS_LEN])?;
+    let mut door_memory = Vec::with_capacity(values.len() - OBS_LEN);
+    for (k, &v) in values.iter().enumerate().skip(OBS_LEN) {
+        let flag = (k - OBS_LEN) % MEMORY_PER_COLOR < 2;
+        let ok = v.is_finite()
+            && v.fract() == 0.0
+            && if flag {
+                v == 0.0 || v == 1.0
+            } else {
+                v.abs() <= 31.0
+            };
+        if !ok {
+            return Err(invalid(format!(
+                "{field}[{k}]: {v} is not a door-memory value ({})",
+                if flag {
+                    "known and open are 0 or 1"
+                } else {
+                    "offsets are integers of at most 31 cells"
+                }
+            )));
+        }
+        door_memory.push(v as i32);
+    }
+    Ok(ClientObs { image, door_memory })
+}
+
 pub fn finite(field: &str, values: &[f32]) -> ServiceResult<()> {
     match values.iter().position(|v| !v.is_finite()) {
         Some(i) => Err(invalid(format!(
@@ -286,7 +339,7 @@ pub fn finite(field: &str, values: &[f32]) -> ServiceResult<()> {
 }
 
 pub fn demo_step(i: usize, s: &pb::DemoStep) -> ServiceResult<DemoStep> {
-    let obs = raw_obs(&format!("steps[{i}].observation"), &s.observation)?;
+    let obs = client_obs(&format!("steps[{i}].observation"), &s.observation)?;
     finite(&format!("steps[{i}].minimal"), &s.minimal)?;
     finite(&format!("steps[{i}].features"), &s.features)?;
     if !s.reward.is_finite() {
@@ -303,18 +356,23 @@ pub fn demo_step(i: usize, s: &pb::DemoStep) -> ServiceResult<DemoStep> {
     let action = u8::try_from(s.action)
         .map_err(|_| invalid(format!("steps[{i}].action: {} is out of range", s.action)))?;
     Ok(DemoStep {
-        obs: obs.to_vec(),
+        obs: obs.image.to_vec(),
         minimal_obs: s.minimal.clone(),
         features: s.features.clone(),
         action,
         reward: s.reward,
-        door_memory: Vec::new(),
+        door_memory: obs.door_memory,
     })
 }
 
 pub fn pb_demo_step(s: &DemoStep) -> pb::DemoStep {
     pb::DemoStep {
-        observation: s.obs.iter().map(|&v| f32::from(v)).collect(),
+        observation: s
+            .obs
+            .iter()
+            .map(|&v| f32::from(v))
+            .chain(s.door_memory.iter().map(|&v| v as f32))
+            .collect(),
         minimal: s.minimal_obs.clone(),
         features: s.features.clone(),
         action: u32::from(s.action),

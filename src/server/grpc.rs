@@ -1,7 +1,7 @@
 //! Thin tonic adapters: decode and validate requests, call the library, encode replies.
 //! Request spans carry task and skill names, never payloads.
 
-use super::convert::{self, raw_obs};
+use super::convert;
 use super::jobs::Jobs;
 use crate::api::v1 as pb;
 use crate::api::v1::{
@@ -387,12 +387,13 @@ where
 
 // ---------------------------------------------------------------- acting
 
-/// One decoded step: raw MiniGrid observation, minimal observation, named features.
-type StepInput = ([u8; crate::env::OBS_LEN], Vec<f32>, Vec<f32>);
+/// One decoded step: the client's observation (image, door memory), minimal observation,
+/// named features.
+type StepInput = (convert::ClientObs, Vec<f32>, Vec<f32>);
 
 fn decode_obs(field: &str, o: Option<&pb::Observation>) -> Result<StepInput, ServiceError> {
     let o = o.ok_or_else(|| invalid(format!("{field}: required")))?;
-    let raw = raw_obs(&format!("{field}.observation"), &o.observation)?;
+    let raw = convert::client_obs(&format!("{field}.observation"), &o.observation)?;
     convert::finite(&format!("{field}.minimal"), &o.minimal)?;
     convert::finite(&format!("{field}.features"), &o.features)?;
     Ok((raw, o.minimal.clone(), o.features.clone()))
@@ -410,10 +411,11 @@ impl Api {
             .await
             .map_err(|_| Status::unavailable("shutting down"))?;
         tokio::task::spawn_blocking(move || {
-            let raw: Vec<_> = obs.iter().map(|o| o.0).collect();
+            let raw: Vec<_> = obs.iter().map(|o| o.0.image).collect();
+            let memory: Vec<_> = obs.iter().map(|o| o.0.door_memory.clone()).collect();
             let minimal: Vec<_> = obs.iter().map(|o| o.1.clone()).collect();
             let features: Vec<_> = obs.iter().map(|o| o.2.clone()).collect();
-            let decisions = live.decide(&raw, &minimal, &features)?;
+            let decisions = live.decide(&raw, &memory, &minimal, &features)?;
             Ok::<_, ServiceError>(
                 decisions
                     .into_iter()

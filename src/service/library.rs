@@ -6,6 +6,7 @@ use super::error::{ServiceError, ServiceResult, invalid, not_found, precondition
 use super::records::*;
 use crate::demo::DemoStep;
 use crate::env::OBS_LEN;
+use crate::env::memory::MEMORY_LEN;
 use crate::learn::firl::{self, ControllerConfig, ControllerInput, FirlModel};
 use crate::policy::skill::{
     ActionSpec, ObservationSpec, weights_from_safetensors, weights_to_safetensors,
@@ -390,10 +391,15 @@ impl Library {
         let pool = self.check_pool(&t.pool)?;
         let obs_len = pool[0].observation.len();
         for (i, s) in steps.iter().enumerate() {
-            if s.obs.len() != obs_len {
+            let sent = s.obs.len() + s.door_memory.len();
+            if sent != obs_len {
+                let what = if pool[0].observation.reads_door_memory() {
+                    " (the 147 image values, then the 24 door-memory values)"
+                } else {
+                    ""
+                };
                 return Err(invalid(format!(
-                    "steps[{i}].observation: {} values, the pool's skills read {obs_len}",
-                    s.obs.len()
+                    "steps[{i}].observation: {sent} values, the pool's skills read {obs_len}{what}"
                 )));
             }
             if !s.reward.is_finite()
@@ -482,11 +488,12 @@ impl Library {
     ) -> ServiceResult<ControllerRecord> {
         let task = self.task(task_name)?;
         let pool_records = self.check_pool(&task.pool)?;
-        if !matches!(pool_records[0].action, ActionSpec::Discrete { .. })
-            || pool_records[0].observation.len() != OBS_LEN
-        {
+        let observation = &pool_records[0].observation;
+        let minigrid = observation.len() == OBS_LEN
+            || *observation == crate::policy::skill::ObservationSpec::minigrid_with_door_memory();
+        if !matches!(pool_records[0].action, ActionSpec::Discrete { .. }) || !minigrid {
             return Err(precondition(
-                "pool: fitting needs discrete skills over the 147-value MiniGrid observation",
+                "pool: fitting needs discrete skills over the 147-value MiniGrid observation (optionally followed by the door memory)",
             ));
         }
         let demos = self.demos(task_name)?;
@@ -623,15 +630,35 @@ pub struct Decision {
 }
 
 impl LiveController {
-    /// Decides for a batch of observations: `obs` raw MiniGrid values (147 each), plus the
+    /// Decides for a batch of observations: `obs` raw MiniGrid values (147 each), the raw
+    /// door memory of each (24 values when the pool's skills read it, else none), plus the
     /// minimal observation or features the controller reads.
     pub fn decide(
         &self,
         obs: &[[u8; OBS_LEN]],
+        memory: &[Vec<i32>],
         minimal: &[Vec<f32>],
         features: &[Vec<f32>],
     ) -> ServiceResult<Vec<Decision>> {
         let n = obs.len();
+        let memory_len = if self.pool.iter().any(|s| s.reads_door_memory()) {
+            MEMORY_LEN
+        } else {
+            0
+        };
+        if let Some(b) = (0..n).find(|&b| memory[b].len() != memory_len) {
+            let sent = OBS_LEN + memory[b].len();
+            return Err(invalid(if memory_len > 0 {
+                format!(
+                    "observation.observation: {sent} values; this task's skills read the door memory, so send {} (the 147 image values, then the 24 door-memory values)",
+                    OBS_LEN + MEMORY_LEN
+                )
+            } else {
+                format!(
+                    "observation.observation: {sent} values; this task's skills read the image only ({OBS_LEN} values)"
+                )
+            }));
+        }
         let mut rows = Vec::with_capacity(n * self.model.input.len());
         for b in 0..n {
             let before = rows.len();
@@ -670,7 +697,11 @@ impl LiveController {
                 continue;
             }
             let batch: Vec<[u8; OBS_LEN]> = members.iter().map(|&b| obs[b]).collect();
-            for (&b, a) in members.iter().zip(skill.act_batch(&batch)) {
+            let batch_memory: Vec<i32> = members
+                .iter()
+                .flat_map(|&b| memory[b].iter().copied())
+                .collect();
+            for (&b, a) in members.iter().zip(skill.act_raw(&batch, &batch_memory)) {
                 actions[b] = a as usize;
             }
         }

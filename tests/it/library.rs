@@ -143,7 +143,7 @@ fn skills_tasks_demos_fit_act_and_restart() {
             while !ep.is_done() {
                 let obs: [u8; OBS_LEN] = ep.observe();
                 let d = live
-                    .decide(&[obs], &[ep.minimal_obs()], &[ep.features()])
+                    .decide(&[obs], &[Vec::new()], &[ep.minimal_obs()], &[ep.features()])
                     .unwrap()
                     .remove(0);
                 assert_eq!(d.skill, 0, "weights {:?}", d.weights);

@@ -787,3 +787,114 @@ async fn quickstart_runs_against_a_fresh_server() {
     assert_eq!(demos.demonstrations.len(), 2);
     server.stop().await.unwrap();
 }
+
+/// A door-memory skill package from `skills/memory/` as a PutSkill manifest and its bytes.
+fn memory_skill(color: &str) -> (pb::SkillManifest, Vec<u8>) {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("skills/memory");
+    let package = firl::policy::SkillPackage::load(&dir.join(color)).unwrap();
+    assert!(package.meta.observation.reads_door_memory());
+    let bytes = firl::policy::skill::weights_to_safetensors(&package.weights);
+    let manifest = pb::SkillManifest {
+        name: format!("open-{color}-memory"),
+        description: package.meta.description.clone(),
+        labels: HashMap::new(),
+        // The kind fixes the scale, so the client leaves it out.
+        observation: Some(pb::ObservationSpec {
+            kind: "minigrid-egocentric+door-memory".into(),
+            shape: vec![171],
+            scale: Vec::new(),
+        }),
+        action: Some(pb::ActionSpec {
+            kind: Some(pb::action_spec::Kind::Discrete(pb::DiscreteActions {
+                n: 7,
+            })),
+        }),
+        network: Some(pb::NetworkConfig {
+            sizes: package.network.sizes.iter().map(|&s| s as u32).collect(),
+            activation: "tanh".into(),
+        }),
+        weights_format: pb::WeightsFormat::FirlSafetensors as i32,
+        weights_sha256: firl::policy::skill::sha256_hex(&bytes),
+    };
+    (manifest, bytes)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn door_memory_skills_fit_and_act_from_image_plus_memory() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = start(&config(dir.path())).await.unwrap();
+    let mut client = connect(server.addr).await;
+    let mut pool = Vec::new();
+    for color in ["red", "blue"] {
+        let (m, bytes) = memory_skill(color);
+        let v = put_skill(&mut client, m, &bytes).await.unwrap();
+        assert_eq!(v.observation.as_ref().unwrap().scale.len(), 171);
+        pool.push(pb::SkillRef {
+            name: v.name,
+            version: 0,
+        });
+    }
+    let mut spec = paper_task_spec("memory");
+    spec.pool = pool;
+    client
+        .tasks
+        .create_task(pb::CreateTaskRequest { spec: Some(spec) })
+        .await
+        .unwrap();
+    let task = TaskSpec::open_doors(vec![Color::Red, Color::Blue]);
+    let demo = firl::demo::record_with_instructor(&task, 1, 2_000_000_000)
+        .demonstrations
+        .remove(0);
+
+    // A demonstration without the memory is refused, naming what is missing.
+    let err = client.upload_demo("memory", &demo, 8).await.unwrap_err();
+    let status = err.downcast_ref::<tonic::Status>().expect("a gRPC status");
+    assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
+    assert!(
+        status
+            .message()
+            .contains("steps[0].observation: 147 values")
+            && status.message().contains("door-memory"),
+        "{status:?}"
+    );
+
+    client.door_memory = true;
+    client.upload_demo("memory", &demo, 8).await.unwrap();
+    let job = client.fit("memory").await.unwrap();
+    assert_eq!(job.state, pb::JobState::Succeeded as i32, "{job:?}");
+    let (ok, _) = client
+        .play("memory", &task, 60, 3_000_000_000)
+        .await
+        .unwrap();
+    assert!(
+        ok >= 54,
+        "ActStream success {ok}/60 with door-memory skills"
+    );
+
+    // Acting with the image alone is refused; so is a malformed memory value.
+    let ep = task.generate(1);
+    let act = |mut c: Client, obs: pb::Observation| async move {
+        c.acting
+            .act(pb::ActRequest {
+                task: "memory".into(),
+                controller_version: 0,
+                observation: Some(obs),
+            })
+            .await
+    };
+    let s = act(client.clone(), observation(&ep)).await.unwrap_err();
+    assert_eq!(s.code(), Code::InvalidArgument);
+    assert!(s.message().contains("door memory"), "{s:?}");
+    let mut bad = firl::client::observation_with_memory(&ep);
+    bad.observation[OBS_LEN] = 2.0;
+    let s = act(client.clone(), bad).await.unwrap_err();
+    assert!(
+        s.message()
+            .contains(&format!("observation.observation[{OBS_LEN}]")),
+        "{s:?}"
+    );
+    act(client.clone(), firl::client::observation_with_memory(&ep))
+        .await
+        .unwrap();
+    server.stop().await.unwrap();
+}

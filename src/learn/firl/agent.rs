@@ -7,7 +7,7 @@ use super::loss::StepWeighting;
 use super::matching::{ActionMatch, MatchTable, SkillAction};
 use super::select::{FeatureSelection, decisive_steps, select_features};
 use crate::demo::DemoStep;
-use crate::env::memory::{MEMORY_LEN, MEMORY_SCALE};
+use crate::env::memory::MEMORY_LEN;
 use crate::env::task::FEATURE_NAMES;
 use crate::env::vec_env::scale_obs;
 use crate::env::{Action, Episode, OBS_LEN};
@@ -139,12 +139,7 @@ pub fn match_table(
                     step.door_memory.len(),
                     skill.name()
                 );
-                memory.extend(
-                    step.door_memory
-                        .iter()
-                        .enumerate()
-                        .map(|(k, &v)| v as f32 / MEMORY_SCALE[k % MEMORY_SCALE.len()]),
-                );
+                memory.extend_from_slice(&step.door_memory);
             }
             demo_actions.push(SkillAction::Discrete(usize::from(step.action)));
         }
@@ -152,17 +147,7 @@ pub fn match_table(
     let columns: Vec<Vec<SkillAction>> = pool
         .iter()
         .map(|skill| {
-            let actions = if skill.reads_door_memory() {
-                let len = OBS_LEN + MEMORY_LEN;
-                let mut scaled = vec![0f32; obs.len() * len];
-                for (k, row) in scaled.chunks_exact_mut(len).enumerate() {
-                    scale_obs(&obs[k], &mut row[..OBS_LEN]);
-                    row[OBS_LEN..].copy_from_slice(&memory[k * MEMORY_LEN..(k + 1) * MEMORY_LEN]);
-                }
-                skill.act_scaled(&scaled, obs.len())
-            } else {
-                skill.act_batch(&obs)
-            };
+            let actions = skill.act_raw(&obs, &memory);
             actions
                 .into_iter()
                 .map(|a| SkillAction::Discrete(a as usize))
