@@ -48,14 +48,18 @@ fn carried(cell: Option<Cell>) -> Option<Carried> {
     })
 }
 
-#[test]
-fn observations_match_real_minigrid() {
+fn load_fixture() -> Fixture {
     let text = std::fs::read_to_string(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/tests/fixtures/minigrid_golden.json"
     ))
     .expect("fixture present");
-    let fixture: Fixture = serde_json::from_str(&text).expect("fixture parses");
+    serde_json::from_str(&text).expect("fixture parses")
+}
+
+#[test]
+fn observations_match_real_minigrid() {
+    let fixture = load_fixture();
     assert_eq!(fixture.format, "firl-minigrid-golden/1");
     assert!(
         fixture.minigrid_version.starts_with('3'),
@@ -148,12 +152,7 @@ fn client_side_values(memory: &[Option<((i32, i32), bool)>; 6], agent: [usize; 3
 
 #[test]
 fn door_memory_matches_the_recipe_applied_to_real_minigrid_output() {
-    let text = std::fs::read_to_string(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/tests/fixtures/minigrid_golden.json"
-    ))
-    .expect("fixture present");
-    let fixture: Fixture = serde_json::from_str(&text).expect("fixture parses");
+    let fixture = load_fixture();
     let (mut compared, mut remembered) = (0, 0);
     for case in &fixture.cases {
         let mut episode = Episode::from_layout(&case.layout).unwrap();

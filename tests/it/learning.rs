@@ -65,6 +65,13 @@ fn ppo_skill_beats_random_and_round_trips_as_a_package() {
     );
 }
 
+/// A single-stage training run of `cfg` on `spec` (10 final evaluation episodes).
+fn tiny_skill(spec: &TaskSpec, cfg: &PpoConfig, init: Option<&SkillPackage>) -> SkillPackage {
+    train_color_skill(&[(0, spec.clone())], spec, cfg, init, 10, &mut |_| {})
+        .unwrap()
+        .package
+}
+
 fn tiny_ppo(seed: u64) -> PpoConfig {
     PpoConfig {
         total_steps: 4096,
@@ -82,19 +89,7 @@ fn tiny_ppo(seed: u64) -> PpoConfig {
 #[test]
 fn ppo_runs_reproduce_from_their_seed() {
     let spec = TaskSpec::open_one_door(Color::Red);
-    let run = |seed| {
-        train_color_skill(
-            &[(0, spec.clone())],
-            &spec,
-            &tiny_ppo(seed),
-            None,
-            10,
-            &mut |_| {},
-        )
-        .unwrap()
-        .package
-        .weights
-    };
+    let run = |seed| tiny_skill(&spec, &tiny_ppo(seed), None).weights;
     let first = run(4);
     assert_eq!(first, run(4), "same seed, same weights");
     assert_ne!(first, run(5), "another seed, other weights");
@@ -103,16 +98,7 @@ fn ppo_runs_reproduce_from_their_seed() {
 #[test]
 fn continuing_from_a_package_starts_from_its_weights() {
     let spec = TaskSpec::open_one_door(Color::Red);
-    let trained = train_color_skill(
-        &[(0, spec.clone())],
-        &spec,
-        &tiny_ppo(4),
-        None,
-        10,
-        &mut |_| {},
-    )
-    .unwrap()
-    .package;
+    let trained = tiny_skill(&spec, &tiny_ppo(4), None);
     let dir = tempfile::tempdir().unwrap();
     trained.save(dir.path()).unwrap();
     let base = SkillPackage::load(dir.path()).unwrap();
@@ -123,64 +109,28 @@ fn continuing_from_a_package_starts_from_its_weights() {
         critic_warmup_updates: 100,
         ..tiny_ppo(8)
     };
-    let cont = train_color_skill(
-        &[(0, spec.clone())],
-        &spec,
-        &frozen,
-        Some(&base),
-        10,
-        &mut |_| {},
-    )
-    .unwrap()
-    .package;
+    let cont = tiny_skill(&spec, &frozen, Some(&base));
     assert_eq!(cont.weights, base.weights);
     let init = cont.meta.training.as_ref().unwrap().init.clone().unwrap();
     assert_eq!(init.weights_sha256, base.meta.weights_sha256);
     let (steps, _) = cont.meta.training.as_ref().unwrap().total_env_steps();
     assert_eq!(steps, 2 * 4096);
     // Training the actor too moves it.
-    let moved = train_color_skill(
-        &[(0, spec.clone())],
-        &spec,
-        &tiny_ppo(8),
-        Some(&base),
-        10,
-        &mut |_| {},
-    )
-    .unwrap()
-    .package;
+    let moved = tiny_skill(&spec, &tiny_ppo(8), Some(&base));
     assert_ne!(moved.weights, base.weights);
 }
 
 #[test]
 fn a_skill_widened_with_door_memory_acts_as_before_until_trained() {
     let spec = TaskSpec::open_one_door(Color::Red);
-    let base = train_color_skill(
-        &[(0, spec.clone())],
-        &spec,
-        &tiny_ppo(4),
-        None,
-        10,
-        &mut |_| {},
-    )
-    .unwrap()
-    .package;
+    let base = tiny_skill(&spec, &tiny_ppo(4), None);
     let memory = |critic_warmup_updates| PpoConfig {
         door_memory: true,
         prior_sighting_share: 0.5,
         critic_warmup_updates,
         ..tiny_ppo(8)
     };
-    let widened = train_color_skill(
-        &[(0, spec.clone())],
-        &spec,
-        &memory(100),
-        Some(&base),
-        10,
-        &mut |_| {},
-    )
-    .unwrap()
-    .package;
+    let widened = tiny_skill(&spec, &memory(100), Some(&base));
     assert!(widened.meta.observation.reads_door_memory());
     assert_eq!(widened.network.sizes[0], 147 + 24);
     let (old, new) = (
@@ -201,16 +151,7 @@ fn a_skill_widened_with_door_memory_acts_as_before_until_trained() {
         }
     }
     // Training the actor makes the body read the memory features.
-    let trained = train_color_skill(
-        &[(0, spec.clone())],
-        &spec,
-        &memory(0),
-        Some(&base),
-        10,
-        &mut |_| {},
-    )
-    .unwrap()
-    .package;
+    let trained = tiny_skill(&spec, &memory(0), Some(&base));
     let body = &trained.weights[1];
     let memory_columns = (0..body.outputs)
         .flat_map(|o| body.weight[o * body.inputs + 980..(o + 1) * body.inputs].iter())
@@ -222,33 +163,12 @@ fn a_skill_widened_with_door_memory_acts_as_before_until_trained() {
 #[test]
 fn demonstrations_carry_the_door_memory_memory_skills_need() {
     let spec = TaskSpec::open_one_door(Color::Red);
-    let base = train_color_skill(
-        &[(0, spec.clone())],
-        &spec,
-        &tiny_ppo(4),
-        None,
-        10,
-        &mut |_| {},
-    )
-    .unwrap()
-    .package;
+    let base = tiny_skill(&spec, &tiny_ppo(4), None);
     let cfg = PpoConfig {
         door_memory: true,
         ..tiny_ppo(9)
     };
-    let skill = Skill::new(
-        train_color_skill(
-            &[(0, spec.clone())],
-            &spec,
-            &cfg,
-            Some(&base),
-            10,
-            &mut |_| {},
-        )
-        .unwrap()
-        .package,
-    )
-    .unwrap();
+    let skill = Skill::new(tiny_skill(&spec, &cfg, Some(&base))).unwrap();
     let task = TaskSpec::open_doors(vec![Color::Red, Color::Blue]);
     let demos = record_with_instructor(&task, 1, 31);
     let steps = &demos.demonstrations[0].steps;
