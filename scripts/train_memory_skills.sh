@@ -7,17 +7,16 @@
 #      out of view (--hidden-starts 0.5); best validation checkpoint       -> OUT_DIR/m1/<colour>/
 #   2. 2M env steps continuing from 1 with both shares at 0.7, final weights (--keep-last: the
 #      validation episodes start without prior sightings, so they cannot tell how well a
-#      checkpoint uses the memory)                                       -> OUT_DIR/m2/<colour>/
-#   3. 2M env steps continuing from 2 with both shares at 0.8, final weights -> OUT_DIR/<colour>/
+#      checkpoint uses the memory)                                       -> OUT_DIR/<colour>/
 # Both stages: learning rate 3e-4, revisit penalty 0.1, entropy 0.003, critic warm-up 10.
 # A stage whose package already exists is skipped. Learning curves: OUT_DIR/m1/<colour>.log,
-# OUT_DIR/m2/<colour>.log, OUT_DIR/<colour>.log.
+# OUT_DIR/<colour>.log.
 # Usage: scripts/train_memory_skills.sh [OUT_DIR]   (default: skills/memory)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out="${1:-skills/memory}"
 cargo build --release --quiet
-mkdir -p "$out/m1" "$out/m2"
+mkdir -p "$out/m1"
 common=(--envs 32 --hidden 64,64 --cell-embed 20 --eval-episodes 1000 --lr 3e-4
   --revisit-penalty 0.1 --critic-warmup 10 --entropy-coef 0.003 --door-memory)
 train() {
@@ -27,14 +26,9 @@ train() {
       --prior-sightings 0.5 --hidden-starts 0.5 --init "skills/$color" --out "$out/m1/$color" \
       > "$out/m1/$color.log" 2>&1
   fi
-  if [ ! -f "$out/m2/$color/skill.json" ]; then
-    ./target/release/firl train-skill --color "$color" --seed "$((seed + 10))" "${common[@]}" --steps 2000000 \
-      --prior-sightings 0.7 --hidden-starts 0.7 --keep-last --init "$out/m1/$color" --out "$out/m2/$color" \
-      > "$out/m2/$color.log" 2>&1
-  fi
   if [ ! -f "$out/$color/skill.json" ]; then
-    ./target/release/firl train-skill --color "$color" --seed "$((seed + 20))" "${common[@]}" --steps 2000000 \
-      --prior-sightings 0.8 --hidden-starts 0.8 --keep-last --init "$out/m2/$color" --out "$out/$color" \
+    ./target/release/firl train-skill --color "$color" --seed "$((seed + 10))" "${common[@]}" --steps 2000000 \
+      --prior-sightings 0.7 --hidden-starts 0.7 --keep-last --init "$out/m1/$color" --out "$out/$color" \
       > "$out/$color.log" 2>&1
   fi
   tail -n 1 "$out/$color.log"

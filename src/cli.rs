@@ -161,11 +161,12 @@ pub struct QuickstartArgs {
 
 #[derive(Args, Debug)]
 pub struct ReproduceArgs {
-    /// Folder with the six colour skill packages (`<dir>/<colour>/`).
-    #[arg(long, default_value = "skills")]
+    /// Folder with the six colour skill packages (`<dir>/<colour>/`); the default is the
+    /// door-memory pool.
+    #[arg(long, default_value = "skills/memory")]
     pub skills: PathBuf,
     /// A second pool whose FIRL(O+R) result Table 2 shows beside the first ("none" to skip).
-    #[arg(long, default_value = "none")]
+    #[arg(long, default_value = "skills")]
     pub compare_skills: PathBuf,
     /// Results folder (results.md, one CSV per table, PNG plots).
     #[arg(long, default_value = "results")]

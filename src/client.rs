@@ -18,7 +18,9 @@ pub struct Client {
     pub demos: DemonstrationsClient<Channel>,
     pub fits: FitsClient<Channel>,
     pub acting: ActingClient<Channel>,
-    /// Send the door memory after the image (for tasks whose skills read it); off by default.
+    /// Send the door memory after the image when acting (for tasks whose skills read it; a
+    /// server ignores it otherwise); off by default. Uploaded demonstration steps carry the
+    /// memory they were recorded with.
     pub door_memory: bool,
 }
 
@@ -43,7 +45,8 @@ impl Client {
         }
     }
 
-    /// Uploads one demonstration in chunks of `chunk` steps.
+    /// Uploads one demonstration in chunks of `chunk` steps (with the door memory its steps
+    /// carry; the server keeps it for door-memory skills the task may use later).
     pub async fn upload_demo(
         &mut self,
         task: &str,
@@ -64,16 +67,7 @@ impl Client {
         for c in demo.steps.chunks(chunk.max(1)) {
             messages.push(pb::UploadDemonstrationRequest {
                 header: None,
-                steps: c
-                    .iter()
-                    .map(|s| {
-                        let mut step = crate::server::convert::pb_demo_step(s);
-                        if !self.door_memory {
-                            step.observation.truncate(crate::env::OBS_LEN);
-                        }
-                        step
-                    })
-                    .collect(),
+                steps: c.iter().map(crate::server::convert::pb_demo_step).collect(),
             });
         }
         Ok(self

@@ -16,7 +16,7 @@
 //! Any MiniGrid client can compute the same from `env.agent_pos`, `env.agent_dir` and the
 //! image it observes.
 
-use super::grid::{Color, DIR_TO_VEC, DoorState, VIEW, World};
+use super::grid::{Cell, Color, DIR_TO_VEC, DoorState, VIEW, World};
 
 /// Values per colour: known, open, ahead, right.
 pub const MEMORY_PER_COLOR: usize = 4;
@@ -30,7 +30,7 @@ pub struct DoorMemory {
     /// Per colour: where its door was last seen, and whether it was open then.
     last_seen: [Option<((usize, usize), bool)>; Color::ALL.len()],
     /// Where the world's doors are (doors never move), to skip the visibility computation
-    /// on the many steps where none is inside the view.
+    /// on the many steps where no door inside the view could change the memory.
     doors: Vec<(usize, usize)>,
 }
 
@@ -56,7 +56,15 @@ impl DoorMemory {
             let (ahead, right) = (dx * fx + dy * fy, dx * rx + dy * ry);
             (0..=reach).contains(&ahead) && right.abs() <= reach / 2
         };
-        if !self.doors.iter().any(in_window) {
+        // Seeing a door again changes the memory only if it is not the one remembered for its
+        // colour or its state changed; most steps see only doors already recorded.
+        let news = |&(x, y): &(usize, usize)| match world.get(x, y) {
+            Cell::Door { color, state } => {
+                self.last_seen[color.index()] != Some(((x, y), state == DoorState::Open))
+            }
+            _ => false,
+        };
+        if !self.doors.iter().filter(|d| in_window(d)).any(news) {
             return;
         }
         for (pos, color, state) in world.visible_doors() {
@@ -172,7 +180,7 @@ mod tests {
     }
 
     #[test]
-    fn skipping_steps_without_a_door_in_the_window_changes_nothing() {
+    fn skipping_steps_that_cannot_change_the_memory_changes_nothing() {
         use crate::env::TaskSpec;
         use rand::SeedableRng;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);

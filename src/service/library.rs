@@ -390,10 +390,16 @@ impl Library {
         }
         let pool = self.check_pool(&t.pool)?;
         let obs_len = pool[0].observation.len();
+        let reads_memory = pool[0].observation.reads_door_memory();
         for (i, s) in steps.iter().enumerate() {
+            // The door memory is kept even when the pool's skills do not read it, so the
+            // demonstration still serves if door-memory skills join the pool later.
             let sent = s.obs.len() + s.door_memory.len();
-            if sent != obs_len {
-                let what = if pool[0].observation.reads_door_memory() {
+            let needed = s.obs.len() + if reads_memory { MEMORY_LEN } else { 0 };
+            let memory_ok =
+                s.door_memory.len() == MEMORY_LEN || (!reads_memory && s.door_memory.is_empty());
+            if needed != obs_len || !memory_ok {
+                let what = if reads_memory {
                     " (the 147 image values, then the 24 door-memory values)"
                 } else {
                     ""
@@ -646,18 +652,13 @@ impl LiveController {
         } else {
             0
         };
-        if let Some(b) = (0..n).find(|&b| memory[b].len() != memory_len) {
-            let sent = OBS_LEN + memory[b].len();
-            return Err(invalid(if memory_len > 0 {
-                format!(
-                    "observation.observation: {sent} values; this task's skills read the door memory, so send {} (the 147 image values, then the 24 door-memory values)",
-                    OBS_LEN + MEMORY_LEN
-                )
-            } else {
-                format!(
-                    "observation.observation: {sent} values; this task's skills read the image only ({OBS_LEN} values)"
-                )
-            }));
+        // A door memory sent to skills that read the image only is ignored.
+        if let Some(b) = (0..n).find(|&b| memory_len > 0 && memory[b].len() != memory_len) {
+            return Err(invalid(format!(
+                "observation.observation: {} values; this task's skills read the door memory, so send {} (the 147 image values, then the 24 door-memory values)",
+                OBS_LEN + memory[b].len(),
+                OBS_LEN + MEMORY_LEN
+            )));
         }
         let mut rows = Vec::with_capacity(n * self.model.input.len());
         for b in 0..n {

@@ -847,7 +847,9 @@ async fn door_memory_skills_fit_and_act_from_image_plus_memory() {
         .remove(0);
 
     // A demonstration without the memory is refused, naming what is missing.
-    let err = client.upload_demo("memory", &demo, 8).await.unwrap_err();
+    let mut bare = demo.clone();
+    bare.steps.iter_mut().for_each(|s| s.door_memory.clear());
+    let err = client.upload_demo("memory", &bare, 8).await.unwrap_err();
     let status = err.downcast_ref::<tonic::Status>().expect("a gRPC status");
     assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
     assert!(
@@ -858,8 +860,8 @@ async fn door_memory_skills_fit_and_act_from_image_plus_memory() {
         "{status:?}"
     );
 
-    client.door_memory = true;
     client.upload_demo("memory", &demo, 8).await.unwrap();
+    client.door_memory = true;
     let job = client.fit("memory").await.unwrap();
     assert_eq!(job.state, pb::JobState::Succeeded as i32, "{job:?}");
     let (ok, _) = client
