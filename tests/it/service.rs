@@ -187,9 +187,9 @@ async fn one_demo_fit_act_stream_live_skill_restart() {
     assert_eq!(skills.len(), 6);
 
     // One instructor demo, a fit watched to its end, then 60 episodes through ActStream. The
-    // task is the 2-door OpenDoors(red, blue): with the committed skills FIRL reaches about 95%
-    // there, while the paper's 3-door task is at 87-89% (README, "FIRL") — below this test's
-    // 90% bar, which is kept rather than lowered.
+    // task is the 2-door OpenDoors(red, blue): with the built-in (memoryless) skills FIRL
+    // reaches about 96% there, while the paper's 3-door task is at about 91% (README, "FIRL"),
+    // close to this test's 90% bar.
     let spec = TaskSpec::open_doors(vec![Color::Red, Color::Blue]);
     client
         .tasks
