@@ -302,7 +302,8 @@ pub struct TrainSkillArgs {
 
 #[derive(Subcommand, Debug)]
 pub enum EnvCommand {
-    /// Replay actions on a layout; prints one JSON object per line: the initial state, then one per action.
+    /// Replay actions on a layout; prints one JSON object per line (step, obs, door_memory, reward,
+    /// done): the initial state, then one per action.
     Replay {
         /// A JSON layout file (see README, "Layouts").
         #[arg(long)]
@@ -546,7 +547,7 @@ fn run_env(cmd: EnvCommand) -> Result<()> {
         EnvCommand::Replay { layout, actions } => {
             let mut episode = load_layout(&layout)?;
             let actions = parse_actions(&actions)?;
-            let line = |t: usize, ep: &Episode, reward: f32, done: bool| serde_json::json!({"step": t, "obs": ep.observe().to_vec(), "reward": reward, "done": done});
+            let line = |t: usize, ep: &Episode, reward: f32, done: bool| serde_json::json!({"step": t, "obs": ep.observe().to_vec(), "door_memory": ep.door_memory().raw(&ep.world).to_vec(), "reward": reward, "done": done});
             println!("{}", line(0, &episode, 0.0, false));
             for (k, &action) in actions.iter().enumerate() {
                 if episode.is_done() {

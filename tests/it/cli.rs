@@ -55,6 +55,12 @@ fn replay_prints_one_json_line_per_state() {
         assert_eq!(line["step"], t);
         let obs: Vec<u8> = serde_json::from_value(line["obs"].clone()).unwrap();
         assert_eq!(obs, ep.observe().to_vec());
+        let memory: Vec<i32> = serde_json::from_value(line["door_memory"].clone()).unwrap();
+        assert_eq!(memory, ep.door_memory().raw(&ep.world).to_vec());
+        if t == 0 {
+            // The red door two cells straight ahead, closed.
+            assert_eq!(memory[..4], [1, 0, 2, 0]);
+        }
         assert_eq!(line["reward"].as_f64().unwrap() as f32, reward);
         assert_eq!(line["done"], false);
     }
