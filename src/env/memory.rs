@@ -25,6 +25,24 @@ pub const MEMORY_LEN: usize = Color::ALL.len() * MEMORY_PER_COLOR;
 /// Divisors applied to (known, open, ahead, right): offsets are in units of the view's reach.
 pub const MEMORY_SCALE: [f32; MEMORY_PER_COLOR] = [1.0, 1.0, (VIEW - 1) as f32, (VIEW - 1) as f32];
 
+/// Divides raw door-memory values (a whole number of colours' worth) by [`MEMORY_SCALE`].
+pub fn scale_memory(raw: &[i32], out: &mut [f32]) {
+    assert_eq!(raw.len(), out.len(), "one scaled value per raw value");
+    for (k, (&v, o)) in raw.iter().zip(out.iter_mut()).enumerate() {
+        *o = v as f32 / MEMORY_SCALE[k % MEMORY_PER_COLOR];
+    }
+}
+
+/// `(ahead, right)`: cells from the agent in `world` to `pos` along its heading and to its
+/// right.
+fn egocentric(world: &World, (x, y): (usize, usize)) -> (i32, i32) {
+    let (fx, fy) = DIR_TO_VEC[world.agent_dir as usize];
+    let (rx, ry) = DIR_TO_VEC[(world.agent_dir as usize + 1) % 4];
+    let dx = x as i32 - world.agent_pos.0 as i32;
+    let dy = y as i32 - world.agent_pos.1 as i32;
+    (dx * fx + dy * fy, dx * rx + dy * ry)
+}
+
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct DoorMemory {
     /// Per colour: where its door was last seen, and whether it was open then.
@@ -47,13 +65,9 @@ impl DoorMemory {
 
     /// Records the doors the agent sees in `world` now.
     pub fn observe(&mut self, world: &World) {
-        let (fx, fy) = DIR_TO_VEC[world.agent_dir as usize];
-        let (rx, ry) = DIR_TO_VEC[(world.agent_dir as usize + 1) % 4];
-        let (ax, ay) = (world.agent_pos.0 as i32, world.agent_pos.1 as i32);
         let reach = (VIEW - 1) as i32;
-        let in_window = |&(x, y): &(usize, usize)| {
-            let (dx, dy) = (x as i32 - ax, y as i32 - ay);
-            let (ahead, right) = (dx * fx + dy * fy, dx * rx + dy * ry);
+        let in_window = |&pos: &(usize, usize)| {
+            let (ahead, right) = egocentric(world, pos);
             (0..=reach).contains(&ahead) && right.abs() <= reach / 2
         };
         // Seeing a door again changes the memory only if it is not the one remembered for its
@@ -84,17 +98,14 @@ impl DoorMemory {
     /// The raw egocentric values (see the module docs) relative to the agent in `world`.
     pub fn raw(&self, world: &World) -> [i32; MEMORY_LEN] {
         let mut out = [0; MEMORY_LEN];
-        let (fx, fy) = DIR_TO_VEC[world.agent_dir as usize];
-        let (rx, ry) = DIR_TO_VEC[(world.agent_dir as usize + 1) % 4];
-        let (ax, ay) = (world.agent_pos.0 as i32, world.agent_pos.1 as i32);
         for (k, seen) in self.last_seen.iter().enumerate() {
-            if let Some(((x, y), open)) = *seen {
-                let (dx, dy) = (x as i32 - ax, y as i32 - ay);
+            if let Some((pos, open)) = *seen {
+                let (ahead, right) = egocentric(world, pos);
                 out[k * MEMORY_PER_COLOR..(k + 1) * MEMORY_PER_COLOR].copy_from_slice(&[
                     1,
                     open as i32,
-                    dx * fx + dy * fy,
-                    dx * rx + dy * ry,
+                    ahead,
+                    right,
                 ]);
             }
         }
@@ -103,14 +114,7 @@ impl DoorMemory {
 
     /// [`DoorMemory::raw`] divided by [`MEMORY_SCALE`], as networks read it.
     pub fn write_scaled(&self, world: &World, out: &mut [f32]) {
-        assert_eq!(
-            out.len(),
-            MEMORY_LEN,
-            "door memory holds {MEMORY_LEN} values"
-        );
-        for (k, (v, o)) in self.raw(world).iter().zip(out.iter_mut()).enumerate() {
-            *o = *v as f32 / MEMORY_SCALE[k % MEMORY_PER_COLOR];
-        }
+        scale_memory(&self.raw(world), out);
     }
 }
 

@@ -85,28 +85,14 @@ impl VecEnv {
     pub fn door_memory(&mut self, prior_sighting_share: f64) {
         self.door_memory = true;
         self.prior_sighting_share = prior_sighting_share.clamp(0.0, 1.0);
-        for k in 0..self.episodes.len() {
-            let mut ep = self.episodes[k].clone();
-            self.add_prior_sightings(&mut ep);
-            self.episodes[k] = ep;
+        for ep in &mut self.episodes {
+            add_prior_sightings(&mut self.seeds, self.prior_sighting_share, ep);
         }
     }
 
     /// Width of one observation row.
     pub fn obs_len(&self) -> usize {
         OBS_LEN + if self.door_memory { MEMORY_LEN } else { 0 }
-    }
-
-    fn add_prior_sightings(&mut self, ep: &mut Episode) {
-        if self.prior_sighting_share <= 0.0 {
-            return;
-        }
-        let doors: Vec<_> = ep.world.doors().collect();
-        for (pos, color, state) in doors {
-            if self.seeds.random_bool(self.prior_sighting_share) {
-                ep.remember_door(color, pos, state == DoorState::Open);
-            }
-        }
     }
 
     fn next_episode(&mut self) -> Episode {
@@ -122,7 +108,7 @@ impl VecEnv {
             }
         }
         if self.door_memory {
-            self.add_prior_sightings(&mut ep);
+            add_prior_sightings(&mut self.seeds, self.prior_sighting_share, &mut ep);
         }
         ep
     }
@@ -190,6 +176,19 @@ impl VecEnv {
                 }
             }
             out.push(s);
+        }
+    }
+}
+
+/// Marks each door of `ep` as seen before the start with probability `share`.
+fn add_prior_sightings(rng: &mut ChaCha8Rng, share: f64, ep: &mut Episode) {
+    if share <= 0.0 {
+        return;
+    }
+    let doors: Vec<_> = ep.world.doors().collect();
+    for (pos, color, state) in doors {
+        if rng.random_bool(share) {
+            ep.remember_door(color, pos, state == DoorState::Open);
         }
     }
 }

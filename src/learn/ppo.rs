@@ -9,7 +9,7 @@ use crate::env::grid::VIEW;
 use crate::env::memory::MEMORY_LEN;
 use crate::env::vec_env::{VecEnv, VecStep};
 use crate::env::{Action, Episode, TaskSpec};
-use crate::policy::skill::{ObservationSpec, greedy_from_scaled};
+use crate::policy::skill::{ObservationSpec, greedy_on_episodes};
 use crate::policy::{Activation, CellMlp, CellMlpConfig, CellMlpWeights, Mlp, MlpConfig};
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
@@ -150,12 +150,7 @@ pub struct GreedyActor<'a> {
 
 impl Agent for GreedyActor<'_> {
     fn act(&mut self, episodes: &[&Episode]) -> Vec<Action> {
-        let len = self.spec.len();
-        let mut rows = vec![0.0; episodes.len() * len];
-        for (ep, row) in episodes.iter().zip(rows.chunks_exact_mut(len)) {
-            self.spec.write_scaled(ep, row);
-        }
-        greedy_from_scaled(self.net, self.device, &rows, episodes.len())
+        greedy_on_episodes(self.net, self.device, &self.spec, episodes)
     }
 }
 

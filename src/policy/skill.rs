@@ -3,7 +3,7 @@
 //! (full-precision f32 in PyTorch's `[out, in]` layout, checksummed with SHA-256).
 
 use super::mlp::{LayerWeights, Mlp, MlpConfig, argmax};
-use crate::env::memory::{MEMORY_LEN, MEMORY_SCALE};
+use crate::env::memory::{MEMORY_LEN, MEMORY_SCALE, scale_memory};
 use crate::env::{Action, Episode, OBS_LEN, vec_env::scale_obs};
 use anyhow::{Context, Result, bail, ensure};
 use burn::prelude::Device;
@@ -422,13 +422,12 @@ impl Skill {
 
     /// Greedy actions for live episodes, from whatever the skill's observation spec reads.
     pub fn act_episodes(&self, episodes: &[&Episode]) -> Vec<Action> {
-        let spec = &self.package.meta.observation;
-        let len = spec.len();
-        let mut scaled = vec![0.0; episodes.len() * len];
-        for (ep, row) in episodes.iter().zip(scaled.chunks_exact_mut(len)) {
-            spec.write_scaled(ep, row);
-        }
-        greedy_from_scaled(&self.net, &self.device, &scaled, episodes.len())
+        greedy_on_episodes(
+            &self.net,
+            &self.device,
+            &self.package.meta.observation,
+            episodes,
+        )
     }
 
     /// Greedy actions for raw inputs as clients send them: MiniGrid images and, for a skill
@@ -447,13 +446,10 @@ impl Skill {
         let mut scaled = vec![0f32; images.len() * len];
         for (k, row) in scaled.chunks_exact_mut(len).enumerate() {
             scale_obs(&images[k], &mut row[..OBS_LEN]);
-            for (m, (o, &v)) in row[OBS_LEN..]
-                .iter_mut()
-                .zip(&memory[k * MEMORY_LEN..(k + 1) * MEMORY_LEN])
-                .enumerate()
-            {
-                *o = v as f32 / MEMORY_SCALE[m % MEMORY_SCALE.len()];
-            }
+            scale_memory(
+                &memory[k * MEMORY_LEN..(k + 1) * MEMORY_LEN],
+                &mut row[OBS_LEN..],
+            );
         }
         self.act_scaled(&scaled, images.len())
     }
@@ -476,6 +472,21 @@ pub fn greedy_actions(net: &Mlp, device: &Device, raw: &[[u8; OBS_LEN]]) -> Vec<
         scale_obs(obs, &mut scaled[k * OBS_LEN..(k + 1) * OBS_LEN]);
     }
     greedy_from_scaled(net, device, &scaled, raw.len())
+}
+
+/// Greedy actions of a discrete policy net reading `spec` for live episodes.
+pub fn greedy_on_episodes(
+    net: &Mlp,
+    device: &Device,
+    spec: &ObservationSpec,
+    episodes: &[&Episode],
+) -> Vec<Action> {
+    let len = spec.len();
+    let mut scaled = vec![0.0; episodes.len() * len];
+    for (ep, row) in episodes.iter().zip(scaled.chunks_exact_mut(len)) {
+        spec.write_scaled(ep, row);
+    }
+    greedy_from_scaled(net, device, &scaled, episodes.len())
 }
 
 /// Greedy actions of a discrete policy net for `batch` scaled input rows (ties to the lowest

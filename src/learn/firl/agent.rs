@@ -147,8 +147,8 @@ pub fn match_table(
     let columns: Vec<Vec<SkillAction>> = pool
         .iter()
         .map(|skill| {
-            let actions = skill.act_raw(&obs, &memory);
-            actions
+            skill
+                .act_raw(&obs, &memory)
                 .into_iter()
                 .map(|a| SkillAction::Discrete(a as usize))
                 .collect()
