@@ -1,5 +1,6 @@
 //! Benchmarks printed by `firl bench`: figures and ratios measured side by side in one run.
 
+use crate::env::memory::MemoryInputs;
 use crate::env::task::random_action;
 use crate::env::vec_env::{VecEnv, VecStep};
 use crate::env::{Action, Color, OBS_LEN, TaskSpec};
@@ -43,14 +44,15 @@ pub fn env_bench(iters: usize) -> Vec<(String, f64)> {
     rows.push(("step (no observation)".to_string(), step_only));
 
     // The world's dynamics alone: the rest of an episode step is the task's scoring and the
-    // door memory's update.
+    // updates of the door memory and the explored cells.
     let mut world = spec.generate(0).world;
     let world_only = best_ns(5, iters, || {
         black_box(world.step(actions[k % actions.len()]));
         k += 1;
     });
     rows.push((
-        "  of which the world's dynamics (no scoring, no door memory)".to_string(),
+        "  of which the world's dynamics (no scoring, no door memory or explored cells)"
+            .to_string(),
         world_only,
     ));
 
@@ -103,6 +105,17 @@ pub fn env_bench(iters: usize) -> Vec<(String, f64)> {
             with_memory.step(&batch, &mut out);
             with_memory.observe(&mut memory_rows);
             black_box(&memory_rows);
+        }) / n as f64,
+    ));
+    let mut with_unseen = VecEnv::new(spec.clone(), n, 3);
+    with_unseen.memory_inputs(MemoryInputs::DoorsAndUnseen, 0.0, 0.0);
+    let mut unseen_rows = vec![0f32; n * with_unseen.obs_len()];
+    rows.push((
+        "  the same with the door memory and unseen-cell counts (175 values)".to_string(),
+        best_ns(5, iters / n, || {
+            with_unseen.step(&batch, &mut out);
+            with_unseen.observe(&mut unseen_rows);
+            black_box(&unseen_rows);
         }) / n as f64,
     ));
     rows

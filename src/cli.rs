@@ -162,12 +162,13 @@ pub struct QuickstartArgs {
 #[derive(Args, Debug)]
 pub struct ReproduceArgs {
     /// Folder with the six colour skill packages (`<dir>/<colour>/`); the default is the
-    /// door-memory pool.
-    #[arg(long, default_value = "skills/memory")]
+    /// unseen-cell pool.
+    #[arg(long, default_value = "skills/unseen")]
     pub skills: PathBuf,
-    /// A second pool whose FIRL(O+R) result Table 2 shows beside the first ("none" to skip).
-    #[arg(long, default_value = "skills")]
-    pub compare_skills: PathBuf,
+    /// More pools (comma-separated) whose FIRL(O+R) results Table 2 shows after the first
+    /// ("none" to skip).
+    #[arg(long, value_delimiter = ',', default_value = "skills/memory,skills")]
+    pub compare_skills: Vec<PathBuf>,
     /// Results folder (results.md, one CSV per table, PNG plots).
     #[arg(long, default_value = "results")]
     pub out: PathBuf,
@@ -251,6 +252,10 @@ pub struct TrainSkillArgs {
     /// Entropy bonus coefficient.
     #[arg(long, default_value_t = 0.01)]
     pub entropy_coef: f32,
+    /// Discount factor. The only reward is +1 for the door, so the discount alone makes a
+    /// detour cost: a step loses 1 − gamma of the return (1% at 0.99, 5% at 0.95).
+    #[arg(long, default_value_t = 0.99)]
+    pub gamma: f32,
     /// Hidden layer widths.
     #[arg(long, value_delimiter = ',', default_value = "64,64")]
     pub hidden: Vec<usize>,
@@ -280,6 +285,16 @@ pub struct TrainSkillArgs {
     /// before the start with this probability (0 to 1), as on a later stage of a multi-door task.
     #[arg(long, default_value_t = 0.0, requires = "door_memory")]
     pub prior_sightings: f64,
+    /// With --door-memory: the skill also reads the unseen-cell counts (never-seen cells of the
+    /// room ahead, right, behind and left of the agent; see README, "Unseen cells"). With
+    /// --init from a skill without them, it starts as that skill exactly.
+    #[arg(long, requires = "door_memory")]
+    pub unseen_cells: bool,
+    /// With --door-memory, training only: a training episode starts after the views from 1 to
+    /// 4 random poses (their cells explored, their doors remembered) with this probability,
+    /// as a later stage of a multi-door task starts after the earlier stages' views.
+    #[arg(long, default_value_t = 0.0, requires = "door_memory")]
+    pub prior_views: f64,
     /// Store the final weights rather than those of the best periodic greedy evaluation (whose
     /// episodes start without prior sightings, so they do not measure the use of the memory).
     #[arg(long)]
@@ -302,7 +317,7 @@ pub struct TrainSkillArgs {
 
 #[derive(Subcommand, Debug)]
 pub enum EnvCommand {
-    /// Replay actions on a layout; prints one JSON object per line (step, obs, door_memory, reward,
+    /// Replay actions on a layout; prints one JSON object per line (step, obs, door_memory, unseen_cells, reward,
     /// done): the initial state, then one per action.
     Replay {
         /// A JSON layout file (see README, "Layouts").
@@ -547,7 +562,7 @@ fn run_env(cmd: EnvCommand) -> Result<()> {
         EnvCommand::Replay { layout, actions } => {
             let mut episode = load_layout(&layout)?;
             let actions = parse_actions(&actions)?;
-            let line = |t: usize, ep: &Episode, reward: f32, done: bool| serde_json::json!({"step": t, "obs": ep.observe().to_vec(), "door_memory": ep.door_memory().raw(&ep.world).to_vec(), "reward": reward, "done": done});
+            let line = |t: usize, ep: &Episode, reward: f32, done: bool| serde_json::json!({"step": t, "obs": ep.observe().to_vec(), "door_memory": ep.door_memory().raw(&ep.world).to_vec(), "unseen_cells": ep.explored().unseen_sectors(&ep.world).to_vec(), "reward": reward, "done": done});
             println!("{}", line(0, &episode, 0.0, false));
             for (k, &action) in actions.iter().enumerate() {
                 if episode.is_done() {
@@ -803,7 +818,11 @@ fn run_reproduce(args: ReproduceArgs) -> Result<()> {
     } else {
         ReproduceConfig::full(skills, out)
     };
-    cfg.compare_skills = (args.compare_skills.as_os_str() != "none").then_some(args.compare_skills);
+    cfg.compare_skills = args
+        .compare_skills
+        .into_iter()
+        .filter(|p| p.as_os_str() != "none")
+        .collect();
     cfg.seeds = args.seeds.unwrap_or(cfg.seeds);
     cfg.episodes = args.episodes.unwrap_or(cfg.episodes);
     cfg.ppo_steps = args.ppo_steps.unwrap_or(cfg.ppo_steps);
@@ -847,6 +866,7 @@ fn run_train_skill(args: TrainSkillArgs) -> Result<()> {
         n_envs: args.envs,
         learning_rate: args.lr,
         entropy_coef: args.entropy_coef,
+        gamma: args.gamma,
         hidden: args.hidden.clone(),
         cell_embed: args.cell_embed,
         cell_detectors: !args.no_cell_detectors,
@@ -855,6 +875,8 @@ fn run_train_skill(args: TrainSkillArgs) -> Result<()> {
         critic_warmup_updates: args.critic_warmup,
         door_memory: args.door_memory,
         prior_sighting_share: args.prior_sightings,
+        unseen_cells: args.unseen_cells,
+        prior_view_share: args.prior_views,
         keep_best: !args.keep_last,
         seed: args.seed,
         stop_at_success: args.stop_at,

@@ -7,6 +7,7 @@ use crate::api::v1::{
     fits_client::FitsClient, skills_client::SkillsClient, tasks_client::TasksClient,
 };
 use crate::demo::Demonstration;
+use crate::env::memory::MemoryInputs;
 use crate::env::{Action, Episode, TaskSpec};
 use anyhow::{Context, Result, bail};
 use tonic::transport::Channel;
@@ -18,10 +19,10 @@ pub struct Client {
     pub demos: DemonstrationsClient<Channel>,
     pub fits: FitsClient<Channel>,
     pub acting: ActingClient<Channel>,
-    /// Send the door memory after the image when acting (for tasks whose skills read it; a
-    /// server ignores it otherwise); off by default. Uploaded demonstration steps carry the
-    /// memory they were recorded with.
-    pub door_memory: bool,
+    /// What to send after the image when acting: the door memory, and the unseen-cell counts
+    /// too, for tasks whose skills read them (a server ignores what its skills do not read);
+    /// nothing by default. Uploaded demonstration steps carry what they were recorded with.
+    pub memory: MemoryInputs,
 }
 
 impl Client {
@@ -41,12 +42,13 @@ impl Client {
             demos: DemonstrationsClient::new(channel.clone()),
             fits: FitsClient::new(channel.clone()),
             acting: ActingClient::new(channel),
-            door_memory: false,
+            memory: MemoryInputs::None,
         }
     }
 
-    /// Uploads one demonstration in chunks of `chunk` steps (with the door memory its steps
-    /// carry; the server keeps it for door-memory skills the task may use later).
+    /// Uploads one demonstration in chunks of `chunk` steps (with the door memory and
+    /// unseen-cell counts its steps carry; the server keeps them for skills the task may use
+    /// later).
     pub async fn upload_demo(
         &mut self,
         task: &str,
@@ -122,11 +124,7 @@ impl Client {
             while !ep.is_done() {
                 tx.send(pb::ActStreamRequest {
                     task: if first { task.into() } else { String::new() },
-                    observation: Some(if self.door_memory {
-                        observation_with_memory(&ep)
-                    } else {
-                        observation(&ep)
-                    }),
+                    observation: Some(observation_with(&ep, self.memory)),
                     episode_start: first,
                 })
                 .await
@@ -165,9 +163,14 @@ pub fn observation(ep: &Episode) -> pb::Observation {
 /// [`observation`] with the episode's raw door memory after the image (171 values), for
 /// tasks whose skills read it.
 pub fn observation_with_memory(ep: &Episode) -> pb::Observation {
+    observation_with(ep, MemoryInputs::Doors)
+}
+
+/// [`observation`] followed by the raw values of `memory` (147, 171 or 175 values in all).
+pub fn observation_with(ep: &Episode, memory: MemoryInputs) -> pb::Observation {
     let mut o = observation(ep);
     o.observation
-        .extend(ep.door_memory().raw(&ep.world).iter().map(|&v| v as f32));
+        .extend(memory.raw(ep).iter().map(|&v| v as f32));
     o
 }
 

@@ -2,6 +2,7 @@
 //! reward), their versioned JSON file format, and recording them with the instructor.
 
 use crate::env::instructor::plan_within_limit;
+use crate::env::memory::MemoryInputs;
 use crate::env::{Action, Episode, FEATURE_NAMES, Layout, TaskSpec};
 use serde::{Deserialize, Serialize};
 
@@ -54,6 +55,24 @@ pub struct DemoStep {
     /// demonstrations from clients that do not track it.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub door_memory: Vec<i32>,
+    /// The raw unseen-cell counts (`env::memory`) before acting, for skills that read them;
+    /// empty in demonstrations from clients that do not track them.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub unseen_cells: Vec<i32>,
+}
+
+impl DemoStep {
+    /// The raw values a skill reading `memory` gets after the image, or `None` when the step
+    /// lacks them.
+    pub fn memory_for(&self, memory: MemoryInputs) -> Option<Vec<i32>> {
+        let parts: &[&Vec<i32>] = match memory {
+            MemoryInputs::None => &[],
+            MemoryInputs::Doors => &[&self.door_memory],
+            MemoryInputs::DoorsAndUnseen => &[&self.door_memory, &self.unseen_cells],
+        };
+        let values: Vec<i32> = parts.iter().flat_map(|p| p.iter().copied()).collect();
+        (values.len() == memory.len()).then_some(values)
+    }
 }
 
 impl DemoFile {
@@ -95,6 +114,7 @@ pub fn record_episode(mut episode: Episode, seed: u64, actions: &[Action]) -> De
         let obs = episode.observe().to_vec();
         let (minimal_obs, features) = (episode.minimal_obs(), episode.features());
         let door_memory = episode.door_memory().raw(&episode.world).to_vec();
+        let unseen_cells = episode.explored().unseen_sectors(&episode.world).to_vec();
         let t = episode.step(action);
         total += t.reward;
         steps.push(DemoStep {
@@ -104,6 +124,7 @@ pub fn record_episode(mut episode: Episode, seed: u64, actions: &[Action]) -> De
             action: action as u8,
             reward: t.reward,
             door_memory,
+            unseen_cells,
         });
         if t.done() {
             break;

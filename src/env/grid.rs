@@ -412,29 +412,40 @@ impl World {
         obs
     }
 
-    /// The doors the agent sees now: those the observation shows (inside the 7×7 view and
-    /// not occluded), with their world positions.
-    pub fn visible_doors(&self) -> Vec<((usize, usize), Color, DoorState)> {
+    /// The grid cells the observation shows (inside the 7×7 view and not occluded), with
+    /// their world positions; cells of the view outside the grid are left out.
+    pub fn visible_cells(&self) -> Vec<((usize, usize), Cell)> {
         let view = self.view_cells();
         let visible = if self.see_through_walls {
             [[true; VIEW]; VIEW]
         } else {
             process_vis(&view)
         };
-        let mut doors = Vec::new();
+        let n = self.size as i32;
+        let mut cells = Vec::with_capacity(VIEW * VIEW);
         for (i, column) in view.iter().enumerate() {
-            for (j, cell) in column.iter().enumerate() {
-                // The agent's own cell shows what it carries, never the door it stands in.
-                let agent_cell = i == VIEW / 2 && j == VIEW - 1;
-                if let (Cell::Door { color, state }, true, false) =
-                    (*cell, visible[i][j], agent_cell)
-                {
-                    let (x, y) = self.view_to_world(i, j);
-                    doors.push(((x as usize, y as usize), color, state));
+            for (j, &cell) in column.iter().enumerate() {
+                let (x, y) = self.view_to_world(i, j);
+                if visible[i][j] && x >= 0 && y >= 0 && x < n && y < n {
+                    cells.push(((x as usize, y as usize), cell));
                 }
             }
         }
-        doors
+        cells
+    }
+
+    /// The doors the agent sees now: those the observation shows (inside the 7×7 view and
+    /// not occluded), with their world positions. The agent's own cell shows what it
+    /// carries, never the door it stands in.
+    pub fn visible_doors(&self) -> Vec<((usize, usize), Color, DoorState)> {
+        self.visible_cells()
+            .into_iter()
+            .filter(|&(pos, _)| pos != self.agent_pos)
+            .filter_map(|(pos, cell)| match cell {
+                Cell::Door { color, state } => Some((pos, color, state)),
+                _ => None,
+            })
+            .collect()
     }
 
     /// All doors in row-major order.

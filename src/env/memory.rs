@@ -17,6 +17,7 @@
 //! image it observes.
 
 use super::grid::{Cell, Color, DIR_TO_VEC, DoorState, VIEW, World};
+use super::task::Episode;
 
 /// Values per colour: known, open, ahead, right.
 pub const MEMORY_PER_COLOR: usize = 4;
@@ -115,6 +116,170 @@ impl DoorMemory {
     /// [`DoorMemory::raw`] divided by [`MEMORY_SCALE`], as networks read it.
     pub fn write_scaled(&self, world: &World, out: &mut [f32]) {
         scale_memory(&self.raw(world), out);
+    }
+}
+
+/// Values of the unseen-cell counts: never-seen interior cells ahead, right, behind, left.
+pub const UNSEEN_LEN: usize = 4;
+/// Divisor of the unseen-cell counts as networks read them.
+pub const UNSEEN_SCALE: f32 = 8.0;
+
+/// Explored cells: which cells of the grid the agent's observations have shown since the
+/// start (after the reset and after every step, every cell the image shows, i.e. every view
+/// cell whose type is not MiniGrid's `unseen`). A skill that searches for a door it has never
+/// seen reads where the room is still unexplored, relative to itself, as counts of the
+/// never-seen interior cells (the outer wall excluded) in four sectors: `(ahead, right)`
+/// offsets with `|right| <= |ahead|` are ahead or behind by the sign of `ahead`, the others
+/// right or left by the sign of `right`. Without it a greedy skill that has looked around
+/// and seen nothing sees the same image again and again and turns back and forth forever.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct ExploredCells {
+    size: usize,
+    seen: Vec<bool>,
+}
+
+impl ExploredCells {
+    /// What the agent in `world` has seen at the start: its current view.
+    pub fn new(world: &World) -> ExploredCells {
+        let size = world.size();
+        let mut explored = ExploredCells {
+            size,
+            seen: vec![false; size * size],
+        };
+        explored.observe(world);
+        explored
+    }
+
+    /// Marks the cells the agent sees in `world` now.
+    pub fn observe(&mut self, world: &World) {
+        // Most late steps show nothing new: skip the visibility computation when every grid
+        // cell of the view window is already marked.
+        let reach = (VIEW - 1) as i32;
+        let (px, py) = (world.agent_pos.0 as i32, world.agent_pos.1 as i32);
+        let (fx, fy) = DIR_TO_VEC[world.agent_dir as usize];
+        let (rx, ry) = DIR_TO_VEC[(world.agent_dir as usize + 1) % 4];
+        let n = self.size as i32;
+        let all_marked = (0..=reach).all(|ahead| {
+            (-reach / 2..=reach / 2).all(|right| {
+                let x = px + ahead * fx + right * rx;
+                let y = py + ahead * fy + right * ry;
+                !(0..n).contains(&x) || !(0..n).contains(&y) || self.seen[(y * n + x) as usize]
+            })
+        });
+        if all_marked {
+            return;
+        }
+        for ((x, y), _) in world.visible_cells() {
+            self.seen[y * self.size + x] = true;
+        }
+    }
+
+    /// Marks a cell as seen (training starts some episodes with views from before the start,
+    /// as a later stage of a multi-door task has).
+    pub fn mark(&mut self, (x, y): (usize, usize)) {
+        self.seen[y * self.size + x] = true;
+    }
+
+    pub fn is_seen(&self, (x, y): (usize, usize)) -> bool {
+        self.seen[y * self.size + x]
+    }
+
+    /// Never-seen interior cells per sector relative to the agent in `world`: ahead, right,
+    /// behind, left (see the type's docs).
+    pub fn unseen_sectors(&self, world: &World) -> [i32; UNSEEN_LEN] {
+        let mut counts = [0; UNSEEN_LEN];
+        for y in 1..self.size - 1 {
+            for x in 1..self.size - 1 {
+                if self.seen[y * self.size + x] {
+                    continue;
+                }
+                counts[sector(egocentric(world, (x, y)))] += 1;
+            }
+        }
+        counts
+    }
+
+    /// [`ExploredCells::unseen_sectors`] divided by [`UNSEEN_SCALE`], as networks read it.
+    pub fn write_scaled(&self, world: &World, out: &mut [f32]) {
+        scale_unseen(&self.unseen_sectors(world), out);
+    }
+}
+
+/// Divides raw unseen-cell counts by [`UNSEEN_SCALE`].
+pub fn scale_unseen(raw: &[i32], out: &mut [f32]) {
+    assert_eq!(raw.len(), out.len(), "one scaled value per raw value");
+    for (&v, o) in raw.iter().zip(out.iter_mut()) {
+        *o = v as f32 / UNSEEN_SCALE;
+    }
+}
+
+/// The sector (0 ahead, 1 right, 2 behind, 3 left) of an egocentric offset other than the
+/// agent's own cell.
+fn sector((ahead, right): (i32, i32)) -> usize {
+    if right.abs() <= ahead.abs() {
+        if ahead > 0 { 0 } else { 2 }
+    } else if right > 0 {
+        1
+    } else {
+        3
+    }
+}
+
+/// What a skill reads of the agent's own record after the MiniGrid image.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum MemoryInputs {
+    /// The image only.
+    #[default]
+    None,
+    /// The door memory ([`MEMORY_LEN`] values).
+    Doors,
+    /// The door memory, then the unseen-cell counts ([`UNSEEN_LEN`] values).
+    DoorsAndUnseen,
+}
+
+impl MemoryInputs {
+    /// Raw (and scaled) values after the image.
+    pub fn len(self) -> usize {
+        match self {
+            MemoryInputs::None => 0,
+            MemoryInputs::Doors => MEMORY_LEN,
+            MemoryInputs::DoorsAndUnseen => MEMORY_LEN + UNSEEN_LEN,
+        }
+    }
+
+    pub fn is_empty(self) -> bool {
+        self.len() == 0
+    }
+
+    /// The raw values for `episode`'s current state, as a client computes them.
+    pub fn raw(self, episode: &Episode) -> Vec<i32> {
+        let mut out = Vec::with_capacity(self.len());
+        if self != MemoryInputs::None {
+            out.extend(episode.door_memory().raw(&episode.world));
+        }
+        if self == MemoryInputs::DoorsAndUnseen {
+            out.extend(episode.explored().unseen_sectors(&episode.world));
+        }
+        out
+    }
+
+    /// Scales raw values (`len()` of them) as networks read them.
+    pub fn scale(self, raw: &[i32], out: &mut [f32]) {
+        assert_eq!(raw.len(), self.len(), "one raw value per memory input");
+        let doors = MEMORY_LEN.min(raw.len());
+        scale_memory(&raw[..doors], &mut out[..doors]);
+        scale_unseen(&raw[doors..], &mut out[doors..]);
+    }
+
+    /// The scaled values for `episode`'s current state (`out` holds `len()`).
+    pub fn write_scaled(self, episode: &Episode, out: &mut [f32]) {
+        if self == MemoryInputs::None {
+            return;
+        }
+        episode.door_memory_into(&mut out[..MEMORY_LEN]);
+        if self == MemoryInputs::DoorsAndUnseen {
+            episode.unseen_into(&mut out[MEMORY_LEN..MEMORY_LEN + UNSEEN_LEN]);
+        }
     }
 }
 
@@ -221,5 +386,109 @@ mod tests {
                 .enumerate()
                 .all(|(i, &v)| (k..k + 4).contains(&i) || v == 0.0)
         );
+    }
+
+    #[test]
+    fn unseen_cells_are_counted_per_egocentric_sector() {
+        let mut w = World::new(9, false);
+        w.agent_pos = (4, 4);
+        w.agent_dir = 3; // north: rows 1..=4 are in view, rows 5..=7 behind
+        let mut e = ExploredCells::new(&w);
+        // Row 5 (1 behind): |right| <= 1 behind, the others left or right; row 6: |right| <= 2
+        // behind; row 7: all behind.
+        assert_eq!(e.unseen_sectors(&w), [0, 3, 15, 3]);
+        w.step(Action::Right); // east: columns 4..=7 come into view
+        e.observe(&w);
+        // Left unseen: x 1..=3, y 5..=7, behind and to the right (south) of the agent.
+        assert_eq!(e.unseen_sectors(&w), [0, 3, 6, 0]);
+        let mut scaled = [0f32; UNSEEN_LEN];
+        e.write_scaled(&w, &mut scaled);
+        assert_eq!(scaled, [0.0, 3.0 / UNSEEN_SCALE, 6.0 / UNSEEN_SCALE, 0.0]);
+    }
+
+    #[test]
+    fn cells_behind_a_closed_door_stay_unseen_until_it_opens() {
+        let mut w = World::new(9, false);
+        for x in (1..8).filter(|&x| x != 4) {
+            w.set(x, 3, Cell::Wall);
+        }
+        w.set(4, 3, door(Color::Blue, DoorState::Closed));
+        w.agent_pos = (4, 5);
+        w.agent_dir = 3;
+        let mut e = ExploredCells::new(&w);
+        assert!(e.is_seen((4, 3)), "the door itself is seen");
+        assert!(!e.is_seen((4, 2)) && !e.is_seen((1, 1)));
+        w.step(Action::Forward);
+        w.step(Action::Toggle);
+        e.observe(&w);
+        assert!(e.is_seen((4, 2)) && e.is_seen((4, 1)));
+    }
+
+    #[test]
+    fn skipping_steps_that_show_nothing_new_changes_nothing() {
+        use crate::env::TaskSpec;
+        use rand::SeedableRng;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let spec = TaskSpec::open_one_door(Color::Green);
+        for seed in 0..200 {
+            let mut world = spec.generate(seed).world;
+            let mut fast = ExploredCells::new(&world);
+            let mut full = fast.clone();
+            for _ in 0..30 {
+                world.step(crate::env::task::random_action(&mut rng));
+                fast.observe(&world);
+                for (pos, _) in world.visible_cells() {
+                    full.mark(pos);
+                }
+                assert_eq!(fast, full, "seed {seed}");
+            }
+        }
+    }
+
+    #[test]
+    fn prior_views_explore_cells_and_remember_their_doors() {
+        let mut w = World::new(9, false);
+        w.set(1, 7, door(Color::Purple, DoorState::Closed));
+        w.agent_pos = (7, 1);
+        w.agent_dir = 0; // east, facing the wall: sees almost nothing
+        let layout = crate::env::Layout::from_world(&w, Some(vec![Color::Purple]));
+        let mut ep = Episode::from_layout(&layout).unwrap();
+        assert!(!ep.door_memory().knows(Color::Purple));
+        let before = ep.explored().unseen_sectors(&ep.world).iter().sum::<i32>();
+        ep.add_prior_view((4, 4), 1); // from the middle, facing south
+        assert!(ep.door_memory().knows(Color::Purple));
+        assert!(ep.explored().is_seen((1, 7)) && ep.explored().is_seen((4, 7)));
+        let after = ep.explored().unseen_sectors(&ep.world).iter().sum::<i32>();
+        assert!(after < before, "{after} < {before}");
+        assert_eq!(ep.world.agent_pos, (7, 1), "the agent does not move");
+    }
+
+    #[test]
+    fn memory_inputs_scale_their_raw_values_as_written() {
+        use crate::env::TaskSpec;
+        let mut ep = TaskSpec::open_doors(vec![Color::Red, Color::Blue]).generate(11);
+        for a in [
+            Action::Left,
+            Action::Forward,
+            Action::Forward,
+            Action::Right,
+        ] {
+            ep.step(a);
+        }
+        for kind in [
+            MemoryInputs::None,
+            MemoryInputs::Doors,
+            MemoryInputs::DoorsAndUnseen,
+        ] {
+            let raw = kind.raw(&ep);
+            assert_eq!(raw.len(), kind.len());
+            let (mut from_raw, mut written) = (vec![0f32; kind.len()], vec![1f32; kind.len()]);
+            kind.scale(&raw, &mut from_raw);
+            kind.write_scaled(&ep, &mut written);
+            assert_eq!(from_raw, written, "{kind:?}");
+        }
+        let raw = MemoryInputs::DoorsAndUnseen.raw(&ep);
+        assert_eq!(&raw[..MEMORY_LEN], &ep.door_memory().raw(&ep.world));
+        assert_eq!(&raw[MEMORY_LEN..], &ep.explored().unseen_sectors(&ep.world));
     }
 }

@@ -3,7 +3,7 @@
 
 use super::grid::{Action, Cell, Color, DoorState, OBS_LEN, World};
 use super::layout::Layout;
-use super::memory::DoorMemory;
+use super::memory::{DoorMemory, ExploredCells};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -241,6 +241,8 @@ pub struct Episode {
     /// the world, so a layout does not carry it. Doors added to `world` after the start are
     /// not tracked.
     memory: DoorMemory,
+    /// The cells seen so far this episode (see `memory::ExploredCells`), likewise the agent's.
+    explored: ExploredCells,
 }
 
 impl Episode {
@@ -257,6 +259,7 @@ impl Episode {
             .collect();
         let free = order.is_empty();
         let memory = DoorMemory::new(&world);
+        let explored = ExploredCells::new(&world);
         Episode {
             world,
             order,
@@ -267,6 +270,7 @@ impl Episode {
             done: false,
             success: false,
             memory,
+            explored,
         }
     }
 
@@ -323,6 +327,7 @@ impl Episode {
         let event = self.world.step(action);
         self.steps += 1;
         self.memory.observe(&self.world);
+        self.explored.observe(&self.world);
         let mut t = Transition::default();
         if self.order.is_empty() {
             return t;
@@ -385,6 +390,32 @@ impl Episode {
     /// The scaled door memory relative to the agent now (`memory::MEMORY_LEN` values).
     pub fn door_memory_into(&self, out: &mut [f32]) {
         self.memory.write_scaled(&self.world, out)
+    }
+
+    /// The cells the agent has seen this episode.
+    pub fn explored(&self) -> &ExploredCells {
+        &self.explored
+    }
+
+    /// Adds what the agent would have seen from `pos` facing `dir` before the episode
+    /// started, to the explored cells and the door memory (training starts some episodes so,
+    /// as a later stage of a multi-door task starts after the earlier stages' views).
+    pub fn add_prior_view(&mut self, pos: (usize, usize), dir: u8) {
+        let mut there = self.world.clone();
+        there.agent_pos = pos;
+        there.agent_dir = dir;
+        for (cell_pos, cell) in there.visible_cells() {
+            self.explored.mark(cell_pos);
+            if let (Cell::Door { color, state }, false) = (cell, cell_pos == pos) {
+                self.memory
+                    .remember(color, cell_pos, state == DoorState::Open);
+            }
+        }
+    }
+
+    /// The scaled unseen-cell counts relative to the agent now (`memory::UNSEEN_LEN` values).
+    pub fn unseen_into(&self, out: &mut [f32]) {
+        self.explored.write_scaled(&self.world, out)
     }
 
     /// Whether the agent can see a door of `color` (it is among the visible view cells).

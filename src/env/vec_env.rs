@@ -1,7 +1,7 @@
 //! A batch of independent episodes stepped together, with automatic resets, for training.
 
-use super::grid::{Action, DoorState, OBS_LEN, OBS_MAX};
-use super::memory::MEMORY_LEN;
+use super::grid::{Action, Cell, DoorState, OBS_LEN, OBS_MAX};
+use super::memory::MemoryInputs;
 use super::task::{Episode, TaskSpec};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -35,10 +35,12 @@ pub struct VecEnv {
     track_revisits: bool,
     /// Share of new episodes redrawn until the next target door starts out of view.
     hidden_start_share: f64,
-    /// Observations carry the door memory; each door of a new episode counts as seen before
-    /// the start with probability `prior_sighting_share`.
-    door_memory: bool,
+    /// What observations carry after the image; each door of a new episode counts as seen
+    /// before the start with probability `prior_sighting_share`, and a new episode starts
+    /// after views from a few random poses with probability `prior_view_share`.
+    memory: MemoryInputs,
     prior_sighting_share: f64,
+    prior_view_share: f64,
     seeds: ChaCha8Rng,
     raw: [u8; OBS_LEN],
 }
@@ -55,8 +57,9 @@ impl VecEnv {
             returns: vec![0.0; n],
             track_revisits: false,
             hidden_start_share: 0.0,
-            door_memory: false,
+            memory: MemoryInputs::None,
             prior_sighting_share: 0.0,
+            prior_view_share: 0.0,
             seeds,
             raw: [0; OBS_LEN],
         }
@@ -83,16 +86,41 @@ impl VecEnv {
     /// marked as seen before the start with probability `prior_sighting_share`: a later stage
     /// of a multi-door task starts with the doors the earlier stages saw. Training only.
     pub fn door_memory(&mut self, prior_sighting_share: f64) {
-        self.door_memory = true;
+        self.memory_inputs(MemoryInputs::Doors, prior_sighting_share, 0.0);
+    }
+
+    /// From now on observations are the image followed by `memory`'s scaled values, and new
+    /// episodes (running ones included) start with prior sightings (each door with
+    /// probability `prior_sighting_share`) and, with probability `prior_view_share`, after
+    /// the views from 1 to 4 random poses (their cells explored, their doors remembered): a
+    /// later stage of a multi-door task starts after the earlier stages' views. Training only.
+    pub fn memory_inputs(
+        &mut self,
+        memory: MemoryInputs,
+        prior_sighting_share: f64,
+        prior_view_share: f64,
+    ) {
+        self.memory = memory;
         self.prior_sighting_share = prior_sighting_share.clamp(0.0, 1.0);
-        for ep in &mut self.episodes {
-            add_prior_sightings(&mut self.seeds, self.prior_sighting_share, ep);
+        self.prior_view_share = prior_view_share.clamp(0.0, 1.0);
+        for k in 0..self.episodes.len() {
+            let mut ep = self.episodes[k].clone();
+            self.add_priors(&mut ep);
+            self.episodes[k] = ep;
         }
+    }
+
+    fn add_priors(&mut self, ep: &mut Episode) {
+        if self.memory == MemoryInputs::None {
+            return;
+        }
+        add_prior_sightings(&mut self.seeds, self.prior_sighting_share, ep);
+        add_prior_views(&mut self.seeds, self.prior_view_share, ep);
     }
 
     /// Width of one observation row.
     pub fn obs_len(&self) -> usize {
-        OBS_LEN + if self.door_memory { MEMORY_LEN } else { 0 }
+        OBS_LEN + self.memory.len()
     }
 
     fn next_episode(&mut self) -> Episode {
@@ -107,9 +135,7 @@ impl VecEnv {
                 }
             }
         }
-        if self.door_memory {
-            add_prior_sightings(&mut self.seeds, self.prior_sighting_share, &mut ep);
-        }
+        self.add_priors(&mut ep);
         ep
     }
 
@@ -138,9 +164,7 @@ impl VecEnv {
             let row = &mut out[k * len..(k + 1) * len];
             ep.observe_into(&mut self.raw);
             scale_obs(&self.raw, &mut row[..OBS_LEN]);
-            if self.door_memory {
-                ep.door_memory_into(&mut row[OBS_LEN..]);
-            }
+            self.memory.write_scaled(ep, &mut row[OBS_LEN..]);
         }
     }
 
@@ -180,6 +204,25 @@ impl VecEnv {
     }
 }
 
+/// With probability `share`, adds to `ep` the views from 1 to 4 poses on random empty cells.
+fn add_prior_views(rng: &mut ChaCha8Rng, share: f64, ep: &mut Episode) {
+    if share <= 0.0 || !rng.random_bool(share) {
+        return;
+    }
+    let size = ep.world.size();
+    let empty: Vec<(usize, usize)> = (1..size - 1)
+        .flat_map(|y| (1..size - 1).map(move |x| (x, y)))
+        .filter(|&(x, y)| ep.world.get(x, y) == Cell::Empty)
+        .collect();
+    if empty.is_empty() {
+        return;
+    }
+    for _ in 0..rng.random_range(1..=4) {
+        let pos = empty[rng.random_range(0..empty.len())];
+        ep.add_prior_view(pos, rng.random_range(0..4));
+    }
+}
+
 /// Marks each door of `ep` as seen before the start with probability `share`.
 fn add_prior_sightings(rng: &mut ChaCha8Rng, share: f64, ep: &mut Episode) {
     if share <= 0.0 {
@@ -196,6 +239,7 @@ fn add_prior_sightings(rng: &mut ChaCha8Rng, share: f64, ep: &mut Episode) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::env::memory::MEMORY_LEN;
     use crate::env::{Cell, Color, DoorState};
 
     #[test]
@@ -308,5 +352,30 @@ mod tests {
             },
         );
         assert_ne!(toggled.state_key(), closed.state_key());
+    }
+
+    #[test]
+    fn unseen_cell_rows_carry_prior_views() {
+        use crate::env::memory::{UNSEEN_LEN, UNSEEN_SCALE};
+        let spec = TaskSpec::open_one_door(Color::Blue);
+        // Mean never-seen cells at the start, and whether every row matches its episode.
+        let unseen = |share: f64| {
+            let mut envs = VecEnv::new(spec.clone(), 200, 13);
+            envs.memory_inputs(MemoryInputs::DoorsAndUnseen, 0.0, share);
+            assert_eq!(envs.obs_len(), OBS_LEN + MEMORY_LEN + UNSEEN_LEN);
+            let mut rows = vec![0f32; 200 * envs.obs_len()];
+            envs.observe(&mut rows);
+            let mut total = 0.0;
+            for (ep, row) in envs.episodes().iter().zip(rows.chunks(envs.obs_len())) {
+                let mut memory = vec![0f32; MEMORY_LEN + UNSEEN_LEN];
+                MemoryInputs::DoorsAndUnseen.write_scaled(ep, &mut memory);
+                assert_eq!(&row[OBS_LEN..], &memory[..]);
+                total += row[OBS_LEN + MEMORY_LEN..].iter().sum::<f32>() * UNSEEN_SCALE;
+            }
+            total / 200.0
+        };
+        let (fresh, half, all) = (unseen(0.0), unseen(0.5), unseen(1.0));
+        assert!(fresh > half && half > all, "{fresh} > {half} > {all}");
+        assert!(all > 0.0 && fresh < 49.0, "{fresh}, {all}");
     }
 }

@@ -6,7 +6,7 @@
 use super::eval::{Agent, EvalResult, evaluate};
 use super::grad::clip_grad_norm;
 use crate::env::grid::VIEW;
-use crate::env::memory::MEMORY_LEN;
+use crate::env::memory::MemoryInputs;
 use crate::env::vec_env::{VecEnv, VecStep};
 use crate::env::{Action, Episode, TaskSpec};
 use crate::policy::skill::{ObservationSpec, greedy_on_episodes};
@@ -63,6 +63,13 @@ pub struct PpoConfig {
     /// the start with this probability, as on a later stage of a multi-door task.
     #[serde(default)]
     pub prior_sighting_share: f64,
+    /// With `door_memory`, the policy also reads the unseen-cell counts (`env::memory`).
+    #[serde(default)]
+    pub unseen_cells: bool,
+    /// Training only, with `door_memory`: a new episode starts after the views from a few
+    /// random poses (cells explored, doors remembered) with this probability.
+    #[serde(default)]
+    pub prior_view_share: f64,
     pub seed: u64,
     /// Greedy evaluation every this many env steps (0: never) on `eval_episodes` episodes.
     pub eval_every: u64,
@@ -98,6 +105,8 @@ impl Default for PpoConfig {
             critic_warmup_updates: 0,
             door_memory: false,
             prior_sighting_share: 0.0,
+            unseen_cells: false,
+            prior_view_share: 0.0,
             seed: 0,
             eval_every: 50_000,
             eval_episodes: 500,
@@ -156,10 +165,17 @@ impl Agent for GreedyActor<'_> {
 
 /// What a policy trained with `cfg` reads.
 pub fn observation_spec(cfg: &PpoConfig) -> ObservationSpec {
-    if cfg.door_memory {
-        ObservationSpec::minigrid_with_door_memory()
-    } else {
-        ObservationSpec::minigrid()
+    ObservationSpec::with_memory(cfg.memory())
+}
+
+impl PpoConfig {
+    /// What the policy reads after the image.
+    pub fn memory(&self) -> MemoryInputs {
+        match (self.door_memory, self.unseen_cells) {
+            (false, _) => MemoryInputs::None,
+            (true, false) => MemoryInputs::Doors,
+            (true, true) => MemoryInputs::DoorsAndUnseen,
+        }
     }
 }
 
@@ -187,7 +203,7 @@ pub fn net_config(cfg: &PpoConfig, outputs: usize) -> CellMlpConfig {
     .with_detectors(cfg.cell_detectors);
     if cfg.door_memory {
         cfg_net
-            .with_extra(MEMORY_LEN)
+            .with_extra(cfg.memory().len())
             .with_extra_embed(MEMORY_FEATURES)
     } else {
         cfg_net
@@ -246,9 +262,7 @@ pub fn train_from(
         envs.track_revisits();
     }
     envs.hidden_starts(cfg.hidden_start_share);
-    if cfg.door_memory {
-        envs.door_memory(cfg.prior_sighting_share);
-    }
+    envs.memory_inputs(cfg.memory(), cfg.prior_sighting_share, cfg.prior_view_share);
     let max_steps = curriculum[0].1.max_steps() as f32;
     let mut obs = vec![0f32; (t_len + 1) * n * obs_len];
     let (mut actions, mut logps, mut values) = (

@@ -43,13 +43,14 @@ pub fn train_color_skill(
     let net = super::ppo::net_config(cfg, crate::env::Action::COUNT);
     let init_actor = init
         .map(|p| {
-            let widen = cfg.door_memory && !p.meta.observation.reads_door_memory();
+            let had = p.meta.observation.memory().len();
+            let widen = cfg.memory().len() > had;
             let weights = if widen {
-                // Continue a memoryless skill with memory: same outputs until training
-                // teaches it to read the memory.
+                // Continue a skill with less memory (or none) with more: same outputs until
+                // training teaches it to read the new inputs.
                 let narrow = CellMlpConfig {
-                    extra: 0,
-                    extra_embed: 0,
+                    extra: had,
+                    extra_embed: if had == 0 { 0 } else { net.extra_embed },
                     ..net.clone()
                 };
                 let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(cfg.seed ^ WIDEN_SEED);

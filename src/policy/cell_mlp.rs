@@ -135,31 +135,30 @@ impl CellMlpConfig {
     }
 
     /// Weights for this config (which has extra inputs) from those of the same network
-    /// without them: a fresh extra layer whose features the body's first layer ignores (zero
-    /// weights), so the widened network computes exactly what the original did.
+    /// without them, or with fewer extra inputs (the new ones last): the new inputs get zero
+    /// weights (a network without extra inputs gets a fresh extra layer whose features the
+    /// body's first layer ignores), so the widened network computes exactly what the
+    /// original did.
     pub fn widen(&self, narrow: &CellMlpWeights, rng: &mut impl rand::Rng) -> CellMlpWeights {
         self.check();
-        assert!(narrow.extra.is_none(), "already has extra inputs");
+        if let Some(old) = &narrow.extra {
+            assert!(
+                old.inputs <= self.extra && old.outputs == self.extra_embed,
+                "extra layer {}→{} cannot widen to {}→{}",
+                old.inputs,
+                old.outputs,
+                self.extra,
+                self.extra_embed
+            );
+            let mut wider = narrow.clone();
+            wider.extra = Some(zero_inputs_after(old, self.extra));
+            return wider;
+        }
         let extra =
             crate::learn::init::orthogonal_mlp(&[self.extra, self.extra_embed], 2f32.sqrt(), rng)
                 .remove(0);
         let mut body = narrow.body.clone();
-        let old = body[0].clone();
-        let inputs = old.inputs + self.extra_embed;
-        body[0] = LayerWeights {
-            inputs,
-            outputs: old.outputs,
-            weight: old
-                .weight
-                .chunks_exact(old.inputs)
-                .flat_map(|row| {
-                    row.iter()
-                        .copied()
-                        .chain(std::iter::repeat_n(0.0, self.extra_embed))
-                })
-                .collect(),
-            bias: old.bias,
-        };
+        body[0] = zero_inputs_after(&body[0], body[0].inputs + self.extra_embed);
         CellMlpWeights {
             embed: narrow.embed.clone(),
             extra: Some(extra),
@@ -340,6 +339,24 @@ impl CellMlp {
     }
 }
 
+/// `layer` with zero-weight inputs appended up to `inputs`.
+fn zero_inputs_after(layer: &LayerWeights, inputs: usize) -> LayerWeights {
+    LayerWeights {
+        inputs,
+        outputs: layer.outputs,
+        weight: layer
+            .weight
+            .chunks_exact(layer.inputs)
+            .flat_map(|row| {
+                row.iter()
+                    .copied()
+                    .chain(std::iter::repeat_n(0.0, inputs - layer.inputs))
+            })
+            .collect(),
+        bias: layer.bias.clone(),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -445,6 +462,34 @@ mod tests {
         assert_eq!(
             narrow_net.forward_rows(&x, 2, &device),
             wide_net.forward_rows(&with_memory, 2, &device)
+        );
+    }
+
+    #[test]
+    fn widening_the_extra_inputs_keeps_the_outputs() {
+        let device = Device::flex();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(10);
+        let narrow_cfg = memory_config();
+        let narrow = narrow_cfg.init_layers(1.0, &mut rng);
+        let wide_cfg = CellMlpConfig {
+            extra: narrow_cfg.extra + 4,
+            ..narrow_cfg.clone()
+        };
+        let wide = wide_cfg.widen(&narrow, &mut rng);
+        assert_eq!(wide.body, narrow.body, "only the extra layer changes");
+        let x = rows(2, 147 + narrow_cfg.extra);
+        let mut with_more = Vec::new();
+        for row in x.chunks(147 + narrow_cfg.extra) {
+            with_more.extend_from_slice(row);
+            with_more.extend([0.5, -1.0, 2.0, 0.25]);
+        }
+        assert_eq!(
+            narrow_cfg
+                .init_with(&narrow, &device)
+                .forward_rows(&x, 2, &device),
+            wide_cfg
+                .init_with(&wide, &device)
+                .forward_rows(&with_more, 2, &device)
         );
     }
 

@@ -3,7 +3,7 @@
 //! (full-precision f32 in PyTorch's `[out, in]` layout, checksummed with SHA-256).
 
 use super::mlp::{LayerWeights, Mlp, MlpConfig, argmax};
-use crate::env::memory::{MEMORY_LEN, MEMORY_SCALE, scale_memory};
+use crate::env::memory::{MEMORY_LEN, MEMORY_SCALE, MemoryInputs, UNSEEN_LEN, UNSEEN_SCALE};
 use crate::env::{Action, Episode, OBS_LEN, vec_env::scale_obs};
 use anyhow::{Context, Result, bail, ensure};
 use burn::prelude::Device;
@@ -16,6 +16,9 @@ use std::path::Path;
 pub const SKILL_FORMAT: &str = "firl-skill";
 /// Observation kind of skills that read the door memory after the MiniGrid image.
 pub const DOOR_MEMORY_KIND: &str = "minigrid-egocentric+door-memory";
+/// Observation kind of skills that read the door memory and the unseen-cell counts after the
+/// MiniGrid image.
+pub const UNSEEN_CELLS_KIND: &str = "minigrid-egocentric+door-memory+unseen-cells";
 pub const SKILL_VERSION: u32 = 1;
 const META_FILE: &str = "skill.json";
 const NETWORK_FILE: &str = "network.json";
@@ -52,9 +55,37 @@ impl ObservationSpec {
         }
     }
 
-    /// Whether skills with this spec read the door memory after the image.
+    /// The MiniGrid image, the door memory and the unseen-cell counts (`env::memory`):
+    /// 147 + 24 + 4 values, the counts divided by `UNSEEN_SCALE`.
+    pub fn minigrid_with_unseen_cells() -> ObservationSpec {
+        let mut spec = ObservationSpec::minigrid_with_door_memory();
+        spec.kind = UNSEEN_CELLS_KIND.into();
+        spec.shape = vec![OBS_LEN + MEMORY_LEN + UNSEEN_LEN];
+        spec.scale.extend([UNSEEN_SCALE; UNSEEN_LEN]);
+        spec
+    }
+
+    /// The spec of skills that read `memory` after the image.
+    pub fn with_memory(memory: MemoryInputs) -> ObservationSpec {
+        match memory {
+            MemoryInputs::None => ObservationSpec::minigrid(),
+            MemoryInputs::Doors => ObservationSpec::minigrid_with_door_memory(),
+            MemoryInputs::DoorsAndUnseen => ObservationSpec::minigrid_with_unseen_cells(),
+        }
+    }
+
+    /// What skills with this spec read of the agent's record after the image.
+    pub fn memory(&self) -> MemoryInputs {
+        match self.kind.as_str() {
+            DOOR_MEMORY_KIND => MemoryInputs::Doors,
+            UNSEEN_CELLS_KIND => MemoryInputs::DoorsAndUnseen,
+            _ => MemoryInputs::None,
+        }
+    }
+
+    /// Whether skills with this spec read the door memory (and maybe more) after the image.
     pub fn reads_door_memory(&self) -> bool {
-        self.kind == DOOR_MEMORY_KIND
+        self.memory() != MemoryInputs::None
     }
 
     /// Writes the scaled input of a skill with this spec for `episode`'s current state.
@@ -62,9 +93,7 @@ impl ObservationSpec {
         let mut raw = [0u8; OBS_LEN];
         episode.observe_into(&mut raw);
         scale_obs(&raw, &mut out[..OBS_LEN]);
-        if self.reads_door_memory() {
-            episode.door_memory_into(&mut out[OBS_LEN..OBS_LEN + MEMORY_LEN]);
-        }
+        self.memory().write_scaled(episode, &mut out[OBS_LEN..]);
     }
 
     pub fn len(&self) -> usize {
@@ -293,10 +322,12 @@ impl SkillPackage {
             self.meta.observation.len()
         );
         let obs = &self.meta.observation;
+        let memory = obs.memory();
         ensure!(
-            !obs.reads_door_memory() || *obs == ObservationSpec::minigrid_with_door_memory(),
-            "observation {DOOR_MEMORY_KIND:?} must have shape [{}] and its fixed scale",
-            OBS_LEN + MEMORY_LEN
+            !obs.reads_door_memory() || *obs == ObservationSpec::with_memory(memory),
+            "observation {:?} must have shape [{}] and its fixed scale",
+            obs.kind,
+            OBS_LEN + memory.len()
         );
         ensure!(
             sizes[sizes.len() - 1] == self.meta.action.output_len(),
@@ -431,27 +462,32 @@ impl Skill {
     }
 
     /// Greedy actions for raw inputs as clients send them: MiniGrid images and, for a skill
-    /// that reads the door memory, `memory` with the raw memory values (`MEMORY_LEN` per image,
-    /// see `env::memory`; ignored by image-only skills).
+    /// that reads the agent's record, `memory` with its raw values (`memory_len()` per image:
+    /// the door memory, then for unseen-cell skills the counts, see `env::memory`; ignored by
+    /// image-only skills).
     pub fn act_raw(&self, images: &[[u8; OBS_LEN]], memory: &[i32]) -> Vec<Action> {
         if !self.reads_door_memory() {
             return self.act_batch(images);
         }
+        let kind = self.package.meta.observation.memory();
+        let per = kind.len();
         assert_eq!(
             memory.len(),
-            images.len() * MEMORY_LEN,
-            "door memory for every image"
+            images.len() * per,
+            "memory values for every image"
         );
-        let len = OBS_LEN + MEMORY_LEN;
+        let len = OBS_LEN + per;
         let mut scaled = vec![0f32; images.len() * len];
         for (k, row) in scaled.chunks_exact_mut(len).enumerate() {
             scale_obs(&images[k], &mut row[..OBS_LEN]);
-            scale_memory(
-                &memory[k * MEMORY_LEN..(k + 1) * MEMORY_LEN],
-                &mut row[OBS_LEN..],
-            );
+            kind.scale(&memory[k * per..(k + 1) * per], &mut row[OBS_LEN..]);
         }
         self.act_scaled(&scaled, images.len())
+    }
+
+    /// Raw memory values per observation this skill reads after the image (0, 24 or 28).
+    pub fn memory_len(&self) -> usize {
+        self.package.meta.observation.memory().len()
     }
 
     /// Greedy actions for already scaled inputs (row-major, the spec's length each).

@@ -10,6 +10,7 @@ pub mod report;
 
 use crate::demo::{Demonstration, record_with_instructor};
 use crate::env::instructor::plan_within_limit;
+use crate::env::memory::MemoryInputs;
 use crate::env::{Color, TaskKind, TaskSpec};
 use crate::learn::apex::{self, ApexConfig};
 use crate::learn::bc::{BcConfig, train_bc};
@@ -33,7 +34,7 @@ pub struct ReproduceConfig {
     /// Folder with the six colour skills (`<dir>/<colour>/`).
     pub skills: PathBuf,
     /// Another pool whose FIRL(O+R) result Table 2 shows beside the main one.
-    pub compare_skills: Option<PathBuf>,
+    pub compare_skills: Vec<PathBuf>,
     pub out: PathBuf,
     pub seeds: usize,
     pub episodes: usize,
@@ -49,7 +50,7 @@ impl ReproduceConfig {
     pub fn full(skills: PathBuf, out: PathBuf) -> Self {
         ReproduceConfig {
             skills,
-            compare_skills: None,
+            compare_skills: Vec::new(),
             out,
             seeds: 5,
             episodes: 200,
@@ -366,9 +367,9 @@ pub fn run(cfg: &ReproduceConfig, on_table: &mut dyn FnMut(&Table)) -> Result<Re
     let pool = crate::learn::skills::load_color_pool(&cfg.skills)?;
     let compare = cfg
         .compare_skills
-        .as_deref()
-        .map(crate::learn::skills::load_color_pool)
-        .transpose()?;
+        .iter()
+        .map(|dir| crate::learn::skills::load_color_pool(dir))
+        .collect::<Result<Vec<_>>>()?;
     let mut tables = Vec::new();
     let mut emit = |t: Table, stem: &str, tables: &mut Vec<Table>| -> Result<()> {
         t.save_csv(&cfg.out, stem)?;
@@ -376,11 +377,7 @@ pub fn run(cfg: &ReproduceConfig, on_table: &mut dyn FnMut(&Table)) -> Result<Re
         tables.push(t);
         Ok(())
     };
-    emit(
-        table2(cfg, &pool, compare.as_deref())?,
-        "table2",
-        &mut tables,
-    )?;
+    emit(table2(cfg, &pool, &compare)?, "table2", &mut tables)?;
     emit(ablation(cfg, &pool)?, "ablation", &mut tables)?;
     emit(
         auto_minimization(cfg, &pool)?,
@@ -548,20 +545,24 @@ fn method_row(m: &MethodRuns, optimum: &[f64]) -> Vec<String> {
     .concat()
 }
 
-/// Table 2 and the learning-curve plot.
-/// How Table 2 names a pool: by whether its skills read the door memory.
+/// How Table 2 names a pool: by what its skills read after the image.
 fn pool_name(pool: &[Skill]) -> &'static str {
-    if pool.iter().all(Skill::reads_door_memory) {
-        "door-memory skills"
-    } else if pool.iter().any(Skill::reads_door_memory) {
-        "partly door-memory skills"
-    } else {
-        "memoryless skills"
+    let kinds: Vec<MemoryInputs> = pool
+        .iter()
+        .map(|s| s.package.meta.observation.memory())
+        .collect();
+    match kinds.as_slice() {
+        [first, rest @ ..] if rest.iter().all(|k| k == first) => match first {
+            MemoryInputs::None => "memoryless skills",
+            MemoryInputs::Doors => "door-memory skills",
+            MemoryInputs::DoorsAndUnseen => "door-memory + unseen-cell skills",
+        },
+        _ => "skills of mixed memory",
     }
 }
 
-/// Table 2; `compare` is a second pool whose FIRL(O+R) row follows the main one.
-pub fn table2(cfg: &ReproduceConfig, pool: &[Skill], compare: Option<&[Skill]>) -> Result<Table> {
+/// Table 2; `compare` holds more pools whose FIRL(O+R) rows follow the main one.
+pub fn table2(cfg: &ReproduceConfig, pool: &[Skill], compare: &[Vec<Skill>]) -> Result<Table> {
     let spec = paper_task();
     let mut t = Table::new(
         "Table 2: 3-door task (red → blue → yellow, 9×9, 28 steps)",
@@ -589,7 +590,7 @@ pub fn table2(cfg: &ReproduceConfig, pool: &[Skill], compare: Option<&[Skill]>) 
         })
     };
     let mut methods = vec![firl(pool)?];
-    if let Some(other) = compare {
+    for other in compare {
         methods.push(firl(other)?);
     }
     methods.extend([

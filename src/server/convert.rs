@@ -4,9 +4,9 @@
 use crate::api::v1 as pb;
 use crate::demo::DemoStep;
 use crate::env::OBS_LEN;
-use crate::env::memory::{MEMORY_LEN, MEMORY_PER_COLOR};
+use crate::env::memory::{MEMORY_LEN, MEMORY_PER_COLOR, UNSEEN_LEN};
 use crate::learn::firl::{FirlOptions, InputChoice, StepWeighting};
-use crate::policy::skill::{ActionSpec, DOOR_MEMORY_KIND, ObservationSpec};
+use crate::policy::skill::{ActionSpec, DOOR_MEMORY_KIND, ObservationSpec, UNSEEN_CELLS_KIND};
 use crate::policy::{Activation, MlpConfig};
 use crate::service::error::{ServiceResult, invalid};
 use crate::service::records::*;
@@ -69,11 +69,16 @@ pub fn observation_spec(o: Option<&pb::ObservationSpec>) -> ServiceResult<Observ
             "manifest.observation.scale: values must be finite and non-zero",
         ));
     }
-    if o.kind == DOOR_MEMORY_KIND && o.scale.is_empty() {
-        // The kind fixes the scale; clients need not spell out its 171 divisors.
+    if (o.kind == DOOR_MEMORY_KIND || o.kind == UNSEEN_CELLS_KIND) && o.scale.is_empty() {
+        // The kind fixes the scale; clients need not spell out its 171 or 175 divisors.
+        let fixed = if o.kind == DOOR_MEMORY_KIND {
+            ObservationSpec::minigrid_with_door_memory()
+        } else {
+            ObservationSpec::minigrid_with_unseen_cells()
+        };
         return Ok(ObservationSpec {
             shape: o.shape.iter().map(|&s| s as usize).collect(),
-            ..ObservationSpec::minigrid_with_door_memory()
+            ..fixed
         });
     }
     Ok(ObservationSpec {
@@ -284,30 +289,52 @@ pub fn raw_obs(field: &str, values: &[f32]) -> ServiceResult<[u8; OBS_LEN]> {
 }
 
 /// One step's observation as clients send it: MiniGrid's 147 image values, followed, for a
-/// pool whose skills read the door memory, by its 24 raw values (`env::memory`).
+/// pool whose skills read the agent's record, by the 24 raw door-memory values and, for
+/// unseen-cell skills, the 4 raw unseen-cell counts (`env::memory`).
 #[derive(Clone, Debug, PartialEq)]
 pub struct ClientObs {
     pub image: [u8; OBS_LEN],
     /// Empty when the client sent the image only.
     pub door_memory: Vec<i32>,
+    /// Empty unless the client sent the counts too.
+    pub unseen_cells: Vec<i32>,
 }
 
-/// Parses 147 image values or 147 + 24 (image, then door memory: per colour known and open
-/// as 0/1, the offsets ahead and right as integers of at most 31 cells).
+impl ClientObs {
+    /// Everything the client sent after the image (0, 24 or 28 values).
+    pub fn memory(&self) -> Vec<i32> {
+        [self.door_memory.as_slice(), &self.unseen_cells].concat()
+    }
+}
+
+/// Parses 147 image values, 147 + 24 (image, then door memory: per colour known and open as
+/// 0/1, the offsets ahead and right as integers of at most 31 cells) or 147 + 24 + 4 (then
+/// the unseen-cell counts, whole numbers of at most 4096).
 pub fn client_obs(field: &str, values: &[f32]) -> ServiceResult<ClientObs> {
     let with_memory = OBS_LEN + MEMORY_LEN;
-    if values.len() != OBS_LEN && values.len() != with_memory {
+    let with_unseen = with_memory + UNSEEN_LEN;
+    if ![OBS_LEN, with_memory, with_unseen].contains(&values.len()) {
         return Err(invalid(format!(
-            "{field}: {} values, expected {OBS_LEN} (the MiniGrid image) or {with_memory} (the image, then the door memory)",
+            "{field}: {} values, expected {OBS_LEN} (the MiniGrid image), {with_memory} (the image, then the door memory) or {with_unseen} (then the unseen-cell counts)",
             values.len()
         )));
     }
     let image = raw_obs(field, &values[..OBS_LEN])?;
-    let mut door_memory = Vec::with_capacity(values.len() - OBS_LEN);
+    let mut door_memory = Vec::with_capacity(MEMORY_LEN);
+    let mut unseen_cells = Vec::with_capacity(UNSEEN_LEN);
     for (k, &v) in values.iter().enumerate().skip(OBS_LEN) {
+        let whole = v.is_finite() && v.fract() == 0.0;
+        if k >= with_memory {
+            if !(whole && (0.0..=4096.0).contains(&v)) {
+                return Err(invalid(format!(
+                    "{field}[{k}]: {v} is not an unseen-cell count (a whole number from 0 to 4096)"
+                )));
+            }
+            unseen_cells.push(v as i32);
+            continue;
+        }
         let flag = (k - OBS_LEN) % MEMORY_PER_COLOR < 2;
-        let ok = v.is_finite()
-            && v.fract() == 0.0
+        let ok = whole
             && if flag {
                 v == 0.0 || v == 1.0
             } else {
@@ -325,7 +352,11 @@ pub fn client_obs(field: &str, values: &[f32]) -> ServiceResult<ClientObs> {
         }
         door_memory.push(v as i32);
     }
-    Ok(ClientObs { image, door_memory })
+    Ok(ClientObs {
+        image,
+        door_memory,
+        unseen_cells,
+    })
 }
 
 pub fn finite(field: &str, values: &[f32]) -> ServiceResult<()> {
@@ -362,6 +393,7 @@ pub fn demo_step(i: usize, s: &pb::DemoStep) -> ServiceResult<DemoStep> {
         action,
         reward: s.reward,
         door_memory: obs.door_memory,
+        unseen_cells: obs.unseen_cells,
     })
 }
 
@@ -372,6 +404,14 @@ pub fn pb_demo_step(s: &DemoStep) -> pb::DemoStep {
             .iter()
             .map(|&v| f32::from(v))
             .chain(s.door_memory.iter().map(|&v| v as f32))
+            // The counts follow the door memory on the wire, so they travel only with it.
+            .chain(
+                (s.door_memory.len() == MEMORY_LEN)
+                    .then_some(&s.unseen_cells)
+                    .into_iter()
+                    .flatten()
+                    .map(|&v| v as f32),
+            )
             .collect(),
         minimal: s.minimal_obs.clone(),
         features: s.features.clone(),

@@ -387,7 +387,7 @@ where
 
 // ---------------------------------------------------------------- acting
 
-/// One decoded step: the client's observation (image, door memory), minimal observation,
+/// One decoded step: the client's observation (image, door memory, unseen-cell counts), minimal observation,
 /// named features.
 type StepInput = (convert::ClientObs, Vec<f32>, Vec<f32>);
 
@@ -412,7 +412,7 @@ impl Api {
             .map_err(|_| Status::unavailable("shutting down"))?;
         tokio::task::spawn_blocking(move || {
             let raw: Vec<_> = obs.iter().map(|o| o.0.image).collect();
-            let memory: Vec<_> = obs.iter().map(|o| o.0.door_memory.clone()).collect();
+            let memory: Vec<_> = obs.iter().map(|o| o.0.memory()).collect();
             let minimal: Vec<_> = obs.iter().map(|o| o.1.clone()).collect();
             let features: Vec<_> = obs.iter().map(|o| o.2.clone()).collect();
             let decisions = live.decide(&raw, &memory, &minimal, &features)?;

@@ -6,7 +6,7 @@ use super::error::{ServiceError, ServiceResult, invalid, not_found, precondition
 use super::records::*;
 use crate::demo::DemoStep;
 use crate::env::OBS_LEN;
-use crate::env::memory::MEMORY_LEN;
+use crate::env::memory::MemoryInputs;
 use crate::learn::firl::{self, ControllerConfig, ControllerInput, FirlModel};
 use crate::policy::skill::{
     ActionSpec, ObservationSpec, weights_from_safetensors, weights_to_safetensors,
@@ -390,19 +390,20 @@ impl Library {
         }
         let pool = self.check_pool(&t.pool)?;
         let obs_len = pool[0].observation.len();
-        let reads_memory = pool[0].observation.reads_door_memory();
+        let memory = pool[0].observation.memory();
         for (i, s) in steps.iter().enumerate() {
-            // The door memory is kept even when the pool's skills do not read it, so the
-            // demonstration still serves if door-memory skills join the pool later.
-            let sent = s.obs.len() + s.door_memory.len();
-            let needed = s.obs.len() + if reads_memory { MEMORY_LEN } else { 0 };
-            let memory_ok =
-                s.door_memory.len() == MEMORY_LEN || (!reads_memory && s.door_memory.is_empty());
-            if needed != obs_len || !memory_ok {
-                let what = if reads_memory {
-                    " (the 147 image values, then the 24 door-memory values)"
-                } else {
-                    ""
+            // The memory a client sent is kept even when the pool's skills do not read it, so
+            // the demonstration still serves if skills that do join the pool later.
+            let sent = s.obs.len() + s.door_memory.len() + s.unseen_cells.len();
+            if s.obs.len() + memory.len() != obs_len || s.memory_for(memory).is_none() {
+                let what = match memory {
+                    MemoryInputs::None => "",
+                    MemoryInputs::Doors => {
+                        " (the 147 image values, then the 24 door-memory values, optionally then the 4 unseen-cell counts)"
+                    }
+                    MemoryInputs::DoorsAndUnseen => {
+                        " (the 147 image values, then the 24 door-memory values and the 4 unseen-cell counts)"
+                    }
                 };
                 return Err(invalid(format!(
                     "steps[{i}].observation: {sent} values, the pool's skills read {obs_len}{what}"
@@ -496,10 +497,12 @@ impl Library {
         let pool_records = self.check_pool(&task.pool)?;
         let observation = &pool_records[0].observation;
         let minigrid = observation.len() == OBS_LEN
-            || *observation == crate::policy::skill::ObservationSpec::minigrid_with_door_memory();
+            || (observation.reads_door_memory()
+                && *observation
+                    == crate::policy::skill::ObservationSpec::with_memory(observation.memory()));
         if !matches!(pool_records[0].action, ActionSpec::Discrete { .. }) || !minigrid {
             return Err(precondition(
-                "pool: fitting needs discrete skills over the 147-value MiniGrid observation (optionally followed by the door memory)",
+                "pool: fitting needs discrete skills over the 147-value MiniGrid observation (optionally followed by the door memory and the unseen-cell counts)",
             ));
         }
         let demos = self.demos(task_name)?;
@@ -637,7 +640,8 @@ pub struct Decision {
 
 impl LiveController {
     /// Decides for a batch of observations: `obs` raw MiniGrid values (147 each), the raw
-    /// door memory of each (24 values when the pool's skills read it, else none), plus the
+    /// values each client sent after the image (`memory`: none, the 24 door-memory values, or
+    /// those and the 4 unseen-cell counts; each skill reads what its kind needs), plus the
     /// minimal observation or features the controller reads.
     pub fn decide(
         &self,
@@ -647,17 +651,22 @@ impl LiveController {
         features: &[Vec<f32>],
     ) -> ServiceResult<Vec<Decision>> {
         let n = obs.len();
-        let memory_len = if self.pool.iter().any(|s| s.reads_door_memory()) {
-            MEMORY_LEN
-        } else {
-            0
-        };
-        // A door memory sent to skills that read the image only is ignored.
-        if let Some(b) = (0..n).find(|&b| memory_len > 0 && memory[b].len() != memory_len) {
+        let needed = self
+            .pool
+            .iter()
+            .map(|s| s.package.meta.observation.memory())
+            .max_by_key(|m| m.len())
+            .unwrap_or_default();
+        // Memory values beyond what the skills read are ignored.
+        if let Some(b) = (0..n).find(|&b| memory[b].len() < needed.len()) {
+            let what = if needed == MemoryInputs::DoorsAndUnseen {
+                "the door memory and the unseen-cell counts, so send 175 (the 147 image values, then the 24 door-memory values and the 4 counts)"
+            } else {
+                "the door memory, so send 171 (the 147 image values, then the 24 door-memory values)"
+            };
             return Err(invalid(format!(
-                "observation.observation: {} values; this task's skills read the door memory, so send {} (the 147 image values, then the 24 door-memory values)",
+                "observation.observation: {} values; this task's skills read {what}",
                 OBS_LEN + memory[b].len(),
-                OBS_LEN + MEMORY_LEN
             )));
         }
         let mut rows = Vec::with_capacity(n * self.model.input.len());
@@ -698,9 +707,10 @@ impl LiveController {
                 continue;
             }
             let batch: Vec<[u8; OBS_LEN]> = members.iter().map(|&b| obs[b]).collect();
+            let reads = skill.memory_len();
             let batch_memory: Vec<i32> = members
                 .iter()
-                .flat_map(|&b| memory[b].iter().copied())
+                .flat_map(|&b| memory[b][..reads].iter().copied())
                 .collect();
             for (&b, a) in members.iter().zip(skill.act_raw(&batch, &batch_memory)) {
                 actions[b] = a as usize;

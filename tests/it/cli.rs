@@ -57,6 +57,8 @@ fn replay_prints_one_json_line_per_state() {
         assert_eq!(obs, ep.observe().to_vec());
         let memory: Vec<i32> = serde_json::from_value(line["door_memory"].clone()).unwrap();
         assert_eq!(memory, ep.door_memory().raw(&ep.world).to_vec());
+        let unseen: Vec<i32> = serde_json::from_value(line["unseen_cells"].clone()).unwrap();
+        assert_eq!(unseen, ep.explored().unseen_sectors(&ep.world).to_vec());
         if t == 0 {
             // The red door two cells straight ahead, closed.
             assert_eq!(memory[..4], [1, 0, 2, 0]);

@@ -174,3 +174,71 @@ fn door_memory_matches_the_recipe_applied_to_real_minigrid_output() {
         "{compared} steps, {remembered} doors remembered"
     );
 }
+
+/// The unseen-cell counts as any MiniGrid client computes them, following the README's
+/// recipe: every image cell whose type is not `unseen` (0) marks its world cell
+/// `agent + ahead·f + right·r` (inside the grid) as seen; the counts are the never-seen
+/// interior cells by sector of their offset from the agent: `|right| <= |ahead|` ahead or
+/// behind by the sign of `ahead`, the others right or left by the sign of `right`.
+fn client_side_unseen(seen: &mut [bool], size: usize, obs: &[u8], agent: [usize; 3]) -> Vec<i32> {
+    const DIR: [(i32, i32); 4] = [(1, 0), (0, 1), (-1, 0), (0, -1)];
+    let (f, r) = (DIR[agent[2]], DIR[(agent[2] + 1) % 4]);
+    let n = size as i32;
+    for i in 0..7 {
+        for j in 0..7 {
+            if obs[(i * 7 + j) * 3] == 0 {
+                continue;
+            }
+            let (ahead, right) = (6 - j as i32, i as i32 - 3);
+            let x = agent[0] as i32 + ahead * f.0 + right * r.0;
+            let y = agent[1] as i32 + ahead * f.1 + right * r.1;
+            if (0..n).contains(&x) && (0..n).contains(&y) {
+                seen[(y * n + x) as usize] = true;
+            }
+        }
+    }
+    let mut counts = vec![0; 4];
+    for y in 1..n - 1 {
+        for x in 1..n - 1 {
+            if seen[(y * n + x) as usize] {
+                continue;
+            }
+            let (dx, dy) = (x - agent[0] as i32, y - agent[1] as i32);
+            let (ahead, right) = (dx * f.0 + dy * f.1, dx * r.0 + dy * r.1);
+            let sector = if right.abs() <= ahead.abs() {
+                if ahead > 0 { 0 } else { 2 }
+            } else if right > 0 {
+                1
+            } else {
+                3
+            };
+            counts[sector] += 1;
+        }
+    }
+    counts
+}
+
+#[test]
+fn unseen_cell_counts_match_the_recipe_applied_to_real_minigrid_output() {
+    let fixture = load_fixture();
+    let (mut compared, mut unexplored) = (0, 0);
+    for case in &fixture.cases {
+        let mut episode = Episode::from_layout(&case.layout).unwrap();
+        let size = case.layout.size;
+        let mut seen = vec![false; size * size];
+        for (t, expected) in case.steps.iter().enumerate() {
+            if t > 0 {
+                episode.step(Action::from_index(case.actions[t - 1]).unwrap());
+            }
+            let want = client_side_unseen(&mut seen, size, &expected.obs, expected.agent);
+            let got = episode.explored().unseen_sectors(&episode.world).to_vec();
+            assert_eq!(got, want, "case {} ({}), step {t}", case.id, case.name);
+            compared += 1;
+            unexplored += want.iter().filter(|&&c| c > 0).count();
+        }
+    }
+    assert!(
+        compared > 10_000 && unexplored > 10_000,
+        "{compared} steps, {unexplored} sectors with unseen cells"
+    );
+}

@@ -6,6 +6,7 @@ use firl::learn::eval::{RandomAgent, evaluate};
 use firl::learn::firl::{ActionMatch, match_table};
 use firl::learn::ppo::PpoConfig;
 use firl::learn::skills::train_color_skill;
+use firl::policy::skill::ObservationSpec;
 use firl::policy::{Skill, SkillPackage};
 use rand::SeedableRng;
 
@@ -190,4 +191,55 @@ fn demonstrations_carry_the_door_memory_memory_skills_need() {
         .unwrap()
         .to_string();
     assert!(err.contains("steps[1].door_memory"), "{err}");
+}
+
+#[test]
+fn unseen_cell_skills_widen_exactly_and_read_what_demonstrations_recorded() {
+    let spec = TaskSpec::open_one_door(Color::Blue);
+    let doors = PpoConfig {
+        door_memory: true,
+        ..tiny_ppo(4)
+    };
+    let base = tiny_skill(&spec, &doors, None);
+    let unseen = PpoConfig {
+        unseen_cells: true,
+        prior_view_share: 0.5,
+        critic_warmup_updates: 100,
+        ..doors.clone()
+    };
+    let widened = tiny_skill(&spec, &unseen, Some(&base));
+    assert_eq!(widened.network.sizes[0], 147 + 24 + 4);
+    assert_eq!(
+        widened.meta.observation,
+        ObservationSpec::minigrid_with_unseen_cells()
+    );
+    let (old, new) = (Skill::new(base).unwrap(), Skill::new(widened).unwrap());
+    // Same actions as the door-memory skill until training teaches it to read the counts.
+    let task = TaskSpec::open_doors(vec![Color::Blue, Color::Red]);
+    let demos = record_with_instructor(&task, 1, 41);
+    let steps = &demos.demonstrations[0].steps;
+    assert!(steps.iter().all(|s| s.unseen_cells.len() == 4));
+    let mut ep = Episode::from_layout(&demos.demonstrations[0].layout).unwrap();
+    let table = match_table(&[&new], &[steps], ActionMatch::Discrete).unwrap();
+    for (t, step) in steps.iter().enumerate() {
+        let acted = new.act_episodes(&[&ep])[0];
+        assert_eq!(acted, old.act_episodes(&[&ep])[0], "step {t}");
+        // The match table queries the skill on the recorded image, memory and counts.
+        assert_eq!(
+            table.matched[t] == 1.0,
+            acted as u8 == step.action,
+            "step {t}"
+        );
+        ep.step(firl::env::Action::from_index(step.action.into()).unwrap());
+    }
+    let mut bare = steps.clone();
+    bare[2].unseen_cells.clear();
+    let err = match_table(&[&new], &[&bare], ActionMatch::Discrete)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        err.contains("steps[2]") && err.contains("unseen_cells"),
+        "{err}"
+    );
 }

@@ -2,8 +2,10 @@
 //! by a real tonic client.
 
 use firl::api::v1 as pb;
-use firl::client::{Client, builtin_pool, observation};
+use firl::client::{Client, builtin_pool, observation, observation_with};
+use firl::env::memory::{MEMORY_LEN, MemoryInputs};
 use firl::env::{Color, OBS_LEN, TaskSpec};
+use firl::policy::skill::ObservationSpec;
 use firl::server::{ServeConfig, start};
 use std::collections::HashMap;
 use tonic::Code;
@@ -788,20 +790,31 @@ async fn quickstart_runs_against_a_fresh_server() {
     server.stop().await.unwrap();
 }
 
-/// A door-memory skill package from `skills/memory/` as a PutSkill manifest and its bytes.
-fn memory_skill(color: &str) -> (pb::SkillManifest, Vec<u8>) {
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("skills/memory");
+/// A committed skill package of `kind` as a PutSkill manifest: `skills/memory/<colour>`
+/// for the door memory, `skills/unseen/<colour>` for the unseen-cell counts too.
+fn memory_skill(kind: MemoryInputs, color: &str) -> (pb::SkillManifest, Vec<u8>) {
+    let (folder, spec) = match kind {
+        MemoryInputs::DoorsAndUnseen => (
+            "skills/unseen",
+            ObservationSpec::minigrid_with_unseen_cells(),
+        ),
+        _ => (
+            "skills/memory",
+            ObservationSpec::minigrid_with_door_memory(),
+        ),
+    };
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(folder);
     let package = firl::policy::SkillPackage::load(&dir.join(color)).unwrap();
-    assert!(package.meta.observation.reads_door_memory());
+    assert_eq!(package.meta.observation, spec);
     let bytes = firl::policy::skill::weights_to_safetensors(&package.weights);
     let manifest = pb::SkillManifest {
-        name: format!("open-{color}-memory"),
+        name: format!("open-{color}-{}", folder.trim_start_matches("skills/")),
         description: package.meta.description.clone(),
         labels: HashMap::new(),
         // The kind fixes the scale, so the client leaves it out.
         observation: Some(pb::ObservationSpec {
-            kind: "minigrid-egocentric+door-memory".into(),
-            shape: vec![171],
+            kind: spec.kind.clone(),
+            shape: vec![spec.len() as u32],
             scale: Vec::new(),
         }),
         action: Some(pb::ActionSpec {
@@ -821,14 +834,29 @@ fn memory_skill(color: &str) -> (pb::SkillManifest, Vec<u8>) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn door_memory_skills_fit_and_act_from_image_plus_memory() {
+    memory_skills_fit_and_act(MemoryInputs::Doors).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn unseen_cell_skills_fit_and_act_from_image_memory_and_counts() {
+    memory_skills_fit_and_act(MemoryInputs::DoorsAndUnseen).await;
+}
+
+/// A task over two committed skills reading `kind` after the image: PutSkill with the kind's
+/// fixed scale, a demonstration without what they read refused naming the field, a fit, and
+/// ActStream with the values; acting with too few values or a malformed one refused.
+async fn memory_skills_fit_and_act(kind: MemoryInputs) {
     let dir = tempfile::tempdir().unwrap();
     let server = start(&config(dir.path())).await.unwrap();
     let mut client = connect(server.addr).await;
     let mut pool = Vec::new();
     for color in ["red", "blue"] {
-        let (m, bytes) = memory_skill(color);
+        let (m, bytes) = memory_skill(kind, color);
         let v = put_skill(&mut client, m, &bytes).await.unwrap();
-        assert_eq!(v.observation.as_ref().unwrap().scale.len(), 171);
+        assert_eq!(
+            v.observation.as_ref().unwrap().scale.len(),
+            OBS_LEN + kind.len()
+        );
         pool.push(pb::SkillRef {
             name: v.name,
             version: 0,
@@ -846,34 +874,38 @@ async fn door_memory_skills_fit_and_act_from_image_plus_memory() {
         .demonstrations
         .remove(0);
 
-    // A demonstration without the memory is refused, naming what is missing.
+    // A demonstration without what the skills read is refused, naming what is missing.
     let mut bare = demo.clone();
-    bare.steps.iter_mut().for_each(|s| s.door_memory.clear());
+    bare.steps.iter_mut().for_each(|s| match kind {
+        MemoryInputs::DoorsAndUnseen => s.unseen_cells.clear(),
+        _ => s.door_memory.clear(),
+    });
     let err = client.upload_demo("memory", &bare, 8).await.unwrap_err();
     let status = err.downcast_ref::<tonic::Status>().expect("a gRPC status");
     assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
+    let (sent, missing) = match kind {
+        MemoryInputs::DoorsAndUnseen => (OBS_LEN + MEMORY_LEN, "unseen-cell counts"),
+        _ => (OBS_LEN, "door-memory"),
+    };
     assert!(
         status
             .message()
-            .contains("steps[0].observation: 147 values")
-            && status.message().contains("door-memory"),
+            .contains(&format!("steps[0].observation: {sent} values"))
+            && status.message().contains(missing),
         "{status:?}"
     );
 
     client.upload_demo("memory", &demo, 8).await.unwrap();
-    client.door_memory = true;
+    client.memory = kind;
     let job = client.fit("memory").await.unwrap();
     assert_eq!(job.state, pb::JobState::Succeeded as i32, "{job:?}");
     let (ok, _) = client
         .play("memory", &task, 60, 3_000_000_000)
         .await
         .unwrap();
-    assert!(
-        ok >= 54,
-        "ActStream success {ok}/60 with door-memory skills"
-    );
+    assert!(ok >= 54, "ActStream success {ok}/60 with {kind:?} skills");
 
-    // Acting with the image alone is refused; so is a malformed memory value.
+    // Acting with fewer values than the skills read is refused; so is a malformed value.
     let ep = task.generate(1);
     let act = |mut c: Client, obs: pb::Observation| async move {
         c.acting
@@ -884,19 +916,35 @@ async fn door_memory_skills_fit_and_act_from_image_plus_memory() {
             })
             .await
     };
-    let s = act(client.clone(), observation(&ep)).await.unwrap_err();
+    let short = match kind {
+        MemoryInputs::DoorsAndUnseen => observation_with(&ep, MemoryInputs::Doors),
+        _ => observation(&ep),
+    };
+    let s = act(client.clone(), short).await.unwrap_err();
     assert_eq!(s.code(), Code::InvalidArgument);
-    assert!(s.message().contains("door memory"), "{s:?}");
-    let mut bad = firl::client::observation_with_memory(&ep);
-    bad.observation[OBS_LEN] = 2.0;
+    assert!(
+        s.message()
+            .contains(&format!("send {}", OBS_LEN + kind.len())),
+        "{s:?}"
+    );
+    let mut bad = observation_with(&ep, kind);
+    let last = OBS_LEN + kind.len() - 1;
+    bad.observation[last] = 0.5;
     let s = act(client.clone(), bad).await.unwrap_err();
     assert!(
         s.message()
-            .contains(&format!("observation.observation[{OBS_LEN}]")),
+            .contains(&format!("observation.observation[{last}]")),
         "{s:?}"
     );
-    act(client.clone(), firl::client::observation_with_memory(&ep))
+    act(client.clone(), observation_with(&ep, kind))
         .await
         .unwrap();
+    // Values beyond what the skills read are accepted and ignored.
+    act(
+        client.clone(),
+        observation_with(&ep, MemoryInputs::DoorsAndUnseen),
+    )
+    .await
+    .unwrap();
     server.stop().await.unwrap();
 }

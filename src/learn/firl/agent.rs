@@ -7,13 +7,13 @@ use super::loss::StepWeighting;
 use super::matching::{ActionMatch, MatchTable, SkillAction};
 use super::select::{FeatureSelection, decisive_steps, select_features};
 use crate::demo::DemoStep;
-use crate::env::memory::MEMORY_LEN;
+use crate::env::memory::{MEMORY_LEN, MemoryInputs, UNSEEN_LEN};
 use crate::env::task::FEATURE_NAMES;
 use crate::env::vec_env::scale_obs;
 use crate::env::{Action, Episode, OBS_LEN};
 use crate::learn::eval::Agent;
 use crate::policy::Skill;
-use anyhow::{Context, Result, bail, ensure};
+use anyhow::{Context, Result, bail};
 use burn::prelude::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -120,9 +120,7 @@ pub fn match_table(
     rule: ActionMatch,
 ) -> Result<MatchTable> {
     let mut obs = Vec::new();
-    let mut memory = Vec::new();
     let mut demo_actions = Vec::new();
-    let needs_memory = pool.iter().find(|s| s.reads_door_memory());
     for (d, demo) in demos.iter().enumerate() {
         for (t, step) in demo.iter().enumerate() {
             let raw: [u8; OBS_LEN] = step.obs.as_slice().try_into().with_context(|| {
@@ -132,28 +130,43 @@ pub fn match_table(
                 )
             })?;
             obs.push(raw);
-            if let Some(skill) = needs_memory {
-                ensure!(
-                    step.door_memory.len() == MEMORY_LEN,
-                    "demonstrations[{d}].steps[{t}].door_memory has {} values, expected {MEMORY_LEN}: skill {} reads the door memory",
-                    step.door_memory.len(),
-                    skill.name()
-                );
-                memory.extend_from_slice(&step.door_memory);
-            }
             demo_actions.push(SkillAction::Discrete(usize::from(step.action)));
         }
     }
-    let columns: Vec<Vec<SkillAction>> = pool
-        .iter()
-        .map(|skill| {
+    // The raw values each kind of skill reads after the image, on every step.
+    let memory_of = |kind: MemoryInputs, skill: &Skill| -> Result<Vec<i32>> {
+        let mut memory = Vec::with_capacity(obs.len() * kind.len());
+        for (d, demo) in demos.iter().enumerate() {
+            for (t, step) in demo.iter().enumerate() {
+                let values = step.memory_for(kind).with_context(|| match kind {
+                    MemoryInputs::DoorsAndUnseen => format!(
+                        "demonstrations[{d}].steps[{t}]: door_memory has {} values and unseen_cells {}, expected {MEMORY_LEN} and {UNSEEN_LEN}: skill {} reads both",
+                        step.door_memory.len(),
+                        step.unseen_cells.len(),
+                        skill.name()
+                    ),
+                    _ => format!(
+                        "demonstrations[{d}].steps[{t}].door_memory has {} values, expected {MEMORY_LEN}: skill {} reads the door memory",
+                        step.door_memory.len(),
+                        skill.name()
+                    ),
+                })?;
+                memory.extend(values);
+            }
+        }
+        Ok(memory)
+    };
+    let mut columns: Vec<Vec<SkillAction>> = Vec::with_capacity(pool.len());
+    for skill in pool {
+        let memory = memory_of(skill.package.meta.observation.memory(), skill)?;
+        columns.push(
             skill
                 .act_raw(&obs, &memory)
                 .into_iter()
                 .map(|a| SkillAction::Discrete(a as usize))
-                .collect()
-        })
-        .collect();
+                .collect(),
+        );
+    }
     Ok(MatchTable::build(rule, &columns, &demo_actions))
 }
 
