@@ -215,6 +215,13 @@ pub struct StepEvent {
     pub door_toggled: Option<((usize, usize), bool)>,
 }
 
+/// What one observation shows: the visible grid cells and where the agent stood.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct VisibleCells {
+    pub agent: (usize, usize),
+    pub cells: Vec<((usize, usize), Cell)>,
+}
+
 /// A square MiniGrid world with its agent.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct World {
@@ -414,7 +421,7 @@ impl World {
 
     /// The grid cells the observation shows (inside the 7×7 view and not occluded), with
     /// their world positions; cells of the view outside the grid are left out.
-    pub fn visible_cells(&self) -> Vec<((usize, usize), Cell)> {
+    pub fn visible_cells(&self) -> VisibleCells {
         let view = self.view_cells();
         let visible = if self.see_through_walls {
             [[true; VIEW]; VIEW]
@@ -431,16 +438,21 @@ impl World {
                 }
             }
         }
-        cells
+        VisibleCells {
+            agent: self.agent_pos,
+            cells,
+        }
     }
 
     /// The doors the agent sees now: those the observation shows (inside the 7×7 view and
     /// not occluded), with their world positions. The agent's own cell shows what it
     /// carries, never the door it stands in.
     pub fn visible_doors(&self) -> Vec<((usize, usize), Color, DoorState)> {
-        self.visible_cells()
+        let visible = self.visible_cells();
+        visible
+            .cells
             .into_iter()
-            .filter(|&(pos, _)| pos != self.agent_pos)
+            .filter(|&(pos, _)| pos != visible.agent)
             .filter_map(|(pos, cell)| match cell {
                 Cell::Door { color, state } => Some((pos, color, state)),
                 _ => None,

@@ -16,7 +16,7 @@
 //! Any MiniGrid client can compute the same from `env.agent_pos`, `env.agent_dir` and the
 //! image it observes.
 
-use super::grid::{Cell, Color, DIR_TO_VEC, DoorState, VIEW, World};
+use super::grid::{Cell, Color, DIR_TO_VEC, DoorState, VIEW, VisibleCells, World};
 use super::task::Episode;
 
 /// Values per colour: known, open, ahead, right.
@@ -56,34 +56,51 @@ pub struct DoorMemory {
 impl DoorMemory {
     /// An empty memory for `world` (whose doors are found now), then what it sees.
     pub fn new(world: &World) -> DoorMemory {
-        let mut memory = DoorMemory {
-            last_seen: Default::default(),
-            doors: world.doors().map(|(pos, _, _)| pos).collect(),
-        };
+        let mut memory = DoorMemory::empty(world);
         memory.observe(world);
         memory
     }
 
+    /// Nothing seen yet of `world`'s doors.
+    pub fn empty(world: &World) -> DoorMemory {
+        DoorMemory {
+            last_seen: Default::default(),
+            doors: world.doors().map(|(pos, _, _)| pos).collect(),
+        }
+    }
+
     /// Records the doors the agent sees in `world` now.
     pub fn observe(&mut self, world: &World) {
+        if self.may_change(world) {
+            self.record(&world.visible_cells());
+        }
+    }
+
+    /// Whether what the agent sees in `world` could change the memory: seeing a door again
+    /// changes it only if it is not the one remembered for its colour or its state changed,
+    /// and most steps see only doors already recorded, so they skip the visibility computation.
+    pub fn may_change(&self, world: &World) -> bool {
         let reach = (VIEW - 1) as i32;
         let in_window = |&pos: &(usize, usize)| {
             let (ahead, right) = egocentric(world, pos);
             (0..=reach).contains(&ahead) && right.abs() <= reach / 2
         };
-        // Seeing a door again changes the memory only if it is not the one remembered for its
-        // colour or its state changed; most steps see only doors already recorded.
         let news = |&(x, y): &(usize, usize)| match world.get(x, y) {
             Cell::Door { color, state } => {
                 self.last_seen[color.index()] != Some(((x, y), state == DoorState::Open))
             }
             _ => false,
         };
-        if !self.doors.iter().filter(|d| in_window(d)).any(news) {
-            return;
-        }
-        for (pos, color, state) in world.visible_doors() {
-            self.remember(color, pos, state == DoorState::Open);
+        self.doors.iter().filter(|d| in_window(d)).any(news)
+    }
+
+    /// Records the doors among `visible` (as [`World::visible_cells`] lists them for the agent
+    /// at `agent`), except the one in the agent's own cell, which the image does not show.
+    pub fn record(&mut self, visible: &VisibleCells) {
+        for &(pos, cell) in &visible.cells {
+            if let (Cell::Door { color, state }, false) = (cell, pos == visible.agent) {
+                self.remember(color, pos, state == DoorState::Open);
+            }
         }
     }
 
@@ -135,53 +152,68 @@ pub const UNSEEN_SCALE: f32 = 8.0;
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct ExploredCells {
     size: usize,
-    seen: Vec<bool>,
+    /// Bit `x` of row `y` is set once cell `(x, y)` has been seen (grids are at most 64 wide).
+    seen: Vec<u64>,
 }
 
 impl ExploredCells {
     /// What the agent in `world` has seen at the start: its current view.
     pub fn new(world: &World) -> ExploredCells {
-        let size = world.size();
-        let mut explored = ExploredCells {
-            size,
-            seen: vec![false; size * size],
-        };
-        explored.observe(world);
+        let mut explored = ExploredCells::empty(world.size());
+        explored.record(&world.visible_cells());
         explored
+    }
+
+    /// Nothing seen yet in a `size`×`size` grid.
+    pub fn empty(size: usize) -> ExploredCells {
+        assert!(size <= 64, "explored cells hold grids up to 64 wide");
+        ExploredCells {
+            size,
+            seen: vec![0; size],
+        }
     }
 
     /// Marks the cells the agent sees in `world` now.
     pub fn observe(&mut self, world: &World) {
-        // Most late steps show nothing new: skip the visibility computation when every grid
-        // cell of the view window is already marked.
-        let reach = (VIEW - 1) as i32;
-        let (px, py) = (world.agent_pos.0 as i32, world.agent_pos.1 as i32);
-        let (fx, fy) = DIR_TO_VEC[world.agent_dir as usize];
-        let (rx, ry) = DIR_TO_VEC[(world.agent_dir as usize + 1) % 4];
-        let n = self.size as i32;
-        let all_marked = (0..=reach).all(|ahead| {
-            (-reach / 2..=reach / 2).all(|right| {
-                let x = px + ahead * fx + right * rx;
-                let y = py + ahead * fy + right * ry;
-                !(0..n).contains(&x) || !(0..n).contains(&y) || self.seen[(y * n + x) as usize]
-            })
-        });
-        if all_marked {
-            return;
+        if self.may_change(world) {
+            self.record(&world.visible_cells());
         }
-        for ((x, y), _) in world.visible_cells() {
-            self.seen[y * self.size + x] = true;
+    }
+
+    /// Whether some grid cell of the agent's 7×7 view window is not marked yet. Most late
+    /// steps show nothing new, so they skip the visibility computation; the window is an
+    /// axis-aligned block, so this is one mask test per row.
+    pub fn may_change(&self, world: &World) -> bool {
+        let (reach, half) = ((VIEW - 1) as i64, (VIEW / 2) as i64);
+        let (px, py) = (world.agent_pos.0 as i64, world.agent_pos.1 as i64);
+        let (xs, ys) = match world.agent_dir {
+            0 => ((px, px + reach), (py - half, py + half)),
+            1 => ((px - half, px + half), (py, py + reach)),
+            2 => ((px - reach, px), (py - half, py + half)),
+            _ => ((px - half, px + half), (py - reach, py)),
+        };
+        let last = self.size as i64 - 1;
+        let (x0, x1) = (xs.0.max(0), xs.1.min(last));
+        let (y0, y1) = (ys.0.max(0), ys.1.min(last));
+        let run = (u64::MAX >> (63 - (x1 - x0))) << x0;
+        (y0..=y1).any(|y| self.seen[y as usize] & run != run)
+    }
+
+    /// Marks every cell among `visible`.
+    pub fn record(&mut self, visible: &VisibleCells) {
+        for &(pos, _) in &visible.cells {
+            self.mark(pos);
         }
     }
 
     /// Marks a cell as seen (training starts some episodes with views from before the start,
     /// as a later stage of a multi-door task has).
     pub fn mark(&mut self, (x, y): (usize, usize)) {
-        self.seen[y * self.size + x] = true;
+        self.seen[y] |= 1 << x;
     }
 
     pub fn is_seen(&self, (x, y): (usize, usize)) -> bool {
-        self.seen[y * self.size + x]
+        self.seen[y] >> x & 1 == 1
     }
 
     /// Never-seen interior cells per sector relative to the agent in `world`: ahead, right,
@@ -190,7 +222,7 @@ impl ExploredCells {
         let mut counts = [0; UNSEEN_LEN];
         for y in 1..self.size - 1 {
             for x in 1..self.size - 1 {
-                if self.seen[y * self.size + x] {
+                if self.is_seen((x, y)) {
                     continue;
                 }
                 counts[sector(egocentric(world, (x, y)))] += 1;
@@ -437,7 +469,7 @@ mod tests {
             for _ in 0..30 {
                 world.step(crate::env::task::random_action(&mut rng));
                 fast.observe(&world);
-                for (pos, _) in world.visible_cells() {
+                for &(pos, _) in &world.visible_cells().cells {
                     full.mark(pos);
                 }
                 assert_eq!(fast, full, "seed {seed}");

@@ -258,8 +258,12 @@ impl Episode {
             })
             .collect();
         let free = order.is_empty();
-        let memory = DoorMemory::new(&world);
-        let explored = ExploredCells::new(&world);
+        // One visibility computation serves both records.
+        let visible = world.visible_cells();
+        let mut memory = DoorMemory::empty(&world);
+        memory.record(&visible);
+        let mut explored = ExploredCells::empty(world.size());
+        explored.record(&visible);
         Episode {
             world,
             order,
@@ -326,8 +330,19 @@ impl Episode {
         assert!(!self.done, "step called on a finished episode");
         let event = self.world.step(action);
         self.steps += 1;
-        self.memory.observe(&self.world);
-        self.explored.observe(&self.world);
+        let (doors, cells) = (
+            self.memory.may_change(&self.world),
+            self.explored.may_change(&self.world),
+        );
+        if doors || cells {
+            let visible = self.world.visible_cells();
+            if doors {
+                self.memory.record(&visible);
+            }
+            if cells {
+                self.explored.record(&visible);
+            }
+        }
         let mut t = Transition::default();
         if self.order.is_empty() {
             return t;
@@ -404,13 +419,9 @@ impl Episode {
         let mut there = self.world.clone();
         there.agent_pos = pos;
         there.agent_dir = dir;
-        for (cell_pos, cell) in there.visible_cells() {
-            self.explored.mark(cell_pos);
-            if let (Cell::Door { color, state }, false) = (cell, cell_pos == pos) {
-                self.memory
-                    .remember(color, cell_pos, state == DoorState::Open);
-            }
-        }
+        let visible = there.visible_cells();
+        self.explored.record(&visible);
+        self.memory.record(&visible);
     }
 
     /// The scaled unseen-cell counts relative to the agent now (`memory::UNSEEN_LEN` values).
