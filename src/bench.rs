@@ -51,8 +51,7 @@ pub fn env_bench(iters: usize) -> Vec<(String, f64)> {
         k += 1;
     });
     rows.push((
-        "  of which the world's dynamics (no scoring, no door memory or explored cells)"
-            .to_string(),
+        "  of which the world's dynamics (no scoring, no agent records)".to_string(),
         world_only,
     ));
 
