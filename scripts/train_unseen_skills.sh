@@ -9,6 +9,8 @@
 # rate 3e-4, revisit penalty 0.1, entropy 0.003, critic warm-up 10, final weights.
 # A skill whose package already exists is skipped. Learning curves: OUT_DIR/<colour>.log.
 # Usage: scripts/train_unseen_skills.sh [OUT_DIR]   (default: skills/unseen)
+# FIRL=path/to/firl uses that binary instead of building one (the committed pool was trained
+# with a copy of the release binary, so that rebuilding meanwhile could not change it).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out="${1:-skills/unseen}"
