@@ -147,9 +147,9 @@ pub const UNSEEN_SCALE: f32 = 8.0;
 /// seen reads where the room is still unexplored, relative to itself, as counts of the
 /// never-seen interior cells (the outer wall excluded) in four sectors: `(ahead, right)`
 /// offsets with `|right| <= |ahead|` are ahead or behind by the sign of `ahead`, the others
-/// right or left by the sign of `right`. Without it a greedy skill that has looked around
-/// and seen nothing sees the same image again and again and turns back and forth forever.
-#[derive(Clone, Debug, Default, PartialEq, Eq)]
+/// right or left by the sign of `right`. Without them a greedy skill that has looked around
+/// and seen nothing gets the same inputs again and can turn back and forth forever.
+#[derive(Clone, Debug, PartialEq, Eq)]
 pub struct ExploredCells {
     size: usize,
     /// Bit `x` of row `y` is set once cell `(x, y)` has been seen (grids are at most 64 wide).
