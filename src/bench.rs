@@ -95,28 +95,26 @@ pub fn env_bench(iters: usize) -> Vec<(String, f64)> {
         "  the same with revisit tracking (--revisit-penalty)".to_string(),
         per_env_step(&mut venv),
     ));
-    let mut with_memory = VecEnv::new(spec.clone(), n, 3);
-    with_memory.door_memory(0.0);
-    let mut memory_rows = vec![0f32; n * with_memory.obs_len()];
-    rows.push((
-        "  the same with the door memory in the observation (171 values)".to_string(),
-        best_ns(5, iters / n, || {
-            with_memory.step(&batch, &mut out);
-            with_memory.observe(&mut memory_rows);
+    for (label, memory) in [
+        (
+            "  the same with the door memory in the observation (171 values)",
+            MemoryInputs::Doors,
+        ),
+        (
+            "  the same with the door memory and unseen-cell counts (175 values)",
+            MemoryInputs::DoorsAndUnseen,
+        ),
+    ] {
+        let mut envs = VecEnv::new(spec.clone(), n, 3);
+        envs.memory_inputs(memory, 0.0, 0.0);
+        let mut memory_rows = vec![0f32; n * envs.obs_len()];
+        let ns = best_ns(5, iters / n, || {
+            envs.step(&batch, &mut out);
+            envs.observe(&mut memory_rows);
             black_box(&memory_rows);
-        }) / n as f64,
-    ));
-    let mut with_unseen = VecEnv::new(spec.clone(), n, 3);
-    with_unseen.memory_inputs(MemoryInputs::DoorsAndUnseen, 0.0, 0.0);
-    let mut unseen_rows = vec![0f32; n * with_unseen.obs_len()];
-    rows.push((
-        "  the same with the door memory and unseen-cell counts (175 values)".to_string(),
-        best_ns(5, iters / n, || {
-            with_unseen.step(&batch, &mut out);
-            with_unseen.observe(&mut unseen_rows);
-            black_box(&unseen_rows);
-        }) / n as f64,
-    ));
+        });
+        rows.push((label.to_string(), ns / n as f64));
+    }
     rows
 }
 

@@ -245,6 +245,21 @@ pub struct Episode {
     explored: ExploredCells,
 }
 
+/// Records what the agent in `world` sees now in its door memory and explored cells; one
+/// visibility computation serves both, and none is made when neither could change.
+fn update_records(world: &World, memory: &mut DoorMemory, explored: &mut ExploredCells) {
+    let (doors, cells) = (memory.may_change(world), explored.may_change(world));
+    if doors || cells {
+        let visible = world.visible_cells();
+        if doors {
+            memory.record(&visible);
+        }
+        if cells {
+            explored.record(&visible);
+        }
+    }
+}
+
 impl Episode {
     fn new(world: World, order: Vec<Color>, max_steps: usize) -> Episode {
         let targets = order
@@ -258,12 +273,9 @@ impl Episode {
             })
             .collect();
         let free = order.is_empty();
-        // One visibility computation serves both records.
-        let visible = world.visible_cells();
         let mut memory = DoorMemory::empty(&world);
-        memory.record(&visible);
         let mut explored = ExploredCells::empty(world.size());
-        explored.record(&visible);
+        update_records(&world, &mut memory, &mut explored);
         Episode {
             world,
             order,
@@ -330,19 +342,7 @@ impl Episode {
         assert!(!self.done, "step called on a finished episode");
         let event = self.world.step(action);
         self.steps += 1;
-        let (doors, cells) = (
-            self.memory.may_change(&self.world),
-            self.explored.may_change(&self.world),
-        );
-        if doors || cells {
-            let visible = self.world.visible_cells();
-            if doors {
-                self.memory.record(&visible);
-            }
-            if cells {
-                self.explored.record(&visible);
-            }
-        }
+        update_records(&self.world, &mut self.memory, &mut self.explored);
         let mut t = Transition::default();
         if self.order.is_empty() {
             return t;

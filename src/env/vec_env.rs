@@ -103,19 +103,14 @@ impl VecEnv {
         self.memory = memory;
         self.prior_sighting_share = prior_sighting_share.clamp(0.0, 1.0);
         self.prior_view_share = prior_view_share.clamp(0.0, 1.0);
-        for k in 0..self.episodes.len() {
-            let mut ep = self.episodes[k].clone();
-            self.add_priors(&mut ep);
-            self.episodes[k] = ep;
+        for ep in &mut self.episodes {
+            add_priors(
+                &mut self.seeds,
+                self.memory,
+                (self.prior_sighting_share, self.prior_view_share),
+                ep,
+            );
         }
-    }
-
-    fn add_priors(&mut self, ep: &mut Episode) {
-        if self.memory == MemoryInputs::None {
-            return;
-        }
-        add_prior_sightings(&mut self.seeds, self.prior_sighting_share, ep);
-        add_prior_views(&mut self.seeds, self.prior_view_share, ep);
     }
 
     /// Width of one observation row.
@@ -135,7 +130,12 @@ impl VecEnv {
                 }
             }
         }
-        self.add_priors(&mut ep);
+        add_priors(
+            &mut self.seeds,
+            self.memory,
+            (self.prior_sighting_share, self.prior_view_share),
+            &mut ep,
+        );
         ep
     }
 
@@ -202,6 +202,16 @@ impl VecEnv {
             out.push(s);
         }
     }
+}
+
+/// Prior sightings and prior views for a new episode whose observations carry `memory`
+/// (`shares`: sightings, views); none without memory.
+fn add_priors(rng: &mut ChaCha8Rng, memory: MemoryInputs, shares: (f64, f64), ep: &mut Episode) {
+    if memory == MemoryInputs::None {
+        return;
+    }
+    add_prior_sightings(rng, shares.0, ep);
+    add_prior_views(rng, shares.1, ep);
 }
 
 /// With probability `share`, adds to `ep` the views from 1 to 4 poses on random empty cells.

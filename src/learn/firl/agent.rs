@@ -156,12 +156,21 @@ pub fn match_table(
         }
         Ok(memory)
     };
+    // Built once per kind of skill in the pool, not once per skill.
+    let mut memories: Vec<(MemoryInputs, Vec<i32>)> = Vec::new();
     let mut columns: Vec<Vec<SkillAction>> = Vec::with_capacity(pool.len());
     for skill in pool {
-        let memory = memory_of(skill.package.meta.observation.memory(), skill)?;
+        let kind = skill.package.meta.observation.memory();
+        if !memories.iter().any(|(k, _)| *k == kind) {
+            memories.push((kind, memory_of(kind, skill)?));
+        }
+        let (_, memory) = memories
+            .iter()
+            .find(|(k, _)| *k == kind)
+            .expect("just built");
         columns.push(
             skill
-                .act_raw(&obs, &memory)
+                .act_raw(&obs, memory)
                 .into_iter()
                 .map(|a| SkillAction::Discrete(a as usize))
                 .collect(),
