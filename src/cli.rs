@@ -299,8 +299,10 @@ pub struct TrainSkillArgs {
     /// episodes start without prior sightings, so they do not measure the use of the memory).
     #[arg(long)]
     pub keep_last: bool,
-    /// Continue training from this skill package's weights (same --hidden and --cell-embed)
-    /// on the last curriculum stage only; the critic starts fresh.
+    /// Continue training from this skill package's weights on the last curriculum stage only;
+    /// the critic starts fresh. Same --cell-embed and depth; --hidden may be wider and
+    /// --door-memory/--unseen-cells may add inputs: the new units and inputs start with zero
+    /// weights out of them, so the skill acts as before until training uses them.
     #[arg(long)]
     pub init: Option<PathBuf>,
     /// Updates at the start that train only the critic (useful with --init).

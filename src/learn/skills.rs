@@ -6,7 +6,7 @@ use crate::env::{Color, TaskSpec};
 use crate::policy::skill::{
     ActionSpec, EvalInfo, InitFrom, SKILL_FORMAT, SKILL_VERSION, TrainingInfo,
 };
-use crate::policy::{CellMlpConfig, Skill, SkillMeta, SkillPackage};
+use crate::policy::{CellMlpConfig, CellMlpWeights, Skill, SkillMeta, SkillPackage};
 use rand::SeedableRng;
 
 /// Seed of the first final-evaluation episode; training draws its seeds from its own stream.
@@ -18,7 +18,7 @@ pub struct TrainedSkill {
     pub steps_to_target: Option<(u64, f64)>,
 }
 
-/// Mixed into the training seed for the fresh door-memory layer of a widened skill.
+/// Mixed into the training seed for the fresh layers or units of a widened skill.
 const WIDEN_SEED: u64 = 0x5749_4445_4e00_0000;
 
 pub fn skill_name(color: Color) -> String {
@@ -43,24 +43,7 @@ pub fn train_color_skill(
     let net = super::ppo::net_config(cfg, crate::env::Action::COUNT);
     let init_actor = init
         .map(|p| {
-            let had = p.meta.observation.memory().len();
-            let widen = cfg.memory().len() > had;
-            let weights = if widen {
-                // Continue a skill with less memory (or none) with more: same outputs until
-                // training teaches it to read the new inputs.
-                let narrow = CellMlpConfig {
-                    extra: had,
-                    extra_embed: if had == 0 { 0 } else { net.extra_embed },
-                    ..net.clone()
-                };
-                let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(cfg.seed ^ WIDEN_SEED);
-                narrow
-                    .split_exported(&p.weights)
-                    .map(|w| net.widen(&w, &mut rng))
-            } else {
-                net.split_exported(&p.weights)
-            };
-            weights.map_err(|e| anyhow::anyhow!("--init {}: {e}", p.meta.name))
+            init_weights(&net, cfg, p).map_err(|e| anyhow::anyhow!("--init {}: {e}", p.meta.name))
         })
         .transpose()?;
     let outcome = train_from(curriculum, eval_spec, cfg, init_actor.as_ref(), on_point);
@@ -109,6 +92,50 @@ pub fn train_color_skill(
         curve: outcome.curve,
         steps_to_target: outcome.steps_to_target,
     })
+}
+
+/// The actor weights a training run continues from: `init`'s, widened to `net` where it has
+/// more memory inputs (`CellMlpConfig::widen`) or wider hidden layers
+/// (`CellMlpConfig::widen_body`), in either case computing exactly what `init` did.
+fn init_weights(
+    net: &CellMlpConfig,
+    cfg: &PpoConfig,
+    init: &SkillPackage,
+) -> Result<CellMlpWeights, String> {
+    let had = init.meta.observation.memory().len();
+    if had > net.extra {
+        return Err(format!(
+            "reads {had} memory values after the image, this run's skill {}",
+            net.extra
+        ));
+    }
+    // The exported layers are the block-diagonal first layer (if any), then the body.
+    let first_body = usize::from(net.embed > 0);
+    let body_widths: Vec<usize> = init
+        .weights
+        .iter()
+        .skip(first_body)
+        .map(|l| l.outputs)
+        .collect();
+    let narrow = CellMlpConfig {
+        extra: had,
+        extra_embed: if had == 0 { 0 } else { net.extra_embed },
+        body: body_widths.clone(),
+        ..net.clone()
+    };
+    let mut weights = narrow.split_exported(&init.weights)?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(cfg.seed ^ WIDEN_SEED);
+    if net.extra > had {
+        weights = CellMlpConfig {
+            body: body_widths.clone(),
+            ..net.clone()
+        }
+        .widen(&weights, &mut rng);
+    }
+    if body_widths != net.body {
+        weights = net.widen_body(&weights, &mut rng)?;
+    }
+    Ok(weights)
 }
 
 pub fn eval_info(task: &TaskSpec, r: &EvalResult) -> EvalInfo {

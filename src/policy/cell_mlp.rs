@@ -166,6 +166,63 @@ impl CellMlpConfig {
         }
     }
 
+    /// Weights for this config from those of the same network with narrower hidden layers
+    /// (same depth, inputs and outputs): each new hidden unit gets fresh orthogonal input
+    /// weights and zero weights out of it, so the wider network computes exactly what the
+    /// narrow one did and training can put the extra units to use.
+    pub fn widen_body(
+        &self,
+        narrow: &CellMlpWeights,
+        rng: &mut impl rand::Rng,
+    ) -> Result<CellMlpWeights, String> {
+        let widths: Vec<usize> = narrow.body.iter().map(|l| l.outputs).collect();
+        let fits = widths.len() == self.body.len()
+            && widths.last() == self.body.last()
+            && widths.iter().zip(&self.body).all(|(n, w)| n <= w)
+            && narrow.body[0].inputs == self.body_config().sizes[0];
+        if !fits {
+            return Err(format!(
+                "hidden widths {:?} cannot widen to {:?}",
+                &widths[..widths.len() - 1],
+                &self.body[..self.body.len() - 1]
+            ));
+        }
+        let mut inputs = narrow.body[0].inputs;
+        let body = narrow
+            .body
+            .iter()
+            .zip(&self.body)
+            .map(|(old, &outputs)| {
+                let fresh = crate::learn::init::orthogonal(outputs, inputs, 2f32.sqrt(), rng);
+                let mut weight = vec![0f32; outputs * inputs];
+                for o in 0..outputs {
+                    let row = &mut weight[o * inputs..(o + 1) * inputs];
+                    if o < old.outputs {
+                        row[..old.inputs]
+                            .copy_from_slice(&old.weight[o * old.inputs..(o + 1) * old.inputs]);
+                    } else {
+                        row.copy_from_slice(&fresh[o * inputs..(o + 1) * inputs]);
+                    }
+                }
+                let mut bias = old.bias.clone();
+                bias.resize(outputs, 0.0);
+                let layer = LayerWeights {
+                    inputs,
+                    outputs,
+                    weight,
+                    bias,
+                };
+                inputs = outputs;
+                layer
+            })
+            .collect();
+        Ok(CellMlpWeights {
+            embed: narrow.embed.clone(),
+            extra: narrow.extra.clone(),
+            body,
+        })
+    }
+
     fn body_config(&self) -> MlpConfig {
         let first = if self.embed > 0 {
             self.embedded()
@@ -491,6 +548,56 @@ mod tests {
                 .init_with(&wide, &device)
                 .forward_rows(&with_more, 2, &device)
         );
+    }
+
+    #[test]
+    fn widening_the_hidden_layers_keeps_the_outputs() {
+        let device = Device::flex();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let narrow_cfg = memory_config();
+        let mut narrow = narrow_cfg.init_layers(1.0, &mut rng);
+        // Non-zero biases and output weights, so a misplaced copy would show.
+        for layer in &mut narrow.body {
+            layer
+                .bias
+                .iter_mut()
+                .enumerate()
+                .for_each(|(k, b)| *b = 0.01 * k as f32);
+        }
+        let mut wide_body = narrow_cfg.body.clone();
+        let hidden = wide_body.len() - 1;
+        wide_body[..hidden].iter_mut().for_each(|w| *w *= 2);
+        let wide_cfg = CellMlpConfig {
+            body: wide_body,
+            ..narrow_cfg.clone()
+        };
+        let wide = wide_cfg.widen_body(&narrow, &mut rng).unwrap();
+        assert_eq!(wide.embed, narrow.embed);
+        assert_eq!(wide.extra, narrow.extra);
+        let sizes: Vec<usize> = wide.body.iter().map(|l| l.outputs).collect();
+        assert_eq!(sizes, wide_cfg.body);
+        // The new units are live (non-zero inputs), but nothing reads them yet.
+        let first = &wide.body[0];
+        let new_row = &first.weight[narrow.body[0].outputs * first.inputs..];
+        assert!(new_row.iter().any(|&w| w != 0.0));
+        let x = rows(3, narrow_cfg.inputs());
+        let narrow_out = narrow_cfg
+            .init_with(&narrow, &device)
+            .forward_rows(&x, 3, &device);
+        let wide_out = wide_cfg
+            .init_with(&wide, &device)
+            .forward_rows(&x, 3, &device);
+        for (a, b) in narrow_out.iter().zip(&wide_out) {
+            assert!((a - b).abs() < 1e-5, "{a} vs {b}");
+        }
+        for body in [vec![8, 7], vec![32, 32, 7]] {
+            let other = CellMlpConfig {
+                body,
+                ..narrow_cfg.clone()
+            };
+            let err = other.widen_body(&narrow, &mut rng).unwrap_err();
+            assert!(err.contains("cannot widen"), "{err}");
+        }
     }
 
     #[test]

@@ -162,6 +162,43 @@ fn a_skill_widened_with_door_memory_acts_as_before_until_trained() {
 }
 
 #[test]
+fn a_skill_widened_to_wider_hidden_layers_acts_as_before_until_trained() {
+    let spec = TaskSpec::open_one_door(Color::Green);
+    let base = tiny_skill(&spec, &tiny_ppo(4), None);
+    let wider = |critic_warmup_updates| PpoConfig {
+        hidden: vec![32],
+        critic_warmup_updates,
+        ..tiny_ppo(8)
+    };
+    let widened = tiny_skill(&spec, &wider(100), Some(&base));
+    assert_eq!(widened.network.sizes, vec![147, 980, 32, 7]);
+    let (old, new) = (
+        Skill::new(base.clone()).unwrap(),
+        Skill::new(widened).unwrap(),
+    );
+    let mut live: Vec<Episode> = (0..40).map(|k| spec.generate(900 + k)).collect();
+    for _ in 0..10 {
+        let refs: Vec<&Episode> = live.iter().filter(|e| !e.is_done()).collect();
+        if refs.is_empty() {
+            break;
+        }
+        let actions = old.act_episodes(&refs);
+        assert_eq!(actions, new.act_episodes(&refs));
+        for (ep, action) in live.iter_mut().filter(|e| !e.is_done()).zip(actions) {
+            ep.step(action);
+        }
+    }
+    // Training the actor makes the output layer read the new units.
+    let trained = tiny_skill(&spec, &wider(0), Some(&base));
+    let out = trained.weights.last().unwrap();
+    let new_columns = (0..out.outputs)
+        .flat_map(|o| out.weight[o * out.inputs + 16..(o + 1) * out.inputs].iter())
+        .filter(|w| **w != 0.0)
+        .count();
+    assert!(new_columns > 0, "the new hidden units are still ignored");
+}
+
+#[test]
 fn demonstrations_carry_the_door_memory_memory_skills_need() {
     let spec = TaskSpec::open_one_door(Color::Red);
     let base = tiny_skill(&spec, &tiny_ppo(4), None);
