@@ -121,6 +121,23 @@ fn continuing_from_a_package_starts_from_its_weights() {
     assert_ne!(moved.weights, base.weights);
 }
 
+/// `old` and `new` choose the same action on every step (up to 10) of 40 episodes of `spec`
+/// from `first_seed` on, played by `old`.
+fn assert_same_actions(old: &Skill, new: &Skill, spec: &TaskSpec, first_seed: u64) {
+    let mut live: Vec<Episode> = (0..40).map(|k| spec.generate(first_seed + k)).collect();
+    for step in 0..10 {
+        let refs: Vec<&Episode> = live.iter().filter(|e| !e.is_done()).collect();
+        if refs.is_empty() {
+            break;
+        }
+        let actions = old.act_episodes(&refs);
+        assert_eq!(actions, new.act_episodes(&refs), "step {step}");
+        for (ep, action) in live.iter_mut().filter(|e| !e.is_done()).zip(actions) {
+            ep.step(action);
+        }
+    }
+}
+
 #[test]
 fn a_skill_widened_with_door_memory_acts_as_before_until_trained() {
     let spec = TaskSpec::open_one_door(Color::Red);
@@ -139,18 +156,7 @@ fn a_skill_widened_with_door_memory_acts_as_before_until_trained() {
         Skill::new(widened).unwrap(),
     );
     // Same actions on every step of some episodes, whatever the memory holds.
-    let mut live: Vec<Episode> = (0..40).map(|k| spec.generate(700 + k)).collect();
-    for _ in 0..10 {
-        let refs: Vec<&Episode> = live.iter().filter(|e| !e.is_done()).collect();
-        if refs.is_empty() {
-            break;
-        }
-        assert_eq!(old.act_episodes(&refs), new.act_episodes(&refs));
-        let actions = old.act_episodes(&refs);
-        for (ep, action) in live.iter_mut().filter(|e| !e.is_done()).zip(actions) {
-            ep.step(action);
-        }
-    }
+    assert_same_actions(&old, &new, &spec, 700);
     // Training the actor makes the body read the memory features.
     let trained = tiny_skill(&spec, &memory(0), Some(&base));
     let body = &trained.weights[1];
@@ -176,18 +182,7 @@ fn a_skill_widened_to_wider_hidden_layers_acts_as_before_until_trained() {
         Skill::new(base.clone()).unwrap(),
         Skill::new(widened).unwrap(),
     );
-    let mut live: Vec<Episode> = (0..40).map(|k| spec.generate(900 + k)).collect();
-    for _ in 0..10 {
-        let refs: Vec<&Episode> = live.iter().filter(|e| !e.is_done()).collect();
-        if refs.is_empty() {
-            break;
-        }
-        let actions = old.act_episodes(&refs);
-        assert_eq!(actions, new.act_episodes(&refs));
-        for (ep, action) in live.iter_mut().filter(|e| !e.is_done()).zip(actions) {
-            ep.step(action);
-        }
-    }
+    assert_same_actions(&old, &new, &spec, 900);
     // Training the actor makes the output layer read the new units.
     let trained = tiny_skill(&spec, &wider(0), Some(&base));
     let out = trained.weights.last().unwrap();
