@@ -12,30 +12,26 @@
 # A stage whose package already exists is skipped. Learning curves: OUT_DIR/m1/<colour>.log,
 # OUT_DIR/<colour>.log.
 # Usage: scripts/train_memory_skills.sh [OUT_DIR]   (default: skills/memory)
+# FIRL=path/to/firl uses that binary instead of building one (see scripts/pool_lib.sh).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out="${1:-skills/memory}"
-cargo build --release --quiet
+. scripts/pool_lib.sh
 mkdir -p "$out/m1"
 common=(--envs 32 --hidden 64,64 --cell-embed 20 --eval-episodes 1000 --lr 3e-4
   --revisit-penalty 0.1 --critic-warmup 10 --entropy-coef 0.003 --door-memory)
 train() {
   local color=$1 seed=$2
   if [ ! -f "$out/m1/$color/skill.json" ]; then
-    ./target/release/firl train-skill --color "$color" --seed "$seed" "${common[@]}" --steps 1000000 \
+    "$firl" train-skill --color "$color" --seed "$seed" "${common[@]}" --steps 1000000 \
       --prior-sightings 0.5 --hidden-starts 0.5 --init "skills/$color" --out "$out/m1/$color" \
       > "$out/m1/$color.log" 2>&1
   fi
   if [ ! -f "$out/$color/skill.json" ]; then
-    ./target/release/firl train-skill --color "$color" --seed "$((seed + 10))" "${common[@]}" --steps 2000000 \
+    "$firl" train-skill --color "$color" --seed "$((seed + 10))" "${common[@]}" --steps 2000000 \
       --prior-sightings 0.7 --hidden-starts 0.7 --keep-last --init "$out/m1/$color" --out "$out/$color" \
       > "$out/$color.log" 2>&1
   fi
   tail -n 1 "$out/$color.log"
 }
-pairs=("red 1" "green 2" "blue 3" "purple 4" "yellow 5" "grey 6")
-for ((k = 0; k < ${#pairs[@]}; k += 2)); do
-  train ${pairs[k]} &
-  train ${pairs[k + 1]} &
-  wait
-done
+train_pool

@@ -9,33 +9,29 @@
 # A stage whose package already exists (OUT_DIR/<stage>/<colour>/skill.json) is skipped, so the
 # later stages can be rerun alone from kept earlier ones.
 # Usage: scripts/train_skills.sh [OUT_DIR]   (default: skills)
+# FIRL=path/to/firl uses that binary instead of building one (see scripts/pool_lib.sh).
 # Learning curves go to OUT_DIR/<stage>/<colour>.log (the last stage: OUT_DIR/<colour>.log).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out="${1:-skills}"
 base_steps="${FIRL_SKILL_STEPS:-3000000}"
 tune_steps="${FIRL_SKILL_TUNE_STEPS:-1000000}"
-cargo build --release --quiet
+. scripts/pool_lib.sh
 mkdir -p "$out/base" "$out/tune1"
 common=(--envs 32 --hidden 64,64 --cell-embed 20 --eval-episodes 1000)
 tune=(--steps "$tune_steps" --lr 3e-4 --revisit-penalty 0.1 --critic-warmup 10)
 train() {
   local color=$1 seed=$2
   if [ ! -f "$out/base/$color/skill.json" ]; then
-    ./target/release/firl train-skill --color "$color" --seed "$seed" --steps "$base_steps" \
+    "$firl" train-skill --color "$color" --seed "$seed" --steps "$base_steps" \
       --lr 1e-3 "${common[@]}" --out "$out/base/$color" > "$out/base/$color.log" 2>&1
   fi
   if [ ! -f "$out/tune1/$color/skill.json" ]; then
-    ./target/release/firl train-skill --color "$color" --seed "$seed" "${common[@]}" "${tune[@]}" \
+    "$firl" train-skill --color "$color" --seed "$seed" "${common[@]}" "${tune[@]}" \
       --init "$out/base/$color" --out "$out/tune1/$color" > "$out/tune1/$color.log" 2>&1
   fi
-  ./target/release/firl train-skill --color "$color" --seed "$seed" "${common[@]}" "${tune[@]}" \
+  "$firl" train-skill --color "$color" --seed "$seed" "${common[@]}" "${tune[@]}" \
     --entropy-coef 0.003 --init "$out/tune1/$color" --out "$out/$color" > "$out/$color.log" 2>&1
   tail -n 1 "$out/$color.log"
 }
-pairs=("red 1" "green 2" "blue 3" "purple 4" "yellow 5" "grey 6")
-for ((k = 0; k < ${#pairs[@]}; k += 2)); do
-  train ${pairs[k]} &
-  train ${pairs[k + 1]} &
-  wait
-done
+train_pool

@@ -19,8 +19,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out="${1:-skills/unseen}"
-firl="${FIRL:-./target/release/firl}"
-[ -n "${FIRL:-}" ] || cargo build --release --quiet
+. scripts/pool_lib.sh
 mkdir -p "$out/u1"
 common=(--hidden 64,64 --cell-embed 20 --eval-episodes 1000 --revisit-penalty 0.1
   --critic-warmup 10 --entropy-coef 0.003 --gamma 0.95 --door-memory --unseen-cells
@@ -39,9 +38,4 @@ train() {
   stage "$color" "$((60 + seed))" "$out/u1/$color" "$out/$color" 64 1.5e-4
   tail -n 1 "$out/$color.log"
 }
-pairs=("red 1" "green 2" "blue 3" "purple 4" "yellow 5" "grey 6")
-for ((k = 0; k < ${#pairs[@]}; k += 2)); do
-  train ${pairs[k]} &
-  train ${pairs[k + 1]} &
-  wait
-done
+train_pool
