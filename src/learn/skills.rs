@@ -105,7 +105,8 @@ fn init_weights(
     let had = init.meta.observation.memory().len();
     if had > net.extra {
         return Err(format!(
-            "reads {had} memory values after the image, this run's skill {}",
+            "it reads {had} values after the image and this run's skill {} \
+             (--door-memory adds 24, --unseen-cells 4 more)",
             net.extra
         ));
     }

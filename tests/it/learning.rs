@@ -191,6 +191,39 @@ fn a_skill_widened_to_wider_hidden_layers_acts_as_before_until_trained() {
         .filter(|w| **w != 0.0)
         .count();
     assert!(new_columns > 0, "the new hidden units are still ignored");
+    // What cannot continue the package is refused, naming it.
+    let refused = |cfg: PpoConfig, init: &SkillPackage| {
+        train_color_skill(
+            &[(0, spec.clone())],
+            &spec,
+            &cfg,
+            Some(init),
+            10,
+            &mut |_| {},
+        )
+        .err()
+        .unwrap()
+        .to_string()
+    };
+    let narrower = PpoConfig {
+        hidden: vec![8],
+        ..tiny_ppo(8)
+    };
+    let err = refused(narrower, &base);
+    assert!(
+        err.contains("--init open-green") && err.contains("cannot widen"),
+        "{err}"
+    );
+    let with_memory = tiny_skill(
+        &spec,
+        &PpoConfig {
+            door_memory: true,
+            ..tiny_ppo(8)
+        },
+        Some(&base),
+    );
+    let err = refused(tiny_ppo(9), &with_memory);
+    assert!(err.contains("reads 24 values after the image"), "{err}");
 }
 
 #[test]
