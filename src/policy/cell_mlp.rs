@@ -193,16 +193,20 @@ impl CellMlpConfig {
             .iter()
             .zip(&self.body)
             .map(|(old, &outputs)| {
-                let fresh = crate::learn::init::orthogonal(outputs, inputs, 2f32.sqrt(), rng);
-                let mut weight = vec![0f32; outputs * inputs];
-                for o in 0..outputs {
-                    let row = &mut weight[o * inputs..(o + 1) * inputs];
-                    if o < old.outputs {
-                        row[..old.inputs]
-                            .copy_from_slice(&old.weight[o * old.inputs..(o + 1) * old.inputs]);
-                    } else {
-                        row.copy_from_slice(&fresh[o * inputs..(o + 1) * inputs]);
-                    }
+                // The old units' rows, zero on the new inputs, then the new units' rows.
+                let mut weight = Vec::with_capacity(outputs * inputs);
+                for row in old.weight.chunks(old.inputs) {
+                    weight.extend_from_slice(row);
+                    weight.resize(weight.len() + inputs - old.inputs, 0.0);
+                }
+                let added = outputs - old.outputs;
+                if added > 0 {
+                    weight.extend(crate::learn::init::orthogonal(
+                        added,
+                        inputs,
+                        2f32.sqrt(),
+                        rng,
+                    ));
                 }
                 let mut bias = old.bias.clone();
                 bias.resize(outputs, 0.0);
