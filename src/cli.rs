@@ -755,7 +755,7 @@ fn run_fit(args: FitArgs) -> Result<()> {
         .iter()
         .map(|d| d.steps.as_slice())
         .collect();
-    let table = firl::match_table(&refs, &steps, opts.action_match)?;
+    let table = firl::match_table(&refs, &steps, opts.fit.action_epsilon)?;
     println!("step  action   reward  matching skills");
     let mut t = 0;
     for (d, demo) in file.demonstrations.iter().enumerate() {
@@ -764,7 +764,11 @@ fn run_fit(args: FitArgs) -> Result<()> {
                 .filter(|&i| table.is_match(t, i))
                 .map(|i| pool[i].name())
                 .collect();
-            let action = Action::from_index(step.action.into()).map_or("?", |a| a.name());
+            let action = step
+                .action
+                .discrete()
+                .and_then(Action::from_index)
+                .map_or("?", |a| a.name());
             println!(
                 "{d}:{k:<3} {action:<8} {:>6.1}  {}",
                 step.reward,

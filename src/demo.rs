@@ -2,8 +2,8 @@
 //! reward), their versioned JSON file format, and recording them with the instructor.
 
 use crate::env::instructor::plan_within_limit;
-use crate::env::memory::MemoryInputs;
-use crate::env::{Action, Episode, FEATURE_NAMES, Layout, TaskSpec};
+use crate::env::{Action, Episode, FEATURE_NAMES, Layout, OBS_LEN, TaskSpec};
+use crate::policy::{Observation, SkillAction};
 use serde::{Deserialize, Serialize};
 
 /// `format` field of a demonstrations file.
@@ -45,33 +45,123 @@ pub struct Demonstration {
 
 /// One step: what was observed before acting, the action taken and the reward it earned.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "StoredStep", into = "StoredStep")]
 pub struct DemoStep {
-    pub obs: Vec<u8>,
+    /// The full observation: a MiniGrid image with the agent's record when it was tracked
+    /// (`env::memory`), or a float vector.
+    pub observation: Observation,
     pub minimal_obs: Vec<f32>,
     pub features: Vec<f32>,
-    pub action: u8,
+    pub action: SkillAction,
     pub reward: f32,
-    /// The raw door memory (`env::memory`) before acting, for skills that read it; empty in
-    /// demonstrations from clients that do not track it.
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub door_memory: Vec<i32>,
-    /// The raw unseen-cell counts (`env::memory`) before acting, for skills that read them;
-    /// empty in demonstrations from clients that do not track them.
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub unseen_cells: Vec<i32>,
 }
 
 impl DemoStep {
-    /// The raw values a skill reading `memory` gets after the image, or `None` when the step
-    /// lacks them.
-    pub fn memory_for(&self, memory: MemoryInputs) -> Option<Vec<i32>> {
-        let parts: &[&Vec<i32>] = match memory {
-            MemoryInputs::None => &[],
-            MemoryInputs::Doors => &[&self.door_memory],
-            MemoryInputs::DoorsAndUnseen => &[&self.door_memory, &self.unseen_cells],
+    /// The MiniGrid image of a grid step.
+    pub fn image(&self) -> Option<&[u8; OBS_LEN]> {
+        self.observation.grid_image()
+    }
+}
+
+/// A step's JSON in demonstration files and stored records. Grid steps keep the shape of
+/// version 1 (`obs`, `action`, `door_memory`, `unseen_cells`); float observations and
+/// continuous actions are optional fields beside them, so old files and records still read.
+#[derive(Serialize, Deserialize)]
+struct StoredStep {
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    obs: Vec<u8>,
+    /// A float observation (instead of `obs`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    values: Vec<f32>,
+    minimal_obs: Vec<f32>,
+    features: Vec<f32>,
+    #[serde(default)]
+    action: u32,
+    /// A continuous action (instead of `action`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    continuous_action: Vec<f32>,
+    reward: f32,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    door_memory: Vec<i32>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    unseen_cells: Vec<i32>,
+}
+
+impl TryFrom<StoredStep> for DemoStep {
+    type Error = String;
+
+    fn try_from(s: StoredStep) -> Result<DemoStep, String> {
+        let observation = match (s.obs.is_empty(), s.values.is_empty()) {
+            (false, true) => Observation::Grid {
+                image: s.obs.as_slice().try_into().map_err(|_| {
+                    format!(
+                        "obs: {} values, a MiniGrid image has {OBS_LEN}",
+                        s.obs.len()
+                    )
+                })?,
+                door_memory: optional_array("door_memory", &s.door_memory)?,
+                unseen_cells: optional_array("unseen_cells", &s.unseen_cells)?,
+            },
+            (true, false) if s.door_memory.is_empty() && s.unseen_cells.is_empty() => {
+                Observation::Vector(s.values)
+            }
+            _ => return Err("a step holds either obs (with its memory) or values".into()),
         };
-        let values: Vec<i32> = parts.iter().flat_map(|p| p.iter().copied()).collect();
-        (values.len() == memory.len()).then_some(values)
+        let action = if s.continuous_action.is_empty() {
+            SkillAction::Discrete(s.action as usize)
+        } else {
+            SkillAction::Continuous(s.continuous_action)
+        };
+        Ok(DemoStep {
+            observation,
+            minimal_obs: s.minimal_obs,
+            features: s.features,
+            action,
+            reward: s.reward,
+        })
+    }
+}
+
+fn optional_array<const N: usize>(field: &str, values: &[i32]) -> Result<Option<[i32; N]>, String> {
+    if values.is_empty() {
+        return Ok(None);
+    }
+    values
+        .try_into()
+        .map(Some)
+        .map_err(|_| format!("{field}: {} values, expected {N} or none", values.len()))
+}
+
+impl From<DemoStep> for StoredStep {
+    fn from(s: DemoStep) -> StoredStep {
+        let (obs, values, door_memory, unseen_cells) = match s.observation {
+            Observation::Grid {
+                image,
+                door_memory,
+                unseen_cells,
+            } => (
+                image.to_vec(),
+                Vec::new(),
+                door_memory.map_or(Vec::new(), |m| m.to_vec()),
+                unseen_cells.map_or(Vec::new(), |m| m.to_vec()),
+            ),
+            Observation::Vector(v) => (Vec::new(), v, Vec::new(), Vec::new()),
+        };
+        let (action, continuous_action) = match s.action {
+            SkillAction::Discrete(a) => (a as u32, Vec::new()),
+            SkillAction::Continuous(a) => (0, a),
+        };
+        StoredStep {
+            obs,
+            values,
+            minimal_obs: s.minimal_obs,
+            features: s.features,
+            action,
+            continuous_action,
+            reward: s.reward,
+            door_memory,
+            unseen_cells,
+        }
     }
 }
 
@@ -111,20 +201,16 @@ pub fn record_episode(mut episode: Episode, seed: u64, actions: &[Action]) -> De
     let mut steps = Vec::with_capacity(actions.len());
     let mut total = 0.0;
     for &action in actions {
-        let obs = episode.observe().to_vec();
+        let observation = Observation::from_episode_full(&episode);
         let (minimal_obs, features) = (episode.minimal_obs(), episode.features());
-        let door_memory = episode.door_memory().raw(&episode.world).to_vec();
-        let unseen_cells = episode.explored().unseen_sectors(&episode.world).to_vec();
         let t = episode.step(action);
         total += t.reward;
         steps.push(DemoStep {
-            obs,
+            observation,
             minimal_obs,
             features,
-            action: action as u8,
+            action: SkillAction::Discrete(action as usize),
             reward: t.reward,
-            door_memory,
-            unseen_cells,
         });
         if t.done() {
             break;
@@ -263,11 +349,11 @@ mod tests {
             assert_eq!(demo.total_reward, 3.0);
             let mut ep = Episode::from_layout(&demo.layout).unwrap();
             for step in &demo.steps {
-                assert_eq!(ep.observe().to_vec(), step.obs);
+                assert_eq!(Some(&ep.observe()), step.image());
                 assert_eq!(ep.minimal_obs(), step.minimal_obs);
+                let action = step.action.discrete().unwrap();
                 assert_eq!(
-                    ep.step(Action::from_index(step.action as usize).unwrap())
-                        .reward,
+                    ep.step(Action::from_index(action).unwrap()).reward,
                     step.reward
                 );
             }
@@ -275,5 +361,45 @@ mod tests {
         }
         let text = serde_json::to_string(&file).unwrap();
         assert_eq!(serde_json::from_str::<DemoFile>(&text).unwrap(), file);
+    }
+
+    #[test]
+    fn steps_read_the_version_1_shape_and_float_steps_round_trip() {
+        let v1 = format!(
+            r#"{{"obs":{:?},"minimal_obs":[0.0],"features":[],"action":3,"reward":0.5,"door_memory":{:?}}}"#,
+            vec![1u8; OBS_LEN],
+            vec![0i32; 24]
+        );
+        let step: DemoStep = serde_json::from_str(&v1).unwrap();
+        assert_eq!(step.action, SkillAction::Discrete(3));
+        let Observation::Grid {
+            door_memory,
+            unseen_cells,
+            ..
+        } = &step.observation
+        else {
+            panic!("a grid step")
+        };
+        assert!(door_memory.is_some() && unseen_cells.is_none());
+        // Written back in the same shape.
+        let back: serde_json::Value = serde_json::to_value(&step).unwrap();
+        assert_eq!(
+            back,
+            serde_json::from_str::<serde_json::Value>(&v1).unwrap()
+        );
+        let float = DemoStep {
+            observation: Observation::Vector(vec![0.25, -1.5]),
+            minimal_obs: vec![1.0],
+            features: vec![],
+            action: SkillAction::Continuous(vec![0.5, -0.5, 1.0]),
+            reward: 1.0,
+        };
+        let text = serde_json::to_string(&float).unwrap();
+        assert_eq!(serde_json::from_str::<DemoStep>(&text).unwrap(), float);
+        let short = r#"{"obs":[1,2],"minimal_obs":[],"features":[],"action":0,"reward":0}"#;
+        let err = serde_json::from_str::<DemoStep>(short)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("obs: 2 values"), "{err}");
     }
 }

@@ -1,7 +1,7 @@
 //! Behaviour cloning, the paper's imitation baseline: a policy over the full observation
 //! fitted by cross-entropy to the demonstrated actions (no skills, no environment steps).
 
-use crate::demo::Demonstration;
+use crate::demo::{DemoStep, Demonstration};
 use crate::env::OBS_LEN;
 use crate::env::vec_env::scale_obs;
 use crate::policy::{Activation, Mlp, MlpConfig};
@@ -59,7 +59,10 @@ pub fn train_bc(demos: &[Demonstration], cfg: &BcConfig) -> BcOutcome {
     let mut optim = AdamConfig::new().init();
     let mut x_all = vec![0f32; steps.len() * OBS_LEN];
     for (k, s) in steps.iter().enumerate() {
-        scale_obs(&s.obs, &mut x_all[k * OBS_LEN..(k + 1) * OBS_LEN]);
+        let image = s
+            .image()
+            .expect("behaviour cloning reads grid demonstrations");
+        scale_obs(image, &mut x_all[k * OBS_LEN..(k + 1) * OBS_LEN]);
     }
     let mut order: Vec<usize> = (0..steps.len()).collect();
     let mut losses = Vec::with_capacity(cfg.epochs);
@@ -73,7 +76,7 @@ pub fn train_bc(demos: &[Demonstration], cfg: &BcConfig) -> BcOutcome {
                 x.extend_from_slice(&x_all[i * OBS_LEN..(i + 1) * OBS_LEN]);
             }
             let x = Tensor::<2>::from_data(TensorData::new(x, [m, OBS_LEN]), &device);
-            let a: Vec<i64> = mb.iter().map(|&i| i64::from(steps[i].action)).collect();
+            let a: Vec<i64> = mb.iter().map(|&i| discrete(steps[i]) as i64).collect();
             let a = Tensor::<1, Int>::from_data(TensorData::new(a, [m]), &device);
             let logp = log_softmax(model.forward(x), 1).gather(1, a.reshape([m, 1]));
             let loss = logp.mean().neg();
@@ -90,7 +93,7 @@ pub fn train_bc(demos: &[Demonstration], cfg: &BcConfig) -> BcOutcome {
     let correct = logits
         .chunks(n_actions)
         .zip(&steps)
-        .filter(|(l, s)| crate::policy::argmax(l) == usize::from(s.action))
+        .filter(|(l, s)| crate::policy::argmax(l) == discrete(s))
         .count();
     BcOutcome {
         policy,
@@ -98,6 +101,12 @@ pub fn train_bc(demos: &[Demonstration], cfg: &BcConfig) -> BcOutcome {
         losses,
         accuracy: correct as f64 / steps.len() as f64,
     }
+}
+
+fn discrete(step: &DemoStep) -> usize {
+    step.action
+        .discrete()
+        .expect("behaviour cloning reads discrete demonstrations")
 }
 
 #[cfg(test)]

@@ -1,9 +1,14 @@
-//! Policy networks: the MLP module, skill packages (weights + config + metadata) and inference.
+//! Policy networks: the MLP module, skill packages (weights + config + metadata), what skills
+//! read (observation specs) and output (action specs), and inference.
 
+pub mod action;
 pub mod cell_mlp;
 pub mod mlp;
+pub mod observation;
 pub mod skill;
 
+pub use action::{ActionSpec, SkillAction};
 pub use cell_mlp::{CellMlp, CellMlpConfig, CellMlpWeights};
 pub use mlp::{Activation, LayerWeights, Mlp, MlpConfig, argmax};
+pub use observation::{InputLayout, Observation, ObservationKind, ObservationSpec};
 pub use skill::{Skill, SkillMeta, SkillPackage};

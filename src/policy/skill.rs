@@ -2,9 +2,10 @@
 //! `skill.json` (metadata), `network.json` (the `MlpConfig`) and `weights.safetensors`
 //! (full-precision f32 in PyTorch's `[out, in]` layout, checksummed with SHA-256).
 
+pub use super::action::{ActionSpec, SkillAction};
 use super::mlp::{LayerWeights, Mlp, MlpConfig, argmax};
-use crate::env::memory::{MEMORY_LEN, MEMORY_SCALE, MemoryInputs, UNSEEN_LEN, UNSEEN_SCALE};
-use crate::env::{Action, Episode, OBS_LEN, vec_env::scale_obs};
+pub use super::observation::{InputLayout, Observation, ObservationKind, ObservationSpec};
+use crate::env::{Action, Episode};
 use anyhow::{Context, Result, bail, ensure};
 use burn::prelude::Device;
 use safetensors::{Dtype, SafeTensors, tensor::TensorView};
@@ -14,115 +15,10 @@ use std::collections::HashMap;
 use std::path::Path;
 
 pub const SKILL_FORMAT: &str = "firl-skill";
-/// Observation kind of skills that read the door memory after the MiniGrid image.
-pub const DOOR_MEMORY_KIND: &str = "minigrid-egocentric+door-memory";
-/// Observation kind of skills that read the door memory and the unseen-cell counts after the
-/// MiniGrid image.
-pub const UNSEEN_CELLS_KIND: &str = "minigrid-egocentric+door-memory+unseen-cells";
 pub const SKILL_VERSION: u32 = 1;
 const META_FILE: &str = "skill.json";
 const NETWORK_FILE: &str = "network.json";
 const WEIGHTS_FILE: &str = "weights.safetensors";
-
-/// What a skill reads.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct ObservationSpec {
-    /// `minigrid-egocentric` for MiniGrid's 7×7×3 image flattened in C order.
-    pub kind: String,
-    pub shape: Vec<usize>,
-    /// Each value is divided by `scale[index % scale.len()]` before the network sees it.
-    pub scale: Vec<f32>,
-}
-
-impl ObservationSpec {
-    pub fn minigrid() -> ObservationSpec {
-        ObservationSpec {
-            kind: "minigrid-egocentric".into(),
-            shape: vec![7, 7, 3],
-            scale: crate::env::OBS_MAX.to_vec(),
-        }
-    }
-
-    /// The MiniGrid image followed by the episode's door memory (`env::memory`): 147 + 24
-    /// values, the image scaled by MiniGrid's maxima and the memory by `MEMORY_SCALE`.
-    pub fn minigrid_with_door_memory() -> ObservationSpec {
-        let image = crate::env::OBS_MAX.iter().cycle().take(OBS_LEN);
-        let memory = MEMORY_SCALE.iter().cycle().take(MEMORY_LEN);
-        ObservationSpec {
-            kind: DOOR_MEMORY_KIND.into(),
-            shape: vec![OBS_LEN + MEMORY_LEN],
-            scale: image.chain(memory).copied().collect(),
-        }
-    }
-
-    /// The MiniGrid image, the door memory and the unseen-cell counts (`env::memory`):
-    /// 147 + 24 + 4 values, the counts divided by `UNSEEN_SCALE`.
-    pub fn minigrid_with_unseen_cells() -> ObservationSpec {
-        let mut spec = ObservationSpec::minigrid_with_door_memory();
-        spec.kind = UNSEEN_CELLS_KIND.into();
-        spec.shape = vec![OBS_LEN + MEMORY_LEN + UNSEEN_LEN];
-        spec.scale.extend([UNSEEN_SCALE; UNSEEN_LEN]);
-        spec
-    }
-
-    /// The spec of skills that read `memory` after the image.
-    pub fn with_memory(memory: MemoryInputs) -> ObservationSpec {
-        match memory {
-            MemoryInputs::None => ObservationSpec::minigrid(),
-            MemoryInputs::Doors => ObservationSpec::minigrid_with_door_memory(),
-            MemoryInputs::DoorsAndUnseen => ObservationSpec::minigrid_with_unseen_cells(),
-        }
-    }
-
-    /// What skills with this spec read of the agent's record after the image.
-    pub fn memory(&self) -> MemoryInputs {
-        match self.kind.as_str() {
-            DOOR_MEMORY_KIND => MemoryInputs::Doors,
-            UNSEEN_CELLS_KIND => MemoryInputs::DoorsAndUnseen,
-            _ => MemoryInputs::None,
-        }
-    }
-
-    /// Whether skills with this spec read the door memory (and maybe more) after the image.
-    pub fn reads_door_memory(&self) -> bool {
-        self.memory() != MemoryInputs::None
-    }
-
-    /// Writes the scaled input of a skill with this spec for `episode`'s current state.
-    pub fn write_scaled(&self, episode: &Episode, out: &mut [f32]) {
-        let mut raw = [0u8; OBS_LEN];
-        episode.observe_into(&mut raw);
-        scale_obs(&raw, &mut out[..OBS_LEN]);
-        self.memory().write_scaled(episode, &mut out[OBS_LEN..]);
-    }
-
-    pub fn len(&self) -> usize {
-        self.shape.iter().product()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-}
-
-/// What a skill outputs.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ActionSpec {
-    /// Logits over `n` actions; the greedy action is their argmax.
-    Discrete { n: usize },
-    /// A box; the network outputs the action itself.
-    Continuous { low: Vec<f32>, high: Vec<f32> },
-}
-
-impl ActionSpec {
-    pub fn output_len(&self) -> usize {
-        match self {
-            ActionSpec::Discrete { n } => *n,
-            ActionSpec::Continuous { low, .. } => low.len(),
-        }
-    }
-}
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrainingInfo {
@@ -315,20 +211,19 @@ impl SkillPackage {
             .map_err(anyhow::Error::msg)
             .context("network")?;
         let sizes = &self.network.sizes;
+        let obs = &self.meta.observation;
+        obs.validate()
+            .map_err(|e| anyhow::anyhow!("observation.{e}"))?;
         ensure!(
-            sizes[0] == self.meta.observation.len(),
+            sizes[0] == obs.len(),
             "network input {} does not match observation size {}",
             sizes[0],
-            self.meta.observation.len()
+            obs.len()
         );
-        let obs = &self.meta.observation;
-        let memory = obs.memory();
-        ensure!(
-            !obs.reads_door_memory() || *obs == ObservationSpec::with_memory(memory),
-            "observation {:?} must have shape [{}] and its fixed scale",
-            obs.kind,
-            OBS_LEN + memory.len()
-        );
+        self.meta
+            .action
+            .validate()
+            .map_err(|e| anyhow::anyhow!("action.{e}"))?;
         ensure!(
             sizes[sizes.len() - 1] == self.meta.action.output_len(),
             "network output {} does not match action size {}",
@@ -435,20 +330,9 @@ impl Skill {
         self.net.forward_rows(scaled, batch, &self.device)
     }
 
-    /// Whether the skill reads the door memory as well as the image (then it needs the
-    /// episode, see [`Skill::act_episodes`]).
+    /// Whether the skill reads the door memory as well as the image.
     pub fn reads_door_memory(&self) -> bool {
         self.package.meta.observation.reads_door_memory()
-    }
-
-    /// Greedy actions for a batch of raw MiniGrid observations (image-only skills).
-    pub fn act_batch(&self, raw: &[[u8; OBS_LEN]]) -> Vec<Action> {
-        assert!(
-            !self.reads_door_memory(),
-            "skill {} reads the door memory; act on episodes",
-            self.name()
-        );
-        greedy_actions(&self.net, &self.device, raw)
     }
 
     /// Greedy actions for live episodes, from whatever the skill's observation spec reads.
@@ -461,53 +345,31 @@ impl Skill {
         )
     }
 
-    /// Greedy actions for raw inputs as clients send them: MiniGrid images and, for a skill
-    /// that reads the agent's record, `memory` with its raw values (`memory_len()` per image:
-    /// the door memory, then for unseen-cell skills the counts, see `env::memory`; ignored by
-    /// image-only skills).
-    pub fn act_raw(&self, images: &[[u8; OBS_LEN]], memory: &[i32]) -> Vec<Action> {
-        if !self.reads_door_memory() {
-            return self.act_batch(images);
+    /// The skill's actions for a batch of decoded observations (each encoded by the skill's
+    /// spec: its declared normalisation), in one forward pass. The observations must have
+    /// been decoded by a layout that fits the spec ([`InputLayout::fits`]).
+    pub fn act(&self, observations: &[&Observation]) -> Vec<SkillAction> {
+        let spec = &self.package.meta.observation;
+        let len = spec.len();
+        let mut rows = vec![0f32; observations.len() * len];
+        for (obs, row) in observations.iter().zip(rows.chunks_exact_mut(len)) {
+            spec.encode(obs, row);
         }
-        let kind = self.package.meta.observation.memory();
-        let per = kind.len();
-        assert_eq!(
-            memory.len(),
-            images.len() * per,
-            "memory values for every image"
-        );
-        let len = OBS_LEN + per;
-        let mut scaled = vec![0f32; images.len() * len];
-        for (k, row) in scaled.chunks_exact_mut(len).enumerate() {
-            scale_obs(&images[k], &mut row[..OBS_LEN]);
-            kind.scale(&memory[k * per..(k + 1) * per], &mut row[OBS_LEN..]);
+        self.act_encoded(&rows, observations.len())
+    }
+
+    /// The skill's actions for `batch` already encoded input rows.
+    pub fn act_encoded(&self, rows: &[f32], batch: usize) -> Vec<SkillAction> {
+        if batch == 0 {
+            return Vec::new();
         }
-        self.act_scaled(&scaled, images.len())
+        let outputs = self.forward(rows, batch);
+        let action = &self.package.meta.action;
+        outputs
+            .chunks_exact(action.output_len())
+            .map(|row| action.action(row))
+            .collect()
     }
-
-    /// Raw memory values per observation this skill reads after the image (0, 24 or 28).
-    pub fn memory_len(&self) -> usize {
-        self.package.meta.observation.memory().len()
-    }
-
-    /// Greedy actions for already scaled inputs (row-major, the spec's length each).
-    pub fn act_scaled(&self, scaled: &[f32], batch: usize) -> Vec<Action> {
-        greedy_from_scaled(&self.net, &self.device, scaled, batch)
-    }
-
-    pub fn act(&self, raw: &[u8; OBS_LEN]) -> Action {
-        self.act_batch(std::slice::from_ref(raw))[0]
-    }
-}
-
-/// Greedy MiniGrid actions of a discrete policy net for a batch of raw observations: scale by
-/// Minigrid's maxima, forward, argmax (ties to the lowest index).
-pub fn greedy_actions(net: &Mlp, device: &Device, raw: &[[u8; OBS_LEN]]) -> Vec<Action> {
-    let mut scaled = vec![0.0; raw.len() * OBS_LEN];
-    for (k, obs) in raw.iter().enumerate() {
-        scale_obs(obs, &mut scaled[k * OBS_LEN..(k + 1) * OBS_LEN]);
-    }
-    greedy_from_scaled(net, device, &scaled, raw.len())
 }
 
 /// Greedy actions of a discrete policy net reading `spec` for live episodes.

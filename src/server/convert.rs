@@ -3,12 +3,13 @@
 
 use crate::api::v1 as pb;
 use crate::demo::DemoStep;
-use crate::env::OBS_LEN;
-use crate::env::memory::{MEMORY_LEN, MEMORY_PER_COLOR, UNSEEN_LEN};
+use crate::env::OBS_MAX;
 use crate::learn::firl::{FirlOptions, InputChoice, StepWeighting};
-use crate::policy::skill::{ActionSpec, DOOR_MEMORY_KIND, ObservationSpec, UNSEEN_CELLS_KIND};
-use crate::policy::{Activation, MlpConfig};
+use crate::policy::{
+    ActionSpec, Activation, MlpConfig, ObservationKind, ObservationSpec, SkillAction,
+};
 use crate::service::error::{ServiceResult, invalid};
+use crate::service::library::RawStep;
 use crate::service::records::*;
 
 pub fn timestamp(ms: u64) -> Option<prost_types::Timestamp> {
@@ -25,9 +26,10 @@ pub fn skill_version(r: &SkillVersionRecord) -> pb::SkillVersion {
         description: r.description.clone(),
         labels: r.labels.clone().into_iter().collect(),
         observation: Some(pb::ObservationSpec {
-            kind: r.observation.kind.clone(),
+            kind: r.observation.kind.name().into(),
             shape: r.observation.shape.iter().map(|&s| s as u32).collect(),
             scale: r.observation.scale.clone(),
+            offset: r.observation.offset.clone(),
         }),
         action: Some(action_spec(&r.action)),
         network: Some(pb::NetworkConfig {
@@ -49,82 +51,80 @@ fn action_spec(a: &ActionSpec) -> pb::ActionSpec {
     pb::ActionSpec {
         kind: Some(match a {
             ActionSpec::Discrete { n } => Kind::Discrete(pb::DiscreteActions { n: *n as u32 }),
-            ActionSpec::Continuous { low, high } => Kind::Continuous(pb::ContinuousActions {
+            ActionSpec::Continuous {
+                low,
+                high,
+                tanh_squash,
+            } => Kind::Continuous(pb::ContinuousActions {
                 low: low.clone(),
                 high: high.clone(),
+                tanh_squash: *tanh_squash,
             }),
         }),
     }
 }
 
+/// A manifest's observation spec, checked on its own (`ObservationSpec::validate`).
 pub fn observation_spec(o: Option<&pb::ObservationSpec>) -> ServiceResult<ObservationSpec> {
-    let o = o.ok_or_else(|| invalid("manifest.observation: required"))?;
-    if o.shape.is_empty() || o.shape.contains(&0) {
-        return Err(invalid(
-            "manifest.observation.shape: needs at least one dimension, none zero",
-        ));
-    }
-    if o.scale.iter().any(|s| !s.is_finite() || *s == 0.0) {
-        return Err(invalid(
-            "manifest.observation.scale: values must be finite and non-zero",
-        ));
-    }
-    if (o.kind == DOOR_MEMORY_KIND || o.kind == UNSEEN_CELLS_KIND) && o.scale.is_empty() {
-        // The kind fixes the scale; clients need not spell out its 171 or 175 divisors.
-        let fixed = if o.kind == DOOR_MEMORY_KIND {
-            ObservationSpec::minigrid_with_door_memory()
-        } else {
-            ObservationSpec::minigrid_with_unseen_cells()
-        };
-        return Ok(ObservationSpec {
-            shape: o.shape.iter().map(|&s| s as usize).collect(),
-            ..fixed
-        });
-    }
-    Ok(ObservationSpec {
-        kind: if o.kind.is_empty() {
-            "custom".into()
-        } else {
-            o.kind.clone()
+    let pb::ObservationSpec {
+        kind,
+        shape,
+        scale,
+        offset,
+    } = o.ok_or_else(|| invalid("manifest.observation: required"))?;
+    let kind = ObservationKind::parse(kind).ok_or_else(|| {
+        invalid(format!(
+            "manifest.observation.kind: {kind:?} is not one of {:?}",
+            ObservationKind::ALL.map(ObservationKind::name)
+        ))
+    })?;
+    let shape: Vec<usize> = shape.iter().map(|&s| s as usize).collect();
+    let spec = match kind.memory() {
+        // The memory kinds fix their scale; clients need not spell out its 171 or 175 divisors.
+        Some(memory) if !memory.is_empty() && scale.is_empty() && offset.is_empty() => {
+            ObservationSpec {
+                shape,
+                ..ObservationSpec::with_memory(memory)
+            }
+        }
+        _ => ObservationSpec {
+            kind,
+            scale: match (scale.is_empty(), kind) {
+                (true, ObservationKind::Minigrid) => OBS_MAX.to_vec(),
+                (true, _) => vec![1.0],
+                (false, _) => scale.clone(),
+            },
+            offset: offset.clone(),
+            shape,
         },
-        shape: o.shape.iter().map(|&s| s as usize).collect(),
-        scale: if o.scale.is_empty() {
-            vec![1.0]
-        } else {
-            o.scale.clone()
-        },
-    })
+    };
+    spec.validate()
+        .map_err(|e| invalid(format!("manifest.observation.{e}")))?;
+    Ok(spec)
 }
 
 pub fn parse_action_spec(a: Option<&pb::ActionSpec>) -> ServiceResult<ActionSpec> {
     use pb::action_spec::Kind;
-    match a.and_then(|a| a.kind.as_ref()) {
-        Some(Kind::Discrete(d)) if d.n > 0 => Ok(ActionSpec::Discrete { n: d.n as usize }),
-        Some(Kind::Discrete(_)) => Err(invalid("manifest.action.discrete.n: must be at least 1")),
-        Some(Kind::Continuous(c)) => {
-            if c.low.is_empty() || c.low.len() != c.high.len() {
-                return Err(invalid(
-                    "manifest.action.continuous: low and high need the same non-zero length",
-                ));
-            }
-            if c.low
-                .iter()
-                .zip(&c.high)
-                .any(|(l, h)| !(l.is_finite() && h.is_finite() && l <= h))
-            {
-                return Err(invalid(
-                    "manifest.action.continuous: bounds must be finite with low <= high",
-                ));
-            }
-            Ok(ActionSpec::Continuous {
-                low: c.low.clone(),
-                high: c.high.clone(),
-            })
+    let spec = match a.and_then(|a| a.kind.as_ref()) {
+        Some(Kind::Discrete(pb::DiscreteActions { n })) => ActionSpec::Discrete { n: *n as usize },
+        Some(Kind::Continuous(pb::ContinuousActions {
+            low,
+            high,
+            tanh_squash,
+        })) => ActionSpec::Continuous {
+            low: low.clone(),
+            high: high.clone(),
+            tanh_squash: *tanh_squash,
+        },
+        None => {
+            return Err(invalid(
+                "manifest.action: required (discrete or continuous)",
+            ));
         }
-        None => Err(invalid(
-            "manifest.action: required (discrete or continuous)",
-        )),
-    }
+    };
+    spec.validate()
+        .map_err(|e| invalid(format!("manifest.action.{e}")))?;
+    Ok(spec)
 }
 
 pub fn network(n: Option<&pb::NetworkConfig>) -> ServiceResult<MlpConfig> {
@@ -216,6 +216,15 @@ pub fn task_record(spec: &pb::TaskSpec) -> ServiceResult<TaskRecord> {
             options.fit.max_epochs = fit.max_epochs.min(100_000) as usize;
         }
         options.fit.seed = fit.seed;
+        if fit.action_epsilon != 0.0 {
+            if !(fit.action_epsilon.is_finite() && fit.action_epsilon > 0.0) {
+                return Err(invalid(format!(
+                    "spec.fit.action_epsilon: {} must be positive",
+                    fit.action_epsilon
+                )));
+            }
+            options.fit.action_epsilon = fit.action_epsilon;
+        }
     }
     Ok(TaskRecord {
         v: 1,
@@ -259,6 +268,7 @@ pub fn task(t: &TaskRecord) -> pb::Task {
                 learning_rate: t.options.fit.learning_rate,
                 max_epochs: t.options.fit.max_epochs as u32,
                 seed: t.options.fit.seed,
+                action_epsilon: t.options.fit.action_epsilon,
             }),
             auto_refit: t.auto_refit,
         }),
@@ -266,97 +276,6 @@ pub fn task(t: &TaskRecord) -> pb::Task {
         created: timestamp(t.created_ms),
         updated: timestamp(t.updated_ms),
     }
-}
-
-/// A MiniGrid observation sent as floats: 147 finite integers in 0..=255.
-pub fn raw_obs(field: &str, values: &[f32]) -> ServiceResult<[u8; OBS_LEN]> {
-    if values.len() != OBS_LEN {
-        return Err(invalid(format!(
-            "{field}: {} values, expected {OBS_LEN}",
-            values.len()
-        )));
-    }
-    let mut out = [0u8; OBS_LEN];
-    for (i, (&v, o)) in values.iter().zip(out.iter_mut()).enumerate() {
-        if !v.is_finite() || !(0.0..=255.0).contains(&v) || v.fract() != 0.0 {
-            return Err(invalid(format!(
-                "{field}[{i}]: {v} is not a MiniGrid value (an integer 0..=255)"
-            )));
-        }
-        *o = v as u8;
-    }
-    Ok(out)
-}
-
-/// One step's observation as clients send it: MiniGrid's 147 image values, followed, for a
-/// pool whose skills read the agent's record, by the 24 raw door-memory values and, for
-/// unseen-cell skills, the 4 raw unseen-cell counts (`env::memory`).
-#[derive(Clone, Debug, PartialEq)]
-pub struct ClientObs {
-    pub image: [u8; OBS_LEN],
-    /// Empty when the client sent the image only.
-    pub door_memory: Vec<i32>,
-    /// Empty unless the client sent the counts too.
-    pub unseen_cells: Vec<i32>,
-}
-
-impl ClientObs {
-    /// Everything the client sent after the image (0, 24 or 28 values).
-    pub fn memory(&self) -> Vec<i32> {
-        [self.door_memory.as_slice(), &self.unseen_cells].concat()
-    }
-}
-
-/// Parses 147 image values, 147 + 24 (image, then door memory: per colour known and open as
-/// 0/1, the offsets ahead and right as integers of at most 31 cells) or 147 + 24 + 4 (then
-/// the unseen-cell counts, whole numbers of at most 4096).
-pub fn client_obs(field: &str, values: &[f32]) -> ServiceResult<ClientObs> {
-    let with_memory = OBS_LEN + MEMORY_LEN;
-    let with_unseen = with_memory + UNSEEN_LEN;
-    if ![OBS_LEN, with_memory, with_unseen].contains(&values.len()) {
-        return Err(invalid(format!(
-            "{field}: {} values, expected {OBS_LEN} (the MiniGrid image), {with_memory} (the image, then the door memory) or {with_unseen} (then the unseen-cell counts)",
-            values.len()
-        )));
-    }
-    let image = raw_obs(field, &values[..OBS_LEN])?;
-    let mut door_memory = Vec::with_capacity(MEMORY_LEN);
-    let mut unseen_cells = Vec::with_capacity(UNSEEN_LEN);
-    for (k, &v) in values.iter().enumerate().skip(OBS_LEN) {
-        let whole = v.is_finite() && v.fract() == 0.0;
-        if k >= with_memory {
-            if !(whole && (0.0..=4096.0).contains(&v)) {
-                return Err(invalid(format!(
-                    "{field}[{k}]: {v} is not an unseen-cell count (a whole number from 0 to 4096)"
-                )));
-            }
-            unseen_cells.push(v as i32);
-            continue;
-        }
-        let flag = (k - OBS_LEN) % MEMORY_PER_COLOR < 2;
-        let ok = whole
-            && if flag {
-                v == 0.0 || v == 1.0
-            } else {
-                v.abs() <= 31.0
-            };
-        if !ok {
-            return Err(invalid(format!(
-                "{field}[{k}]: {v} is not a door-memory value ({})",
-                if flag {
-                    "known and open are 0 or 1"
-                } else {
-                    "offsets are integers of at most 31 cells"
-                }
-            )));
-        }
-        door_memory.push(v as i32);
-    }
-    Ok(ClientObs {
-        image,
-        door_memory,
-        unseen_cells,
-    })
 }
 
 pub fn finite(field: &str, values: &[f32]) -> ServiceResult<()> {
@@ -369,54 +288,37 @@ pub fn finite(field: &str, values: &[f32]) -> ServiceResult<()> {
     }
 }
 
-pub fn demo_step(i: usize, s: &pb::DemoStep) -> ServiceResult<DemoStep> {
-    let obs = client_obs(&format!("steps[{i}].observation"), &s.observation)?;
-    finite(&format!("steps[{i}].minimal"), &s.minimal)?;
-    finite(&format!("steps[{i}].features"), &s.features)?;
-    if !s.reward.is_finite() {
-        return Err(invalid(format!(
-            "steps[{i}].reward: {} is not finite",
-            s.reward
-        )));
-    }
-    if !s.continuous_action.is_empty() {
-        return Err(invalid(format!(
-            "steps[{i}].continuous_action: the built-in pool is discrete"
-        )));
-    }
-    let action = u8::try_from(s.action)
-        .map_err(|_| invalid(format!("steps[{i}].action: {} is out of range", s.action)))?;
-    Ok(DemoStep {
-        obs: obs.image.to_vec(),
-        minimal_obs: s.minimal.clone(),
-        features: s.features.clone(),
+/// A demonstration step as sent; it is checked against the task's pool by the library.
+pub fn raw_step(s: &pb::DemoStep) -> RawStep {
+    let pb::DemoStep {
+        observation,
+        minimal,
+        features,
         action,
-        reward: s.reward,
-        door_memory: obs.door_memory,
-        unseen_cells: obs.unseen_cells,
-    })
+        continuous_action,
+        reward,
+    } = s;
+    RawStep {
+        observation: observation.clone(),
+        minimal: minimal.clone(),
+        features: features.clone(),
+        action: *action,
+        continuous_action: continuous_action.clone(),
+        reward: *reward,
+    }
 }
 
 pub fn pb_demo_step(s: &DemoStep) -> pb::DemoStep {
+    let (action, continuous_action) = match &s.action {
+        SkillAction::Discrete(a) => (*a as u32, Vec::new()),
+        SkillAction::Continuous(a) => (0, a.clone()),
+    };
     pb::DemoStep {
-        observation: s
-            .obs
-            .iter()
-            .map(|&v| f32::from(v))
-            .chain(s.door_memory.iter().map(|&v| v as f32))
-            // The counts follow the door memory on the wire, so they travel only with it.
-            .chain(
-                (s.door_memory.len() == MEMORY_LEN)
-                    .then_some(&s.unseen_cells)
-                    .into_iter()
-                    .flatten()
-                    .map(|&v| v as f32),
-            )
-            .collect(),
+        observation: s.observation.to_values(),
         minimal: s.minimal_obs.clone(),
         features: s.features.clone(),
-        action: u32::from(s.action),
-        continuous_action: Vec::new(),
+        action,
+        continuous_action,
         reward: s.reward,
     }
 }

@@ -7,10 +7,11 @@ use crate::api::v1 as pb;
 use crate::api::v1::{
     acting_server, demonstrations_server, fits_server, skills_server, tasks_server,
 };
+use crate::policy::SkillAction;
 use crate::policy::skill::{weights_from_safetensors, weights_from_torch_sequential};
 use crate::service::Library;
 use crate::service::error::{ServiceError, invalid};
-use crate::service::library::{LiveController, NewSkill};
+use crate::service::library::{ActInput, LiveController, NewSkill};
 use crate::service::records::SkillRefRecord;
 use std::pin::Pin;
 use std::sync::Arc;
@@ -277,7 +278,7 @@ impl demonstrations_server::Demonstrations for Api {
                         self.lib.limits.max_demo_steps
                     ))));
                 }
-                steps.push(convert::demo_step(steps.len(), s).map_err(err)?);
+                steps.push(convert::raw_step(s));
             }
         }
         let h = header.ok_or_else(|| err(invalid("header: the stream was empty")))?;
@@ -387,23 +388,34 @@ where
 
 // ---------------------------------------------------------------- acting
 
-/// One decoded step: the client's observation (image, door memory, unseen-cell counts), minimal observation,
-/// named features.
-type StepInput = (convert::ClientObs, Vec<f32>, Vec<f32>);
-
-fn decode_obs(field: &str, o: Option<&pb::Observation>) -> Result<StepInput, ServiceError> {
-    let o = o.ok_or_else(|| invalid(format!("{field}: required")))?;
-    let raw = convert::client_obs(&format!("{field}.observation"), &o.observation)?;
-    convert::finite(&format!("{field}.minimal"), &o.minimal)?;
-    convert::finite(&format!("{field}.features"), &o.features)?;
-    Ok((raw, o.minimal.clone(), o.features.clone()))
+/// Decodes one step by what the controller's skills read.
+fn act_input(
+    live: &LiveController,
+    field: &str,
+    o: Option<&pb::Observation>,
+) -> Result<ActInput, Status> {
+    let pb::Observation {
+        observation,
+        minimal,
+        features,
+    } = o.ok_or_else(|| err(invalid(format!("{field}: required"))))?;
+    let observation = live
+        .decode(&format!("{field}.observation"), observation)
+        .map_err(err)?;
+    convert::finite(&format!("{field}.minimal"), minimal).map_err(err)?;
+    convert::finite(&format!("{field}.features"), features).map_err(err)?;
+    Ok(ActInput {
+        observation,
+        minimal: minimal.clone(),
+        features: features.clone(),
+    })
 }
 
 impl Api {
     async fn decide(
         &self,
         live: Arc<LiveController>,
-        obs: Vec<StepInput>,
+        inputs: Vec<ActInput>,
     ) -> Result<Vec<pb::ActResponse>, Status> {
         let _slot = self
             .act_slots
@@ -411,20 +423,22 @@ impl Api {
             .await
             .map_err(|_| Status::unavailable("shutting down"))?;
         tokio::task::spawn_blocking(move || {
-            let raw: Vec<_> = obs.iter().map(|o| o.0.image).collect();
-            let memory: Vec<_> = obs.iter().map(|o| o.0.memory()).collect();
-            let minimal: Vec<_> = obs.iter().map(|o| o.1.clone()).collect();
-            let features: Vec<_> = obs.iter().map(|o| o.2.clone()).collect();
-            let decisions = live.decide(&raw, &memory, &minimal, &features)?;
+            let decisions = live.decide(&inputs)?;
             Ok::<_, ServiceError>(
                 decisions
                     .into_iter()
-                    .map(|d| pb::ActResponse {
-                        action: d.action as u32,
-                        continuous_action: Vec::new(),
-                        skill: Some(convert::pb_skill_ref(&live.record.skills[d.skill])),
-                        weights: d.weights,
-                        controller_version: live.record.version,
+                    .map(|d| {
+                        let (action, continuous_action) = match d.action {
+                            SkillAction::Discrete(a) => (a as u32, Vec::new()),
+                            SkillAction::Continuous(a) => (0, a),
+                        };
+                        pb::ActResponse {
+                            action,
+                            continuous_action,
+                            skill: Some(convert::pb_skill_ref(&live.record.skills[d.skill])),
+                            weights: d.weights,
+                            controller_version: live.record.version,
+                        }
                     })
                     .collect(),
             )
@@ -446,8 +460,8 @@ impl acting_server::Acting for Api {
         let r = request.into_inner();
         note_ids(&r.task, "");
         let live = self.live(&r.task, r.controller_version)?;
-        let obs = decode_obs("observation", r.observation.as_ref()).map_err(err)?;
-        let mut out = self.decide(live, vec![obs]).await?;
+        let input = act_input(&live, "observation", r.observation.as_ref())?;
+        let mut out = self.decide(live, vec![input]).await?;
         Ok(Response::new(out.remove(0)))
     }
 
@@ -469,9 +483,8 @@ impl acting_server::Acting for Api {
             .observations
             .iter()
             .enumerate()
-            .map(|(i, o)| decode_obs(&format!("observations[{i}]"), Some(o)))
-            .collect::<Result<Vec<_>, _>>()
-            .map_err(err)?;
+            .map(|(i, o)| act_input(&live, &format!("observations[{i}]"), Some(o)))
+            .collect::<Result<Vec<_>, _>>()?;
         Ok(Response::new(pb::ActBatchResponse {
             actions: self.decide(live, obs).await?,
         }))
@@ -510,8 +523,8 @@ impl acting_server::Acting for Api {
                         session = Some((task, live));
                     }
                     let live = session.as_ref().expect("session set").1.clone();
-                    let obs = decode_obs("observation", msg.observation.as_ref()).map_err(err)?;
-                    let mut out = api.decide(live, vec![obs]).await?;
+                    let input = act_input(&live, "observation", msg.observation.as_ref())?;
+                    let mut out = api.decide(live, vec![input]).await?;
                     Ok::<_, Status>(out.remove(0))
                 }
                 .await;

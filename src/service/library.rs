@@ -5,13 +5,12 @@
 use super::error::{ServiceError, ServiceResult, invalid, not_found, precondition};
 use super::records::*;
 use crate::demo::DemoStep;
-use crate::env::OBS_LEN;
-use crate::env::memory::MemoryInputs;
 use crate::learn::firl::{self, ControllerConfig, ControllerInput, FirlModel};
-use crate::policy::skill::{
-    ActionSpec, ObservationSpec, weights_from_safetensors, weights_to_safetensors,
+use crate::policy::skill::{weights_from_safetensors, weights_to_safetensors};
+use crate::policy::{
+    ActionSpec, InputLayout, LayerWeights, MlpConfig, Observation, ObservationSpec, Skill,
+    SkillAction, SkillMeta, SkillPackage,
 };
-use crate::policy::{LayerWeights, MlpConfig, Skill, SkillMeta, SkillPackage};
 use crate::store::{INLINE_LIMIT, Store, key2, prefix};
 use std::collections::{BTreeMap, HashMap};
 use std::sync::{Arc, Mutex, RwLock};
@@ -53,6 +52,85 @@ pub struct LiveController {
     pub record: ControllerRecord,
     pub model: FirlModel,
     pub pool: Vec<Arc<Skill>>,
+    /// What clients send for this pool.
+    pub layout: InputLayout,
+}
+
+/// A pool's skill versions and what they share: the values clients send and the actions.
+pub struct PoolSpec {
+    pub records: Vec<SkillVersionRecord>,
+    pub layout: InputLayout,
+    pub action: ActionSpec,
+}
+
+/// One demonstration step as a client sends it, before it is checked against the task's pool.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RawStep {
+    pub observation: Vec<f32>,
+    pub minimal: Vec<f32>,
+    pub features: Vec<f32>,
+    pub action: u32,
+    pub continuous_action: Vec<f32>,
+    pub reward: f32,
+}
+
+impl From<&DemoStep> for RawStep {
+    fn from(s: &DemoStep) -> RawStep {
+        let (action, continuous_action) = match &s.action {
+            SkillAction::Discrete(a) => (*a as u32, Vec::new()),
+            SkillAction::Continuous(a) => (0, a.clone()),
+        };
+        RawStep {
+            observation: s.observation.to_values(),
+            minimal: s.minimal_obs.clone(),
+            features: s.features.clone(),
+            action,
+            continuous_action,
+            reward: s.reward,
+        }
+    }
+}
+
+impl PoolSpec {
+    /// Decodes and checks one demonstration step (`field` names it in errors).
+    pub fn demo_step(&self, field: &str, s: RawStep) -> ServiceResult<DemoStep> {
+        let observation = self
+            .layout
+            .decode(&format!("{field}.observation"), &s.observation)
+            .map_err(invalid)?;
+        for (name, values) in [("minimal", &s.minimal), ("features", &s.features)] {
+            if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+                return Err(invalid(format!(
+                    "{field}.{name}[{i}]: {} is not finite",
+                    values[i]
+                )));
+            }
+        }
+        if !s.reward.is_finite() {
+            return Err(invalid(format!(
+                "{field}.reward: {} is not finite",
+                s.reward
+            )));
+        }
+        let action = if s.continuous_action.is_empty() {
+            SkillAction::Discrete(s.action as usize)
+        } else if s.action != 0 {
+            return Err(invalid(format!(
+                "{field}.action: {} sent beside continuous_action; send one of them",
+                s.action
+            )));
+        } else {
+            SkillAction::Continuous(s.continuous_action)
+        };
+        self.action.check(field, &action).map_err(invalid)?;
+        Ok(DemoStep {
+            observation,
+            minimal_obs: s.minimal,
+            features: s.features,
+            action,
+            reward: s.reward,
+        })
+    }
 }
 
 pub fn validate_name(field: &str, name: &str) -> ServiceResult<()> {
@@ -270,7 +348,12 @@ impl Library {
 
     // ------------------------------------------------------------ tasks
 
-    fn check_pool(&self, pool: &[SkillRefRecord]) -> ServiceResult<Vec<SkillVersionRecord>> {
+    /// Resolves a pool's skill versions and checks that they can serve one task: clients
+    /// send one kind of observation (MiniGrid values with as much of the agent's record as
+    /// the widest skill reads, or one float vector length) and the skills act alike (the same
+    /// number of discrete actions, or the same box). Each skill normalises the observation
+    /// by its own spec.
+    pub fn check_pool(&self, pool: &[SkillRefRecord]) -> ServiceResult<PoolSpec> {
         if pool.is_empty() {
             return Err(invalid("pool: a task needs at least one skill"));
         }
@@ -293,20 +376,42 @@ impl Library {
             })
             .collect::<ServiceResult<Vec<_>>>()?;
         let first = &records[0];
+        let mut layout = first.observation.layout();
         for (i, r) in records.iter().enumerate().skip(1) {
-            if r.observation != first.observation || r.action != first.action {
-                return Err(precondition(format!(
-                    "pool[{i}]: skill {:?} reads {:?} and acts {:?}, but pool[0] ({:?}) reads {:?} and acts {:?}; a pool's skills must share observation and action specs",
+            layout = layout.join(r.observation.layout()).ok_or_else(|| {
+                precondition(format!(
+                    "pool[{i}]: skill {:?} reads {} ({} {:?}), but pool[0] ({:?}) reads {} ({} {:?}); a pool's skills must read the same observation",
                     r.name,
+                    r.observation.layout().describe(),
+                    r.observation.kind,
                     r.observation.shape,
-                    r.action,
                     first.name,
-                    first.observation.shape,
-                    first.action
+                    first.observation.layout().describe(),
+                    first.observation.kind,
+                    first.observation.shape
+                ))
+            })?;
+            if !r.action.compatible(&first.action) {
+                let kind = |a: &ActionSpec| match a {
+                    ActionSpec::Discrete { n } => format!("{n} discrete actions"),
+                    ActionSpec::Continuous { low, high, .. } => {
+                        format!("continuous actions in {low:?}..{high:?}")
+                    }
+                };
+                return Err(precondition(format!(
+                    "pool[{i}]: skill {:?} has {}, but pool[0] ({:?}) has {}; a pool's skills must act alike (discrete and continuous skills never share a pool)",
+                    r.name,
+                    kind(&r.action),
+                    first.name,
+                    kind(&first.action)
                 )));
             }
         }
-        Ok(records)
+        Ok(PoolSpec {
+            action: first.action.clone(),
+            layout,
+            records,
+        })
     }
 
     pub async fn create_task(&self, task: TaskRecord) -> ServiceResult<TaskRecord> {
@@ -370,12 +475,14 @@ impl Library {
 
     // ------------------------------------------------------------ demonstrations
 
+    /// Stores a demonstration after checking every step against the task's pool: the
+    /// observation against what its skills read, the action against how they act.
     pub async fn add_demo(
         &self,
         task: &str,
         description: String,
         feature_names: Vec<String>,
-        steps: Vec<DemoStep>,
+        steps: Vec<RawStep>,
     ) -> ServiceResult<DemoRecord> {
         let t = self.task(task)?;
         if steps.is_empty() {
@@ -389,45 +496,11 @@ impl Library {
             )));
         }
         let pool = self.check_pool(&t.pool)?;
-        let obs_len = pool[0].observation.len();
-        let memory = pool[0].observation.memory();
-        for (i, s) in steps.iter().enumerate() {
-            // The memory a client sent is kept even when the pool's skills do not read it, so
-            // the demonstration still serves if skills that do join the pool later.
-            let sent = s.obs.len() + s.door_memory.len() + s.unseen_cells.len();
-            if s.obs.len() + memory.len() != obs_len || s.memory_for(memory).is_none() {
-                let what = match memory {
-                    MemoryInputs::None => "",
-                    MemoryInputs::Doors => {
-                        " (the 147 image values, then the 24 door-memory values, optionally then the 4 unseen-cell counts)"
-                    }
-                    MemoryInputs::DoorsAndUnseen => {
-                        " (the 147 image values, then the 24 door-memory values and the 4 unseen-cell counts)"
-                    }
-                };
-                return Err(invalid(format!(
-                    "steps[{i}].observation: {sent} values, the pool's skills read {obs_len}{what}"
-                )));
-            }
-            if !s.reward.is_finite()
-                || s.minimal_obs
-                    .iter()
-                    .chain(&s.features)
-                    .any(|v| !v.is_finite())
-            {
-                return Err(invalid(format!(
-                    "steps[{i}]: reward, minimal and features must be finite"
-                )));
-            }
-            if let ActionSpec::Discrete { n } = pool[0].action
-                && usize::from(s.action) >= n
-            {
-                return Err(invalid(format!(
-                    "steps[{i}].action: {} is outside 0..{n}",
-                    s.action
-                )));
-            }
-        }
+        let steps: Vec<DemoStep> = steps
+            .into_iter()
+            .enumerate()
+            .map(|(i, s)| pool.demo_step(&format!("steps[{i}]"), s))
+            .collect::<ServiceResult<_>>()?;
         let id = self.store.next_id(&format!("demo.{task}"))?;
         let total_reward = steps.iter().map(|s| s.reward).sum();
         let json = serde_json::to_vec(&steps).map_err(anyhow::Error::from)?;
@@ -494,17 +567,7 @@ impl Library {
         on_epoch: &mut dyn FnMut(u32, f64) -> bool,
     ) -> ServiceResult<ControllerRecord> {
         let task = self.task(task_name)?;
-        let pool_records = self.check_pool(&task.pool)?;
-        let observation = &pool_records[0].observation;
-        let minigrid = observation.len() == OBS_LEN
-            || (observation.reads_door_memory()
-                && *observation
-                    == crate::policy::skill::ObservationSpec::with_memory(observation.memory()));
-        if !matches!(pool_records[0].action, ActionSpec::Discrete { .. }) || !minigrid {
-            return Err(precondition(
-                "pool: fitting needs discrete skills over the 147-value MiniGrid observation (optionally followed by the door memory and the unseen-cell counts)",
-            ));
-        }
+        let pool_records = self.check_pool(&task.pool)?.records;
         let demos = self.demos(task_name)?;
         if demos.is_empty() {
             return Err(precondition(format!(
@@ -618,10 +681,25 @@ impl Library {
         let layers: Vec<LayerWeights> = record.layers.iter().map(LayerWeights::from).collect();
         let model = FirlModel::from_parts(config, &layers, record.input.clone())
             .map_err(|e| ServiceError::Internal(anyhow::anyhow!(e)))?;
+        let layout = pool
+            .iter()
+            .map(|s| s.package.meta.observation.layout())
+            .try_fold(None, |acc: Option<InputLayout>, l| match acc {
+                None => Some(Some(l)),
+                Some(a) => a.join(l).map(Some),
+            })
+            .flatten()
+            .ok_or_else(|| {
+                ServiceError::Internal(anyhow::anyhow!(
+                    "controller {} of task {task:?}: its skills read different observations",
+                    record.version
+                ))
+            })?;
         let live = Arc::new(LiveController {
             record,
             model,
             pool,
+            layout,
         });
         self.controllers
             .write()
@@ -633,58 +711,45 @@ impl Library {
 
 /// One action decision.
 pub struct Decision {
-    pub action: usize,
+    pub action: SkillAction,
     pub skill: usize,
     pub weights: Vec<f32>,
 }
 
+/// One step to act on: the observation (decoded by the controller's layout), the minimal
+/// observation and the named features the controller may read.
+pub struct ActInput {
+    pub observation: Observation,
+    pub minimal: Vec<f32>,
+    pub features: Vec<f32>,
+}
+
 impl LiveController {
-    /// Decides for a batch of observations: `obs` raw MiniGrid values (147 each), the raw
-    /// values each client sent after the image (`memory`: none, the 24 door-memory values, or
-    /// those and the 4 unseen-cell counts; each skill reads what its kind needs), plus the
-    /// minimal observation or features the controller reads.
-    pub fn decide(
-        &self,
-        obs: &[[u8; OBS_LEN]],
-        memory: &[Vec<i32>],
-        minimal: &[Vec<f32>],
-        features: &[Vec<f32>],
-    ) -> ServiceResult<Vec<Decision>> {
-        let n = obs.len();
-        let needed = self
-            .pool
-            .iter()
-            .map(|s| s.package.meta.observation.memory())
-            .max_by_key(|m| m.len())
-            .unwrap_or_default();
-        // Memory values beyond what the skills read are ignored.
-        if let Some(b) = (0..n).find(|&b| memory[b].len() < needed.len()) {
-            let what = if needed == MemoryInputs::DoorsAndUnseen {
-                "the door memory and the unseen-cell counts, so send 175 (the 147 image values, then the 24 door-memory values and the 4 counts)"
-            } else {
-                "the door memory, so send 171 (the 147 image values, then the 24 door-memory values)"
-            };
-            return Err(invalid(format!(
-                "observation.observation: {} values; this task's skills read {what}",
-                OBS_LEN + memory[b].len(),
-            )));
-        }
+    /// Decodes a client's observation values by what this controller's skills read.
+    pub fn decode(&self, field: &str, values: &[f32]) -> ServiceResult<Observation> {
+        self.layout.decode(field, values).map_err(invalid)
+    }
+
+    /// Decides for a batch of steps: the controller weighs the skills on what it reads, and
+    /// each chosen skill acts, once per batch, on the observations it was chosen for.
+    pub fn decide(&self, inputs: &[ActInput]) -> ServiceResult<Vec<Decision>> {
+        let n = inputs.len();
         let mut rows = Vec::with_capacity(n * self.model.input.len());
-        for b in 0..n {
+        for step in inputs {
             let before = rows.len();
             match &self.model.input {
-                ControllerInput::Minimal { len } if minimal[b].len() != *len => {
+                ControllerInput::Minimal { len } if step.minimal.len() != *len => {
                     return Err(invalid(format!(
                         "observation.minimal: {} values, the controller reads {len}",
-                        minimal[b].len()
+                        step.minimal.len()
                     )));
                 }
                 ControllerInput::Features { indices, .. }
-                    if indices.iter().any(|&i| i >= features[b].len()) =>
+                    if indices.iter().any(|&i| i >= step.features.len()) =>
                 {
                     return Err(invalid(format!(
                         "observation.features: {} values, the controller reads named features {:?}",
-                        features[b].len(),
+                        step.features.len(),
                         self.record.selected_features
                     )));
                 }
@@ -692,33 +757,36 @@ impl LiveController {
             }
             self.model
                 .input
-                .row(&obs[b], &minimal[b], &features[b], &mut rows);
-            debug_assert_eq!(rows.len() - before, self.model.input.len());
+                .row(&step.observation, &step.minimal, &step.features, &mut rows);
+            if rows.len() - before != self.model.input.len() {
+                return Err(invalid(format!(
+                    "observation.observation: the controller reads the full observation of {} values",
+                    self.model.input.len()
+                )));
+            }
         }
         let w = self.model.weights(&rows, n);
         let k = self.pool.len();
         let choice: Vec<usize> = (0..n)
             .map(|b| crate::policy::argmax(&w[b * k..(b + 1) * k]))
             .collect();
-        let mut actions = vec![0usize; n];
+        let mut actions: Vec<Option<SkillAction>> = vec![None; n];
         for (s, skill) in self.pool.iter().enumerate() {
             let members: Vec<usize> = (0..n).filter(|&b| choice[b] == s).collect();
             if members.is_empty() {
                 continue;
             }
-            let batch: Vec<[u8; OBS_LEN]> = members.iter().map(|&b| obs[b]).collect();
-            let reads = skill.memory_len();
-            let batch_memory: Vec<i32> = members
-                .iter()
-                .flat_map(|&b| memory[b][..reads].iter().copied())
-                .collect();
-            for (&b, a) in members.iter().zip(skill.act_raw(&batch, &batch_memory)) {
-                actions[b] = a as usize;
+            let batch: Vec<&Observation> =
+                members.iter().map(|&b| &inputs[b].observation).collect();
+            for (&b, a) in members.iter().zip(skill.act(&batch)) {
+                actions[b] = Some(a);
             }
         }
-        Ok((0..n)
-            .map(|b| Decision {
-                action: actions[b],
+        Ok(actions
+            .into_iter()
+            .enumerate()
+            .map(|(b, action)| Decision {
+                action: action.expect("every step has a chosen skill"),
                 skill: choice[b],
                 weights: w[b * k..(b + 1) * k].to_vec(),
             })

@@ -3,9 +3,10 @@
 use firl::demo::record_with_instructor;
 use firl::env::{Color, Episode, TaskKind, TaskSpec};
 use firl::learn::eval::{RandomAgent, evaluate};
-use firl::learn::firl::{ActionMatch, match_table};
+use firl::learn::firl::match_table;
 use firl::learn::ppo::PpoConfig;
 use firl::learn::skills::train_color_skill;
+use firl::policy::Observation;
 use firl::policy::skill::ObservationSpec;
 use firl::policy::{Skill, SkillPackage};
 use rand::SeedableRng;
@@ -238,20 +239,29 @@ fn demonstrations_carry_the_door_memory_memory_skills_need() {
     let task = TaskSpec::open_doors(vec![Color::Red, Color::Blue]);
     let demos = record_with_instructor(&task, 1, 31);
     let steps = &demos.demonstrations[0].steps;
-    assert!(steps.iter().all(|s| s.door_memory.len() == 24));
+    assert!(steps.iter().all(|s| matches!(
+        s.observation,
+        Observation::Grid {
+            door_memory: Some(_),
+            ..
+        }
+    )));
     // The match table queries the skill on the recorded image and memory: the same actions
     // as the skill playing the replayed episode.
-    let table = match_table(&[&skill], &[steps], ActionMatch::Discrete).unwrap();
+    let table = match_table(&[&skill], &[steps], 0.1).unwrap();
     let mut ep = Episode::from_layout(&demos.demonstrations[0].layout).unwrap();
     for (t, step) in steps.iter().enumerate() {
-        let acted = skill.act_episodes(&[&ep])[0] as u8;
-        assert_eq!(table.matched[t] == 1.0, acted == step.action, "step {t}");
-        ep.step(firl::env::Action::from_index(step.action.into()).unwrap());
+        let acted = skill.act_episodes(&[&ep])[0] as usize;
+        let demonstrated = step.action.discrete().unwrap();
+        assert_eq!(table.matched[t] == 1.0, acted == demonstrated, "step {t}");
+        ep.step(firl::env::Action::from_index(demonstrated).unwrap());
     }
     // Without the memory the error names the field.
     let mut bare = steps.clone();
-    bare[1].door_memory.clear();
-    let err = match_table(&[&skill], &[&bare], ActionMatch::Discrete)
+    if let Observation::Grid { door_memory, .. } = &mut bare[1].observation {
+        *door_memory = None;
+    }
+    let err = match_table(&[&skill], &[&bare], 0.1)
         .err()
         .unwrap()
         .to_string();
@@ -283,23 +293,31 @@ fn unseen_cell_skills_widen_exactly_and_read_what_demonstrations_recorded() {
     let task = TaskSpec::open_doors(vec![Color::Blue, Color::Red]);
     let demos = record_with_instructor(&task, 1, 41);
     let steps = &demos.demonstrations[0].steps;
-    assert!(steps.iter().all(|s| s.unseen_cells.len() == 4));
+    assert!(steps.iter().all(|s| matches!(
+        s.observation,
+        Observation::Grid {
+            unseen_cells: Some(_),
+            ..
+        }
+    )));
     let mut ep = Episode::from_layout(&demos.demonstrations[0].layout).unwrap();
-    let table = match_table(&[&new], &[steps], ActionMatch::Discrete).unwrap();
+    let table = match_table(&[&new], &[steps], 0.1).unwrap();
     for (t, step) in steps.iter().enumerate() {
         let acted = new.act_episodes(&[&ep])[0];
         assert_eq!(acted, old.act_episodes(&[&ep])[0], "step {t}");
         // The match table queries the skill on the recorded image, memory and counts.
         assert_eq!(
             table.matched[t] == 1.0,
-            acted as u8 == step.action,
+            Some(acted as usize) == step.action.discrete(),
             "step {t}"
         );
-        ep.step(firl::env::Action::from_index(step.action.into()).unwrap());
+        ep.step(firl::env::Action::from_index(step.action.discrete().unwrap()).unwrap());
     }
     let mut bare = steps.clone();
-    bare[2].unseen_cells.clear();
-    let err = match_table(&[&new], &[&bare], ActionMatch::Discrete)
+    if let Observation::Grid { unseen_cells, .. } = &mut bare[2].observation {
+        *unseen_cells = None;
+    }
+    let err = match_table(&[&new], &[&bare], 0.1)
         .err()
         .unwrap()
         .to_string();

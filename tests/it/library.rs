@@ -2,10 +2,10 @@
 //! tasks, demonstrations, a fit, acting, and a restart that finds everything again.
 
 use firl::demo::record_with_instructor;
-use firl::env::{Color, OBS_LEN, TaskSpec};
+use firl::env::{Color, TaskSpec};
 use firl::learn::firl::{FirlOptions, InputChoice};
-use firl::policy::SkillPackage;
-use firl::service::library::NewSkill;
+use firl::policy::{Observation, SkillPackage};
+use firl::service::library::{ActInput, NewSkill, RawStep};
 use firl::service::records::{SkillRefRecord, TaskRecord, now_ms};
 use firl::service::{Library, Limits, ServiceError};
 use firl::store::{BlobStore, Store, migrate};
@@ -117,13 +117,14 @@ fn skills_tasks_demos_fit_act_and_restart() {
         ));
         let demo = record_with_instructor(&spec, 1, 7).demonstrations.remove(0);
         // Bad input is refused with the field named, and nothing is stored.
-        let mut bad = demo.steps.clone();
-        bad[0].obs.pop();
+        let mut bad: Vec<RawStep> = demo.steps.iter().map(RawStep::from).collect();
+        bad[0].observation.pop();
         let err = block(lib.add_demo("red-door", String::new(), vec![], bad))
             .err()
             .unwrap();
         assert!(err.to_string().contains("steps[0].observation"), "{err}");
-        block(lib.add_demo("red-door", "instructor".into(), vec![], demo.steps.clone())).unwrap();
+        let steps = demo.steps.iter().map(RawStep::from).collect();
+        block(lib.add_demo("red-door", "instructor".into(), vec![], steps)).unwrap();
         assert_eq!(lib.demos("red-door").unwrap().len(), 1);
 
         let record = lib.fit_blocking("red-door", 1, &mut |_, _| true).unwrap();
@@ -141,13 +142,15 @@ fn skills_tasks_demos_fit_act_and_restart() {
         for seed in 0..40 {
             let mut ep = spec.generate(900_000 + seed);
             while !ep.is_done() {
-                let obs: [u8; OBS_LEN] = ep.observe();
-                let d = live
-                    .decide(&[obs], &[Vec::new()], &[ep.minimal_obs()], &[ep.features()])
-                    .unwrap()
-                    .remove(0);
+                let input = ActInput {
+                    observation: Observation::image(ep.observe()),
+                    minimal: ep.minimal_obs(),
+                    features: ep.features(),
+                };
+                let d = live.decide(&[input]).unwrap().remove(0);
                 assert_eq!(d.skill, 0, "weights {:?}", d.weights);
-                ep.step(firl::env::Action::from_index(d.action).unwrap());
+                let action = d.action.discrete().unwrap();
+                ep.step(firl::env::Action::from_index(action).unwrap());
             }
             successes += ep.is_success() as usize;
         }

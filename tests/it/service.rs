@@ -119,6 +119,7 @@ fn manifest(name: &str, bytes: &[u8], sizes: Vec<u32>) -> pb::SkillManifest {
             kind: "minigrid-egocentric".into(),
             shape: vec![7, 7, 3],
             scale: vec![10.0, 5.0, 2.0],
+            offset: Vec::new(),
         }),
         action: Some(pb::ActionSpec {
             kind: Some(pb::action_spec::Kind::Discrete(pb::DiscreteActions {
@@ -516,7 +517,7 @@ async fn bad_input_gets_the_right_status_and_loses_nothing() {
     expect(r, Code::InvalidArgument, "spec.name");
 
     let mut wrong_action = demo.clone();
-    wrong_action.steps[0].action = 9;
+    wrong_action.steps[0].action = firl::policy::SkillAction::Discrete(9);
     expect(
         client
             .upload_demo("t", &wrong_action, 4)
@@ -599,6 +600,7 @@ async fn bad_input_gets_the_right_status_and_loses_nothing() {
         kind: Some(pb::action_spec::Kind::Continuous(pb::ContinuousActions {
             low: vec![-1.0; 7],
             high: vec![1.0; 7],
+            tanh_squash: false,
         })),
     });
     put_skill(&mut client, cont, &b8).await.unwrap();
@@ -813,9 +815,10 @@ fn memory_skill(kind: MemoryInputs, color: &str) -> (pb::SkillManifest, Vec<u8>)
         labels: HashMap::new(),
         // The kind fixes the scale, so the client leaves it out.
         observation: Some(pb::ObservationSpec {
-            kind: spec.kind.clone(),
+            kind: spec.kind.name().into(),
             shape: vec![spec.len() as u32],
             scale: Vec::new(),
+            offset: Vec::new(),
         }),
         action: Some(pb::ActionSpec {
             kind: Some(pb::action_spec::Kind::Discrete(pb::DiscreteActions {
@@ -876,9 +879,19 @@ async fn memory_skills_fit_and_act(kind: MemoryInputs) {
 
     // A demonstration without what the skills read is refused, naming what is missing.
     let mut bare = demo.clone();
-    bare.steps.iter_mut().for_each(|s| match kind {
-        MemoryInputs::DoorsAndUnseen => s.unseen_cells.clear(),
-        _ => s.door_memory.clear(),
+    bare.steps.iter_mut().for_each(|s| {
+        let firl::policy::Observation::Grid {
+            door_memory,
+            unseen_cells,
+            ..
+        } = &mut s.observation
+        else {
+            unreachable!("grid demonstrations")
+        };
+        match kind {
+            MemoryInputs::DoorsAndUnseen => *unseen_cells = None,
+            _ => *door_memory = None,
+        }
     });
     let err = client.upload_demo("memory", &bare, 8).await.unwrap_err();
     let status = err.downcast_ref::<tonic::Status>().expect("a gRPC status");

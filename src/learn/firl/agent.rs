@@ -4,7 +4,7 @@
 use super::controller::{Controller, ControllerConfig, Selection};
 use super::fit::{FitConfig, FitData, FitReport, fit_controller};
 use super::loss::StepWeighting;
-use super::matching::{ActionMatch, MatchTable, SkillAction};
+use super::matching::{ActionMatch, MatchTable};
 use super::select::{FeatureSelection, decisive_steps, select_features};
 use crate::demo::DemoStep;
 use crate::env::memory::{MEMORY_LEN, MemoryInputs, UNSEEN_LEN};
@@ -12,7 +12,7 @@ use crate::env::task::FEATURE_NAMES;
 use crate::env::vec_env::scale_obs;
 use crate::env::{Action, Episode, OBS_LEN};
 use crate::learn::eval::Agent;
-use crate::policy::Skill;
+use crate::policy::{Observation, Skill};
 use anyhow::{Context, Result, bail};
 use burn::prelude::*;
 use rand::SeedableRng;
@@ -42,7 +42,11 @@ pub enum ControllerInput {
     Minimal {
         len: usize,
     },
-    Full,
+    /// The full observation: a MiniGrid image scaled by its maxima, or a float vector as sent.
+    Full {
+        #[serde(default = "image_len")]
+        len: usize,
+    },
     /// Feature indices into [`FEATURE_NAMES`] and the divisor applied to each.
     Features {
         indices: Vec<usize>,
@@ -55,7 +59,7 @@ impl ControllerInput {
     pub fn len(&self) -> usize {
         match self {
             ControllerInput::Minimal { len } => *len,
-            ControllerInput::Full => OBS_LEN,
+            ControllerInput::Full { len } => *len,
             ControllerInput::Features { indices, .. } => indices.len(),
         }
     }
@@ -65,14 +69,17 @@ impl ControllerInput {
     }
 
     /// The input row from a step's observation, minimal observation and features.
-    pub fn row(&self, obs: &[u8], minimal: &[f32], features: &[f32], out: &mut Vec<f32>) {
+    pub fn row(&self, obs: &Observation, minimal: &[f32], features: &[f32], out: &mut Vec<f32>) {
         match self {
             ControllerInput::Minimal { .. } => out.extend_from_slice(minimal),
-            ControllerInput::Full => {
-                let start = out.len();
-                out.resize(start + OBS_LEN, 0.0);
-                scale_obs(obs, &mut out[start..]);
-            }
+            ControllerInput::Full { .. } => match obs {
+                Observation::Grid { image, .. } => {
+                    let start = out.len();
+                    out.resize(start + OBS_LEN, 0.0);
+                    scale_obs(image, &mut out[start..]);
+                }
+                Observation::Vector(values) => out.extend_from_slice(values),
+            },
             ControllerInput::Features { indices, scale, .. } => {
                 out.extend(indices.iter().zip(scale).map(|(&i, s)| features[i] / s))
             }
@@ -80,12 +87,18 @@ impl ControllerInput {
     }
 }
 
+/// Controller inputs stored before `Full` carried its length read the MiniGrid image.
+fn image_len() -> usize {
+    OBS_LEN
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct FirlOptions {
     pub input: InputChoice,
     pub weighting: StepWeighting,
-    pub action_match: ActionMatch,
+    /// The match rule follows the pool's action spec; ε for continuous actions is
+    /// `fit.action_epsilon`.
     pub fit: FitConfig,
 }
 
@@ -94,7 +107,6 @@ impl Default for FirlOptions {
         FirlOptions {
             input: InputChoice::Minimal,
             weighting: StepWeighting::Reward,
-            action_match: ActionMatch::Discrete,
             fit: FitConfig::default(),
         }
     }
@@ -113,70 +125,77 @@ pub struct FirlModel {
 }
 
 /// The match table of one pool on some demonstrations: each skill is queried once, in one
-/// batch, on every demonstration step.
-pub fn match_table(
-    pool: &[&Skill],
-    demos: &[&[DemoStep]],
-    rule: ActionMatch,
-) -> Result<MatchTable> {
-    let mut obs = Vec::new();
-    let mut demo_actions = Vec::new();
-    for (d, demo) in demos.iter().enumerate() {
-        for (t, step) in demo.iter().enumerate() {
-            let raw: [u8; OBS_LEN] = step.obs.as_slice().try_into().with_context(|| {
-                format!(
-                    "demonstrations[{d}].steps[{t}].obs has {} values, expected {OBS_LEN}",
-                    step.obs.len()
-                )
-            })?;
-            obs.push(raw);
-            demo_actions.push(SkillAction::Discrete(usize::from(step.action)));
-        }
-    }
-    // The raw values each kind of skill reads after the image, on every step.
-    let memory_of = |kind: MemoryInputs, skill: &Skill| -> Result<Vec<i32>> {
-        let mut memory = Vec::with_capacity(obs.len() * kind.len());
-        for (d, demo) in demos.iter().enumerate() {
-            for (t, step) in demo.iter().enumerate() {
-                let values = step.memory_for(kind).with_context(|| match kind {
-                    MemoryInputs::DoorsAndUnseen => format!(
-                        "demonstrations[{d}].steps[{t}]: door_memory has {} values and unseen_cells {}, expected {MEMORY_LEN} and {UNSEEN_LEN}: skill {} reads both",
-                        step.door_memory.len(),
-                        step.unseen_cells.len(),
-                        skill.name()
-                    ),
-                    _ => format!(
-                        "demonstrations[{d}].steps[{t}].door_memory has {} values, expected {MEMORY_LEN}: skill {} reads the door memory",
-                        step.door_memory.len(),
-                        skill.name()
-                    ),
-                })?;
-                memory.extend(values);
-            }
-        }
-        Ok(memory)
+/// batch, on every demonstration step. Discrete actions match when equal, continuous ones
+/// within `epsilon` in units of each dimension's range (the pool's skills share bounds).
+pub fn match_table(pool: &[&Skill], demos: &[&[DemoStep]], epsilon: f32) -> Result<MatchTable> {
+    let Some(first) = pool.first() else {
+        bail!("pool: at least one skill is needed");
     };
-    // Built once per kind of skill in the pool, not once per skill.
-    let mut memories: Vec<(MemoryInputs, Vec<i32>)> = Vec::new();
-    let mut columns: Vec<Vec<SkillAction>> = Vec::with_capacity(pool.len());
-    for skill in pool {
-        let kind = skill.package.meta.observation.memory();
-        if !memories.iter().any(|(k, _)| *k == kind) {
-            memories.push((kind, memory_of(kind, skill)?));
-        }
-        let (_, memory) = memories
-            .iter()
-            .find(|(k, _)| *k == kind)
-            .expect("just built");
-        columns.push(
-            skill
-                .act_raw(&obs, memory)
-                .into_iter()
-                .map(|a| SkillAction::Discrete(a as usize))
-                .collect(),
-        );
+    let actions = &first.package.meta.action;
+    let rule = ActionMatch::for_actions(actions, epsilon);
+    let steps: Vec<(String, &DemoStep)> = demos
+        .iter()
+        .enumerate()
+        .flat_map(|(d, demo)| {
+            demo.iter()
+                .enumerate()
+                .map(move |(t, step)| (format!("demonstrations[{d}].steps[{t}]"), step))
+        })
+        .collect();
+    for (field, step) in &steps {
+        actions
+            .check(field, &step.action)
+            .map_err(anyhow::Error::msg)?;
     }
-    Ok(MatchTable::build(rule, &columns, &demo_actions))
+    let observations: Vec<&Observation> = steps.iter().map(|(_, s)| &s.observation).collect();
+    let mut columns = Vec::with_capacity(pool.len());
+    for skill in pool {
+        if !skill.package.meta.action.compatible(actions) {
+            bail!(
+                "pool: skill {} acts with {:?}, skill {} with {:?}",
+                skill.name(),
+                skill.package.meta.action,
+                first.name(),
+                actions
+            );
+        }
+        let spec = &skill.package.meta.observation;
+        if let Some((field, step)) = steps
+            .iter()
+            .find(|(_, s)| !s.observation.layout().fits(spec))
+        {
+            bail!("{}", missing_input(field, step, skill));
+        }
+        columns.push(skill.act(&observations));
+    }
+    let demo_actions: Vec<_> = steps.iter().map(|(_, s)| s.action.clone()).collect();
+    Ok(MatchTable::build(&rule, &columns, &demo_actions))
+}
+
+/// Why a demonstration step cannot be shown to `skill`.
+fn missing_input(field: &str, step: &DemoStep, skill: &Skill) -> String {
+    let spec = &skill.package.meta.observation;
+    match (&step.observation, spec.memory()) {
+        (
+            Observation::Grid {
+                door_memory: None, ..
+            },
+            MemoryInputs::Doors | MemoryInputs::DoorsAndUnseen,
+        ) => format!(
+            "{field}.door_memory: missing, expected {MEMORY_LEN} values: skill {} reads the door memory",
+            skill.name()
+        ),
+        (Observation::Grid { .. }, MemoryInputs::DoorsAndUnseen) => format!(
+            "{field}.unseen_cells: missing, expected {UNSEEN_LEN} values: skill {} reads the door memory and the unseen-cell counts",
+            skill.name()
+        ),
+        _ => format!(
+            "{field}.observation: {} values, but skill {} reads {}",
+            step.observation.to_values().len(),
+            skill.name(),
+            spec.layout().describe()
+        ),
+    }
 }
 
 /// Fits a controller for `pool` from `demos`.
@@ -194,7 +213,7 @@ pub fn fit_model_with(
     if demos.is_empty() {
         bail!("demonstrations: at least one is needed");
     }
-    let matches = match_table(pool, demos, opts.action_match)?;
+    let matches = match_table(pool, demos, opts.fit.action_epsilon)?;
     fit_on_table(matches, demos, opts, on_epoch)
 }
 
@@ -211,7 +230,13 @@ pub fn fit_on_table(
     let minimal_len = demos[0].first().map_or(0, |s| s.minimal_obs.len());
     let (input, selection) = match &opts.input {
         InputChoice::Minimal => (ControllerInput::Minimal { len: minimal_len }, None),
-        InputChoice::Full => (ControllerInput::Full, None),
+        InputChoice::Full => {
+            let len = demos[0].first().map_or(OBS_LEN, |s| match &s.observation {
+                Observation::Grid { .. } => OBS_LEN,
+                Observation::Vector(v) => v.len(),
+            });
+            (ControllerInput::Full { len }, None)
+        }
         InputChoice::Named { names } => {
             let indices = names
                 .iter()
@@ -240,7 +265,7 @@ pub fn fit_on_table(
     for (d, demo) in demos.iter().enumerate() {
         for (t, s) in demo.iter().enumerate() {
             let before = inputs.len();
-            input.row(&s.obs, &s.minimal_obs, &s.features, &mut inputs);
+            input.row(&s.observation, &s.minimal_obs, &s.features, &mut inputs);
             if inputs.len() - before != input.len() {
                 bail!("demonstrations[{d}].steps[{t}]: controller input has the wrong length");
             }
@@ -359,16 +384,20 @@ impl<'a> FirlAgent<'a> {
 
 impl Agent for FirlAgent<'_> {
     fn act(&mut self, episodes: &[&Episode]) -> Vec<Action> {
-        let obs: Vec<[u8; OBS_LEN]> = episodes.iter().map(|e| e.observe()).collect();
         let mut rows = Vec::with_capacity(episodes.len() * self.model.input.len());
-        for (e, o) in episodes.iter().zip(&obs) {
+        for e in episodes {
             let features = match self.model.input {
                 ControllerInput::Features { .. } => e.features(),
                 _ => Vec::new(),
             };
+            let obs = match self.model.input {
+                ControllerInput::Full { .. } => Observation::image(e.observe()),
+                // The row ignores the observation; skip rendering it.
+                _ => Observation::Vector(Vec::new()),
+            };
             self.model
                 .input
-                .row(o, &e.minimal_obs(), &features, &mut rows);
+                .row(&obs, &e.minimal_obs(), &features, &mut rows);
         }
         let w = self.model.weights(&rows, episodes.len());
         let k = self.pool.len();

@@ -22,6 +22,10 @@ pub struct FitConfig {
     /// Stop as soon as the loss is at or below this.
     pub target_loss: f64,
     pub seed: u64,
+    /// ε of the match indicator for continuous actions: a skill's action matches the
+    /// demonstrated one when their distance, in units of each dimension's range, is at most
+    /// this ([`super::matching::ActionMatch`]). Unused for discrete actions.
+    pub action_epsilon: f32,
 }
 
 impl Default for FitConfig {
@@ -34,6 +38,7 @@ impl Default for FitConfig {
             min_delta: 1e-3,
             target_loss: 1e-4,
             seed: 0,
+            action_epsilon: super::matching::DEFAULT_ACTION_EPSILON,
         }
     }
 }

@@ -3,38 +3,51 @@
 //! computed once per demonstration and reused for every epoch (and every refit that keeps
 //! the skill).
 
-use serde::{Deserialize, Serialize};
+pub use crate::policy::SkillAction;
+use crate::policy::action::ActionSpec;
 
-/// One action, as a skill outputs it or a demonstration records it.
-#[derive(Clone, Debug, PartialEq)]
-pub enum SkillAction {
-    Discrete(usize),
-    Continuous(Vec<f32>),
-}
+/// ε's default: a continuous skill action matches a demonstrated one within 0.1 of each
+/// dimension's range (Euclidean, in those units).
+pub const DEFAULT_ACTION_EPSILON: f32 = 0.1;
 
 /// How actions are compared.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case", tag = "kind")]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub enum ActionMatch {
     /// Equal indices (greedy skill action vs demonstrated action).
     #[default]
     Discrete,
-    /// Euclidean distance at most `epsilon`.
-    Continuous { epsilon: f32 },
+    /// `‖a_i − a^d‖ ≤ epsilon`, the distance in units of each dimension's range of `spec`
+    /// ([`ActionSpec::distance`]).
+    Continuous { epsilon: f32, spec: ActionSpec },
 }
 
 impl ActionMatch {
+    /// The rule for a pool of skills acting with `spec`.
+    pub fn for_actions(spec: &ActionSpec, epsilon: f32) -> ActionMatch {
+        match spec {
+            ActionSpec::Discrete { .. } => ActionMatch::Discrete,
+            ActionSpec::Continuous { .. } => ActionMatch::Continuous {
+                epsilon,
+                spec: spec.clone(),
+            },
+        }
+    }
+
+    /// The distance behind the indicator (continuous rules; `None` for discrete ones or
+    /// actions of another kind or size).
+    pub fn distance(&self, skill: &SkillAction, demo: &SkillAction) -> Option<f32> {
+        match self {
+            ActionMatch::Discrete => None,
+            ActionMatch::Continuous { spec, .. } => spec.distance(skill, demo),
+        }
+    }
+
     /// The indicator for one pair; actions of different kinds or lengths never match.
     pub fn matches(&self, skill: &SkillAction, demo: &SkillAction) -> bool {
         match (self, skill, demo) {
             (ActionMatch::Discrete, SkillAction::Discrete(a), SkillAction::Discrete(b)) => a == b,
-            (
-                ActionMatch::Continuous { epsilon },
-                SkillAction::Continuous(a),
-                SkillAction::Continuous(b),
-            ) if a.len() == b.len() => {
-                let dist = a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f32>();
-                dist.sqrt() <= *epsilon
+            (ActionMatch::Continuous { epsilon, .. }, _, _) => {
+                self.distance(skill, demo).is_some_and(|d| d <= *epsilon)
             }
             _ => false,
         }
@@ -47,12 +60,15 @@ pub struct MatchTable {
     pub steps: usize,
     pub skills: usize,
     pub matched: Vec<f32>,
+    /// For continuous actions, the distance behind each entry (same layout; `NaN` where the
+    /// actions could not be compared); empty for discrete ones.
+    pub distances: Vec<f32>,
 }
 
 impl MatchTable {
     /// `skill_actions[i][t]` is skill `i`'s action on step `t`.
     pub fn build(
-        rule: ActionMatch,
+        rule: &ActionMatch,
         skill_actions: &[Vec<SkillAction>],
         demo_actions: &[SkillAction],
     ) -> MatchTable {
@@ -61,6 +77,7 @@ impl MatchTable {
             steps,
             skills: 0,
             matched: vec![0.0; 0],
+            distances: Vec::new(),
         };
         for column in skill_actions {
             table.push_skill(rule, column, demo_actions);
@@ -71,31 +88,54 @@ impl MatchTable {
     /// Adds one skill's column (lifelong learning: the other columns are kept as they are).
     pub fn push_skill(
         &mut self,
-        rule: ActionMatch,
+        rule: &ActionMatch,
         actions: &[SkillAction],
         demo_actions: &[SkillAction],
     ) {
         assert_eq!(actions.len(), self.steps, "one skill action per demo step");
         let k = self.skills;
+        let continuous = matches!(rule, ActionMatch::Continuous { .. });
         let mut matched = vec![0.0; self.steps * (k + 1)];
+        let mut distances = vec![0.0; if continuous { self.steps * (k + 1) } else { 0 }];
         for t in 0..self.steps {
-            matched[t * (k + 1)..t * (k + 1) + k].copy_from_slice(self.row(t));
-            matched[t * (k + 1) + k] = rule.matches(&actions[t], &demo_actions[t]) as u8 as f32;
+            let row = t * (k + 1);
+            matched[row..row + k].copy_from_slice(self.row(t));
+            matched[row + k] = rule.matches(&actions[t], &demo_actions[t]) as u8 as f32;
+            if continuous {
+                distances[row..row + k].copy_from_slice(self.distance_row(t));
+                distances[row + k] = rule
+                    .distance(&actions[t], &demo_actions[t])
+                    .unwrap_or(f32::NAN);
+            }
         }
         self.matched = matched;
+        self.distances = distances;
         self.skills = k + 1;
+    }
+
+    /// The distances of step `t` to each skill's action (empty for discrete actions).
+    pub fn distance_row(&self, step: usize) -> &[f32] {
+        if self.distances.is_empty() {
+            return &[];
+        }
+        &self.distances[step * self.skills..(step + 1) * self.skills]
     }
 
     /// Keeps the listed skill columns, in the given order (pool edits).
     pub fn select_skills(&self, columns: &[usize]) -> MatchTable {
         let mut matched = Vec::with_capacity(self.steps * columns.len());
+        let mut distances = Vec::new();
         for t in 0..self.steps {
             matched.extend(columns.iter().map(|&c| self.row(t)[c]));
+            if !self.distances.is_empty() {
+                distances.extend(columns.iter().map(|&c| self.distance_row(t)[c]));
+            }
         }
         MatchTable {
             steps: self.steps,
             skills: columns.len(),
             matched,
+            distances,
         }
     }
 
@@ -111,6 +151,7 @@ impl MatchTable {
     pub fn append(&mut self, other: &MatchTable) {
         assert_eq!(self.skills, other.skills, "same pool");
         self.matched.extend_from_slice(&other.matched);
+        self.distances.extend_from_slice(&other.distances);
         self.steps += other.steps;
     }
 
@@ -135,30 +176,56 @@ mod tests {
             vec![Discrete(2), Discrete(5), Discrete(1)],
             vec![Discrete(1), Discrete(5), Discrete(0)],
         ];
-        let table = MatchTable::build(ActionMatch::Discrete, &skills, &demo);
+        let table = MatchTable::build(&ActionMatch::Discrete, &skills, &demo);
         assert_eq!(table.matched, vec![1.0, 0.0, 1.0, 1.0, 0.0, 1.0]);
         assert_eq!(table.coverage(), 1.0);
     }
 
     #[test]
-    fn continuous_indicator_uses_the_threshold() {
-        let rule = ActionMatch::Continuous { epsilon: 0.5 };
+    fn continuous_indicator_uses_the_threshold_in_range_units() {
+        let spec = ActionSpec::continuous(vec![-1.0, 0.0], vec![1.0, 1.0]);
+        let rule = ActionMatch::for_actions(&spec, 0.5);
         let demo = Continuous(vec![0.0, 0.0]);
-        assert!(rule.matches(&Continuous(vec![0.3, 0.4]), &demo)); // distance exactly 0.5
-        assert!(!rule.matches(&Continuous(vec![0.3, 0.41]), &demo));
+        // (0.6 / 2)² + 0.4² = 0.25: distance exactly 0.5 matches.
+        assert!(rule.matches(&Continuous(vec![0.6, 0.4]), &demo));
+        assert!(!rule.matches(&Continuous(vec![0.6, 0.41]), &demo));
         assert!(!rule.matches(&Continuous(vec![0.0]), &demo));
         assert!(!rule.matches(&Discrete(0), &demo));
+        let skills = vec![
+            vec![Continuous(vec![0.6, 0.4]), Continuous(vec![1.0, 1.0])],
+            vec![Continuous(vec![-1.0, 0.0]), Continuous(vec![0.8, 0.9])],
+        ];
+        let demos = vec![demo, Continuous(vec![1.0, 1.0])];
+        let table = MatchTable::build(&rule, &skills, &demos);
+        // Step 0: skill 0 at 0.5, skill 1 at 0.5 (1/2 in the first dimension's units).
+        // Step 1: skill 0 matches exactly, skill 1 at sqrt(0.1² + 0.1²).
+        assert_eq!(table.matched, vec![1.0, 1.0, 1.0, 1.0]);
+        let want = [0.5, 0.5, 0.0, 0.02f32.sqrt()];
+        assert!(
+            table
+                .distances
+                .iter()
+                .zip(want)
+                .all(|(d, w)| (d - w).abs() < 1e-6),
+            "{:?}",
+            table.distances
+        );
+        let tight = MatchTable::build(&ActionMatch::for_actions(&spec, 0.2), &skills, &demos);
+        assert_eq!(tight.matched, vec![0.0, 0.0, 1.0, 1.0]);
+        let kept = tight.select_skills(&[1]);
+        assert_eq!(kept.matched, vec![0.0, 1.0]);
+        assert!((kept.distance_row(1)[0] - 0.02f32.sqrt()).abs() < 1e-6);
     }
 
     #[test]
     fn adding_a_skill_keeps_existing_columns() {
         let demo = vec![Discrete(1), Discrete(2)];
         let mut table = MatchTable::build(
-            ActionMatch::Discrete,
+            &ActionMatch::Discrete,
             &[vec![Discrete(1), Discrete(0)]],
             &demo,
         );
-        table.push_skill(ActionMatch::Discrete, &[Discrete(0), Discrete(2)], &demo);
+        table.push_skill(&ActionMatch::Discrete, &[Discrete(0), Discrete(2)], &demo);
         assert_eq!(table.matched, vec![1.0, 0.0, 0.0, 1.0]);
         assert_eq!(table.select_skills(&[1]).matched, vec![0.0, 1.0]);
     }

@@ -162,7 +162,7 @@ mod tests {
                 }
             }
         }
-        let table = MatchTable::build(ActionMatch::Discrete, &skill_cols, &demo);
+        let table = MatchTable::build(&ActionMatch::Discrete, &skill_cols, &demo);
         let names = ["flag_a", "flag_b", "step", "constant", "noise"]
             .map(String::from)
             .to_vec();
