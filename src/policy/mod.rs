@@ -5,6 +5,7 @@ pub mod action;
 pub mod cell_mlp;
 pub mod mlp;
 pub mod observation;
+pub mod sb3;
 pub mod skill;
 
 pub use action::{ActionSpec, SkillAction};

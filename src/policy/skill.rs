@@ -144,7 +144,7 @@ fn f32s(view: &TensorView<'_>, name: &str) -> Result<Vec<f32>> {
 }
 
 /// One `Linear` layer from its weight (`[out, in]`) and bias (`[out]`) tensors.
-fn linear_layer(st: &SafeTensors<'_>, wname: &str, bname: &str) -> Result<LayerWeights> {
+pub(crate) fn linear_layer(st: &SafeTensors<'_>, wname: &str, bname: &str) -> Result<LayerWeights> {
     let w = st
         .tensor(wname)
         .with_context(|| format!("missing tensor {wname}"))?;

@@ -6,7 +6,7 @@ use crate::demo::DemoStep;
 use crate::env::OBS_MAX;
 use crate::learn::firl::{FirlOptions, InputChoice, StepWeighting};
 use crate::policy::{
-    ActionSpec, Activation, MlpConfig, ObservationKind, ObservationSpec, SkillAction,
+    ActionSpec, Activation, LayerWeights, MlpConfig, ObservationKind, ObservationSpec, SkillAction,
 };
 use crate::service::error::{ServiceResult, invalid};
 use crate::service::library::RawStep;
@@ -127,10 +127,18 @@ pub fn parse_action_spec(a: Option<&pb::ActionSpec>) -> ServiceResult<ActionSpec
     Ok(spec)
 }
 
-pub fn network(n: Option<&pb::NetworkConfig>) -> ServiceResult<MlpConfig> {
-    let n = n.ok_or_else(|| invalid("manifest.network: required"))?;
-    let activation = match n.activation.as_str() {
-        "" | "tanh" => Activation::Tanh,
+/// A manifest's network config; empty sizes are read from the uploaded layers, an empty
+/// activation is `default_activation`.
+pub fn network(
+    n: Option<&pb::NetworkConfig>,
+    layers: &[LayerWeights],
+    default_activation: Activation,
+) -> ServiceResult<MlpConfig> {
+    let pb::NetworkConfig { sizes, activation } =
+        n.ok_or_else(|| invalid("manifest.network: required"))?;
+    let activation = match activation.as_str() {
+        "" => default_activation,
+        "tanh" => Activation::Tanh,
         "relu" => Activation::Relu,
         other => {
             return Err(invalid(format!(
@@ -138,8 +146,17 @@ pub fn network(n: Option<&pb::NetworkConfig>) -> ServiceResult<MlpConfig> {
             )));
         }
     };
-    let cfg =
-        MlpConfig::new(n.sizes.iter().map(|&s| s as usize).collect()).with_activation(activation);
+    let sizes: Vec<usize> = if sizes.is_empty() {
+        layers
+            .first()
+            .map(|l| l.inputs)
+            .into_iter()
+            .chain(layers.iter().map(|l| l.outputs))
+            .collect()
+    } else {
+        sizes.iter().map(|&s| s as usize).collect()
+    };
+    let cfg = MlpConfig::new(sizes).with_activation(activation);
     cfg.validate()
         .map_err(|e| invalid(format!("manifest.network.sizes: {e}")))?;
     Ok(cfg)

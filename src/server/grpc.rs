@@ -8,7 +8,9 @@ use crate::api::v1::{
     acting_server, demonstrations_server, fits_server, skills_server, tasks_server,
 };
 use crate::policy::SkillAction;
+use crate::policy::sb3::{Sb3Policy, weights_from_sb3};
 use crate::policy::skill::{weights_from_safetensors, weights_from_torch_sequential};
+use crate::policy::{ActionSpec, Activation};
 use crate::service::Library;
 use crate::service::error::{ServiceError, invalid};
 use crate::service::library::{ActInput, LiveController, NewSkill};
@@ -32,6 +34,33 @@ pub struct Api {
 
 fn err(e: ServiceError) -> Status {
     e.into()
+}
+
+/// An SB3 actor's action is what SB3's `predict` returns only with the matching output step:
+/// SAC and TD3 squash with tanh, DQN is discrete.
+fn check_sb3_action(policy: Sb3Policy, action: &ActionSpec) -> Result<(), ServiceError> {
+    match (policy, action) {
+        (Sb3Policy::Dqn, ActionSpec::Continuous { .. }) => Err(invalid(
+            "manifest.action: a DQN policy has discrete actions",
+        )),
+        (Sb3Policy::Sac | Sb3Policy::Td3, ActionSpec::Discrete { .. }) => Err(invalid(format!(
+            "manifest.action: a {} actor has continuous actions",
+            policy.name()
+        ))),
+        (_, ActionSpec::Continuous { tanh_squash, .. }) if *tanh_squash != policy.squashes() => {
+            Err(invalid(format!(
+                "manifest.action.continuous.tanh_squash: a {} actor {}, so set it to {}",
+                policy.name(),
+                if policy.squashes() {
+                    "squashes its output with tanh before rescaling it to the bounds"
+                } else {
+                    "outputs the mean, which SB3 clips to the bounds"
+                },
+                policy.squashes()
+            )))
+        }
+        _ => Ok(()),
+    }
 }
 
 /// Records the task and skill a request concerns on its span (created per request in
@@ -94,19 +123,36 @@ impl skills_server::Skills for Api {
                 weights.len()
             ))));
         }
-        let layers = match pb::WeightsFormat::try_from(m.weights_format) {
-            Ok(pb::WeightsFormat::FirlSafetensors) => weights_from_safetensors(&weights),
-            Ok(pb::WeightsFormat::TorchSequentialSafetensors) => weights_from_torch_sequential(&weights),
-            _ => return Err(err(invalid("manifest.weights_format: choose FIRL_SAFETENSORS or TORCH_SEQUENTIAL_SAFETENSORS"))),
+        let decoded = match pb::WeightsFormat::try_from(m.weights_format) {
+            Ok(pb::WeightsFormat::FirlSafetensors) => {
+                weights_from_safetensors(&weights).map(|l| (l, None))
+            }
+            Ok(pb::WeightsFormat::TorchSequentialSafetensors) => {
+                weights_from_torch_sequential(&weights).map(|l| (l, None))
+            }
+            Ok(pb::WeightsFormat::Sb3PolicySafetensors) => {
+                weights_from_sb3(&weights).map(|(l, p)| (l, Some(p)))
+            }
+            _ => {
+                return Err(err(invalid(
+                    "manifest.weights_format: choose FIRL_SAFETENSORS, TORCH_SEQUENTIAL_SAFETENSORS or SB3_POLICY_SAFETENSORS",
+                )));
+            }
+        };
+        let (layers, sb3) = decoded.map_err(|e| err(invalid(format!("weights_chunk: {e:#}"))))?;
+        let default_activation = sb3.map_or(Activation::Tanh, Sb3Policy::default_activation);
+        let action = convert::parse_action_spec(m.action.as_ref()).map_err(err)?;
+        if let Some(policy) = sb3 {
+            check_sb3_action(policy, &action).map_err(err)?;
         }
-        .map_err(|e| err(invalid(format!("weights_chunk: {e:#}"))))?;
         let new = NewSkill {
             name: m.name.clone(),
             description: m.description.clone(),
             labels: m.labels.clone().into_iter().collect(),
             observation: convert::observation_spec(m.observation.as_ref()).map_err(err)?,
-            action: convert::parse_action_spec(m.action.as_ref()).map_err(err)?,
-            network: convert::network(m.network.as_ref()).map_err(err)?,
+            action,
+            network: convert::network(m.network.as_ref(), &layers, default_activation)
+                .map_err(err)?,
             weights: layers,
         };
         let record = self.lib.put_skill(new).await.map_err(err)?;

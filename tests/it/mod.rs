@@ -4,4 +4,5 @@ mod learning;
 mod library;
 mod pool_check;
 mod reproduce;
+mod sb3;
 mod service;
