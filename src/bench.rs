@@ -41,7 +41,10 @@ pub fn env_bench(iters: usize) -> Vec<(String, f64)> {
         black_box(ep.step(actions[k % actions.len()]));
         k += 1;
     });
-    rows.push(("step (no observation)".to_string(), step_only));
+    rows.push((
+        "step (no observation; door memory and explored cells recorded)".to_string(),
+        step_only,
+    ));
 
     // The world's dynamics alone: the rest of an episode step is the task's scoring and the
     // updates of the door memory and the explored cells.
@@ -53,6 +56,23 @@ pub fn env_bench(iters: usize) -> Vec<(String, f64)> {
     rows.push((
         "  of which the world's dynamics (no scoring, no agent records)".to_string(),
         world_only,
+    ));
+
+    // What a memoryless policy's episode pays: no records are kept.
+    let mut bare = spec.generate(0);
+    bare.track(MemoryInputs::None);
+    let bare_step = best_ns(5, iters, || {
+        if bare.is_done() {
+            seed += 1;
+            bare = spec.generate(seed);
+            bare.track(MemoryInputs::None);
+        }
+        black_box(bare.step(actions[k % actions.len()]));
+        k += 1;
+    });
+    rows.push((
+        "  the same tracking nothing (a memoryless policy's episode)".to_string(),
+        bare_step,
     ));
 
     let mut obs = [0u8; OBS_LEN];
@@ -218,6 +238,23 @@ pub fn service_bench(requests: usize, seconds: f64) -> anyhow::Result<()> {
             lat.push(t.elapsed().as_secs_f64() * 1e6);
         }
         let floor = time("Ping (gRPC floor, unary)", &mut lat);
+        // The acting work itself, in process: controller lookup, decode, controller and skill.
+        let live = server.lib.live_controller("bench", 0)?;
+        let values = obs.observation.clone();
+        let mut lat = Vec::with_capacity(requests);
+        for _ in 0..requests {
+            let t = Instant::now();
+            let live = server.lib.live_controller("bench", 0)?;
+            let input = crate::service::library::ActInput {
+                observation: live.decode("observation", &values)?,
+                minimal: obs.minimal.clone(),
+                features: Vec::new(),
+            };
+            black_box(live.decide(std::slice::from_ref(&input))?);
+            lat.push(t.elapsed().as_secs_f64() * 1e6);
+        }
+        time("  acting work in process", &mut lat);
+        drop(live);
         let mut lat = act_latencies(&mut client, &obs, requests).await?;
         let act = time("Act (unary)", &mut lat);
         lat.clear();
@@ -231,7 +268,11 @@ pub fn service_bench(requests: usize, seconds: f64) -> anyhow::Result<()> {
         }
         drop(tx);
         let stream = time("ActStream (per step)", &mut lat);
-        println!("ratios to the floor: Act {:.2}x, ActStream {:.2}x", act / floor, stream / floor);
+        println!(
+            "ratios to the floor: Act {:.2}x, ActStream {:.2}x (targets: Act <= 1.20x, ActStream <= 1.10x)",
+            act / floor,
+            stream / floor
+        );
         // Act while fits run back to back in the background (fits use the blocking pool).
         let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
         let (mut fitter, flag) = (client.clone(), stop.clone());
@@ -268,7 +309,11 @@ pub fn service_bench(requests: usize, seconds: f64) -> anyhow::Result<()> {
             for h in handles {
                 total += h.await??;
             }
-            println!("Act throughput, {clients:>2} concurrent clients: {:>8.0} actions/s", total as f64 / seconds);
+            println!(
+                "Act throughput, {clients:>2} concurrent clients: {:>8.0} actions/s{}",
+                total as f64 / seconds,
+                if clients == 8 { " (target >= 20000)" } else { "" }
+            );
         }
         println!(
             "fit latency, upload of one demo → new controller version ({} fits, 1–6 demos): p50 {:.1} ms, max {:.1} ms",

@@ -3,7 +3,7 @@
 
 use super::grid::{Action, Cell, Color, DoorState, OBS_LEN, World};
 use super::layout::Layout;
-use super::memory::{DoorMemory, ExploredCells};
+use super::memory::{DoorMemory, ExploredCells, MemoryInputs};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -243,12 +243,21 @@ pub struct Episode {
     memory: DoorMemory,
     /// The cells seen so far this episode (see `memory::ExploredCells`), likewise the agent's.
     explored: ExploredCells,
+    /// Which of the two records are kept up to date (all, unless the episode serves a
+    /// policy that reads less: see [`Episode::track`]).
+    tracks: MemoryInputs,
 }
 
-/// Records what the agent in `world` sees now in its door memory and explored cells; one
-/// visibility computation serves both, and none is made when neither could change.
-fn update_records(world: &World, memory: &mut DoorMemory, explored: &mut ExploredCells) {
-    let (doors, cells) = (memory.may_change(world), explored.may_change(world));
+/// Records what the agent in `world` sees now in the records `tracks` keeps; one visibility
+/// computation serves both, and none is made when neither could change.
+fn update_records(
+    world: &World,
+    memory: &mut DoorMemory,
+    explored: &mut ExploredCells,
+    tracks: MemoryInputs,
+) {
+    let doors = tracks != MemoryInputs::None && memory.may_change(world);
+    let cells = tracks == MemoryInputs::DoorsAndUnseen && explored.may_change(world);
     if doors || cells {
         let visible = world.visible_cells();
         if doors {
@@ -275,7 +284,8 @@ impl Episode {
         let free = order.is_empty();
         let mut memory = DoorMemory::empty(&world);
         let mut explored = ExploredCells::empty(world.size());
-        update_records(&world, &mut memory, &mut explored);
+        let tracks = MemoryInputs::DoorsAndUnseen;
+        update_records(&world, &mut memory, &mut explored, tracks);
         Episode {
             world,
             order,
@@ -287,7 +297,23 @@ impl Episode {
             success: false,
             memory,
             explored,
+            tracks,
         }
+    }
+
+    /// Keeps only the records a policy reading `reads` needs up to date from now on, so an
+    /// episode pays only for what it observes (a memoryless policy's episode updates neither).
+    /// Both records start again from the current view; call it before the first step.
+    pub fn track(&mut self, reads: MemoryInputs) {
+        self.tracks = reads;
+        self.memory = DoorMemory::empty(&self.world);
+        self.explored = ExploredCells::empty(self.world.size());
+        update_records(&self.world, &mut self.memory, &mut self.explored, reads);
+    }
+
+    /// The records this episode keeps up to date.
+    pub fn tracks(&self) -> MemoryInputs {
+        self.tracks
     }
 
     /// An episode from an explicit layout: its task order (if any) with `max_steps = (N+1)(size−2)`.
@@ -342,7 +368,12 @@ impl Episode {
         assert!(!self.done, "step called on a finished episode");
         let event = self.world.step(action);
         self.steps += 1;
-        update_records(&self.world, &mut self.memory, &mut self.explored);
+        update_records(
+            &self.world,
+            &mut self.memory,
+            &mut self.explored,
+            self.tracks,
+        );
         let mut t = Transition::default();
         if self.order.is_empty() {
             return t;

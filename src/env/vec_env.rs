@@ -49,7 +49,15 @@ impl VecEnv {
     /// `n` episodes of `spec`; every episode seed is drawn from a stream seeded by `seed`.
     pub fn new(spec: TaskSpec, n: usize, seed: u64) -> VecEnv {
         let mut seeds = ChaCha8Rng::seed_from_u64(seed);
-        let episodes: Vec<Episode> = (0..n).map(|_| spec.generate(seeds.random())).collect();
+        // Observations are the image alone until `memory_inputs` says otherwise, so the
+        // episodes keep no records.
+        let episodes: Vec<Episode> = (0..n)
+            .map(|_| {
+                let mut ep = spec.generate(seeds.random());
+                ep.track(MemoryInputs::None);
+                ep
+            })
+            .collect();
         VecEnv {
             spec,
             visited: vec![Vec::new(); episodes.len()],
@@ -104,6 +112,7 @@ impl VecEnv {
         self.prior_sighting_share = prior_sighting_share.clamp(0.0, 1.0);
         self.prior_view_share = prior_view_share.clamp(0.0, 1.0);
         for ep in &mut self.episodes {
+            ep.track(memory);
             add_priors(
                 &mut self.seeds,
                 self.memory,
@@ -120,12 +129,16 @@ impl VecEnv {
 
     fn next_episode(&mut self) -> Episode {
         let mut ep = self.spec.generate(self.seeds.random());
+        ep.track(self.memory);
         if self.hidden_start_share > 0.0 && self.seeds.random_bool(self.hidden_start_share) {
             // A few draws suffice (about half of the starts have the door out of view); the
             // cap keeps a task whose door is always in view from spinning.
             for _ in 0..64 {
                 match ep.order().get(ep.progress()) {
-                    Some(&c) if ep.sees_door(c) => ep = self.spec.generate(self.seeds.random()),
+                    Some(&c) if ep.sees_door(c) => {
+                        ep = self.spec.generate(self.seeds.random());
+                        ep.track(self.memory);
+                    }
                     _ => break,
                 }
             }

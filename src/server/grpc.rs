@@ -13,7 +13,7 @@ use crate::policy::skill::{weights_from_safetensors, weights_from_torch_sequenti
 use crate::policy::{ActionSpec, Activation};
 use crate::service::Library;
 use crate::service::error::{ServiceError, invalid};
-use crate::service::library::{ActInput, LiveController, NewSkill};
+use crate::service::library::{ActInput, Decision, LiveController, NewSkill};
 use crate::service::records::SkillRefRecord;
 use std::pin::Pin;
 use std::sync::Arc;
@@ -457,6 +457,30 @@ fn act_input(
     })
 }
 
+/// Batches up to this many observations are decided on the async worker itself: a few tens
+/// of microseconds of CPU, less than the hand-off to the blocking pool costs. Larger batches
+/// go to the blocking pool so they cannot stall other requests.
+const INLINE_ACT_BATCH: usize = 4;
+
+fn responses(live: &LiveController, decisions: Vec<Decision>) -> Vec<pb::ActResponse> {
+    decisions
+        .into_iter()
+        .map(|d| {
+            let (action, continuous_action) = match d.action {
+                SkillAction::Discrete(a) => (a as u32, Vec::new()),
+                SkillAction::Continuous(a) => (0, a),
+            };
+            pb::ActResponse {
+                action,
+                continuous_action,
+                skill: Some(convert::pb_skill_ref(&live.record.skills[d.skill])),
+                weights: d.weights,
+                controller_version: live.record.version,
+            }
+        })
+        .collect()
+}
+
 impl Api {
     async fn decide(
         &self,
@@ -468,26 +492,13 @@ impl Api {
             .acquire()
             .await
             .map_err(|_| Status::unavailable("shutting down"))?;
+        if inputs.len() <= INLINE_ACT_BATCH {
+            let decisions = live.decide(&inputs).map_err(err)?;
+            return Ok(responses(&live, decisions));
+        }
         tokio::task::spawn_blocking(move || {
             let decisions = live.decide(&inputs)?;
-            Ok::<_, ServiceError>(
-                decisions
-                    .into_iter()
-                    .map(|d| {
-                        let (action, continuous_action) = match d.action {
-                            SkillAction::Discrete(a) => (a as u32, Vec::new()),
-                            SkillAction::Continuous(a) => (0, a),
-                        };
-                        pb::ActResponse {
-                            action,
-                            continuous_action,
-                            skill: Some(convert::pb_skill_ref(&live.record.skills[d.skill])),
-                            weights: d.weights,
-                            controller_version: live.record.version,
-                        }
-                    })
-                    .collect(),
-            )
+            Ok::<_, ServiceError>(responses(&live, decisions))
         })
         .await
         .map_err(|e| Status::internal(format!("acting task failed: {e}")))?

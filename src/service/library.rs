@@ -148,11 +148,22 @@ pub fn validate_name(field: &str, name: &str) -> ServiceResult<()> {
     }
 }
 
+/// The current-controller cache. `generation` counts invalidations: a reader that resolved
+/// a controller from the database inserts it only if no invalidation happened since it began
+/// (checked under the write lock), so a controller replaced meanwhile is never cached.
+#[derive(Default)]
+struct CurrentControllers {
+    by_task: HashMap<String, Arc<LiveController>>,
+    generation: u64,
+}
+
 pub struct Library {
     pub store: Store,
     pub limits: Limits,
     skills: RwLock<HashMap<(String, u32), Arc<Skill>>>,
     controllers: RwLock<HashMap<(String, u32), Arc<LiveController>>>,
+    /// Each task's current controller, so acting reads no record per request.
+    current: RwLock<CurrentControllers>,
     /// Serialises read-modify-write of task records.
     task_lock: Mutex<()>,
 }
@@ -164,6 +175,7 @@ impl Library {
             limits,
             skills: RwLock::default(),
             controllers: RwLock::default(),
+            current: RwLock::default(),
             task_lock: Mutex::new(()),
         }
     }
@@ -343,6 +355,8 @@ impl Library {
             &record,
         )?;
         self.store.durable().await?;
+        // Controllers pin their versions, but which one is current may follow from it.
+        self.forget_current(None);
         Ok(record)
     }
 
@@ -470,7 +484,20 @@ impl Library {
             }
         }
         self.store.durable().await?;
+        self.forget_current(Some(name));
         Ok(())
+    }
+
+    /// Drops cached current controllers (one task's, or all), after the change is stored.
+    fn forget_current(&self, task: Option<&str>) {
+        let mut current = self.current.write().expect("lock");
+        current.generation += 1;
+        match task {
+            Some(t) => {
+                current.by_task.remove(t);
+            }
+            None => current.by_task.clear(),
+        }
     }
 
     // ------------------------------------------------------------ demonstrations
@@ -661,8 +688,39 @@ impl Library {
         })
     }
 
-    /// A controller ready to act (cached; controller versions are immutable).
+    /// A controller ready to act: version 0 is the task's current one. Resolved from memory
+    /// when cached (no record is read or decoded per request); controller versions are
+    /// immutable, and the current one is forgotten whenever it changes.
     pub fn live_controller(&self, task: &str, version: u32) -> ServiceResult<Arc<LiveController>> {
+        if version == 0 {
+            let generation = {
+                let current = self.current.read().expect("lock");
+                if let Some(live) = current.by_task.get(task) {
+                    return Ok(live.clone());
+                }
+                current.generation
+            };
+            let live = self.load_controller(task, 0)?;
+            let mut current = self.current.write().expect("lock");
+            if current.generation == generation {
+                current.by_task.insert(task.to_string(), live.clone());
+            }
+            return Ok(live);
+        }
+        if let Some(c) = self
+            .controllers
+            .read()
+            .expect("lock")
+            .get(&(task.to_string(), version))
+        {
+            return Ok(c.clone());
+        }
+        self.load_controller(task, version)
+    }
+
+    /// Reads a controller's record (0: the current one) and loads it with its pool (cached
+    /// by version).
+    fn load_controller(&self, task: &str, version: u32) -> ServiceResult<Arc<LiveController>> {
         let record = self.controller_record(task, version)?;
         let key = (task.to_string(), record.version);
         if let Some(c) = self.controllers.read().expect("lock").get(&key) {
