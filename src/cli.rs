@@ -36,6 +36,9 @@ pub enum Command {
     /// Benchmarks (printed figures; compare numbers from one run only).
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// The buttons world (continuous robot-like task): skills, demonstrations, baselines.
+    #[command(subcommand)]
+    Robot(crate::robot::cli::RobotCommand),
     /// Train an OpenOneDoor(colour) skill with PPO and write a skill package.
     TrainSkill(TrainSkillArgs),
     /// Fit a FIRL controller over the six colour skills from a demonstration file and print
@@ -458,6 +461,7 @@ pub fn run(cli: Cli) -> Result<()> {
         }
         Command::Env(cmd) => run_env(cmd),
         Command::Demo(cmd) => run_demo(cmd),
+        Command::Robot(cmd) => crate::robot::cli::run(cmd),
         Command::TrainSkill(args) => run_train_skill(args),
         Command::Reproduce(args) => run_reproduce(args),
         Command::Fit(args) => run_fit(args),

@@ -12,6 +12,7 @@ pub mod env;
 pub mod learn;
 pub mod policy;
 pub mod reproduce;
+pub mod robot;
 pub mod server;
 pub mod service;
 pub mod store;

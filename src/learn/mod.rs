@@ -4,6 +4,7 @@ pub mod apex;
 pub mod bc;
 pub mod eval;
 pub mod firl;
+pub mod gaussian_ppo;
 pub mod grad;
 pub mod init;
 pub mod pool_check;

@@ -1,0 +1,687 @@
+//! PPO with a diagonal Gaussian policy for continuous actions, on burn's flex backend: an actor
+//! MLP that outputs the mean, a state-independent learnable `log_std`, a separate critic MLP,
+//! vectorised seeded environments behind [`ContinuousEnvs`], GAE, clipped surrogate, value
+//! loss, entropy bonus, minibatch epochs, advantage normalisation, global gradient-norm
+//! clipping (`learn::grad`) and an optionally annealed learning rate.
+//!
+//! Actions are sampled from the Gaussian and clipped to [−1, 1] for the environment; the
+//! unclipped sample is kept for the log-probability (as Stable-Baselines3 does). The greedy
+//! policy is the mean, clipped.
+
+use super::grad::clip_grad_norm;
+use super::init::orthogonal_mlp;
+use crate::policy::{Activation, Mlp, MlpConfig};
+use burn::module::Param;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::prelude::*;
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+
+/// `ln(2π) / 2`.
+const HALF_LN_TAU: f32 = 0.918_938_5;
+
+/// Outcome of one batched step for one environment.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct EnvStep {
+    /// The reward to learn from (the task's plus any training-only shaping).
+    pub reward: f32,
+    /// The episode ended on this step (success, failure or step limit); the environment has
+    /// already started the next one.
+    pub done: bool,
+    /// Set when the episode ended on this step.
+    pub finished: Option<EpisodeEnd>,
+}
+
+/// A finished episode, as the task scores it (without shaping).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EpisodeEnd {
+    pub task_return: f32,
+    pub length: usize,
+    pub success: bool,
+}
+
+/// A batch of independent continuous-action environments stepped together, each starting a
+/// fresh seeded episode when one ends.
+pub trait ContinuousEnvs {
+    fn len(&self) -> usize;
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    fn obs_len(&self) -> usize;
+    fn action_len(&self) -> usize;
+    /// Writes every environment's observation (`len() × obs_len()`, row-major).
+    fn observe(&mut self, out: &mut [f32]);
+    /// Steps every environment with its row of `actions` (`len() × action_len()`, each value in
+    /// [−1, 1]).
+    fn step(&mut self, actions: &[f32], out: &mut Vec<EnvStep>);
+}
+
+/// A greedy evaluation's summary.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GreedyEval {
+    pub episodes: usize,
+    pub seed: u64,
+    pub success_rate: f64,
+    pub mean_return: f64,
+    pub mean_length: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GaussianPpoConfig {
+    pub total_steps: u64,
+    pub n_envs: usize,
+    pub n_steps: usize,
+    pub epochs: usize,
+    pub minibatches: usize,
+    pub learning_rate: f64,
+    pub anneal_lr: bool,
+    pub gamma: f32,
+    pub gae_lambda: f32,
+    pub clip: f32,
+    pub entropy_coef: f32,
+    pub value_coef: f32,
+    pub max_grad_norm: f32,
+    pub hidden: Vec<usize>,
+    /// Starting value of every action dimension's `log_std`.
+    pub init_log_std: f32,
+    pub seed: u64,
+    /// Greedy evaluation every this many env steps (0: never), with the evaluator given to
+    /// [`train`].
+    pub eval_every: u64,
+    /// Stop early once a periodic greedy evaluation reaches this success rate.
+    pub stop_at_success: Option<f64>,
+    /// Return the actor of the best periodic greedy evaluation rather than the last one.
+    pub keep_best: bool,
+}
+
+impl Default for GaussianPpoConfig {
+    fn default() -> Self {
+        GaussianPpoConfig {
+            total_steps: 1_000_000,
+            n_envs: 16,
+            n_steps: 128,
+            epochs: 4,
+            minibatches: 4,
+            learning_rate: 3e-4,
+            anneal_lr: true,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            clip: 0.2,
+            entropy_coef: 0.0,
+            value_coef: 0.5,
+            max_grad_norm: 0.5,
+            hidden: vec![64, 64],
+            init_log_std: -0.5,
+            seed: 0,
+            eval_every: 0,
+            stop_at_success: None,
+            keep_best: true,
+        }
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct GaussianActorCritic {
+    pub actor: Mlp,
+    pub critic: Mlp,
+    /// One per action dimension, independent of the state.
+    pub log_std: Param<Tensor<1>>,
+}
+
+/// One row of the learning curve.
+#[derive(Clone, Debug, Serialize)]
+pub struct CurvePoint {
+    pub env_steps: u64,
+    pub wall_seconds: f64,
+    /// Over training episodes finished since the previous point (stochastic policy, task
+    /// rewards without shaping).
+    pub mean_return: f64,
+    pub success_rate: f64,
+    pub episodes: usize,
+    pub policy_loss: f32,
+    pub value_loss: f32,
+    pub entropy: f32,
+    /// Mean standard deviation of the policy.
+    pub std: f32,
+    pub greedy: Option<GreedyEval>,
+}
+
+impl CurvePoint {
+    /// The header of [`CurvePoint::line`]'s columns.
+    pub const HEADER: &str = "    steps     secs   return  success      std  greedy";
+
+    /// One learning-curve line for logs.
+    pub fn line(&self) -> String {
+        let greedy = self.greedy.as_ref().map_or(String::new(), |g| {
+            format!("{:.1}% (len {:.1})", 100.0 * g.success_rate, g.mean_length)
+        });
+        format!(
+            "{:>9} {:>8.1} {:>8.3} {:>7.1}% {:>8.3}  {greedy}",
+            self.env_steps,
+            self.wall_seconds,
+            self.mean_return,
+            100.0 * self.success_rate,
+            self.std
+        )
+    }
+}
+
+pub struct GaussianPpoOutcome {
+    /// The mean network (the greedy policy before clipping).
+    pub actor: Mlp,
+    pub actor_config: MlpConfig,
+    /// The policy's `log_std` at the end of training.
+    pub log_std: Vec<f32>,
+    /// Env steps at which the returned actor was taken.
+    pub selected_at: u64,
+    /// The greedy evaluation of the returned actor, when one ran.
+    pub selected_eval: Option<GreedyEval>,
+    pub env_steps: u64,
+    pub wall_seconds: f64,
+    pub curve: Vec<CurvePoint>,
+}
+
+/// Log-density of `action` under the diagonal Gaussian (`mean`, `exp(log_std)`).
+pub fn log_prob(action: &[f32], mean: &[f32], log_std: &[f32]) -> f32 {
+    action
+        .iter()
+        .zip(mean)
+        .zip(log_std)
+        .map(|((a, m), s)| {
+            let z = (a - m) / s.exp();
+            -0.5 * z * z - s - HALF_LN_TAU
+        })
+        .sum()
+}
+
+/// Differential entropy of the diagonal Gaussian with `log_std`.
+pub fn entropy(log_std: &[f32]) -> f32 {
+    log_std.iter().map(|s| 0.5 + HALF_LN_TAU + s).sum()
+}
+
+/// [`log_prob`] of each row: `actions` and `mean` are `[m, d]`, `log_std` is `[d]`; → `[m]`.
+pub fn log_prob_rows(actions: Tensor<2>, mean: Tensor<2>, log_std: Tensor<1>) -> Tensor<1> {
+    let [m, d] = mean.dims();
+    let log_std = log_std.reshape([1, d]).repeat_dim(0, m);
+    let z = (actions - mean) / log_std.clone().exp();
+    (z.square().mul_scalar(-0.5) - log_std)
+        .sum_dim(1)
+        .reshape([m])
+        .sub_scalar(HALF_LN_TAU * d as f32)
+}
+
+/// [`entropy`] as a one-element tensor.
+pub fn entropy_tensor(log_std: Tensor<1>) -> Tensor<1> {
+    let d = log_std.dims()[0];
+    log_std
+        .sum()
+        .reshape([1])
+        .add_scalar((0.5 + HALF_LN_TAU) * d as f32)
+}
+
+/// Greedy actions of a mean network for `batch` observation rows: the mean, clipped.
+pub fn greedy_actions(net: &Mlp, device: &Device, obs: &[f32], batch: usize) -> Vec<f32> {
+    if batch == 0 {
+        return Vec::new();
+    }
+    let mut out = net.forward_rows(obs, batch, device);
+    out.iter_mut().for_each(|a| *a = clip_action(*a));
+    out
+}
+
+fn clip_action(a: f32) -> f32 {
+    if a.is_nan() { 0.0 } else { a.clamp(-1.0, 1.0) }
+}
+
+fn scalar(t: Tensor<1>) -> f32 {
+    t.into_scalar::<f32>()
+}
+
+fn to_vec(t: Tensor<1>) -> Vec<f32> {
+    t.into_data().try_into_vec::<f32>().expect("f32 values")
+}
+
+/// A periodic greedy evaluation of a mean network.
+pub type Evaluator<'a> = dyn FnMut(&Mlp) -> GreedyEval + 'a;
+
+/// The rollout buffer of one update.
+struct Rollout {
+    obs: Vec<f32>,
+    /// Unclipped samples, `batch × action_len`.
+    actions: Vec<f32>,
+    logps: Vec<f32>,
+    /// `(n_steps + 1) × n_envs`: the last row bootstraps.
+    values: Vec<f32>,
+    rewards: Vec<f32>,
+    dones: Vec<bool>,
+}
+
+/// Statistics of finished training episodes since the last curve point.
+#[derive(Default)]
+struct EpisodeStats {
+    returns: Vec<f64>,
+    successes: usize,
+}
+
+/// Trains a Gaussian policy on `envs`; `evaluate` (when given) runs the periodic greedy
+/// evaluations, and `on_point` sees every curve point as it is produced.
+pub fn train(
+    envs: &mut dyn ContinuousEnvs,
+    cfg: &GaussianPpoConfig,
+    mut evaluate: Option<&mut Evaluator<'_>>,
+    on_point: &mut dyn FnMut(&CurvePoint),
+) -> GaussianPpoOutcome {
+    let started = std::time::Instant::now();
+    let train_dev = Device::flex().autodiff();
+    let infer_dev = Device::flex();
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let (n, t_len) = (envs.len(), cfg.n_steps);
+    let (obs_len, act_len) = (envs.obs_len(), envs.action_len());
+    let sizes = |out: usize| [vec![obs_len], cfg.hidden.clone(), vec![out]].concat();
+    let actor_config = MlpConfig::new(sizes(act_len)).with_activation(Activation::Tanh);
+    let critic_config = MlpConfig::new(sizes(1)).with_activation(Activation::Tanh);
+    let actor = actor_config
+        .init_with(
+            &orthogonal_mlp(&actor_config.sizes, 0.01, &mut rng),
+            &train_dev,
+        )
+        .expect("consistent shapes");
+    let critic = critic_config
+        .init_with(
+            &orthogonal_mlp(&critic_config.sizes, 1.0, &mut rng),
+            &train_dev,
+        )
+        .expect("consistent shapes");
+    let log_std = Param::from_tensor(Tensor::<1>::from_data(
+        TensorData::new(vec![cfg.init_log_std; act_len], [act_len]),
+        &train_dev,
+    ));
+    let mut model = GaussianActorCritic {
+        actor,
+        critic,
+        log_std,
+    };
+    let mut optim = AdamConfig::new().with_epsilon(1e-5).init();
+
+    let batch = n * t_len;
+    let minibatch = (batch / cfg.minibatches.max(1)).max(1);
+    let updates = cfg.total_steps.div_ceil(batch as u64).max(1);
+    let mut buf = Rollout {
+        obs: vec![0.0; (t_len + 1) * n * obs_len],
+        actions: vec![0.0; batch * act_len],
+        logps: vec![0.0; batch],
+        values: vec![0.0; (t_len + 1) * n],
+        rewards: vec![0.0; batch],
+        dones: vec![false; batch],
+    };
+    let mut stats = EpisodeStats::default();
+    let (mut env_steps, mut next_eval) = (0u64, cfg.eval_every);
+    let mut curve = Vec::new();
+    let mut best: Option<(GreedyEval, Mlp, u64)> = None;
+    let mut last_eval = None;
+    // Each rollout starts from the last row of the previous one.
+    envs.observe(&mut buf.obs[t_len * n * obs_len..]);
+
+    for update in 0..updates {
+        let lr = if cfg.anneal_lr {
+            cfg.learning_rate * (1.0 - update as f64 / updates as f64)
+        } else {
+            cfg.learning_rate
+        };
+        rollout(
+            envs, &model, &infer_dev, &mut rng, &mut buf, &mut stats, t_len,
+        );
+        env_steps += batch as u64;
+        let (adv, returns) = advantages(&buf, cfg, n, t_len);
+        let (updated, (pl, vl, en)) = update_epochs(
+            model,
+            &mut optim,
+            &buf,
+            &adv,
+            &returns,
+            (cfg, lr, minibatch, obs_len, act_len),
+            &mut rng,
+            &train_dev,
+        );
+        model = updated;
+
+        let mut greedy = None;
+        if let Some(eval) = evaluate.as_deref_mut()
+            && cfg.eval_every > 0
+            && env_steps >= next_eval
+        {
+            next_eval += cfg.eval_every;
+            let net = inference_copy(&model.actor, &actor_config, &infer_dev);
+            let r = eval(&net);
+            if cfg.keep_best
+                && best
+                    .as_ref()
+                    .is_none_or(|(b, _, _)| r.success_rate >= b.success_rate)
+            {
+                best = Some((r.clone(), net, env_steps));
+            }
+            last_eval = Some(r.clone());
+            greedy = Some(r);
+        }
+        let std_now = to_vec(model.log_std.val().exp());
+        let point = CurvePoint {
+            env_steps,
+            wall_seconds: started.elapsed().as_secs_f64(),
+            mean_return: stats.returns.iter().sum::<f64>() / stats.returns.len().max(1) as f64,
+            success_rate: stats.successes as f64 / stats.returns.len().max(1) as f64,
+            episodes: stats.returns.len(),
+            policy_loss: pl,
+            value_loss: vl,
+            entropy: en,
+            std: std_now.iter().sum::<f32>() / act_len as f32,
+            greedy,
+        };
+        stats = EpisodeStats::default();
+        on_point(&point);
+        let reached = point
+            .greedy
+            .as_ref()
+            .is_some_and(|g| cfg.stop_at_success.is_some_and(|s| g.success_rate >= s));
+        curve.push(point);
+        if reached {
+            break;
+        }
+    }
+    let log_std = to_vec(model.log_std.val());
+    let (actor, selected_at, selected_eval) = match best {
+        Some((eval, net, at)) => (net, at, Some(eval)),
+        None => (
+            inference_copy(&model.actor, &actor_config, &infer_dev),
+            env_steps,
+            last_eval,
+        ),
+    };
+    GaussianPpoOutcome {
+        actor,
+        actor_config,
+        log_std,
+        selected_at,
+        selected_eval,
+        env_steps,
+        wall_seconds: started.elapsed().as_secs_f64(),
+        curve,
+    }
+}
+
+/// The actor's weights on the inference device.
+fn inference_copy(actor: &Mlp, config: &MlpConfig, device: &Device) -> Mlp {
+    config
+        .init_with(&actor.valid().export(), device)
+        .expect("exported shapes")
+}
+
+/// Fills `buf` with `t_len` steps of every environment, sampling from the current policy.
+fn rollout(
+    envs: &mut dyn ContinuousEnvs,
+    model: &GaussianActorCritic,
+    device: &Device,
+    rng: &mut ChaCha8Rng,
+    buf: &mut Rollout,
+    stats: &mut EpisodeStats,
+    t_len: usize,
+) {
+    let (n, obs_len, act_len) = (envs.len(), envs.obs_len(), envs.action_len());
+    let actor = model.actor.valid();
+    let critic = model.critic.valid();
+    let log_std = to_vec(model.log_std.val());
+    let std: Vec<f32> = log_std.iter().map(|s| s.exp()).collect();
+    let mut clipped = vec![0f32; n * act_len];
+    let mut out = Vec::with_capacity(n);
+    // The first row is already observed (the last row of the previous rollout).
+    let last = t_len * n * obs_len;
+    buf.obs.copy_within(last..last + n * obs_len, 0);
+    for t in 0..t_len {
+        let rows = &buf.obs[t * n * obs_len..(t + 1) * n * obs_len];
+        let mean = actor.forward_rows(rows, n, device);
+        let v = critic.forward_rows(rows, n, device);
+        buf.values[t * n..(t + 1) * n].copy_from_slice(&v);
+        for k in 0..n {
+            let i = t * n + k;
+            let m = &mean[k * act_len..(k + 1) * act_len];
+            let a = &mut buf.actions[i * act_len..(i + 1) * act_len];
+            for j in 0..act_len {
+                a[j] = m[j] + std[j] * rng.sample::<f32, _>(StandardNormal);
+                clipped[k * act_len + j] = clip_action(a[j]);
+            }
+            buf.logps[i] = log_prob(a, m, &log_std);
+        }
+        envs.step(&clipped, &mut out);
+        for (k, s) in out.iter().enumerate() {
+            buf.rewards[t * n + k] = s.reward;
+            buf.dones[t * n + k] = s.done;
+            if let Some(end) = s.finished {
+                stats.returns.push(end.task_return as f64);
+                stats.successes += end.success as usize;
+            }
+        }
+        envs.observe(&mut buf.obs[(t + 1) * n * obs_len..(t + 2) * n * obs_len]);
+    }
+    let v = critic.forward_rows(&buf.obs[last..], n, device);
+    buf.values[t_len * n..].copy_from_slice(&v);
+}
+
+/// Generalised advantage estimation and the value targets; a step limit is treated as a
+/// termination (the observations carry no clock).
+fn advantages(
+    buf: &Rollout,
+    cfg: &GaussianPpoConfig,
+    n: usize,
+    t_len: usize,
+) -> (Vec<f32>, Vec<f32>) {
+    let mut adv = vec![0f32; n * t_len];
+    for k in 0..n {
+        let mut gae = 0.0;
+        for t in (0..t_len).rev() {
+            let i = t * n + k;
+            let nonterminal = if buf.dones[i] { 0.0 } else { 1.0 };
+            let delta =
+                buf.rewards[i] + cfg.gamma * buf.values[i + n] * nonterminal - buf.values[i];
+            gae = delta + cfg.gamma * cfg.gae_lambda * nonterminal * gae;
+            adv[i] = gae;
+        }
+    }
+    let returns = adv.iter().zip(&buf.values).map(|(a, v)| a + v).collect();
+    (adv, returns)
+}
+
+/// The PPO epochs over one rollout; returns the updated model and the last minibatch's policy
+/// loss, value loss and entropy.
+#[allow(clippy::too_many_arguments)]
+fn update_epochs(
+    mut model: GaussianActorCritic,
+    optim: &mut ModuleOptimizer,
+    buf: &Rollout,
+    adv: &[f32],
+    returns: &[f32],
+    (cfg, lr, minibatch, obs_len, act_len): (&GaussianPpoConfig, f64, usize, usize, usize),
+    rng: &mut ChaCha8Rng,
+    device: &Device,
+) -> (GaussianActorCritic, (f32, f32, f32)) {
+    let batch = adv.len();
+    let mut order: Vec<usize> = (0..batch).collect();
+    let (mut pl, mut vl, mut en) = (0.0, 0.0, 0.0);
+    for _ in 0..cfg.epochs {
+        order.shuffle(rng);
+        for mb in order.chunks(minibatch) {
+            let m = mb.len();
+            let gather = |src: &[f32], w: usize| {
+                let mut v = Vec::with_capacity(m * w);
+                for &i in mb {
+                    v.extend_from_slice(&src[i * w..(i + 1) * w]);
+                }
+                v
+            };
+            let mut mb_adv: Vec<f32> = mb.iter().map(|&i| adv[i]).collect();
+            let mean = mb_adv.iter().sum::<f32>() / m as f32;
+            let std = (mb_adv.iter().map(|a| (a - mean).powi(2)).sum::<f32>()
+                / (m as f32 - 1.0).max(1.0))
+            .sqrt();
+            mb_adv
+                .iter_mut()
+                .for_each(|a| *a = (*a - mean) / (std + 1e-8));
+            let t2 =
+                |v: Vec<f32>, w: usize| Tensor::<2>::from_data(TensorData::new(v, [m, w]), device);
+            let t1 = |v: Vec<f32>| Tensor::<1>::from_data(TensorData::new(v, [m]), device);
+            let x = t2(gather(&buf.obs, obs_len), obs_len);
+            let actions = t2(gather(&buf.actions, act_len), act_len);
+            let old_logp = t1(mb.iter().map(|&i| buf.logps[i]).collect());
+            let ret = t1(mb.iter().map(|&i| returns[i]).collect());
+            let adv_t = t1(mb_adv);
+
+            let mu = model.actor.forward(x.clone());
+            let logp = log_prob_rows(actions, mu, model.log_std.val());
+            let ratio = (logp - old_logp).exp();
+            let surr1 = ratio.clone() * adv_t.clone();
+            let surr2 = ratio.clamp(1.0 - cfg.clip, 1.0 + cfg.clip) * adv_t;
+            let policy_loss = surr1.min_pair(surr2).mean().neg();
+            let entropy = entropy_tensor(model.log_std.val());
+            let value = model.critic.forward(x).reshape([m]);
+            let value_loss = (value - ret).square().mean().mul_scalar(0.5);
+            let loss = policy_loss.clone() - entropy.clone().mul_scalar(cfg.entropy_coef)
+                + value_loss.clone().mul_scalar(cfg.value_coef);
+            let mut grads = GradientsParams::from_grads(loss.backward(), &model);
+            clip_grad_norm(&model, &mut grads, cfg.max_grad_norm);
+            model = optim.step(lr, model, grads);
+            pl = scalar(policy_loss);
+            vl = scalar(value_loss);
+            en = scalar(entropy);
+        }
+    }
+    (model, (pl, vl, en))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gaussian_log_prob_and_entropy_match_hand_computed_values() {
+        // One dimension: N(0.5, e^-1) at 1.0: z = 0.5 e, log p = −z²/2 + 1 − ln(2π)/2.
+        let z = 0.5 * 1f32.exp();
+        let one = -0.5 * z * z + 1.0 - 0.918_938_5;
+        let two = -0.5 * 0.25 - 0.0 - 0.918_938_5; // N(0, 1) at −0.5
+        let lp = log_prob(&[1.0, -0.5], &[0.5, 0.0], &[-1.0, 0.0]);
+        assert!((lp - (one + two)).abs() < 1e-5, "{lp}");
+        // Entropy: Σ (1/2 + ln(2π)/2 + log σ) = 2·1.4189385 − 1.
+        let h = entropy(&[-1.0, 0.0]);
+        assert!((h - (2.0 * 1.418_938_5 - 1.0)).abs() < 1e-5, "{h}");
+        // The tensor forms agree with the host ones.
+        let dev = Device::flex();
+        let t2 = |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [2, 2]), &dev);
+        let log_std = Tensor::<1>::from_data(TensorData::new(vec![-1.0, 0.0], [2]), &dev);
+        let rows = log_prob_rows(
+            t2(vec![1.0, -0.5, 0.5, 0.0]),
+            t2(vec![0.5, 0.0, 0.5, 0.0]),
+            log_std.clone(),
+        );
+        let rows = to_vec(rows);
+        assert!((rows[0] - lp).abs() < 1e-5, "{rows:?}");
+        // At the mean: only the normalisers.
+        assert!(
+            (rows[1] - (1.0 - 2.0 * 0.918_938_5)).abs() < 1e-5,
+            "{rows:?}"
+        );
+        assert!((scalar(entropy_tensor(log_std)) - h).abs() < 1e-5);
+    }
+
+    /// A trivial task: the observation is a target in [−0.8, 0.8], the reward for an action is
+    /// `−(a − target)²`, and every episode is one step long.
+    struct Target {
+        targets: Vec<f32>,
+        rng: ChaCha8Rng,
+    }
+
+    impl ContinuousEnvs for Target {
+        fn len(&self) -> usize {
+            self.targets.len()
+        }
+        fn obs_len(&self) -> usize {
+            1
+        }
+        fn action_len(&self) -> usize {
+            1
+        }
+        fn observe(&mut self, out: &mut [f32]) {
+            out.copy_from_slice(&self.targets);
+        }
+        fn step(&mut self, actions: &[f32], out: &mut Vec<EnvStep>) {
+            out.clear();
+            for (t, a) in self.targets.iter_mut().zip(actions) {
+                let r = -(a - *t).powi(2);
+                out.push(EnvStep {
+                    reward: r,
+                    done: true,
+                    finished: Some(EpisodeEnd {
+                        task_return: r,
+                        length: 1,
+                        success: r > -0.01,
+                    }),
+                });
+                *t = self.rng.random_range(-0.8..0.8);
+            }
+        }
+    }
+
+    fn greedy_error(net: &Mlp) -> f64 {
+        let dev = Device::flex();
+        let xs: Vec<f32> = (0..17).map(|k| -0.8 + 0.1 * k as f32).collect();
+        let a = greedy_actions(net, &dev, &xs, xs.len());
+        xs.iter()
+            .zip(&a)
+            .map(|(x, a)| ((x - a) as f64).powi(2))
+            .sum::<f64>()
+            / xs.len() as f64
+    }
+
+    #[test]
+    fn tiny_run_learns_a_trivial_task() {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let targets = (0..16).map(|_| rng.random_range(-0.8..0.8)).collect();
+        let mut envs = Target { targets, rng };
+        let cfg = GaussianPpoConfig {
+            total_steps: 16 * 32 * 40,
+            n_steps: 32,
+            epochs: 4,
+            minibatches: 4,
+            learning_rate: 3e-3,
+            hidden: vec![16],
+            gamma: 0.0,
+            seed: 3,
+            eval_every: 16 * 32 * 10,
+            ..GaussianPpoConfig::default()
+        };
+        let mut evals = Vec::new();
+        let mut eval = |net: &Mlp| {
+            let e = greedy_error(net);
+            evals.push(e);
+            GreedyEval {
+                episodes: 17,
+                seed: 0,
+                success_rate: -e,
+                mean_return: -e,
+                mean_length: 1.0,
+            }
+        };
+        let mut points = Vec::new();
+        let out = train(&mut envs, &cfg, Some(&mut eval), &mut |p| {
+            points.push(p.clone())
+        });
+        assert_eq!(out.env_steps, 16 * 32 * 40);
+        assert_eq!(points.len(), 40);
+        let (first, last) = (points[0].mean_return, points[39].mean_return);
+        // An untrained policy (mean ≈ 0, σ ≈ 0.6) loses about E[t²] + σ² ≈ 0.57.
+        assert!(first < -0.3, "{first}");
+        assert!(last > -0.1, "stochastic return {first} -> {last}");
+        assert!(points[39].std < points[0].std, "σ shrinks");
+        assert_eq!(evals.len(), 4);
+        assert!(greedy_error(&out.actor) < 0.02, "{evals:?}");
+    }
+}

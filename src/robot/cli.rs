@@ -1,0 +1,303 @@
+//! `firl robot …`: the buttons world's commands (train and evaluate skills, record
+//! demonstrations, show a layout, the flat-PPO and behaviour-cloning baselines).
+
+use super::demo::{self, DemoFile};
+use super::skills::{
+    self, BcConfig, EVAL_SEED, behaviour_cloning, evaluate_net, flat_ppo, load_skill, save_skill,
+    skill_config, skill_net, skill_package, train_on,
+};
+use super::task::{TaskKind, TaskSpec};
+use super::vec_env::Shaping;
+use super::{OBS_LEN, OBS_NAMES};
+use crate::env::Color;
+use crate::learn::gaussian_ppo::{CurvePoint, GreedyEval};
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand};
+use std::path::PathBuf;
+
+#[derive(Subcommand, Debug)]
+pub enum RobotCommand {
+    /// Train a "press the <colour> button" skill (PressOne) with Gaussian PPO and write a skill
+    /// package (plus robot.json with its training record and held-out evaluation).
+    TrainSkill(TrainSkillArgs),
+    /// Evaluate a buttons-world skill greedily on held-out PressOne episodes of its colour.
+    EvalSkill {
+        skill: PathBuf,
+        #[arg(long, default_value_t = 1000)]
+        episodes: usize,
+        #[arg(long, default_value_t = EVAL_SEED)]
+        seed: u64,
+    },
+    /// Demonstrations recorded by the instructor.
+    #[command(subcommand)]
+    Demo(RobotDemoCommand),
+    /// Print a seeded layout as text, with its observation.
+    Show {
+        #[command(flatten)]
+        task: RobotTaskArgs,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+    /// Baseline: Gaussian PPO trained directly on the task; prints its held-out success.
+    FlatPpo {
+        #[command(flatten)]
+        task: RobotTaskArgs,
+        #[arg(long, default_value_t = 1_000_000)]
+        steps: u64,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, default_value_t = 1000)]
+        episodes: usize,
+    },
+    /// Baseline: behaviour cloning of instructor demonstrations (MSE on the actions from the
+    /// full observation); prints its held-out success.
+    Bc {
+        #[command(flatten)]
+        task: RobotTaskArgs,
+        /// Demonstrations to learn from (seeds `seed`, `seed + 1`, …).
+        #[arg(long, default_value_t = 1)]
+        demos: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, default_value_t = 200)]
+        epochs: usize,
+        #[arg(long, default_value_t = 1000)]
+        episodes: usize,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+pub enum RobotDemoCommand {
+    /// Record instructor demonstrations (failed episodes are skipped and counted).
+    Record {
+        #[command(flatten)]
+        task: RobotTaskArgs,
+        #[arg(long, default_value_t = 1)]
+        episodes: usize,
+        /// Base seed; episode i uses seed + i.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+/// Which button task: an ordered list (`--order red,green,blue`, PressButtons) or one colour
+/// (`--color red`, PressOne among 2–4 others).
+#[derive(Args, Debug, Clone)]
+pub struct RobotTaskArgs {
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "red,green,blue",
+        conflicts_with = "color"
+    )]
+    pub order: Vec<Color>,
+    #[arg(long)]
+    pub color: Option<Color>,
+    /// Extra unpressed buttons of other colours (PressButtons); pressing one fails.
+    #[arg(long, default_value_t = 1)]
+    pub distractors: usize,
+    #[arg(long, default_value_t = 0)]
+    pub min_walls: usize,
+    #[arg(long, default_value_t = 2)]
+    pub max_walls: usize,
+}
+
+impl RobotTaskArgs {
+    pub fn spec(&self) -> Result<TaskSpec> {
+        let mut spec = match self.color {
+            Some(c) => TaskSpec::press_one(c),
+            None => TaskSpec {
+                kind: TaskKind::PressButtons {
+                    order: self.order.clone(),
+                    distractors: self.distractors,
+                },
+                ..TaskSpec::press_buttons(self.order.clone())
+            },
+        };
+        spec.min_walls = self.min_walls;
+        spec.max_walls = self.max_walls;
+        spec.validate().map_err(anyhow::Error::msg)?;
+        Ok(spec)
+    }
+}
+
+#[derive(Args, Debug)]
+pub struct TrainSkillArgs {
+    #[arg(long)]
+    pub color: Color,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    #[arg(long, default_value_t = 1_000_000)]
+    pub steps: u64,
+    #[arg(long, default_value_t = 16)]
+    pub envs: usize,
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f64,
+    #[arg(long, value_delimiter = ',', default_value = "64,64")]
+    pub hidden: Vec<usize>,
+    #[arg(long, default_value_t = 100_000)]
+    pub eval_every: u64,
+    /// Episodes of each periodic greedy evaluation (their own seeds).
+    #[arg(long, default_value_t = 200)]
+    pub eval_episodes: usize,
+    /// Held-out episodes of the final evaluation (from the evaluation seed).
+    #[arg(long, default_value_t = 1000)]
+    pub final_episodes: usize,
+    /// Training-only shaping: reward per metre of progress toward the button.
+    #[arg(long, default_value_t = 1.0)]
+    pub progress: f32,
+    /// Stop once a periodic evaluation reaches this success rate (e.g. 0.99).
+    #[arg(long)]
+    pub stop_at: Option<f64>,
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+fn eval_line(e: &GreedyEval) -> String {
+    format!(
+        "greedy success {:.1}% over {} held-out episodes (seeds {}..), mean return {:.3}, mean length {:.1}",
+        100.0 * e.success_rate,
+        e.episodes,
+        e.seed,
+        e.mean_return,
+        e.mean_length
+    )
+}
+
+pub fn run(cmd: RobotCommand) -> Result<()> {
+    match cmd {
+        RobotCommand::TrainSkill(args) => train_skill(args),
+        RobotCommand::EvalSkill {
+            skill,
+            episodes,
+            seed,
+        } => {
+            let (package, record) = load_skill(&skill)?;
+            let spec = match record {
+                Some(r) => r.task,
+                None => {
+                    let color = package
+                        .meta
+                        .name
+                        .strip_prefix("press-")
+                        .and_then(|c| c.parse::<Color>().ok())
+                        .context("no robot.json and the name is not press-<colour>")?;
+                    TaskSpec::press_one(color)
+                }
+            };
+            let e = evaluate_net(&skill_net(&package)?, &spec, episodes, seed);
+            println!("{}: {spec}: {}", package.meta.name, eval_line(&e));
+            Ok(())
+        }
+        RobotCommand::Demo(RobotDemoCommand::Record {
+            task,
+            episodes,
+            seed,
+            out,
+        }) => {
+            let spec = task.spec()?;
+            let file = demo::record(&spec, episodes, seed);
+            let steps: usize = file.demonstrations.iter().map(|d| d.steps.len()).sum();
+            file.save(&out)?;
+            println!(
+                "{spec}: recorded {} of {} episodes ({} skipped), {steps} steps, to {}",
+                file.demonstrations.len(),
+                file.attempted,
+                file.skipped,
+                out.display()
+            );
+            Ok(())
+        }
+        RobotCommand::Show { task, seed } => {
+            let spec = task.spec()?;
+            let ep = spec.generate(seed);
+            println!("{spec}, seed {seed} (# wall, letter button, capital pressed, @ agent)");
+            print!("{}", ep.world.render_text(60));
+            let obs = ep.observe();
+            for (name, v) in OBS_NAMES.iter().zip(&obs[..OBS_LEN]) {
+                println!("{name:>15} {v:>7.3}");
+            }
+            Ok(())
+        }
+        RobotCommand::FlatPpo {
+            task,
+            steps,
+            seed,
+            episodes,
+        } => {
+            let spec = task.spec()?;
+            let r = flat_ppo(&spec, steps, seed, episodes);
+            println!(
+                "flat PPO on {spec}: {} env steps in {:.0} s; {}",
+                r.train_steps,
+                r.wall_seconds,
+                eval_line(&r.eval)
+            );
+            Ok(())
+        }
+        RobotCommand::Bc {
+            task,
+            demos,
+            seed,
+            epochs,
+            episodes,
+        } => {
+            let spec = task.spec()?;
+            let file: DemoFile = demo::record(&spec, demos, seed);
+            if file.demonstrations.is_empty() {
+                bail!("the instructor solved none of the {demos} episodes");
+            }
+            let cfg = BcConfig {
+                epochs,
+                seed,
+                ..BcConfig::default()
+            };
+            let r = behaviour_cloning(&file, &cfg, episodes);
+            println!(
+                "BC on {spec} from {} demonstrations ({} steps): {}",
+                file.demonstrations.len(),
+                r.train_steps,
+                eval_line(&r.eval)
+            );
+            Ok(())
+        }
+    }
+}
+
+fn train_skill(args: TrainSkillArgs) -> Result<()> {
+    let spec = TaskSpec::press_one(args.color);
+    let cfg = crate::learn::gaussian_ppo::GaussianPpoConfig {
+        n_envs: args.envs,
+        learning_rate: args.lr,
+        hidden: args.hidden.clone(),
+        eval_every: args.eval_every,
+        stop_at_success: args.stop_at,
+        ..skill_config(args.seed, args.steps)
+    };
+    let shaping = Shaping {
+        progress: args.progress,
+        ..Shaping::default()
+    };
+    println!("{spec}: {} env steps, seed {}", args.steps, args.seed);
+    println!("{}", CurvePoint::HEADER);
+    let (out, mut record) = train_on(&spec, &cfg, &shaping, args.eval_episodes, &mut |p| {
+        println!("{}", p.line())
+    });
+    let eval = evaluate_net(&out.actor, &spec, args.final_episodes, skills::EVAL_SEED);
+    record.eval = Some((spec.clone(), eval.clone()));
+    let package = skill_package(args.color, out.actor_config.clone(), &out.actor);
+    save_skill(&args.out, &package, &record)?;
+    println!(
+        "press-{}: {} env steps in {:.1} s ({:.0} steps/s), taken at {}; {}; wrote {}",
+        args.color,
+        out.env_steps,
+        out.wall_seconds,
+        out.env_steps as f64 / out.wall_seconds.max(1e-9),
+        out.selected_at,
+        eval_line(&eval),
+        args.out.display()
+    );
+    Ok(())
+}

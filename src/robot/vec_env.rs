@@ -1,0 +1,170 @@
+//! A batch of independent button episodes stepped together, with automatic resets and the
+//! training-only reward shaping, for Gaussian PPO (`learn::gaussian_ppo::ContinuousEnvs`).
+
+use super::task::{Episode, TaskSpec};
+use super::{ACTION_LEN, OBS_LEN};
+use crate::learn::gaussian_ppo::{ContinuousEnvs, EnvStep, EpisodeEnd};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+/// Training seeds have this bit set; evaluation and demonstration seeds stay below it, so no
+/// training episode is ever an evaluation episode.
+pub const TRAINING_SEED_BIT: u64 = 1 << 63;
+
+/// Reward shaping for training only; evaluation scores the task's own rewards.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Shaping {
+    /// Each step also pays this times the decrease of the gap between the agent's rim and the
+    /// next button's rim (metres), so moving toward the next button pays.
+    pub progress: f32,
+    /// MiniGrid-style: pressing the last button pays `1 − 0.9·steps/max_steps` instead of 1,
+    /// so the quicker route is preferred.
+    pub speed: bool,
+}
+
+impl Default for Shaping {
+    fn default() -> Self {
+        Shaping {
+            progress: 1.0,
+            speed: true,
+        }
+    }
+}
+
+pub struct RobotEnvs {
+    spec: TaskSpec,
+    episodes: Vec<Episode>,
+    /// The task reward so far of each running episode.
+    returns: Vec<f32>,
+    shaping: Shaping,
+    seeds: ChaCha8Rng,
+}
+
+impl RobotEnvs {
+    /// `n` episodes of `spec`; every episode seed is drawn from a stream seeded by `seed`
+    /// (with `TRAINING_SEED_BIT` set).
+    pub fn new(spec: TaskSpec, n: usize, seed: u64, shaping: Shaping) -> RobotEnvs {
+        let mut seeds = ChaCha8Rng::seed_from_u64(seed);
+        let episodes = (0..n)
+            .map(|_| spec.generate(seeds.random::<u64>() | TRAINING_SEED_BIT))
+            .collect();
+        RobotEnvs {
+            spec,
+            episodes,
+            returns: vec![0.0; n],
+            shaping,
+            seeds,
+        }
+    }
+
+    pub fn episodes(&self) -> &[Episode] {
+        &self.episodes
+    }
+}
+
+/// Gap between the agent's rim and the next button's rim, if there is a next button.
+fn gap_to_next(ep: &Episode) -> Option<(usize, f32)> {
+    ep.next_target().map(|k| (k, ep.world.gap_to_button(k)))
+}
+
+impl ContinuousEnvs for RobotEnvs {
+    fn len(&self) -> usize {
+        self.episodes.len()
+    }
+
+    fn obs_len(&self) -> usize {
+        OBS_LEN
+    }
+
+    fn action_len(&self) -> usize {
+        ACTION_LEN
+    }
+
+    fn observe(&mut self, out: &mut [f32]) {
+        for (ep, row) in self.episodes.iter().zip(out.chunks_exact_mut(OBS_LEN)) {
+            ep.observe_into(row);
+        }
+    }
+
+    fn step(&mut self, actions: &[f32], out: &mut Vec<EnvStep>) {
+        assert_eq!(actions.len(), self.episodes.len() * ACTION_LEN);
+        out.clear();
+        for (k, action) in actions.chunks_exact(ACTION_LEN).enumerate() {
+            let ep = &mut self.episodes[k];
+            let before = gap_to_next(ep);
+            let t = ep.step(action);
+            self.returns[k] += t.reward;
+            let mut reward = t.reward;
+            if let (Some((target, g0)), Some((now, g1))) = (before, gap_to_next(ep))
+                && target == now
+            {
+                reward += self.shaping.progress * (g0 - g1);
+            }
+            if ep.is_success() && self.shaping.speed {
+                reward -= 0.9 * ep.steps() as f32 / ep.max_steps() as f32;
+            }
+            let mut s = EnvStep {
+                reward,
+                done: t.done(),
+                finished: None,
+            };
+            if t.done() {
+                s.finished = Some(EpisodeEnd {
+                    task_return: self.returns[k],
+                    length: ep.steps(),
+                    success: ep.is_success(),
+                });
+                self.returns[k] = 0.0;
+                self.episodes[k] = self
+                    .spec
+                    .generate(self.seeds.random::<u64>() | TRAINING_SEED_BIT);
+            }
+            out.push(s);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::Color;
+    use crate::robot::instructor::Instructor;
+
+    #[test]
+    fn shaping_pays_progress_and_speed_and_episodes_restart() {
+        let spec = TaskSpec::press_one(Color::Red);
+        let mut envs = RobotEnvs::new(spec.clone(), 2, 9, Shaping::default());
+        let first = envs.episodes()[0].clone();
+        let mut instructors: Vec<Instructor> = envs
+            .episodes()
+            .iter()
+            .map(|ep| Instructor::new(ep, 0))
+            .collect();
+        let (mut shaped, mut task, mut ended) = (0.0, 0.0, None);
+        let mut out = Vec::new();
+        for _ in 0..100 {
+            let actions: Vec<f32> = envs
+                .episodes()
+                .iter()
+                .zip(&mut instructors)
+                .flat_map(|(ep, i)| i.act(ep))
+                .collect();
+            envs.step(&actions, &mut out);
+            shaped += out[0].reward;
+            if let Some(end) = out[0].finished {
+                task = end.task_return;
+                ended = Some(end);
+                break;
+            }
+        }
+        let end = ended.expect("the instructor finishes");
+        assert!(end.success && task == 1.0);
+        // Shaped: the gap closed (about the start gap) plus 1 − 0.9·t/100.
+        let gap0 = first.world.gap_to_button(0);
+        let expect = gap0 + 1.0 - 0.9 * end.length as f32 / 100.0;
+        assert!((shaped - expect).abs() < 0.06, "{shaped} vs {expect}");
+        assert_ne!(envs.episodes()[0].world, first.world, "a fresh episode");
+        assert_eq!(envs.episodes()[0].steps(), 0);
+    }
+}
