@@ -67,6 +67,12 @@ pub struct GreedyEval {
     pub success_rate: f64,
     pub mean_return: f64,
     pub mean_length: f64,
+    /// Failed episodes that ran out of steps, and those ended by a wrong action (a task's own
+    /// failure, e.g. a wrong button).
+    #[serde(default)]
+    pub timeouts: usize,
+    #[serde(default)]
+    pub wrong_ends: usize,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -156,7 +162,13 @@ impl CurvePoint {
     /// One learning-curve line for logs.
     pub fn line(&self) -> String {
         let greedy = self.greedy.as_ref().map_or(String::new(), |g| {
-            format!("{:.1}% (len {:.1})", 100.0 * g.success_rate, g.mean_length)
+            format!(
+                "{:.1}% (len {:.1}, {} timeouts, {} wrong)",
+                100.0 * g.success_rate,
+                g.mean_length,
+                g.timeouts,
+                g.wrong_ends
+            )
         });
         format!(
             "{:>9} {:>8.1} {:>8.3} {:>7.1}% {:>8.3}  {greedy}",
@@ -668,6 +680,8 @@ mod tests {
                 success_rate: -e,
                 mean_return: -e,
                 mean_length: 1.0,
+                timeouts: 0,
+                wrong_ends: 0,
             }
         };
         let mut points = Vec::new();

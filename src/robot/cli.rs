@@ -135,6 +135,11 @@ pub struct TrainSkillArgs {
     pub envs: usize,
     #[arg(long, default_value_t = 1e-3)]
     pub lr: f64,
+    /// Starting log standard deviation of the Gaussian policy.
+    #[arg(long, default_value_t = -0.5)]
+    pub init_log_std: f32,
+    #[arg(long, default_value_t = 0.0)]
+    pub entropy_coef: f32,
     #[arg(long, value_delimiter = ',', default_value = "64,64")]
     pub hidden: Vec<usize>,
     #[arg(long, default_value_t = 100_000)]
@@ -157,12 +162,14 @@ pub struct TrainSkillArgs {
 
 fn eval_line(e: &GreedyEval) -> String {
     format!(
-        "greedy success {:.1}% over {} held-out episodes (seeds {}..), mean return {:.3}, mean length {:.1}",
+        "greedy success {:.1}% over {} held-out episodes (seeds {}..), mean return {:.3}, mean length {:.1}, {} timeouts, {} wrong buttons",
         100.0 * e.success_rate,
         e.episodes,
         e.seed,
         e.mean_return,
-        e.mean_length
+        e.mean_length,
+        e.timeouts,
+        e.wrong_ends
     )
 }
 
@@ -271,6 +278,8 @@ fn train_skill(args: TrainSkillArgs) -> Result<()> {
     let cfg = crate::learn::gaussian_ppo::GaussianPpoConfig {
         n_envs: args.envs,
         learning_rate: args.lr,
+        init_log_std: args.init_log_std,
+        entropy_coef: args.entropy_coef,
         hidden: args.hidden.clone(),
         eval_every: args.eval_every,
         stop_at_success: args.stop_at,
@@ -282,8 +291,13 @@ fn train_skill(args: TrainSkillArgs) -> Result<()> {
     };
     println!("{spec}: {} env steps, seed {}", args.steps, args.seed);
     println!("{}", CurvePoint::HEADER);
+    // One line per ~20k env steps and at every periodic evaluation.
+    let mut printed = 0;
     let (out, mut record) = train_on(&spec, &cfg, &shaping, args.eval_episodes, &mut |p| {
-        println!("{}", p.line())
+        if p.greedy.is_some() || p.env_steps >= printed + 20_000 {
+            printed = p.env_steps;
+            println!("{}", p.line());
+        }
     });
     let eval = evaluate_net(&out.actor, &spec, args.final_episodes, skills::EVAL_SEED);
     record.eval = Some((spec.clone(), eval.clone()));

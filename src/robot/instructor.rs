@@ -142,6 +142,85 @@ impl Occupancy {
     }
 }
 
+impl Occupancy {
+    /// Route length (Dijkstra over the same 8-connected grid) from every free cell to the
+    /// nearest cell within `reach` of `goal`; infinite where none is reachable.
+    pub fn distance_field(&self, goal: Vector, reach: f32) -> Vec<f32> {
+        let mut dist = vec![f32::INFINITY; GRID * GRID];
+        let mut open = BinaryHeap::new();
+        let key = |c: f32| Reverse((c * 1e6) as u64);
+        for (i, d) in dist.iter_mut().enumerate() {
+            if self.free[i] && cell_center(i).distance(goal) <= reach {
+                *d = 0.0;
+                open.push((key(0.0), i));
+            }
+        }
+        while let Some((Reverse(k), i)) = open.pop() {
+            if (k as f32) > dist[i] * 1e6 + 1.0 {
+                continue;
+            }
+            let (x, y) = ((i % GRID) as i64, (i / GRID) as i64);
+            for (j, step) in self.neighbours(x, y) {
+                let c = dist[i] + step;
+                if c < dist[j] {
+                    dist[j] = c;
+                    open.push((key(c), j));
+                }
+            }
+        }
+        dist
+    }
+
+    /// Free neighbours of cell `(x, y)` (no corner cutting) and the step lengths to them.
+    fn neighbours(&self, x: i64, y: i64) -> impl Iterator<Item = (usize, f32)> + '_ {
+        let idx = |x: i64, y: i64| (y * GRID as i64 + x) as usize;
+        let inside =
+            |x: i64, y: i64| (0..GRID as i64).contains(&x) && (0..GRID as i64).contains(&y);
+        [
+            (1, 0),
+            (-1, 0),
+            (0, 1),
+            (0, -1),
+            (1, 1),
+            (1, -1),
+            (-1, 1),
+            (-1, -1),
+        ]
+        .into_iter()
+        .filter_map(move |(dx, dy)| {
+            let (nx, ny) = (x + dx, y + dy);
+            if !inside(nx, ny) || !self.free[idx(nx, ny)] {
+                return None;
+            }
+            if dx != 0 && dy != 0 && (!self.free[idx(nx, y)] || !self.free[idx(x, ny)]) {
+                return None;
+            }
+            let step = if dx != 0 && dy != 0 {
+                CELL * std::f32::consts::SQRT_2
+            } else {
+                CELL
+            };
+            Some((idx(nx, ny), step))
+        })
+    }
+}
+
+/// The route length from `pos` by a `distance_field`: the least field value plus straight
+/// distance over the free cells of the 5×5 block around `pos`; `None` when none is reachable.
+pub fn field_at(field: &[f32], pos: Vector) -> Option<f32> {
+    let (cx, cy) = ((pos.x / CELL) as i64, (pos.y / CELL) as i64);
+    let mut best = f32::INFINITY;
+    for y in cy - 2..=cy + 2 {
+        for x in cx - 2..=cx + 2 {
+            if (0..GRID as i64).contains(&x) && (0..GRID as i64).contains(&y) {
+                let i = (y * GRID as i64 + x) as usize;
+                best = best.min(field[i] + cell_center(i).distance(pos));
+            }
+        }
+    }
+    best.is_finite().then_some(best)
+}
+
 /// The scripted demonstrator for one episode.
 pub struct Instructor {
     occupancy: Occupancy,

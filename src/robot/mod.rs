@@ -32,7 +32,8 @@
 //! the episode as a success. Pressing an already pressed button does nothing. Pressing any
 //! other (unpressed) button pays −1 and ends the episode as a failure. `PressButtons` with N
 //! stages stops after `50·(N+1)` steps (200 for 3), `PressOne` after 100. Shaping used only in
-//! training (progress toward the next button, speed) lives in [`vec_env`].
+//! training (progress along the grid route to the next button, a charge for idling in reach or
+//! pressing out of reach, speed) lives in [`vec_env`].
 //!
 //! # For FIRL
 //! The minimal observation `s^m` is the pressed flags of the task's buttons in task order

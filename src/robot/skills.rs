@@ -57,6 +57,7 @@ pub fn evaluate(
 ) -> GreedyEval {
     const BATCH: usize = 64;
     let (mut ret, mut len, mut successes) = (0.0f64, 0usize, 0usize);
+    let (mut wrong, mut timeouts) = (0usize, 0usize);
     let mut next = 0;
     let mut obs = vec![0f32; BATCH * OBS_LEN];
     while next < episodes {
@@ -81,6 +82,8 @@ pub fn evaluate(
             ret += *r as f64;
             len += ep.steps();
             successes += ep.is_success() as usize;
+            wrong += ep.wrong_press() as usize;
+            timeouts += (!ep.is_success() && !ep.wrong_press()) as usize;
         }
         next += n;
     }
@@ -91,6 +94,8 @@ pub fn evaluate(
         success_rate: successes as f64 / e,
         mean_return: ret / e,
         mean_length: len as f64 / e,
+        timeouts,
+        wrong_ends: wrong,
     }
 }
 

@@ -1,9 +1,12 @@
 //! A batch of independent button episodes stepped together, with automatic resets and the
 //! training-only reward shaping, for Gaussian PPO (`learn::gaussian_ppo::ContinuousEnvs`).
 
+use super::instructor::{Occupancy, field_at};
 use super::task::{Episode, TaskSpec};
+use super::world::{AGENT_RADIUS, BUTTON_RADIUS, REACH};
 use super::{ACTION_LEN, OBS_LEN};
 use crate::learn::gaussian_ppo::{ContinuousEnvs, EnvStep, EpisodeEnd};
+use parry2d::math::Vector;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -15,9 +18,20 @@ pub const TRAINING_SEED_BIT: u64 = 1 << 63;
 /// Reward shaping for training only; evaluation scores the task's own rewards.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Shaping {
-    /// Each step also pays this times the decrease of the gap between the agent's rim and the
-    /// next button's rim (metres), so moving toward the next button pays.
+    /// Each step also pays this times the decrease of the route length (metres) from the agent
+    /// to the next button's reach, so moving toward the next button pays. The route length is
+    /// the instructor's grid distance field (around walls and buttons), so the shaping does not
+    /// lead into dead ends behind walls.
     pub progress: f32,
+    /// Charged for every step that starts with the next button in reach and does not press
+    /// it, so the policy's mean (the greedy action) presses rather than relying on sampling
+    /// noise to press.
+    #[serde(default)]
+    pub idle_in_reach: f32,
+    /// Charged for every press with the next button out of reach, so the policy's mean
+    /// presses only where it should (a press near another unpressed button fails the task).
+    #[serde(default)]
+    pub stray_press: f32,
     /// MiniGrid-style: pressing the last button pays `1 − 0.9·steps/max_steps` instead of 1,
     /// so the quicker route is preferred.
     pub speed: bool,
@@ -27,6 +41,8 @@ impl Default for Shaping {
     fn default() -> Self {
         Shaping {
             progress: 1.0,
+            idle_in_reach: 0.1,
+            stray_press: 0.05,
             speed: true,
         }
     }
@@ -35,6 +51,8 @@ impl Default for Shaping {
 pub struct RobotEnvs {
     spec: TaskSpec,
     episodes: Vec<Episode>,
+    /// Per episode: its occupancy grid and the distance field to its next button.
+    fields: Vec<Field>,
     /// The task reward so far of each running episode.
     returns: Vec<f32>,
     shaping: Shaping,
@@ -46,11 +64,12 @@ impl RobotEnvs {
     /// (with `TRAINING_SEED_BIT` set).
     pub fn new(spec: TaskSpec, n: usize, seed: u64, shaping: Shaping) -> RobotEnvs {
         let mut seeds = ChaCha8Rng::seed_from_u64(seed);
-        let episodes = (0..n)
+        let episodes: Vec<Episode> = (0..n)
             .map(|_| spec.generate(seeds.random::<u64>() | TRAINING_SEED_BIT))
             .collect();
         RobotEnvs {
             spec,
+            fields: episodes.iter().map(Field::new).collect(),
             episodes,
             returns: vec![0.0; n],
             shaping,
@@ -63,9 +82,39 @@ impl RobotEnvs {
     }
 }
 
-/// Gap between the agent's rim and the next button's rim, if there is a next button.
-fn gap_to_next(ep: &Episode) -> Option<(usize, f32)> {
-    ep.next_target().map(|k| (k, ep.world.gap_to_button(k)))
+/// An episode's occupancy grid and the distance field to the button it was computed for.
+struct Field {
+    occupancy: Occupancy,
+    target: Option<(usize, Vec<f32>)>,
+}
+
+impl Field {
+    fn new(ep: &Episode) -> Field {
+        Field {
+            occupancy: Occupancy::new(&ep.world),
+            target: None,
+        }
+    }
+
+    /// The route length from the agent to the next button's reach (the straight gap where
+    /// the grid has no route), and the button.
+    fn route_to_next(&mut self, ep: &Episode) -> Option<(usize, f32)> {
+        let k = ep.next_target()?;
+        if self.target.as_ref().is_none_or(|(t, _)| *t != k) {
+            let b = ep.world.buttons[k].pos;
+            let reach = BUTTON_RADIUS + AGENT_RADIUS + REACH;
+            let field = self
+                .occupancy
+                .distance_field(Vector::new(b[0], b[1]), reach);
+            self.target = Some((k, field));
+        }
+        let (_, field) = self.target.as_ref().expect("set above");
+        let pos = Vector::new(ep.world.agent[0], ep.world.agent[1]);
+        Some((
+            k,
+            field_at(field, pos).unwrap_or_else(|| ep.world.gap_to_button(k)),
+        ))
+    }
 }
 
 impl ContinuousEnvs for RobotEnvs {
@@ -92,14 +141,24 @@ impl ContinuousEnvs for RobotEnvs {
         out.clear();
         for (k, action) in actions.chunks_exact(ACTION_LEN).enumerate() {
             let ep = &mut self.episodes[k];
-            let before = gap_to_next(ep);
+            let field = &mut self.fields[k];
+            let before = field.route_to_next(ep);
+            let in_reach =
+                ep.next_target().is_some() && ep.world.button_in_reach() == ep.next_target();
+            let (idle, stray) = (action[2] <= 0.0 && in_reach, action[2] > 0.0 && !in_reach);
             let t = ep.step(action);
             self.returns[k] += t.reward;
             let mut reward = t.reward;
-            if let (Some((target, g0)), Some((now, g1))) = (before, gap_to_next(ep))
+            if let (Some((target, g0)), Some((now, g1))) = (before, field.route_to_next(ep))
                 && target == now
             {
                 reward += self.shaping.progress * (g0 - g1);
+            }
+            if idle {
+                reward -= self.shaping.idle_in_reach;
+            }
+            if stray {
+                reward -= self.shaping.stray_press;
             }
             if ep.is_success() && self.shaping.speed {
                 reward -= 0.9 * ep.steps() as f32 / ep.max_steps() as f32;
@@ -119,6 +178,7 @@ impl ContinuousEnvs for RobotEnvs {
                 self.episodes[k] = self
                     .spec
                     .generate(self.seeds.random::<u64>() | TRAINING_SEED_BIT);
+                self.fields[k] = Field::new(&self.episodes[k]);
             }
             out.push(s);
         }
@@ -160,10 +220,14 @@ mod tests {
         }
         let end = ended.expect("the instructor finishes");
         assert!(end.success && task == 1.0);
-        // Shaped: the gap closed (about the start gap) plus 1 − 0.9·t/100.
+        // Shaped: the route length closed (at least the start gap, as far as the start
+        // route) plus 1 − 0.9·t/100; the instructor never idles in reach.
         let gap0 = first.world.gap_to_button(0);
-        let expect = gap0 + 1.0 - 0.9 * end.length as f32 / 100.0;
-        assert!((shaped - expect).abs() < 0.06, "{shaped} vs {expect}");
+        let mut f = Field::new(&first);
+        let route0 = f.route_to_next(&first).unwrap().1;
+        let expect = route0 + 1.0 - 0.9 * end.length as f32 / 100.0;
+        assert!(route0 >= gap0 - 0.15, "{route0} vs {gap0}");
+        assert!((shaped - expect).abs() < 0.1, "{shaped} vs {expect}");
         assert_ne!(envs.episodes()[0].world, first.world, "a fresh episode");
         assert_eq!(envs.episodes()[0].steps(), 0);
     }
