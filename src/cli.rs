@@ -164,10 +164,14 @@ pub struct QuickstartArgs {
 
 #[derive(Args, Debug)]
 pub struct ReproduceArgs {
+    /// Which world's tables: the grid world's OpenDoors task (the paper's) or the buttons
+    /// world's PressButtons task (continuous observations and actions).
+    #[arg(long, value_enum, default_value = "opendoors")]
+    pub world: World,
     /// Folder with the six colour skill packages (`<dir>/<colour>/`); the default is the
-    /// unseen-cell pool.
-    #[arg(long, default_value = "skills/unseen")]
-    pub skills: PathBuf,
+    /// unseen-cell pool (skills/unseen), for the buttons world skills/robot.
+    #[arg(long)]
+    pub skills: Option<PathBuf>,
     /// More pools (comma-separated) whose FIRL(O+R) results Table 2 shows after the first
     /// ("none" to skip).
     #[arg(long, value_delimiter = ',', default_value = "skills/memory,skills")]
@@ -194,6 +198,13 @@ pub struct ReproduceArgs {
     /// Largest number of demonstrations in the ablation (default 5).
     #[arg(long)]
     pub max_demos: Option<usize>,
+}
+
+/// The built-in worlds.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum World {
+    Opendoors,
+    Buttons,
 }
 
 #[derive(Subcommand, Debug)]
@@ -820,9 +831,34 @@ fn run_fit(args: FitArgs) -> Result<()> {
     Ok(())
 }
 
+/// The buttons world's Table 2 and ε sweep (`robot::firl::reproduce`).
+fn run_reproduce_buttons(args: ReproduceArgs) -> Result<()> {
+    let mut cfg = crate::robot::firl::ReproduceConfig::new(args.quick);
+    if let Some(skills) = args.skills {
+        cfg.skills = skills;
+    }
+    cfg.out = args.out.join("buttons");
+    cfg.seeds = args.seeds.unwrap_or(cfg.seeds);
+    cfg.episodes = args.episodes.unwrap_or(cfg.episodes);
+    cfg.ppo_steps = args.ppo_steps.unwrap_or(cfg.ppo_steps);
+    if cfg.seeds == 0 || cfg.episodes == 0 {
+        bail!("--seeds and --episodes must be at least 1");
+    }
+    println!("{}", crate::robot::firl::reproduce(&cfg)?);
+    println!("wrote {}", cfg.out.join("results.md").display());
+    Ok(())
+}
+
 fn run_reproduce(args: ReproduceArgs) -> Result<()> {
     use crate::reproduce::{ReproduceConfig, run};
-    let (skills, out) = (args.skills.clone(), args.out.clone());
+    if args.world == World::Buttons {
+        return run_reproduce_buttons(args);
+    }
+    let skills = args
+        .skills
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("skills/unseen"));
+    let out = args.out.clone();
     let mut cfg = if args.quick {
         ReproduceConfig::quick(skills, out)
     } else {

@@ -61,6 +61,14 @@ impl DemoStep {
     pub fn image(&self) -> Option<&[u8; OBS_LEN]> {
         self.observation.grid_image()
     }
+
+    /// The float observation of a box step (e.g. the buttons world's).
+    pub fn values(&self) -> Option<&[f32]> {
+        match &self.observation {
+            Observation::Vector(v) => Some(v),
+            Observation::Grid { .. } => None,
+        }
+    }
 }
 
 /// A step's JSON in demonstration files and stored records. Grid steps keep the shape of

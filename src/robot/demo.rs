@@ -45,15 +45,10 @@ pub struct Demonstration {
     pub success: bool,
 }
 
-/// One step: what was observed before acting, the action taken and the reward it earned.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct DemoStep {
-    pub obs: Vec<f32>,
-    pub minimal_obs: Vec<f32>,
-    pub features: Vec<f32>,
-    pub action: Vec<f32>,
-    pub reward: f32,
-}
+/// Steps are the service's demonstration steps, with float observations and continuous
+/// actions.
+pub use crate::demo::DemoStep;
+use crate::policy::{Observation, SkillAction};
 
 impl DemoFile {
     pub fn load(path: &std::path::Path) -> anyhow::Result<DemoFile> {
@@ -100,10 +95,11 @@ pub fn record_episode(mut episode: Episode, seed: u64, actions: &[[f32; 3]]) -> 
         let t = episode.step(action);
         total += t.reward;
         steps.push(DemoStep {
-            obs,
+            observation: Observation::Vector(obs),
             minimal_obs,
             features,
-            action: action.to_vec(),
+            // What the arena executes: each component within the skills' box [-1, 1].
+            action: SkillAction::Continuous(action.iter().map(|a| a.clamp(-1.0, 1.0)).collect()),
             reward: t.reward,
         });
     }
@@ -172,7 +168,7 @@ mod tests {
         // The minimal observation steps through 000, 100, 110 and the features agree.
         let first = &demo.steps[0];
         assert_eq!(first.minimal_obs, vec![0.0; 3]);
-        assert_eq!(first.obs.len(), crate::robot::OBS_LEN);
+        assert_eq!(first.values().unwrap().len(), crate::robot::OBS_LEN);
         assert_eq!(first.features.len(), FEATURE_NAMES.len());
         let last = demo.steps.last().unwrap();
         assert_eq!(last.minimal_obs, vec![1.0, 1.0, 0.0]);
@@ -182,7 +178,10 @@ mod tests {
         let actions: Vec<[f32; 3]> = demo
             .steps
             .iter()
-            .map(|s| [s.action[0], s.action[1], s.action[2]])
+            .map(|s| {
+                let a = s.action.continuous().unwrap();
+                [a[0], a[1], a[2]]
+            })
             .collect();
         assert_eq!(&record_episode(start, 41, &actions), demo);
         let dir = tempfile::tempdir().unwrap();

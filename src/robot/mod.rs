@@ -41,6 +41,7 @@
 
 pub mod cli;
 pub mod demo;
+pub mod firl;
 pub mod instructor;
 pub mod skills;
 pub mod task;

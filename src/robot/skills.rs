@@ -3,7 +3,7 @@
 //! and two baselines for `firl reproduce`: flat PPO on the whole task, and behaviour cloning
 //! of the instructor's continuous actions.
 
-use super::demo::DemoFile;
+use super::demo::{DemoFile, DemoStep};
 use super::task::{Episode, TaskSpec};
 use super::vec_env::{RobotEnvs, Shaping};
 use super::{ACTION_LEN, OBS_LEN};
@@ -33,18 +33,11 @@ pub const RECORD_FILE: &str = "robot.json";
 
 /// The observation spec of every buttons-world skill.
 pub fn observation_spec() -> ObservationSpec {
-    ObservationSpec {
-        kind: "box".into(),
-        shape: vec![OBS_LEN],
-        scale: vec![1.0],
-    }
+    ObservationSpec::float_box(OBS_LEN)
 }
 
 pub fn action_spec() -> ActionSpec {
-    ActionSpec::Continuous {
-        low: vec![-1.0; ACTION_LEN],
-        high: vec![1.0; ACTION_LEN],
-    }
+    ActionSpec::continuous(vec![-1.0; ACTION_LEN], vec![1.0; ACTION_LEN])
 }
 
 /// Plays `episodes` episodes of `spec` (episode `i` from seed `seed + i`), 64 at a time, with
@@ -293,10 +286,14 @@ pub fn fit_bc(demos: &DemoFile, cfg: &BcConfig) -> (Mlp, MlpConfig) {
         order.shuffle(&mut rng);
         for mb in order.chunks(cfg.batch.max(1)) {
             let m = mb.len();
-            let x: Vec<f32> = mb.iter().flat_map(|&i| steps[i].obs.clone()).collect();
+            let x: Vec<f32> = mb
+                .iter()
+                .flat_map(|&i| float_obs(steps[i]))
+                .copied()
+                .collect();
             let y: Vec<f32> = mb
                 .iter()
-                .flat_map(|&i| steps[i].action.iter().map(|a| a.clamp(-1.0, 1.0)))
+                .flat_map(|&i| float_action(steps[i]).iter().map(|a| a.clamp(-1.0, 1.0)))
                 .collect();
             let x = Tensor::<2>::from_data(TensorData::new(x, [m, OBS_LEN]), &device);
             let y = Tensor::<2>::from_data(TensorData::new(y, [m, ACTION_LEN]), &device);
@@ -329,6 +326,16 @@ pub fn behaviour_cloning(demos: &DemoFile, cfg: &BcConfig, eval_episodes: usize)
         wall_seconds,
         eval: evaluate_net(&net, &demos.task, eval_episodes, EVAL_SEED),
     }
+}
+
+fn float_obs(step: &DemoStep) -> &[f32] {
+    step.values().expect("buttons-world steps observe floats")
+}
+
+fn float_action(step: &DemoStep) -> &[f32] {
+    step.action
+        .continuous()
+        .expect("buttons-world steps act continuously")
 }
 
 #[cfg(test)]
@@ -402,11 +409,11 @@ mod tests {
         let (net, _) = fit_bc(&demos, &cfg);
         // The fitted network is closer to the demonstrated actions than the zero action is.
         let steps: Vec<_> = demos.demonstrations.iter().flat_map(|d| &d.steps).collect();
-        let obs: Vec<f32> = steps.iter().flat_map(|s| s.obs.clone()).collect();
+        let obs: Vec<f32> = steps.iter().flat_map(|s| float_obs(s)).copied().collect();
         let out = greedy_actions(&net, &Device::flex(), &obs, steps.len());
         let (mut fit, mut zero) = (0.0, 0.0);
         for (s, a) in steps.iter().zip(out.chunks(ACTION_LEN)) {
-            for (demo, fitted) in s.action.iter().zip(a) {
+            for (demo, fitted) in float_action(s).iter().zip(a) {
                 fit += (demo.clamp(-1.0, 1.0) - fitted).powi(2);
                 zero += demo.clamp(-1.0, 1.0).powi(2);
             }
