@@ -1,3 +1,4 @@
+mod buttons;
 mod cli;
 mod golden;
 mod learning;

@@ -1,0 +1,232 @@
+//! The buttons world through the real server: its six continuous press skills are uploaded,
+//! a task is taught from one instructor demonstration, and held-out episodes are played
+//! through one `ActStream` session by a real client, exactly like the grid skills.
+
+use firl::api::v1 as pb;
+use firl::client::Client;
+use firl::env::Color;
+use firl::policy::{Observation, Skill, SkillAction};
+use firl::robot::TaskSpec;
+use firl::robot::firl::{BUTTONS_EPSILON, load_pool};
+use firl::server::{ServeConfig, start};
+use std::path::PathBuf;
+use tokio_stream::StreamExt;
+use tonic::Code;
+
+fn pool_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("skills/robot")
+}
+
+async fn put(client: &mut Client, skill: &Skill) -> pb::SkillVersion {
+    let p = &skill.package;
+    let bytes = firl::policy::skill::weights_to_safetensors(&p.weights);
+    let firl::policy::ActionSpec::Continuous { low, high, .. } = &p.meta.action else {
+        panic!("buttons-world skills act continuously")
+    };
+    let manifest = pb::SkillManifest {
+        name: p.meta.name.clone(),
+        description: p.meta.description.clone(),
+        labels: [("world".to_string(), "buttons".to_string())].into(),
+        observation: Some(pb::ObservationSpec {
+            kind: "box".into(),
+            shape: vec![firl::robot::OBS_LEN as u32],
+            scale: Vec::new(),
+            offset: Vec::new(),
+        }),
+        action: Some(pb::ActionSpec {
+            kind: Some(pb::action_spec::Kind::Continuous(pb::ContinuousActions {
+                low: low.clone(),
+                high: high.clone(),
+                tanh_squash: false,
+            })),
+        }),
+        network: Some(pb::NetworkConfig {
+            sizes: p.network.sizes.iter().map(|&s| s as u32).collect(),
+            activation: "tanh".into(),
+        }),
+        weights_format: pb::WeightsFormat::FirlSafetensors as i32,
+        weights_sha256: firl::policy::skill::sha256_hex(&bytes),
+    };
+    let msgs = vec![
+        pb::PutSkillRequest {
+            manifest: Some(manifest),
+            weights_chunk: Vec::new(),
+        },
+        pb::PutSkillRequest {
+            manifest: None,
+            weights_chunk: bytes,
+        },
+    ];
+    client
+        .skills
+        .put_skill(tokio_stream::iter(msgs))
+        .await
+        .unwrap()
+        .into_inner()
+}
+
+async fn upload(
+    client: &mut Client,
+    task: &str,
+    steps: Vec<pb::DemoStep>,
+) -> Result<pb::Demonstration, tonic::Status> {
+    client
+        .demos
+        .upload_demonstration(tokio_stream::iter(vec![pb::UploadDemonstrationRequest {
+            header: Some(pb::DemoHeader {
+                task: task.into(),
+                feature_names: Vec::new(),
+                description: "buttons-world instructor".into(),
+            }),
+            steps,
+        }]))
+        .await
+        .map(|r| r.into_inner())
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn buttons_world_is_taught_from_one_demo_and_played_through_act_stream() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = start(&ServeConfig {
+        listen: "127.0.0.1:0".parse().unwrap(),
+        data_dir: dir.path().to_path_buf(),
+        seed_builtin_skills: false,
+        ..ServeConfig::default()
+    })
+    .await
+    .unwrap();
+    let mut client = Client::connect(&format!("http://{}", server.addr))
+        .await
+        .unwrap();
+    let skills = load_pool(&pool_dir()).unwrap();
+    let mut pool = Vec::new();
+    for skill in &skills {
+        let v = put(&mut client, skill).await;
+        pool.push(pb::SkillRef {
+            name: v.name,
+            version: v.version,
+        });
+    }
+    client
+        .tasks
+        .create_task(pb::CreateTaskRequest {
+            spec: Some(pb::TaskSpec {
+                name: "rgb".into(),
+                description: "press red, green, blue".into(),
+                pool,
+                observation: Some(pb::ObservationSelection {
+                    kind: Some(pb::observation_selection::Kind::Minimal(true)),
+                }),
+                fit: Some(pb::FitConfig {
+                    loss: pb::Loss::ReturnToGo as i32,
+                    action_epsilon: BUTTONS_EPSILON,
+                    ..Default::default()
+                }),
+                auto_refit: false,
+            }),
+        })
+        .await
+        .unwrap();
+    let spec = TaskSpec::press_buttons(vec![Color::Red, Color::Green, Color::Blue]);
+    let demo = firl::robot::demo::record(&spec, 1, 1_000)
+        .demonstrations
+        .remove(0);
+    let steps: Vec<pb::DemoStep> = demo
+        .steps
+        .iter()
+        .map(firl::server::convert::pb_demo_step)
+        .collect();
+
+    // Actions that do not fit the skills' box, or a discrete action, are refused naming the
+    // field, and nothing is stored.
+    let mut outside = steps.clone();
+    outside[3].continuous_action[1] = 1.5;
+    let err = upload(&mut client, "rgb", outside).await.unwrap_err();
+    assert_eq!(err.code(), Code::InvalidArgument);
+    assert!(
+        err.message()
+            .starts_with("steps[3].continuous_action[1]: 1.5 is outside [-1, 1]"),
+        "{err:?}"
+    );
+    let mut discrete = steps.clone();
+    discrete[0].continuous_action.clear();
+    let err = upload(&mut client, "rgb", discrete).await.unwrap_err();
+    assert!(
+        err.message().starts_with("steps[0].continuous_action"),
+        "{err:?}"
+    );
+    let mut short = steps.clone();
+    short[2].observation.pop();
+    let err = upload(&mut client, "rgb", short).await.unwrap_err();
+    assert!(
+        err.message()
+            .starts_with("steps[2].observation: 33 values, the pool's skills read 34"),
+        "{err:?}"
+    );
+    let listed = client
+        .demos
+        .list_demonstrations(pb::ListDemonstrationsRequest { task: "rgb".into() })
+        .await
+        .unwrap()
+        .into_inner();
+    assert!(listed.demonstrations.is_empty());
+
+    upload(&mut client, "rgb", steps).await.unwrap();
+    let job = client.fit("rgb").await.unwrap();
+    assert_eq!(job.state, pb::JobState::Succeeded as i32, "{}", job.error);
+
+    // Held-out episodes through one ActStream session; every reply is the chosen skill's own
+    // action on the observation, as the library computes it.
+    let (tx, rx) = tokio::sync::mpsc::channel::<pb::ActStreamRequest>(1);
+    let mut replies = client
+        .acting
+        .act_stream(tokio_stream::wrappers::ReceiverStream::new(rx))
+        .await
+        .unwrap()
+        .into_inner();
+    let episodes = 30;
+    let mut successes = 0;
+    let mut chosen = std::collections::BTreeSet::new();
+    for e in 0..episodes {
+        let mut ep = spec.generate(3_500_000_000 + e);
+        let mut first = true;
+        while !ep.is_done() {
+            let obs = ep.observe();
+            tx.send(pb::ActStreamRequest {
+                task: if first { "rgb".into() } else { String::new() },
+                observation: Some(pb::Observation {
+                    observation: obs.clone(),
+                    minimal: ep.minimal_obs(),
+                    features: Vec::new(),
+                }),
+                episode_start: first,
+            })
+            .await
+            .unwrap();
+            first = false;
+            let reply = replies.next().await.unwrap().unwrap();
+            let name = reply.skill.unwrap().name;
+            let skill = skills.iter().find(|s| s.name() == name).unwrap();
+            let own = skill.act(&[&Observation::Vector(obs)]).remove(0);
+            assert_eq!(
+                own,
+                SkillAction::Continuous(reply.continuous_action.clone())
+            );
+            chosen.insert(name);
+            ep.step(&reply.continuous_action);
+        }
+        successes += ep.is_success() as usize;
+    }
+    drop(tx);
+    assert!(
+        successes >= 24,
+        "{successes}/{episodes} episodes succeeded through ActStream"
+    );
+    assert!(
+        ["press-red", "press-green", "press-blue"]
+            .iter()
+            .all(|n| chosen.contains(*n)),
+        "{chosen:?}"
+    );
+    server.stop().await.unwrap();
+}
