@@ -128,10 +128,12 @@ pub struct ReproduceConfig {
     pub epsilon: f32,
 }
 
-/// ε of the buttons world's Table 2: the demonstrator's actions differ from any skill's by
-/// its own gain and speed cap and σ = 0.15 noise on the velocity, so a threshold near the
-/// default 0.1 matches almost no step (see the ε sweep).
-pub const BUTTONS_EPSILON: f32 = 0.4;
+/// ε of the buttons world's Table 2, chosen on the sweep's selection episodes (never the
+/// table's): the demonstrator's actions differ from any skill's by its own gain and speed cap
+/// and σ = 0.15 noise on the velocity, so a threshold near the default 0.1 matches almost no
+/// step, and at 0.2–0.5 some demonstrations leave a wrong skill matching a stage about as
+/// often as the right one (`docs/reproduce-full/buttons/results.md`).
+pub const BUTTONS_EPSILON: f32 = 0.7;
 /// The loss of the buttons world's headline FIRL row (see `reproduce`).
 pub const BUTTONS_WEIGHTING: StepWeighting = StepWeighting::ReturnToGo { gamma: 0.9 };
 
@@ -144,9 +146,9 @@ impl ReproduceConfig {
             episodes: if quick { 50 } else { 200 },
             ppo_steps: if quick { 20_000 } else { 300_000 },
             epsilons: if quick {
-                vec![0.1, 0.4]
+                vec![0.1, 0.7]
             } else {
-                vec![0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.7]
+                vec![0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.7, 1.0]
             },
             epsilon: BUTTONS_EPSILON,
         }
@@ -181,18 +183,20 @@ struct FirlRun {
     coverage: f64,
 }
 
+#[allow(clippy::too_many_arguments)]
 fn firl_run(
     pool: &[&Skill],
     spec: &TaskSpec,
     (demo_seed, eval_seed): (u64, u64),
+    demonstrations: usize,
     weighting: StepWeighting,
     epsilon: f32,
     episodes: usize,
 ) -> Result<FirlRun> {
-    let demos = demo::record(spec, 1, demo_seed);
+    let demos = demo::record(spec, demonstrations, demo_seed);
     anyhow::ensure!(
-        demos.demonstrations.len() == 1,
-        "the instructor failed the demonstration episode {demo_seed}"
+        demos.demonstrations.len() == demonstrations,
+        "the instructor failed a demonstration episode from {demo_seed}"
     );
     let model = fit(pool, &demos, weighting, epsilon, demo_seed)?;
     let eval = evaluate_firl(pool, &model, spec, episodes, eval_seed);
@@ -220,19 +224,21 @@ pub fn reproduce(cfg: &ReproduceConfig) -> Result<String> {
         cfg.skills.display()
     )?;
     let variants = [
-        ("FIRL (O + return-to-go, γ 0.9)", BUTTONS_WEIGHTING),
-        ("FIRL (O, plain L)", StepWeighting::Uniform),
-        ("FIRL (O+R, the paper's L')", StepWeighting::Reward),
+        ("FIRL (O + return-to-go, γ 0.9)", 1, BUTTONS_WEIGHTING),
+        ("FIRL (O, plain L)", 1, StepWeighting::Uniform),
+        ("FIRL (O+R, the paper's L')", 1, StepWeighting::Reward),
+        ("FIRL (O + return-to-go, γ 0.9)", 2, BUTTONS_WEIGHTING),
     ];
     let mut firl: Vec<Vec<f64>> = vec![Vec::new(); variants.len()];
     let mut matched: Vec<Vec<f64>> = vec![Vec::new(); variants.len()];
     let mut instructor = Vec::new();
     for s in 0..cfg.seeds {
-        for (v, (_, weighting)) in variants.iter().enumerate() {
+        for (v, (_, demos, weighting)) in variants.iter().enumerate() {
             let run = firl_run(
                 &pool,
                 &spec,
                 seeds_of(s),
+                *demos,
                 *weighting,
                 cfg.epsilon,
                 cfg.episodes,
@@ -282,10 +288,10 @@ pub fn reproduce(cfg: &ReproduceConfig) -> Result<String> {
         "| method | demonstrations | env steps (controller) | success % | matched steps % |"
     )?;
     writeln!(md, "|---|---|---|---|---|")?;
-    for (v, (name, _)) in variants.iter().enumerate() {
+    for (v, (name, demos, _)) in variants.iter().enumerate() {
         writeln!(
             md,
-            "| {name}, ε = {} | 1 | 0 | {} | {} |",
+            "| {name}, ε = {} | {demos} | 0 | {} | {} |",
             cfg.epsilon,
             pct(&firl[v]),
             pct(&matched[v])
@@ -314,6 +320,7 @@ pub fn reproduce(cfg: &ReproduceConfig) -> Result<String> {
         ("firl_return_to_go", &firl[0]),
         ("firl_plain", &firl[1]),
         ("firl_reward", &firl[2]),
+        ("firl_return_to_go_2_demos", &firl[3]),
         ("flat_ppo", &ppo),
         ("bc1", &bc1),
         ("bc5", &bc5),
@@ -344,6 +351,7 @@ pub fn reproduce(cfg: &ReproduceConfig) -> Result<String> {
                     &pool,
                     &spec,
                     selection_seeds_of(s),
+                    1,
                     weighting,
                     eps,
                     cfg.episodes,

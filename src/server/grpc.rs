@@ -271,12 +271,7 @@ impl tasks_server::Tasks for Api {
         note_ids(&r.task, "");
         let pool: Vec<SkillRefRecord> = r.pool.iter().map(convert::skill_ref).collect();
         let task = self.lib.update_pool(&r.task, pool).await.map_err(err)?;
-        if task.auto_refit && !self.lib.demos(&task.name).map_err(err)?.is_empty() {
-            self.jobs
-                .start(&task.name, "auto-refit")
-                .await
-                .map_err(err)?;
-        }
+        self.jobs.pool_changed(&task).await.map_err(err)?;
         Ok(Response::new(convert::task(&task)))
     }
 

@@ -226,15 +226,25 @@ impl Jobs {
         self.save(&job).await
     }
 
-    /// Lifelong learning: refits every auto-refit task whose pool follows `skill` (latest).
+    /// Lifelong learning: refits the tasks the domain's rule names for a new version of
+    /// `skill` (`Library::tasks_to_refit_for_skill`).
     pub async fn skill_changed(self: &Arc<Self>, skill: &str) -> ServiceResult<Vec<JobRecord>> {
         let mut jobs = Vec::new();
-        for task in self.lib.list_tasks()? {
-            let follows = task.pool.iter().any(|r| r.name == skill && r.version == 0);
-            if task.auto_refit && follows && !self.lib.demos(&task.name)?.is_empty() {
-                jobs.push(self.start(&task.name, "auto-refit").await?);
-            }
+        for task in self.lib.tasks_to_refit_for_skill(skill)? {
+            jobs.push(self.start(&task, "auto-refit").await?);
         }
         Ok(jobs)
+    }
+
+    /// Lifelong learning: refits a task whose pool was just edited, if the domain's rule says
+    /// so (`Library::refits_after_pool_edit`).
+    pub async fn pool_changed(
+        self: &Arc<Self>,
+        task: &TaskRecord,
+    ) -> ServiceResult<Option<JobRecord>> {
+        if !self.lib.refits_after_pool_edit(task)? {
+            return Ok(None);
+        }
+        Ok(Some(self.start(&task.name, "auto-refit").await?))
     }
 }

@@ -1,8 +1,14 @@
-//! The skill-library service: domain logic ([`library`]) over the store, and its records.
+//! The skill-library service: domain logic ([`library`] and one module per concept) over
+//! the store, and its records.
 
+pub mod acting;
+pub mod controllers;
+pub mod demos;
 pub mod error;
 pub mod library;
 pub mod records;
+pub mod skills;
+pub mod tasks;
 
 pub use error::{ServiceError, ServiceResult};
 pub use library::{Library, Limits};

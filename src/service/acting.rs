@@ -1,0 +1,101 @@
+//! Acting: a loaded controller with its pool decides for a batch of steps.
+
+use super::error::{ServiceResult, invalid};
+use super::records::ControllerRecord;
+use crate::learn::firl::{ControllerInput, FirlModel};
+use crate::policy::{InputLayout, Observation, Skill, SkillAction};
+use std::sync::Arc;
+
+/// A fitted controller ready to act, with its pool loaded.
+pub struct LiveController {
+    pub record: ControllerRecord,
+    pub model: FirlModel,
+    pub pool: Vec<Arc<Skill>>,
+    /// What clients send for this pool.
+    pub layout: InputLayout,
+}
+
+/// One action decision.
+pub struct Decision {
+    pub action: SkillAction,
+    pub skill: usize,
+    pub weights: Vec<f32>,
+}
+
+/// One step to act on: the observation (decoded by the controller's layout), the minimal
+/// observation and the named features the controller may read.
+pub struct ActInput {
+    pub observation: Observation,
+    pub minimal: Vec<f32>,
+    pub features: Vec<f32>,
+}
+
+impl LiveController {
+    /// Decodes a client's observation values by what this controller's skills read.
+    pub fn decode(&self, field: &str, values: &[f32]) -> ServiceResult<Observation> {
+        self.layout.decode(field, values).map_err(invalid)
+    }
+
+    /// Decides for a batch of steps: the controller weighs the skills on what it reads, and
+    /// each chosen skill acts, once per batch, on the observations it was chosen for.
+    pub fn decide(&self, inputs: &[ActInput]) -> ServiceResult<Vec<Decision>> {
+        let n = inputs.len();
+        let mut rows = Vec::with_capacity(n * self.model.input.len());
+        for step in inputs {
+            let before = rows.len();
+            match &self.model.input {
+                ControllerInput::Minimal { len } if step.minimal.len() != *len => {
+                    return Err(invalid(format!(
+                        "observation.minimal: {} values, the controller reads {len}",
+                        step.minimal.len()
+                    )));
+                }
+                ControllerInput::Features { indices, .. }
+                    if indices.iter().any(|&i| i >= step.features.len()) =>
+                {
+                    return Err(invalid(format!(
+                        "observation.features: {} values, the controller reads named features {:?}",
+                        step.features.len(),
+                        self.record.selected_features
+                    )));
+                }
+                _ => {}
+            }
+            self.model
+                .input
+                .row(&step.observation, &step.minimal, &step.features, &mut rows);
+            if rows.len() - before != self.model.input.len() {
+                return Err(invalid(format!(
+                    "observation.observation: the controller reads the full observation of {} values",
+                    self.model.input.len()
+                )));
+            }
+        }
+        let w = self.model.weights(&rows, n);
+        let k = self.pool.len();
+        let choice: Vec<usize> = (0..n)
+            .map(|b| crate::policy::argmax(&w[b * k..(b + 1) * k]))
+            .collect();
+        let mut actions: Vec<Option<SkillAction>> = vec![None; n];
+        for (s, skill) in self.pool.iter().enumerate() {
+            let members: Vec<usize> = (0..n).filter(|&b| choice[b] == s).collect();
+            if members.is_empty() {
+                continue;
+            }
+            let batch: Vec<&Observation> =
+                members.iter().map(|&b| &inputs[b].observation).collect();
+            for (&b, a) in members.iter().zip(skill.act(&batch)) {
+                actions[b] = Some(a);
+            }
+        }
+        Ok(actions
+            .into_iter()
+            .enumerate()
+            .map(|(b, action)| Decision {
+                action: action.expect("every step has a chosen skill"),
+                skill: choice[b],
+                weights: w[b * k..(b + 1) * k].to_vec(),
+            })
+            .collect())
+    }
+}

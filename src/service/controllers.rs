@@ -1,0 +1,195 @@
+//! Controllers: fitting one from the task's demonstrations (run by the fit jobs), stored
+//! immutable versions, and the cache that resolves a task's current controller from memory.
+
+use super::acting::LiveController;
+use super::error::{ServiceError, ServiceResult, not_found, precondition};
+use super::library::Library;
+use super::records::*;
+use crate::demo::DemoStep;
+use crate::learn::firl::{self, ControllerConfig, FirlModel};
+use crate::policy::{InputLayout, LayerWeights, Skill};
+use crate::store::{Store, key2, prefix};
+use std::sync::Arc;
+
+impl Library {
+    /// Fits a controller for `task` from its stored demonstrations (blocking; run it off the
+    /// async threads). Stores the new controller version and returns it.
+    pub fn fit_blocking(
+        &self,
+        task_name: &str,
+        job_id: u64,
+        on_epoch: &mut dyn FnMut(u32, f64) -> bool,
+    ) -> ServiceResult<ControllerRecord> {
+        let task = self.task(task_name)?;
+        let pool_records = self.check_pool(&task.pool)?.records;
+        let demos = self.demos(task_name)?;
+        if demos.is_empty() {
+            return Err(precondition(format!(
+                "task {task_name:?} has no demonstrations to fit on"
+            )));
+        }
+        let demos: Vec<Vec<DemoStep>> = demos
+            .iter()
+            .map(|d| self.demo_steps(d))
+            .collect::<ServiceResult<_>>()?;
+        let demos: Vec<&[DemoStep]> = demos.iter().map(Vec::as_slice).collect();
+        let pool: Vec<Arc<Skill>> = pool_records
+            .iter()
+            .map(|r| self.load_skill(r))
+            .collect::<ServiceResult<_>>()?;
+        let refs: Vec<&Skill> = pool.iter().map(|s| s.as_ref()).collect();
+        let mut opts = task.options.clone();
+        opts.input = task.input.clone();
+        let model = firl::agent::fit_model_with(&refs, &demos, &opts, &mut |p| {
+            on_epoch(p.epoch as u32, p.loss)
+        })
+        .map_err(|e| {
+            let msg = format!("{e:#}");
+            if msg == "cancelled" {
+                precondition("cancelled")
+            } else {
+                precondition(format!("fit failed: {msg}"))
+            }
+        })?;
+        // Version allocation and insert under one lock: concurrent fits get distinct versions.
+        let _guard = self.task_lock.lock().expect("lock");
+        let version = {
+            let existing: Vec<ControllerRecord> =
+                Store::scan(&self.store.controllers, &prefix(task_name))?;
+            existing.last().map_or(1, |c| c.version + 1)
+        };
+        let record = ControllerRecord {
+            v: 1,
+            task: task_name.into(),
+            version,
+            skills: pool_records
+                .iter()
+                .map(|r| SkillRefRecord {
+                    name: r.name.clone(),
+                    version: r.version,
+                })
+                .collect(),
+            input: model.input.clone(),
+            hidden: model.config.hidden.clone(),
+            layers: model
+                .controller
+                .export()
+                .iter()
+                .map(StoredLayer::from)
+                .collect(),
+            selected_features: model
+                .selection
+                .as_ref()
+                .map(|s| s.names.clone())
+                .unwrap_or_default(),
+            final_loss: model.report.final_loss,
+            matched_fraction: model.report.matched_fraction,
+            epochs: model.report.epochs as u32,
+            job_id,
+            created_ms: now_ms(),
+        };
+        Store::put(
+            &self.store.controllers,
+            &key2(task_name, version.into(), 4),
+            &record,
+        )?;
+        Ok(record)
+    }
+
+    pub fn controller_record(&self, task: &str, version: u32) -> ServiceResult<ControllerRecord> {
+        let t = self.task(task)?;
+        let version = if version == 0 {
+            t.controller_version
+        } else {
+            version
+        };
+        if version == 0 {
+            return Err(precondition(format!(
+                "task {task:?} has no fitted controller yet; StartFit first"
+            )));
+        }
+        Store::get(&self.store.controllers, &key2(task, version.into(), 4))?.ok_or_else(|| {
+            not_found(format!(
+                "controller_version: task {task:?} has no controller {version}"
+            ))
+        })
+    }
+
+    /// A controller ready to act: version 0 is the task's current one. Resolved from memory
+    /// when cached (no record is read or decoded per request); controller versions are
+    /// immutable, and the current one is forgotten whenever it changes.
+    pub fn live_controller(&self, task: &str, version: u32) -> ServiceResult<Arc<LiveController>> {
+        if version == 0 {
+            let generation = {
+                let current = self.current.read().expect("lock");
+                if let Some(live) = current.by_task.get(task) {
+                    return Ok(live.clone());
+                }
+                current.generation
+            };
+            let live = self.load_controller(task, 0)?;
+            let mut current = self.current.write().expect("lock");
+            if current.generation == generation {
+                current.by_task.insert(task.to_string(), live.clone());
+            }
+            return Ok(live);
+        }
+        if let Some(c) = self
+            .controllers
+            .read()
+            .expect("lock")
+            .get(&(task.to_string(), version))
+        {
+            return Ok(c.clone());
+        }
+        self.load_controller(task, version)
+    }
+
+    /// Reads a controller's record (0: the current one) and loads it with its pool (cached
+    /// by version).
+    fn load_controller(&self, task: &str, version: u32) -> ServiceResult<Arc<LiveController>> {
+        let record = self.controller_record(task, version)?;
+        let key = (task.to_string(), record.version);
+        if let Some(c) = self.controllers.read().expect("lock").get(&key) {
+            return Ok(c.clone());
+        }
+        let pool: Vec<Arc<Skill>> = record
+            .skills
+            .iter()
+            .map(|r| {
+                self.skill_version(&r.name, r.version)
+                    .and_then(|v| self.load_skill(&v))
+            })
+            .collect::<ServiceResult<_>>()?;
+        let config = ControllerConfig::new(record.input.len(), pool.len())
+            .with_hidden(record.hidden.clone());
+        let layers: Vec<LayerWeights> = record.layers.iter().map(LayerWeights::from).collect();
+        let model = FirlModel::from_parts(config, &layers, record.input.clone())
+            .map_err(|e| ServiceError::Internal(anyhow::anyhow!(e)))?;
+        let layout = pool
+            .iter()
+            .map(|s| s.package.meta.observation.layout())
+            .try_fold(None, |acc: Option<InputLayout>, l| match acc {
+                None => Some(Some(l)),
+                Some(a) => a.join(l).map(Some),
+            })
+            .flatten()
+            .ok_or_else(|| {
+                ServiceError::Internal(anyhow::anyhow!(
+                    "controller {} of task {task:?}: its skills read different observations",
+                    record.version
+                ))
+            })?;
+        let live = Arc::new(LiveController {
+            record,
+            model,
+            pool,
+            layout,
+        });
+        self.controllers
+            .write()
+            .expect("lock")
+            .insert(key, live.clone());
+        Ok(live)
+    }
+}

@@ -1,0 +1,163 @@
+//! Demonstrations: steps checked against the task's pool at upload, stored inline or as a
+//! blob.
+
+use super::error::{ServiceError, ServiceResult, invalid, not_found};
+use super::library::Library;
+use super::records::*;
+use super::tasks::PoolSpec;
+use crate::demo::DemoStep;
+use crate::policy::SkillAction;
+use crate::store::{INLINE_LIMIT, Store, key2, prefix};
+
+/// One demonstration step as a client sends it, before it is checked against the task's pool.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RawStep {
+    pub observation: Vec<f32>,
+    pub minimal: Vec<f32>,
+    pub features: Vec<f32>,
+    pub action: u32,
+    pub continuous_action: Vec<f32>,
+    pub reward: f32,
+}
+
+impl From<&DemoStep> for RawStep {
+    fn from(s: &DemoStep) -> RawStep {
+        let (action, continuous_action) = match &s.action {
+            SkillAction::Discrete(a) => (*a as u32, Vec::new()),
+            SkillAction::Continuous(a) => (0, a.clone()),
+        };
+        RawStep {
+            observation: s.observation.to_values(),
+            minimal: s.minimal_obs.clone(),
+            features: s.features.clone(),
+            action,
+            continuous_action,
+            reward: s.reward,
+        }
+    }
+}
+
+impl PoolSpec {
+    /// Decodes and checks one demonstration step (`field` names it in errors).
+    pub fn demo_step(&self, field: &str, s: RawStep) -> ServiceResult<DemoStep> {
+        let observation = self
+            .layout
+            .decode(&format!("{field}.observation"), &s.observation)
+            .map_err(invalid)?;
+        for (name, values) in [("minimal", &s.minimal), ("features", &s.features)] {
+            if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+                return Err(invalid(format!(
+                    "{field}.{name}[{i}]: {} is not finite",
+                    values[i]
+                )));
+            }
+        }
+        if !s.reward.is_finite() {
+            return Err(invalid(format!(
+                "{field}.reward: {} is not finite",
+                s.reward
+            )));
+        }
+        let action = if s.continuous_action.is_empty() {
+            SkillAction::Discrete(s.action as usize)
+        } else if s.action != 0 {
+            return Err(invalid(format!(
+                "{field}.action: {} sent beside continuous_action; send one of them",
+                s.action
+            )));
+        } else {
+            SkillAction::Continuous(s.continuous_action)
+        };
+        self.action.check(field, &action).map_err(invalid)?;
+        Ok(DemoStep {
+            observation,
+            minimal_obs: s.minimal,
+            features: s.features,
+            action,
+            reward: s.reward,
+        })
+    }
+}
+
+impl Library {
+    /// Stores a demonstration after checking every step against the task's pool: the
+    /// observation against what its skills read, the action against how they act.
+    pub async fn add_demo(
+        &self,
+        task: &str,
+        description: String,
+        feature_names: Vec<String>,
+        steps: Vec<RawStep>,
+    ) -> ServiceResult<DemoRecord> {
+        let t = self.task(task)?;
+        if steps.is_empty() {
+            return Err(invalid("steps: a demonstration needs at least one step"));
+        }
+        if steps.len() > self.limits.max_demo_steps {
+            return Err(ServiceError::ResourceExhausted(format!(
+                "steps: {} steps exceed the limit of {}",
+                steps.len(),
+                self.limits.max_demo_steps
+            )));
+        }
+        let pool = self.check_pool(&t.pool)?;
+        let steps: Vec<DemoStep> = steps
+            .into_iter()
+            .enumerate()
+            .map(|(i, s)| pool.demo_step(&format!("steps[{i}]"), s))
+            .collect::<ServiceResult<_>>()?;
+        let id = self.store.next_id(&format!("demo.{task}"))?;
+        let total_reward = steps.iter().map(|s| s.reward).sum();
+        let json = serde_json::to_vec(&steps).map_err(anyhow::Error::from)?;
+        let (inline, blob) = if json.len() > INLINE_LIMIT {
+            (None, Some(self.store.blobs.put(&json)?))
+        } else {
+            (Some(steps.clone()), None)
+        };
+        let record = DemoRecord {
+            v: 1,
+            task: task.into(),
+            id,
+            description,
+            feature_names,
+            total_reward,
+            steps_count: steps.len() as u32,
+            steps: inline,
+            steps_blob: blob,
+            created_ms: now_ms(),
+        };
+        Store::put(&self.store.demos, &key2(task, id, 8), &record)?;
+        self.store.durable().await?;
+        Ok(record)
+    }
+
+    pub fn demos(&self, task: &str) -> ServiceResult<Vec<DemoRecord>> {
+        self.task(task)?;
+        Ok(Store::scan(&self.store.demos, &prefix(task))?)
+    }
+
+    pub fn demo_steps(&self, d: &DemoRecord) -> ServiceResult<Vec<DemoStep>> {
+        match (&d.steps, &d.steps_blob) {
+            (Some(s), _) => Ok(s.clone()),
+            (None, Some(blob)) => {
+                let bytes = self.store.blobs.get(blob)?;
+                Ok(serde_json::from_slice(&bytes).map_err(anyhow::Error::from)?)
+            }
+            (None, None) => Err(ServiceError::Internal(anyhow::anyhow!(
+                "demonstration {} has no steps",
+                d.id
+            ))),
+        }
+    }
+
+    pub async fn delete_demo(&self, task: &str, id: u64) -> ServiceResult<()> {
+        self.task(task)?;
+        if self.store.demos.remove(key2(task, id, 8))?.is_none() {
+            return Err(not_found(format!(
+                "id: task {task:?} has no demonstration {id}"
+            )));
+        }
+        self.store.durable().await?;
+        Ok(())
+    }
+}

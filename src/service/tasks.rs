@@ -1,0 +1,175 @@
+//! Tasks: a pool of skill references (checked to serve one task together), the fit options
+//! and the current controller.
+
+use super::error::{ServiceError, ServiceResult, invalid, not_found, precondition};
+use super::library::Library;
+use super::records::*;
+use crate::policy::{ActionSpec, InputLayout};
+use crate::store::Store;
+
+/// A pool's skill versions and what they share: the values clients send and the actions.
+pub struct PoolSpec {
+    pub records: Vec<SkillVersionRecord>,
+    pub layout: InputLayout,
+    pub action: ActionSpec,
+}
+
+impl Library {
+    /// Resolves a pool's skill versions and checks that they can serve one task: clients
+    /// send one kind of observation (MiniGrid values with as much of the agent's record as
+    /// the widest skill reads, or one float vector length) and the skills act alike (the same
+    /// number of discrete actions, or the same box). Each skill normalises the observation
+    /// by its own spec.
+    pub fn check_pool(&self, pool: &[SkillRefRecord]) -> ServiceResult<PoolSpec> {
+        if pool.is_empty() {
+            return Err(invalid("pool: a task needs at least one skill"));
+        }
+        if pool.len() > self.limits.max_pool_size {
+            return Err(ServiceError::ResourceExhausted(format!(
+                "pool: {} skills exceed the limit of {}",
+                pool.len(),
+                self.limits.max_pool_size
+            )));
+        }
+        let records = pool
+            .iter()
+            .enumerate()
+            .map(|(i, r)| {
+                super::library::validate_name(&format!("pool[{i}].name"), &r.name)?;
+                self.skill_version(&r.name, r.version).map_err(|e| match e {
+                    ServiceError::NotFound(m) => not_found(format!("pool[{i}]: {m}")),
+                    other => other,
+                })
+            })
+            .collect::<ServiceResult<Vec<_>>>()?;
+        let first = &records[0];
+        let mut layout = first.observation.layout();
+        for (i, r) in records.iter().enumerate().skip(1) {
+            layout = layout.join(r.observation.layout()).ok_or_else(|| {
+                precondition(format!(
+                    "pool[{i}]: skill {:?} reads {} ({} {:?}), but pool[0] ({:?}) reads {} ({} {:?}); a pool's skills must read the same observation",
+                    r.name,
+                    r.observation.layout().describe(),
+                    r.observation.kind,
+                    r.observation.shape,
+                    first.name,
+                    first.observation.layout().describe(),
+                    first.observation.kind,
+                    first.observation.shape
+                ))
+            })?;
+            if !r.action.compatible(&first.action) {
+                let kind = |a: &ActionSpec| match a {
+                    ActionSpec::Discrete { n } => format!("{n} discrete actions"),
+                    ActionSpec::Continuous { low, high, .. } => {
+                        format!("continuous actions in {low:?}..{high:?}")
+                    }
+                };
+                return Err(precondition(format!(
+                    "pool[{i}]: skill {:?} has {}, but pool[0] ({:?}) has {}; a pool's skills must act alike (discrete and continuous skills never share a pool)",
+                    r.name,
+                    kind(&r.action),
+                    first.name,
+                    kind(&first.action)
+                )));
+            }
+        }
+        Ok(PoolSpec {
+            action: first.action.clone(),
+            layout,
+            records,
+        })
+    }
+
+    pub async fn create_task(&self, task: TaskRecord) -> ServiceResult<TaskRecord> {
+        super::library::validate_name("spec.name", &task.name)?;
+        self.check_pool(&task.pool)?;
+        {
+            let _g = self.task_lock.lock().expect("lock");
+            if self.store.tasks.contains_key(task.name.as_bytes())? {
+                return Err(ServiceError::AlreadyExists(format!(
+                    "spec.name: task {:?} exists",
+                    task.name
+                )));
+            }
+            Store::put(&self.store.tasks, task.name.as_bytes(), &task)?;
+        }
+        self.store.durable().await?;
+        Ok(task)
+    }
+
+    pub fn task(&self, name: &str) -> ServiceResult<TaskRecord> {
+        Store::get(&self.store.tasks, name.as_bytes())?
+            .ok_or_else(|| not_found(format!("task: no task named {name:?}")))
+    }
+
+    pub fn list_tasks(&self) -> ServiceResult<Vec<TaskRecord>> {
+        Ok(Store::scan(&self.store.tasks, &[])?)
+    }
+
+    pub async fn update_pool(
+        &self,
+        name: &str,
+        pool: Vec<SkillRefRecord>,
+    ) -> ServiceResult<TaskRecord> {
+        self.check_pool(&pool)?;
+        let task = {
+            let _g = self.task_lock.lock().expect("lock");
+            let mut task = self.task(name)?;
+            task.pool = pool;
+            task.updated_ms = now_ms();
+            Store::put(&self.store.tasks, name.as_bytes(), &task)?;
+            task
+        };
+        self.store.durable().await?;
+        Ok(task)
+    }
+
+    /// Makes `version` the task's current controller.
+    pub async fn set_current_controller(&self, name: &str, version: u32) -> ServiceResult<()> {
+        {
+            let _g = self.task_lock.lock().expect("lock");
+            let mut task = self.task(name)?;
+            if version > task.controller_version {
+                task.controller_version = version;
+                task.updated_ms = now_ms();
+                Store::put(&self.store.tasks, name.as_bytes(), &task)?;
+            }
+        }
+        self.store.durable().await?;
+        self.forget_current(Some(name));
+        Ok(())
+    }
+
+    /// Drops cached current controllers (one task's, or all), after the change is stored.
+    pub(super) fn forget_current(&self, task: Option<&str>) {
+        let mut current = self.current.write().expect("lock");
+        current.generation += 1;
+        match task {
+            Some(t) => {
+                current.by_task.remove(t);
+            }
+            None => current.by_task.clear(),
+        }
+    }
+
+    /// Lifelong learning's rule, for a task whose pool was just edited: refit it when it asks
+    /// for automatic refits and has demonstrations to fit on.
+    pub fn refits_after_pool_edit(&self, task: &TaskRecord) -> ServiceResult<bool> {
+        Ok(task.auto_refit && !self.demos(&task.name)?.is_empty())
+    }
+
+    /// Lifelong learning's rule, for a skill that just got a new version: the tasks to refit
+    /// are those with automatic refits and demonstrations whose pool follows the skill's
+    /// latest version (version 0); pinned references are not moved.
+    pub fn tasks_to_refit_for_skill(&self, skill: &str) -> ServiceResult<Vec<String>> {
+        let mut names = Vec::new();
+        for task in self.list_tasks()? {
+            let follows = task.pool.iter().any(|r| r.name == skill && r.version == 0);
+            if follows && self.refits_after_pool_edit(&task)? {
+                names.push(task.name);
+            }
+        }
+        Ok(names)
+    }
+}
