@@ -356,3 +356,56 @@ fn tempfile_dir() -> anyhow::Result<std::path::PathBuf> {
     std::fs::create_dir_all(&dir)?;
     Ok(dir)
 }
+
+/// PPO env steps/s at SB3's rl-zoo MiniGrid configuration and at firl's skill configuration
+/// (`firl bench ppo`), on the one-door red task, no periodic evaluation.
+pub fn ppo_bench(steps: u64) {
+    use crate::learn::ppo::{PpoConfig, train};
+    let task = TaskSpec::open_one_door(Color::Red);
+    // rl-zoo's MiniGrid PPO: 8 envs × 128 steps, minibatches of 64 (16 per update), 10 epochs,
+    // a plain 147→64→64 tanh MLP, lr 2.5e-4, no entropy bonus.
+    let sb3 = PpoConfig {
+        total_steps: steps,
+        n_envs: 8,
+        n_steps: 128,
+        epochs: 10,
+        minibatches: 16,
+        learning_rate: 2.5e-4,
+        entropy_coef: 0.0,
+        hidden: vec![64, 64],
+        cell_embed: 0,
+        cell_detectors: false,
+        eval_every: u64::MAX,
+        eval_episodes: 0,
+        keep_best: false,
+        ..PpoConfig::default()
+    };
+    let firl = PpoConfig {
+        total_steps: steps,
+        eval_every: u64::MAX,
+        eval_episodes: 0,
+        keep_best: false,
+        ..PpoConfig::default()
+    };
+    println!("PPO on OpenOneDoor(red), {steps} env steps per run, one after the other:");
+    for (label, cfg) in [
+        (
+            "SB3 rl-zoo MiniGrid config (147-64-64 MLP, 8 envs, 10 epochs)",
+            sb3,
+        ),
+        (
+            "firl skill config (per-cell layer 20, 64-64, 16 envs, 4 epochs)",
+            firl,
+        ),
+    ] {
+        let out = train(&[(0, task.clone())], &task, &cfg, &mut |_| {});
+        println!(
+            "  {label:<66} {:>8.0} env steps/s ({:.1} s)",
+            out.env_steps as f64 / out.wall_seconds,
+            out.wall_seconds
+        );
+    }
+    println!(
+        "  SB3 2.x measured on this 2-core machine at the rl-zoo config: 1466 env steps/s (goal: 10x)"
+    );
+}

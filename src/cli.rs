@@ -230,6 +230,14 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 2_000_000)]
         iters: usize,
     },
+    /// PPO training speed in env steps/s at Stable-Baselines3's rl-zoo MiniGrid configuration
+    /// (MLP 147→64→64 tanh, 8 envs, n_steps 128, batch 64, 10 epochs) beside firl's own
+    /// skill-training configuration, one run after the other.
+    Ppo {
+        /// Env steps per run.
+        #[arg(long, default_value_t = 32_768)]
+        steps: u64,
+    },
 }
 
 #[derive(Args, Debug)]
@@ -481,6 +489,10 @@ pub fn run(cli: Cli) -> Result<()> {
         }
         Command::Bench(BenchCommand::Service { requests, seconds }) => {
             crate::bench::service_bench(requests, seconds)
+        }
+        Command::Bench(BenchCommand::Ppo { steps }) => {
+            crate::bench::ppo_bench(steps);
+            Ok(())
         }
         Command::Bench(BenchCommand::Env { iters }) => {
             crate::bench::print_env_bench(iters);
