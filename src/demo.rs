@@ -175,32 +175,49 @@ impl From<DemoStep> for StoredStep {
 
 impl DemoFile {
     pub fn load(path: &std::path::Path) -> anyhow::Result<DemoFile> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| anyhow::anyhow!("reading demonstrations {}: {e}", path.display()))?;
-        let file: DemoFile = serde_json::from_str(&text)
-            .map_err(|e| anyhow::anyhow!("parsing demonstrations {}: {e}", path.display()))?;
-        anyhow::ensure!(
-            file.format == DEMO_FORMAT,
-            "{}: format is {:?}, expected {DEMO_FORMAT:?}",
-            path.display(),
-            file.format
-        );
-        anyhow::ensure!(
-            file.version <= DEMO_VERSION,
-            "{}: version {} is newer than this firl understands ({DEMO_VERSION})",
-            path.display(),
-            file.version
-        );
-        Ok(file)
+        load_versioned(path, DEMO_FORMAT, DEMO_VERSION, |f: &DemoFile| {
+            (f.format.as_str(), f.version)
+        })
     }
 
     pub fn save(&self, path: &std::path::Path) -> anyhow::Result<()> {
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir)?;
-        }
-        std::fs::write(path, serde_json::to_string(self)?)?;
-        Ok(())
+        save_json(path, self)
     }
+}
+
+/// Reads a JSON file of demonstrations whose `format` must be `format` and whose `version`
+/// (both read by `header`) must be at most `version`.
+pub fn load_versioned<T: serde::de::DeserializeOwned>(
+    path: &std::path::Path,
+    format: &str,
+    version: u32,
+    header: impl Fn(&T) -> (&str, u32),
+) -> anyhow::Result<T> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| anyhow::anyhow!("reading demonstrations {}: {e}", path.display()))?;
+    let file: T = serde_json::from_str(&text)
+        .map_err(|e| anyhow::anyhow!("parsing demonstrations {}: {e}", path.display()))?;
+    let (found, found_version) = header(&file);
+    anyhow::ensure!(
+        found == format,
+        "{}: format is {found:?}, expected {format:?}",
+        path.display()
+    );
+    anyhow::ensure!(
+        found_version <= version,
+        "{}: version {found_version} is newer than this firl understands ({version})",
+        path.display()
+    );
+    Ok(file)
+}
+
+/// Writes `value` as JSON, creating the folder.
+pub fn save_json<T: Serialize>(path: &std::path::Path, value: &T) -> anyhow::Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)?;
+    }
+    std::fs::write(path, serde_json::to_string(value)?)?;
+    Ok(())
 }
 
 /// Runs `actions` from the episode's current state, recording every step.

@@ -52,31 +52,13 @@ use crate::policy::{Observation, SkillAction};
 
 impl DemoFile {
     pub fn load(path: &std::path::Path) -> anyhow::Result<DemoFile> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| anyhow::anyhow!("reading demonstrations {}: {e}", path.display()))?;
-        let file: DemoFile = serde_json::from_str(&text)
-            .map_err(|e| anyhow::anyhow!("parsing demonstrations {}: {e}", path.display()))?;
-        anyhow::ensure!(
-            file.format == DEMO_FORMAT,
-            "{}: format is {:?}, expected {DEMO_FORMAT:?}",
-            path.display(),
-            file.format
-        );
-        anyhow::ensure!(
-            file.version <= DEMO_VERSION,
-            "{}: version {} is newer than this firl understands ({DEMO_VERSION})",
-            path.display(),
-            file.version
-        );
-        Ok(file)
+        crate::demo::load_versioned(path, DEMO_FORMAT, DEMO_VERSION, |f: &DemoFile| {
+            (f.format.as_str(), f.version)
+        })
     }
 
     pub fn save(&self, path: &std::path::Path) -> anyhow::Result<()> {
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir)?;
-        }
-        std::fs::write(path, serde_json::to_string(self)?)?;
-        Ok(())
+        crate::demo::save_json(path, self)
     }
 }
 
