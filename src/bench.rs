@@ -254,6 +254,23 @@ pub fn service_bench(requests: usize, seconds: f64) -> anyhow::Result<()> {
             lat.push(t.elapsed().as_secs_f64() * 1e6);
         }
         time("  acting work in process", &mut lat);
+        // Where it goes: the controller's forward pass and one skill's.
+        let decoded = live.decode("observation", &values)?;
+        let row = obs.minimal.clone();
+        let mut lat = Vec::with_capacity(requests);
+        for _ in 0..requests {
+            let t = Instant::now();
+            black_box(live.model.weights(&row, 1));
+            lat.push(t.elapsed().as_secs_f64() * 1e6);
+        }
+        time("    of which the controller", &mut lat);
+        let mut lat = Vec::with_capacity(requests);
+        for _ in 0..requests {
+            let t = Instant::now();
+            black_box(live.pool[0].act(&[&decoded]));
+            lat.push(t.elapsed().as_secs_f64() * 1e6);
+        }
+        time("    of which one skill", &mut lat);
         drop(live);
         let mut lat = act_latencies(&mut client, &obs, requests).await?;
         let act = time("Act (unary)", &mut lat);
