@@ -49,6 +49,28 @@ pub enum RobotCommand {
         #[arg(long, default_value_t = 1000)]
         episodes: usize,
     },
+    /// FIRL from instructor demonstrations over the six press skills: prints the match table
+    /// (each step's demonstrated action and its distance to every skill's action, in units of
+    /// each dimension's range; `*` marks a match within ε), the fit and its held-out success.
+    Fit {
+        #[command(flatten)]
+        task: RobotTaskArgs,
+        /// Folder with the six press skills (`<dir>/<colour>/`).
+        #[arg(long, default_value = "skills/robot")]
+        skills: std::path::PathBuf,
+        #[arg(long, default_value_t = 1)]
+        demos: usize,
+        #[arg(long, default_value_t = 1000)]
+        seed: u64,
+        /// Match threshold ε.
+        #[arg(long, default_value_t = crate::robot::firl::BUTTONS_EPSILON)]
+        epsilon: f32,
+        /// Loss: return-to-go (γ 0.9), plain (L) or reward (the paper's L').
+        #[arg(long, default_value = "return-to-go")]
+        loss: String,
+        #[arg(long, default_value_t = 200)]
+        episodes: usize,
+    },
     /// Baseline: behaviour cloning of instructor demonstrations (MSE on the actions from the
     /// full observation); prints its held-out success.
     Bc {
@@ -243,6 +265,18 @@ pub fn run(cmd: RobotCommand) -> Result<()> {
                 eval_line(&r.eval)
             );
             Ok(())
+        }
+        RobotCommand::Fit {
+            task,
+            skills,
+            demos,
+            seed,
+            epsilon,
+            loss,
+            episodes,
+        } => {
+            let spec = task.spec()?;
+            crate::robot::firl::print_fit(&spec, &skills, demos, seed, epsilon, &loss, episodes)
         }
         RobotCommand::Bc {
             task,

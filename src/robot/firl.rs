@@ -115,6 +115,94 @@ pub fn evaluate_instructor(spec: &TaskSpec, episodes: usize, seed: u64) -> f64 {
     solved as f64 / episodes.max(1) as f64
 }
 
+/// `firl robot fit`: the match table with its distances, the fit and its held-out success.
+pub fn print_fit(
+    spec: &TaskSpec,
+    skills: &Path,
+    demonstrations: usize,
+    seed: u64,
+    epsilon: f32,
+    loss: &str,
+    episodes: usize,
+) -> Result<()> {
+    let weighting = match loss {
+        "return-to-go" => BUTTONS_WEIGHTING,
+        "plain" => StepWeighting::Uniform,
+        "reward" => StepWeighting::Reward,
+        other => anyhow::bail!("--loss: {other:?} is not return-to-go, plain or reward"),
+    };
+    let skills = load_pool(skills)?;
+    let pool: Vec<&Skill> = skills.iter().collect();
+    let demos = demo::record(spec, demonstrations, seed);
+    anyhow::ensure!(
+        !demos.demonstrations.is_empty(),
+        "the instructor solved none of the {demonstrations} episodes"
+    );
+    let steps: Vec<&[DemoStep]> = demos
+        .demonstrations
+        .iter()
+        .map(|d| d.steps.as_slice())
+        .collect();
+    let table = crate::learn::firl::match_table(&pool, &steps, epsilon)?;
+    let names: Vec<String> = pool
+        .iter()
+        .map(|s| format!("{:>8}", s.name().trim_start_matches("press-")))
+        .collect();
+    println!(
+        "step  s^m    reward  demonstrated action       distance to each skill's action (* within ε = {epsilon})"
+    );
+    println!("{:<46}{}", "", names.join(" "));
+    let mut t = 0;
+    for (d, demo) in steps.iter().enumerate() {
+        for (k, step) in demo.iter().enumerate() {
+            let a = step.action.continuous().unwrap_or(&[]);
+            let cells: Vec<String> = table
+                .distance_row(t)
+                .iter()
+                .enumerate()
+                .map(|(i, dist)| {
+                    format!(
+                        "{dist:>7.3}{}",
+                        if table.is_match(t, i) { "*" } else { " " }
+                    )
+                })
+                .collect();
+            let minimal: String = step
+                .minimal_obs
+                .iter()
+                .map(|v| if *v > 0.5 { '1' } else { '0' })
+                .collect();
+            println!(
+                "{d}:{k:<3} {minimal:<6} {:>5.1}  [{:>6.3} {:>6.3} {:>6.3}]  {}",
+                step.reward,
+                a.first().copied().unwrap_or(f32::NAN),
+                a.get(1).copied().unwrap_or(f32::NAN),
+                a.get(2).copied().unwrap_or(f32::NAN),
+                cells.join(" ")
+            );
+            t += 1;
+        }
+    }
+    let model = fit(&pool, &demos, weighting, epsilon, seed)?;
+    println!(
+        "fit ({}): {} epochs, final loss {:.3e}, matched {:.1}% of steps, skill coverage {:.1}%",
+        weighting.name(),
+        model.report.epochs,
+        model.report.final_loss,
+        100.0 * model.report.matched_fraction,
+        100.0 * model.coverage
+    );
+    let eval = evaluate_firl(&pool, &model, spec, episodes, EVAL_SEED);
+    println!(
+        "eval: success {:.1}% over {episodes} held-out episodes (seeds {EVAL_SEED}..), mean length {:.1}, {} timeouts, {} wrong buttons",
+        100.0 * eval.success_rate,
+        eval.mean_length,
+        eval.timeouts,
+        eval.wrong_ends
+    );
+    Ok(())
+}
+
 /// Settings of the buttons world's reproduction.
 #[derive(Clone, Debug)]
 pub struct ReproduceConfig {
