@@ -6,6 +6,7 @@ use super::library::Library;
 use super::records::*;
 use super::tasks::PoolSpec;
 use crate::demo::DemoStep;
+use crate::learn::firl::InputChoice;
 use crate::policy::SkillAction;
 use crate::store::{INLINE_LIMIT, Store, key2, prefix};
 
@@ -106,6 +107,7 @@ impl Library {
             .enumerate()
             .map(|(i, s)| pool.demo_step(&format!("steps[{i}]"), s))
             .collect::<ServiceResult<_>>()?;
+        self.check_controller_inputs(&t, &feature_names, &steps)?;
         let id = self.store.next_id(&format!("demo.{task}"))?;
         let total_reward = steps.iter().map(|s| s.reward).sum();
         let json = serde_json::to_vec(&steps).map_err(anyhow::Error::from)?;
@@ -129,6 +131,81 @@ impl Library {
         Store::put(&self.store.demos, &key2(task, id, 8), &record)?;
         self.store.durable().await?;
         Ok(record)
+    }
+
+    /// Checks what the task's controller reads, so a stored demonstration can never make
+    /// a later fit fail: every step sends as many minimal values as the others and as the
+    /// task's stored demonstrations (at least one when the controller reads `s^m`), and as
+    /// many features as the header names (the grid's named features when the controller reads
+    /// features).
+    fn check_controller_inputs(
+        &self,
+        task: &TaskRecord,
+        feature_names: &[String],
+        steps: &[DemoStep],
+    ) -> ServiceResult<()> {
+        let minimal = steps[0].minimal_obs.len();
+        if let Some(i) = steps.iter().position(|s| s.minimal_obs.len() != minimal) {
+            return Err(invalid(format!(
+                "steps[{i}].minimal: {} values, but steps[0] has {minimal}; every step sends the same minimal observation",
+                steps[i].minimal_obs.len()
+            )));
+        }
+        if matches!(task.input, InputChoice::Minimal) {
+            if minimal == 0 {
+                return Err(invalid(
+                    "steps[0].minimal: empty; the task's controller reads the minimal observation s^m, so send it with every step",
+                ));
+            }
+            if let Some(stored) = self.demos(&task.name)?.first() {
+                let have = self
+                    .demo_steps(stored)?
+                    .first()
+                    .map_or(minimal, |s| s.minimal_obs.len());
+                if have != minimal {
+                    return Err(invalid(format!(
+                        "steps[0].minimal: {minimal} values, but the task's stored demonstrations send {have}"
+                    )));
+                }
+            }
+        }
+        let reads_features = matches!(
+            task.input,
+            InputChoice::Named { .. } | InputChoice::Automatic { .. }
+        );
+        let expected = if reads_features {
+            crate::env::FEATURE_NAMES.len()
+        } else if !feature_names.is_empty() {
+            feature_names.len()
+        } else {
+            steps[0].features.len()
+        };
+        if reads_features
+            && !feature_names.is_empty()
+            && feature_names
+                .iter()
+                .map(String::as_str)
+                .ne(crate::env::FEATURE_NAMES)
+        {
+            return Err(invalid(format!(
+                "header.feature_names: {feature_names:?}; the task's controller reads the named features {:?}, in that order",
+                crate::env::FEATURE_NAMES
+            )));
+        }
+        if let Some(i) = steps.iter().position(|s| s.features.len() != expected) {
+            return Err(invalid(format!(
+                "steps[{i}].features: {} values, expected {expected} ({})",
+                steps[i].features.len(),
+                if reads_features {
+                    "the named features the task's controller reads"
+                } else if !feature_names.is_empty() {
+                    "one per header.feature_names"
+                } else {
+                    "as many as steps[0]"
+                }
+            )));
+        }
+        Ok(())
     }
 
     pub fn demos(&self, task: &str) -> ServiceResult<Vec<DemoRecord>> {

@@ -171,7 +171,53 @@ async fn buttons_world_is_taught_from_one_demo_and_played_through_act_stream() {
         .into_inner();
     assert!(listed.demonstrations.is_empty());
 
-    upload(&mut client, "rgb", steps).await.unwrap();
+    // Steps that disagree with each other about what the controller reads are refused too.
+    let mut ragged = steps.clone();
+    ragged[5].minimal.pop();
+    let err = upload(&mut client, "rgb", ragged).await.unwrap_err();
+    assert!(
+        err.message()
+            .starts_with("steps[5].minimal: 2 values, but steps[0] has 3"),
+        "{err:?}"
+    );
+    let mut named = steps.clone();
+    named[1].features.push(0.0);
+    let err = client
+        .demos
+        .upload_demonstration(tokio_stream::iter(vec![pb::UploadDemonstrationRequest {
+            header: Some(pb::DemoHeader {
+                task: "rgb".into(),
+                feature_names: firl::robot::FEATURE_NAMES
+                    .iter()
+                    .map(|s| s.to_string())
+                    .collect(),
+                description: String::new(),
+            }),
+            steps: named,
+        }]))
+        .await
+        .unwrap_err();
+    assert!(
+        err.message().starts_with(&format!(
+            "steps[1].features: {} values, expected {} (one per header.feature_names)",
+            firl::robot::FEATURE_NAMES.len() + 1,
+            firl::robot::FEATURE_NAMES.len()
+        )),
+        "{err:?}"
+    );
+
+    upload(&mut client, "rgb", steps.clone()).await.unwrap();
+    // A later demonstration must send the minimal observation the stored ones do.
+    let mut shorter = steps.clone();
+    shorter.iter_mut().for_each(|s| {
+        s.minimal.pop();
+    });
+    let err = upload(&mut client, "rgb", shorter).await.unwrap_err();
+    assert!(
+        err.message()
+            .starts_with("steps[0].minimal: 2 values, but the task's stored demonstrations send 3"),
+        "{err:?}"
+    );
     let job = client.fit("rgb").await.unwrap();
     assert_eq!(job.state, pb::JobState::Succeeded as i32, "{}", job.error);
 
