@@ -155,10 +155,7 @@ impl From<DemoStep> for StoredStep {
             ),
             Observation::Vector(v) => (Vec::new(), v, Vec::new(), Vec::new()),
         };
-        let (action, continuous_action) = match s.action {
-            SkillAction::Discrete(a) => (a as u32, Vec::new()),
-            SkillAction::Continuous(a) => (0, a),
-        };
+        let (action, continuous_action) = s.action.into_wire();
         StoredStep {
             obs,
             values,

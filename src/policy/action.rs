@@ -42,6 +42,15 @@ impl SkillAction {
             SkillAction::Discrete(_) => None,
         }
     }
+
+    /// The action as the wire and stored records carry it, `(action, continuous_action)`: the
+    /// index and no values, or 0 and the values.
+    pub fn into_wire(self) -> (u32, Vec<f32>) {
+        match self {
+            SkillAction::Discrete(a) => (a as u32, Vec::new()),
+            SkillAction::Continuous(a) => (0, a),
+        }
+    }
 }
 
 impl ActionSpec {

@@ -6,7 +6,7 @@ use crate::demo::DemoStep;
 use crate::env::OBS_MAX;
 use crate::learn::firl::{FirlOptions, InputChoice, StepWeighting};
 use crate::policy::{
-    ActionSpec, Activation, LayerWeights, MlpConfig, ObservationKind, ObservationSpec, SkillAction,
+    ActionSpec, Activation, LayerWeights, MlpConfig, ObservationKind, ObservationSpec,
 };
 use crate::service::error::{ServiceResult, invalid};
 use crate::service::library::RawStep;
@@ -326,10 +326,7 @@ pub fn raw_step(s: &pb::DemoStep) -> RawStep {
 }
 
 pub fn pb_demo_step(s: &DemoStep) -> pb::DemoStep {
-    let (action, continuous_action) = match &s.action {
-        SkillAction::Discrete(a) => (*a as u32, Vec::new()),
-        SkillAction::Continuous(a) => (0, a.clone()),
-    };
+    let (action, continuous_action) = s.action.clone().into_wire();
     pb::DemoStep {
         observation: s.observation.to_values(),
         minimal: s.minimal_obs.clone(),

@@ -7,7 +7,6 @@ use crate::api::v1 as pb;
 use crate::api::v1::{
     acting_server, demonstrations_server, fits_server, skills_server, tasks_server,
 };
-use crate::policy::SkillAction;
 use crate::policy::sb3::{Sb3Policy, weights_from_sb3};
 use crate::policy::skill::{weights_from_safetensors, weights_from_torch_sequential};
 use crate::policy::{ActionSpec, Activation};
@@ -461,10 +460,7 @@ fn responses(live: &LiveController, decisions: Vec<Decision>) -> Vec<pb::ActResp
     decisions
         .into_iter()
         .map(|d| {
-            let (action, continuous_action) = match d.action {
-                SkillAction::Discrete(a) => (a as u32, Vec::new()),
-                SkillAction::Continuous(a) => (0, a),
-            };
+            let (action, continuous_action) = d.action.into_wire();
             pb::ActResponse {
                 action,
                 continuous_action,

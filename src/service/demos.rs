@@ -23,10 +23,7 @@ pub struct RawStep {
 
 impl From<&DemoStep> for RawStep {
     fn from(s: &DemoStep) -> RawStep {
-        let (action, continuous_action) = match &s.action {
-            SkillAction::Discrete(a) => (*a as u32, Vec::new()),
-            SkillAction::Continuous(a) => (0, a.clone()),
-        };
+        let (action, continuous_action) = s.action.clone().into_wire();
         RawStep {
             observation: s.observation.to_values(),
             minimal: s.minimal_obs.clone(),

@@ -47,22 +47,9 @@ async fn put(client: &mut Client, skill: &Skill) -> pb::SkillVersion {
         weights_format: pb::WeightsFormat::FirlSafetensors as i32,
         weights_sha256: firl::policy::skill::sha256_hex(&bytes),
     };
-    let msgs = vec![
-        pb::PutSkillRequest {
-            manifest: Some(manifest),
-            weights_chunk: Vec::new(),
-        },
-        pb::PutSkillRequest {
-            manifest: None,
-            weights_chunk: bytes,
-        },
-    ];
-    client
-        .skills
-        .put_skill(tokio_stream::iter(msgs))
+    super::service::put_skill(client, manifest, &bytes)
         .await
         .unwrap()
-        .into_inner()
 }
 
 async fn upload(

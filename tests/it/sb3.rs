@@ -248,21 +248,7 @@ async fn put(
         weights_format: pb::WeightsFormat::Sb3PolicySafetensors as i32,
         weights_sha256: firl::policy::skill::sha256_hex(&f.bytes),
     };
-    let msgs = vec![
-        pb::PutSkillRequest {
-            manifest: Some(manifest),
-            weights_chunk: Vec::new(),
-        },
-        pb::PutSkillRequest {
-            manifest: None,
-            weights_chunk: f.bytes.clone(),
-        },
-    ];
-    client
-        .skills
-        .put_skill(tokio_stream::iter(msgs))
-        .await
-        .map(|r| r.into_inner())
+    super::service::put_skill(client, manifest, &f.bytes).await
 }
 
 /// Uploads an SB3 skill with default network settings, teaches a one-skill task from a

@@ -135,7 +135,8 @@ fn manifest(name: &str, bytes: &[u8], sizes: Vec<u32>) -> pb::SkillManifest {
     }
 }
 
-async fn put_skill(
+/// PutSkill as a client streams it: the manifest, then the weights in 16 KiB chunks.
+pub(super) async fn put_skill(
     client: &mut Client,
     m: pb::SkillManifest,
     bytes: &[u8],
