@@ -782,7 +782,7 @@ fn run_fit(args: FitArgs) -> Result<()> {
         .iter()
         .map(|d| d.steps.as_slice())
         .collect();
-    let table = firl::match_table(&refs, &steps, opts.fit.action_epsilon)?;
+    let table = firl::match_table(&refs, &steps, &opts.fit)?;
     println!("step  action   reward  matching skills");
     let mut t = 0;
     for (d, demo) in file.demonstrations.iter().enumerate() {
@@ -843,9 +843,9 @@ fn run_fit(args: FitArgs) -> Result<()> {
     Ok(())
 }
 
-/// The buttons world's Table 2 and ε sweep (`robot::firl::reproduce`).
+/// The buttons world's Table 2 and ε sweep (`robot::reproduce`).
 fn run_reproduce_buttons(args: ReproduceArgs) -> Result<()> {
-    let mut cfg = crate::robot::firl::ReproduceConfig::new(args.quick);
+    let mut cfg = crate::robot::reproduce::ReproduceConfig::new(args.quick);
     if let Some(skills) = args.skills {
         cfg.skills = skills;
     }
@@ -856,7 +856,7 @@ fn run_reproduce_buttons(args: ReproduceArgs) -> Result<()> {
     if cfg.seeds == 0 || cfg.episodes == 0 {
         bail!("--seeds and --episodes must be at least 1");
     }
-    println!("{}", crate::robot::firl::reproduce(&cfg)?);
+    println!("{}", crate::robot::reproduce::reproduce(&cfg)?);
     println!("wrote {}", cfg.out.join("results.md").display());
     Ok(())
 }

@@ -62,9 +62,12 @@ pub enum RobotCommand {
         demos: usize,
         #[arg(long, default_value_t = 1000)]
         seed: u64,
-        /// Match threshold ε.
-        #[arg(long, default_value_t = crate::robot::firl::BUTTONS_EPSILON)]
+        /// Match radius ε (in units of each action dimension's range).
+        #[arg(long, default_value_t = crate::robot::firl::BUTTONS_MATCHING.epsilon)]
         epsilon: f32,
+        /// Match indicator: threshold (1 within ε, the paper's) or graded (1 − d/ε within ε).
+        #[arg(long, default_value_t = crate::robot::firl::BUTTONS_MATCHING.kernel.name().to_string())]
+        indicator: String,
         /// Loss: return-to-go (γ 0.9), plain (L) or reward (the paper's L').
         #[arg(long, default_value = "return-to-go")]
         loss: String,
@@ -272,11 +275,18 @@ pub fn run(cmd: RobotCommand) -> Result<()> {
             demos,
             seed,
             epsilon,
+            indicator,
             loss,
             episodes,
         } => {
             let spec = task.spec()?;
-            crate::robot::firl::print_fit(&spec, &skills, demos, seed, epsilon, &loss, episodes)
+            let matching = crate::robot::firl::Matching {
+                epsilon,
+                kernel: indicator
+                    .parse()
+                    .map_err(|e| anyhow::anyhow!("--indicator: {e}"))?,
+            };
+            crate::robot::firl::print_fit(&spec, &skills, demos, seed, matching, &loss, episodes)
         }
         RobotCommand::Bc {
             task,

@@ -43,6 +43,7 @@ pub mod cli;
 pub mod demo;
 pub mod firl;
 pub mod instructor;
+pub mod reproduce;
 pub mod skills;
 pub mod task;
 pub mod vec_env;

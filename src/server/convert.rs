@@ -4,7 +4,7 @@
 use crate::api::v1 as pb;
 use crate::demo::DemoStep;
 use crate::env::OBS_MAX;
-use crate::learn::firl::{FirlOptions, InputChoice, StepWeighting};
+use crate::learn::firl::{FirlOptions, InputChoice, MatchKernel, StepWeighting};
 use crate::policy::{
     ActionSpec, Activation, LayerWeights, MlpConfig, ObservationKind, ObservationSpec,
 };
@@ -242,6 +242,16 @@ pub fn task_record(spec: &pb::TaskSpec) -> ServiceResult<TaskRecord> {
             }
             options.fit.action_epsilon = fit.action_epsilon;
         }
+        options.fit.action_match = match pb::ActionMatch::try_from(fit.action_match) {
+            Ok(pb::ActionMatch::Unspecified | pb::ActionMatch::Threshold) => MatchKernel::Threshold,
+            Ok(pb::ActionMatch::Graded) => MatchKernel::Graded,
+            Err(_) => {
+                return Err(invalid(format!(
+                    "spec.fit.action_match: unknown value {}",
+                    fit.action_match
+                )));
+            }
+        };
     }
     Ok(TaskRecord {
         v: 1,
@@ -286,6 +296,10 @@ pub fn task(t: &TaskRecord) -> pb::Task {
                 max_epochs: t.options.fit.max_epochs as u32,
                 seed: t.options.fit.seed,
                 action_epsilon: t.options.fit.action_epsilon,
+                action_match: match t.options.fit.action_match {
+                    MatchKernel::Threshold => pb::ActionMatch::Threshold,
+                    MatchKernel::Graded => pb::ActionMatch::Graded,
+                } as i32,
             }),
             auto_refit: t.auto_refit,
         }),

@@ -7,7 +7,7 @@ use firl::client::Client;
 use firl::env::Color;
 use firl::policy::{Observation, Skill, SkillAction};
 use firl::robot::TaskSpec;
-use firl::robot::firl::{BUTTONS_EPSILON, load_pool};
+use firl::robot::firl::{BUTTONS_MATCHING, load_pool};
 use firl::server::{ServeConfig, start};
 use std::path::PathBuf;
 use tokio_stream::StreamExt;
@@ -94,26 +94,43 @@ async fn buttons_world_is_taught_from_one_demo_and_played_through_act_stream() {
             version: v.version,
         });
     }
-    client
+    let spec = pb::TaskSpec {
+        name: "rgb".into(),
+        description: "press red, green, blue".into(),
+        pool,
+        observation: Some(pb::ObservationSelection {
+            kind: Some(pb::observation_selection::Kind::Minimal(true)),
+        }),
+        fit: Some(pb::FitConfig {
+            loss: pb::Loss::ReturnToGo as i32,
+            action_epsilon: BUTTONS_MATCHING.epsilon,
+            action_match: pb::ActionMatch::Graded as i32,
+            ..Default::default()
+        }),
+        auto_refit: false,
+    };
+    // An indicator the proto does not define is refused, naming the field, and no task is
+    // stored.
+    let mut unknown = spec.clone();
+    unknown.fit.as_mut().unwrap().action_match = 9;
+    let err = client
         .tasks
         .create_task(pb::CreateTaskRequest {
-            spec: Some(pb::TaskSpec {
-                name: "rgb".into(),
-                description: "press red, green, blue".into(),
-                pool,
-                observation: Some(pb::ObservationSelection {
-                    kind: Some(pb::observation_selection::Kind::Minimal(true)),
-                }),
-                fit: Some(pb::FitConfig {
-                    loss: pb::Loss::ReturnToGo as i32,
-                    action_epsilon: BUTTONS_EPSILON,
-                    ..Default::default()
-                }),
-                auto_refit: false,
-            }),
+            spec: Some(unknown),
         })
         .await
-        .unwrap();
+        .unwrap_err();
+    assert_eq!(err.code(), tonic::Code::InvalidArgument, "{err:?}");
+    assert!(err.message().contains("spec.fit.action_match"), "{err:?}");
+    let task = client
+        .tasks
+        .create_task(pb::CreateTaskRequest { spec: Some(spec) })
+        .await
+        .unwrap()
+        .into_inner();
+    let fit = task.spec.unwrap().fit.unwrap();
+    assert_eq!(fit.action_match, pb::ActionMatch::Graded as i32);
+    assert_eq!(fit.action_epsilon, BUTTONS_MATCHING.epsilon);
     let spec = TaskSpec::press_buttons(vec![Color::Red, Color::Green, Color::Blue]);
     let demo = firl::robot::demo::record(&spec, 1, 1_000)
         .demonstrations

@@ -3,7 +3,7 @@
 use firl::demo::record_with_instructor;
 use firl::env::{Color, Episode, TaskKind, TaskSpec};
 use firl::learn::eval::{RandomAgent, evaluate};
-use firl::learn::firl::match_table;
+use firl::learn::firl::{FitConfig, match_table};
 use firl::learn::ppo::PpoConfig;
 use firl::learn::skills::train_color_skill;
 use firl::policy::Observation;
@@ -248,7 +248,7 @@ fn demonstrations_carry_the_door_memory_memory_skills_need() {
     )));
     // The match table queries the skill on the recorded image and memory: the same actions
     // as the skill playing the replayed episode.
-    let table = match_table(&[&skill], &[steps], 0.1).unwrap();
+    let table = match_table(&[&skill], &[steps], &FitConfig::default()).unwrap();
     let mut ep = Episode::from_layout(&demos.demonstrations[0].layout).unwrap();
     for (t, step) in steps.iter().enumerate() {
         let acted = skill.act_episodes(&[&ep])[0] as usize;
@@ -261,7 +261,7 @@ fn demonstrations_carry_the_door_memory_memory_skills_need() {
     if let Observation::Grid { door_memory, .. } = &mut bare[1].observation {
         *door_memory = None;
     }
-    let err = match_table(&[&skill], &[&bare], 0.1)
+    let err = match_table(&[&skill], &[&bare], &FitConfig::default())
         .err()
         .unwrap()
         .to_string();
@@ -301,7 +301,7 @@ fn unseen_cell_skills_widen_exactly_and_read_what_demonstrations_recorded() {
         }
     )));
     let mut ep = Episode::from_layout(&demos.demonstrations[0].layout).unwrap();
-    let table = match_table(&[&new], &[steps], 0.1).unwrap();
+    let table = match_table(&[&new], &[steps], &FitConfig::default()).unwrap();
     for (t, step) in steps.iter().enumerate() {
         let acted = new.act_episodes(&[&ep])[0];
         assert_eq!(acted, old.act_episodes(&[&ep])[0], "step {t}");
@@ -317,7 +317,7 @@ fn unseen_cell_skills_widen_exactly_and_read_what_demonstrations_recorded() {
     if let Observation::Grid { unseen_cells, .. } = &mut bare[2].observation {
         *unseen_cells = None;
     }
-    let err = match_table(&[&new], &[&bare], 0.1)
+    let err = match_table(&[&new], &[&bare], &FitConfig::default())
         .err()
         .unwrap()
         .to_string();

@@ -126,13 +126,14 @@ pub struct FirlModel {
 
 /// The match table of one pool on some demonstrations: each skill is queried once, in one
 /// batch, on every demonstration step. Discrete actions match when equal, continuous ones
-/// within `epsilon` in units of each dimension's range (the pool's skills share bounds).
-pub fn match_table(pool: &[&Skill], demos: &[&[DemoStep]], epsilon: f32) -> Result<MatchTable> {
+/// by their distance in units of each dimension's range (the pool's skills share bounds)
+/// through `fit.action_match` with radius `fit.action_epsilon`.
+pub fn match_table(pool: &[&Skill], demos: &[&[DemoStep]], fit: &FitConfig) -> Result<MatchTable> {
     let Some(first) = pool.first() else {
         bail!("pool: at least one skill is needed");
     };
     let actions = &first.package.meta.action;
-    let rule = ActionMatch::for_actions(actions, epsilon);
+    let rule = ActionMatch::for_actions(actions, fit.action_epsilon, fit.action_match);
     let steps: Vec<(String, &DemoStep)> = demos
         .iter()
         .enumerate()
@@ -213,7 +214,7 @@ pub fn fit_model_with(
     if demos.is_empty() {
         bail!("demonstrations: at least one is needed");
     }
-    let matches = match_table(pool, demos, opts.fit.action_epsilon)?;
+    let matches = match_table(pool, demos, &opts.fit)?;
     fit_on_table(matches, demos, opts, on_epoch)
 }
 

@@ -4,7 +4,7 @@
 
 use super::controller::{Controller, ControllerConfig};
 use super::loss::imitation_loss;
-use super::matching::MatchTable;
+use super::matching::{MatchKernel, MatchTable};
 use crate::policy::argmax;
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
@@ -26,6 +26,9 @@ pub struct FitConfig {
     /// demonstrated one when their distance, in units of each dimension's range, is at most
     /// this ([`super::matching::ActionMatch`]). Unused for discrete actions.
     pub action_epsilon: f32,
+    /// How a continuous action's distance becomes the indicator: the paper's threshold
+    /// (the default) or graded ([`MatchKernel`]). Unused for discrete actions.
+    pub action_match: MatchKernel,
 }
 
 impl Default for FitConfig {
@@ -39,6 +42,7 @@ impl Default for FitConfig {
             target_loss: 1e-4,
             seed: 0,
             action_epsilon: super::matching::DEFAULT_ACTION_EPSILON,
+            action_match: MatchKernel::Threshold,
         }
     }
 }

@@ -5,10 +5,54 @@
 
 pub use crate::policy::SkillAction;
 use crate::policy::action::ActionSpec;
+use serde::{Deserialize, Serialize};
 
 /// ε's default: a continuous skill action matches a demonstrated one within 0.1 of each
 /// dimension's range (Euclidean, in those units).
 pub const DEFAULT_ACTION_EPSILON: f32 = 0.1;
+
+/// The value of the indicator for a continuous action at distance `d` from the
+/// demonstrated one.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MatchKernel {
+    /// The paper's indicator: 1 when `d ≤ ε`, else 0.
+    #[default]
+    Threshold,
+    /// `max(0, 1 − d/ε)`: 1 for the demonstrated action itself, falling to 0 at ε, so among
+    /// skills that all come within ε the closer one earns more. Where a demonstrator's own
+    /// noise and gain leave several skills within ε for a whole stage, the threshold
+    /// scores them equally and the controller cannot tell them apart.
+    Graded,
+}
+
+impl MatchKernel {
+    pub fn value(self, distance: f32, epsilon: f32) -> f32 {
+        match self {
+            MatchKernel::Threshold => (distance <= epsilon) as u8 as f32,
+            MatchKernel::Graded => (1.0 - distance / epsilon).max(0.0),
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            MatchKernel::Threshold => "threshold",
+            MatchKernel::Graded => "graded",
+        }
+    }
+}
+
+impl std::str::FromStr for MatchKernel {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "threshold" => Ok(MatchKernel::Threshold),
+            "graded" => Ok(MatchKernel::Graded),
+            other => Err(format!("{other:?} is not threshold or graded")),
+        }
+    }
+}
 
 /// How actions are compared.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -16,18 +60,23 @@ pub enum ActionMatch {
     /// Equal indices (greedy skill action vs demonstrated action).
     #[default]
     Discrete,
-    /// `‖a_i − a^d‖ ≤ epsilon`, the distance in units of each dimension's range of `spec`
-    /// ([`ActionSpec::distance`]).
-    Continuous { epsilon: f32, spec: ActionSpec },
+    /// By the distance `‖a_i − a^d‖` in units of each dimension's range of `spec`
+    /// ([`ActionSpec::distance`]), through `kernel` with radius `epsilon`.
+    Continuous {
+        epsilon: f32,
+        kernel: MatchKernel,
+        spec: ActionSpec,
+    },
 }
 
 impl ActionMatch {
     /// The rule for a pool of skills acting with `spec`.
-    pub fn for_actions(spec: &ActionSpec, epsilon: f32) -> ActionMatch {
+    pub fn for_actions(spec: &ActionSpec, epsilon: f32, kernel: MatchKernel) -> ActionMatch {
         match spec {
             ActionSpec::Discrete { .. } => ActionMatch::Discrete,
             ActionSpec::Continuous { .. } => ActionMatch::Continuous {
                 epsilon,
+                kernel,
                 spec: spec.clone(),
             },
         }
@@ -42,19 +91,34 @@ impl ActionMatch {
         }
     }
 
-    /// The indicator for one pair; actions of different kinds or lengths never match.
-    pub fn matches(&self, skill: &SkillAction, demo: &SkillAction) -> bool {
+    /// The indicator for one pair, in [0, 1]; actions of different kinds or lengths never
+    /// match.
+    pub fn indicator(&self, skill: &SkillAction, demo: &SkillAction) -> f32 {
         match (self, skill, demo) {
-            (ActionMatch::Discrete, SkillAction::Discrete(a), SkillAction::Discrete(b)) => a == b,
-            (ActionMatch::Continuous { epsilon, .. }, _, _) => {
-                self.distance(skill, demo).is_some_and(|d| d <= *epsilon)
+            (ActionMatch::Discrete, SkillAction::Discrete(a), SkillAction::Discrete(b)) => {
+                (a == b) as u8 as f32
             }
-            _ => false,
+            (
+                ActionMatch::Continuous {
+                    epsilon, kernel, ..
+                },
+                _,
+                _,
+            ) => self
+                .distance(skill, demo)
+                .map_or(0.0, |d| kernel.value(d, *epsilon)),
+            _ => 0.0,
         }
+    }
+
+    /// Whether the pair matches at all (a positive indicator).
+    pub fn matches(&self, skill: &SkillAction, demo: &SkillAction) -> bool {
+        self.indicator(skill, demo) > 0.0
     }
 }
 
-/// `I` for every demonstration step (rows) and skill (columns), row-major.
+/// `I` for every demonstration step (rows) and skill (columns), row-major: 0 or 1, or in
+/// between for [`MatchKernel::Graded`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct MatchTable {
     pub steps: usize,
@@ -100,7 +164,7 @@ impl MatchTable {
         for t in 0..self.steps {
             let row = t * (k + 1);
             matched[row..row + k].copy_from_slice(self.row(t));
-            matched[row + k] = rule.matches(&actions[t], &demo_actions[t]) as u8 as f32;
+            matched[row + k] = rule.indicator(&actions[t], &demo_actions[t]);
             if continuous {
                 distances[row..row + k].copy_from_slice(self.distance_row(t));
                 distances[row + k] = rule
@@ -143,8 +207,9 @@ impl MatchTable {
         &self.matched[step * self.skills..(step + 1) * self.skills]
     }
 
+    /// Whether skill `skill` matches step `step` at all (a positive indicator).
     pub fn is_match(&self, step: usize, skill: usize) -> bool {
-        self.row(step)[skill] > 0.5
+        self.row(step)[skill] > 0.0
     }
 
     /// Appends another demonstration's rows (same skills).
@@ -184,7 +249,7 @@ mod tests {
     #[test]
     fn continuous_indicator_uses_the_threshold_in_range_units() {
         let spec = ActionSpec::continuous(vec![-1.0, 0.0], vec![1.0, 1.0]);
-        let rule = ActionMatch::for_actions(&spec, 0.5);
+        let rule = ActionMatch::for_actions(&spec, 0.5, MatchKernel::Threshold);
         let demo = Continuous(vec![0.0, 0.0]);
         // (0.6 / 2)² + 0.4² = 0.25: distance exactly 0.5 matches.
         assert!(rule.matches(&Continuous(vec![0.6, 0.4]), &demo));
@@ -210,11 +275,48 @@ mod tests {
             "{:?}",
             table.distances
         );
-        let tight = MatchTable::build(&ActionMatch::for_actions(&spec, 0.2), &skills, &demos);
+        let tight = MatchTable::build(
+            &ActionMatch::for_actions(&spec, 0.2, MatchKernel::Threshold),
+            &skills,
+            &demos,
+        );
         assert_eq!(tight.matched, vec![0.0, 0.0, 1.0, 1.0]);
         let kept = tight.select_skills(&[1]);
         assert_eq!(kept.matched, vec![0.0, 1.0]);
         assert!((kept.distance_row(1)[0] - 0.02f32.sqrt()).abs() < 1e-6);
+    }
+
+    #[test]
+    fn graded_indicator_falls_linearly_to_zero_at_epsilon() {
+        let spec = ActionSpec::continuous(vec![-1.0, 0.0], vec![1.0, 1.0]);
+        let rule = ActionMatch::for_actions(&spec, 0.5, MatchKernel::Graded);
+        let demo = Continuous(vec![0.0, 0.0]);
+        // Distances by hand, in range units: 0, 0.25 (0.5 of a width-2 range), 0.4, 0.5, 0.6.
+        let skills = [
+            vec![0.0, 0.0],
+            vec![0.5, 0.0],
+            vec![0.0, 0.4],
+            vec![0.6, 0.4],
+            vec![0.0, 0.6],
+        ];
+        let values: Vec<f32> = skills
+            .iter()
+            .map(|a| rule.indicator(&Continuous(a.clone()), &demo))
+            .collect();
+        let want = [1.0, 0.5, 0.2, 0.0, 0.0];
+        assert!(
+            values.iter().zip(want).all(|(v, w)| (v - w).abs() < 1e-6),
+            "{values:?}"
+        );
+        assert!(rule.matches(&Continuous(vec![0.0, 0.4]), &demo));
+        assert!(!rule.matches(&Continuous(vec![0.6, 0.4]), &demo));
+        // The threshold scores the first four alike; discrete actions ignore the kernel.
+        let step = ActionMatch::for_actions(&spec, 0.5, MatchKernel::Threshold);
+        assert_eq!(step.indicator(&Continuous(vec![0.0, 0.4]), &demo), 1.0);
+        let discrete = ActionSpec::Discrete { n: 3 };
+        let rule = ActionMatch::for_actions(&discrete, 0.5, MatchKernel::Graded);
+        assert_eq!(rule.indicator(&Discrete(2), &Discrete(2)), 1.0);
+        assert_eq!(rule.indicator(&Discrete(1), &Discrete(2)), 0.0);
     }
 
     #[test]

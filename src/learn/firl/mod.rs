@@ -22,5 +22,5 @@ pub use agent::{
 pub use controller::{Controller, ControllerConfig, Selection};
 pub use fit::{FitConfig, FitData, FitReport, fit_controller};
 pub use loss::StepWeighting;
-pub use matching::{ActionMatch, MatchTable, SkillAction};
+pub use matching::{ActionMatch, MatchKernel, MatchTable, SkillAction};
 pub use select::{FeatureSelection, select_features};
