@@ -22,6 +22,10 @@ pub struct Jobs {
     stopping: AtomicBool,
 }
 
+/// How long CancelJob waits for a running fit to stop (it checks between epochs, which take
+/// milliseconds).
+pub const CANCEL_WAIT: std::time::Duration = std::time::Duration::from_secs(5);
+
 fn job_key(id: u64) -> [u8; 8] {
     id.to_be_bytes()
 }
@@ -105,24 +109,51 @@ impl Jobs {
 
     pub fn watch(&self, id: u64) -> ServiceResult<watch::Receiver<JobRecord>> {
         let job = self.get(id)?;
-        let mut w = self.watchers.lock().expect("lock");
-        let tx = w.entry(id).or_insert_with(|| watch::channel(job.clone()).0);
-        Ok(tx.subscribe())
+        let rx = {
+            let mut w = self.watchers.lock().expect("lock");
+            let tx = w.entry(id).or_insert_with(|| watch::channel(job).0);
+            tx.subscribe()
+        };
+        // A worker that finished between the read above and the insert has already dropped
+        // its sender and will never update this one: read again, and settle it here.
+        let now = self.get(id)?;
+        if now.state.is_final() {
+            let mut w = self.watchers.lock().expect("lock");
+            if let Some(tx) = w.remove(&id) {
+                tx.send_replace(now);
+            }
+        }
+        Ok(rx)
     }
 
+    /// Cancels a job: a queued one at once; a running one stops at its next epoch, and the
+    /// reply waits (at most [`CANCEL_WAIT`]) for its final state.
     pub async fn cancel(&self, id: u64) -> ServiceResult<JobRecord> {
         let mut job = self.get(id)?;
         if job.state.is_final() {
             return Ok(job);
         }
-        if let Some(flag) = self.cancels.lock().expect("lock").get(&id) {
+        let flag = self.cancels.lock().expect("lock").get(&id).cloned();
+        if let Some(flag) = &flag {
             flag.store(true, Ordering::SeqCst);
         }
-        if job.state == JobStateRecord::Queued {
-            job.state = JobStateRecord::Cancelled;
-            job.finished_ms = now_ms();
-            self.save(&job).await?;
+        if job.state == JobStateRecord::Running && flag.is_some() {
+            let mut rx = self.watch(id)?;
+            let _ = tokio::time::timeout(CANCEL_WAIT, async {
+                while !rx.borrow_and_update().state.is_final() {
+                    if rx.changed().await.is_err() {
+                        break;
+                    }
+                }
+            })
+            .await;
+            return self.get(id);
         }
+        // Queued (its worker checks the stored state before it starts), or left running with
+        // no worker in this process.
+        job.state = JobStateRecord::Cancelled;
+        job.finished_ms = now_ms();
+        self.save(&job).await?;
         Ok(job)
     }
 
@@ -157,6 +188,8 @@ impl Jobs {
                 tracing::error!(job = id, error = %e, "fit job could not record its result");
             }
             this.cancels.lock().expect("lock").remove(&id);
+            // Dropping the sender ends every watcher; they report the stored final state.
+            this.watchers.lock().expect("lock").remove(&id);
         });
     }
 
@@ -191,7 +224,7 @@ impl Jobs {
             })
         })
         .await
-        .map_err(|e| ServiceError::Internal(anyhow::anyhow!("fit task panicked: {e}")))?;
+        .unwrap_or_else(|e| Err(panicked(e)));
         job.finished_ms = now_ms();
         match result {
             Ok(controller) => {
@@ -208,13 +241,13 @@ impl Jobs {
                     "fit succeeded"
                 );
             }
-            Err(_) if self.stopping.load(Ordering::SeqCst) => {
+            Err(ServiceError::Cancelled) if self.stopping.load(Ordering::SeqCst) => {
                 // Interrupted by shutdown, not by a user: run it again at the next start.
                 job.state = JobStateRecord::Queued;
                 job.finished_ms = 0;
                 tracing::info!("fit interrupted by shutdown; it will resume at the next start");
             }
-            Err(_) if cancel.load(Ordering::SeqCst) => {
+            Err(ServiceError::Cancelled) => {
                 job.state = JobStateRecord::Cancelled;
             }
             Err(e) => {
@@ -246,5 +279,47 @@ impl Jobs {
             return Ok(None);
         }
         Ok(Some(self.start(&task.name, "auto-refit").await?))
+    }
+}
+
+/// A fit whose thread panicked ends FAILED with the panic's message (its job must never stay
+/// running, and must not run again at the next start).
+fn panicked(e: tokio::task::JoinError) -> ServiceError {
+    let reason = match e.try_into_panic() {
+        Ok(payload) => payload
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| payload.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "a panic without a message".into()),
+        Err(e) => e.to_string(),
+    };
+    ServiceError::Internal(anyhow::anyhow!("the fit panicked: {reason}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[tokio::test]
+    async fn a_panicking_fit_thread_becomes_a_failure_with_its_message() {
+        let joined = tokio::task::spawn_blocking(|| -> ServiceResult<()> {
+            let v: Vec<u32> = Vec::new();
+            let i = v.len() + 3;
+            let _ = v[i];
+            Ok(())
+        })
+        .await;
+        let err = joined.map_or_else(panicked, |_| unreachable!("the closure panics"));
+        let text = err.to_string();
+        assert!(
+            text.contains("the fit panicked: index out of bounds"),
+            "{text}"
+        );
+        let formatted = tokio::task::spawn_blocking(|| -> ServiceResult<()> {
+            panic!("demonstration {} is bad", 7)
+        })
+        .await
+        .map_or_else(panicked, |_| unreachable!("the closure panics"));
+        assert!(formatted.to_string().contains("demonstration 7 is bad"));
     }
 }

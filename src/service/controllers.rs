@@ -6,7 +6,7 @@ use super::error::{ServiceError, ServiceResult, not_found, precondition};
 use super::library::Library;
 use super::records::*;
 use crate::demo::DemoStep;
-use crate::learn::firl::{self, ControllerConfig, FirlModel};
+use crate::learn::firl::{self, ControllerConfig, FirlModel, FitError};
 use crate::policy::{InputLayout, LayerWeights, Skill};
 use crate::store::{Store, key2, prefix};
 use std::sync::Arc;
@@ -43,13 +43,9 @@ impl Library {
         let model = firl::agent::fit_model_with(&refs, &demos, &opts, &mut |p| {
             on_epoch(p.epoch as u32, p.loss)
         })
-        .map_err(|e| {
-            let msg = format!("{e:#}");
-            if msg == "cancelled" {
-                precondition("cancelled")
-            } else {
-                precondition(format!("fit failed: {msg}"))
-            }
+        .map_err(|e| match e.downcast_ref::<FitError>() {
+            Some(FitError::Cancelled) => ServiceError::Cancelled,
+            _ => precondition(format!("fit failed: {e:#}")),
         })?;
         // Version allocation and insert under one lock: concurrent fits get distinct versions.
         let _guard = self.task_lock.lock().expect("lock");

@@ -14,6 +14,9 @@ pub enum ServiceError {
     FailedPrecondition(String),
     #[error("{0}")]
     ResourceExhausted(String),
+    /// Work stopped because its caller asked (a cancelled fit).
+    #[error("cancelled")]
+    Cancelled,
     #[error("internal error: {0:#}")]
     Internal(#[from] anyhow::Error),
 }
@@ -41,6 +44,7 @@ impl From<ServiceError> for tonic::Status {
             ServiceError::AlreadyExists(_) => Code::AlreadyExists,
             ServiceError::FailedPrecondition(_) => Code::FailedPrecondition,
             ServiceError::ResourceExhausted(_) => Code::ResourceExhausted,
+            ServiceError::Cancelled => Code::Cancelled,
             ServiceError::Internal(err) => {
                 tracing::error!(error = %format!("{err:#}"), "internal error");
                 Code::Internal

@@ -1,6 +1,7 @@
 mod buttons;
 mod cli;
 mod golden;
+mod jobs;
 mod learning;
 mod library;
 mod pool_check;

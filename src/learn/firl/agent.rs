@@ -229,6 +229,22 @@ pub fn fit_on_table(
     let rewards: Vec<f32> = steps.clone().map(|s| s.reward).collect();
     let lengths: Vec<usize> = demos.iter().map(|d| d.len()).collect();
     let minimal_len = demos[0].first().map_or(0, |s| s.minimal_obs.len());
+    if matches!(
+        opts.input,
+        InputChoice::Named { .. } | InputChoice::Automatic { .. }
+    ) {
+        for (d, demo) in demos.iter().enumerate() {
+            if let Some(t) = demo
+                .iter()
+                .position(|s| s.features.len() != FEATURE_NAMES.len())
+            {
+                bail!(
+                    "demonstrations[{d}].steps[{t}].features: {} values, but the controller reads the named features {FEATURE_NAMES:?}",
+                    demo[t].features.len()
+                );
+            }
+        }
+    }
     let (input, selection) = match &opts.input {
         InputChoice::Minimal => (ControllerInput::Minimal { len: minimal_len }, None),
         InputChoice::Full => {
@@ -285,8 +301,7 @@ pub fn fit_on_table(
         step_weights,
         rewards,
     };
-    let (controller, config, report) =
-        fit_controller(&data, &opts.fit, on_epoch).map_err(anyhow::Error::msg)?;
+    let (controller, config, report) = fit_controller(&data, &opts.fit, on_epoch)?;
     Ok(FirlModel {
         controller,
         config,

@@ -82,6 +82,19 @@ pub struct FitReport {
     pub wall_ms: f64,
 }
 
+/// Why a fit ended without a controller: cancelled by its caller, or unable to fit.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum FitError {
+    #[error("cancelled")]
+    Cancelled,
+    #[error("{0}")]
+    Invalid(String),
+}
+
+fn invalid(msg: impl Into<String>) -> FitError {
+    FitError::Invalid(msg.into())
+}
+
 pub struct EpochProgress {
     pub epoch: usize,
     pub loss: f64,
@@ -108,29 +121,29 @@ pub fn fit_controller(
     data: &FitData,
     cfg: &FitConfig,
     on_epoch: &mut dyn FnMut(&EpochProgress) -> bool,
-) -> Result<(Controller, ControllerConfig, FitReport), String> {
+) -> Result<(Controller, ControllerConfig, FitReport), FitError> {
     let started = std::time::Instant::now();
     let (steps, k) = (data.steps(), data.matches.skills);
     if steps == 0 {
-        return Err("no demonstration steps to fit on".into());
+        return Err(invalid("no demonstration steps to fit on"));
     }
     if k == 0 {
-        return Err("the pool has no skills".into());
+        return Err(invalid("the pool has no skills"));
     }
     if data.inputs.len() != steps * data.input_len {
-        return Err(format!(
+        return Err(invalid(format!(
             "inputs hold {} values, expected {steps} steps x {}",
             data.inputs.len(),
             data.input_len
-        ));
+        )));
     }
     if data.inputs.iter().any(|v| !v.is_finite()) {
-        return Err("controller inputs contain NaN or infinite values".into());
+        return Err(invalid("controller inputs contain NaN or infinite values"));
     }
     if !data.step_weights.iter().any(|c| *c > 0.0) {
-        return Err(
-            "every step weight is zero (no positive reward in the demonstrations for the reward-augmented loss); use uniform, affine or return_to_go".into(),
-        );
+        return Err(invalid(
+            "every step weight is zero (no positive reward in the demonstrations for the reward-augmented loss); use uniform, affine or return_to_go",
+        ));
     }
     let config = ControllerConfig::new(data.input_len, k).with_hidden(cfg.hidden.clone());
     let device = Device::flex().autodiff();
@@ -160,7 +173,7 @@ pub fn fit_controller(
         let value = f64::from(loss.clone().into_scalar::<f32>());
         losses.push(value);
         if !on_epoch(&EpochProgress { epoch, loss: value }) {
-            return Err("cancelled".into());
+            return Err(FitError::Cancelled);
         }
         if value < best * (1.0 - cfg.min_delta) {
             (best, best_model, since_best) = (value, model.clone(), 0);

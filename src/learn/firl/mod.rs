@@ -20,7 +20,7 @@ pub use agent::{
     ControllerInput, FirlAgent, FirlModel, FirlOptions, InputChoice, fit_model, match_table,
 };
 pub use controller::{Controller, ControllerConfig, Selection};
-pub use fit::{FitConfig, FitData, FitReport, fit_controller};
+pub use fit::{FitConfig, FitData, FitError, FitReport, fit_controller};
 pub use loss::StepWeighting;
 pub use matching::{ActionMatch, MatchKernel, MatchTable, SkillAction};
 pub use select::{FeatureSelection, select_features};

@@ -1,0 +1,278 @@
+//! Fit jobs always end: a fit that cannot run ends FAILED with its reason, its watchers are
+//! released, cancelling a finished job changes nothing, and a restart does not run it again.
+//! A running fit is cancelled to CANCELLED, and CancelJob answers with that final state.
+
+use firl::api::v1 as pb;
+use firl::client::Client;
+use firl::env::{Color, TaskSpec};
+use firl::server::{ServeConfig, start};
+use firl::service::records::DemoRecord;
+use firl::store::{Store, key2, prefix};
+use std::time::Duration;
+
+fn config(dir: &std::path::Path) -> ServeConfig {
+    ServeConfig {
+        listen: "127.0.0.1:0".parse().unwrap(),
+        data_dir: dir.to_path_buf(),
+        ..ServeConfig::default()
+    }
+}
+
+async fn connect(addr: std::net::SocketAddr) -> Client {
+    Client::connect(&format!("http://{addr}")).await.unwrap()
+}
+
+fn feature_task(name: &str) -> pb::TaskSpec {
+    pb::TaskSpec {
+        name: name.into(),
+        description: String::new(),
+        pool: firl::client::builtin_pool(),
+        observation: Some(pb::ObservationSelection {
+            kind: Some(pb::observation_selection::Kind::Features(
+                pb::FeatureNames {
+                    names: vec!["agent_x".into(), "agent_y".into(), "door_open.red".into()],
+                },
+            )),
+        }),
+        fit: None,
+        auto_refit: false,
+    }
+}
+
+/// Follows a job's watch stream to its end; a stream that does not end within a minute is a
+/// hang (the defect this file guards against), not a slow machine.
+async fn watch_to_end(client: &mut Client, id: &str) -> Vec<pb::Job> {
+    let mut stream = client
+        .fits
+        .watch_job(pb::GetJobRequest { id: id.into() })
+        .await
+        .unwrap()
+        .into_inner();
+    let mut seen = Vec::new();
+    let ended = tokio::time::timeout(Duration::from_secs(60), async {
+        while let Some(j) = stream.message().await.unwrap() {
+            seen.push(j);
+        }
+    })
+    .await;
+    assert!(ended.is_ok(), "WatchJob did not end: {seen:?}");
+    seen
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_fit_that_cannot_run_ends_failed_releases_watchers_and_is_not_resumed() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = TaskSpec::open_doors(vec![Color::Red]);
+    {
+        let server = start(&config(dir.path())).await.unwrap();
+        let mut client = connect(server.addr).await;
+        client
+            .tasks
+            .create_task(pb::CreateTaskRequest {
+                spec: Some(feature_task("feat")),
+            })
+            .await
+            .unwrap();
+        let demo = firl::demo::record_with_instructor(&spec, 1, 3)
+            .demonstrations
+            .remove(0);
+        // The report's upload: a header naming one feature, steps with four values, against
+        // a task reading three named features. Refused, naming the field; nothing stored.
+        let mut steps: Vec<pb::DemoStep> = demo.steps[..4]
+            .iter()
+            .map(firl::server::convert::pb_demo_step)
+            .collect();
+        for s in &mut steps {
+            s.features = vec![1.0, 2.0, 3.0, 4.0];
+        }
+        let messages = vec![
+            pb::UploadDemonstrationRequest {
+                header: Some(pb::DemoHeader {
+                    task: "feat".into(),
+                    feature_names: vec!["agent_x".into()],
+                    description: String::new(),
+                }),
+                steps: Vec::new(),
+            },
+            pb::UploadDemonstrationRequest {
+                header: None,
+                steps,
+            },
+        ];
+        let err = client
+            .demos
+            .upload_demonstration(tokio_stream::iter(messages))
+            .await
+            .unwrap_err();
+        assert_eq!(err.code(), tonic::Code::InvalidArgument, "{err:?}");
+        assert!(err.message().contains("header.feature_names"), "{err:?}");
+        client.upload_demo("feat", &demo, 8).await.unwrap();
+        let listed = client
+            .demos
+            .list_demonstrations(pb::ListDemonstrationsRequest {
+                task: "feat".into(),
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(
+            listed.demonstrations.len(),
+            1,
+            "only the valid one is stored"
+        );
+        server.stop().await.unwrap();
+    }
+    // A stored demonstration whose steps carry one feature value where the task reads three
+    // named features (what the upload check now refuses, written here behind its back, as a
+    // record from an older version or a bad migration could be).
+    {
+        let store = Store::open(dir.path()).unwrap();
+        let mut records: Vec<DemoRecord> = Store::scan(&store.demos, &prefix("feat")).unwrap();
+        let mut d = records.remove(0);
+        let mut steps = match (&d.steps, &d.steps_blob) {
+            (Some(s), _) => s.clone(),
+            (None, Some(blob)) => serde_json::from_slice(&store.blobs.get(blob).unwrap()).unwrap(),
+            _ => unreachable!("a stored demonstration has steps"),
+        };
+        for s in &mut steps {
+            s.features.truncate(1);
+        }
+        (d.steps, d.steps_blob) = (Some(steps), None);
+        Store::put(&store.demos, &key2("feat", d.id, 8), &d).unwrap();
+        store.flush_blocking().unwrap();
+    }
+
+    let server = start(&config(dir.path())).await.unwrap();
+    let mut client = connect(server.addr).await;
+    let job = client
+        .fits
+        .start_fit(pb::StartFitRequest {
+            task: "feat".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    let seen = watch_to_end(&mut client, &job.id).await;
+    let last = seen.last().expect("at least the job itself");
+    assert_eq!(last.state, pb::JobState::Failed as i32, "{seen:?}");
+    assert!(
+        last.error.contains("steps[0].features") && last.error.contains("agent_x"),
+        "{}",
+        last.error
+    );
+    // Watching a finished job ends at once with its final state.
+    let again = watch_to_end(&mut client, &job.id).await;
+    assert_eq!(again.len(), 1);
+    assert_eq!(again[0].state, pb::JobState::Failed as i32);
+    // Cancelling it changes nothing.
+    let cancelled = client
+        .fits
+        .cancel_job(pb::CancelJobRequest { id: job.id.clone() })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(cancelled.state, pb::JobState::Failed as i32);
+    server.stop().await.unwrap();
+
+    // A restart does not run it again.
+    let server = start(&config(dir.path())).await.unwrap();
+    let mut client = connect(server.addr).await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let stored = client
+        .fits
+        .get_job(pb::GetJobRequest { id: job.id.clone() })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(stored.state, pb::JobState::Failed as i32, "{stored:?}");
+    assert_eq!(stored.error, last.error);
+    let task = client
+        .tasks
+        .get_task(pb::GetTaskRequest {
+            name: "feat".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(task.controller_version, 0, "no controller was stored");
+    server.stop().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn cancelling_a_running_fit_answers_cancelled() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = start(&config(dir.path())).await.unwrap();
+    let mut client = connect(server.addr).await;
+    let mut spec = feature_task("slow");
+    spec.observation = Some(pb::ObservationSelection {
+        kind: Some(pb::observation_selection::Kind::Minimal(true)),
+    });
+    // A fit of seconds: two 512-wide hidden layers over five demonstrations, and early
+    // stopping waits 50 epochs at least; the cancel comes as soon as it runs.
+    spec.fit = Some(pb::FitConfig {
+        loss: pb::Loss::Plain as i32,
+        hidden: vec![512, 512],
+        ..Default::default()
+    });
+    client
+        .tasks
+        .create_task(pb::CreateTaskRequest { spec: Some(spec) })
+        .await
+        .unwrap();
+    let demos = firl::demo::record_with_instructor(
+        &TaskSpec::open_doors(vec![Color::Red, Color::Green, Color::Blue]),
+        5,
+        11,
+    );
+    for demo in &demos.demonstrations {
+        client.upload_demo("slow", demo, 64).await.unwrap();
+    }
+    let job = client
+        .fits
+        .start_fit(pb::StartFitRequest {
+            task: "slow".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    // Wait until it runs (a watch update past the queued state).
+    let mut stream = client
+        .fits
+        .watch_job(pb::GetJobRequest { id: job.id.clone() })
+        .await
+        .unwrap()
+        .into_inner();
+    while let Some(j) = stream.message().await.unwrap() {
+        if j.state != pb::JobState::Queued as i32 {
+            break;
+        }
+    }
+    let cancelled = client
+        .fits
+        .cancel_job(pb::CancelJobRequest { id: job.id.clone() })
+        .await
+        .unwrap()
+        .into_inner();
+    // The reply waits for the fit to stop at its next epoch.
+    assert_eq!(
+        cancelled.state,
+        pb::JobState::Cancelled as i32,
+        "{cancelled:?}"
+    );
+    assert!(cancelled.finished.is_some());
+    let seen = watch_to_end(&mut client, &job.id).await;
+    assert_eq!(seen.last().unwrap().state, pb::JobState::Cancelled as i32);
+    let task = client
+        .tasks
+        .get_task(pb::GetTaskRequest {
+            name: "slow".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(
+        task.controller_version, 0,
+        "a cancelled fit stores no controller"
+    );
+    server.stop().await.unwrap();
+}
