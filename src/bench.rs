@@ -271,6 +271,16 @@ pub fn service_bench(requests: usize, seconds: f64) -> anyhow::Result<()> {
             lat.push(t.elapsed().as_secs_f64() * 1e6);
         }
         time("    of which one skill", &mut lat);
+        let skill = &live.pool[0];
+        let mut encoded = vec![0f32; skill.package.meta.observation.len()];
+        skill.package.meta.observation.encode(&decoded, &mut encoded);
+        let mut lat = Vec::with_capacity(requests);
+        for _ in 0..requests {
+            let t = Instant::now();
+            black_box(skill.forward(&encoded, 1));
+            lat.push(t.elapsed().as_secs_f64() * 1e6);
+        }
+        time("      its forward pass", &mut lat);
         drop(live);
         let mut lat = act_latencies(&mut client, &obs, requests).await?;
         let act = time("Act (unary)", &mut lat);

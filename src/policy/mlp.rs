@@ -66,8 +66,8 @@ impl MlpConfig {
         }
     }
 
-    /// Builds the network from explicit weights (PyTorch layout), checking every shape.
-    pub fn init_with(&self, weights: &[LayerWeights], device: &Device) -> Result<Mlp, String> {
+    /// Checks explicit weights (PyTorch layout) against this config: every shape, finite values.
+    pub fn check_weights(&self, weights: &[LayerWeights]) -> Result<(), String> {
         self.validate()?;
         if weights.len() != self.sizes.len() - 1 {
             return Err(format!(
@@ -76,7 +76,6 @@ impl MlpConfig {
                 weights.len()
             ));
         }
-        let mut layers = Vec::with_capacity(weights.len());
         for (k, (w, dims)) in weights.iter().zip(self.sizes.windows(2)).enumerate() {
             let (d_in, d_out) = (dims[0], dims[1]);
             if (w.inputs, w.outputs) != (d_in, d_out)
@@ -92,6 +91,16 @@ impl MlpConfig {
             if let Some(bad) = w.weight.iter().chain(&w.bias).find(|v| !v.is_finite()) {
                 return Err(format!("layer {k}: non-finite parameter {bad}"));
             }
+        }
+        Ok(())
+    }
+
+    /// Builds the network from explicit weights (PyTorch layout), checking every shape.
+    pub fn init_with(&self, weights: &[LayerWeights], device: &Device) -> Result<Mlp, String> {
+        self.check_weights(weights)?;
+        let mut layers = Vec::with_capacity(weights.len());
+        for w in weights {
+            let (d_in, d_out) = (w.inputs, w.outputs);
             // Transpose on the host so burn's [in, out] weight is contiguous.
             let mut in_out = vec![0f32; d_in * d_out];
             for o in 0..d_out {

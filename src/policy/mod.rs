@@ -3,6 +3,7 @@
 
 pub mod action;
 pub mod cell_mlp;
+pub mod frozen;
 pub mod mlp;
 pub mod observation;
 pub mod sb3;
@@ -10,6 +11,7 @@ pub mod skill;
 
 pub use action::{ActionSpec, SkillAction};
 pub use cell_mlp::{CellMlp, CellMlpConfig, CellMlpWeights};
+pub use frozen::FrozenMlp;
 pub use mlp::{Activation, LayerWeights, Mlp, MlpConfig, argmax};
 pub use observation::{InputLayout, Observation, ObservationKind, ObservationSpec};
 pub use skill::{Skill, SkillMeta, SkillPackage};

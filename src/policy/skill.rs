@@ -3,6 +3,7 @@
 //! (full-precision f32 in PyTorch's `[out, in]` layout, checksummed with SHA-256).
 
 pub use super::action::{ActionSpec, SkillAction};
+use super::frozen::FrozenMlp;
 use super::mlp::{LayerWeights, Mlp, MlpConfig, argmax};
 pub use super::observation::{InputLayout, Observation, ObservationKind, ObservationSpec};
 use crate::env::{Action, Episode};
@@ -231,7 +232,7 @@ impl SkillPackage {
             self.meta.action.output_len()
         );
         self.network
-            .init_with(&self.weights, &Device::flex())
+            .check_weights(&self.weights)
             .map_err(anyhow::Error::msg)
             .context("weights")?;
         Ok(())
@@ -287,37 +288,29 @@ impl SkillPackage {
     }
 }
 
-/// A loaded skill ready for inference on the CPU.
+/// A loaded skill ready for inference on the CPU (its network frozen: [`FrozenMlp`]).
 pub struct Skill {
     pub package: SkillPackage,
-    net: Mlp,
-    device: Device,
+    net: FrozenMlp,
 }
 
 impl Skill {
     pub fn new(package: SkillPackage) -> Result<Skill> {
-        let device = Device::flex();
-        let net = package
-            .network
-            .init_with(&package.weights, &device)
-            .map_err(anyhow::Error::msg)?;
-        Ok(Skill {
-            package,
-            net,
-            device,
-        })
+        let net = FrozenMlp::new(&package.network, &package.weights).map_err(anyhow::Error::msg)?;
+        Ok(Skill { package, net })
     }
 
+    /// A skill from a freshly trained burn network.
     pub fn from_net(package_meta: SkillMeta, network: MlpConfig, net: Mlp) -> Skill {
         let weights = net.export();
+        let frozen = FrozenMlp::new(&network, &weights).expect("a trained network fits its config");
         Skill {
             package: SkillPackage {
                 meta: package_meta,
                 network,
                 weights,
             },
-            net,
-            device: Device::flex(),
+            net: frozen,
         }
     }
 
@@ -327,7 +320,7 @@ impl Skill {
 
     /// Raw outputs for a batch of already scaled observations (row-major).
     pub fn forward(&self, scaled: &[f32], batch: usize) -> Vec<f32> {
-        self.net.forward_rows(scaled, batch, &self.device)
+        self.net.forward(scaled, batch)
     }
 
     /// Whether the skill reads the door memory as well as the image.
@@ -337,12 +330,8 @@ impl Skill {
 
     /// Greedy actions for live episodes, from whatever the skill's observation spec reads.
     pub fn act_episodes(&self, episodes: &[&Episode]) -> Vec<Action> {
-        greedy_on_episodes(
-            &self.net,
-            &self.device,
-            &self.package.meta.observation,
-            episodes,
-        )
+        let scaled = scaled_rows(&self.package.meta.observation, episodes);
+        greedy(&self.forward(&scaled, episodes.len()), episodes.len())
     }
 
     /// The skill's actions for a batch of decoded observations (each encoded by the skill's
@@ -379,12 +368,17 @@ pub fn greedy_on_episodes(
     spec: &ObservationSpec,
     episodes: &[&Episode],
 ) -> Vec<Action> {
+    greedy_from_scaled(net, device, &scaled_rows(spec, episodes), episodes.len())
+}
+
+/// The scaled input rows of live episodes as `spec` reads them.
+fn scaled_rows(spec: &ObservationSpec, episodes: &[&Episode]) -> Vec<f32> {
     let len = spec.len();
     let mut scaled = vec![0.0; episodes.len() * len];
     for (ep, row) in episodes.iter().zip(scaled.chunks_exact_mut(len)) {
         spec.write_scaled(ep, row);
     }
-    greedy_from_scaled(net, device, &scaled, episodes.len())
+    scaled
 }
 
 /// Greedy actions of a discrete policy net for `batch` scaled input rows (ties to the lowest
@@ -393,7 +387,14 @@ pub fn greedy_from_scaled(net: &Mlp, device: &Device, scaled: &[f32], batch: usi
     if batch == 0 {
         return Vec::new();
     }
-    let outputs = net.forward_rows(scaled, batch, device);
+    greedy(&net.forward_rows(scaled, batch, device), batch)
+}
+
+/// Greedy actions from `batch` rows of logits (ties to the lowest index).
+fn greedy(outputs: &[f32], batch: usize) -> Vec<Action> {
+    if batch == 0 {
+        return Vec::new();
+    }
     outputs
         .chunks(outputs.len() / batch)
         .map(|logits| Action::from_index(argmax(logits)).unwrap_or(Action::Done))

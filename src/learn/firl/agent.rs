@@ -1,7 +1,7 @@
 //! A fitted FIRL model (controller + how it reads the world) and the agent that runs it over
 //! a pool of frozen skills.
 
-use super::controller::{Controller, ControllerConfig, Selection};
+use super::controller::{Controller, ControllerConfig, FrozenController, Selection};
 use super::fit::{FitConfig, FitData, FitReport, fit_controller};
 use super::loss::StepWeighting;
 use super::matching::{ActionMatch, MatchTable};
@@ -121,7 +121,8 @@ pub struct FirlModel {
     pub report: FitReport,
     /// Fraction of demonstration steps where some skill matches (an upper bound on imitation).
     pub coverage: f64,
-    device: Device,
+    /// What acting queries: the controller frozen when it was fitted or loaded.
+    frozen: FrozenController,
 }
 
 /// The match table of one pool on some demonstrations: each skill is queried once, in one
@@ -287,13 +288,13 @@ pub fn fit_on_table(
     let (controller, config, report) =
         fit_controller(&data, &opts.fit, on_epoch).map_err(anyhow::Error::msg)?;
     Ok(FirlModel {
+        frozen: FrozenController::new(&config, &controller),
         controller,
         config,
         input,
         selection,
         report,
         coverage,
-        device: Device::flex(),
     })
 }
 
@@ -326,22 +327,21 @@ impl FirlModel {
         layers: &[crate::policy::LayerWeights],
         input: ControllerInput,
     ) -> Result<FirlModel, String> {
-        let device = Device::flex();
-        let controller = config.init_with(layers, &device)?;
+        let controller = config.init_with(layers, &Device::flex())?;
         Ok(FirlModel {
+            frozen: FrozenController::new(&config, &controller),
             controller,
             config,
             input,
             selection: None,
             report: FitReport::default(),
             coverage: 0.0,
-            device,
         })
     }
 
     /// Skill weights `w` for a batch of input rows.
     pub fn weights(&self, rows: &[f32], batch: usize) -> Vec<f32> {
-        self.controller.weights(rows, batch, &self.device)
+        self.frozen.weights(rows, batch)
     }
 
     pub fn skills(&self) -> usize {

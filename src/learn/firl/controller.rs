@@ -1,7 +1,7 @@
 //! The controller `π_φ(w | s^m)`: a small MLP from the (minimal) observation to one weight in
 //! [0, 1] per skill (sigmoid outputs). The agent runs the skill with the largest weight.
 
-use crate::policy::{Activation, LayerWeights, Mlp, MlpConfig, argmax};
+use crate::policy::{Activation, FrozenMlp, LayerWeights, Mlp, MlpConfig, argmax};
 use burn::prelude::*;
 use burn::tensor::activation::sigmoid;
 use rand::{Rng, SeedableRng};
@@ -66,6 +66,35 @@ impl Controller {
 
     pub fn export(&self) -> Vec<LayerWeights> {
         self.mlp.export()
+    }
+}
+
+/// A fitted controller frozen for acting: its MLP as a [`FrozenMlp`], then the sigmoid burn's
+/// flex backend computes.
+pub struct FrozenController(FrozenMlp);
+
+impl FrozenController {
+    pub fn new(config: &ControllerConfig, controller: &Controller) -> FrozenController {
+        let net = FrozenMlp::new(&config.mlp_config(), &controller.export())
+            .expect("a controller fits its config");
+        FrozenController(net)
+    }
+
+    /// Row-major weights in (0, 1) for row-major inputs.
+    pub fn weights(&self, inputs: &[f32], batch: usize) -> Vec<f32> {
+        let mut w = self.0.forward(inputs, batch);
+        w.iter_mut().for_each(|v| *v = sigmoid_f32(*v));
+        w
+    }
+}
+
+/// burn-flex's `sigmoid_f32`, term for term (ties between weights pick the skill).
+fn sigmoid_f32(x: f32) -> f32 {
+    if x >= 0.0 {
+        1.0 / (1.0 + (-x).exp())
+    } else {
+        let e = x.exp();
+        e / (1.0 + e)
     }
 }
 
