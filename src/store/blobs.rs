@@ -1,6 +1,7 @@
 //! Content-addressed files: `blobs/<first two hex>/<sha256>`. A blob is written to a temporary
 //! file, fsynced, then renamed into place (and the directory fsynced), so a reader never sees
-//! a partial blob and an acknowledged one survives a crash.
+//! a partial blob and an acknowledged one survives a crash. An existing file is trusted only
+//! after its content hashes to its name.
 
 use anyhow::{Context, Result, bail};
 use std::io::Write;
@@ -9,6 +10,17 @@ use std::path::{Path, PathBuf};
 #[derive(Clone, Debug)]
 pub struct BlobStore {
     root: PathBuf,
+}
+
+/// What a blob's file holds.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum BlobState {
+    Good,
+    Missing,
+    /// The file's content hashes to `actual`, not to its name.
+    Corrupt {
+        actual: String,
+    },
 }
 
 impl BlobStore {
@@ -23,31 +35,38 @@ impl BlobStore {
         self.root.join(&digest[..2]).join(digest)
     }
 
-    /// Stores `bytes`, returning their SHA-256 (hex). Idempotent.
+    /// Stores `bytes`, returning their SHA-256 (hex). Idempotent, also when calls with the
+    /// same content run at once: each writes its own temp file and the renames are atomic.
+    /// An existing file whose content does not hash to its name is replaced.
     pub fn put(&self, bytes: &[u8]) -> Result<String> {
         let digest = crate::policy::skill::sha256_hex(bytes);
-        let path = self.path(&digest);
-        if path.exists() {
-            return Ok(digest);
+        match self.check(&digest)? {
+            BlobState::Good => return Ok(digest),
+            BlobState::Missing => {}
+            BlobState::Corrupt { actual } => {
+                tracing::warn!(blob = %digest, %actual, "replacing a corrupt blob file");
+            }
         }
+        let path = self.path(&digest);
         let dir = path.parent().expect("blob paths have a parent");
         std::fs::create_dir_all(dir)?;
-        let tmp = dir.join(format!(".{digest}.{}.tmp", std::process::id()));
-        let mut f =
-            std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        drop(f);
-        std::fs::rename(&tmp, &path)?;
+        let mut tmp = tempfile::Builder::new()
+            .prefix(&format!(".{digest}."))
+            .suffix(".tmp")
+            .tempfile_in(dir)
+            .with_context(|| format!("creating a temp file in {}", dir.display()))?;
+        tmp.write_all(bytes)?;
+        tmp.as_file().sync_all()?;
+        tmp.persist(&path)
+            .map_err(|e| e.error)
+            .with_context(|| format!("renaming a temp file to {}", path.display()))?;
         std::fs::File::open(dir)?.sync_all()?;
         Ok(digest)
     }
 
     /// Reads a blob and verifies its digest.
     pub fn get(&self, digest: &str) -> Result<Vec<u8>> {
-        if digest.len() != 64 || !digest.bytes().all(|b| b.is_ascii_hexdigit()) {
-            bail!("invalid blob digest {digest:?}");
-        }
+        check_digest(digest)?;
         let bytes =
             std::fs::read(self.path(digest)).with_context(|| format!("reading blob {digest}"))?;
         let actual = crate::policy::skill::sha256_hex(&bytes);
@@ -56,4 +75,46 @@ impl BlobStore {
         }
         Ok(bytes)
     }
+
+    /// Whether the blob `digest` is present and intact.
+    pub fn check(&self, digest: &str) -> Result<BlobState> {
+        check_digest(digest)?;
+        let bytes = match std::fs::read(self.path(digest)) {
+            Ok(b) => b,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(BlobState::Missing),
+            Err(e) => return Err(e).with_context(|| format!("reading blob {digest}")),
+        };
+        let actual = crate::policy::skill::sha256_hex(&bytes);
+        Ok(if actual == digest {
+            BlobState::Good
+        } else {
+            BlobState::Corrupt { actual }
+        })
+    }
+
+    /// The names of every blob file (temp files left by a crash are not blobs), sorted.
+    pub fn list(&self) -> Result<Vec<String>> {
+        let mut out = Vec::new();
+        for shard in std::fs::read_dir(&self.root)? {
+            let shard = shard?;
+            if !shard.file_type()?.is_dir() {
+                continue;
+            }
+            for f in std::fs::read_dir(shard.path())? {
+                let name = f?.file_name().to_string_lossy().into_owned();
+                if !name.starts_with('.') {
+                    out.push(name);
+                }
+            }
+        }
+        out.sort();
+        Ok(out)
+    }
+}
+
+fn check_digest(digest: &str) -> Result<()> {
+    if digest.len() != 64 || !digest.bytes().all(|b| b.is_ascii_hexdigit()) {
+        bail!("invalid blob digest {digest:?}");
+    }
+    Ok(())
 }

@@ -7,3 +7,4 @@ mod pool_check;
 mod reproduce;
 mod sb3;
 mod service;
+mod trust;

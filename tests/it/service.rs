@@ -10,7 +10,7 @@ use firl::server::{ServeConfig, start};
 use std::collections::HashMap;
 use tonic::Code;
 
-fn config(dir: &std::path::Path) -> ServeConfig {
+pub(super) fn config(dir: &std::path::Path) -> ServeConfig {
     ServeConfig {
         listen: "127.0.0.1:0".parse().unwrap(),
         data_dir: dir.to_path_buf(),
@@ -18,7 +18,7 @@ fn config(dir: &std::path::Path) -> ServeConfig {
     }
 }
 
-async fn connect(addr: std::net::SocketAddr) -> Client {
+pub(super) async fn connect(addr: std::net::SocketAddr) -> Client {
     Client::connect(&format!("http://{addr}")).await.unwrap()
 }
 
@@ -36,7 +36,7 @@ fn paper_task_spec(name: &str) -> pb::TaskSpec {
 }
 
 /// safetensors bytes of named f32 tensors `(name, shape, values)`.
-fn safetensors_of(tensors: Vec<(String, Vec<usize>, &[f32])>) -> Vec<u8> {
+pub(super) fn safetensors_of(tensors: Vec<(String, Vec<usize>, &[f32])>) -> Vec<u8> {
     use safetensors::{Dtype, tensor::TensorView};
     let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
         .into_iter()

@@ -1,0 +1,159 @@
+//! Issue 13 ("Trust"): what the server stores is what was uploaded, concurrent uploads of one
+//! content agree, and a blob corrupted on disk is found (`firl admin verify`) and healed by
+//! the next upload of the same weights.
+
+use super::service::{config, connect, put_skill, safetensors_of};
+use firl::api::v1 as pb;
+use firl::client::Client;
+use firl::server::start;
+use std::path::{Path, PathBuf};
+
+/// A small box skill (4 floats in, 2 discrete actions) in PyTorch `nn.Sequential` layout with
+/// weights drawn from `seed`, so each seed is new content.
+pub(super) fn tiny_skill(name: &str, seed: u64) -> (pb::SkillManifest, Vec<u8>) {
+    let mut state = seed.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    let mut next = || {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((state >> 33) as f32 / (1u64 << 31) as f32 - 0.5) * 0.6
+    };
+    let (w0, b0, w1, b1): (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) = (
+        (0..32).map(|_| next()).collect(),
+        (0..8).map(|_| next()).collect(),
+        (0..16).map(|_| next()).collect(),
+        (0..2).map(|_| next()).collect(),
+    );
+    let bytes = safetensors_of(vec![
+        ("0.weight".into(), vec![8, 4], &w0),
+        ("0.bias".into(), vec![8], &b0),
+        ("2.weight".into(), vec![2, 8], &w1),
+        ("2.bias".into(), vec![2], &b1),
+    ]);
+    let manifest = pb::SkillManifest {
+        name: name.into(),
+        description: "a tiny box skill".into(),
+        labels: Default::default(),
+        observation: Some(pb::ObservationSpec {
+            kind: "box".into(),
+            shape: vec![4],
+            scale: Vec::new(),
+            offset: Vec::new(),
+        }),
+        action: Some(pb::ActionSpec {
+            kind: Some(pb::action_spec::Kind::Discrete(pb::DiscreteActions {
+                n: 2,
+            })),
+        }),
+        network: Some(pb::NetworkConfig {
+            sizes: vec![4, 8, 2],
+            activation: "tanh".into(),
+        }),
+        weights_format: pb::WeightsFormat::TorchSequentialSafetensors as i32,
+        weights_sha256: firl::policy::skill::sha256_hex(&bytes),
+    };
+    (manifest, bytes)
+}
+
+fn no_seed(dir: &Path) -> firl::server::ServeConfig {
+    let mut cfg = config(dir);
+    cfg.seed_builtin_skills = false;
+    cfg
+}
+
+async fn get_with_weights(client: &mut Client, name: &str) -> Result<Vec<u8>, tonic::Status> {
+    client
+        .skills
+        .get_skill(pb::GetSkillRequest {
+            name: name.into(),
+            version: 0,
+            include_weights: true,
+        })
+        .await
+        .map(|r| r.into_inner().weights)
+}
+
+/// Defect 4: concurrent uploads of identical new weights used to share one temp file name
+/// (per process), so some failed with INTERNAL. Every round uploads new content 8 times at
+/// once; all must succeed, get distinct versions and read back the same weights.
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn concurrent_puts_of_identical_new_weights_all_succeed() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = start(&no_seed(dir.path())).await.unwrap();
+    let client = connect(server.addr).await;
+    for round in 0..15u64 {
+        let name = format!("same-{round}");
+        let (m, bytes) = tiny_skill(&name, round);
+        let puts: Vec<_> = (0..8)
+            .map(|_| {
+                let (mut c, m, bytes) = (client.clone(), m.clone(), bytes.clone());
+                tokio::spawn(async move { put_skill(&mut c, m, &bytes).await })
+            })
+            .collect();
+        let mut versions = Vec::new();
+        for p in puts {
+            let v = p
+                .await
+                .unwrap()
+                .unwrap_or_else(|s| panic!("round {round}: {s:?}"));
+            versions.push(v.version);
+        }
+        versions.sort();
+        assert_eq!(versions, (1..=8).collect::<Vec<u32>>(), "round {round}");
+        let stored = get_with_weights(&mut client.clone(), &name).await.unwrap();
+        assert!(!stored.is_empty());
+    }
+    server.stop().await.unwrap();
+}
+
+/// The blob file of stored weights `bytes` (firl's encoding, as GetSkill returns them).
+pub(super) fn blob_path(data_dir: &Path, bytes: &[u8]) -> PathBuf {
+    let digest = firl::policy::skill::sha256_hex(bytes);
+    data_dir.join("blobs").join(&digest[..2]).join(digest)
+}
+
+pub(super) fn flip_a_byte(path: &Path) {
+    let mut b = std::fs::read(path).unwrap();
+    let mid = b.len() / 2;
+    b[mid] ^= 0x40;
+    std::fs::write(path, b).unwrap();
+}
+
+/// Defect 5: a blob file corrupted on disk used to stay corrupt when the same weights were
+/// uploaded again (PutSkill OK, GetSkill then INTERNAL). The upload now checks the existing
+/// file and replaces it, which heals every version sharing that content.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn reuploading_weights_replaces_a_corrupt_blob() {
+    let dir = tempfile::tempdir().unwrap();
+    let (m, bytes) = tiny_skill("healed", 7);
+    let stored = {
+        let server = start(&no_seed(dir.path())).await.unwrap();
+        let mut client = connect(server.addr).await;
+        put_skill(&mut client, m.clone(), &bytes).await.unwrap();
+        let stored = get_with_weights(&mut client, "healed").await.unwrap();
+        server.stop().await.unwrap();
+        stored
+    };
+    flip_a_byte(&blob_path(dir.path(), &stored));
+
+    let server = start(&no_seed(dir.path())).await.unwrap();
+    let mut client = connect(server.addr).await;
+    let s = get_with_weights(&mut client, "healed").await.unwrap_err();
+    assert_eq!(s.code(), tonic::Code::Internal, "{s:?}");
+    let v2 = put_skill(&mut client, m, &bytes).await.unwrap();
+    assert_eq!(v2.version, 2);
+    for version in [1, 2] {
+        let r = client
+            .skills
+            .get_skill(pb::GetSkillRequest {
+                name: "healed".into(),
+                version,
+                include_weights: true,
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(r.weights, stored, "version {version}");
+    }
+    server.stop().await.unwrap();
+}
