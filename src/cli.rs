@@ -24,6 +24,9 @@ pub struct Cli {
 pub enum Command {
     /// Run the skill-library gRPC server (firl.v1, health, reflection) until SIGINT/SIGTERM.
     Serve(ServeArgs),
+    /// Operator commands on a data directory (`admin verify`: check blobs and records).
+    #[command(subcommand)]
+    Admin(crate::admin::AdminCommand),
     /// Client walkthrough against a running server: record an instructor demo, create a
     /// 3-door task over the built-in skills, fit it, play episodes and print the success rate.
     Quickstart(QuickstartArgs),
@@ -481,6 +484,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Env(cmd) => run_env(cmd),
         Command::Demo(cmd) => run_demo(cmd),
         Command::Robot(cmd) => crate::robot::cli::run(cmd),
+        Command::Admin(cmd) => crate::admin::run(cmd),
         Command::TrainSkill(args) => run_train_skill(args),
         Command::Reproduce(args) => run_reproduce(args),
         Command::Fit(args) => run_fit(args),

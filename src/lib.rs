@@ -3,6 +3,7 @@
 //! A pool of frozen skills (small policy nets trained with PPO) is steered by a controller fitted
 //! from one human demonstration; see the README for the method and the service.
 
+pub mod admin;
 pub mod api;
 pub mod bench;
 pub mod cli;

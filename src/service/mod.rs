@@ -9,6 +9,7 @@ pub mod library;
 pub mod records;
 pub mod skills;
 pub mod tasks;
+pub mod verify;
 
 pub use error::{ServiceError, ServiceResult};
 pub use library::{Library, Limits};

@@ -51,12 +51,37 @@ impl Store {
     pub fn open(dir: &Path) -> Result<Store> {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("creating data directory {}", dir.display()))?;
+        let (db, blobs) = Self::open_parts(dir)?;
+        migrate::run(&db, &blobs)?;
+        Self::with_trees(db, blobs, dir)
+    }
+
+    /// Opens an existing database to check it (`firl admin verify`): refuses a missing one
+    /// and one at another schema version instead of creating or migrating it.
+    pub fn open_existing(dir: &Path) -> Result<Store> {
+        if !dir.join("db").is_dir() {
+            bail!("{} holds no firl database (no db/ inside)", dir.display());
+        }
+        let (db, blobs) = Self::open_parts(dir)?;
+        let version = migrate::schema_version(&db)?;
+        if version != migrate::SCHEMA_VERSION {
+            bail!(
+                "the database has schema version {version}, this firl binary checks version {}; `firl serve` migrates an older one",
+                migrate::SCHEMA_VERSION
+            );
+        }
+        Self::with_trees(db, blobs, dir)
+    }
+
+    fn open_parts(dir: &Path) -> Result<(sled::Db, BlobStore)> {
         let db = sled::Config::new()
             .path(dir.join("db"))
             .open()
             .with_context(|| format!("opening database in {}", dir.display()))?;
-        let blobs = BlobStore::open(&dir.join("blobs"))?;
-        migrate::run(&db, &blobs)?;
+        Ok((db, BlobStore::open(&dir.join("blobs"))?))
+    }
+
+    fn with_trees(db: sled::Db, blobs: BlobStore, dir: &Path) -> Result<Store> {
         let tree = |name: &str| {
             db.open_tree(name)
                 .with_context(|| format!("opening tree {name}"))
@@ -113,6 +138,16 @@ impl Store {
             .map(|kv| {
                 let (_, v) = kv?;
                 serde_json::from_slice(&v).context("decoding a stored record")
+            })
+            .collect()
+    }
+
+    /// Every (key, value) of a tree in key order, undecoded (for checks that decode them).
+    pub fn entries(tree: &sled::Tree) -> Result<Vec<(Vec<u8>, Vec<u8>)>> {
+        tree.iter()
+            .map(|kv| {
+                let (k, v) = kv?;
+                Ok((k.to_vec(), v.to_vec()))
             })
             .collect()
     }

@@ -7,6 +7,7 @@ use firl::api::v1 as pb;
 use firl::client::Client;
 use firl::server::start;
 use std::path::{Path, PathBuf};
+use std::process::Command;
 
 /// A small box skill (4 floats in, 2 discrete actions) in PyTorch `nn.Sequential` layout with
 /// weights drawn from `seed`, so each seed is new content.
@@ -156,4 +157,74 @@ async fn reuploading_weights_replaces_a_corrupt_blob() {
         assert_eq!(r.weights, stored, "version {version}");
     }
     server.stop().await.unwrap();
+}
+
+fn verify(dir: &Path) -> (bool, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_firl"))
+        .args(["admin", "verify", "--data-dir"])
+        .arg(dir)
+        .output()
+        .expect("runs firl");
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (out.status.success(), text)
+}
+
+/// Defect 5: `firl admin verify` finds a corrupt blob, a missing one, and a record that does
+/// not decode, names each with the record pointing to it, and exits non-zero; on an intact
+/// data directory it reports no problems and exits zero. It changes nothing it checks.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn admin_verify_reports_bad_blobs_and_records() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut stored = Vec::new();
+    {
+        let server = start(&no_seed(dir.path())).await.unwrap();
+        let mut client = connect(server.addr).await;
+        for (i, name) in ["flipped", "deleted", "fine"].iter().enumerate() {
+            let (m, bytes) = tiny_skill(name, 100 + i as u64);
+            put_skill(&mut client, m, &bytes).await.unwrap();
+            stored.push(get_with_weights(&mut client, name).await.unwrap());
+        }
+        server.stop().await.unwrap();
+    }
+    let (ok, text) = verify(dir.path());
+    assert!(ok, "{text}");
+    assert!(text.contains("checked 3 blobs"), "{text}");
+    assert!(text.contains("no problems found"), "{text}");
+
+    let flipped = blob_path(dir.path(), &stored[0]);
+    flip_a_byte(&flipped);
+    let deleted = blob_path(dir.path(), &stored[1]);
+    std::fs::remove_file(&deleted).unwrap();
+    {
+        let store = firl::store::Store::open(dir.path()).unwrap();
+        store
+            .versions
+            .insert(firl::store::key2("garbled", 1, 4), b"{not json".to_vec())
+            .unwrap();
+        store.flush_blocking().unwrap();
+    }
+    let before = std::fs::read(&flipped).unwrap();
+    let (ok, text) = verify(dir.path());
+    assert!(!ok, "{text}");
+    let digest = |b: &[u8]| firl::policy::skill::sha256_hex(b);
+    let line = |needles: &[&str]| text.lines().any(|l| needles.iter().all(|n| l.contains(n)));
+    assert!(line(&["blob", &digest(&stored[0]), "corrupt"]), "{text}");
+    assert!(line(&["skill version", "flipped/1", "corrupt"]), "{text}");
+    assert!(line(&["skill version", "deleted/1", "missing"]), "{text}");
+    assert!(
+        line(&["skill version", "garbled/1", "does not decode"]),
+        "{text}"
+    );
+    assert!(!text.contains("fine/1"), "{text}");
+    assert!(text.contains("4 problem(s) found"), "{text}");
+    assert_eq!(
+        std::fs::read(&flipped).unwrap(),
+        before,
+        "verify changes nothing"
+    );
+    assert!(!deleted.exists());
 }
