@@ -5,10 +5,11 @@ use crate::api::v1 as pb;
 use crate::demo::DemoStep;
 use crate::env::OBS_MAX;
 use crate::learn::firl::{FirlOptions, InputChoice, StepWeighting};
+use crate::policy::sb3::Sb3Policy;
 use crate::policy::{
     ActionSpec, Activation, LayerWeights, MlpConfig, ObservationKind, ObservationSpec,
 };
-use crate::service::error::{ServiceResult, invalid};
+use crate::service::error::{ServiceError, ServiceResult, invalid, shown};
 use crate::service::library::RawStep;
 use crate::service::records::*;
 
@@ -74,7 +75,8 @@ pub fn observation_spec(o: Option<&pb::ObservationSpec>) -> ServiceResult<Observ
     } = o.ok_or_else(|| invalid("manifest.observation: required"))?;
     let kind = ObservationKind::parse(kind).ok_or_else(|| {
         invalid(format!(
-            "manifest.observation.kind: {kind:?} is not one of {:?}",
+            "manifest.observation.kind: {} is not one of {:?}",
+            shown(kind),
             ObservationKind::ALL.map(ObservationKind::name)
         ))
     })?;
@@ -142,7 +144,8 @@ pub fn network(
         "relu" => Activation::Relu,
         other => {
             return Err(invalid(format!(
-                "manifest.network.activation: {other:?} is not tanh or relu"
+                "manifest.network.activation: {} is not tanh or relu",
+                shown(other)
             )));
         }
     };
@@ -185,7 +188,8 @@ pub fn task_record(spec: &pb::TaskSpec) -> ServiceResult<TaskRecord> {
             for (i, n) in f.names.iter().enumerate() {
                 if !crate::env::FEATURE_NAMES.contains(&n.as_str()) {
                     return Err(invalid(format!(
-                        "spec.observation.features.names[{i}]: unknown feature {n:?}; known: {:?}",
+                        "spec.observation.features.names[{i}]: unknown feature {}; known: {:?}",
+                        shown(n),
                         crate::env::FEATURE_NAMES
                     )));
                 }
@@ -386,5 +390,32 @@ pub fn controller(c: &ControllerRecord) -> pb::Controller {
 
 pub fn job_id(field: &str, id: &str) -> ServiceResult<u64> {
     id.parse()
-        .map_err(|_| invalid(format!("{field}: {id:?} is not a job id")))
+        .map_err(|_| invalid(format!("{field}: {} is not a job id", shown(id))))
+}
+
+/// An SB3 actor's action is what SB3's `predict` returns only with the matching output step:
+/// SAC and TD3 squash with tanh, DQN is discrete.
+pub fn check_sb3_action(policy: Sb3Policy, action: &ActionSpec) -> Result<(), ServiceError> {
+    match (policy, action) {
+        (Sb3Policy::Dqn, ActionSpec::Continuous { .. }) => Err(invalid(
+            "manifest.action: a DQN policy has discrete actions",
+        )),
+        (Sb3Policy::Sac | Sb3Policy::Td3, ActionSpec::Discrete { .. }) => Err(invalid(format!(
+            "manifest.action: a {} actor has continuous actions",
+            policy.name()
+        ))),
+        (_, ActionSpec::Continuous { tanh_squash, .. }) if *tanh_squash != policy.squashes() => {
+            Err(invalid(format!(
+                "manifest.action.continuous.tanh_squash: a {} actor {}, so set it to {}",
+                policy.name(),
+                if policy.squashes() {
+                    "squashes its output with tanh before rescaling it to the bounds"
+                } else {
+                    "outputs the mean, which SB3 clips to the bounds"
+                },
+                policy.squashes()
+            )))
+        }
+        _ => Ok(()),
+    }
 }

@@ -7,12 +7,13 @@ use crate::api::v1 as pb;
 use crate::api::v1::{
     acting_server, demonstrations_server, fits_server, skills_server, tasks_server,
 };
+use crate::policy::Activation;
 use crate::policy::sb3::{Sb3Policy, weights_from_sb3};
 use crate::policy::skill::{weights_from_safetensors, weights_from_torch_sequential};
-use crate::policy::{ActionSpec, Activation};
 use crate::service::Library;
-use crate::service::error::{ServiceError, invalid};
+use crate::service::error::{ServiceError, invalid, shown};
 use crate::service::library::{ActInput, Decision, LiveController, NewSkill};
+use crate::service::names::{check_name, check_optional_name};
 use crate::service::records::SkillRefRecord;
 use std::pin::Pin;
 use std::sync::Arc;
@@ -35,31 +36,9 @@ fn err(e: ServiceError) -> Status {
     e.into()
 }
 
-/// An SB3 actor's action is what SB3's `predict` returns only with the matching output step:
-/// SAC and TD3 squash with tanh, DQN is discrete.
-fn check_sb3_action(policy: Sb3Policy, action: &ActionSpec) -> Result<(), ServiceError> {
-    match (policy, action) {
-        (Sb3Policy::Dqn, ActionSpec::Continuous { .. }) => Err(invalid(
-            "manifest.action: a DQN policy has discrete actions",
-        )),
-        (Sb3Policy::Sac | Sb3Policy::Td3, ActionSpec::Discrete { .. }) => Err(invalid(format!(
-            "manifest.action: a {} actor has continuous actions",
-            policy.name()
-        ))),
-        (_, ActionSpec::Continuous { tanh_squash, .. }) if *tanh_squash != policy.squashes() => {
-            Err(invalid(format!(
-                "manifest.action.continuous.tanh_squash: a {} actor {}, so set it to {}",
-                policy.name(),
-                if policy.squashes() {
-                    "squashes its output with tanh before rescaling it to the bounds"
-                } else {
-                    "outputs the mean, which SB3 clips to the bounds"
-                },
-                policy.squashes()
-            )))
-        }
-        _ => Ok(()),
-    }
+/// Every name a request carries passes the one name rule before it is used or logged.
+fn name(field: &str, value: &str) -> Result<(), Status> {
+    check_name(field, value).map_err(err)
 }
 
 /// Records the task and skill a request concerns on its span (created per request in
@@ -86,7 +65,7 @@ impl skills_server::Skills for Api {
         let mut manifest: Option<pb::SkillManifest> = None;
         let mut weights = Vec::new();
         while let Some(msg) = stream.next().await {
-            let msg = msg?;
+            let msg = msg.map_err(super::transport::request_status)?;
             if let Some(m) = msg.manifest {
                 if manifest.is_some() {
                     return Err(err(invalid(
@@ -108,6 +87,7 @@ impl skills_server::Skills for Api {
             }
         }
         let m = manifest.ok_or_else(|| err(invalid("manifest: the stream was empty")))?;
+        name("manifest.name", &m.name)?;
         note_ids("", &m.name);
         if m.weights_sha256.is_empty() {
             return Err(err(invalid(
@@ -118,7 +98,7 @@ impl skills_server::Skills for Api {
         if !actual.eq_ignore_ascii_case(&m.weights_sha256) {
             return Err(err(invalid(format!(
                 "manifest.weights_sha256: {} does not match the uploaded weights ({actual}, {} bytes)",
-                m.weights_sha256,
+                shown(&m.weights_sha256),
                 weights.len()
             ))));
         }
@@ -142,7 +122,7 @@ impl skills_server::Skills for Api {
         let default_activation = sb3.map_or(Activation::Tanh, Sb3Policy::default_activation);
         let action = convert::parse_action_spec(m.action.as_ref()).map_err(err)?;
         if let Some(policy) = sb3 {
-            check_sb3_action(policy, &action).map_err(err)?;
+            convert::check_sb3_action(policy, &action).map_err(err)?;
         }
         let new = NewSkill {
             name: m.name.clone(),
@@ -161,6 +141,7 @@ impl skills_server::Skills for Api {
 
     async fn get_skill(&self, request: Request<pb::GetSkillRequest>) -> Rpc<pb::GetSkillResponse> {
         let r = request.into_inner();
+        name("name", &r.name)?;
         note_ids("", &r.name);
         let record = self.lib.skill_version(&r.name, r.version).map_err(err)?;
         let weights = if r.include_weights {
@@ -184,6 +165,7 @@ impl skills_server::Skills for Api {
         } else {
             r.page_size.min(1000) as usize
         };
+        check_optional_name("page_token", &r.page_token).map_err(err)?;
         let labels = r.label_filter.into_iter().collect();
         let (skills, next) = self
             .lib
@@ -199,10 +181,9 @@ impl skills_server::Skills for Api {
         &self,
         request: Request<pb::ListSkillVersionsRequest>,
     ) -> Rpc<pb::ListSkillVersionsResponse> {
-        let versions = self
-            .lib
-            .skill_versions(&request.into_inner().name)
-            .map_err(err)?;
+        let r = request.into_inner();
+        name("name", &r.name)?;
+        let versions = self.lib.skill_versions(&r.name).map_err(err)?;
         Ok(Response::new(pb::ListSkillVersionsResponse {
             versions: versions.iter().map(convert::skill_version).collect(),
         }))
@@ -213,6 +194,7 @@ impl skills_server::Skills for Api {
         request: Request<pb::DeprecateSkillVersionRequest>,
     ) -> Rpc<pb::SkillVersion> {
         let r = request.into_inner();
+        name("name", &r.name)?;
         note_ids("", &r.name);
         let record = self.lib.deprecate(&r.name, r.version).await.map_err(err)?;
         Ok(Response::new(convert::skill_version(&record)))
@@ -228,6 +210,7 @@ impl tasks_server::Tasks for Api {
             .into_inner()
             .spec
             .ok_or_else(|| err(invalid("spec: required")))?;
+        name("spec.name", &spec.name)?;
         note_ids(&spec.name, "");
         let record = convert::task_record(&spec).map_err(err)?;
         let task = self.lib.create_task(record).await.map_err(err)?;
@@ -235,7 +218,9 @@ impl tasks_server::Tasks for Api {
     }
 
     async fn get_task(&self, request: Request<pb::GetTaskRequest>) -> Rpc<pb::Task> {
-        let task = self.lib.task(&request.into_inner().name).map_err(err)?;
+        let r = request.into_inner();
+        name("name", &r.name)?;
+        let task = self.lib.task(&r.name).map_err(err)?;
         Ok(Response::new(convert::task(&task)))
     }
 
@@ -244,6 +229,7 @@ impl tasks_server::Tasks for Api {
         request: Request<pb::ListTasksRequest>,
     ) -> Rpc<pb::ListTasksResponse> {
         let r = request.into_inner();
+        check_optional_name("page_token", &r.page_token).map_err(err)?;
         let limit = if r.page_size == 0 {
             100
         } else {
@@ -267,6 +253,7 @@ impl tasks_server::Tasks for Api {
 
     async fn update_pool(&self, request: Request<pb::UpdatePoolRequest>) -> Rpc<pb::Task> {
         let r = request.into_inner();
+        name("task", &r.task)?;
         note_ids(&r.task, "");
         let pool: Vec<SkillRefRecord> = r.pool.iter().map(convert::skill_ref).collect();
         let task = self.lib.update_pool(&r.task, pool).await.map_err(err)?;
@@ -279,6 +266,7 @@ impl tasks_server::Tasks for Api {
         request: Request<pb::GetControllerRequest>,
     ) -> Rpc<pb::Controller> {
         let r = request.into_inner();
+        name("task", &r.task)?;
         note_ids(&r.task, "");
         let c = self
             .lib
@@ -300,7 +288,7 @@ impl demonstrations_server::Demonstrations for Api {
         let mut header: Option<pb::DemoHeader> = None;
         let mut steps = Vec::new();
         while let Some(msg) = stream.next().await {
-            let msg = msg?;
+            let msg = msg.map_err(super::transport::request_status)?;
             if let Some(h) = msg.header {
                 if header.is_some() {
                     return Err(err(invalid("header: sent twice")));
@@ -322,6 +310,7 @@ impl demonstrations_server::Demonstrations for Api {
             }
         }
         let h = header.ok_or_else(|| err(invalid("header: the stream was empty")))?;
+        name("header.task", &h.task)?;
         note_ids(&h.task, "");
         let record = self
             .lib
@@ -335,7 +324,9 @@ impl demonstrations_server::Demonstrations for Api {
         &self,
         request: Request<pb::ListDemonstrationsRequest>,
     ) -> Rpc<pb::ListDemonstrationsResponse> {
-        let demos = self.lib.demos(&request.into_inner().task).map_err(err)?;
+        let r = request.into_inner();
+        name("task", &r.task)?;
+        let demos = self.lib.demos(&r.task).map_err(err)?;
         Ok(Response::new(pb::ListDemonstrationsResponse {
             demonstrations: demos.iter().map(convert::demo).collect(),
         }))
@@ -346,6 +337,7 @@ impl demonstrations_server::Demonstrations for Api {
         request: Request<pb::DeleteDemonstrationRequest>,
     ) -> Rpc<pb::DeleteDemonstrationResponse> {
         let r = request.into_inner();
+        name("task", &r.task)?;
         note_ids(&r.task, "");
         self.lib.delete_demo(&r.task, r.id).await.map_err(err)?;
         Ok(Response::new(pb::DeleteDemonstrationResponse {}))
@@ -357,11 +349,10 @@ impl demonstrations_server::Demonstrations for Api {
 #[tonic::async_trait]
 impl fits_server::Fits for Api {
     async fn start_fit(&self, request: Request<pb::StartFitRequest>) -> Rpc<pb::Job> {
-        let job = self
-            .jobs
-            .start(&request.into_inner().task, "user")
-            .await
-            .map_err(err)?;
+        let r = request.into_inner();
+        name("task", &r.task)?;
+        note_ids(&r.task, "");
+        let job = self.jobs.start(&r.task, "user").await.map_err(err)?;
         Ok(Response::new(convert::job(&job)))
     }
 
@@ -373,7 +364,9 @@ impl fits_server::Fits for Api {
     }
 
     async fn list_jobs(&self, request: Request<pb::ListJobsRequest>) -> Rpc<pb::ListJobsResponse> {
-        let jobs = self.jobs.list(&request.into_inner().task).map_err(err)?;
+        let r = request.into_inner();
+        check_optional_name("task", &r.task).map_err(err)?;
+        let jobs = self.jobs.list(&r.task).map_err(err)?;
         Ok(Response::new(pb::ListJobsResponse {
             jobs: jobs.iter().map(convert::job).collect(),
         }))
@@ -506,6 +499,7 @@ impl Api {
 impl acting_server::Acting for Api {
     async fn act(&self, request: Request<pb::ActRequest>) -> Rpc<pb::ActResponse> {
         let r = request.into_inner();
+        name("task", &r.task)?;
         note_ids(&r.task, "");
         let live = self.live(&r.task, r.controller_version)?;
         let input = act_input(&live, "observation", r.observation.as_ref())?;
@@ -515,6 +509,7 @@ impl acting_server::Acting for Api {
 
     async fn act_batch(&self, request: Request<pb::ActBatchRequest>) -> Rpc<pb::ActBatchResponse> {
         let r = request.into_inner();
+        name("task", &r.task)?;
         note_ids(&r.task, "");
         if r.observations.is_empty() {
             return Err(err(invalid("observations: at least one is needed")));
@@ -552,7 +547,8 @@ impl acting_server::Acting for Api {
             let mut session: Option<(String, Arc<LiveController>)> = None;
             while let Some(msg) = input.next().await {
                 let reply = async {
-                    let msg = msg?;
+                    let msg = msg.map_err(super::transport::request_status)?;
+                    check_optional_name("task", &msg.task).map_err(err)?;
                     let switch = match &session {
                         None => true,
                         Some((task, _)) => {

@@ -2,7 +2,7 @@
 //! (never on the async threads), reports progress on a watch channel, and its final state is
 //! written durably. Jobs found queued or running at start-up (a crash or restart) run again.
 
-use crate::service::error::{ServiceResult, not_found, precondition};
+use crate::service::error::{ServiceResult, not_found, precondition, shown};
 use crate::service::records::{JobRecord, JobStateRecord, TaskRecord, now_ms};
 use crate::service::{Library, ServiceError};
 use crate::store::Store;
@@ -65,7 +65,8 @@ impl Jobs {
         let t: TaskRecord = self.lib.task(task)?;
         if self.lib.demos(task)?.is_empty() {
             return Err(precondition(format!(
-                "task {task:?} has no demonstrations; upload one first"
+                "task {} has no demonstrations; upload one first",
+                shown(task)
             )));
         }
         let id = self.lib.store.next_id("job")?;

@@ -6,6 +6,7 @@ pub mod config;
 pub mod convert;
 pub mod grpc;
 pub mod jobs;
+pub mod transport;
 
 use crate::api::v1::{
     acting_server, demonstrations_server, fits_server, skills_server, tasks_server,
@@ -107,6 +108,7 @@ pub async fn start_with_shutdown(
     let addr = listener.local_addr()?;
     let max = cfg.max_message_bytes;
     let router = tonic::transport::Server::builder()
+        .layer(transport::StatusLayer)
         .trace_fn(|req| {
             tracing::info_span!(
                 "rpc",

@@ -2,7 +2,7 @@
 //! immutable versions, and the cache that resolves a task's current controller from memory.
 
 use super::acting::LiveController;
-use super::error::{ServiceError, ServiceResult, not_found, precondition};
+use super::error::{ServiceError, ServiceResult, not_found, precondition, shown};
 use super::library::Library;
 use super::records::*;
 use crate::demo::DemoStep;
@@ -25,7 +25,8 @@ impl Library {
         let demos = self.demos(task_name)?;
         if demos.is_empty() {
             return Err(precondition(format!(
-                "task {task_name:?} has no demonstrations to fit on"
+                "task {} has no demonstrations to fit on",
+                shown(task_name)
             )));
         }
         let demos: Vec<Vec<DemoStep>> = demos
@@ -105,12 +106,14 @@ impl Library {
         };
         if version == 0 {
             return Err(precondition(format!(
-                "task {task:?} has no fitted controller yet; StartFit first"
+                "task {} has no fitted controller yet; StartFit first",
+                shown(task)
             )));
         }
         Store::get(&self.store.controllers, &key2(task, version.into(), 4))?.ok_or_else(|| {
             not_found(format!(
-                "controller_version: task {task:?} has no controller {version}"
+                "controller_version: task {} has no controller {version}",
+                shown(task)
             ))
         })
     }
@@ -176,8 +179,9 @@ impl Library {
             .flatten()
             .ok_or_else(|| {
                 ServiceError::Internal(anyhow::anyhow!(
-                    "controller {} of task {task:?}: its skills read different observations",
-                    record.version
+                    "controller {} of task {}: its skills read different observations",
+                    record.version,
+                    shown(task)
                 ))
             })?;
         let live = Arc::new(LiveController {

@@ -1,7 +1,7 @@
 //! Demonstrations: steps checked against the task's pool at upload, stored inline or as a
 //! blob.
 
-use super::error::{ServiceError, ServiceResult, invalid, not_found};
+use super::error::{ServiceError, ServiceResult, invalid, not_found, shown};
 use super::library::Library;
 use super::records::*;
 use super::tasks::PoolSpec;
@@ -185,7 +185,8 @@ impl Library {
                 .ne(crate::env::FEATURE_NAMES)
         {
             return Err(invalid(format!(
-                "header.feature_names: {feature_names:?}; the task's controller reads the named features {:?}, in that order",
+                "header.feature_names: {}; the task's controller reads the named features {:?}, in that order",
+                shown(feature_names),
                 crate::env::FEATURE_NAMES
             )));
         }
@@ -228,7 +229,8 @@ impl Library {
         self.task(task)?;
         if self.store.demos.remove(key2(task, id, 8))?.is_none() {
             return Err(not_found(format!(
-                "id: task {task:?} has no demonstration {id}"
+                "id: task {} has no demonstration {id}",
+                shown(task)
             )));
         }
         self.store.durable().await?;

@@ -20,6 +20,36 @@ pub enum ServiceError {
 
 pub type ServiceResult<T> = Result<T, ServiceError>;
 
+/// Echoed client values are cut to this many characters (messages travel in trailers).
+pub const SHOWN_CHARS: usize = 64;
+
+/// How an error message echoes a value a client sent (a name, a kind, a digest, a list):
+/// its `Debug` form, cut to [`SHOWN_CHARS`] characters with an ellipsis. Every echoed client
+/// string goes through here, so a 20 KB name never lands in a trailer or a log line.
+pub fn shown(value: &(impl std::fmt::Debug + ?Sized)) -> String {
+    let full = format!("{value:?}");
+    match full.char_indices().nth(SHOWN_CHARS) {
+        Some((cut, _)) => format!("{}…", &full[..cut]),
+        None => full,
+    }
+}
+
+/// A backstop for messages that quote client data from deeper layers (a tensor name in a
+/// safetensors error): no status message exceeds this many bytes.
+pub const MAX_STATUS_MESSAGE: usize = 1024;
+
+fn bounded(mut message: String) -> String {
+    if message.len() > MAX_STATUS_MESSAGE {
+        let mut cut = MAX_STATUS_MESSAGE;
+        while !message.is_char_boundary(cut) {
+            cut -= 1;
+        }
+        message.truncate(cut);
+        message.push('…');
+    }
+    message
+}
+
 pub fn invalid(msg: impl Into<String>) -> ServiceError {
     ServiceError::InvalidArgument(msg.into())
 }
@@ -46,12 +76,29 @@ impl From<ServiceError> for tonic::Status {
                 Code::Internal
             }
         };
-        tonic::Status::new(code, e.to_string())
+        tonic::Status::new(code, bounded(e.to_string()))
     }
 }
 
 impl From<sled::Error> for ServiceError {
     fn from(e: sled::Error) -> Self {
         ServiceError::Internal(e.into())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn shown_cuts_long_values() {
+        assert_eq!(super::shown("red"), "\"red\"");
+        let long = super::shown(&"é".repeat(20_000));
+        assert_eq!(long.chars().count(), super::SHOWN_CHARS + 1);
+        assert!(long.ends_with('…'));
+        let status = tonic::Status::from(super::invalid(format!(
+            "weights_chunk: {}",
+            "x".repeat(20_000)
+        )));
+        assert!(status.message().starts_with("weights_chunk: xx"));
+        assert!(status.message().len() <= super::MAX_STATUS_MESSAGE + '…'.len_utf8());
     }
 }

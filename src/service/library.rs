@@ -4,7 +4,6 @@
 //! serve: [`super::skills`], [`super::tasks`], [`super::demos`], [`super::controllers`] and
 //! [`super::acting`].
 
-use super::error::{ServiceResult, invalid};
 use crate::policy::Skill;
 use crate::store::Store;
 use std::collections::HashMap;
@@ -33,21 +32,6 @@ impl Default for Limits {
             max_pool_size: 64,
             max_batch: 4096,
         }
-    }
-}
-
-pub fn validate_name(field: &str, name: &str) -> ServiceResult<()> {
-    let ok = !name.is_empty()
-        && name.len() <= 128
-        && name
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || b"-_.".contains(&b));
-    if ok {
-        Ok(())
-    } else {
-        Err(invalid(format!(
-            "{field}: {name:?} must be 1-128 characters of letters, digits, '-', '_' or '.'"
-        )))
     }
 }
 

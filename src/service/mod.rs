@@ -6,6 +6,7 @@ pub mod controllers;
 pub mod demos;
 pub mod error;
 pub mod library;
+pub mod names;
 pub mod records;
 pub mod skills;
 pub mod tasks;

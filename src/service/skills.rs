@@ -1,7 +1,7 @@
 //! Skills: immutable versions stored with their weights in the blob store, loaded networks
 //! cached by version.
 
-use super::error::{ServiceError, ServiceResult, invalid, not_found, precondition};
+use super::error::{ServiceError, ServiceResult, invalid, not_found, precondition, shown};
 use super::library::Library;
 use super::records::*;
 use crate::policy::skill::{weights_from_safetensors, weights_to_safetensors};
@@ -26,7 +26,7 @@ pub struct NewSkill {
 impl Library {
     /// Stores a new immutable version; returns it (durable when this returns).
     pub async fn put_skill(&self, new: NewSkill) -> ServiceResult<SkillVersionRecord> {
-        super::library::validate_name("manifest.name", &new.name)?;
+        super::names::check_name("manifest.name", &new.name)?;
         let meta = SkillMeta {
             format: crate::policy::skill::SKILL_FORMAT.into(),
             version: crate::policy::skill::SKILL_VERSION,
@@ -97,7 +97,7 @@ impl Library {
     pub fn skill_versions(&self, name: &str) -> ServiceResult<Vec<SkillVersionRecord>> {
         let versions: Vec<SkillVersionRecord> = Store::scan(&self.store.versions, &prefix(name))?;
         if versions.is_empty() {
-            return Err(not_found(format!("name: no skill named {name:?}")));
+            return Err(not_found(format!("name: no skill named {}", shown(name))));
         }
         Ok(versions)
     }
@@ -112,12 +112,17 @@ impl Library {
                 .find(|v| !v.deprecated)
                 .ok_or_else(|| {
                     precondition(format!(
-                        "name: every version of skill {name:?} is deprecated"
+                        "name: every version of skill {} is deprecated",
+                        shown(name)
                     ))
                 });
         }
-        Store::get(&self.store.versions, &key2(name, version.into(), 4))?
-            .ok_or_else(|| not_found(format!("version: skill {name:?} has no version {version}")))
+        Store::get(&self.store.versions, &key2(name, version.into(), 4))?.ok_or_else(|| {
+            not_found(format!(
+                "version: skill {} has no version {version}",
+                shown(name)
+            ))
+        })
     }
 
     pub fn skill_weights(&self, record: &SkillVersionRecord) -> ServiceResult<Vec<u8>> {

@@ -1,7 +1,7 @@
 //! Tasks: a pool of skill references (checked to serve one task together), the fit options
 //! and the current controller.
 
-use super::error::{ServiceError, ServiceResult, invalid, not_found, precondition};
+use super::error::{ServiceError, ServiceResult, invalid, not_found, precondition, shown};
 use super::library::Library;
 use super::records::*;
 use crate::policy::{ActionSpec, InputLayout};
@@ -35,7 +35,7 @@ impl Library {
             .iter()
             .enumerate()
             .map(|(i, r)| {
-                super::library::validate_name(&format!("pool[{i}].name"), &r.name)?;
+                super::names::check_name(&format!("pool[{i}].name"), &r.name)?;
                 self.skill_version(&r.name, r.version).map_err(|e| match e {
                     ServiceError::NotFound(m) => not_found(format!("pool[{i}]: {m}")),
                     other => other,
@@ -47,12 +47,12 @@ impl Library {
         for (i, r) in records.iter().enumerate().skip(1) {
             layout = layout.join(r.observation.layout()).ok_or_else(|| {
                 precondition(format!(
-                    "pool[{i}]: skill {:?} reads {} ({} {:?}), but pool[0] ({:?}) reads {} ({} {:?}); a pool's skills must read the same observation",
-                    r.name,
+                    "pool[{i}]: skill {} reads {} ({} {:?}), but pool[0] ({}) reads {} ({} {:?}); a pool's skills must read the same observation",
+                    shown(&r.name),
                     r.observation.layout().describe(),
                     r.observation.kind,
                     r.observation.shape,
-                    first.name,
+                    shown(&first.name),
                     first.observation.layout().describe(),
                     first.observation.kind,
                     first.observation.shape
@@ -66,10 +66,10 @@ impl Library {
                     }
                 };
                 return Err(precondition(format!(
-                    "pool[{i}]: skill {:?} has {}, but pool[0] ({:?}) has {}; a pool's skills must act alike (discrete and continuous skills never share a pool)",
-                    r.name,
+                    "pool[{i}]: skill {} has {}, but pool[0] ({}) has {}; a pool's skills must act alike (discrete and continuous skills never share a pool)",
+                    shown(&r.name),
                     kind(&r.action),
-                    first.name,
+                    shown(&first.name),
                     kind(&first.action)
                 )));
             }
@@ -82,14 +82,14 @@ impl Library {
     }
 
     pub async fn create_task(&self, task: TaskRecord) -> ServiceResult<TaskRecord> {
-        super::library::validate_name("spec.name", &task.name)?;
+        super::names::check_name("spec.name", &task.name)?;
         self.check_pool(&task.pool)?;
         {
             let _g = self.task_lock.lock().expect("lock");
             if self.store.tasks.contains_key(task.name.as_bytes())? {
                 return Err(ServiceError::AlreadyExists(format!(
-                    "spec.name: task {:?} exists",
-                    task.name
+                    "spec.name: task {} exists",
+                    shown(&task.name)
                 )));
             }
             Store::put(&self.store.tasks, task.name.as_bytes(), &task)?;
@@ -100,7 +100,7 @@ impl Library {
 
     pub fn task(&self, name: &str) -> ServiceResult<TaskRecord> {
         Store::get(&self.store.tasks, name.as_bytes())?
-            .ok_or_else(|| not_found(format!("task: no task named {name:?}")))
+            .ok_or_else(|| not_found(format!("task: no task named {}", shown(name))))
     }
 
     pub fn list_tasks(&self) -> ServiceResult<Vec<TaskRecord>> {

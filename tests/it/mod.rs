@@ -3,6 +3,7 @@ mod cli;
 mod golden;
 mod learning;
 mod library;
+mod limits;
 mod pool_check;
 mod reproduce;
 mod sb3;
