@@ -1,5 +1,6 @@
 //! Tracing setup: `RUST_LOG`-style filtering with noisy transport crates quieted by default.
 
+use std::io::IsTerminal;
 use tracing_subscriber::EnvFilter;
 
 const DEFAULT_FILTER: &str = "info,h2=warn,hyper=warn,tower=warn";
@@ -10,7 +11,9 @@ pub fn init_tracing(json: bool) {
         EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(DEFAULT_FILTER));
     let builder = tracing_subscriber::fmt()
         .with_env_filter(filter)
-        .with_writer(std::io::stderr);
+        .with_writer(std::io::stderr)
+        // Colour codes only for a person at a terminal, never in files, pipes or journals.
+        .with_ansi(std::io::stderr().is_terminal());
     let _ = if json {
         builder.json().try_init()
     } else {

@@ -50,8 +50,8 @@ impl Running {
     }
 }
 
-/// Opens the store, seeds the built-in pool if asked, binds `cfg.listen` and serves in the
-/// background until [`Running::stop`] (or until `shutdown` resolves, for `firl serve`).
+/// Binds `cfg.listen`, then opens the store, seeds the built-in pool if asked, resumes jobs and
+/// serves in the background until [`Running::stop`] (or until `shutdown` resolves, for `firl serve`).
 pub async fn start(cfg: &ServeConfig) -> Result<Running> {
     start_with_shutdown(cfg, std::future::pending()).await
 }
@@ -61,6 +61,12 @@ pub async fn start_with_shutdown(
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> Result<Running> {
     cfg.validate()?;
+    // Bind first: a busy address must fail before the data directory is created, migrated
+    // or seeded, and before any job starts.
+    let listener = TcpListener::bind(cfg.listen)
+        .await
+        .with_context(|| format!("binding {}", cfg.listen))?;
+    let addr = listener.local_addr()?;
     let (reporter, health) = tonic_health::server::health_reporter();
     set_health(&reporter, tonic_health::ServingStatus::NotServing).await;
     let store = {
@@ -102,10 +108,6 @@ pub async fn start_with_shutdown(
         .register_encoded_file_descriptor_set(crate::api::FILE_DESCRIPTOR_SET)
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
         .build_v1alpha()?;
-    let listener = TcpListener::bind(cfg.listen)
-        .await
-        .with_context(|| format!("binding {}", cfg.listen))?;
-    let addr = listener.local_addr()?;
     let max = cfg.max_message_bytes;
     let router = tonic::transport::Server::builder()
         .layer(transport::StatusLayer)

@@ -18,7 +18,7 @@ pub(super) fn firl(args: &[&str]) -> String {
     String::from_utf8(out.stdout).expect("utf-8")
 }
 
-const LAYOUT: &str = r#"{"size": 9, "see_through_walls": false, "agent": {"pos": [2, 3], "dir": 0},
+pub(super) const LAYOUT: &str = r#"{"size": 9, "see_through_walls": false, "agent": {"pos": [2, 3], "dir": 0},
   "doors": [{"pos": [4, 3], "color": "red", "state": "closed"}, {"pos": [6, 6], "color": "blue", "state": "closed"}],
   "objects": [{"type": "key", "color": "blue", "pos": [2, 5]}], "task": ["red", "blue"]}"#;
 

@@ -7,5 +7,6 @@ mod limits;
 mod pool_check;
 mod reproduce;
 mod sb3;
+mod serve;
 mod service;
 mod trust;
