@@ -6,9 +6,11 @@ pub mod controllers;
 pub mod demos;
 pub mod error;
 pub mod library;
+pub mod names;
 pub mod records;
 pub mod skills;
 pub mod tasks;
+pub mod verify;
 
 pub use error::{ServiceError, ServiceResult};
 pub use library::{Library, Limits};
