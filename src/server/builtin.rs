@@ -52,6 +52,8 @@ pub async fn seed(lib: &Library) -> ServiceResult<usize> {
             action: p.meta.action.clone(),
             network: p.network.clone(),
             weights: p.weights.clone(),
+            // Only into an empty database: there is no earlier version to differ from.
+            breaking_change: false,
         })
         .await?;
     }

@@ -268,6 +268,7 @@ pub fn task_record(spec: &pb::TaskSpec) -> ServiceResult<TaskRecord> {
         controller_version: 0,
         created_ms: now_ms(),
         updated_ms: now_ms(),
+        notices: Vec::new(),
     })
 }
 
@@ -310,6 +311,7 @@ pub fn task(t: &TaskRecord) -> pb::Task {
         controller_version: t.controller_version,
         created: timestamp(t.created_ms),
         updated: timestamp(t.updated_ms),
+        notices: t.notices.clone(),
     }
 }
 

@@ -133,6 +133,7 @@ impl skills_server::Skills for Api {
             network: convert::network(m.network.as_ref(), &layers, default_activation)
                 .map_err(err)?,
             weights: layers,
+            breaking_change: m.breaking_change,
         };
         let record = self.lib.put_skill(new).await.map_err(err)?;
         self.jobs.skill_changed(&record.name).await.map_err(err)?;

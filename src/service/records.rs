@@ -36,6 +36,9 @@ pub struct SkillVersionRecord {
     pub weights_bytes: u64,
     pub deprecated: bool,
     pub created_ms: u64,
+    /// Stored as a breaking change: it reads or acts otherwise than the version before it.
+    #[serde(default)]
+    pub breaking: bool,
 }
 
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -57,6 +60,10 @@ pub struct TaskRecord {
     pub controller_version: u32,
     pub created_ms: u64,
     pub updated_ms: u64,
+    /// What the service changed on its own and why (e.g. a pool entry pinned before a
+    /// breaking skill version), oldest first.
+    #[serde(default)]
+    pub notices: Vec<String>,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]

@@ -21,6 +21,38 @@ pub struct NewSkill {
     pub action: ActionSpec,
     pub network: MlpConfig,
     pub weights: Vec<LayerWeights>,
+    /// The client means a breaking change: store it even if it reads or acts otherwise than
+    /// the version tasks follow now (they are pinned to that version).
+    pub breaking_change: bool,
+}
+
+/// How a new version reads or acts otherwise than `old` (None: clients and tasks using `old`
+/// can use it as they are; normalisation alone may differ).
+fn breaking_difference(
+    old: &SkillVersionRecord,
+    observation: &ObservationSpec,
+    action: &ActionSpec,
+) -> Option<String> {
+    let mut diffs = Vec::new();
+    if old.observation.layout() != observation.layout() {
+        diffs.push(format!(
+            "v{} reads {} ({} {:?}), this version {} ({} {:?})",
+            old.version,
+            old.observation.layout().describe(),
+            old.observation.kind,
+            old.observation.shape,
+            observation.layout().describe(),
+            observation.kind,
+            observation.shape
+        ));
+    }
+    if !old.action.compatible(action) {
+        diffs.push(format!(
+            "v{} acts with {:?}, this version with {action:?}",
+            old.version, old.action
+        ));
+    }
+    (!diffs.is_empty()).then(|| diffs.join("; "))
 }
 
 impl Library {
@@ -58,7 +90,31 @@ impl Library {
         let record = {
             let _g = self.task_lock.lock().expect("lock");
             let head: Option<SkillHead> = Store::get(&self.store.skills, new.name.as_bytes())?;
-            let version = head.map_or(1, |h| h.latest + 1);
+            let version = head.as_ref().map_or(1, |h| h.latest + 1);
+            // What tasks following the skill use now: the latest non-deprecated version
+            // (else the latest).
+            let followed = match &head {
+                None => None,
+                Some(h) => Some(
+                    self.skill_version(&new.name, 0)
+                        .or_else(|_| self.skill_version(&new.name, h.latest))?,
+                ),
+            };
+            let breaking = followed.as_ref().and_then(|old| {
+                breaking_difference(old, &new.observation, &new.action).map(|d| (old, d))
+            });
+            if let Some((_, difference)) = &breaking
+                && !new.breaking_change
+            {
+                return Err(precondition(format!(
+                    "manifest: skill {} {difference}; tasks that follow the skill would stop working. Set manifest.breaking_change to store it anyway: tasks following {} are then pinned to the version they use",
+                    shown(&new.name),
+                    shown(&new.name)
+                )));
+            }
+            if let Some((old, difference)) = &breaking {
+                self.pin_followers(&new.name, old.version, version, difference)?;
+            }
             let record = SkillVersionRecord {
                 v: 1,
                 name: new.name.clone(),
@@ -72,6 +128,7 @@ impl Library {
                 weights_bytes: bytes.len() as u64,
                 deprecated: false,
                 created_ms: now_ms(),
+                breaking: breaking.is_some(),
             };
             Store::put(
                 &self.store.versions,
@@ -92,6 +149,30 @@ impl Library {
         self.store.durable().await?;
         tracing::info!(skill = %record.name, version = record.version, "skill version stored");
         Ok(record)
+    }
+
+    /// Before a breaking version `new` of `skill` is stored: every task whose pool follows
+    /// the skill is pinned to `old`, the version it uses, with a notice saying why. The
+    /// caller holds the task lock and makes the writes durable.
+    fn pin_followers(&self, skill: &str, old: u32, new: u32, why: &str) -> ServiceResult<()> {
+        for mut task in self.list_tasks()? {
+            let mut changed = false;
+            for (i, entry) in task.pool.iter_mut().enumerate() {
+                if entry.name == skill && entry.version == 0 {
+                    entry.version = old;
+                    changed = true;
+                    task.notices.push(format!(
+                        "pool[{i}]: pinned {skill} to v{old}: v{new} is a breaking change ({why})"
+                    ));
+                }
+            }
+            if changed {
+                task.updated_ms = now_ms();
+                Store::put(&self.store.tasks, task.name.as_bytes(), &task)?;
+                tracing::info!(task = %task.name, skill, version = old, "pool entry pinned before a breaking skill version");
+            }
+        }
+        Ok(())
     }
 
     pub fn skill_versions(&self, name: &str) -> ServiceResult<Vec<SkillVersionRecord>> {

@@ -46,6 +46,7 @@ async fn put(client: &mut Client, skill: &Skill) -> pb::SkillVersion {
         }),
         weights_format: pb::WeightsFormat::FirlSafetensors as i32,
         weights_sha256: firl::policy::skill::sha256_hex(&bytes),
+        breaking_change: false,
     };
     super::service::put_skill(client, manifest, &bytes)
         .await

@@ -28,6 +28,7 @@ fn new_skill(color: Color) -> NewSkill {
         action: package.meta.action,
         network: package.network,
         weights: package.weights,
+        breaking_change: false,
     }
 }
 
@@ -109,6 +110,7 @@ fn skills_tasks_demos_fit_act_and_restart() {
             controller_version: 0,
             created_ms: now_ms(),
             updated_ms: now_ms(),
+            notices: Vec::new(),
         };
         block(lib.create_task(task.clone())).unwrap();
         assert!(matches!(

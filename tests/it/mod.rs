@@ -11,3 +11,4 @@ mod sb3;
 mod serve;
 mod service;
 mod trust;
+mod versions;

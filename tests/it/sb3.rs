@@ -247,6 +247,7 @@ async fn put(
         network: Some(pb::NetworkConfig::default()),
         weights_format: pb::WeightsFormat::Sb3PolicySafetensors as i32,
         weights_sha256: firl::policy::skill::sha256_hex(&f.bytes),
+        breaking_change: false,
     };
     super::service::put_skill(client, manifest, &f.bytes).await
 }

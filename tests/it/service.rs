@@ -22,7 +22,7 @@ pub(super) async fn connect(addr: std::net::SocketAddr) -> Client {
     Client::connect(&format!("http://{addr}")).await.unwrap()
 }
 
-fn paper_task_spec(name: &str) -> pb::TaskSpec {
+pub(super) fn paper_task_spec(name: &str) -> pb::TaskSpec {
     pb::TaskSpec {
         name: name.into(),
         description: String::new(),
@@ -132,6 +132,7 @@ fn manifest(name: &str, bytes: &[u8], sizes: Vec<u32>) -> pb::SkillManifest {
         }),
         weights_format: pb::WeightsFormat::TorchSequentialSafetensors as i32,
         weights_sha256: firl::policy::skill::sha256_hex(bytes),
+        breaking_change: false,
     }
 }
 
@@ -795,7 +796,7 @@ async fn quickstart_runs_against_a_fresh_server() {
 
 /// A committed skill package of `kind` as a PutSkill manifest: `skills/memory/<colour>`
 /// for the door memory, `skills/unseen/<colour>` for the unseen-cell counts too.
-fn memory_skill(kind: MemoryInputs, color: &str) -> (pb::SkillManifest, Vec<u8>) {
+pub(super) fn memory_skill(kind: MemoryInputs, color: &str) -> (pb::SkillManifest, Vec<u8>) {
     let (folder, spec) = match kind {
         MemoryInputs::DoorsAndUnseen => (
             "skills/unseen",
@@ -832,6 +833,7 @@ fn memory_skill(kind: MemoryInputs, color: &str) -> (pb::SkillManifest, Vec<u8>)
         }),
         weights_format: pb::WeightsFormat::FirlSafetensors as i32,
         weights_sha256: firl::policy::skill::sha256_hex(&bytes),
+        breaking_change: false,
     };
     (manifest, bytes)
 }

@@ -52,6 +52,7 @@ pub(super) fn tiny_skill(name: &str, seed: u64) -> (pb::SkillManifest, Vec<u8>) 
         }),
         weights_format: pb::WeightsFormat::TorchSequentialSafetensors as i32,
         weights_sha256: firl::policy::skill::sha256_hex(&bytes),
+        breaking_change: false,
     };
     (manifest, bytes)
 }
