@@ -190,21 +190,35 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
 }
 
 /// gRPC latency and throughput against an in-process server on loopback (`firl bench service`).
-pub fn service_bench(requests: usize, seconds: f64) -> anyhow::Result<()> {
+/// With `auth`, the server requires bearer tokens and the client sends an operator's, so
+/// every figure includes the token check.
+pub fn service_bench(requests: usize, seconds: f64, auth: bool) -> anyhow::Result<()> {
     use crate::api::v1 as pb;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()?;
     rt.block_on(async move {
         let dir = tempfile_dir()?;
-        let cfg = crate::server::ServeConfig {
+        let mut cfg = crate::server::ServeConfig {
             listen: "127.0.0.1:0".parse()?,
             data_dir: dir.clone(),
             ..Default::default()
         };
+        let mut token = None;
+        if auth {
+            let (t, entry) =
+                crate::server::tokens::create(crate::server::auth::Role::Operator, Some("bench"))?;
+            let file = dir.join("tokens");
+            std::fs::write(&file, entry.line() + "\n")?;
+            cfg.auth.tokens_file = Some(file);
+            token = Some(t);
+        }
         let server = crate::server::start(&cfg).await?;
-        let url = format!("http://{}", server.addr);
-        let mut client = crate::client::Client::connect(&url).await?;
+        let connect = crate::client::Connect {
+            token,
+            ..crate::client::Connect::new(format!("http://{}", server.addr))
+        };
+        let mut client = crate::client::Client::connect_with(&connect).await?;
         let spec = TaskSpec::open_doors(vec![Color::Red, Color::Blue, Color::Yellow]);
         let mut task = pb::TaskSpec {
             name: "bench".into(),

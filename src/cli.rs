@@ -9,6 +9,8 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use std::path::PathBuf;
 
+pub mod access;
+
 #[derive(Parser, Debug)]
 #[command(
     name = "firl",
@@ -27,6 +29,11 @@ pub enum Command {
     /// Client walkthrough against a running server: record an instructor demo, create a
     /// 3-door task over the built-in skills, fit it, play episodes and print the success rate.
     Quickstart(QuickstartArgs),
+    /// Bearer tokens for `firl serve` (auth.tokens_file).
+    #[command(subcommand)]
+    Token(access::TokenCommand),
+    /// Ask a server's grpc.health.v1 whether it is serving (exit status 0 if so).
+    Health(access::ConnectArgs),
     /// The grid world: replay, show, statistics.
     #[command(subcommand)]
     Env(EnvCommand),
@@ -141,13 +148,14 @@ pub struct ServeArgs {
     /// Log JSON lines.
     #[arg(long)]
     pub json_logs: bool,
+    #[command(flatten)]
+    pub access: access::ServeAccessArgs,
 }
 
 #[derive(Args, Debug)]
 pub struct QuickstartArgs {
-    /// Server URL.
-    #[arg(long, default_value = "http://127.0.0.1:50051")]
-    pub server: String,
+    #[command(flatten)]
+    pub connect: access::ConnectArgs,
     /// Task name to create (reused if it exists).
     #[arg(long, default_value = "opendoors-red-blue-yellow")]
     pub task_name: String,
@@ -224,6 +232,10 @@ pub enum BenchCommand {
         /// Seconds per throughput measurement.
         #[arg(long, default_value_t = 2.0)]
         seconds: f64,
+        /// Require bearer tokens (the client sends an operator's): the figures then include
+        /// the token check.
+        #[arg(long)]
+        auth: bool,
     },
     /// Environment steps per second (step, step + observation, reset, vectorised).
     Env {
@@ -470,7 +482,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Quickstart(args) => {
             let rt = tokio::runtime::Runtime::new()?;
             rt.block_on(crate::client::quickstart(
-                &args.server,
+                &args.connect.connect(),
                 &args.task_name,
                 args.order,
                 args.episodes,
@@ -478,6 +490,8 @@ pub fn run(cli: Cli) -> Result<()> {
             ))?;
             Ok(())
         }
+        Command::Token(cmd) => access::run_token(cmd),
+        Command::Health(args) => access::run_health(&args),
         Command::Env(cmd) => run_env(cmd),
         Command::Demo(cmd) => run_demo(cmd),
         Command::Robot(cmd) => crate::robot::cli::run(cmd),
@@ -487,9 +501,11 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Bench(BenchCommand::Fit { skills, repeats }) => {
             crate::bench::fit_bench(&skills, repeats)
         }
-        Command::Bench(BenchCommand::Service { requests, seconds }) => {
-            crate::bench::service_bench(requests, seconds)
-        }
+        Command::Bench(BenchCommand::Service {
+            requests,
+            seconds,
+            auth,
+        }) => crate::bench::service_bench(requests, seconds, auth),
         Command::Bench(BenchCommand::Ppo { steps }) => {
             crate::bench::ppo_bench(steps);
             Ok(())
@@ -746,6 +762,7 @@ pub fn serve_config(
     if args.json_logs {
         cfg.json_logs = true;
     }
+    args.access.apply(&mut cfg);
     cfg.validate()?;
     Ok(cfg)
 }

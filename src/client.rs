@@ -10,15 +10,19 @@ use crate::demo::Demonstration;
 use crate::env::memory::MemoryInputs;
 use crate::env::{Action, Episode, TaskSpec};
 use anyhow::{Context, Result, bail};
+use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Channel;
+
+mod connect;
+pub use connect::{Connect, Credentials, Transport};
 
 #[derive(Clone)]
 pub struct Client {
-    pub skills: SkillsClient<Channel>,
-    pub tasks: TasksClient<Channel>,
-    pub demos: DemonstrationsClient<Channel>,
-    pub fits: FitsClient<Channel>,
-    pub acting: ActingClient<Channel>,
+    pub skills: SkillsClient<Transport>,
+    pub tasks: TasksClient<Transport>,
+    pub demos: DemonstrationsClient<Transport>,
+    pub fits: FitsClient<Transport>,
+    pub acting: ActingClient<Transport>,
     /// What to send after the image when acting: the door memory, and the unseen-cell counts
     /// too, for tasks whose skills read them (a server ignores what its skills do not read);
     /// nothing by default. Uploaded demonstration steps carry what they were recorded with.
@@ -26,22 +30,31 @@ pub struct Client {
 }
 
 impl Client {
+    /// Connects without a token or TLS settings (`https://` trusts this build's roots).
     pub async fn connect(url: &str) -> Result<Client> {
-        let channel = tonic::transport::Endpoint::from_shared(url.to_string())?
-            .connect()
-            .await
-            .with_context(|| format!("connecting to {url}"))?;
-        Ok(Client::from_channel(channel))
+        Client::connect_with(&Connect::new(url)).await
     }
 
+    /// Connects with a token and TLS settings (see [`Connect`]).
+    pub async fn connect_with(how: &Connect) -> Result<Client> {
+        let credentials = how.credentials()?;
+        Ok(Client::with_credentials(how.channel().await?, credentials))
+    }
+
+    /// A client on `channel` that sends no token.
     pub fn from_channel(channel: Channel) -> Client {
+        Client::with_credentials(channel, Credentials::default())
+    }
+
+    pub fn with_credentials(channel: Channel, credentials: Credentials) -> Client {
         let max = 64 * 1024 * 1024;
+        let t = |c: &Channel| InterceptedService::new(c.clone(), credentials.clone());
         Client {
-            skills: SkillsClient::new(channel.clone()).max_decoding_message_size(max),
-            tasks: TasksClient::new(channel.clone()),
-            demos: DemonstrationsClient::new(channel.clone()),
-            fits: FitsClient::new(channel.clone()),
-            acting: ActingClient::new(channel),
+            skills: SkillsClient::new(t(&channel)).max_decoding_message_size(max),
+            tasks: TasksClient::new(t(&channel)),
+            demos: DemonstrationsClient::new(t(&channel)),
+            fits: FitsClient::new(t(&channel)),
+            acting: ActingClient::new(t(&channel)),
             memory: MemoryInputs::None,
         }
     }
@@ -187,13 +200,13 @@ pub fn builtin_pool() -> Vec<pb::SkillRef> {
 
 /// `firl quickstart`: demo → task → fit → episodes, against a running server.
 pub async fn quickstart(
-    url: &str,
+    server: &Connect,
     task_name: &str,
     order: Vec<crate::env::Color>,
     episodes: usize,
     seed: u64,
 ) -> Result<f64> {
-    let mut client = Client::connect(url).await?;
+    let mut client = Client::connect_with(server).await?;
     let spec = TaskSpec::open_doors(order);
     spec.validate().map_err(anyhow::Error::msg)?;
     let demo = crate::demo::record_with_instructor(&spec, 1, seed)

@@ -1,6 +1,7 @@
 //! `firl serve` configuration: embedded defaults, then a TOML file, then `FIRL_*`
 //! environment variables, then command-line flags (each overrides the one before).
 
+use super::tls::{AuthConfig, TlsConfig};
 use crate::service::Limits;
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
@@ -27,6 +28,10 @@ pub struct ServeConfig {
     /// Log as JSON lines instead of text.
     pub json_logs: bool,
     pub limits: Limits,
+    /// Bearer tokens (`[auth]`, see `server::auth`).
+    pub auth: AuthConfig,
+    /// Certificates (`[tls]`, see `server::tls`).
+    pub tls: TlsConfig,
 }
 
 impl Default for ServeConfig {
@@ -41,6 +46,8 @@ impl Default for ServeConfig {
             shutdown_grace_seconds: 10,
             json_logs: false,
             limits: Limits::default(),
+            auth: AuthConfig::default(),
+            tls: TlsConfig::default(),
         }
     }
 }
@@ -79,7 +86,7 @@ impl ServeConfig {
                 _ => unreachable!("every variable maps to a key"),
             }
         }
-        Ok(())
+        super::tls::apply_env(&mut self.auth, &mut self.tls, &lookup)
     }
 
     pub fn validate(&self) -> Result<()> {
@@ -89,11 +96,16 @@ impl ServeConfig {
         if self.max_message_bytes < 1024 {
             bail!("max_message_bytes must be at least 1024");
         }
-        Ok(())
+        self.tls.validate()?;
+        super::auth::check_exposure(
+            self.listen,
+            self.auth.tokens_file.is_some(),
+            self.auth.insecure,
+        )
     }
 }
 
-fn parse_bool(v: &str) -> Result<bool, String> {
+pub(crate) fn parse_bool(v: &str) -> Result<bool, String> {
     match v.to_ascii_lowercase().as_str() {
         "1" | "true" | "yes" | "on" => Ok(true),
         "0" | "false" | "no" | "off" => Ok(false),

@@ -1,11 +1,14 @@
 //! `firl serve`: the gRPC server (firl.v1 services, grpc.health.v1, server reflection v1 and
 //! v1alpha) over the skill library, with background fits and graceful shutdown.
 
+pub mod auth;
 pub mod builtin;
 pub mod config;
 pub mod convert;
 pub mod grpc;
 pub mod jobs;
+pub mod tls;
+pub mod tokens;
 
 use crate::api::v1::{
     acting_server, demonstrations_server, fits_server, skills_server, tasks_server,
@@ -60,6 +63,14 @@ pub async fn start_with_shutdown(
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> Result<Running> {
     cfg.validate()?;
+    let tokens = cfg
+        .auth
+        .tokens_file
+        .as_deref()
+        .map(tokens::Tokens::load)
+        .transpose()?;
+    let token_count = tokens.as_ref().map(|t| t.len());
+    let tls = cfg.tls.server_config()?;
     let (reporter, health) = tonic_health::server::health_reporter();
     set_health(&reporter, tonic_health::ServingStatus::NotServing).await;
     let store = {
@@ -106,7 +117,13 @@ pub async fn start_with_shutdown(
         .with_context(|| format!("binding {}", cfg.listen))?;
     let addr = listener.local_addr()?;
     let max = cfg.max_message_bytes;
-    let router = tonic::transport::Server::builder()
+    let mut builder = tonic::transport::Server::builder();
+    if let Some(tls) = tls {
+        builder = builder
+            .tls_config(tls)
+            .context("tls: the certificate or key")?;
+    }
+    let router = builder
         .trace_fn(|req| {
             tracing::info_span!(
                 "rpc",
@@ -115,6 +132,7 @@ pub async fn start_with_shutdown(
                 skill = tracing::field::Empty
             )
         })
+        .layer(auth::AuthLayer::new(tokens))
         .add_service(health)
         .add_service(reflection_v1)
         .add_service(reflection_v1alpha)
@@ -167,6 +185,7 @@ pub async fn start_with_shutdown(
     // The listener is bound, so connections queue until the router runs: report SERVING.
     set_health(&serving, tonic_health::ServingStatus::Serving).await;
     tracing::info!(%addr, data_dir = %cfg.data_dir.display(), "firl serving");
+    auth::log_access(cfg, addr, token_count);
     Ok(Running {
         addr,
         lib,

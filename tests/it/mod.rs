@@ -1,3 +1,4 @@
+mod access;
 mod buttons;
 mod cli;
 mod golden;
@@ -8,3 +9,4 @@ mod pool_check;
 mod reproduce;
 mod sb3;
 mod service;
+mod tls;

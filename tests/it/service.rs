@@ -774,14 +774,26 @@ async fn quickstart_runs_against_a_fresh_server() {
     let dir = tempfile::tempdir().unwrap();
     let server = start(&config(dir.path())).await.unwrap();
     let url = format!("http://{}", server.addr);
-    let rate = firl::client::quickstart(&url, "qs", vec![Color::Red, Color::Blue], 30, 0)
-        .await
-        .unwrap();
+    let rate = firl::client::quickstart(
+        &firl::client::Connect::new(&url),
+        "qs",
+        vec![Color::Red, Color::Blue],
+        30,
+        0,
+    )
+    .await
+    .unwrap();
     assert!(rate >= 0.8, "quickstart success {rate}");
     // Running it again reuses the task, adds a demonstration and refits.
-    firl::client::quickstart(&url, "qs", vec![Color::Red, Color::Blue], 5, 1)
-        .await
-        .unwrap();
+    firl::client::quickstart(
+        &firl::client::Connect::new(&url),
+        "qs",
+        vec![Color::Red, Color::Blue],
+        5,
+        1,
+    )
+    .await
+    .unwrap();
     let mut client = connect(server.addr).await;
     let demos = client
         .demos
