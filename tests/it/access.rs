@@ -389,3 +389,40 @@ fn serve_refuses_a_non_loopback_address_without_auth_or_insecure() {
     assert!(firl::cli::serve_config(&serve_args(&[]), env_listen).is_err());
     firl::cli::serve_config(&serve_args(&[]), none).unwrap();
 }
+
+/// deploy/Dockerfile listens on 0.0.0.0 with tokens on (its config validates, and would be
+/// refused without the tokens file) and has a health check; the systemd unit requires tokens.
+#[test]
+fn the_deploy_files_keep_auth_on() {
+    let docker = include_str!("../../deploy/Dockerfile");
+    let env_line = docker
+        .lines()
+        .find(|l| l.starts_with("ENV FIRL_LISTEN="))
+        .expect("the Dockerfile's ENV line");
+    let vars: Vec<(String, String)> = env_line["ENV ".len()..]
+        .split_whitespace()
+        .map(|kv| {
+            let (k, v) = kv.split_once('=').unwrap();
+            (k.to_string(), v.to_string())
+        })
+        .collect();
+    let lookup = |skip: &str| {
+        let vars = vars.clone();
+        let skip = skip.to_string();
+        move |k: &str| {
+            (k != skip)
+                .then(|| vars.iter().find(|(n, _)| n == k).map(|(_, v)| v.clone()))
+                .flatten()
+        }
+    };
+    let cfg = firl::cli::serve_config(&serve_args(&[]), lookup("")).unwrap();
+    assert!(!cfg.listen.ip().is_loopback());
+    assert_eq!(
+        cfg.auth.tokens_file.as_deref(),
+        Some(std::path::Path::new("/etc/firl/tokens"))
+    );
+    assert!(firl::cli::serve_config(&serve_args(&[]), lookup("FIRL_TOKENS_FILE")).is_err());
+    assert!(docker.contains("HEALTHCHECK") && docker.contains("\"health\""));
+    let unit = include_str!("../../deploy/firl.service");
+    assert!(unit.contains("Environment=FIRL_TOKENS_FILE=/etc/firl/tokens"));
+}
