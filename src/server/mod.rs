@@ -1,11 +1,14 @@
 //! `firl serve`: the gRPC server (firl.v1 services, grpc.health.v1, server reflection v1 and
 //! v1alpha) over the skill library, with background fits and graceful shutdown.
 
+pub mod auth;
 pub mod builtin;
 pub mod config;
 pub mod convert;
 pub mod grpc;
 pub mod jobs;
+pub mod tls;
+pub mod tokens;
 pub mod transport;
 
 use crate::api::v1::{
@@ -61,8 +64,17 @@ pub async fn start_with_shutdown(
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> Result<Running> {
     cfg.validate()?;
-    // Bind first: a busy address must fail before the data directory is created, migrated
-    // or seeded, and before any job starts.
+    let tokens = cfg
+        .auth
+        .tokens_file
+        .as_deref()
+        .map(tokens::Tokens::load)
+        .transpose()?;
+    let token_count = tokens.as_ref().map(|t| t.len());
+    let tls = cfg.tls.server_config()?;
+    // Bind first (after reading the tokens and certificates, which touch nothing): a busy
+    // address must fail before the data directory is created, migrated or seeded, and
+    // before any job starts.
     let listener = TcpListener::bind(cfg.listen)
         .await
         .with_context(|| format!("binding {}", cfg.listen))?;
@@ -109,7 +121,13 @@ pub async fn start_with_shutdown(
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
         .build_v1alpha()?;
     let max = cfg.max_message_bytes;
-    let router = tonic::transport::Server::builder()
+    let mut builder = tonic::transport::Server::builder();
+    if let Some(tls) = tls {
+        builder = builder
+            .tls_config(tls)
+            .context("tls: the certificate or key")?;
+    }
+    let router = builder
         .layer(transport::StatusLayer)
         .trace_fn(|req| {
             tracing::info_span!(
@@ -119,6 +137,7 @@ pub async fn start_with_shutdown(
                 skill = tracing::field::Empty
             )
         })
+        .layer(auth::AuthLayer::new(tokens))
         .add_service(health)
         .add_service(reflection_v1)
         .add_service(reflection_v1alpha)
@@ -171,6 +190,7 @@ pub async fn start_with_shutdown(
     // The listener is bound, so connections queue until the router runs: report SERVING.
     set_health(&serving, tonic_health::ServingStatus::Serving).await;
     tracing::info!(%addr, data_dir = %cfg.data_dir.display(), "firl serving");
+    auth::log_access(cfg, addr, token_count);
     Ok(Running {
         addr,
         lib,

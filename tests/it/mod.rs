@@ -1,3 +1,4 @@
+mod access;
 mod buttons;
 mod cli;
 mod golden;
@@ -10,5 +11,6 @@ mod reproduce;
 mod sb3;
 mod serve;
 mod service;
+mod tls;
 mod trust;
 mod versions;
