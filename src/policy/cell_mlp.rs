@@ -4,9 +4,9 @@
 //! a stored skill is always an ordinary `Linear`+activation stack.
 
 use super::mlp::{Activation, LayerWeights, Mlp, MlpConfig};
+use super::tanh::tanh;
 use burn::nn::Linear;
 use burn::prelude::*;
-use burn::tensor::activation::tanh;
 
 #[derive(Config, Debug)]
 pub struct CellMlpConfig {

@@ -1,6 +1,7 @@
 //! The multilayer perceptron used for skills, critics and controllers: a burn `Module` with
 //! its `Config`, plus conversion to and from plain row-major weights in PyTorch's layout.
 
+use super::tanh::tanh;
 use burn::module::Param;
 use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
@@ -135,7 +136,7 @@ impl Mlp {
             x = layer.forward(x);
             if k < last {
                 x = if self.tanh {
-                    activation::tanh(x)
+                    tanh(x)
                 } else {
                     activation::relu(x)
                 };

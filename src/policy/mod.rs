@@ -8,6 +8,7 @@ pub mod mlp;
 pub mod observation;
 pub mod sb3;
 pub mod skill;
+pub mod tanh;
 
 pub use action::{ActionSpec, SkillAction};
 pub use cell_mlp::{CellMlp, CellMlpConfig, CellMlpWeights};
