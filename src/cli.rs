@@ -144,6 +144,9 @@ pub struct ServeArgs {
     /// Log JSON lines.
     #[arg(long)]
     pub json_logs: bool,
+    /// Serve Prometheus metrics over HTTP at ADDR/metrics [default: off].
+    #[arg(long, value_name = "ADDR")]
+    pub metrics_listen: Option<std::net::SocketAddr>,
 }
 
 #[derive(Args, Debug)]
@@ -749,6 +752,9 @@ pub fn serve_config(
     }
     if args.json_logs {
         cfg.json_logs = true;
+    }
+    if let Some(m) = args.metrics_listen {
+        cfg.metrics_listen = Some(m);
     }
     cfg.validate()?;
     Ok(cfg)

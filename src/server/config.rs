@@ -26,6 +26,8 @@ pub struct ServeConfig {
     pub shutdown_grace_seconds: u64,
     /// Log as JSON lines instead of text.
     pub json_logs: bool,
+    /// Where to serve Prometheus metrics over HTTP (`/metrics`); `None`: not served.
+    pub metrics_listen: Option<SocketAddr>,
     pub limits: Limits,
 }
 
@@ -40,19 +42,21 @@ impl Default for ServeConfig {
             max_message_bytes: 16 * 1024 * 1024,
             shutdown_grace_seconds: 10,
             json_logs: false,
+            metrics_listen: None,
             limits: Limits::default(),
         }
     }
 }
 
 /// The environment variables `firl serve` reads (each maps to one config key).
-pub const ENV_VARS: [(&str, &str); 6] = [
+pub const ENV_VARS: [(&str, &str); 7] = [
     ("FIRL_LISTEN", "listen"),
     ("FIRL_DATA_DIR", "data_dir"),
     ("FIRL_SEED_BUILTIN_SKILLS", "seed_builtin_skills"),
     ("FIRL_FIT_WORKERS", "fit_workers"),
     ("FIRL_JSON_LOGS", "json_logs"),
     ("FIRL_SHUTDOWN_GRACE_SECONDS", "shutdown_grace_seconds"),
+    ("FIRL_METRICS_LISTEN", "metrics_listen"),
 ];
 
 impl ServeConfig {
@@ -75,6 +79,12 @@ impl ServeConfig {
                 "json_logs" => self.json_logs = parse_bool(&value).map_err(|e| bad(&e))?,
                 "shutdown_grace_seconds" => {
                     self.shutdown_grace_seconds = value.parse().map_err(|e| bad(&e))?
+                }
+                "metrics_listen" => {
+                    self.metrics_listen = match value.as_str() {
+                        "" | "off" => None,
+                        v => Some(v.parse().map_err(|e| bad(&e))?),
+                    }
                 }
                 _ => unreachable!("every variable maps to a key"),
             }
@@ -123,6 +133,15 @@ mod tests {
             .apply_env(|k| (k == "FIRL_JSON_LOGS").then(|| "maybe".to_string()))
             .unwrap_err();
         assert!(err.to_string().contains("FIRL_JSON_LOGS"));
+        let m = ServeConfig::from_toml("metrics_listen = \"127.0.0.1:9464\"").unwrap();
+        assert_eq!(m.metrics_listen, Some("127.0.0.1:9464".parse().unwrap()));
+        let mut m2 = m.clone();
+        m2.apply_env(|k| (k == "FIRL_METRICS_LISTEN").then(|| "off".to_string()))
+            .unwrap();
+        assert_eq!(m2.metrics_listen, None);
+        m2.apply_env(|k| (k == "FIRL_METRICS_LISTEN").then(|| "127.0.0.1:9999".to_string()))
+            .unwrap();
+        assert_eq!(m2.metrics_listen, Some("127.0.0.1:9999".parse().unwrap()));
         assert!(ServeConfig::from_toml("no_such_key = 1").is_err());
     }
 }

@@ -3,6 +3,7 @@
 
 use super::convert;
 use super::jobs::Jobs;
+use super::metrics::ActRpc;
 use crate::api::v1 as pb;
 use crate::api::v1::{
     acting_server, demonstrations_server, fits_server, skills_server, tasks_server,
@@ -17,6 +18,7 @@ use crate::service::names::{check_name, check_optional_name};
 use crate::service::records::SkillRefRecord;
 use std::pin::Pin;
 use std::sync::Arc;
+use std::time::Instant;
 use tokio::sync::Semaphore;
 use tokio_stream::{Stream, StreamExt};
 use tonic::{Request, Response, Status, Streaming};
@@ -30,6 +32,7 @@ pub struct Api {
     pub jobs: Arc<Jobs>,
     /// Bounds concurrent acting CPU work (it runs on the blocking pool, not async threads).
     pub act_slots: Arc<Semaphore>,
+    pub metrics: Arc<super::metrics::Metrics>,
 }
 
 fn err(e: ServiceError) -> Status {
@@ -498,16 +501,19 @@ impl Api {
 #[tonic::async_trait]
 impl acting_server::Acting for Api {
     async fn act(&self, request: Request<pb::ActRequest>) -> Rpc<pb::ActResponse> {
+        let started = Instant::now();
         let r = request.into_inner();
         name("task", &r.task)?;
         note_ids(&r.task, "");
         let live = self.live(&r.task, r.controller_version)?;
         let input = act_input(&live, "observation", r.observation.as_ref())?;
         let mut out = self.decide(live, vec![input]).await?;
+        self.metrics.act_answered(ActRpc::Act, started);
         Ok(Response::new(out.remove(0)))
     }
 
     async fn act_batch(&self, request: Request<pb::ActBatchRequest>) -> Rpc<pb::ActBatchResponse> {
+        let started = Instant::now();
         let r = request.into_inner();
         name("task", &r.task)?;
         note_ids(&r.task, "");
@@ -528,9 +534,9 @@ impl acting_server::Acting for Api {
             .enumerate()
             .map(|(i, o)| act_input(&live, &format!("observations[{i}]"), Some(o)))
             .collect::<Result<Vec<_>, _>>()?;
-        Ok(Response::new(pb::ActBatchResponse {
-            actions: self.decide(live, obs).await?,
-        }))
+        let actions = self.decide(live, obs).await?;
+        self.metrics.act_answered(ActRpc::ActBatch, started);
+        Ok(Response::new(pb::ActBatchResponse { actions }))
     }
 
     type ActStreamStream = BoxStream<pb::ActResponse>;
@@ -546,6 +552,7 @@ impl acting_server::Acting for Api {
         let stream = async_stream(move |tx| async move {
             let mut session: Option<(String, Arc<LiveController>)> = None;
             while let Some(msg) = input.next().await {
+                let started = Instant::now();
                 let reply = async {
                     let msg = msg.map_err(super::transport::request_status)?;
                     check_optional_name("task", &msg.task).map_err(err)?;
@@ -569,6 +576,7 @@ impl acting_server::Acting for Api {
                     let live = session.as_ref().expect("session set").1.clone();
                     let input = act_input(&live, "observation", msg.observation.as_ref())?;
                     let mut out = api.decide(live, vec![input]).await?;
+                    api.metrics.act_answered(ActRpc::ActStream, started);
                     Ok::<_, Status>(out.remove(0))
                 }
                 .await;

@@ -2,6 +2,7 @@
 //! (never on the async threads), reports progress on a watch channel, and its final state is
 //! written durably. Jobs found queued or running at start-up (a crash or restart) run again.
 
+use super::metrics::Metrics;
 use crate::service::error::{ServiceResult, not_found, precondition, shown};
 use crate::service::records::{JobRecord, JobStateRecord, TaskRecord, now_ms};
 use crate::service::{Library, ServiceError};
@@ -20,6 +21,7 @@ pub struct Jobs {
     running: Arc<tokio::sync::RwLock<()>>,
     /// Set by [`Jobs::shutdown`]: interrupted fits go back to queued and resume at next start.
     stopping: AtomicBool,
+    metrics: Arc<Metrics>,
 }
 
 /// How long CancelJob waits for a running fit to stop (it checks between epochs, which take
@@ -31,7 +33,7 @@ fn job_key(id: u64) -> [u8; 8] {
 }
 
 impl Jobs {
-    pub fn new(lib: Arc<Library>, workers: usize) -> Arc<Jobs> {
+    pub fn new(lib: Arc<Library>, workers: usize, metrics: Arc<Metrics>) -> Arc<Jobs> {
         Arc::new(Jobs {
             lib,
             watchers: Mutex::default(),
@@ -39,6 +41,7 @@ impl Jobs {
             slots: Arc::new(Semaphore::new(workers.max(1))),
             running: Arc::default(),
             stopping: AtomicBool::new(false),
+            metrics,
         })
     }
 
@@ -56,6 +59,10 @@ impl Jobs {
     }
 
     async fn save(&self, job: &JobRecord) -> ServiceResult<()> {
+        // Counted before anyone can read the final state.
+        if job.state.is_final() {
+            self.metrics.fit_ended(job.state);
+        }
         Store::put(&self.lib.store.jobs, &job_key(job.id), job)?;
         self.lib.store.durable().await?;
         if let Some(tx) = self.watchers.lock().expect("lock").get(&job.id) {
@@ -209,6 +216,7 @@ impl Jobs {
         let progress = self.watchers.lock().expect("lock").get(&id).cloned();
         let base = job.clone();
         let flag = cancel.clone();
+        let started = std::time::Instant::now();
         let result = tokio::task::spawn_blocking(move || {
             let _e = span.enter();
             let mut last = std::time::Instant::now();
@@ -256,6 +264,10 @@ impl Jobs {
                 job.error = e.to_string();
                 tracing::warn!(error = %job.error, "fit failed");
             }
+        }
+        if job.state.is_final() {
+            self.metrics
+                .fit_ran(job.state, started.elapsed().as_secs_f64());
         }
         self.save(&job).await
     }

@@ -6,6 +6,7 @@ pub mod config;
 pub mod convert;
 pub mod grpc;
 pub mod jobs;
+pub mod metrics;
 pub mod transport;
 
 use crate::api::v1::{
@@ -24,6 +25,8 @@ use tokio::net::TcpListener;
 /// A running server (for tests and embedding): its address and a way to stop it.
 pub struct Running {
     pub addr: SocketAddr,
+    /// Where metrics are served (`metrics_listen`), if they are.
+    pub metrics_addr: Option<SocketAddr>,
     pub lib: Arc<Library>,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
     handle: tokio::task::JoinHandle<Result<()>>,
@@ -67,6 +70,12 @@ pub async fn start_with_shutdown(
         .await
         .with_context(|| format!("binding {}", cfg.listen))?;
     let addr = listener.local_addr()?;
+    let metrics_endpoint = match cfg.metrics_listen {
+        Some(a) => Some(metrics::http::Endpoint::bind(a).await?),
+        None => None,
+    };
+    let metrics_addr = metrics_endpoint.as_ref().map(|e| e.addr);
+    let metrics = Arc::new(metrics::Metrics::new()?);
     let (reporter, health) = tonic_health::server::health_reporter();
     set_health(&reporter, tonic_health::ServingStatus::NotServing).await;
     let store = {
@@ -82,7 +91,7 @@ pub async fn start_with_shutdown(
             tracing::info!(skills = seeded, "seeded the built-in OpenDoors skill pool");
         }
     }
-    let jobs = Jobs::new(lib.clone(), cfg.fit_workers);
+    let jobs = Jobs::new(lib.clone(), cfg.fit_workers, metrics.clone());
     let resumed = jobs
         .resume()
         .await
@@ -99,6 +108,7 @@ pub async fn start_with_shutdown(
         lib: lib.clone(),
         jobs: jobs.clone(),
         act_slots: Arc::new(tokio::sync::Semaphore::new(act_workers)),
+        metrics: metrics.clone(),
     };
     let reflection_v1 = tonic_reflection::server::Builder::configure()
         .register_encoded_file_descriptor_set(crate::api::FILE_DESCRIPTOR_SET)
@@ -110,6 +120,7 @@ pub async fn start_with_shutdown(
         .build_v1alpha()?;
     let max = cfg.max_message_bytes;
     let router = tonic::transport::Server::builder()
+        .layer(metrics::layer::GrpcMetricsLayer::new(metrics.clone()))
         .layer(transport::StatusLayer)
         .trace_fn(|req| {
             tracing::info_span!(
@@ -141,6 +152,7 @@ pub async fn start_with_shutdown(
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let grace = std::time::Duration::from_secs(cfg.shutdown_grace_seconds);
     let lib_for_task = lib.clone();
+    let metrics_serving = metrics_endpoint.map(|e| e.serve(metrics, Arc::downgrade(&lib)));
     let serving = reporter.clone();
     let handle = tokio::spawn(async move {
         let reporter = reporter;
@@ -164,6 +176,9 @@ pub async fn start_with_shutdown(
                 "fits did not stop within the grace period; their jobs will resume at the next start"
             );
         }
+        if let Some(m) = metrics_serving {
+            m.stop().await;
+        }
         lib_for_task.store.durable().await?;
         tracing::info!("stopped");
         Ok(())
@@ -171,8 +186,12 @@ pub async fn start_with_shutdown(
     // The listener is bound, so connections queue until the router runs: report SERVING.
     set_health(&serving, tonic_health::ServingStatus::Serving).await;
     tracing::info!(%addr, data_dir = %cfg.data_dir.display(), "firl serving");
+    if let Some(m) = metrics_addr {
+        tracing::info!(addr = %m, "metrics at http://{m}/metrics");
+    }
     Ok(Running {
         addr,
+        metrics_addr,
         lib,
         stop: Some(stop_tx),
         handle,

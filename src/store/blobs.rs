@@ -31,7 +31,7 @@ impl BlobStore {
         })
     }
 
-    fn path(&self, digest: &str) -> PathBuf {
+    pub(super) fn path(&self, digest: &str) -> PathBuf {
         self.root.join(&digest[..2]).join(digest)
     }
 
@@ -90,6 +90,20 @@ impl BlobStore {
         } else {
             BlobState::Corrupt { actual }
         })
+    }
+
+    /// How many blob files there are and their total size in bytes.
+    pub fn usage(&self) -> Result<(usize, u64)> {
+        let names = self.list()?;
+        let mut bytes = 0;
+        for name in &names {
+            match std::fs::metadata(self.path(name)) {
+                Ok(m) => bytes += m.len(),
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                Err(e) => return Err(e).with_context(|| format!("reading blob {name}")),
+            }
+        }
+        Ok((names.len(), bytes))
     }
 
     /// The names of every blob file (temp files left by a crash are not blobs), sorted.

@@ -7,6 +7,7 @@
 //! JSON with a `v` format marker. Durability: mutating calls return only after
 //! `flush_async` completed, so an acknowledged write survives a crash.
 
+pub mod backup;
 pub mod blobs;
 pub mod migrate;
 
@@ -77,7 +78,19 @@ impl Store {
         let db = sled::Config::new()
             .path(dir.join("db"))
             .open()
-            .with_context(|| format!("opening database in {}", dir.display()))?;
+            .map_err(|e| {
+                // sled locks the database to one process: name the likely cause.
+                let held = matches!(&e, sled::Error::Io(io) if io.to_string().contains("could not acquire lock"));
+                let e = anyhow::Error::from(e);
+                if held {
+                    e.context(format!(
+                        "opening database in {}: another process (a running `firl serve`?) holds it; stop it first",
+                        dir.display()
+                    ))
+                } else {
+                    e.context(format!("opening database in {}", dir.display()))
+                }
+            })?;
         Ok((db, BlobStore::open(&dir.join("blobs"))?))
     }
 
@@ -165,6 +178,11 @@ impl Store {
             )),
             None => bail!("counter {name} vanished"),
         }
+    }
+
+    /// What sled's files take on disk (the `db/` directory; blobs not included).
+    pub fn db_bytes_on_disk(&self) -> Result<u64> {
+        Ok(self.db.size_on_disk()?)
     }
 
     pub fn schema_version(&self) -> Result<u32> {

@@ -5,6 +5,7 @@ mod jobs;
 mod learning;
 mod library;
 mod limits;
+mod ops;
 mod pool_check;
 mod reproduce;
 mod sb3;
