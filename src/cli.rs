@@ -153,6 +153,9 @@ pub struct ServeArgs {
     pub json_logs: bool,
     #[command(flatten)]
     pub access: access::ServeAccessArgs,
+    /// Serve Prometheus metrics over HTTP at ADDR/metrics [default: off].
+    #[arg(long, value_name = "ADDR")]
+    pub metrics_listen: Option<std::net::SocketAddr>,
 }
 
 #[derive(Args, Debug)]
@@ -767,6 +770,9 @@ pub fn serve_config(
         cfg.json_logs = true;
     }
     args.access.apply(&mut cfg);
+    if let Some(m) = args.metrics_listen {
+        cfg.metrics_listen = Some(m);
+    }
     cfg.validate()?;
     Ok(cfg)
 }
