@@ -775,7 +775,12 @@ fn run_serve(args: &ServeArgs) -> Result<()> {
     let cfg = serve_config(args, |k| std::env::var(k).ok())?;
     crate::telemetry::init_tracing(cfg.json_logs);
     let rt = tokio::runtime::Runtime::new()?;
-    rt.block_on(crate::server::serve(cfg))
+    let served = rt.block_on(crate::server::serve(cfg));
+    // The server has flushed the store and returned within its shutdown deadline; a fit
+    // thread still inside an epoch (it stops at the next) must not hold the exit, and its
+    // job resumes at the next start.
+    rt.shutdown_timeout(std::time::Duration::from_millis(100));
+    served
 }
 
 fn run_fit(args: FitArgs) -> Result<()> {

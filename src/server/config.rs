@@ -7,6 +7,7 @@ use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use std::net::SocketAddr;
 use std::path::PathBuf;
+use std::time::Duration;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -23,8 +24,19 @@ pub struct ServeConfig {
     pub act_workers: usize,
     /// Largest gRPC message in bytes (requests and replies).
     pub max_message_bytes: usize,
-    /// Seconds to finish in-flight work after SIGINT/SIGTERM before exiting anyway.
+    /// Seconds to finish in-flight work after SIGINT/SIGTERM; then open streams end with
+    /// UNAVAILABLE and the server exits (within a second more).
     pub shutdown_grace_seconds: u64,
+    /// Acting requests that may wait for a busy act slot; more get RESOURCE_EXHAUSTED at once.
+    pub max_pending_acts: usize,
+    /// Open connections at most; one beyond it is closed at once.
+    pub max_connections: usize,
+    /// Close a connection that carried no gRPC stream for this many seconds (0: never).
+    pub idle_timeout_seconds: u64,
+    /// Send an HTTP/2 PING on a connection silent for this many seconds (0: never).
+    pub http2_keepalive_interval_seconds: u64,
+    /// Close a connection whose PING is not answered within this many seconds.
+    pub http2_keepalive_timeout_seconds: u64,
     /// Log as JSON lines instead of text.
     pub json_logs: bool,
     pub limits: Limits,
@@ -44,6 +56,11 @@ impl Default for ServeConfig {
             act_workers: 0,
             max_message_bytes: 16 * 1024 * 1024,
             shutdown_grace_seconds: 10,
+            max_pending_acts: 64,
+            max_connections: 200,
+            idle_timeout_seconds: 300,
+            http2_keepalive_interval_seconds: 60,
+            http2_keepalive_timeout_seconds: 20,
             json_logs: false,
             limits: Limits::default(),
             auth: AuthConfig::default(),
@@ -53,13 +70,24 @@ impl Default for ServeConfig {
 }
 
 /// The environment variables `firl serve` reads (each maps to one config key).
-pub const ENV_VARS: [(&str, &str); 6] = [
+pub const ENV_VARS: [(&str, &str); 11] = [
     ("FIRL_LISTEN", "listen"),
     ("FIRL_DATA_DIR", "data_dir"),
     ("FIRL_SEED_BUILTIN_SKILLS", "seed_builtin_skills"),
     ("FIRL_FIT_WORKERS", "fit_workers"),
     ("FIRL_JSON_LOGS", "json_logs"),
     ("FIRL_SHUTDOWN_GRACE_SECONDS", "shutdown_grace_seconds"),
+    ("FIRL_MAX_PENDING_ACTS", "max_pending_acts"),
+    ("FIRL_MAX_CONNECTIONS", "max_connections"),
+    ("FIRL_IDLE_TIMEOUT_SECONDS", "idle_timeout_seconds"),
+    (
+        "FIRL_HTTP2_KEEPALIVE_INTERVAL_SECONDS",
+        "http2_keepalive_interval_seconds",
+    ),
+    (
+        "FIRL_HTTP2_KEEPALIVE_TIMEOUT_SECONDS",
+        "http2_keepalive_timeout_seconds",
+    ),
 ];
 
 impl ServeConfig {
@@ -83,6 +111,17 @@ impl ServeConfig {
                 "shutdown_grace_seconds" => {
                     self.shutdown_grace_seconds = value.parse().map_err(|e| bad(&e))?
                 }
+                "max_pending_acts" => self.max_pending_acts = value.parse().map_err(|e| bad(&e))?,
+                "max_connections" => self.max_connections = value.parse().map_err(|e| bad(&e))?,
+                "idle_timeout_seconds" => {
+                    self.idle_timeout_seconds = value.parse().map_err(|e| bad(&e))?
+                }
+                "http2_keepalive_interval_seconds" => {
+                    self.http2_keepalive_interval_seconds = value.parse().map_err(|e| bad(&e))?
+                }
+                "http2_keepalive_timeout_seconds" => {
+                    self.http2_keepalive_timeout_seconds = value.parse().map_err(|e| bad(&e))?
+                }
                 _ => unreachable!("every variable maps to a key"),
             }
         }
@@ -96,12 +135,36 @@ impl ServeConfig {
         if self.max_message_bytes < 1024 {
             bail!("max_message_bytes must be at least 1024");
         }
+        if self.max_connections == 0 {
+            bail!("max_connections must be at least 1");
+        }
+        if self.http2_keepalive_interval_seconds > 0 && self.http2_keepalive_timeout_seconds == 0 {
+            bail!("http2_keepalive_timeout_seconds must be at least 1 when keepalive is on");
+        }
         self.tls.validate()?;
         super::auth::check_exposure(
             self.listen,
             self.auth.tokens_file.is_some(),
             self.auth.insecure,
         )
+    }
+}
+
+fn seconds(s: u64) -> Option<Duration> {
+    (s > 0).then(|| Duration::from_secs(s))
+}
+
+impl ServeConfig {
+    pub fn idle_timeout(&self) -> Option<Duration> {
+        seconds(self.idle_timeout_seconds)
+    }
+
+    pub fn http2_keepalive_interval(&self) -> Option<Duration> {
+        seconds(self.http2_keepalive_interval_seconds)
+    }
+
+    pub fn http2_keepalive_timeout(&self) -> Option<Duration> {
+        seconds(self.http2_keepalive_timeout_seconds)
     }
 }
 
@@ -131,6 +194,17 @@ mod tests {
         c.apply_env(|k| (k == "FIRL_FIT_WORKERS").then(|| "5".to_string()))
             .unwrap();
         assert_eq!(c.fit_workers, 5);
+        c.apply_env(|k| match k {
+            "FIRL_MAX_CONNECTIONS" => Some("7".into()),
+            "FIRL_MAX_PENDING_ACTS" => Some("3".into()),
+            "FIRL_IDLE_TIMEOUT_SECONDS" => Some("0".into()),
+            _ => None,
+        })
+        .unwrap();
+        assert_eq!((c.max_connections, c.max_pending_acts), (7, 3));
+        assert_eq!(c.idle_timeout(), None);
+        c.max_connections = 0;
+        assert!(c.validate().is_err());
         let err = c
             .apply_env(|k| (k == "FIRL_JSON_LOGS").then(|| "maybe".to_string()))
             .unwrap_err();

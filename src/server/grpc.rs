@@ -17,8 +17,7 @@ use crate::service::names::{check_name, check_optional_name};
 use crate::service::records::SkillRefRecord;
 use std::pin::Pin;
 use std::sync::Arc;
-use tokio::sync::Semaphore;
-use tokio_stream::{Stream, StreamExt};
+use tokio_stream::Stream;
 use tonic::{Request, Response, Status, Streaming};
 
 type Rpc<T> = Result<Response<T>, Status>;
@@ -28,8 +27,10 @@ type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send>>;
 pub struct Api {
     pub lib: Arc<Library>,
     pub jobs: Arc<Jobs>,
-    /// Bounds concurrent acting CPU work (it runs on the blocking pool, not async threads).
-    pub act_slots: Arc<Semaphore>,
+    /// Bounds concurrent acting CPU work and its queue (`server::load`).
+    pub act_slots: Arc<super::load::ActSlots>,
+    /// Ends open streams at the shutdown deadline (`server::shutdown`).
+    pub closing: super::shutdown::Closing,
 }
 
 fn err(e: ServiceError) -> Status {
@@ -64,7 +65,7 @@ impl skills_server::Skills for Api {
         let mut stream = request.into_inner();
         let mut manifest: Option<pb::SkillManifest> = None;
         let mut weights = Vec::new();
-        while let Some(msg) = stream.next().await {
+        while let Some(msg) = self.closing.next(&mut stream).await {
             let msg = msg.map_err(super::transport::request_status)?;
             if let Some(m) = msg.manifest {
                 if manifest.is_some() {
@@ -288,7 +289,7 @@ impl demonstrations_server::Demonstrations for Api {
         let mut stream = request.into_inner();
         let mut header: Option<pb::DemoHeader> = None;
         let mut steps = Vec::new();
-        while let Some(msg) = stream.next().await {
+        while let Some(msg) = self.closing.next(&mut stream).await {
             let msg = msg.map_err(super::transport::request_status)?;
             if let Some(h) = msg.header {
                 if header.is_some() {
@@ -378,7 +379,7 @@ impl fits_server::Fits for Api {
     async fn watch_job(&self, request: Request<pb::GetJobRequest>) -> Rpc<Self::WatchJobStream> {
         let id = convert::job_id("id", &request.into_inner().id).map_err(err)?;
         let mut rx = self.jobs.watch(id).map_err(err)?;
-        let jobs = self.jobs.clone();
+        let (jobs, closing) = (self.jobs.clone(), self.closing.clone());
         let stream = async_stream(move |tx| async move {
             loop {
                 let current = rx.borrow_and_update().clone();
@@ -388,10 +389,21 @@ impl fits_server::Fits for Api {
                 if current.state.is_final() {
                     return;
                 }
-                if rx.changed().await.is_err() {
-                    // The sender went away: report the stored final state.
+                let changed = tokio::select! {
+                    changed = rx.changed() => changed.is_ok(),
+                    _ = closing.closed() => {
+                        let _ = tx.send(Err(super::shutdown::shutting_down())).await;
+                        return;
+                    }
+                };
+                if !changed {
+                    // The sender went away: report the stored state, final unless a shutdown
+                    // put the job back in the queue.
                     if let Ok(j) = jobs.get(id) {
                         let _ = tx.send(Ok(convert::job(&j))).await;
+                        if !j.state.is_final() {
+                            let _ = tx.send(Err(super::shutdown::shutting_down())).await;
+                        }
                     }
                     return;
                 }
@@ -472,11 +484,7 @@ impl Api {
         live: Arc<LiveController>,
         inputs: Vec<ActInput>,
     ) -> Result<Vec<pb::ActResponse>, Status> {
-        let _slot = self
-            .act_slots
-            .acquire()
-            .await
-            .map_err(|_| Status::unavailable("shutting down"))?;
+        let _slot = self.act_slots.acquire().await?;
         if inputs.len() <= INLINE_ACT_BATCH {
             let decisions = live.decide(&inputs).map_err(err)?;
             return Ok(responses(&live, decisions));
@@ -546,7 +554,7 @@ impl acting_server::Acting for Api {
         let api = self.clone();
         let stream = async_stream(move |tx| async move {
             let mut session: Option<(String, Arc<LiveController>)> = None;
-            while let Some(msg) = input.next().await {
+            while let Some(msg) = api.closing.next(&mut input).await {
                 let reply = async {
                     let msg = msg.map_err(super::transport::request_status)?;
                     check_optional_name("task", &msg.task).map_err(err)?;

@@ -174,6 +174,11 @@ impl Jobs {
             .lock()
             .expect("lock")
             .insert(job.id, cancel.clone());
+        // A job queued while shutting down (an auto-refit) is stored queued: it runs at the
+        // next start. (`shutdown` sets `stopping` before it reads the flags.)
+        if self.stopping.load(Ordering::SeqCst) {
+            cancel.store(true, Ordering::SeqCst);
+        }
         self.watchers
             .lock()
             .expect("lock")

@@ -4,9 +4,12 @@
 pub mod auth;
 pub mod builtin;
 pub mod config;
+pub mod connections;
 pub mod convert;
 pub mod grpc;
 pub mod jobs;
+pub mod load;
+pub mod shutdown;
 pub mod tls;
 pub mod tokens;
 pub mod transport;
@@ -29,23 +32,26 @@ pub struct Running {
     pub addr: SocketAddr,
     pub lib: Arc<Library>,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
+    grace: std::time::Duration,
     handle: tokio::task::JoinHandle<Result<()>>,
 }
 
 impl Running {
-    /// Graceful stop: NOT_SERVING, stop accepting, cancel fits, flush; waits for the end.
+    /// Graceful stop (see [`shutdown`]): NOT_SERVING, stop accepting, cancel fits, end open
+    /// streams at the grace deadline, flush; returns within the grace period + 1 s.
     pub async fn stop(mut self) -> Result<()> {
+        let deadline = std::time::Instant::now() + self.grace + std::time::Duration::from_secs(1);
         if let Some(tx) = self.stop.take() {
             let _ = tx.send(());
         }
         (&mut self.handle).await.context("server task")??;
         // Streams and jobs spawned by requests may still hold the library for a moment after
         // the last connection closed; the database closes (and its lock is released) only when
-        // the last holder is gone, so wait for that before reporting the server stopped.
-        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+        // the last holder is gone, so wait for that (up to the deadline) before reporting the
+        // server stopped.
         while Arc::strong_count(&self.lib) > 1 {
             if std::time::Instant::now() > deadline {
-                anyhow::bail!("the store is still in use 10 s after shutdown");
+                anyhow::bail!("the store is still in use a second after the shutdown deadline");
             }
             tokio::time::sleep(std::time::Duration::from_millis(5)).await;
         }
@@ -107,10 +113,12 @@ pub async fn start_with_shutdown(
     } else {
         cfg.act_workers
     };
+    let (tree, closing) = shutdown::Shutdown::new();
     let api = Api {
         lib: lib.clone(),
         jobs: jobs.clone(),
-        act_slots: Arc::new(tokio::sync::Semaphore::new(act_workers)),
+        act_slots: Arc::new(load::ActSlots::new(act_workers, cfg.max_pending_acts)),
+        closing,
     };
     let reflection_v1 = tonic_reflection::server::Builder::configure()
         .register_encoded_file_descriptor_set(crate::api::FILE_DESCRIPTOR_SET)
@@ -121,13 +129,16 @@ pub async fn start_with_shutdown(
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
         .build_v1alpha()?;
     let max = cfg.max_message_bytes;
-    let mut builder = tonic::transport::Server::builder();
+    let mut builder = tonic::transport::Server::builder()
+        .http2_keepalive_interval(cfg.http2_keepalive_interval())
+        .http2_keepalive_timeout(cfg.http2_keepalive_timeout());
     if let Some(tls) = tls {
         builder = builder
             .tls_config(tls)
             .context("tls: the certificate or key")?;
     }
     let router = builder
+        .layer(connections::StreamLayer)
         .layer(transport::StatusLayer)
         .trace_fn(|req| {
             tracing::info_span!(
@@ -159,42 +170,33 @@ pub async fn start_with_shutdown(
         );
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let grace = std::time::Duration::from_secs(cfg.shutdown_grace_seconds);
-    let lib_for_task = lib.clone();
-    let serving = reporter.clone();
+    let incoming = connections::incoming(listener, cfg.max_connections, cfg.idle_timeout());
+    let serve = router.serve_with_incoming_shutdown(incoming, tree.draining());
+    let parts = shutdown::Parts {
+        tree,
+        grace,
+        jobs,
+        lib: lib.clone(),
+        health: reporter.clone(),
+    };
     let handle = tokio::spawn(async move {
-        let reporter = reporter;
         let signal = async move {
             tokio::select! {
                 _ = stop_rx => {}
                 _ = shutdown => {}
             }
-            tracing::info!(
-                "shutting down: NOT_SERVING, no new connections, finishing in-flight work"
-            );
-            set_health(&reporter, tonic_health::ServingStatus::NotServing).await;
         };
-        // No Nagle: small replies must not wait for delayed ACKs (40 ms stalls otherwise).
-        let incoming =
-            tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true));
-        let serve = router.serve_with_incoming_shutdown(incoming, signal);
-        serve.await.context("serving")?;
-        if tokio::time::timeout(grace, jobs.shutdown()).await.is_err() {
-            tracing::warn!(
-                "fits did not stop within the grace period; their jobs will resume at the next start"
-            );
-        }
-        lib_for_task.store.durable().await?;
-        tracing::info!("stopped");
-        Ok(())
+        shutdown::serve_then_shut_down(serve, signal, parts).await
     });
     // The listener is bound, so connections queue until the router runs: report SERVING.
-    set_health(&serving, tonic_health::ServingStatus::Serving).await;
+    set_health(&reporter, tonic_health::ServingStatus::Serving).await;
     tracing::info!(%addr, data_dir = %cfg.data_dir.display(), "firl serving");
     auth::log_access(cfg, addr, token_count);
     Ok(Running {
         addr,
         lib,
         stop: Some(stop_tx),
+        grace,
         handle,
     })
 }
