@@ -2,25 +2,14 @@
 //! released, cancelling a finished job changes nothing, and a restart does not run it again.
 //! A running fit is cancelled to CANCELLED, and CancelJob answers with that final state.
 
+use super::service::{config, connect};
 use firl::api::v1 as pb;
 use firl::client::Client;
 use firl::env::{Color, TaskSpec};
-use firl::server::{ServeConfig, start};
+use firl::server::start;
 use firl::service::records::DemoRecord;
 use firl::store::{Store, key2, prefix};
 use std::time::Duration;
-
-fn config(dir: &std::path::Path) -> ServeConfig {
-    ServeConfig {
-        listen: "127.0.0.1:0".parse().unwrap(),
-        data_dir: dir.to_path_buf(),
-        ..ServeConfig::default()
-    }
-}
-
-async fn connect(addr: std::net::SocketAddr) -> Client {
-    Client::connect(&format!("http://{addr}")).await.unwrap()
-}
 
 fn feature_task(name: &str) -> pb::TaskSpec {
     pb::TaskSpec {
