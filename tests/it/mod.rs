@@ -1,6 +1,7 @@
 mod access;
 mod buttons;
 mod cli;
+mod crash;
 mod golden;
 mod jobs;
 mod learning;
