@@ -7,6 +7,7 @@ mod jobs;
 mod learning;
 mod library;
 mod limits;
+mod model;
 mod pool_check;
 mod reproduce;
 mod sb3;
