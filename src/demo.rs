@@ -177,6 +177,13 @@ impl DemoFile {
         })
     }
 
+    /// A demonstrations file from its bytes (`origin` names it in errors).
+    pub fn parse(bytes: &[u8], origin: &str) -> anyhow::Result<DemoFile> {
+        parse_versioned(bytes, origin, DEMO_FORMAT, DEMO_VERSION, |f: &DemoFile| {
+            (f.format.as_str(), f.version)
+        })
+    }
+
     pub fn save(&self, path: &std::path::Path) -> anyhow::Result<()> {
         save_json(path, self)
     }
@@ -190,20 +197,29 @@ pub fn load_versioned<T: serde::de::DeserializeOwned>(
     version: u32,
     header: impl Fn(&T) -> (&str, u32),
 ) -> anyhow::Result<T> {
-    let text = std::fs::read_to_string(path)
+    let text = std::fs::read(path)
         .map_err(|e| anyhow::anyhow!("reading demonstrations {}: {e}", path.display()))?;
-    let file: T = serde_json::from_str(&text)
-        .map_err(|e| anyhow::anyhow!("parsing demonstrations {}: {e}", path.display()))?;
+    parse_versioned(&text, &path.display().to_string(), format, version, header)
+}
+
+/// [`load_versioned`] on a file's bytes; `origin` names it in errors.
+pub fn parse_versioned<T: serde::de::DeserializeOwned>(
+    bytes: &[u8],
+    origin: &str,
+    format: &str,
+    version: u32,
+    header: impl Fn(&T) -> (&str, u32),
+) -> anyhow::Result<T> {
+    let file: T = serde_json::from_slice(bytes)
+        .map_err(|e| anyhow::anyhow!("parsing demonstrations {origin}: {e}"))?;
     let (found, found_version) = header(&file);
     anyhow::ensure!(
         found == format,
-        "{}: format is {found:?}, expected {format:?}",
-        path.display()
+        "{origin}: format is {found:?}, expected {format:?}"
     );
     anyhow::ensure!(
         found_version <= version,
-        "{}: version {found_version} is newer than this firl understands ({version})",
-        path.display()
+        "{origin}: version {found_version} is newer than this firl understands ({version})"
     );
     Ok(file)
 }

@@ -57,6 +57,13 @@ impl DemoFile {
         })
     }
 
+    /// A demonstrations file from its bytes (`origin` names it in errors).
+    pub fn parse(bytes: &[u8], origin: &str) -> anyhow::Result<DemoFile> {
+        crate::demo::parse_versioned(bytes, origin, DEMO_FORMAT, DEMO_VERSION, |f: &DemoFile| {
+            (f.format.as_str(), f.version)
+        })
+    }
+
     pub fn save(&self, path: &std::path::Path) -> anyhow::Result<()> {
         crate::demo::save_json(path, self)
     }

@@ -2,6 +2,7 @@ mod access;
 mod buttons;
 mod cli;
 mod crash;
+mod decoders;
 mod golden;
 mod jobs;
 mod learning;

@@ -1,0 +1,107 @@
+//! What each fuzz target does with its input: hand the bytes to a decoder of untrusted data
+//! and use what decodes the way firl then uses it. Bad input must end in an error, never a
+//! panic. Shared by the cargo-fuzz targets (fuzz/fuzz_targets/) and by the corpus replay in
+//! the main test suite (tests/it/decoders.rs), so this file names only `firl` and serde_json.
+
+use firl::policy::skill::{weights_from_safetensors, weights_from_torch_sequential};
+use firl::policy::{Skill, SkillMeta, SkillPackage};
+
+/// Uploaded weights in each accepted format: firl's safetensors, a PyTorch `nn.Sequential`
+/// state dict and a Stable-Baselines3 policy state dict.
+pub fn weights(data: &[u8]) {
+    let _ = weights_from_safetensors(data);
+    let _ = weights_from_torch_sequential(data);
+    let _ = firl::policy::sb3::weights_from_sb3(data);
+}
+
+/// A demonstrations file (`firl fit --demos`, `firl robot fit`): the grid world's, whose
+/// layouts are then built into episodes, and the buttons world's.
+pub fn demo_file(data: &[u8]) {
+    if let Ok(file) = firl::demo::DemoFile::parse(data, "fuzz input") {
+        for demo in &file.demonstrations {
+            if let Ok(episode) = firl::env::Episode::from_layout(&demo.layout) {
+                let _ = episode.observe();
+            }
+        }
+    }
+    let _ = firl::robot::demo::DemoFile::parse(data, "fuzz input");
+}
+
+/// Splits `data` into `n` parts at the first `n - 1` occurrences of `\n--\n` (the corpus
+/// files of multi-file inputs are written that way).
+fn parts(data: &[u8], n: usize) -> Vec<&[u8]> {
+    const SEP: &[u8] = b"\n--\n";
+    let mut out = Vec::with_capacity(n);
+    let mut rest = data;
+    while out.len() + 1 < n {
+        match rest.windows(SEP.len()).position(|w| w == SEP) {
+            Some(at) => {
+                out.push(&rest[..at]);
+                rest = &rest[at + SEP.len()..];
+            }
+            None => break,
+        }
+    }
+    out.push(rest);
+    out.resize(n, &[]);
+    out
+}
+
+/// A skill package's three files (`skill.json`, `network.json`, `weights.safetensors`,
+/// separated by `\n--\n`): `SkillPackage::from_files`, and, since a fuzzer cannot forge the
+/// checksum, the same package with the checksum taken as right, validated, loaded as a
+/// network and run once.
+pub fn skill_package(data: &[u8]) {
+    let p = parts(data, 3);
+    let (meta, network, bytes) = (p[0], p[1], p[2]);
+    let _ = SkillPackage::from_files(meta, network, bytes);
+    let (Ok(meta), Ok(network), Ok(weights)) = (
+        serde_json::from_slice::<SkillMeta>(meta),
+        serde_json::from_slice(network),
+        weights_from_safetensors(bytes),
+    ) else {
+        return;
+    };
+    let package = SkillPackage {
+        meta,
+        network,
+        weights,
+    };
+    if package.validate().is_err() {
+        return;
+    }
+    let inputs = package.network.sizes[0];
+    if let Ok(skill) = Skill::new(package) {
+        let _ = skill.forward(&vec![0.5; inputs], 1);
+    }
+}
+
+/// A stored record as the store reads it back: the first byte picks the record type, the
+/// rest is its JSON.
+pub fn records(data: &[u8]) {
+    use firl::service::records::*;
+    let Some((&kind, json)) = data.split_first() else {
+        return;
+    };
+    match kind % 7 {
+        0 => drop(serde_json::from_slice::<SkillHead>(json)),
+        1 => {
+            if let Ok(r) = serde_json::from_slice::<SkillVersionRecord>(json) {
+                // What acting and pool checks derive from a stored version.
+                let _ = r.observation.validate();
+                let _ = r.observation.layout();
+                let _ = r.action.validate();
+                let _ = r.network.validate();
+            }
+        }
+        2 => drop(serde_json::from_slice::<TaskRecord>(json)),
+        3 => drop(serde_json::from_slice::<DemoRecord>(json)),
+        4 => {
+            if let Ok(r) = serde_json::from_slice::<ControllerRecord>(json) {
+                let _: Vec<firl::policy::LayerWeights> = r.layers.iter().map(Into::into).collect();
+            }
+        }
+        5 => drop(serde_json::from_slice::<JobRecord>(json)),
+        _ => drop(serde_json::from_slice::<Vec<firl::demo::DemoStep>>(json)),
+    }
+}
