@@ -1,12 +1,15 @@
 mod access;
 mod buttons;
 mod cli;
+mod crash;
+mod decoders;
 mod deploy;
 mod golden;
 mod jobs;
 mod learning;
 mod library;
 mod limits;
+mod model;
 mod ops;
 mod overload;
 mod pool_check;
