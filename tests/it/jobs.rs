@@ -3,6 +3,7 @@
 //! A running fit is cancelled to CANCELLED, and CancelJob answers with that final state.
 
 use super::service::{config, connect};
+use super::shutdown::slow_task;
 use firl::api::v1 as pb;
 use firl::client::Client;
 use firl::env::{Color, TaskSpec};
@@ -192,30 +193,9 @@ async fn cancelling_a_running_fit_answers_cancelled() {
     let dir = tempfile::tempdir().unwrap();
     let server = start(&config(dir.path())).await.unwrap();
     let mut client = connect(server.addr).await;
-    let mut spec = feature_task("slow");
-    spec.observation = Some(pb::ObservationSelection {
-        kind: Some(pb::observation_selection::Kind::Minimal(true)),
-    });
-    // A fit of seconds: two 512-wide hidden layers over five demonstrations, and early
-    // stopping waits 50 epochs at least; the cancel comes as soon as it runs.
-    spec.fit = Some(pb::FitConfig {
-        loss: pb::Loss::Plain as i32,
-        hidden: vec![512, 512],
-        ..Default::default()
-    });
-    client
-        .tasks
-        .create_task(pb::CreateTaskRequest { spec: Some(spec) })
-        .await
-        .unwrap();
-    let demos = firl::demo::record_with_instructor(
-        &TaskSpec::open_doors(vec![Color::Red, Color::Green, Color::Blue]),
-        5,
-        11,
-    );
-    for demo in &demos.demonstrations {
-        client.upload_demo("slow", demo, 64).await.unwrap();
-    }
+    // A fit of seconds, and early stopping waits 50 epochs at least; the cancel comes as
+    // soon as it runs.
+    slow_task(&mut client).await;
     let job = client
         .fits
         .start_fit(pb::StartFitRequest {

@@ -14,14 +14,8 @@ use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
 fn minimal_task(name: &str) -> pb::TaskSpec {
     pb::TaskSpec {
-        name: name.into(),
-        description: String::new(),
-        pool: builtin_pool(),
-        observation: Some(pb::ObservationSelection {
-            kind: Some(pb::observation_selection::Kind::Minimal(true)),
-        }),
-        fit: None,
         auto_refit: false,
+        ..super::service::paper_task_spec(name)
     }
 }
 

@@ -44,7 +44,7 @@ async fn idle_act_stream(
 }
 
 /// A task whose fit takes seconds (two 512-wide hidden layers over five demonstrations).
-async fn slow_task(client: &mut Client) {
+pub(super) async fn slow_task(client: &mut Client) {
     let spec = pb::TaskSpec {
         name: "slow".into(),
         description: String::new(),
