@@ -303,7 +303,7 @@ pub fn service_bench(requests: usize, seconds: f64, auth: bool) -> anyhow::Resul
         let mut replies = client.acting.act_stream(tokio_stream::wrappers::ReceiverStream::new(rx)).await?.into_inner();
         for k in 0..requests {
             let t = Instant::now();
-            tx.send(pb::ActStreamRequest { task: "bench".into(), observation: Some(obs.clone()), episode_start: k == 0 }).await?;
+            tx.send(pb::ActStreamRequest { task: "bench".into(), observation: Some(obs.clone()), episode_start: k == 0, ..Default::default() }).await?;
             replies.message().await?;
             lat.push(t.elapsed().as_secs_f64() * 1e6);
         }
@@ -339,7 +339,7 @@ pub fn service_bench(requests: usize, seconds: f64, auth: bool) -> anyhow::Resul
                     let mut n = 0u64;
                     while Instant::now() < deadline {
                         c.acting
-                            .act(pb::ActRequest { task: "bench".into(), controller_version: 0, observation: Some(obs.clone()) })
+                            .act(pb::ActRequest { task: "bench".into(), controller_version: 0, observation: Some(obs.clone()), ..Default::default() })
                             .await?;
                         n += 1;
                     }
@@ -381,6 +381,7 @@ async fn act_latencies(
             task: "bench".into(),
             controller_version: 0,
             observation: Some(obs.clone()),
+            ..Default::default()
         };
         client.acting.act(request).await?;
         lat.push(t.elapsed().as_secs_f64() * 1e6);

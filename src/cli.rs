@@ -89,6 +89,10 @@ pub enum Command {
         /// one skill per door.
         #[arg(long)]
         planners: bool,
+        /// Skills read the door memory and unseen-cell counts as a server session rebuilds
+        /// them from the 147 image values and the actions taken, not the episode's record.
+        #[arg(long, conflicts_with = "planners")]
+        reckoned: bool,
     },
 }
 
@@ -148,6 +152,9 @@ pub struct ServeArgs {
     /// Do not seed the built-in skills into an empty database.
     #[arg(long)]
     pub no_seed: bool,
+    /// Which built-in pool to seed [default: unseen-cells].
+    #[arg(long, value_enum)]
+    pub builtin_pool: Option<crate::server::builtin::BuiltinPool>,
     /// Log JSON lines.
     #[arg(long)]
     pub json_logs: bool,
@@ -555,11 +562,19 @@ pub fn run(cli: Cli) -> Result<()> {
             episodes,
             seed,
             planners,
+            reckoned,
         } => {
-            use crate::learn::pool_check::{check_planners, check_pool};
+            use crate::learn::pool_check::{check_planners, check_pool, check_pool_reckoned};
             let spec = task.spec()?;
             let c = if planners {
                 check_planners(&spec, episodes, seed)
+            } else if reckoned {
+                check_pool_reckoned(
+                    &crate::learn::skills::load_color_pool(&skills)?,
+                    &spec,
+                    episodes,
+                    seed,
+                )
             } else {
                 check_pool(
                     &crate::learn::skills::load_color_pool(&skills)?,
@@ -765,6 +780,9 @@ pub fn serve_config(
     }
     if args.no_seed {
         cfg.seed_builtin_skills = false;
+    }
+    if let Some(pool) = args.builtin_pool {
+        cfg.builtin_pool = pool;
     }
     if args.json_logs {
         cfg.json_logs = true;

@@ -76,6 +76,7 @@ impl Client {
                     .map(|s| s.to_string())
                     .collect(),
                 description: format!("instructor demonstration, episode seed {}", demo.seed),
+                ..Default::default()
             }),
             steps: Vec::new(),
         }];
@@ -139,6 +140,7 @@ impl Client {
                     task: if first { task.into() } else { String::new() },
                     observation: Some(observation_with(&ep, self.memory)),
                     episode_start: first,
+                    ..Default::default()
                 })
                 .await
                 .context("the session closed")?;

@@ -247,7 +247,7 @@ pub fn scale_unseen(raw: &[i32], out: &mut [f32]) {
 
 /// The sector (0 ahead, 1 right, 2 behind, 3 left) of an egocentric offset other than the
 /// agent's own cell.
-fn sector((ahead, right): (i32, i32)) -> usize {
+pub(crate) fn sector((ahead, right): (i32, i32)) -> usize {
     if right.abs() <= ahead.abs() {
         if ahead > 0 { 0 } else { 2 }
     } else if right > 0 {

@@ -1,6 +1,7 @@
 //! The grid world (MiniGrid-exact), its door tasks, layouts, text rendering, a vectorised form
 //! for training, and the instructor that plans optimal demonstrations.
 
+pub mod dead_reckoning;
 pub mod grid;
 pub mod instructor;
 pub mod layout;

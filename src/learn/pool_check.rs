@@ -61,6 +61,58 @@ pub fn check_pool(pool: &[Skill], spec: &TaskSpec, episodes: usize, seed: u64) -
     )
 }
 
+/// [`check_pool`] with the skills reading the door memory and unseen-cell counts as a server
+/// session rebuilds them from the images and the actions taken
+/// ([`crate::env::dead_reckoning`]) instead of the episode's own record: what a client
+/// sending only the 147 image values gets.
+pub fn check_pool_reckoned(
+    pool: &[Skill],
+    spec: &TaskSpec,
+    episodes: usize,
+    seed: u64,
+) -> PoolCheck {
+    use crate::env::dead_reckoning::DeadReckoning;
+    use crate::policy::{Observation, SkillAction};
+    assert_eq!(pool.len(), Color::ALL.len(), "one skill per colour");
+    let mut record: Option<(DeadReckoning, Action)> = None;
+    check_with(
+        &mut |ep, color| {
+            let image = ep.observe();
+            let reckoning = match (&mut record, ep.steps()) {
+                (Some((r, last)), s) if s > 0 => {
+                    r.act(*last as u32)
+                        .expect("a task episode stays in its grid");
+                    r
+                }
+                (slot, _) => {
+                    let fresh =
+                        DeadReckoning::new(spec.size).expect("task sizes are sessions' sizes");
+                    &mut slot.insert((fresh, Action::Done)).0
+                }
+            };
+            reckoning
+                .observe(&image)
+                .expect("a task's images are MiniGrid images");
+            let obs = Observation::Grid {
+                image,
+                door_memory: Some(reckoning.door_memory()),
+                unseen_cells: Some(reckoning.unseen_cells()),
+            };
+            let action = match pool[color.index()].act(&[&obs])[0] {
+                SkillAction::Discrete(a) => Action::ALL[a],
+                SkillAction::Continuous(_) => unreachable!("grid skills act discretely"),
+            };
+            if let Some((_, last)) = &mut record {
+                *last = action;
+            }
+            action
+        },
+        spec,
+        episodes,
+        seed,
+    )
+}
+
 /// The same check with full-information single-door planners in place of the skills: the
 /// ceiling of the decomposition into one skill per door.
 pub fn check_planners(spec: &TaskSpec, episodes: usize, seed: u64) -> PoolCheck {

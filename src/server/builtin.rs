@@ -1,44 +1,121 @@
-//! The built-in OpenDoors skill pool: the six colour skills of `skills/`, compiled into the
-//! binary (checksums verified on load) and seeded into an empty database.
+//! The built-in OpenDoors skill pools: the six colour skills of `skills/` (memoryless),
+//! `skills/memory/` (door memory) and `skills/unseen/` (door memory and unseen-cell counts),
+//! compiled into the binary (checksums verified on load); one of them is seeded into an empty
+//! database, the unseen-cell pool unless the config names another.
 
 use crate::policy::SkillPackage;
 use crate::service::Library;
 use crate::service::error::ServiceResult;
 use crate::service::library::NewSkill;
+use serde::{Deserialize, Serialize};
 
 macro_rules! package {
-    ($color:literal) => {
+    ($dir:literal, $color:literal) => {
         (
-            include_bytes!(concat!("../../skills/", $color, "/skill.json")).as_slice(),
-            include_bytes!(concat!("../../skills/", $color, "/network.json")).as_slice(),
-            include_bytes!(concat!("../../skills/", $color, "/weights.safetensors")).as_slice(),
+            include_bytes!(concat!("../../", $dir, "/", $color, "/skill.json")).as_slice(),
+            include_bytes!(concat!("../../", $dir, "/", $color, "/network.json")).as_slice(),
+            include_bytes!(concat!("../../", $dir, "/", $color, "/weights.safetensors")).as_slice(),
         )
     };
 }
 
-const FILES: [(&[u8], &[u8], &[u8]); 6] = [
-    package!("red"),
-    package!("green"),
-    package!("blue"),
-    package!("purple"),
-    package!("yellow"),
-    package!("grey"),
-];
-
-/// The six packages (red, green, blue, purple, yellow, grey), checksums verified.
-pub fn packages() -> anyhow::Result<Vec<SkillPackage>> {
-    FILES
-        .iter()
-        .map(|(m, n, w)| SkillPackage::from_files(m, n, w))
-        .collect()
+macro_rules! pool {
+    ($dir:literal) => {
+        [
+            package!($dir, "red"),
+            package!($dir, "green"),
+            package!($dir, "blue"),
+            package!($dir, "purple"),
+            package!($dir, "yellow"),
+            package!($dir, "grey"),
+        ]
+    };
 }
 
-/// Adds the built-in skills when the database has no skills at all; returns how many.
-pub async fn seed(lib: &Library) -> ServiceResult<usize> {
+type Files = [(&'static [u8], &'static [u8], &'static [u8]); 6];
+
+const MEMORYLESS: Files = pool!("skills");
+const DOOR_MEMORY: Files = pool!("skills/memory");
+const UNSEEN_CELLS: Files = pool!("skills/unseen");
+
+/// Which committed pool (README "The committed skill pool" and after).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum BuiltinPool {
+    /// `skills/`: the 147 image values only (the paper's setting; `firl reproduce`).
+    Memoryless,
+    /// `skills/memory/`: the image and the door memory.
+    DoorMemory,
+    /// `skills/unseen/`: the image, the door memory and the unseen-cell counts; the best on
+    /// the door tasks, and what `firl serve` seeds.
+    #[default]
+    UnseenCells,
+}
+
+impl BuiltinPool {
+    pub const ALL: [BuiltinPool; 3] = [
+        BuiltinPool::Memoryless,
+        BuiltinPool::DoorMemory,
+        BuiltinPool::UnseenCells,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            BuiltinPool::Memoryless => "memoryless",
+            BuiltinPool::DoorMemory => "door-memory",
+            BuiltinPool::UnseenCells => "unseen-cells",
+        }
+    }
+
+    /// The repository directory the pool was compiled from.
+    pub fn dir(self) -> &'static str {
+        match self {
+            BuiltinPool::Memoryless => "skills",
+            BuiltinPool::DoorMemory => "skills/memory",
+            BuiltinPool::UnseenCells => "skills/unseen",
+        }
+    }
+
+    fn files(self) -> &'static Files {
+        match self {
+            BuiltinPool::Memoryless => &MEMORYLESS,
+            BuiltinPool::DoorMemory => &DOOR_MEMORY,
+            BuiltinPool::UnseenCells => &UNSEEN_CELLS,
+        }
+    }
+
+    /// The six packages (red, green, blue, purple, yellow, grey), checksums verified.
+    pub fn packages(self) -> anyhow::Result<Vec<SkillPackage>> {
+        self.files()
+            .iter()
+            .map(|(m, n, w)| SkillPackage::from_files(m, n, w))
+            .collect()
+    }
+}
+
+impl std::str::FromStr for BuiltinPool {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        BuiltinPool::ALL
+            .into_iter()
+            .find(|p| p.name() == s)
+            .ok_or_else(|| {
+                format!("{s:?} is not a built-in pool (memoryless, door-memory, unseen-cells)")
+            })
+    }
+}
+
+/// The memoryless pool's packages (the paper's setting: `firl reproduce`, `eval-pool`).
+pub fn packages() -> anyhow::Result<Vec<SkillPackage>> {
+    BuiltinPool::Memoryless.packages()
+}
+
+/// Adds the built-in pool `pool` when the database has no skills at all; returns how many.
+pub async fn seed(lib: &Library, pool: BuiltinPool) -> ServiceResult<usize> {
     if !lib.store.skills.is_empty() {
         return Ok(0);
     }
-    let packages = packages()?;
+    let packages = pool.packages()?;
     for p in &packages {
         lib.put_skill(NewSkill {
             name: p.meta.name.clone(),
@@ -46,6 +123,7 @@ pub async fn seed(lib: &Library) -> ServiceResult<usize> {
             labels: [
                 ("world".to_string(), "minigrid-opendoors".to_string()),
                 ("source".to_string(), "builtin".to_string()),
+                ("pool".to_string(), pool.name().to_string()),
             ]
             .into(),
             observation: p.meta.observation.clone(),

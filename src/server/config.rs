@@ -18,6 +18,9 @@ pub struct ServeConfig {
     pub data_dir: PathBuf,
     /// Seed the six built-in OpenDoors colour skills into an empty database.
     pub seed_builtin_skills: bool,
+    /// Which built-in pool is seeded: "unseen-cells" (the best), "door-memory" or
+    /// "memoryless".
+    pub builtin_pool: super::builtin::BuiltinPool,
     /// Concurrent background fits.
     pub fit_workers: usize,
     /// Concurrent acting computations (0: one per CPU core).
@@ -54,6 +57,7 @@ impl Default for ServeConfig {
             listen: "127.0.0.1:50051".parse().expect("valid default address"),
             data_dir: PathBuf::from("./firl-data"),
             seed_builtin_skills: true,
+            builtin_pool: super::builtin::BuiltinPool::default(),
             fit_workers: 1,
             act_workers: 0,
             max_message_bytes: 16 * 1024 * 1024,
@@ -73,10 +77,11 @@ impl Default for ServeConfig {
 }
 
 /// The environment variables `firl serve` reads (each maps to one config key).
-pub const ENV_VARS: [(&str, &str); 12] = [
+pub const ENV_VARS: [(&str, &str); 13] = [
     ("FIRL_LISTEN", "listen"),
     ("FIRL_DATA_DIR", "data_dir"),
     ("FIRL_SEED_BUILTIN_SKILLS", "seed_builtin_skills"),
+    ("FIRL_BUILTIN_POOL", "builtin_pool"),
     ("FIRL_FIT_WORKERS", "fit_workers"),
     ("FIRL_JSON_LOGS", "json_logs"),
     ("FIRL_SHUTDOWN_GRACE_SECONDS", "shutdown_grace_seconds"),
@@ -110,6 +115,7 @@ impl ServeConfig {
                 "seed_builtin_skills" => {
                     self.seed_builtin_skills = parse_bool(&value).map_err(|e| bad(&e))?
                 }
+                "builtin_pool" => self.builtin_pool = value.parse().map_err(|e: String| bad(&e))?,
                 "fit_workers" => self.fit_workers = value.parse().map_err(|e| bad(&e))?,
                 "json_logs" => self.json_logs = parse_bool(&value).map_err(|e| bad(&e))?,
                 "shutdown_grace_seconds" => {

@@ -102,11 +102,15 @@ pub async fn start_with_shutdown(
     };
     let lib = Arc::new(Library::new(store, cfg.limits.clone()));
     if cfg.seed_builtin_skills {
-        let seeded = builtin::seed(&lib)
+        let seeded = builtin::seed(&lib, cfg.builtin_pool)
             .await
             .map_err(|e| anyhow::anyhow!("seeding built-in skills: {e}"))?;
         if seeded > 0 {
-            tracing::info!(skills = seeded, "seeded the built-in OpenDoors skill pool");
+            tracing::info!(
+                skills = seeded,
+                pool = cfg.builtin_pool.name(),
+                "seeded the built-in OpenDoors skill pool"
+            );
         }
     }
     let jobs = Jobs::new(lib.clone(), cfg.fit_workers, metrics.clone());

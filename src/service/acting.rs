@@ -2,6 +2,9 @@
 
 use super::error::{ServiceResult, invalid};
 use super::records::ControllerRecord;
+use super::session::EpisodeRecord;
+use crate::env::OBS_LEN;
+use crate::env::memory::MemoryInputs;
 use crate::learn::firl::{ControllerInput, FirlModel};
 use crate::policy::{InputLayout, Observation, Skill, SkillAction};
 use std::sync::Arc;
@@ -33,7 +36,45 @@ pub struct ActInput {
 impl LiveController {
     /// Decodes a client's observation values by what this controller's skills read.
     pub fn decode(&self, field: &str, values: &[f32]) -> ServiceResult<Observation> {
-        self.layout.decode(field, values).map_err(invalid)
+        self.layout.decode(field, values).map_err(|e| {
+            if self.reads_record() && values.len() == OBS_LEN {
+                invalid(format!(
+                    "{e} (or send just the image in an ActStream session, or in Act with session_state, and the server computes the rest)"
+                ))
+            } else {
+                invalid(e)
+            }
+        })
+    }
+
+    /// Whether this controller's skills read the agent's record after the MiniGrid image
+    /// (then sessions keep an [`EpisodeRecord`]).
+    pub fn reads_record(&self) -> bool {
+        matches!(self.layout, InputLayout::Grid(m) if !m.is_empty())
+    }
+
+    /// Decodes one step of an episode whose record the server keeps: every image is folded
+    /// into `record`, and when only the 147 image values are sent, the observation gets the
+    /// record's door memory and unseen-cell counts.
+    pub fn decode_step(
+        &self,
+        field: &str,
+        values: &[f32],
+        record: &mut EpisodeRecord,
+        executed: Option<u32>,
+    ) -> ServiceResult<Observation> {
+        let sent = InputLayout::Grid(MemoryInputs::None)
+            .decode(field, values)
+            .map_err(invalid)?;
+        let image = *sent
+            .grid_image()
+            .expect("a grid layout decodes a grid image");
+        let computed = record.step(field, executed, &image)?;
+        if values.len() == OBS_LEN {
+            Ok(computed)
+        } else {
+            self.decode(field, values)
+        }
     }
 
     /// Decides for a batch of steps: the controller weighs the skills on what it reads, and

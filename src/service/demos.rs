@@ -6,8 +6,10 @@ use super::library::Library;
 use super::records::*;
 use super::tasks::PoolSpec;
 use crate::demo::DemoStep;
+use crate::env::OBS_LEN;
+use crate::env::memory::MemoryInputs;
 use crate::learn::firl::InputChoice;
-use crate::policy::SkillAction;
+use crate::policy::{InputLayout, SkillAction};
 use crate::store::{INLINE_LIMIT, Store, key2, prefix};
 
 /// One demonstration step as a client sends it, before it is checked against the task's pool.
@@ -38,8 +40,14 @@ impl From<&DemoStep> for RawStep {
 impl PoolSpec {
     /// Decodes and checks one demonstration step (`field` names it in errors).
     pub fn demo_step(&self, field: &str, s: RawStep) -> ServiceResult<DemoStep> {
-        let observation = self
-            .layout
+        // A grid image alone is completed after all steps are decoded (`complete_demo`).
+        let layout = match self.layout {
+            InputLayout::Grid(_) if s.observation.len() == OBS_LEN => {
+                InputLayout::Grid(MemoryInputs::None)
+            }
+            layout => layout,
+        };
+        let observation = layout
             .decode(&format!("{field}.observation"), &s.observation)
             .map_err(invalid)?;
         for (name, values) in [("minimal", &s.minimal), ("features", &s.features)] {
@@ -79,12 +87,15 @@ impl PoolSpec {
 
 impl Library {
     /// Stores a demonstration after checking every step against the task's pool: the
-    /// observation against what its skills read, the action against how they act.
+    /// observation against what its skills read, the action against how they act. Grid steps
+    /// that send only the image get the door memory and unseen-cell counts computed in a
+    /// grid of side `grid_size` (0: 9; `session::complete_demo`).
     pub async fn add_demo(
         &self,
         task: &str,
         description: String,
         feature_names: Vec<String>,
+        grid_size: u32,
         steps: Vec<RawStep>,
     ) -> ServiceResult<DemoRecord> {
         let t = self.task(task)?;
@@ -99,11 +110,14 @@ impl Library {
             )));
         }
         let pool = self.check_pool(&t.pool)?;
-        let steps: Vec<DemoStep> = steps
+        let mut steps: Vec<DemoStep> = steps
             .into_iter()
             .enumerate()
             .map(|(i, s)| pool.demo_step(&format!("steps[{i}]"), s))
             .collect::<ServiceResult<_>>()?;
+        if matches!(pool.layout, InputLayout::Grid(_)) {
+            super::session::complete_demo(&mut steps, grid_size)?;
+        }
         self.check_controller_inputs(&t, &feature_names, &steps)?;
         let id = self.store.next_id(&format!("demo.{task}"))?;
         let total_reward = steps.iter().map(|s| s.reward).sum();

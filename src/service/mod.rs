@@ -8,6 +8,7 @@ pub mod error;
 pub mod library;
 pub mod names;
 pub mod records;
+pub mod session;
 pub mod skills;
 pub mod tasks;
 pub mod verify;

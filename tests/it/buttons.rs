@@ -65,6 +65,7 @@ async fn upload(
                 task: task.into(),
                 feature_names: Vec::new(),
                 description: "buttons-world instructor".into(),
+                ..Default::default()
             }),
             steps,
         }]))
@@ -197,6 +198,7 @@ async fn buttons_world_is_taught_from_one_demo_and_played_through_act_stream() {
                     .map(|s| s.to_string())
                     .collect(),
                 description: String::new(),
+                ..Default::default()
             }),
             steps: named,
         }]))
@@ -251,6 +253,7 @@ async fn buttons_world_is_taught_from_one_demo_and_played_through_act_stream() {
                     features: Vec::new(),
                 }),
                 episode_start: first,
+                ..Default::default()
             })
             .await
             .unwrap();

@@ -270,6 +270,7 @@ async fn client_loop(
                         task: task.clone(),
                         feature_names: Vec::new(),
                         description: String::new(),
+                        ..Default::default()
                     }),
                     steps: Vec::new(),
                 }];

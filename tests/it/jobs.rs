@@ -81,6 +81,7 @@ async fn a_fit_that_cannot_run_ends_failed_releases_watchers_and_is_not_resumed(
                     task: "feat".into(),
                     feature_names: vec!["agent_x".into()],
                     description: String::new(),
+                    ..Default::default()
                 }),
                 steps: Vec::new(),
             },

@@ -121,12 +121,12 @@ fn skills_tasks_demos_fit_act_and_restart() {
         // Bad input is refused with the field named, and nothing is stored.
         let mut bad: Vec<RawStep> = demo.steps.iter().map(RawStep::from).collect();
         bad[0].observation.pop();
-        let err = block(lib.add_demo("red-door", String::new(), vec![], bad))
+        let err = block(lib.add_demo("red-door", String::new(), vec![], 0, bad))
             .err()
             .unwrap();
         assert!(err.to_string().contains("steps[0].observation"), "{err}");
         let steps = demo.steps.iter().map(RawStep::from).collect();
-        block(lib.add_demo("red-door", "instructor".into(), vec![], steps)).unwrap();
+        block(lib.add_demo("red-door", "instructor".into(), vec![], 0, steps)).unwrap();
         assert_eq!(lib.demos("red-door").unwrap().len(), 1);
 
         let record = lib.fit_blocking("red-door", 1, &mut |_, _| true).unwrap();

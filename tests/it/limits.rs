@@ -260,6 +260,7 @@ async fn every_name_passes_one_rule_and_errors_echo_it_bounded() {
             task: n(),
             controller_version: 0,
             observation: None,
+            ..Default::default()
         };
         check(a.act(act).await.map(drop), "task");
         let batch = pb::ActBatchRequest {
@@ -272,6 +273,7 @@ async fn every_name_passes_one_rule_and_errors_echo_it_bounded() {
             task: n(),
             observation: None,
             episode_start: true,
+            ..Default::default()
         };
         let mut replies = a
             .act_stream(tokio_stream::iter(vec![first]))

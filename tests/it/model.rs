@@ -322,7 +322,7 @@ fn run(ops: &[Op]) -> Result<(), TestCaseError> {
             } => {
                 // Every step of a task's demonstrations sends one minimal value.
                 let got = outcome(
-                    block(lib.add_demo(&task_name(task), String::new(), vec![], steps(n, seed))),
+                    block(lib.add_demo(&task_name(task), String::new(), vec![], 0, steps(n, seed))),
                     |d| (d.id, d.steps_count),
                 );
                 let want = match model.tasks.get(&task) {

@@ -4,7 +4,8 @@
 
 use super::service::{config, connect};
 use firl::api::v1 as pb;
-use firl::client::{Client, builtin_pool, observation};
+use firl::client::{Client, builtin_pool, observation, observation_with};
+use firl::env::memory::MemoryInputs;
 use firl::env::{Color, TaskSpec};
 use firl::server::start;
 use std::collections::HashMap;
@@ -63,6 +64,7 @@ fn act(task: &str, seed: u64) -> pb::ActRequest {
         task: task.into(),
         controller_version: 0,
         observation: Some(observation(&doors().generate(seed))),
+        ..Default::default()
     }
 }
 
@@ -115,7 +117,10 @@ async fn metrics_count_calls_codes_acting_fits_and_storage() {
         .act_batch(pb::ActBatchRequest {
             task: "doors".into(),
             controller_version: 0,
-            observations: (0..5).map(|s| observation(&doors().generate(s))).collect(),
+            // ActBatch is stateless: it gets the record the seeded skills read with the image.
+            observations: (0..5)
+                .map(|s| observation_with(&doors().generate(s), MemoryInputs::DoorsAndUnseen))
+                .collect(),
         })
         .await
         .unwrap();
@@ -124,6 +129,7 @@ async fn metrics_count_calls_codes_acting_fits_and_storage() {
             task: "doors".into(),
             observation: Some(observation(&doors().generate(10 + s))),
             episode_start: s == 0,
+            ..Default::default()
         })
         .collect();
     let mut replies = client

@@ -213,6 +213,7 @@ async fn an_idle_connection_is_closed_after_the_idle_timeout() {
         task: "no-such-task".into(),
         observation: None,
         episode_start: true,
+        ..Default::default()
     })
     .await
     .unwrap();

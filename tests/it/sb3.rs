@@ -342,6 +342,7 @@ async fn sb3_skills_serve_sb3_actions_through_the_server() {
                     task: task.clone(),
                     feature_names: Vec::new(),
                     description: "SB3 predict".into(),
+                    ..Default::default()
                 }),
                 steps,
             }]))
@@ -396,6 +397,7 @@ async fn sb3_skills_serve_sb3_actions_through_the_server() {
                 minimal: vec![0.0],
                 features: Vec::new(),
             }),
+            ..Default::default()
         })
         .await
         .unwrap_err();

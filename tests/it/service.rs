@@ -191,10 +191,9 @@ async fn one_demo_fit_act_stream_live_skill_restart() {
         .skills;
     assert_eq!(skills.len(), 6);
 
-    // One instructor demo, a fit watched to its end, then 60 episodes through ActStream. The
-    // task is the 2-door OpenDoors(red, blue): with the built-in (memoryless) skills FIRL
-    // reaches about 96% there, while the paper's 3-door task is at about 91% (README, "FIRL"),
-    // close to this test's 90% bar.
+    // One instructor demo, a fit watched to its end, then 60 episodes through ActStream, the
+    // client sending only the 147 image values (the session computes the door memory and
+    // unseen cells the seeded skills read). The task is the 2-door OpenDoors(red, blue).
     let spec = TaskSpec::open_doors(vec![Color::Red, Color::Blue]);
     client
         .tasks
@@ -238,16 +237,21 @@ async fn one_demo_fit_act_stream_live_skill_restart() {
 
     // A skill added live (a new version of open-blue, uploaded in PyTorch layout) triggers an
     // automatic refit of the task that follows it; the new controller serves new episodes.
-    let blue = firl::server::builtin::packages().unwrap().remove(2);
+    let blue = firl::server::builtin::BuiltinPool::UnseenCells
+        .packages()
+        .unwrap()
+        .remove(2);
     let torch_bytes = torch_layout(&blue.weights);
     let sizes = blue.network.sizes.iter().map(|&s| s as u32).collect();
-    let v2 = put_skill(
-        &mut client,
-        manifest("open-blue", &torch_bytes, sizes),
-        &torch_bytes,
-    )
-    .await
-    .unwrap();
+    let mut blue_manifest = manifest("open-blue", &torch_bytes, sizes);
+    blue_manifest.observation = Some(pb::ObservationSpec {
+        kind: "minigrid-egocentric+door-memory+unseen-cells".into(),
+        shape: vec![175],
+        ..Default::default()
+    });
+    let v2 = put_skill(&mut client, blue_manifest, &torch_bytes)
+        .await
+        .unwrap();
     assert_eq!(v2.version, 2);
     let jobs = client
         .fits
@@ -445,6 +449,7 @@ async fn bad_input_gets_the_right_status_and_loses_nothing() {
                     task,
                     controller_version: 0,
                     observation: Some(obs),
+                    ..Default::default()
                 })
                 .await
                 .map(|_| ())
@@ -892,9 +897,11 @@ async fn memory_skills_fit_and_act(kind: MemoryInputs) {
         .demonstrations
         .remove(0);
 
-    // A demonstration without what the skills read is refused, naming what is missing.
+    // A demonstration with part of what the skills read is refused, naming what is missing:
+    // the counts without the door memory, or the door memory on some steps only (a
+    // demonstration of images alone gets the record computed: tests/it/sessions.rs).
     let mut bare = demo.clone();
-    bare.steps.iter_mut().for_each(|s| {
+    bare.steps.iter_mut().skip(1).for_each(|s| {
         let firl::policy::Observation::Grid {
             door_memory,
             unseen_cells,
@@ -905,23 +912,26 @@ async fn memory_skills_fit_and_act(kind: MemoryInputs) {
         };
         match kind {
             MemoryInputs::DoorsAndUnseen => *unseen_cells = None,
-            _ => *door_memory = None,
+            _ => (*door_memory, *unseen_cells) = (None, None),
         }
     });
     let err = client.upload_demo("memory", &bare, 8).await.unwrap_err();
     let status = err.downcast_ref::<tonic::Status>().expect("a gRPC status");
     assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
-    let (sent, missing) = match kind {
-        MemoryInputs::DoorsAndUnseen => (OBS_LEN + MEMORY_LEN, "unseen-cell counts"),
-        _ => (OBS_LEN, "door-memory"),
+    let expected = match kind {
+        MemoryInputs::DoorsAndUnseen => {
+            format!("steps[1].observation: {} values", OBS_LEN + MEMORY_LEN)
+        }
+        _ => "steps[0].observation: sends the agent's record while other steps send only the image"
+            .into(),
     };
-    assert!(
-        status
-            .message()
-            .contains(&format!("steps[0].observation: {sent} values"))
-            && status.message().contains(missing),
-        "{status:?}"
-    );
+    assert!(status.message().contains(&expected), "{status:?}");
+    if kind == MemoryInputs::DoorsAndUnseen {
+        assert!(
+            status.message().contains("unseen-cell counts"),
+            "{status:?}"
+        );
+    }
 
     client.upload_demo("memory", &demo, 8).await.unwrap();
     client.memory = kind;
@@ -933,7 +943,8 @@ async fn memory_skills_fit_and_act(kind: MemoryInputs) {
         .unwrap();
     assert!(ok >= 54, "ActStream success {ok}/60 with {kind:?} skills");
 
-    // Acting with fewer values than the skills read is refused; so is a malformed value.
+    // Acting with part of the record is refused (the image alone starts a session: the
+    // reply carries its state); so is a malformed value.
     let ep = task.generate(1);
     let act = |mut c: Client, obs: pb::Observation| async move {
         c.acting
@@ -941,20 +952,22 @@ async fn memory_skills_fit_and_act(kind: MemoryInputs) {
                 task: "memory".into(),
                 controller_version: 0,
                 observation: Some(obs),
+                ..Default::default()
             })
             .await
     };
-    let short = match kind {
-        MemoryInputs::DoorsAndUnseen => observation_with(&ep, MemoryInputs::Doors),
-        _ => observation(&ep),
-    };
-    let s = act(client.clone(), short).await.unwrap_err();
-    assert_eq!(s.code(), Code::InvalidArgument);
-    assert!(
-        s.message()
-            .contains(&format!("send {}", OBS_LEN + kind.len())),
-        "{s:?}"
-    );
+    if kind == MemoryInputs::DoorsAndUnseen {
+        let short = observation_with(&ep, MemoryInputs::Doors);
+        let s = act(client.clone(), short).await.unwrap_err();
+        assert_eq!(s.code(), Code::InvalidArgument);
+        assert!(
+            s.message()
+                .contains(&format!("send {}", OBS_LEN + kind.len())),
+            "{s:?}"
+        );
+    }
+    let started = act(client.clone(), observation(&ep)).await.unwrap();
+    assert!(!started.into_inner().session_state.is_empty());
     let mut bad = observation_with(&ep, kind);
     let last = OBS_LEN + kind.len() - 1;
     bad.observation[last] = 0.5;

@@ -117,6 +117,7 @@ async fn stop_ends_open_streams_and_requeues_the_fit_within_the_grace_period() {
                 task: "slow".into(),
                 description: String::new(),
                 feature_names: Vec::new(),
+                ..Default::default()
             }),
             steps: demo.steps[..4]
                 .iter()

@@ -11,9 +11,11 @@ use tonic::Code;
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_breaking_version_is_refused_unless_declared_and_then_pins_followers() {
     let dir = tempfile::tempdir().unwrap();
-    let server = start(&config(dir.path())).await.unwrap();
+    let mut cfg = config(dir.path());
+    cfg.builtin_pool = firl::server::builtin::BuiltinPool::Memoryless;
+    let server = start(&cfg).await.unwrap();
     let mut client = connect(server.addr).await;
-    // The built-in pool (memoryless, 147 values) is seeded; this task follows it.
+    // The memoryless built-in pool (147 values) is seeded; this task follows it.
     let task = client
         .tasks
         .create_task(pb::CreateTaskRequest {

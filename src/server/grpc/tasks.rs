@@ -1,0 +1,76 @@
+//! The Tasks service: tasks, their pools and controllers.
+
+use super::*;
+
+#[tonic::async_trait]
+impl tasks_server::Tasks for Api {
+    async fn create_task(&self, request: Request<pb::CreateTaskRequest>) -> Rpc<pb::Task> {
+        let spec = request
+            .into_inner()
+            .spec
+            .ok_or_else(|| err(invalid("spec: required")))?;
+        name("spec.name", &spec.name)?;
+        note_ids(&spec.name, "");
+        let record = convert::task_record(&spec).map_err(err)?;
+        let task = self.lib.create_task(record).await.map_err(err)?;
+        Ok(Response::new(convert::task(&task)))
+    }
+
+    async fn get_task(&self, request: Request<pb::GetTaskRequest>) -> Rpc<pb::Task> {
+        let r = request.into_inner();
+        name("name", &r.name)?;
+        let task = self.lib.task(&r.name).map_err(err)?;
+        Ok(Response::new(convert::task(&task)))
+    }
+
+    async fn list_tasks(
+        &self,
+        request: Request<pb::ListTasksRequest>,
+    ) -> Rpc<pb::ListTasksResponse> {
+        let r = request.into_inner();
+        check_optional_name("page_token", &r.page_token).map_err(err)?;
+        let limit = if r.page_size == 0 {
+            100
+        } else {
+            r.page_size.min(1000) as usize
+        };
+        let all = self.lib.list_tasks().map_err(err)?;
+        let rest: Vec<_> = all
+            .into_iter()
+            .filter(|t| r.page_token.is_empty() || t.name > r.page_token)
+            .collect();
+        let next = if rest.len() > limit {
+            rest[limit - 1].name.clone()
+        } else {
+            String::new()
+        };
+        Ok(Response::new(pb::ListTasksResponse {
+            tasks: rest.iter().take(limit).map(convert::task).collect(),
+            next_page_token: next,
+        }))
+    }
+
+    async fn update_pool(&self, request: Request<pb::UpdatePoolRequest>) -> Rpc<pb::Task> {
+        let r = request.into_inner();
+        name("task", &r.task)?;
+        note_ids(&r.task, "");
+        let pool: Vec<SkillRefRecord> = r.pool.iter().map(convert::skill_ref).collect();
+        let task = self.lib.update_pool(&r.task, pool).await.map_err(err)?;
+        self.jobs.pool_changed(&task).await.map_err(err)?;
+        Ok(Response::new(convert::task(&task)))
+    }
+
+    async fn get_controller(
+        &self,
+        request: Request<pb::GetControllerRequest>,
+    ) -> Rpc<pb::Controller> {
+        let r = request.into_inner();
+        name("task", &r.task)?;
+        note_ids(&r.task, "");
+        let c = self
+            .lib
+            .controller_record(&r.task, r.version)
+            .map_err(err)?;
+        Ok(Response::new(convert::controller(&c)))
+    }
+}

@@ -1,0 +1,195 @@
+//! Episode records kept by the server for clients that send only MiniGrid's 147 image values
+//! to pools whose skills also read the door memory or the unseen-cell counts: an ActStream
+//! session holds one, unary Act carries it in `session_state`, and a demonstration's steps
+//! are folded through one at upload (`env::dead_reckoning`).
+
+use super::error::{ServiceError, ServiceResult, invalid};
+use crate::demo::DemoStep;
+use crate::env::OBS_LEN;
+use crate::env::dead_reckoning::{DEFAULT_GRID_SIZE, DeadReckoning, ReckoningError};
+use crate::policy::{Observation, SkillAction};
+use serde::{Deserialize, Serialize};
+
+/// Format marker of an encoded `session_state`.
+const STATE_FORMAT: u8 = 1;
+/// Encoded states are a few hundred bytes; anything far larger is not one of ours.
+const MAX_STATE_BYTES: usize = 8 * 1024;
+
+/// One episode's record as the server rebuilds it.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct EpisodeRecord {
+    reckoning: DeadReckoning,
+    /// Steps observed so far.
+    steps: u32,
+    /// The discrete action returned for the last step, taken unless the client says otherwise.
+    returned: Option<u32>,
+}
+
+fn reckoning_error(field: &str, e: ReckoningError) -> ServiceError {
+    match e {
+        ReckoningError::GridSize(_) => invalid(format!("grid_size: {e}")),
+        ReckoningError::LeftGrid(_) => {
+            invalid(format!("{field}: {e} (grid_size, executed_action)"))
+        }
+        ReckoningError::Image(m) => invalid(format!("{field}{m}")),
+    }
+}
+
+impl EpisodeRecord {
+    /// A new episode in a MiniGrid grid of side `grid_size` (0: firl's door tasks' 9).
+    pub fn start(grid_size: u32) -> ServiceResult<EpisodeRecord> {
+        let size = if grid_size == 0 {
+            DEFAULT_GRID_SIZE
+        } else {
+            grid_size as usize
+        };
+        Ok(EpisodeRecord {
+            reckoning: DeadReckoning::new(size).map_err(|e| reckoning_error("", e))?,
+            steps: 0,
+            returned: None,
+        })
+    }
+
+    /// Folds in the action executed since the previous step (`executed`, else the one
+    /// returned then) and this step's image; returns the step's observation with the door
+    /// memory and unseen-cell counts filled in. `field` names the observation in errors.
+    pub fn step(
+        &mut self,
+        field: &str,
+        executed: Option<u32>,
+        image: &[u8; OBS_LEN],
+    ) -> ServiceResult<Observation> {
+        if self.steps > 0 {
+            let action = executed.or(self.returned).ok_or_else(|| {
+                invalid("executed_action: the previous step returned no discrete action; say which one was executed")
+            })?;
+            if action > 6 {
+                return Err(invalid(format!(
+                    "executed_action: {action} is not a MiniGrid action (0..=6)"
+                )));
+            }
+            self.reckoning
+                .act(action)
+                .map_err(|e| reckoning_error(field, e))?;
+        }
+        self.reckoning
+            .observe(image)
+            .map_err(|e| reckoning_error(field, e))?;
+        self.steps += 1;
+        self.returned = None;
+        Ok(Observation::Grid {
+            image: *image,
+            door_memory: Some(self.reckoning.door_memory()),
+            unseen_cells: Some(self.reckoning.unseen_cells()),
+        })
+    }
+
+    /// Remembers what the server answered for the last step.
+    pub fn returned(&mut self, action: &SkillAction) {
+        self.returned = match action {
+            SkillAction::Discrete(a) => Some(*a as u32),
+            SkillAction::Continuous(_) => None,
+        };
+    }
+
+    /// The opaque `session_state` bytes.
+    pub fn encode(&self) -> Vec<u8> {
+        let mut out = vec![STATE_FORMAT];
+        out.extend(postcard::to_stdvec(self).expect("an episode record always encodes"));
+        out
+    }
+
+    /// Decodes and checks `session_state` bytes a client sent back.
+    pub fn decode(bytes: &[u8]) -> ServiceResult<EpisodeRecord> {
+        let bad = |why: String| {
+            invalid(format!(
+                "session_state: {why}; send the bytes the previous ActResponse returned, or none to start an episode"
+            ))
+        };
+        if bytes.len() > MAX_STATE_BYTES {
+            return Err(bad(format!("{} bytes", bytes.len())));
+        }
+        match bytes.split_first() {
+            Some((&STATE_FORMAT, rest)) => {
+                let record: EpisodeRecord = postcard::from_bytes(rest)
+                    .map_err(|e| bad(format!("not a session state ({e})")))?;
+                record.reckoning.validate().map_err(bad)?;
+                if record.returned.is_some_and(|a| a > 6) {
+                    return Err(bad("the returned action is not a MiniGrid action".into()));
+                }
+                Ok(record)
+            }
+            Some((v, _)) => Err(bad(format!("format {v} is not {STATE_FORMAT}"))),
+            None => Err(bad("empty".into())),
+        }
+    }
+}
+
+/// Fills in the door memory and unseen-cell counts of a demonstration whose grid steps carry
+/// only the image, folding its steps in order (one episode from its reset; each step's action
+/// is the one executed after it). Steps that already carry the record are left as sent.
+pub fn complete_demo(steps: &mut [DemoStep], grid_size: u32) -> ServiceResult<()> {
+    let image_only = |s: &DemoStep| {
+        matches!(
+            s.observation,
+            Observation::Grid {
+                door_memory: None,
+                ..
+            }
+        )
+    };
+    if !steps.iter().any(image_only) {
+        return Ok(());
+    }
+    if let Some(i) = steps.iter().position(|s| !image_only(s)) {
+        return Err(invalid(format!(
+            "steps[{i}].observation: sends the agent's record while other steps send only the image; send the 147 image values for every step (the server computes the rest) or the record for every step"
+        )));
+    }
+    let mut record = EpisodeRecord::start(grid_size)?;
+    let mut executed = None;
+    for (i, step) in steps.iter_mut().enumerate() {
+        let Observation::Grid { image, .. } = step.observation else {
+            unreachable!("checked: every step is a grid image")
+        };
+        step.observation = record.step(&format!("steps[{i}].observation"), executed, &image)?;
+        executed = match &step.action {
+            SkillAction::Discrete(a) => Some(*a as u32),
+            SkillAction::Continuous(_) => None,
+        };
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::{Color, TaskSpec};
+
+    #[test]
+    fn states_round_trip_and_bad_ones_are_refused() {
+        let spec = TaskSpec::open_doors(vec![Color::Red, Color::Blue]);
+        let episode = spec.generate(3);
+        let mut record = EpisodeRecord::start(0).unwrap();
+        record.step("o", None, &episode.observe()).unwrap();
+        record.returned(&SkillAction::Discrete(2));
+        let bytes = record.encode();
+        assert!(bytes.len() < 1024, "{} bytes", bytes.len());
+        assert_eq!(EpisodeRecord::decode(&bytes).unwrap(), record);
+        for bad in [
+            vec![],
+            vec![2],
+            bytes[..bytes.len() / 2].to_vec(),
+            vec![1; 9000],
+        ] {
+            let e = EpisodeRecord::decode(&bad).unwrap_err().to_string();
+            assert!(e.starts_with("session_state: "), "{e}");
+        }
+        assert!(
+            EpisodeRecord::start(40)
+                .unwrap_err()
+                .to_string()
+                .starts_with("grid_size: ")
+        );
+    }
+}
