@@ -1,0 +1,424 @@
+"""Client: typed helpers over the firl.v1 services (skills, tasks, demonstrations, fits,
+acting), on one channel with an optional bearer token and TLS."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+
+import grpc
+
+from . import skills as specs
+from .acting import ActSession
+from .channel import open_channel
+from .errors import FirlError, FitFailed, rpc, stream
+from .records import Decision, Step, observation_message
+from .v1_stubs import pb
+from .v1_stubs import rpc as stubs
+
+DEFAULT_SERVER = "127.0.0.1:50051"
+# Bytes of weights per PutSkill message and of steps per demonstration chunk: well under the
+# server's default 4 MiB message limit.
+WEIGHTS_CHUNK_BYTES = 1 << 20
+DEMO_CHUNK_BYTES = 1 << 20
+FINISHED = (pb.JOB_STATE_SUCCEEDED, pb.JOB_STATE_FAILED, pb.JOB_STATE_CANCELLED)
+
+
+def _skill_ref(entry) -> pb.SkillRef:
+    """A pool entry from a name (following the latest version), a (name, version) pair or a
+    SkillRef."""
+    if isinstance(entry, pb.SkillRef):
+        return entry
+    if isinstance(entry, str):
+        return pb.SkillRef(name=entry, version=0)
+    name, version = entry
+    return pb.SkillRef(name=name, version=int(version))
+
+
+def _selection(observation) -> pb.ObservationSelection:
+    """What a controller reads: "minimal" (s^m), "full", a list of feature names, or an int
+    (features chosen automatically, at most that many)."""
+    if isinstance(observation, pb.ObservationSelection):
+        return observation
+    if observation == "minimal":
+        return pb.ObservationSelection(minimal=True)
+    if observation == "full":
+        return pb.ObservationSelection(full=True)
+    if isinstance(observation, int) and not isinstance(observation, bool):
+        return pb.ObservationSelection(automatic_max_features=observation)
+    if isinstance(observation, (list, tuple)):
+        return pb.ObservationSelection(features=pb.FeatureNames(names=list(observation)))
+    raise ValueError(
+        f"observation: expected 'minimal', 'full', a list of feature names or a maximum "
+        f"number of automatic features, got {observation!r}"
+    )
+
+
+def _fit_config(fit) -> pb.FitConfig | None:
+    if fit is None or isinstance(fit, pb.FitConfig):
+        return fit
+    return pb.FitConfig(**fit)
+
+
+class Client:
+    """A connection to a firl server.
+
+    `server` is "host:port" (plaintext, unless `tls`), "http://host:port" or
+    "https://host:port". `token` is sent as `authorization: Bearer <token>` on every call
+    (default: the FIRL_TOKEN environment variable, as firl's own clients read it). For TLS,
+    `ca` is the PEM file of the CA that signed the server's certificate (default: the system's
+    roots) and `cert`/`key` a client certificate for servers that require one.
+    """
+
+    def __init__(
+        self,
+        server: str = DEFAULT_SERVER,
+        *,
+        token: str | None = None,
+        tls: bool = False,
+        ca: str | Path | None = None,
+        cert: str | Path | None = None,
+        key: str | Path | None = None,
+        options: Sequence[tuple[str, object]] = (),
+    ):
+        if token is None:
+            token = os.environ.get("FIRL_TOKEN") or None
+        self.server = server
+        self._channel = open_channel(
+            server, token=token, tls=tls, ca=ca, cert=cert, key=key, options=options
+        )
+        self.skills = stubs.SkillsStub(self._channel)
+        self.tasks = stubs.TasksStub(self._channel)
+        self.demos = stubs.DemonstrationsStub(self._channel)
+        self.fits = stubs.FitsStub(self._channel)
+        self.acting = stubs.ActingStub(self._channel)
+
+    # ------------------------------------------------------------------ connection
+
+    def close(self) -> None:
+        self._channel.close()
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def wait_ready(self, timeout: float = 10.0) -> None:
+        """Blocks until the channel is connected; FirlError UNAVAILABLE after `timeout` s."""
+        try:
+            grpc.channel_ready_future(self._channel).result(timeout=timeout)
+        except grpc.FutureTimeoutError:
+            raise FirlError(
+                grpc.StatusCode.UNAVAILABLE,
+                f"no firl server answered at {self.server} in {timeout} s",
+            ) from None
+
+    @rpc("Ping")
+    def ping(self) -> None:
+        self.acting.Ping(pb.PingRequest())
+
+    # ------------------------------------------------------------------ skills
+
+    @rpc("PutSkill")
+    def put_skill(
+        self,
+        name: str,
+        weights: specs.Weights,
+        observation: pb.ObservationSpec,
+        action: pb.ActionSpec,
+        *,
+        description: str = "",
+        labels: Mapping[str, str] | None = None,
+        sizes: Sequence[int] = (),
+        breaking_change: bool = False,
+    ) -> pb.SkillVersion:
+        """Uploads a new version of skill `name` (manifest, then the weights in chunks; the
+        server checks them against their SHA-256). Returns the stored version."""
+        network = pb.NetworkConfig()
+        network.CopyFrom(weights.network)
+        if sizes:
+            network.sizes[:] = [int(s) for s in sizes]
+        manifest = pb.SkillManifest(
+            name=name,
+            description=description,
+            labels=dict(labels or {}),
+            observation=observation,
+            action=action,
+            network=network,
+            weights_format=weights.format,
+            weights_sha256=hashlib.sha256(weights.data).hexdigest(),
+            breaking_change=breaking_change,
+        )
+
+        def messages():
+            yield pb.PutSkillRequest(manifest=manifest)
+            for at in range(0, len(weights.data), WEIGHTS_CHUNK_BYTES):
+                yield pb.PutSkillRequest(weights_chunk=weights.data[at : at + WEIGHTS_CHUNK_BYTES])
+
+        return self.skills.PutSkill(messages())
+
+    def put_sb3_skill(
+        self,
+        name: str,
+        model,
+        *,
+        observation: pb.ObservationSpec | None = None,
+        action: pb.ActionSpec | None = None,
+        **manifest,
+    ) -> pb.SkillVersion:
+        """Uploads a Stable-Baselines3 model's policy as it is (PPO, A2C, SAC, TD3, DQN with
+        an MlpPolicy). Observation and action specs default to the model's spaces (a raw
+        `box`); pass `observation=firl.skills.minigrid(scale=[1])` e.g. for a policy trained
+        on MiniGrid's raw image. Needs torch and stable-baselines3."""
+        if observation is None or action is None:
+            model_observation, model_action = specs.sb3_specs(model)
+            observation = model_observation if observation is None else observation
+            action = model_action if action is None else action
+        return self.put_skill(
+            name, specs.sb3_policy_weights(model), observation, action, **manifest
+        )
+
+    def put_torch_skill(
+        self,
+        name: str,
+        module,
+        observation: pb.ObservationSpec,
+        action: pb.ActionSpec,
+        **manifest,
+    ) -> pb.SkillVersion:
+        """Uploads a torch nn.Sequential of Linear layers and Tanh or ReLU. Needs torch."""
+        return self.put_skill(
+            name, specs.torch_sequential_weights(module), observation, action, **manifest
+        )
+
+    @rpc("GetSkill")
+    def get_skill(self, name: str, version: int = 0, include_weights: bool = False):
+        """The skill version (0: the latest non-deprecated); with `include_weights` a
+        (SkillVersion, firl safetensors bytes) pair."""
+        r = self.skills.GetSkill(
+            pb.GetSkillRequest(name=name, version=version, include_weights=include_weights)
+        )
+        return (r.skill, r.weights) if include_weights else r.skill
+
+    @rpc("ListSkills")
+    def list_skills(self, labels: Mapping[str, str] | None = None) -> list[pb.SkillVersion]:
+        """The latest version of every skill (all pages), optionally only those with all of
+        `labels`."""
+        out, token = [], ""
+        while True:
+            r = self.skills.ListSkills(
+                pb.ListSkillsRequest(page_token=token, label_filter=dict(labels or {}))
+            )
+            out.extend(r.skills)
+            token = r.next_page_token
+            if not token:
+                return out
+
+    @rpc("ListSkillVersions")
+    def skill_versions(self, name: str) -> list[pb.SkillVersion]:
+        return list(self.skills.ListSkillVersions(pb.ListSkillVersionsRequest(name=name)).versions)
+
+    @rpc("DeprecateSkillVersion")
+    def deprecate_skill(self, name: str, version: int) -> pb.SkillVersion:
+        return self.skills.DeprecateSkillVersion(
+            pb.DeprecateSkillVersionRequest(name=name, version=version)
+        )
+
+    # ------------------------------------------------------------------ tasks
+
+    @rpc("CreateTask")
+    def create_task(
+        self,
+        name: str,
+        pool: Iterable,
+        *,
+        observation="minimal",
+        fit: pb.FitConfig | Mapping | None = None,
+        auto_refit: bool = False,
+        description: str = "",
+    ) -> pb.Task:
+        """Creates a task over `pool` (skill names following their latest version, (name,
+        version) pairs or SkillRefs). `observation` is what the controller reads: "minimal",
+        "full", feature names, or a maximum number of automatic features. `fit` a FitConfig
+        or its fields as a dict (e.g. {"seed": 1, "max_epochs": 500})."""
+        spec = pb.TaskSpec(
+            name=name,
+            description=description,
+            pool=[_skill_ref(e) for e in pool],
+            observation=_selection(observation),
+            fit=_fit_config(fit),
+            auto_refit=auto_refit,
+        )
+        return self.tasks.CreateTask(pb.CreateTaskRequest(spec=spec))
+
+    @rpc("GetTask")
+    def get_task(self, name: str) -> pb.Task:
+        return self.tasks.GetTask(pb.GetTaskRequest(name=name))
+
+    @rpc("ListTasks")
+    def list_tasks(self) -> list[pb.Task]:
+        out, token = [], ""
+        while True:
+            r = self.tasks.ListTasks(pb.ListTasksRequest(page_token=token))
+            out.extend(r.tasks)
+            token = r.next_page_token
+            if not token:
+                return out
+
+    @rpc("UpdatePool")
+    def update_pool(self, task: str, pool: Iterable) -> pb.Task:
+        return self.tasks.UpdatePool(
+            pb.UpdatePoolRequest(task=task, pool=[_skill_ref(e) for e in pool])
+        )
+
+    @rpc("GetController")
+    def get_controller(self, task: str, version: int = 0) -> pb.Controller:
+        return self.tasks.GetController(pb.GetControllerRequest(task=task, version=version))
+
+    # ------------------------------------------------------------------ demonstrations
+
+    @rpc("UploadDemonstration")
+    def upload_demonstration(
+        self,
+        task: str,
+        steps: Iterable,
+        *,
+        feature_names: Sequence[str] = (),
+        description: str = "",
+    ) -> pb.Demonstration:
+        """Uploads one demonstration of `task`: steps as firl.Step, dicts, or tuples
+        (observation, action, reward[, minimal[, features]]), sent after a header in chunks.
+        The server checks every step against the task's pool before storing anything."""
+        messages = [Step.of(s, k).message(k) for k, s in enumerate(steps)]
+        if not messages:
+            raise ValueError("steps: a demonstration needs at least one step")
+        per_step = max(1, messages[0].ByteSize())
+        chunk = max(1, DEMO_CHUNK_BYTES // per_step)
+        header = pb.DemoHeader(
+            task=task, feature_names=list(feature_names), description=description
+        )
+
+        def requests():
+            yield pb.UploadDemonstrationRequest(header=header)
+            for at in range(0, len(messages), chunk):
+                yield pb.UploadDemonstrationRequest(steps=messages[at : at + chunk])
+
+        return self.demos.UploadDemonstration(requests())
+
+    @rpc("ListDemonstrations")
+    def list_demonstrations(self, task: str) -> list[pb.Demonstration]:
+        return list(
+            self.demos.ListDemonstrations(pb.ListDemonstrationsRequest(task=task)).demonstrations
+        )
+
+    @rpc("DeleteDemonstration")
+    def delete_demonstration(self, task: str, demo_id: int) -> None:
+        self.demos.DeleteDemonstration(pb.DeleteDemonstrationRequest(task=task, id=demo_id))
+
+    # ------------------------------------------------------------------ fits
+
+    @rpc("StartFit")
+    def start_fit(self, task: str) -> pb.Job:
+        """Queues a fit of `task`'s controller; returns the job at once."""
+        return self.fits.StartFit(pb.StartFitRequest(task=task))
+
+    @rpc("GetJob")
+    def get_job(self, job_id: str) -> pb.Job:
+        return self.fits.GetJob(pb.GetJobRequest(id=job_id))
+
+    @rpc("ListJobs")
+    def list_jobs(self, task: str = "") -> list[pb.Job]:
+        return list(self.fits.ListJobs(pb.ListJobsRequest(task=task)).jobs)
+
+    @rpc("CancelJob")
+    def cancel_job(self, job_id: str) -> pb.Job:
+        return self.fits.CancelJob(pb.CancelJobRequest(id=job_id))
+
+    def watch(self, job_id: str, *, progress: bool = True, raise_on_failure: bool = True) -> pb.Job:
+        """Follows a job (WatchJob) to its end, with a tqdm bar over epochs when `progress`;
+        returns the final job, raising FitFailed if it did not succeed (unless told not to)."""
+        job = self.get_job(job_id)
+        bar = None
+        if progress:
+            from tqdm.auto import tqdm
+
+            task = self.get_task(job.task)
+            total = task.spec.fit.max_epochs if task.spec.HasField("fit") else 0
+            bar = tqdm(total=total or 2000, desc=f"fit {job.task}", unit="epoch", leave=True)
+        try:
+            updates = self.fits.WatchJob(pb.GetJobRequest(id=job_id))
+            for job in stream("WatchJob", updates):
+                if bar is not None:
+                    bar.n = job.epoch
+                    bar.set_postfix(loss=f"{job.loss:.3g}", state=pb.JobState.Name(job.state)[10:])
+                    bar.refresh()
+        finally:
+            if bar is not None:
+                if job.state == pb.JOB_STATE_SUCCEEDED:
+                    bar.total = job.epoch  # a fit may converge before max_epochs
+                    bar.n = job.epoch
+                    bar.refresh()
+                bar.close()
+        if job.state not in FINISHED:
+            raise FirlError(
+                grpc.StatusCode.UNAVAILABLE,
+                f"the watch of job {job_id} ended in state {pb.JobState.Name(job.state)}",
+                "WatchJob",
+            )
+        if raise_on_failure and job.state != pb.JOB_STATE_SUCCEEDED:
+            raise FitFailed(job)
+        return job
+
+    def fit(self, task: str, *, progress: bool = True, raise_on_failure: bool = True) -> pb.Job:
+        """Starts a fit of `task` and watches it to the end (see `watch`)."""
+        job = self.start_fit(task)
+        return self.watch(job.id, progress=progress, raise_on_failure=raise_on_failure)
+
+    # ------------------------------------------------------------------ acting
+
+    @rpc("Act")
+    def act(
+        self, task: str, observation, minimal=(), features=(), *, controller_version: int = 0
+    ) -> Decision:
+        """One stateless decision for a raw observation (what the pool's skills read)."""
+        r = self.acting.Act(
+            pb.ActRequest(
+                task=task,
+                controller_version=controller_version,
+                observation=observation_message(observation, minimal, features),
+            )
+        )
+        return Decision.from_message(r)
+
+    @rpc("ActBatch")
+    def act_batch(
+        self,
+        task: str,
+        observations: Sequence,
+        minimal: Sequence = (),
+        *,
+        controller_version: int = 0,
+    ) -> list[Decision]:
+        """Decisions for many observations at once; `minimal[k]` goes with `observations[k]`."""
+        if minimal and len(minimal) != len(observations):
+            raise ValueError(
+                f"minimal: {len(minimal)} minimal observations for {len(observations)} observations"
+            )
+        messages = [
+            observation_message(o, minimal[k] if minimal else ())
+            for k, o in enumerate(observations)
+        ]
+        r = self.acting.ActBatch(
+            pb.ActBatchRequest(
+                task=task, controller_version=controller_version, observations=messages
+            )
+        )
+        return [Decision.from_message(a) for a in r.actions]
+
+    def session(self, task: str) -> ActSession:
+        """An ActStream session on `task`: one decision per step, episodes marked by
+        `episode_start` (the server switches controller only there). Close it when done."""
+        return ActSession(self.acting, task)

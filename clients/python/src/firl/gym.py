@@ -1,0 +1,200 @@
+"""Agent: plays any gymnasium environment with a task's fitted controller through one
+ActStream, and `play` runs seeded episodes with it.
+
+Each step sends the environment's observation as the pool's skills read it (for the MiniGrid
+kinds obs["image"] flattened in C order, 147 values and nothing else: the server's session
+keeps any history the skills need; for `box` skills the observation flattened in C order),
+the minimal observation s^m from a function you give, and optionally named features.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .records import Decision
+
+# (env, obs, info) -> values; env is the environment as given (use env.unwrapped for its state).
+ObservationFn = Callable[[object, object, dict], Sequence[float]]
+
+
+def flat_observation(env, obs, info=None) -> np.ndarray:
+    """A Box observation flattened in C order."""
+    if isinstance(obs, dict):
+        raise TypeError(
+            f"observation: the environment gives a Dict observation (keys {sorted(obs)}); "
+            "pass encode= to say which values the skills read"
+        )
+    return np.asarray(obs, dtype=np.float32).reshape(-1)
+
+
+def minigrid_image(env, obs, info=None) -> np.ndarray:
+    """MiniGrid's obs["image"] flattened in C order (147 values)."""
+    img = np.asarray(obs["image"] if isinstance(obs, dict) else obs)
+    if img.size != 147:
+        raise ValueError(f"observation: a MiniGrid image has 147 values, got shape {img.shape}")
+    return img.reshape(-1)
+
+
+def encoder_for(kind: str) -> ObservationFn:
+    """How an environment's observation goes on the wire for skills of `kind`."""
+    if kind.startswith("minigrid-egocentric"):
+        return minigrid_image
+    if kind in ("", "box"):
+        return flat_observation
+    raise ValueError(f"kind: no default encoding for observation kind {kind!r}; pass encode=")
+
+
+def default_encoder(env, obs, info=None):
+    """Without a pool to ask: MiniGrid's image for dict observations with one, else flat."""
+    if isinstance(obs, dict) and "image" in obs:
+        return minigrid_image(env, obs, info)
+    return flat_observation(env, obs, info)
+
+
+def _reset_encoder(encode) -> None:
+    reset = getattr(encode, "reset", None)
+    if callable(reset):
+        reset()
+
+
+@dataclass
+class EpisodeResult:
+    seed: int | None
+    steps: int = 0
+    total_reward: float = 0.0
+    terminated: bool = False
+    truncated: bool = False
+    info: dict = field(default_factory=dict)
+    # The skill that chose each step's action.
+    skills: list[str] = field(default_factory=list)
+
+    @property
+    def success(self) -> bool:
+        """info["success"] when the environment reports it, else terminated with a positive
+        return."""
+        if "success" in self.info:
+            return bool(self.info["success"])
+        return self.terminated and self.total_reward > 0
+
+
+class Agent:
+    """A task's controller as a gymnasium agent.
+
+    `minimal(env, obs, info)` gives s^m (default: none), `features(env, obs, info)` the
+    named features (default: none), `encode(env, obs, info)` the observation values (default:
+    chosen by the kind of the task's first pool skill, asked from the server once). One
+    ActStream serves every episode until `close()`; call `reset()` after each env.reset so
+    the next step is sent as an episode start.
+    """
+
+    def __init__(
+        self,
+        client,
+        task: str,
+        *,
+        minimal: ObservationFn | None = None,
+        features: ObservationFn | None = None,
+        encode: ObservationFn | None = None,
+    ):
+        self.client = client
+        self.task = task
+        self._minimal = minimal
+        self._features = features
+        self._encode = encode
+        self._session = None
+        self._episode_start = True
+        self.last: Decision | None = None
+
+    def _encoder(self) -> ObservationFn:
+        if self._encode is None:
+            pool = self.client.get_task(self.task).spec.pool
+            if not pool:
+                raise ValueError(f"task {self.task!r} has an empty pool")
+            skill = self.client.get_skill(pool[0].name, pool[0].version)
+            self._encode = encoder_for(skill.observation.kind)
+        return self._encode
+
+    def reset(self) -> None:
+        """The next act() starts an episode."""
+        self._episode_start = True
+        if self._encode is not None:
+            _reset_encoder(self._encode)
+
+    def act(self, env, obs, info=None):
+        """The action for `obs`, ready for env.step (an index or a float32 array);
+        `self.last` holds the whole decision (skill, weights, controller version)."""
+        info = info or {}
+        encode = self._encoder()
+        if self._session is None:
+            self._session = self.client.session(self.task)
+        decision = self._session.step(
+            encode(env, obs, info),
+            self._minimal(env, obs, info) if self._minimal else (),
+            self._features(env, obs, info) if self._features else (),
+            episode_start=self._episode_start,
+        )
+        self._episode_start = False
+        self.last = decision
+        return decision.env_action
+
+    def run_episode(
+        self, env, seed: int | None = None, max_steps: int | None = None
+    ) -> EpisodeResult:
+        """One episode from env.reset(seed=seed) to its end (or `max_steps`)."""
+        obs, info = env.reset(seed=seed)
+        self.reset()
+        result = EpisodeResult(seed=seed, info=dict(info))
+        while max_steps is None or result.steps < max_steps:
+            action = self.act(env, obs, info)
+            result.skills.append(self.last.skill)
+            obs, reward, terminated, truncated, info = env.step(action)
+            result.steps += 1
+            result.total_reward += float(reward)
+            result.terminated, result.truncated, result.info = terminated, truncated, dict(info)
+            if terminated or truncated:
+                break
+        return result
+
+    def close(self) -> None:
+        if self._session is not None:
+            self._session.close()
+            self._session = None
+
+    def __enter__(self) -> Agent:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def play(
+    env,
+    agent: Agent,
+    seeds: Iterable[int],
+    *,
+    max_steps: int | None = None,
+    progress: bool = False,
+) -> list[EpisodeResult]:
+    """Plays one episode per seed with `agent` (one ActStream for all); with `progress` a
+    tqdm bar showing the success rate so far."""
+    seeds = list(seeds)
+    results = []
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(seeds), desc=f"episodes {agent.task}", unit="ep")
+    try:
+        for seed in seeds:
+            results.append(agent.run_episode(env, seed, max_steps))
+            if bar is not None:
+                bar.update(1)
+                wins = sum(r.success for r in results)
+                bar.set_postfix(success=f"{wins / len(results):.1%}")
+    finally:
+        if bar is not None:
+            bar.close()
+    return results

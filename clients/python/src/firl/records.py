@@ -1,0 +1,121 @@
+"""Plain values the client hands back and takes: demonstration steps and acting decisions."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .v1_stubs import pb
+
+
+def floats(values, what: str) -> list[float]:
+    """`values` flattened in C order as Python floats, refusing non-finite values (naming
+    `what`), as the wire's repeated float fields take them."""
+    array = np.asarray(values, dtype=np.float32).reshape(-1)
+    if not np.all(np.isfinite(array)):
+        k = int(np.flatnonzero(~np.isfinite(array))[0])
+        raise ValueError(f"{what}[{k}]: {array[k]} is not a finite number")
+    return array.tolist()
+
+
+@dataclass
+class Step:
+    """One demonstration step: what was observed before acting, the action taken and the
+    reward it earned. `action` is an index for discrete skills or a sequence of floats for
+    continuous ones; `observation` is what the pool's skills read (raw); `minimal` the
+    minimal observation s^m; `features` named features (names in the upload's header)."""
+
+    observation: Sequence[float]
+    action: int | Sequence[float]
+    reward: float = 0.0
+    minimal: Sequence[float] = ()
+    features: Sequence[float] = ()
+
+    @classmethod
+    def of(cls, step, k: int = 0) -> Step:
+        """A Step from a Step, a dict with those keys, or a tuple (observation, action,
+        reward[, minimal[, features]])."""
+        if isinstance(step, Step):
+            return step
+        if isinstance(step, dict):
+            return cls(**step)
+        if isinstance(step, (tuple, list)) and 2 <= len(step) <= 5:
+            return cls(*step)
+        raise TypeError(
+            f"steps[{k}]: expected a Step, a dict or a tuple (observation, action, reward"
+            f"[, minimal[, features]]), got {type(step).__name__}"
+        )
+
+    def message(self, k: int = 0):
+        prefix = f"steps[{k}]"
+        if isinstance(self.action, (int, np.integer)):
+            if self.action < 0:
+                raise ValueError(f"{prefix}.action: {self.action} is negative")
+            action, continuous = int(self.action), []
+        else:
+            action, continuous = 0, floats(self.action, f"{prefix}.continuous_action")
+        return pb.DemoStep(
+            observation=floats(self.observation, f"{prefix}.observation"),
+            minimal=floats(self.minimal, f"{prefix}.minimal"),
+            features=floats(self.features, f"{prefix}.features"),
+            action=action,
+            continuous_action=continuous,
+            reward=float(self.reward),
+        )
+
+
+@dataclass(frozen=True)
+class Decision:
+    """The service's answer to one observation: the action (an index, or the values in
+    `continuous_action` for continuous skills), the skill that chose it and the controller's
+    weights over the pool."""
+
+    action: int
+    continuous_action: tuple[float, ...]
+    skill: str
+    skill_version: int
+    weights: tuple[float, ...]
+    controller_version: int
+
+    @classmethod
+    def from_message(cls, r) -> Decision:
+        return cls(
+            action=r.action,
+            continuous_action=tuple(r.continuous_action),
+            skill=r.skill.name,
+            skill_version=r.skill.version,
+            weights=tuple(r.weights),
+            controller_version=r.controller_version,
+        )
+
+    @property
+    def env_action(self):
+        """What to pass to a gymnasium env's step(): the index, or a float32 array."""
+        if self.continuous_action:
+            return np.asarray(self.continuous_action, dtype=np.float32)
+        return self.action
+
+
+def observation_message(observation, minimal=(), features=()):
+    return pb.Observation(
+        observation=floats(observation, "observation"),
+        minimal=floats(minimal, "minimal"),
+        features=floats(features, "features"),
+    )
+
+
+@dataclass
+class Recording:
+    """One recorded episode: its steps (ready to upload) and how it ended."""
+
+    steps: list[Step] = field(default_factory=list)
+    seed: int | None = None
+    total_reward: float = 0.0
+    terminated: bool = False
+    truncated: bool = False
+    info: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.steps)
