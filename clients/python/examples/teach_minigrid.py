@@ -60,6 +60,12 @@ def arguments(argv=None):
     p.add_argument("--fit-seed", type=int, default=0, help="seed of the controller fit (default 0)")
     p.add_argument("--task", help="task name (default: teach-minigrid-<order>, numbered if taken)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument(
+        "--min-success",
+        type=float,
+        default=0.0,
+        help="exit with status 1 when the success rate is below this (CI's check; default 0)",
+    )
     return p.parse_args(argv)
 
 
@@ -166,6 +172,8 @@ def main(argv=None) -> float:
         f"success: {wins}/{len(results)} held-out episodes ({100 * rate:.1f}%, "
         f"95% interval {100 * low:.1f}–{100 * high:.1f}%), {len(order)} doors"
     )
+    if rate < args.min_success:
+        sys.exit(f"error: success rate {rate:.3f} is below --min-success {args.min_success}")
     return rate
 
 

@@ -130,3 +130,21 @@ def test_act_stream_session_answers_each_step_and_reports_errors(client, nets):
             session.step([0.0] * 5, [1.0], episode_start=True)
         assert e.value.code_name == "INVALID_ARGUMENT" and e.value.method == "ActStream"
         assert "observation" in e.value.message
+
+
+def test_a_cancelled_fit_raises_fit_failed(client, box_task):
+    # A learning rate this small never converges: the fit runs until it is cancelled.
+    client.create_task(
+        "box-slow", ["box-left", "box-mlp"], fit={"learning_rate": 1e-9, "max_epochs": 10_000_000}
+    )
+    steps = [([0.1, 0.2, 0.3, 0.4], 0, 1.0, [0.0])]
+    client.upload_demonstration("box-slow", steps)
+    job = client.start_fit("box-slow")
+    cancelled = client.cancel_job(job.id)
+    assert cancelled.state == firl.pb.JOB_STATE_CANCELLED
+    with pytest.raises(firl.FitFailed) as e:
+        client.watch(job.id, progress=False)
+    assert e.value.job.state == firl.pb.JOB_STATE_CANCELLED
+    assert "ended JOB_STATE_CANCELLED" in str(e.value)
+    assert client.watch(job.id, progress=False, raise_on_failure=False).id == job.id
+    assert client.get_task("box-slow").controller_version == 0

@@ -8,6 +8,8 @@ from typing import TypeVar
 
 import grpc
 
+from .v1_stubs import pb
+
 T = TypeVar("T")
 
 
@@ -42,8 +44,6 @@ class FitFailed(Exception):
 
     def __init__(self, job):
         self.job = job
-        from .v1_stubs import pb
-
         state = pb.JobState.Name(job.state)
         reason = f": {job.error}" if job.error else ""
         super().__init__(f"fit job {job.id} of task {job.task!r} ended {state}{reason}")
