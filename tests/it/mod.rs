@@ -17,6 +17,7 @@ mod reproduce;
 mod sb3;
 mod serve;
 mod service;
+mod sessions;
 mod shutdown;
 mod tls;
 mod trust;
