@@ -4,9 +4,11 @@
 Against a running `firl serve` (its built-in pool of six door skills): creates a task over
 that pool, records one demonstration on the real Farama Minigrid with the scripted
 demonstrator, uploads it, fits the controller on the server (progress bar), then plays N
-held-out episodes (seeds the demonstration did not use) through one ActStream, sending only
-MiniGrid's 147 image values (and s^m, the target doors' open flags), and prints the success
-rate.
+held-out episodes (seeds the demonstration did not use) through one ActStream, and prints the
+success rate. It sends only what the environment gives: MiniGrid's 147 image values a step
+(and s^m, the target doors' open flags), in the demonstration and in play; the server
+computes the door memory and unseen-cell counts its pool reads. With --client-record it
+sends the client-side record instead (175 values a step, from the env's true pose).
 
     firl serve &                                   # or: cargo run --release -- serve
     python clients/python/examples/teach_minigrid.py --episodes 500
@@ -59,6 +61,12 @@ def arguments(argv=None):
     )
     p.add_argument("--fit-seed", type=int, default=0, help="seed of the controller fit (default 0)")
     p.add_argument("--task", help="task name (default: teach-minigrid-<order>, numbered if taken)")
+    p.add_argument(
+        "--client-record",
+        action="store_true",
+        help="send the door memory and unseen-cell counts computed here from the env's pose "
+        "(175 values a step) instead of the 147 image values alone",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument(
         "--min-success",
@@ -101,11 +109,17 @@ def create_task(client: firl.Client, name: str | None, order, pool, fit_seed: in
     sys.exit(f"error: no free task name {base}-N")
 
 
-def record_demonstration(env, seed: int) -> firl.Recording:
+def encoder(client_record: bool):
+    """What a step sends: the 147 image values (the server computes the rest), or with
+    `client_record` the image followed by the client-side record."""
+    return fm.MinigridObservation(memory=True) if client_record else fm.image
+
+
+def record_demonstration(env, seed: int, client_record: bool) -> firl.Recording:
     """One demonstration by the scripted demonstrator, on the first solvable seed from `seed`.
-    Its steps carry the raw door memory and unseen-cell counts after the image, so it serves
-    pools whose skills read them as well as the memoryless one."""
-    recorder = firl.Recorder(env, encode=fm.MinigridObservation(memory=True), minimal=fm.minimal)
+    Whatever its steps send, the stored demonstration has the door memory and unseen-cell
+    counts, so it serves any of the built-in pools."""
+    recorder = firl.Recorder(env, encode=encoder(client_record), minimal=fm.minimal)
     for s in range(seed, seed + 1000):
         env.reset(seed=s)
         if fm.solvable(env):
@@ -137,15 +151,19 @@ def main(argv=None) -> float:
         task = create_task(client, args.task, order, pool, args.fit_seed)
         print(f"created task {task!r} over the server's pool: {', '.join(pool)}")
 
-        demo = record_demonstration(env, args.demo_seed)
+        demo = record_demonstration(env, args.demo_seed, args.client_record)
         print(
             f"recorded a demonstration with the scripted demonstrator: seed {demo.seed}, "
             f"{len(demo)} steps, return {demo.total_reward:g}"
         )
         uploaded = client.upload_demonstration(
-            task, demo.steps, description=f"scripted demonstrator, Minigrid reset seed {demo.seed}"
+            task,
+            demo.steps,
+            description=f"scripted demonstrator, Minigrid reset seed {demo.seed}",
+            grid_size=demo.grid_size,
         )
-        print(f"uploaded demonstration {uploaded.id} ({uploaded.steps} steps)")
+        sent = len(demo.steps[0].observation)
+        print(f"uploaded demonstration {uploaded.id} ({uploaded.steps} steps, {sent} values each)")
 
         job = client.fit(task, progress=not args.no_progress)
         print(
@@ -157,7 +175,8 @@ def main(argv=None) -> float:
         if demo.seed in seeds:
             sys.exit(f"error: the demonstration's seed {demo.seed} is among the held-out seeds")
         started = time.perf_counter()
-        with firl.Agent(client, task, minimal=fm.minimal) as agent:
+        agent = firl.Agent(client, task, minimal=fm.minimal, encode=encoder(args.client_record))
+        with agent:
             results = firl.play(env, agent, seeds, progress=not args.no_progress)
         took = time.perf_counter() - started
     wins = sum(r.success for r in results)
@@ -166,7 +185,7 @@ def main(argv=None) -> float:
     rate = wins / max(1, len(results))
     print(
         f"played {len(results)} held-out episodes through ActStream ({steps} steps, "
-        f"{steps / took:.0f} steps/s, 147 image values per step)"
+        f"{steps / took:.0f} steps/s, {sent} values per step)"
     )
     print(
         f"success: {wins}/{len(results)} held-out episodes ({100 * rate:.1f}%, "

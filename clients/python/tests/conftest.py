@@ -12,11 +12,13 @@ import subprocess
 import time
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
 import box_skills
 import firl
+import firl.minigrid as fm
 from firl import skills
 
 REPO = Path(__file__).resolve().parents[3]
@@ -139,3 +141,38 @@ def box_task(server, nets):
         demo = c.upload_demonstration("box-task", steps, description="two phases")
         job = c.fit("box-task", progress=False)
     return {"demo": demo, "job": job}
+
+
+def builtin_pool(client) -> list[str]:
+    return [s.name for s in client.list_skills(labels={"source": "builtin"})]
+
+
+def first_solvable_seed(env) -> int:
+    for seed in range(1000):
+        env.reset(seed=seed)
+        if fm.solvable(env):
+            return seed
+    raise AssertionError("no solvable OpenDoors episode among seeds 0..999")
+
+
+def fitted_door_task(client, name: str, *, size: int = 9, encode=None) -> dict:
+    """A 3-door task over the built-in pool fitted from one scripted demonstration, recorded
+    on a size×size OpenDoors grid (the first solvable seed from 0) with `encode` (default:
+    the 147 image values alone)."""
+    client.create_task(name, builtin_pool(client), observation="minimal", fit={"seed": 0})
+    env = gym.make(fm.ENV_ID, size=size)
+    seed = first_solvable_seed(env)
+    recorder = firl.Recorder(env, encode=encode, minimal=fm.minimal)
+    recording = recorder.record(fm.Demonstrator(), seed=seed)
+    assert recording.info["success"] and recording.total_reward == 3
+    uploaded = recorder.upload(client, name)
+    job = client.fit(name, progress=False)
+    return {"name": name, "recording": recording, "uploaded": uploaded, "job": job}
+
+
+@pytest.fixture(scope="session")
+def minigrid_task(server):
+    """A 3-door task over the built-in (unseen-cell) pool, fitted from one scripted
+    demonstration whose steps carry only the 147 image values."""
+    with server.client(token=None) as c:
+        return fitted_door_task(c, "minigrid-3")

@@ -39,7 +39,10 @@ def test_lists_the_builtin_pool_and_filters_by_label(client, box_task):
         "box-left",
         "box-mlp",
     }
-    assert client.get_skill("open-red").observation.kind == "minigrid-egocentric"
+    # `firl serve` seeds the unseen-cell pool by default.
+    open_red = client.get_skill("open-red")
+    assert open_red.observation.kind == "minigrid-egocentric+door-memory+unseen-cells"
+    assert open_red.labels["pool"] == "unseen-cells"
     assert "box-task" in {t.spec.name for t in client.list_tasks()}
 
 

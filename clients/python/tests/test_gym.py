@@ -103,40 +103,25 @@ def test_prompt_policy_reads_actions_by_name_prefix_or_index():
     assert policy(env, None, {}) == 0
 
 
-@pytest.fixture(scope="module")
-def minigrid_task(server):
-    """A 3-door task over the built-in pool, fitted from one scripted demonstration."""
-    with server.client(token=None) as c:
-        pool = [s.name for s in c.list_skills(labels={"source": "builtin"})]
-        c.create_task("minigrid-3", pool, observation="minimal", fit={"seed": 0})
-        env = gym.make(fm.ENV_ID)
-        recorder = firl.Recorder(
-            env, encode=fm.MinigridObservation(memory=True), minimal=fm.minimal
-        )
-        demo = recorder.record(fm.Demonstrator(), seed=0)
-        assert demo.info["success"] and demo.total_reward == 3
-        assert len(demo.steps[0].observation) == 175  # image, door memory, unseen counts
-        recorder.upload(c, "minigrid-3")
-        c.fit("minigrid-3", progress=False)
-    return "minigrid-3"
-
-
 def test_agent_plays_minigrid_sending_only_the_image(client, minigrid_task, monkeypatch):
     sent = []
     step = acting.ActSession.step
 
-    def spy(self, observation, minimal=(), features=(), *, episode_start=False):
-        sent.append((len(np.asarray(observation).reshape(-1)), list(minimal), episode_start))
-        return step(self, observation, minimal, features, episode_start=episode_start)
+    def spy(self, observation, minimal=(), features=(), **kwargs):
+        n = len(np.asarray(observation).reshape(-1))
+        sent.append((n, list(minimal), kwargs["episode_start"], kwargs["grid_size"]))
+        return step(self, observation, minimal, features, **kwargs)
 
     monkeypatch.setattr(acting.ActSession, "step", spy)
     env = gym.make(fm.ENV_ID)
-    with firl.Agent(client, minigrid_task, minimal=fm.minimal) as agent:
+    with firl.Agent(client, minigrid_task["name"], minimal=fm.minimal) as agent:
         results = firl.play(env, agent, seeds=range(1_000_000, 1_000_030))
-    assert {n for n, _, _ in sent} == {147}
-    assert sum(start for _, _, start in sent) == 30
-    assert all(len(m) == 3 for _, m, _ in sent)
+    assert {n for n, *_ in sent} == {147}
+    # The grid side goes with each episode's first step only.
+    assert [grid for _, _, start, grid in sent if start] == [9] * 30
+    assert {grid for _, _, start, grid in sent if not start} == {0}
+    assert all(len(m) == 3 for _, m, _, _ in sent)
     wins = sum(r.success for r in results)
-    # The memoryless pool measured 90% on 500 episodes (README "Python client").
-    assert wins >= 21, f"{wins}/30 successes"
+    # The unseen-cell pool measured 96.4% on 500 episodes (README "Python client").
+    assert wins >= 26, f"{wins}/30 successes"
     assert all(r.steps <= 28 for r in results)

@@ -5,17 +5,18 @@
     task = client.create_task("my-task", ["open-red", "open-blue"], observation="minimal")
 
 `Client` has typed helpers for every firl.v1 service; `Agent` and `play` run gymnasium
-environments through ActStream; `Recorder` turns episodes into demonstrations;
+environments through ActStream (`ActSession`) or unary Act calls chaining the server's
+session state (`UnarySession`); `Recorder` turns episodes into demonstrations;
 `firl.skills` builds skill specs and weights; `firl.minigrid` is firl's OpenDoors task on
 Farama Minigrid with a scripted demonstrator. Errors are `FirlError` (status code and the
 server's message).
 """
 
 from . import skills
-from .acting import ActSession
+from .acting import ActSession, UnarySession
 from .client import Client
 from .errors import FirlError, FitFailed
-from .gym import Agent, EpisodeResult, play
+from .gym import Agent, EpisodeResult, grid_size_of, play
 from .recorder import Recorder, prompt_policy
 from .records import Decision, Recording, Step
 from .v1_stubs import pb
@@ -31,6 +32,8 @@ __all__ = [
     "Recorder",
     "Recording",
     "Step",
+    "UnarySession",
+    "grid_size_of",
     "pb",
     "play",
     "prompt_policy",

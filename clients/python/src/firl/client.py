@@ -11,10 +11,10 @@ from pathlib import Path
 import grpc
 
 from . import skills as specs
-from .acting import ActSession
+from .acting import ActSession, UnarySession
 from .channel import open_channel
 from .errors import FirlError, FitFailed, rpc, stream
-from .records import Decision, Step, observation_message
+from .records import Decision, Step, count, observation_message
 from .v1_stubs import pb
 from .v1_stubs import rpc as stubs
 
@@ -288,17 +288,24 @@ class Client:
         *,
         feature_names: Sequence[str] = (),
         description: str = "",
+        grid_size: int = 0,
     ) -> pb.Demonstration:
         """Uploads one demonstration of `task`: steps as firl.Step, dicts, or tuples
         (observation, action, reward[, minimal[, features]]), sent after a header in chunks.
-        The server checks every step against the task's pool before storing anything."""
+        The server checks every step against the task's pool before storing anything. MiniGrid
+        steps may carry just the 147 image values when the steps are one episode from its
+        reset: the server computes their door memory and unseen-cell counts, in a grid of
+        side `grid_size` (0: 9)."""
         messages = [Step.of(s, k).message(k) for k, s in enumerate(steps)]
         if not messages:
             raise ValueError("steps: a demonstration needs at least one step")
         per_step = max(1, messages[0].ByteSize())
         chunk = max(1, DEMO_CHUNK_BYTES // per_step)
         header = pb.DemoHeader(
-            task=task, feature_names=list(feature_names), description=description
+            task=task,
+            feature_names=list(feature_names),
+            description=description,
+            grid_size=count(grid_size, "grid_size"),
         )
 
         def requests():
@@ -381,17 +388,33 @@ class Client:
 
     @rpc("Act")
     def act(
-        self, task: str, observation, minimal=(), features=(), *, controller_version: int = 0
+        self,
+        task: str,
+        observation,
+        minimal=(),
+        features=(),
+        *,
+        controller_version: int = 0,
+        session_state: bytes = b"",
+        grid_size: int = 0,
+        executed_action: int | None = None,
     ) -> Decision:
-        """One stateless decision for a raw observation (what the pool's skills read)."""
-        r = self.acting.Act(
-            pb.ActRequest(
-                task=task,
-                controller_version=controller_version,
-                observation=observation_message(observation, minimal, features),
-            )
+        """One decision for a raw observation (what the pool's skills read). Act keeps
+        nothing between calls: for pools whose skills read the door memory or unseen cells, a
+        client sending only the 147 image values passes the previous step's
+        `Decision.session_state` (empty: this step starts an episode, in a grid of side
+        `grid_size`, 0: 9) and, when it executed another action than the one returned then,
+        `executed_action`. `firl.UnarySession` chains them."""
+        request = pb.ActRequest(
+            task=task,
+            controller_version=count(controller_version, "controller_version"),
+            observation=observation_message(observation, minimal, features),
+            session_state=bytes(session_state),
+            grid_size=count(grid_size, "grid_size"),
         )
-        return Decision.from_message(r)
+        if executed_action is not None:
+            request.executed_action = count(executed_action, "executed_action")
+        return Decision.from_message(self.acting.Act(request))
 
     @rpc("ActBatch")
     def act_batch(
@@ -422,3 +445,8 @@ class Client:
         """An ActStream session on `task`: one decision per step, episodes marked by
         `episode_start` (the server switches controller only there). Close it when done."""
         return ActSession(self.acting, task)
+
+    def unary_session(self, task: str, controller_version: int = 0) -> UnarySession:
+        """Episodes on `task` over unary Act calls chaining `session_state`, with the same
+        `step()` as `session()`: for callers that cannot hold a stream open."""
+        return UnarySession(self, task, controller_version)

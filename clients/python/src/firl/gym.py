@@ -1,10 +1,11 @@
 """Agent: plays any gymnasium environment with a task's fitted controller through one
-ActStream, and `play` runs seeded episodes with it.
+ActStream (or unary Act calls), and `play` runs seeded episodes with it.
 
 Each step sends the environment's observation as the pool's skills read it (for the MiniGrid
 kinds obs["image"] flattened in C order, 147 values and nothing else: the server's session
-keeps any history the skills need; for `box` skills the observation flattened in C order),
-the minimal observation s^m from a function you give, and optionally named features.
+computes the door memory and unseen-cell counts of skills that read them, given the grid
+side at each episode's start; for `box` skills the observation flattened in C order), the
+minimal observation s^m from a function you give, and optionally named features.
 """
 
 from __future__ import annotations
@@ -54,6 +55,20 @@ def default_encoder(env, obs, info=None):
     return flat_observation(env, obs, info)
 
 
+def grid_size_of(env) -> int:
+    """The grid side a server session needs for the unseen-cell counts: for environments with
+    an integer `width` (Minigrid's, walls included) that width, or the larger side of a
+    non-square grid (the server's record assumes a square room); else 0 (the server's 9)."""
+    base = getattr(env, "unwrapped", env)
+    width = getattr(base, "width", None)
+    if isinstance(width, bool) or not isinstance(width, (int, np.integer)):
+        return 0
+    height = getattr(base, "height", width)
+    if isinstance(height, bool) or not isinstance(height, (int, np.integer)):
+        height = width
+    return int(max(width, height))
+
+
 def _reset_encoder(encode) -> None:
     reset = getattr(encode, "reset", None)
     if callable(reset):
@@ -86,8 +101,11 @@ class Agent:
     `minimal(env, obs, info)` gives s^m (default: none), `features(env, obs, info)` the
     named features (default: none), `encode(env, obs, info)` the observation values (default:
     chosen by the kind of the task's first pool skill, asked from the server once). One
-    ActStream serves every episode until `close()`; call `reset()` after each env.reset so
-    the next step is sent as an episode start.
+    ActStream serves every episode until `close()` (with `unary`, one Act call per step,
+    chaining `session_state`); call `reset()` after each env.reset so the next step is sent
+    as an episode start, with the grid side (`grid_size`, default `grid_size_of(env)`). When
+    the environment is stepped with another action than `act()` returned (a person took
+    over), say so with `override(action)` before the next `act()`.
     """
 
     def __init__(
@@ -98,14 +116,19 @@ class Agent:
         minimal: ObservationFn | None = None,
         features: ObservationFn | None = None,
         encode: ObservationFn | None = None,
+        grid_size: int | None = None,
+        unary: bool = False,
     ):
         self.client = client
         self.task = task
         self._minimal = minimal
         self._features = features
         self._encode = encode
+        self._grid_size = grid_size
+        self._unary = unary
         self._session = None
         self._episode_start = True
+        self._executed: int | None = None
         self.last: Decision | None = None
 
     def _encoder(self) -> ObservationFn:
@@ -120,8 +143,19 @@ class Agent:
     def reset(self) -> None:
         """The next act() starts an episode."""
         self._episode_start = True
+        self._executed = None
         if self._encode is not None:
             _reset_encoder(self._encode)
+
+    def override(self, action) -> None:
+        """The environment was stepped with `action` (a discrete index) instead of what the
+        last act() returned: the next act() tells the server, whose session rebuilds the
+        agent's pose from the actions executed."""
+        if self.last is None or self._episode_start:
+            raise RuntimeError("override: no act() in this episode to override")
+        if isinstance(action, bool) or not isinstance(action, (int, np.integer)):
+            raise TypeError(f"action: override takes a discrete action index, got {action!r}")
+        self._executed = None if int(action) == self.last.action else int(action)
 
     def act(self, env, obs, info=None):
         """The action for `obs`, ready for env.step (an index or a float32 array);
@@ -129,27 +163,45 @@ class Agent:
         info = info or {}
         encode = self._encoder()
         if self._session is None:
-            self._session = self.client.session(self.task)
+            if self._unary:
+                self._session = self.client.unary_session(self.task)
+            else:
+                self._session = self.client.session(self.task)
+        grid_size = self._grid_size if self._grid_size is not None else grid_size_of(env)
         decision = self._session.step(
             encode(env, obs, info),
             self._minimal(env, obs, info) if self._minimal else (),
             self._features(env, obs, info) if self._features else (),
             episode_start=self._episode_start,
+            grid_size=grid_size if self._episode_start else 0,
+            executed_action=self._executed,
         )
         self._episode_start = False
+        self._executed = None
         self.last = decision
         return decision.env_action
 
     def run_episode(
-        self, env, seed: int | None = None, max_steps: int | None = None
+        self,
+        env,
+        seed: int | None = None,
+        max_steps: int | None = None,
+        takeover: Callable[[object, object, dict, Decision], object] | None = None,
     ) -> EpisodeResult:
-        """One episode from env.reset(seed=seed) to its end (or `max_steps`)."""
+        """One episode from env.reset(seed=seed) to its end (or `max_steps`). `takeover(env,
+        obs, info, decision)` may return another action to execute instead (None: the
+        agent's); the server is told (see `override`)."""
         obs, info = env.reset(seed=seed)
         self.reset()
         result = EpisodeResult(seed=seed, info=dict(info))
         while max_steps is None or result.steps < max_steps:
             action = self.act(env, obs, info)
             result.skills.append(self.last.skill)
+            if takeover is not None:
+                taken = takeover(env, obs, info, self.last)
+                if taken is not None:
+                    self.override(taken)
+                    action = taken
             obs, reward, terminated, truncated, info = env.step(action)
             result.steps += 1
             result.total_reward += float(reward)

@@ -8,7 +8,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from .gym import ObservationFn, _reset_encoder, default_encoder
+from .gym import ObservationFn, _reset_encoder, default_encoder, grid_size_of
 from .records import Recording, Step
 
 # (env, obs, info) -> action
@@ -19,11 +19,13 @@ class Recorder:
     """Records the episodes played on `env`.
 
     Each step keeps what was observed before acting (`encode(env, obs, info)`: by default
-    MiniGrid's 147 image values for dict observations with an image, else the flattened
-    observation), the minimal observation (`minimal(env, obs, info)`) and features
-    (`features(env, obs, info)`, named by `feature_names`), the action and the reward it
-    earned. An encoder with a `reset()` method (e.g. firl.minigrid.MinigridObservation) is
-    reset at every episode start.
+    MiniGrid's 147 image values for dict observations with an image, which is all the server
+    needs: it computes the door memory and unseen-cell counts at upload, in the grid side
+    recorded from the env; else the flattened observation), the minimal observation
+    (`minimal(env, obs, info)`) and features (`features(env, obs, info)`, named by
+    `feature_names`), the action and the reward it earned. An encoder with a `reset()` method
+    (e.g. firl.minigrid.MinigridObservation(memory=True), which records the client-side
+    record instead) is reset at every episode start.
     """
 
     def __init__(
@@ -47,7 +49,9 @@ class Recorder:
         """Starts a new recording; returns env.reset's (obs, info)."""
         self._obs, self._info = self.env.reset(seed=seed, options=options)
         _reset_encoder(self.encode)
-        self.recording = Recording(seed=seed, info=dict(self._info))
+        self.recording = Recording(
+            seed=seed, info=dict(self._info), grid_size=grid_size_of(self.env)
+        )
         self._encoded = self._observe(self._obs, self._info)
         return self._obs, self._info
 
@@ -94,14 +98,19 @@ class Recorder:
         return self.recording
 
     def upload(self, client, task: str, recording: Recording | None = None, description: str = ""):
-        """Uploads `recording` (default: the latest) as a demonstration of `task`."""
+        """Uploads `recording` (default: the latest) as a demonstration of `task`, with the
+        grid side it was played in."""
         recording = recording or self.recording
         if recording is None or not recording.steps:
             raise ValueError("recording: nothing recorded yet")
         if not description:
             description = f"recorded with firl.Recorder, reset seed {recording.seed}"
         return client.upload_demonstration(
-            task, recording.steps, feature_names=self.feature_names, description=description
+            task,
+            recording.steps,
+            feature_names=self.feature_names,
+            description=description,
+            grid_size=recording.grid_size,
         )
 
 

@@ -70,7 +70,9 @@ class Step:
 class Decision:
     """The service's answer to one observation: the action (an index, or the values in
     `continuous_action` for continuous skills), the skill that chose it and the controller's
-    weights over the pool."""
+    weights over the pool. `session_state` (unary Act only, for pools whose skills read the
+    door memory or unseen cells): the episode's record after this step, opaque, to send with
+    the next step (firl.UnarySession does)."""
 
     action: int
     continuous_action: tuple[float, ...]
@@ -78,6 +80,7 @@ class Decision:
     skill_version: int
     weights: tuple[float, ...]
     controller_version: int
+    session_state: bytes = b""
 
     @classmethod
     def from_message(cls, r) -> Decision:
@@ -88,6 +91,7 @@ class Decision:
             skill_version=r.skill.version,
             weights=tuple(r.weights),
             controller_version=r.controller_version,
+            session_state=bytes(r.session_state),
         )
 
     @property
@@ -96,6 +100,15 @@ class Decision:
         if self.continuous_action:
             return np.asarray(self.continuous_action, dtype=np.float32)
         return self.action
+
+
+def count(value, what: str) -> int:
+    """A non-negative whole number for a uint32 field, refusing anything else (naming `what`)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{what}: expected a whole number, got {value!r}")
+    if not 0 <= value < 1 << 32:
+        raise ValueError(f"{what}: {value} is outside 0..{(1 << 32) - 1}")
+    return int(value)
 
 
 def observation_message(observation, minimal=(), features=()):
@@ -116,6 +129,9 @@ class Recording:
     terminated: bool = False
     truncated: bool = False
     info: dict = field(default_factory=dict)
+    # The MiniGrid grid side the episode was played in (0: not a MiniGrid env), sent with the
+    # upload so the server can compute the record of steps that carry only the image.
+    grid_size: int = 0
 
     def __len__(self) -> int:
         return len(self.steps)

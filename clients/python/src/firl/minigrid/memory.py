@@ -1,12 +1,14 @@
 """What a Minigrid client sends the service.
 
 `image` is MiniGrid's observation as the service reads it: obs["image"] flattened in C order,
-147 values. That is all an ActStream session needs: the server keeps the door memory and the
-unseen cells of skills that read them. `MinigridObservation(memory=True)` adds the raw door
-memory (24 values) and unseen-cell counts (4) after the image, computed from the image and
-the agent's pose by the README's recipes ("Door memory", "Unseen cells") but unscaled, as the
-wire wants them: for a unary Act, or for demonstration steps that then serve skills reading
-the memory whether or not the server computes it.
+147 values. That is all the server needs: an ActStream session, unary Act with
+`session_state` and a demonstration upload compute the door memory and unseen-cell counts of
+skills that read them from the images and actions (README "Sessions").
+`MinigridObservation(memory=True)` adds the raw door memory (24 values) and unseen-cell counts
+(4) after the image, computed from the image and the agent's true pose by the README's recipes
+("Door memory", "Unseen cells") but unscaled, as the wire wants them: the client-side record,
+for servers or pools that want it sent (it is exact from the first step, where the server's
+unseen counts are a mean over the places the room may still lie).
 """
 
 from __future__ import annotations
