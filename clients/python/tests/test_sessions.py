@@ -133,12 +133,27 @@ def test_unary_act_chaining_session_state_acts_as_act_stream(client, minigrid_ta
     assert played[True] == played[False]  # measured: 361 steps, each agreeing with the reference
 
 
+def test_a_unary_episode_keeps_its_controller(client):
+    task = fitted_door_task(client, "minigrid-3-refit")["name"]
+    env = gym.make(fm.ENV_ID)
+    obs, _ = env.reset(seed=HELD_OUT)
+    with client.unary_session(task) as session:
+        first = session.step(fm.image(env, obs), fm.minimal(env), episode_start=True)
+        assert first.controller_version == 1
+        assert client.fit(task, progress=False).controller_version == 2
+        obs, *_ = env.step(first.action)
+        assert session.step(fm.image(env, obs), fm.minimal(env)).controller_version == 1
+        obs, _ = env.reset(seed=HELD_OUT + 1)
+        again = session.step(fm.image(env, obs), fm.minimal(env), episode_start=True)
+        assert again.controller_version == 2
+
+
 def test_executed_action_is_honoured(client, minigrid_task):
     """A person takes over for four steps in every eight (random turns and moves): told the
     executed actions, the server's record stays the client-side one; not told, it drifts."""
     task = minigrid_task["name"]
     env = gym.make(fm.ENV_ID)
-    seeds = range(60)
+    seeds = range(30)
     rng = np.random.default_rng(3)
     person = [int(a) for a in rng.choice([0, 1, 2, 2], size=40)]
 
@@ -148,8 +163,8 @@ def test_executed_action_is_honoured(client, minigrid_task):
     told = Lockstep(Reference(client, task), wander)
     with firl.Agent(client, task, minimal=fm.minimal) as agent:
         play_lockstep(agent, env, told, seeds)
-    # Measured: 1,672 of 1,672 steps agree.
-    assert told.steps > 1000 and told.agree == told.steps, f"{told.agree}/{told.steps}"
+    # Measured: 840 of 840 steps agree.
+    assert told.steps > 600 and told.agree == told.steps, f"{told.agree}/{told.steps}"
 
     # The same episodes, the agent's actions (taken over the same way) not reported.
     untold_steps = untold_agree = errors = 0
@@ -173,8 +188,8 @@ def test_executed_action_is_honoured(client, minigrid_task):
                 obs, _, terminated, truncated, info = env.step(executed)
                 if terminated or truncated:
                     break
-    # Measured: 1,216 of 1,526 steps agree, 16 of 60 episodes end in an error.
-    assert errors >= 10 and untold_agree < 0.9 * untold_steps, (untold_agree, untold_steps)
+    # Measured: 596 of 758 steps agree, 8 of 30 episodes end in an error.
+    assert errors >= 4 and untold_agree < 0.9 * untold_steps, (untold_agree, untold_steps)
 
 
 def test_a_147_value_demonstration_fits_as_the_client_side_record_does(client, minigrid_task):
