@@ -69,12 +69,14 @@ impl LiveController {
         let image = *sent
             .grid_image()
             .expect("a grid layout decodes a grid image");
-        let computed = record.step(field, executed, &image)?;
         if values.len() == OBS_LEN {
-            Ok(computed)
-        } else {
-            self.decode(field, values)
+            return record.step(field, executed, &image);
         }
+        // The client sent the record itself: it is used as sent, and a step the server cannot
+        // reckon (other actions executed, unannounced) only marks the server's record lost.
+        let observation = self.decode(field, values)?;
+        record.follow(field, executed, &image);
+        Ok(observation)
     }
 
     /// Decides for a batch of steps: the controller weighs the skills on what it reads, and

@@ -23,6 +23,9 @@ pub struct EpisodeRecord {
     steps: u32,
     /// The discrete action returned for the last step, taken unless the client says otherwise.
     returned: Option<u32>,
+    /// The step at which reckoning failed while the client sent the record itself; later
+    /// steps of the episode that send only the image are refused.
+    lost_at: Option<u32>,
 }
 
 fn reckoning_error(field: &str, e: ReckoningError) -> ServiceError {
@@ -47,6 +50,7 @@ impl EpisodeRecord {
             reckoning: DeadReckoning::new(size).map_err(|e| reckoning_error("", e))?,
             steps: 0,
             returned: None,
+            lost_at: None,
         })
     }
 
@@ -59,6 +63,11 @@ impl EpisodeRecord {
         executed: Option<u32>,
         image: &[u8; OBS_LEN],
     ) -> ServiceResult<Observation> {
+        if let Some(step) = self.lost_at {
+            return Err(invalid(format!(
+                "{field}: only the image was sent, but this episode's record was lost at step {step} (the actions executed did not fit the grid while the client sent the record itself); keep sending the record, or start a new episode"
+            )));
+        }
         if self.steps > 0 {
             let action = executed.or(self.returned).ok_or_else(|| {
                 invalid("executed_action: the previous step returned no discrete action; say which one was executed")
@@ -82,6 +91,16 @@ impl EpisodeRecord {
             door_memory: Some(self.reckoning.door_memory()),
             unseen_cells: Some(self.reckoning.unseen_cells()),
         })
+    }
+
+    /// Folds in a step whose record the client sent itself: the image keeps the record
+    /// current for later steps that send the image alone, but a step that cannot be reckoned
+    /// (the client executed other actions and did not say so) only marks the record lost.
+    pub fn follow(&mut self, field: &str, executed: Option<u32>, image: &[u8; OBS_LEN]) {
+        if self.lost_at.is_none() && self.step(field, executed, image).is_err() {
+            self.lost_at = Some(self.steps);
+        }
+        self.returned = None;
     }
 
     /// Remembers what the server answered for the last step.
@@ -191,5 +210,23 @@ mod tests {
                 .to_string()
                 .starts_with("grid_size: ")
         );
+    }
+
+    /// A client that sends the record itself is never refused for actions the server cannot
+    /// reckon; the record is only marked lost, and a later image-only step says so.
+    #[test]
+    fn a_record_lost_while_the_client_sends_it_refuses_only_image_steps() {
+        let mut open = [0u8; OBS_LEN];
+        for cell in open.chunks_mut(3) {
+            cell[0] = 1;
+        }
+        let mut record = EpisodeRecord::start(5).unwrap();
+        for _ in 0..6 {
+            record.follow("o", None, &open);
+            record.returned(&SkillAction::Discrete(2));
+        }
+        assert_eq!(record.lost_at, Some(3));
+        let e = record.step("o", None, &open).unwrap_err().to_string();
+        assert!(e.contains("record was lost at step 3"), "{e}");
     }
 }
