@@ -76,17 +76,20 @@ pub fn skill_package(data: &[u8]) {
     }
 }
 
-/// A stored record as the store reads it back: the first byte picks the record type, the
-/// rest is its JSON.
+/// A stored record as the store reads it back, through its versioned decoder (`v` first,
+/// then that version's frozen type, then the service's record): the first byte picks the
+/// record kind, the rest is the stored value. Kind 6 is a blob of demonstration steps.
 pub fn records(data: &[u8]) {
     use firl::service::records::*;
+    use firl::store::records::{decode, decode_demo_steps};
     let Some((&kind, json)) = data.split_first() else {
         return;
     };
+    let key = b"fuzz\0\0\0\0\x01";
     match kind % 7 {
-        0 => drop(serde_json::from_slice::<SkillHead>(json)),
+        0 => drop(decode::<SkillHead>(key, json)),
         1 => {
-            if let Ok(r) = serde_json::from_slice::<SkillVersionRecord>(json) {
+            if let Ok(r) = decode::<SkillVersionRecord>(key, json) {
                 // What acting and pool checks derive from a stored version.
                 let _ = r.observation.validate();
                 let _ = r.observation.layout();
@@ -94,14 +97,11 @@ pub fn records(data: &[u8]) {
                 let _ = r.network.validate();
             }
         }
-        2 => drop(serde_json::from_slice::<TaskRecord>(json)),
-        3 => drop(serde_json::from_slice::<DemoRecord>(json)),
-        4 => {
-            if let Ok(r) = serde_json::from_slice::<ControllerRecord>(json) {
-                let _: Vec<firl::policy::LayerWeights> = r.layers.iter().map(Into::into).collect();
-            }
-        }
-        5 => drop(serde_json::from_slice::<JobRecord>(json)),
-        _ => drop(serde_json::from_slice::<Vec<firl::demo::DemoStep>>(json)),
+        2 => drop(decode::<TaskRecord>(key, json)),
+        3 => drop(decode::<DemoRecord>(key, json)),
+        // Decoding converts the layers to the network's weights.
+        4 => drop(decode::<ControllerRecord>(key, json)),
+        5 => drop(decode::<JobRecord>(key, json)),
+        _ => drop(decode_demo_steps(json)),
     }
 }

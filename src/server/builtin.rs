@@ -35,7 +35,7 @@ pub fn packages() -> anyhow::Result<Vec<SkillPackage>> {
 
 /// Adds the built-in skills when the database has no skills at all; returns how many.
 pub async fn seed(lib: &Library) -> ServiceResult<usize> {
-    if !lib.store.skills.is_empty() {
+    if lib.store.has_skills() {
         return Ok(0);
     }
     let packages = packages()?;

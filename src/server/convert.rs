@@ -258,7 +258,6 @@ pub fn task_record(spec: &pb::TaskSpec) -> ServiceResult<TaskRecord> {
         };
     }
     Ok(TaskRecord {
-        v: 1,
         name: spec.name.clone(),
         description: spec.description.clone(),
         pool: spec.pool.iter().map(skill_ref).collect(),

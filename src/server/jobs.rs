@@ -6,7 +6,6 @@ use super::metrics::Metrics;
 use crate::service::error::{ServiceResult, not_found, precondition, shown};
 use crate::service::records::{JobRecord, JobStateRecord, TaskRecord, now_ms};
 use crate::service::{Library, ServiceError};
-use crate::store::Store;
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -28,10 +27,6 @@ pub struct Jobs {
 /// milliseconds).
 pub const CANCEL_WAIT: std::time::Duration = std::time::Duration::from_secs(5);
 
-fn job_key(id: u64) -> [u8; 8] {
-    id.to_be_bytes()
-}
-
 impl Jobs {
     pub fn new(lib: Arc<Library>, workers: usize, metrics: Arc<Metrics>) -> Arc<Jobs> {
         Arc::new(Jobs {
@@ -46,12 +41,14 @@ impl Jobs {
     }
 
     pub fn get(&self, id: u64) -> ServiceResult<JobRecord> {
-        Store::get(&self.lib.store.jobs, &job_key(id))?
+        self.lib
+            .store
+            .job(id)?
             .ok_or_else(|| not_found(format!("id: no job {id}")))
     }
 
     pub fn list(&self, task: &str) -> ServiceResult<Vec<JobRecord>> {
-        let all: Vec<JobRecord> = Store::scan(&self.lib.store.jobs, &[])?;
+        let all = self.lib.store.jobs()?;
         Ok(all
             .into_iter()
             .filter(|j| task.is_empty() || j.task == task)
@@ -63,7 +60,7 @@ impl Jobs {
         if job.state.is_final() {
             self.metrics.fit_ended(job.state);
         }
-        Store::put(&self.lib.store.jobs, &job_key(job.id), job)?;
+        self.lib.store.put_job(job)?;
         self.lib.store.durable().await?;
         if let Some(tx) = self.watchers.lock().expect("lock").get(&job.id) {
             tx.send_replace(job.clone());
@@ -80,9 +77,8 @@ impl Jobs {
                 shown(task)
             )));
         }
-        let id = self.lib.store.next_id("job")?;
+        let id = self.lib.store.next_job_id()?;
         let job = JobRecord {
-            v: 1,
             id,
             task: t.name,
             state: JobStateRecord::Queued,

@@ -7,8 +7,7 @@ use super::library::Library;
 use super::records::*;
 use crate::demo::DemoStep;
 use crate::learn::firl::{self, ControllerConfig, FirlModel, FitError};
-use crate::policy::{InputLayout, LayerWeights, Skill};
-use crate::store::{Store, key2, prefix};
+use crate::policy::{InputLayout, Skill};
 use std::sync::Arc;
 
 impl Library {
@@ -50,13 +49,8 @@ impl Library {
         })?;
         // Version allocation and insert under one lock: concurrent fits get distinct versions.
         let _guard = self.task_lock.lock().expect("lock");
-        let version = {
-            let existing: Vec<ControllerRecord> =
-                Store::scan(&self.store.controllers, &prefix(task_name))?;
-            existing.last().map_or(1, |c| c.version + 1)
-        };
+        let version = self.store.latest_controller_version(task_name)? + 1;
         let record = ControllerRecord {
-            v: 1,
             task: task_name.into(),
             version,
             skills: pool_records
@@ -68,12 +62,7 @@ impl Library {
                 .collect(),
             input: model.input.clone(),
             hidden: model.config.hidden.clone(),
-            layers: model
-                .controller
-                .export()
-                .iter()
-                .map(StoredLayer::from)
-                .collect(),
+            layers: model.controller.export(),
             selected_features: model
                 .selection
                 .as_ref()
@@ -85,11 +74,7 @@ impl Library {
             job_id,
             created_ms: now_ms(),
         };
-        Store::put(
-            &self.store.controllers,
-            &key2(task_name, version.into(), 4),
-            &record,
-        )?;
+        self.store.put_controller(&record)?;
         Ok(record)
     }
 
@@ -106,7 +91,7 @@ impl Library {
                 shown(task)
             )));
         }
-        Store::get(&self.store.controllers, &key2(task, version.into(), 4))?.ok_or_else(|| {
+        self.store.controller(task, version)?.ok_or_else(|| {
             not_found(format!(
                 "controller_version: task {} has no controller {version}",
                 shown(task)
@@ -162,8 +147,7 @@ impl Library {
             .collect::<ServiceResult<_>>()?;
         let config = ControllerConfig::new(record.input.len(), pool.len())
             .with_hidden(record.hidden.clone());
-        let layers: Vec<LayerWeights> = record.layers.iter().map(LayerWeights::from).collect();
-        let model = FirlModel::from_parts(config, &layers, record.input.clone())
+        let model = FirlModel::from_parts(config, &record.layers, record.input.clone())
             .map_err(|e| ServiceError::Internal(anyhow::anyhow!(e)))?;
         let layout = pool
             .iter()

@@ -8,7 +8,6 @@ use super::tasks::PoolSpec;
 use crate::demo::DemoStep;
 use crate::learn::firl::InputChoice;
 use crate::policy::SkillAction;
-use crate::store::{INLINE_LIMIT, Store, key2, prefix};
 
 /// One demonstration step as a client sends it, before it is checked against the task's pool.
 #[derive(Clone, Debug, PartialEq)]
@@ -105,27 +104,22 @@ impl Library {
             .map(|(i, s)| pool.demo_step(&format!("steps[{i}]"), s))
             .collect::<ServiceResult<_>>()?;
         self.check_controller_inputs(&t, &feature_names, &steps)?;
-        let id = self.store.next_id(&format!("demo.{task}"))?;
+        let id = self.store.next_demo_id(task)?;
         let total_reward = steps.iter().map(|s| s.reward).sum();
-        let json = serde_json::to_vec(&steps).map_err(anyhow::Error::from)?;
-        let (inline, blob) = if json.len() > INLINE_LIMIT {
-            (None, Some(self.store.blobs.put(&json)?))
-        } else {
-            (Some(steps.clone()), None)
-        };
+        let steps_count = steps.len() as u32;
+        let (inline, blob) = self.store.place_demo_steps(steps)?;
         let record = DemoRecord {
-            v: 1,
             task: task.into(),
             id,
             description,
             feature_names,
             total_reward,
-            steps_count: steps.len() as u32,
+            steps_count,
             steps: inline,
             steps_blob: blob,
             created_ms: now_ms(),
         };
-        Store::put(&self.store.demos, &key2(task, id, 8), &record)?;
+        self.store.put_demo(&record)?;
         self.store.durable().await?;
         Ok(record)
     }
@@ -208,26 +202,16 @@ impl Library {
 
     pub fn demos(&self, task: &str) -> ServiceResult<Vec<DemoRecord>> {
         self.task(task)?;
-        Ok(Store::scan(&self.store.demos, &prefix(task))?)
+        Ok(self.store.demos(task)?)
     }
 
     pub fn demo_steps(&self, d: &DemoRecord) -> ServiceResult<Vec<DemoStep>> {
-        match (&d.steps, &d.steps_blob) {
-            (Some(s), _) => Ok(s.clone()),
-            (None, Some(blob)) => {
-                let bytes = self.store.blobs.get(blob)?;
-                Ok(serde_json::from_slice(&bytes).map_err(anyhow::Error::from)?)
-            }
-            (None, None) => Err(ServiceError::Internal(anyhow::anyhow!(
-                "demonstration {} has no steps",
-                d.id
-            ))),
-        }
+        Ok(self.store.demo_steps(d)?)
     }
 
     pub async fn delete_demo(&self, task: &str, id: u64) -> ServiceResult<()> {
         self.task(task)?;
-        if self.store.demos.remove(key2(task, id, 8))?.is_none() {
+        if !self.store.remove_demo(task, id)? {
             return Err(not_found(format!(
                 "id: task {} has no demonstration {id}",
                 shown(task)

@@ -84,12 +84,6 @@ impl From<ServiceError> for tonic::Status {
     }
 }
 
-impl From<sled::Error> for ServiceError {
-    fn from(e: sled::Error) -> Self {
-        ServiceError::Internal(e.into())
-    }
-}
-
 #[cfg(test)]
 mod tests {
     #[test]

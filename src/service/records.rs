@@ -1,9 +1,12 @@
-//! What the service stores, one JSON record per key, each with a `v` format marker.
+//! The service's records: what skills, tasks, demonstrations, controllers and jobs are, as the
+//! domain logic works with them. They are not the stored format: the store keeps its own
+//! frozen, versioned types (`crate::store::records`) and converts them to and from these, so a
+//! change here is a compile error there until the stored form decides what to do with it.
 
+use crate::demo::DemoStep;
 use crate::learn::firl::{ControllerInput, FirlOptions, InputChoice};
 use crate::policy::skill::{ActionSpec, ObservationSpec};
 use crate::policy::{LayerWeights, MlpConfig};
-use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
 pub fn now_ms() -> u64 {
@@ -12,18 +15,16 @@ pub fn now_ms() -> u64 {
         .map_or(0, |d| d.as_millis() as u64)
 }
 
-/// `skills` tree: the latest version number of a skill.
-#[derive(Clone, Debug, Serialize, Deserialize)]
+/// A skill's latest version number.
+#[derive(Clone, Debug, PartialEq, Eq)]
 pub struct SkillHead {
-    pub v: u32,
     pub name: String,
     pub latest: u32,
 }
 
-/// `versions` tree: one immutable skill version; weights live in the blob store.
-#[derive(Clone, Debug, Serialize, Deserialize)]
+/// One immutable skill version; its weights live in the blob store.
+#[derive(Clone, Debug, PartialEq)]
 pub struct SkillVersionRecord {
-    pub v: u32,
     pub name: String,
     pub version: u32,
     pub description: String,
@@ -37,20 +38,18 @@ pub struct SkillVersionRecord {
     pub deprecated: bool,
     pub created_ms: u64,
     /// Stored as a breaking change: it reads or acts otherwise than the version before it.
-    #[serde(default)]
     pub breaking: bool,
 }
 
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Eq)]
 pub struct SkillRefRecord {
     pub name: String,
     /// 0: follow the latest non-deprecated version.
     pub version: u32,
 }
 
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct TaskRecord {
-    pub v: u32,
     pub name: String,
     pub description: String,
     pub pool: Vec<SkillRefRecord>,
@@ -62,35 +61,32 @@ pub struct TaskRecord {
     pub updated_ms: u64,
     /// What the service changed on its own and why (e.g. a pool entry pinned before a
     /// breaking skill version), oldest first.
-    #[serde(default)]
     pub notices: Vec<String>,
 }
 
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct DemoRecord {
-    pub v: u32,
     pub task: String,
     pub id: u64,
     pub description: String,
     pub feature_names: Vec<String>,
     pub total_reward: f32,
     pub steps_count: u32,
-    /// Steps inline when small, else the blob holding them (JSON).
-    pub steps: Option<Vec<crate::demo::DemoStep>>,
+    /// Steps inline when small, else the blob holding them (`Store::place_demo_steps`).
+    pub steps: Option<Vec<DemoStep>>,
     pub steps_blob: Option<String>,
     pub created_ms: u64,
 }
 
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct ControllerRecord {
-    pub v: u32,
     pub task: String,
     pub version: u32,
     /// Pinned skill versions, in pool order.
     pub skills: Vec<SkillRefRecord>,
     pub input: ControllerInput,
     pub hidden: Vec<usize>,
-    pub layers: Vec<StoredLayer>,
+    pub layers: Vec<LayerWeights>,
     pub selected_features: Vec<String>,
     pub final_loss: f64,
     pub matched_fraction: f64,
@@ -99,38 +95,7 @@ pub struct ControllerRecord {
     pub created_ms: u64,
 }
 
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct StoredLayer {
-    pub inputs: usize,
-    pub outputs: usize,
-    pub weight: Vec<f32>,
-    pub bias: Vec<f32>,
-}
-
-impl From<&LayerWeights> for StoredLayer {
-    fn from(l: &LayerWeights) -> Self {
-        StoredLayer {
-            inputs: l.inputs,
-            outputs: l.outputs,
-            weight: l.weight.clone(),
-            bias: l.bias.clone(),
-        }
-    }
-}
-
-impl From<&StoredLayer> for LayerWeights {
-    fn from(l: &StoredLayer) -> Self {
-        LayerWeights {
-            inputs: l.inputs,
-            outputs: l.outputs,
-            weight: l.weight.clone(),
-            bias: l.bias.clone(),
-        }
-    }
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum JobStateRecord {
     Queued,
     Running,
@@ -145,9 +110,8 @@ impl JobStateRecord {
     }
 }
 
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct JobRecord {
-    pub v: u32,
     pub id: u64,
     pub task: String,
     pub state: JobStateRecord,

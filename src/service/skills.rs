@@ -8,7 +8,6 @@ use crate::policy::skill::{weights_from_safetensors, weights_to_safetensors};
 use crate::policy::{
     ActionSpec, LayerWeights, MlpConfig, ObservationSpec, Skill, SkillMeta, SkillPackage,
 };
-use crate::store::{Store, key2, prefix};
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
@@ -89,7 +88,7 @@ impl Library {
         let digest = self.store.blobs.put(&bytes)?;
         let record = {
             let _g = self.task_lock.lock().expect("lock");
-            let head: Option<SkillHead> = Store::get(&self.store.skills, new.name.as_bytes())?;
+            let head = self.store.skill_head(&new.name)?;
             let version = head.as_ref().map_or(1, |h| h.latest + 1);
             // What tasks following the skill use now: the latest non-deprecated version
             // (else the latest).
@@ -112,11 +111,13 @@ impl Library {
                     shown(&new.name)
                 )));
             }
-            if let Some((old, difference)) = &breaking {
-                self.pin_followers(&new.name, old.version, version, difference)?;
-            }
+            let pinned = match &breaking {
+                Some((old, difference)) => {
+                    self.pin_followers(&new.name, old.version, version, difference)?
+                }
+                None => Vec::new(),
+            };
             let record = SkillVersionRecord {
-                v: 1,
                 name: new.name.clone(),
                 version,
                 description: new.description,
@@ -130,20 +131,7 @@ impl Library {
                 created_ms: now_ms(),
                 breaking: breaking.is_some(),
             };
-            Store::put(
-                &self.store.versions,
-                &key2(&new.name, version.into(), 4),
-                &record,
-            )?;
-            Store::put(
-                &self.store.skills,
-                new.name.as_bytes(),
-                &SkillHead {
-                    v: 1,
-                    name: new.name.clone(),
-                    latest: version,
-                },
-            )?;
+            self.store.put_skill_version(&record, &pinned)?;
             record
         };
         self.store.durable().await?;
@@ -152,9 +140,16 @@ impl Library {
     }
 
     /// Before a breaking version `new` of `skill` is stored: every task whose pool follows
-    /// the skill is pinned to `old`, the version it uses, with a notice saying why. The
-    /// caller holds the task lock and makes the writes durable.
-    fn pin_followers(&self, skill: &str, old: u32, new: u32, why: &str) -> ServiceResult<()> {
+    /// the skill is pinned to `old`, the version it uses, with a notice saying why. Returns
+    /// the changed tasks, which the caller (holding the task lock) stores with the version.
+    fn pin_followers(
+        &self,
+        skill: &str,
+        old: u32,
+        new: u32,
+        why: &str,
+    ) -> ServiceResult<Vec<TaskRecord>> {
+        let mut pinned = Vec::new();
         for mut task in self.list_tasks()? {
             let mut changed = false;
             for (i, entry) in task.pool.iter_mut().enumerate() {
@@ -168,15 +163,15 @@ impl Library {
             }
             if changed {
                 task.updated_ms = now_ms();
-                Store::put(&self.store.tasks, task.name.as_bytes(), &task)?;
                 tracing::info!(task = %task.name, skill, version = old, "pool entry pinned before a breaking skill version");
+                pinned.push(task);
             }
         }
-        Ok(())
+        Ok(pinned)
     }
 
     pub fn skill_versions(&self, name: &str) -> ServiceResult<Vec<SkillVersionRecord>> {
-        let versions: Vec<SkillVersionRecord> = Store::scan(&self.store.versions, &prefix(name))?;
+        let versions = self.store.skill_versions(name)?;
         if versions.is_empty() {
             return Err(not_found(format!("name: no skill named {}", shown(name))));
         }
@@ -198,7 +193,7 @@ impl Library {
                     ))
                 });
         }
-        Store::get(&self.store.versions, &key2(name, version.into(), 4))?.ok_or_else(|| {
+        self.store.skill_version(name, version)?.ok_or_else(|| {
             not_found(format!(
                 "version: skill {} has no version {version}",
                 shown(name)
@@ -249,14 +244,8 @@ impl Library {
         limit: usize,
     ) -> ServiceResult<(Vec<SkillVersionRecord>, Option<String>)> {
         let mut out = Vec::new();
-        let start = if after.is_empty() {
-            Vec::new()
-        } else {
-            [after.as_bytes(), &[0]].concat()
-        };
-        for kv in self.store.skills.range(start..) {
-            let (_, v) = kv?;
-            let head: SkillHead = serde_json::from_slice(&v).map_err(anyhow::Error::from)?;
+        for head in self.store.skill_heads_after(after) {
+            let head = head?;
             let latest = self.skill_version(&head.name, head.latest)?;
             if labels.iter().all(|(k, v)| latest.labels.get(k) == Some(v)) {
                 if out.len() == limit {
@@ -275,13 +264,15 @@ impl Library {
                 "version: name the version to deprecate (0 is not a version)",
             ));
         }
-        let mut record = self.skill_version(name, version)?;
-        record.deprecated = true;
-        Store::put(
-            &self.store.versions,
-            &key2(name, version.into(), 4),
-            &record,
-        )?;
+        let record = self
+            .store
+            .deprecate_skill_version(name, version)?
+            .ok_or_else(|| {
+                not_found(format!(
+                    "version: skill {} has no version {version}",
+                    shown(name)
+                ))
+            })?;
         self.store.durable().await?;
         // Controllers pin their versions, but which one is current may follow from it.
         self.forget_current(None);

@@ -5,7 +5,6 @@ use super::error::{ServiceError, ServiceResult, invalid, not_found, precondition
 use super::library::Library;
 use super::records::*;
 use crate::policy::{ActionSpec, InputLayout};
-use crate::store::Store;
 
 /// A pool's skill versions and what they share: the values clients send and the actions.
 pub struct PoolSpec {
@@ -86,25 +85,25 @@ impl Library {
         self.check_pool(&task.pool)?;
         {
             let _g = self.task_lock.lock().expect("lock");
-            if self.store.tasks.contains_key(task.name.as_bytes())? {
+            if !self.store.insert_task(&task)? {
                 return Err(ServiceError::AlreadyExists(format!(
                     "spec.name: task {} exists",
                     shown(&task.name)
                 )));
             }
-            Store::put(&self.store.tasks, task.name.as_bytes(), &task)?;
         }
         self.store.durable().await?;
         Ok(task)
     }
 
     pub fn task(&self, name: &str) -> ServiceResult<TaskRecord> {
-        Store::get(&self.store.tasks, name.as_bytes())?
+        self.store
+            .task(name)?
             .ok_or_else(|| not_found(format!("task: no task named {}", shown(name))))
     }
 
     pub fn list_tasks(&self) -> ServiceResult<Vec<TaskRecord>> {
-        Ok(Store::scan(&self.store.tasks, &[])?)
+        Ok(self.store.tasks()?)
     }
 
     pub async fn update_pool(
@@ -118,7 +117,7 @@ impl Library {
             let mut task = self.task(name)?;
             task.pool = pool;
             task.updated_ms = now_ms();
-            Store::put(&self.store.tasks, name.as_bytes(), &task)?;
+            self.store.put_task(&task)?;
             task
         };
         self.store.durable().await?;
@@ -133,7 +132,7 @@ impl Library {
             if version > task.controller_version {
                 task.controller_version = version;
                 task.updated_ms = now_ms();
-                Store::put(&self.store.tasks, name.as_bytes(), &task)?;
+                self.store.put_task(&task)?;
             }
         }
         self.store.durable().await?;

@@ -2,17 +2,15 @@
 //! or skill version a record points to is there and intact.
 
 use super::records::*;
-use crate::demo::DemoStep;
 use crate::store::blobs::BlobState;
-use crate::store::{Store, key2};
+use crate::store::{Record, Store};
 use anyhow::Result;
-use serde::de::DeserializeOwned;
 use std::fmt;
 
 /// One thing found wrong.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Problem {
-    /// What holds it: "blob" or the record's tree ("skill version", "task", ...).
+    /// What holds it: "blob" or the record's kind ("skill version", "task", ...).
     pub what: &'static str,
     /// The blob's digest or the record's key (name and number).
     pub key: String,
@@ -22,7 +20,7 @@ pub struct Problem {
 #[derive(Debug, Default)]
 pub struct Report {
     pub blobs: usize,
-    /// Records checked per tree, in check order.
+    /// Records checked per kind, in check order.
     pub records: Vec<(&'static str, usize)>,
     pub problems: Vec<Problem>,
 }
@@ -45,7 +43,7 @@ pub fn verify(store: &Store) -> Result<Report> {
             problem,
         });
     }
-    r.check::<SkillHead>(&store.skills, "skill", |key, h| {
+    r.check::<SkillHead>(store, |key, h| {
         let mut out = Vec::new();
         if key != h.name.as_bytes() {
             out.push(format!("the record names skill {:?}", h.name));
@@ -55,12 +53,12 @@ pub fn verify(store: &Store) -> Result<Report> {
         }
         out
     })?;
-    r.check::<SkillVersionRecord>(&store.versions, "skill version", |_, v| {
+    r.check::<SkillVersionRecord>(store, |_, v| {
         blob_problem(store, "weights", &v.weights_sha256)
             .into_iter()
             .collect()
     })?;
-    r.check::<TaskRecord>(&store.tasks, "task", |_, t| {
+    r.check::<TaskRecord>(store, |_, t| {
         t.pool
             .iter()
             .enumerate()
@@ -69,25 +67,18 @@ pub fn verify(store: &Store) -> Result<Report> {
             })
             .collect()
     })?;
-    r.check::<DemoRecord>(&store.demos, "demonstration", |_, d| {
-        match (&d.steps, &d.steps_blob) {
-            (Some(_), _) => vec![],
-            (None, Some(blob)) => match blob_problem(store, "steps", blob) {
-                Some(p) => vec![p],
-                None => match store
-                    .blobs
-                    .get(blob)
-                    .map(|b| serde_json::from_slice::<Vec<DemoStep>>(&b))
-                {
-                    Ok(Ok(_)) => vec![],
-                    Ok(Err(e)) => vec![format!("steps blob {blob} does not decode: {e}")],
-                    Err(e) => vec![format!("{e:#}")],
-                },
+    r.check::<DemoRecord>(store, |_, d| match (&d.steps, &d.steps_blob) {
+        (Some(_), _) => vec![],
+        (None, Some(blob)) => match blob_problem(store, "steps", blob) {
+            Some(p) => vec![p],
+            None => match store.demo_steps(d) {
+                Ok(_) => vec![],
+                Err(e) => vec![format!("{e:#}")],
             },
-            (None, None) => vec!["no steps, inline or in a blob".into()],
-        }
+        },
+        (None, None) => vec!["no steps, inline or in a blob".into()],
     })?;
-    r.check::<ControllerRecord>(&store.controllers, "controller", |_, c| {
+    r.check::<ControllerRecord>(store, |_, c| {
         c.skills
             .iter()
             .enumerate()
@@ -96,30 +87,30 @@ pub fn verify(store: &Store) -> Result<Report> {
             })
             .collect()
     })?;
-    r.check::<JobRecord>(&store.jobs, "job", |_, _| vec![])?;
+    r.check::<JobRecord>(store, |_, _| vec![])?;
     Ok(r)
 }
 
 impl Report {
-    /// Decodes every record of `tree` and runs `refs` (what the record points to) on it.
-    fn check<T: DeserializeOwned>(
+    /// Decodes every stored record of `T`'s kind and runs `refs` (what the record points to)
+    /// on it.
+    fn check<T: Record>(
         &mut self,
-        tree: &sled::Tree,
-        what: &'static str,
+        store: &Store,
         refs: impl Fn(&[u8], &T) -> Vec<String>,
     ) -> Result<()> {
-        let entries = Store::entries(tree)?;
+        let what = T::KIND.name();
+        let entries = store.audit::<T>()?;
         self.records.push((what, entries.len()));
-        for (k, v) in entries {
-            let key = key_label(&k);
-            let problems = match serde_json::from_slice::<T>(&v) {
-                Ok(record) => refs(&k, &record),
-                Err(e) => vec![format!("does not decode: {e}")],
+        for entry in entries {
+            let problems = match &entry.record {
+                Ok(record) => refs(&entry.key, record),
+                Err(e) => vec![e.problem.to_string()],
             };
             self.problems
                 .extend(problems.into_iter().map(|problem| Problem {
                     what,
-                    key: key.clone(),
+                    key: entry.label.clone(),
                     problem,
                 }));
         }
@@ -139,30 +130,15 @@ fn blob_problem(store: &Store, role: &str, digest: &str) -> Option<String> {
 /// Why a reference to skill `name` version `version` (0: any) does not resolve, if it does not.
 fn skill_missing(store: &Store, name: &str, version: u32) -> Option<String> {
     let found = if version == 0 {
-        store.skills.contains_key(name.as_bytes())
+        store.has_skill(name)
     } else {
-        store.versions.contains_key(key2(name, version.into(), 4))
+        store.has_skill_version(name, version)
     };
     match found {
         Ok(true) => None,
         Ok(false) if version == 0 => Some(format!("no skill named {name:?}")),
         Ok(false) => Some(format!("skill {name:?} has no version {version}")),
-        Err(e) => Some(e.to_string()),
-    }
-}
-
-/// A record key as people read it: `name` for name keys, `name/N` for `name 0x00 N` keys.
-fn key_label(key: &[u8]) -> String {
-    let show = |b: &[u8]| String::from_utf8_lossy(b).escape_debug().to_string();
-    match key.iter().position(|&b| b == 0) {
-        Some(i) if key.len() - i - 1 <= 8 && key.len() - i > 1 => {
-            let n = key[i + 1..]
-                .iter()
-                .fold(0u64, |n, &b| n << 8 | u64::from(b));
-            format!("{}/{n}", show(&key[..i]))
-        }
-        None if key.len() == 8 => u64::from_be_bytes(key.try_into().expect("8 bytes")).to_string(),
-        _ => show(key),
+        Err(e) => Some(format!("{e:#}")),
     }
 }
 

@@ -1,5 +1,6 @@
-//! Ordered schema migrations, one file per step under `migrations/`. The schema version lives
-//! in `meta` under `schema_version` (u32 BE). A database newer than this binary is refused.
+//! Ordered schema migrations, one file per step under `migrations/` (never edited after it
+//! ships), registered once in [`MIGRATIONS`]. The schema version lives in `meta` under
+//! `schema_version` (u32 BE). A database newer than this binary is refused.
 
 use super::BlobStore;
 use anyhow::{Context, Result, bail};
@@ -9,12 +10,42 @@ mod m0001;
 #[path = "../../migrations/m0002_weights_to_blobs.rs"]
 mod m0002;
 
+/// One schema step: applying it to a database at schema `number - 1` makes it `number`.
+pub struct Migration {
+    pub number: u32,
+    pub description: &'static str,
+    apply: fn(&sled::Db, &BlobStore) -> Result<()>,
+}
+
+/// Every migration, in order; the last one's number is [`SCHEMA_VERSION`].
+pub const MIGRATIONS: &[Migration] = &[
+    Migration {
+        number: 1,
+        description: m0001::DESCRIPTION,
+        apply: |db, _| Ok(m0001::apply(db)?),
+    },
+    Migration {
+        number: 2,
+        description: m0002::DESCRIPTION,
+        apply: m0002::apply,
+    },
+];
+
 /// The schema this binary writes.
-pub const SCHEMA_VERSION: u32 = 2;
+pub const SCHEMA_VERSION: u32 = MIGRATIONS[MIGRATIONS.len() - 1].number;
+
+// The steps are numbered 1, 2, 3, ... in order (checked when the crate compiles).
+const _: () = {
+    let mut i = 0;
+    while i < MIGRATIONS.len() {
+        assert!(MIGRATIONS[i].number as usize == i + 1);
+        i += 1;
+    }
+};
 
 const KEY: &[u8] = b"schema_version";
 
-pub fn schema_version(db: &sled::Db) -> Result<u32> {
+pub(super) fn schema_version(db: &sled::Db) -> Result<u32> {
     let meta = db.open_tree("meta")?;
     Ok(match meta.get(KEY)? {
         Some(b) => u32::from_be_bytes(b.as_ref().try_into().context("schema_version width")?),
@@ -22,47 +53,46 @@ pub fn schema_version(db: &sled::Db) -> Result<u32> {
     })
 }
 
-fn set_version(db: &sled::Db, v: u32) -> Result<()> {
+pub(super) fn set_version(db: &sled::Db, v: u32) -> Result<()> {
     db.open_tree("meta")?.insert(KEY, &v.to_be_bytes())?;
     db.flush()?;
     Ok(())
 }
 
-/// Applies every step after the stored version, in order, recording each one.
-pub fn run(db: &sled::Db, blobs: &BlobStore) -> Result<()> {
+/// Applies the migrations numbered `after + 1 ..= until`, in order, recording each one.
+fn apply(db: &sled::Db, blobs: &BlobStore, after: u32, until: u32) -> Result<()> {
+    for step in MIGRATIONS
+        .iter()
+        .filter(|m| m.number > after && m.number <= until)
+    {
+        (step.apply)(db, blobs)
+            .with_context(|| format!("schema migration {}: {}", step.number, step.description))?;
+        set_version(db, step.number)?;
+        tracing::info!(
+            step = step.number,
+            description = step.description,
+            "applied schema migration"
+        );
+    }
+    Ok(())
+}
+
+/// Applies every step after the stored version.
+pub(super) fn run(db: &sled::Db, blobs: &BlobStore) -> Result<()> {
     let current = schema_version(db)?;
     if current > SCHEMA_VERSION {
         bail!(
             "the database has schema version {current}, newer than this firl binary supports ({SCHEMA_VERSION}); upgrade firl or point --data-dir elsewhere"
         );
     }
-    for step in current + 1..=SCHEMA_VERSION {
-        let description = match step {
-            1 => {
-                m0001::apply(db)?;
-                m0001::DESCRIPTION
-            }
-            2 => {
-                m0002::apply(db, blobs)?;
-                m0002::DESCRIPTION
-            }
-            _ => unreachable!("every step up to SCHEMA_VERSION has a migration"),
-        };
-        set_version(db, step)?;
-        tracing::info!(step, description, "applied schema migration");
-    }
-    Ok(())
+    apply(db, blobs, current, SCHEMA_VERSION)
 }
 
-/// Test support: creates a database at exactly `version` without later steps.
-pub fn create_at_version(db: &sled::Db, blobs: &BlobStore, version: u32) -> Result<()> {
-    for step in 1..=version {
-        match step {
-            1 => m0001::apply(db)?,
-            2 => m0002::apply(db, blobs)?,
-            _ => bail!("no migration {step}"),
-        }
-        set_version(db, step)?;
+/// Test support (`raw::RawDb::create_at_version`): a new database at exactly `version`,
+/// without the later steps.
+pub(super) fn create_at_version(db: &sled::Db, blobs: &BlobStore, version: u32) -> Result<()> {
+    if version > SCHEMA_VERSION {
+        bail!("no migration {version}: this binary's last is {SCHEMA_VERSION}");
     }
-    Ok(())
+    apply(db, blobs, 0, version)
 }

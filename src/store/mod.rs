@@ -1,20 +1,32 @@
-//! The service's storage: sled 0.34 behind this one module, plus a content-addressed blob
-//! directory for anything large (sled amplifies values above ~128 KiB badly).
+//! The service's storage: sled 0.34 behind this one module (nothing else names it), plus a
+//! content-addressed blob directory for anything large (sled amplifies values above ~128 KiB
+//! badly).
 //!
-//! Trees: `skills` (name → head), `versions` (name 0x00 version:u32 BE → skill version),
-//! `tasks` (name → task), `demos` (task 0x00 id:u64 BE → demonstration), `controllers`
-//! (task 0x00 version:u32 BE → controller), `jobs` (id:u64 BE → job), `meta`. Every value is
-//! JSON with a `v` format marker. Durability: mutating calls return only after
-//! `flush_async` completed, so an acknowledged write survives a crash.
+//! Callers use typed operations (`skill_version`, `put_task`, `demos`, `job`, ...) that take
+//! and return the service's records; the trees stay private. Trees: `skills` (name → head),
+//! `versions` (name 0x00 version:u32 BE → skill version), `tasks` (name → task), `demos`
+//! (task 0x00 id:u64 BE → demonstration), `controllers` (task 0x00 version:u32 BE →
+//! controller), `jobs` (id:u64 BE → job), `meta` (schema version, id counters). Every record
+//! is JSON with a `v` format marker, decoded through the frozen types of [`records`].
+//!
+//! Durability: the mutating operations write; callers acknowledge a mutation only after
+//! [`Store::durable`] (`flush_async`) completed, so an acknowledged write survives a crash.
 
 pub mod backup;
 pub mod blobs;
+mod demos;
+mod fits;
+pub mod keys;
 pub mod migrate;
+pub mod raw;
+pub mod records;
+mod skills;
+mod tasks;
 
 pub use blobs::BlobStore;
+pub use records::{DecodeError, Kind, Record};
 
 use anyhow::{Context, Result, bail};
-use serde::{Serialize, de::DeserializeOwned};
 use std::path::{Path, PathBuf};
 
 /// Values above this size go to the blob store.
@@ -24,27 +36,28 @@ pub const INLINE_LIMIT: usize = 64 * 1024;
 pub struct Store {
     db: sled::Db,
     pub blobs: BlobStore,
-    pub skills: sled::Tree,
-    pub versions: sled::Tree,
-    pub tasks: sled::Tree,
-    pub demos: sled::Tree,
-    pub controllers: sled::Tree,
-    pub jobs: sled::Tree,
-    pub meta: sled::Tree,
+    trees: Trees,
     dir: PathBuf,
 }
 
-pub fn key2(prefix: &str, n: u64, width: usize) -> Vec<u8> {
-    let mut k = prefix.as_bytes().to_vec();
-    k.push(0);
-    k.extend_from_slice(&n.to_be_bytes()[8 - width..]);
-    k
+/// One sled tree per record kind (`Kind::tree`), and `meta` (schema version, id counters).
+#[derive(Clone)]
+struct Trees {
+    skills: sled::Tree,
+    versions: sled::Tree,
+    tasks: sled::Tree,
+    demos: sled::Tree,
+    controllers: sled::Tree,
+    jobs: sled::Tree,
+    meta: sled::Tree,
 }
 
-pub fn prefix(name: &str) -> Vec<u8> {
-    let mut k = name.as_bytes().to_vec();
-    k.push(0);
-    k
+/// A stored record read back for a check (`firl admin verify`): its key and what it decodes to.
+pub struct Audited<T> {
+    pub key: Vec<u8>,
+    /// The key as people read it (`keys::label`).
+    pub label: String,
+    pub record: Result<T, DecodeError>,
 }
 
 impl Store {
@@ -100,13 +113,15 @@ impl Store {
                 .with_context(|| format!("opening tree {name}"))
         };
         Ok(Store {
-            skills: tree("skills")?,
-            versions: tree("versions")?,
-            tasks: tree("tasks")?,
-            demos: tree("demos")?,
-            controllers: tree("controllers")?,
-            jobs: tree("jobs")?,
-            meta: tree("meta")?,
+            trees: Trees {
+                skills: tree(Kind::SkillHead.tree())?,
+                versions: tree(Kind::SkillVersion.tree())?,
+                tasks: tree(Kind::Task.tree())?,
+                demos: tree(Kind::Demo.tree())?,
+                controllers: tree(Kind::Controller.tree())?,
+                jobs: tree(Kind::Job.tree())?,
+                meta: tree("meta")?,
+            },
             blobs,
             db,
             dir: dir.to_path_buf(),
@@ -131,44 +146,61 @@ impl Store {
         Ok(())
     }
 
-    pub fn put<T: Serialize>(tree: &sled::Tree, key: &[u8], value: &T) -> Result<()> {
-        tree.insert(key, serde_json::to_vec(value)?)?;
+    fn tree(&self, kind: Kind) -> &sled::Tree {
+        match kind {
+            Kind::SkillHead => &self.trees.skills,
+            Kind::SkillVersion => &self.trees.versions,
+            Kind::Task => &self.trees.tasks,
+            Kind::Demo => &self.trees.demos,
+            Kind::Controller => &self.trees.controllers,
+            Kind::Job => &self.trees.jobs,
+        }
+    }
+
+    /// Writes `record` under its key (durable after [`Store::durable`]).
+    fn put<T: Record>(&self, record: &T) -> Result<()> {
+        self.tree(T::KIND).insert(record.key(), record.encode())?;
         Ok(())
     }
 
-    pub fn get<T: DeserializeOwned>(tree: &sled::Tree, key: &[u8]) -> Result<Option<T>> {
-        match tree.get(key)? {
-            Some(bytes) => Ok(Some(
-                serde_json::from_slice(&bytes).context("decoding a stored record")?,
-            )),
+    fn get<T: Record>(&self, key: &[u8]) -> Result<Option<T>> {
+        match self.tree(T::KIND).get(key)? {
+            Some(bytes) => Ok(Some(T::decode(key, &bytes)?)),
             None => Ok(None),
         }
     }
 
-    /// All values under `prefix`, in key order.
-    pub fn scan<T: DeserializeOwned>(tree: &sled::Tree, prefix: &[u8]) -> Result<Vec<T>> {
-        tree.scan_prefix(prefix)
+    /// Every record of `T`'s kind under `prefix`, in key order.
+    fn scan<T: Record>(&self, prefix: &[u8]) -> Result<Vec<T>> {
+        self.tree(T::KIND)
+            .scan_prefix(prefix)
             .map(|kv| {
-                let (_, v) = kv?;
-                serde_json::from_slice(&v).context("decoding a stored record")
+                let (k, v) = kv?;
+                Ok(T::decode(&k, &v)?)
             })
             .collect()
     }
 
-    /// Every (key, value) of a tree in key order, undecoded (for checks that decode them).
-    pub fn entries(tree: &sled::Tree) -> Result<Vec<(Vec<u8>, Vec<u8>)>> {
-        tree.iter()
+    /// Every stored record of `T`'s kind in key order, each decoded on its own, so one that
+    /// does not decode is reported beside the others (`firl admin verify`).
+    pub fn audit<T: Record>(&self) -> Result<Vec<Audited<T>>> {
+        self.tree(T::KIND)
+            .iter()
             .map(|kv| {
                 let (k, v) = kv?;
-                Ok((k.to_vec(), v.to_vec()))
+                Ok(Audited {
+                    label: keys::label(T::KIND, &k),
+                    record: T::decode(&k, &v),
+                    key: k.to_vec(),
+                })
             })
             .collect()
     }
 
     /// A monotonically increasing counter in `meta` (job ids, demonstration ids).
-    pub fn next_id(&self, name: &str) -> Result<u64> {
+    fn next_id(&self, name: &str) -> Result<u64> {
         let key = format!("counter.{name}");
-        let next = self.meta.update_and_fetch(key.as_bytes(), |old| {
+        let next = self.trees.meta.update_and_fetch(key.as_bytes(), |old| {
             let n = old.map_or(0, |b| u64::from_be_bytes(b.try_into().unwrap_or([0; 8])));
             Some((n + 1).to_be_bytes().to_vec())
         })?;

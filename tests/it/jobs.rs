@@ -9,7 +9,7 @@ use firl::client::Client;
 use firl::env::{Color, TaskSpec};
 use firl::server::start;
 use firl::service::records::DemoRecord;
-use firl::store::{Store, key2, prefix};
+use firl::store::Store;
 use std::time::Duration;
 
 fn feature_task(name: &str) -> pb::TaskSpec {
@@ -117,18 +117,14 @@ async fn a_fit_that_cannot_run_ends_failed_releases_watchers_and_is_not_resumed(
     // record from an older version or a bad migration could be).
     {
         let store = Store::open(dir.path()).unwrap();
-        let mut records: Vec<DemoRecord> = Store::scan(&store.demos, &prefix("feat")).unwrap();
+        let mut records: Vec<DemoRecord> = store.demos("feat").unwrap();
         let mut d = records.remove(0);
-        let mut steps = match (&d.steps, &d.steps_blob) {
-            (Some(s), _) => s.clone(),
-            (None, Some(blob)) => serde_json::from_slice(&store.blobs.get(blob).unwrap()).unwrap(),
-            _ => unreachable!("a stored demonstration has steps"),
-        };
+        let mut steps = store.demo_steps(&d).unwrap();
         for s in &mut steps {
             s.features.truncate(1);
         }
         (d.steps, d.steps_blob) = (Some(steps), None);
-        Store::put(&store.demos, &key2("feat", d.id, 8), &d).unwrap();
+        store.put_demo(&d).unwrap();
         store.flush_blocking().unwrap();
     }
 

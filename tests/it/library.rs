@@ -8,7 +8,8 @@ use firl::policy::{Observation, SkillPackage};
 use firl::service::library::{ActInput, NewSkill, RawStep};
 use firl::service::records::{SkillRefRecord, TaskRecord, now_ms};
 use firl::service::{Library, Limits, ServiceError};
-use firl::store::{BlobStore, Store, migrate};
+use firl::store::raw::RawDb;
+use firl::store::{Kind, Store, keys, migrate};
 
 fn block<F: std::future::Future>(f: F) -> F::Output {
     tokio::runtime::Builder::new_current_thread()
@@ -36,29 +37,29 @@ fn new_skill(color: Color) -> NewSkill {
 fn migrates_a_schema_1_database_with_inline_weights() {
     let dir = tempfile::tempdir().unwrap();
     {
-        let db = sled::Config::new()
-            .path(dir.path().join("db"))
-            .open()
-            .unwrap();
-        let blobs = BlobStore::open(&dir.path().join("blobs")).unwrap();
-        migrate::create_at_version(&db, &blobs, 1).unwrap();
+        let db = RawDb::create_at_version(dir.path(), 1).unwrap();
         // A schema-1 record: weights inline.
         let record =
             serde_json::json!({"v": 1, "name": "s", "version": 1, "weights_inline": [1, 2, 3]});
-        db.open_tree("versions")
-            .unwrap()
-            .insert(b"s\0\0\0\0\x01", serde_json::to_vec(&record).unwrap())
-            .unwrap();
+        db.insert(
+            Kind::SkillVersion,
+            b"s\0\0\0\0\x01",
+            &serde_json::to_vec(&record).unwrap(),
+        )
+        .unwrap();
         db.flush().unwrap();
     }
     let store = Store::open(dir.path()).unwrap();
     assert_eq!(store.schema_version().unwrap(), migrate::SCHEMA_VERSION);
-    let migrated: serde_json::Value = Store::get(&store.versions, b"s\0\0\0\0\x01")
-        .unwrap()
-        .unwrap();
+    drop(store);
+    // The migrated record as it is stored (it holds only what the schema-1 record held).
+    let db = RawDb::open(dir.path()).unwrap();
+    let key = keys::numbered("s", 1);
+    let migrated: serde_json::Value =
+        serde_json::from_slice(&db.get(Kind::SkillVersion, &key).unwrap().unwrap()).unwrap();
     assert!(migrated.get("weights_inline").is_none());
     let digest = migrated["weights_sha256"].as_str().unwrap();
-    assert_eq!(store.blobs.get(digest).unwrap(), vec![1, 2, 3]);
+    assert_eq!(db.blobs.get(digest).unwrap(), vec![1, 2, 3]);
     assert_eq!(migrated["weights_bytes"], 3);
 }
 
@@ -66,15 +67,8 @@ fn migrates_a_schema_1_database_with_inline_weights() {
 fn refuses_a_database_newer_than_the_binary() {
     let dir = tempfile::tempdir().unwrap();
     {
-        let db = sled::Config::new()
-            .path(dir.path().join("db"))
-            .open()
-            .unwrap();
-        db.open_tree("meta")
-            .unwrap()
-            .insert(b"schema_version", &99u32.to_be_bytes())
-            .unwrap();
-        db.flush().unwrap();
+        let db = RawDb::open(dir.path()).unwrap();
+        db.set_schema_version(99).unwrap();
     }
     let err = Store::open(dir.path()).err().expect("refused");
     assert!(format!("{err:#}").contains("schema version 99"), "{err:#}");
@@ -91,7 +85,6 @@ fn skills_tasks_demos_fit_act_and_restart() {
         assert_eq!((v1.version, v2.version), (1, 2));
         block(lib.put_skill(new_skill(Color::Blue))).unwrap();
         let task = TaskRecord {
-            v: 1,
             name: "red-door".into(),
             description: String::new(),
             pool: vec![

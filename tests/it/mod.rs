@@ -18,6 +18,7 @@ mod sb3;
 mod serve;
 mod service;
 mod shutdown;
+mod store_format;
 mod tls;
 mod trust;
 mod versions;

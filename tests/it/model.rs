@@ -283,7 +283,6 @@ fn run(ops: &[Op]) -> Result<(), TestCaseError> {
                     });
                 }
                 let record = TaskRecord {
-                    v: 1,
                     name: task_name(task),
                     description: String::new(),
                     pool: pool.clone(),

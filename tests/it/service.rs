@@ -736,9 +736,8 @@ async fn a_job_left_running_by_a_crash_runs_again_at_start() {
     // What a crash mid-fit leaves behind: a job recorded as running, no controller.
     let id = {
         let store = firl::store::Store::open(dir.path()).unwrap();
-        let id = store.next_id("job").unwrap();
+        let id = store.next_job_id().unwrap();
         let job = JobRecord {
-            v: 1,
             id,
             task: "crash".into(),
             state: JobStateRecord::Running,
@@ -750,7 +749,7 @@ async fn a_job_left_running_by_a_crash_runs_again_at_start() {
             created_ms: now_ms(),
             finished_ms: 0,
         };
-        firl::store::Store::put(&store.jobs, &id.to_be_bytes(), &job).unwrap();
+        store.put_job(&job).unwrap();
         store.flush_blocking().unwrap();
         id
     };

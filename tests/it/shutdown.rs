@@ -166,7 +166,7 @@ async fn stop_ends_open_streams_and_requeues_the_fit_within_the_grace_period() {
     let id = firl::server::convert::job_id("id", &job.id).unwrap();
     {
         let store = Store::open(dir.path()).unwrap();
-        let stored: JobRecord = Store::get(&store.jobs, &id.to_be_bytes()).unwrap().unwrap();
+        let stored: JobRecord = store.job(id).unwrap().unwrap();
         assert_eq!(stored.state, JobStateRecord::Queued, "{stored:?}");
     }
     let server = start(&config(dir.path())).await.unwrap();

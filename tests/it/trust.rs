@@ -201,12 +201,14 @@ async fn admin_verify_reports_bad_blobs_and_records() {
     let deleted = blob_path(dir.path(), &stored[1]);
     std::fs::remove_file(&deleted).unwrap();
     {
-        let store = firl::store::Store::open(dir.path()).unwrap();
-        store
-            .versions
-            .insert(firl::store::key2("garbled", 1, 4), b"{not json".to_vec())
-            .unwrap();
-        store.flush_blocking().unwrap();
+        let db = firl::store::raw::RawDb::open(dir.path()).unwrap();
+        db.insert(
+            firl::store::Kind::SkillVersion,
+            &firl::store::keys::numbered("garbled", 1),
+            b"{not json",
+        )
+        .unwrap();
+        db.flush().unwrap();
     }
     let before = std::fs::read(&flipped).unwrap();
     let (ok, text) = verify(dir.path());

@@ -11,8 +11,7 @@ pub mod http;
 pub mod layer;
 
 use crate::service::Library;
-use crate::service::records::{JobStateRecord, TaskRecord};
-use crate::store::Store;
+use crate::service::records::JobStateRecord;
 use anyhow::Result;
 use prometheus::{
     Encoder, HistogramOpts, HistogramVec, IntCounterVec, IntGauge, IntGaugeVec, Opts, Registry,
@@ -154,7 +153,7 @@ impl Metrics {
 
     /// Reads the gauges that describe what is stored (blocking: it lists the blob files).
     pub fn refresh(&self, lib: &Library) -> Result<()> {
-        let tasks: Vec<TaskRecord> = Store::scan(&lib.store.tasks, &[])?;
+        let tasks = lib.store.tasks()?;
         self.pool_size.reset();
         for t in &tasks {
             self.pool_size

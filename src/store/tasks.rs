@@ -1,0 +1,32 @@
+//! Typed operations on tasks.
+
+use super::records::Record;
+use super::{Store, keys};
+use crate::service::records::TaskRecord;
+use anyhow::Result;
+
+impl Store {
+    pub fn task(&self, name: &str) -> Result<Option<TaskRecord>> {
+        self.get(&keys::name(name))
+    }
+
+    /// Every task, in name order.
+    pub fn tasks(&self) -> Result<Vec<TaskRecord>> {
+        self.scan(&[])
+    }
+
+    /// Stores a new task; `false` (and nothing written) when a task of that name exists. An
+    /// insert-if-absent by compare-and-swap, so two creators never both succeed.
+    pub fn insert_task(&self, task: &TaskRecord) -> Result<bool> {
+        let swapped =
+            self.trees
+                .tasks
+                .compare_and_swap(task.key(), None::<&[u8]>, Some(task.encode()))?;
+        Ok(swapped.is_ok())
+    }
+
+    /// Writes `task` over the stored one (callers serialise read-modify-write).
+    pub fn put_task(&self, task: &TaskRecord) -> Result<()> {
+        self.put(task)
+    }
+}

@@ -1,0 +1,216 @@
+//! The store's frozen record types read and write exactly what f07b41b's store did: every
+//! line of tests/fixtures/store/ (written by scripts/store_fixtures/ with that commit's code,
+//! one record of every kind and every variant of what they carry) decodes to the values it
+//! was written from and encodes back to the same bytes; an unknown format version is refused
+//! by name; a database of such records opens and reads back through the typed operations.
+
+mod samples;
+
+use firl::store::raw::RawDb;
+use firl::store::records::{decode, decode_demo_steps, encode, encode_demo_steps};
+use firl::store::{Kind, Record, Store, migrate};
+use std::fmt::Debug;
+use std::path::Path;
+
+fn fixture_lines(file: &str) -> Vec<Vec<u8>> {
+    let path = Path::new("tests/fixtures/store").join(file);
+    let text = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    text.split(|&b| b == b'\n')
+        .filter(|l| !l.is_empty())
+        .map(<[u8]>::to_vec)
+        .collect()
+}
+
+/// Each line of `file` decodes to `expected`'s record and re-encodes byte for byte.
+fn round_trip<T: Record + PartialEq + Debug>(file: &str, expected: Vec<T>) -> usize {
+    let lines = fixture_lines(file);
+    assert_eq!(lines.len(), expected.len(), "{file}: records");
+    for (i, (line, want)) in lines.iter().zip(&expected).enumerate() {
+        let decoded: T =
+            decode(&want.key(), line).unwrap_or_else(|e| panic!("{file} line {}: {e}", i + 1));
+        assert_eq!(&decoded, want, "{file} line {}", i + 1);
+        let encoded = encode(&decoded);
+        assert_eq!(
+            String::from_utf8_lossy(&encoded),
+            String::from_utf8_lossy(line),
+            "{file} line {}: re-encoded",
+            i + 1
+        );
+    }
+    lines.len()
+}
+
+#[test]
+fn every_fixture_record_decodes_to_its_values_and_encodes_to_the_same_bytes() {
+    let n = round_trip("skill_heads.jsonl", samples::heads())
+        + round_trip("skill_versions.jsonl", samples::versions())
+        + round_trip("tasks.jsonl", samples::tasks())
+        + round_trip("demos.jsonl", samples::demos())
+        + round_trip("controllers.jsonl", samples::controllers())
+        + round_trip("jobs.jsonl", samples::jobs());
+    let blob = &fixture_lines("demo_steps.jsonl")[0];
+    assert_eq!(decode_demo_steps(blob).unwrap(), samples::steps());
+    assert_eq!(encode_demo_steps(&samples::steps()), *blob);
+    println!(
+        "{} records and 1 steps blob: decoded and re-encoded byte for byte",
+        n
+    );
+}
+
+fn first_line(file: &str) -> String {
+    String::from_utf8(fixture_lines(file).remove(0)).unwrap()
+}
+
+#[test]
+fn an_unknown_format_version_is_refused_naming_the_kind_the_key_and_the_version() {
+    let task = first_line("tasks.jsonl").replacen("{\"v\":1,", "{\"v\":7,", 1);
+    let err = decode::<firl::service::records::TaskRecord>(b"minimal", task.as_bytes())
+        .unwrap_err()
+        .to_string();
+    assert_eq!(
+        err,
+        "task minimal: format v7 is unknown to this firl binary, which reads v1"
+    );
+    let version = first_line("skill_versions.jsonl").replacen("{\"v\":1,", "{\"v\":3,", 1);
+    let key = firl::store::keys::numbered("open-red", 1);
+    let err = decode::<firl::service::records::SkillVersionRecord>(&key, version.as_bytes())
+        .unwrap_err()
+        .to_string();
+    assert_eq!(
+        err,
+        "skill version open-red/1: format v3 is unknown to this firl binary, which reads v1 and v2"
+    );
+    // Migration 2's marker on the versions it rewrote reads as the same shape.
+    let migrated = first_line("skill_versions.jsonl").replacen("{\"v\":1,", "{\"v\":2,", 1);
+    let record: firl::service::records::SkillVersionRecord =
+        decode(&key, migrated.as_bytes()).unwrap();
+    assert_eq!(record, samples::versions()[0]);
+    let job = first_line("jobs.jsonl").replacen("\"v\":1,", "", 1);
+    let err =
+        decode::<firl::service::records::JobRecord>(&firl::store::keys::job(1), job.as_bytes())
+            .unwrap_err()
+            .to_string();
+    assert!(
+        err.starts_with("job 1: does not decode: missing field `v`"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_bad_inline_step_is_named_by_its_index() {
+    let demo = first_line("demos.jsonl").replacen("\"obs\":[0,3,", "\"obs\":[3,", 1);
+    let key = firl::store::keys::demo("minimal", 1);
+    let err = decode::<firl::service::records::DemoRecord>(&key, demo.as_bytes())
+        .unwrap_err()
+        .to_string();
+    assert_eq!(
+        err,
+        "demonstration minimal/1: does not decode: steps[0].obs: 146 values, a MiniGrid image has 147"
+    );
+}
+
+/// Writes every line of `file` into a raw database under its record's key.
+fn insert_lines<T: Record>(db: &RawDb, file: &str, records: &[T]) {
+    for (line, record) in fixture_lines(file).iter().zip(records) {
+        db.insert(T::KIND, &record.key(), line).unwrap();
+    }
+}
+
+#[test]
+fn a_database_of_f07b41b_records_opens_and_reads_back_through_the_typed_operations() {
+    let dir = tempfile::tempdir().unwrap();
+    {
+        let db = RawDb::create_at_version(dir.path(), migrate::SCHEMA_VERSION).unwrap();
+        insert_lines(&db, "skill_heads.jsonl", &samples::heads());
+        insert_lines(&db, "skill_versions.jsonl", &samples::versions());
+        insert_lines(&db, "tasks.jsonl", &samples::tasks());
+        insert_lines(&db, "demos.jsonl", &samples::demos());
+        insert_lines(&db, "controllers.jsonl", &samples::controllers());
+        insert_lines(&db, "jobs.jsonl", &samples::jobs());
+        db.flush().unwrap();
+    }
+    let store = Store::open(dir.path()).unwrap();
+    assert_eq!(
+        store.skill_head("open-red").unwrap(),
+        Some(samples::heads()[0].clone())
+    );
+    assert_eq!(
+        store.skill_versions("open-blue").unwrap(),
+        vec![samples::versions()[1].clone()]
+    );
+    let mut tasks = samples::tasks();
+    tasks.sort_by(|a, b| a.name.cmp(&b.name));
+    assert_eq!(store.tasks().unwrap(), tasks);
+    assert_eq!(
+        store.demos("full").unwrap(),
+        vec![samples::demos()[1].clone()]
+    );
+    assert_eq!(
+        store.demo_steps(&samples::demos()[0]).unwrap(),
+        samples::steps()
+    );
+    assert_eq!(
+        store.controller("automatic", 2).unwrap(),
+        Some(samples::controllers()[2].clone())
+    );
+    assert_eq!(store.latest_controller_version("full").unwrap(), 1);
+    assert_eq!(store.jobs().unwrap(), samples::jobs());
+    // `firl admin verify` decodes every record; what it finds is only what the fixtures
+    // point to and do not hold (weights and steps blobs, a skill's version 4,000,000,000).
+    let report = firl::service::verify::verify(&store).unwrap();
+    assert_eq!(
+        report.records,
+        vec![
+            ("skill", 2),
+            ("skill version", 5),
+            ("task", 5),
+            ("demonstration", 2),
+            ("controller", 3),
+            ("job", 5)
+        ]
+    );
+    let decoding: Vec<_> = report
+        .problems
+        .iter()
+        .filter(|p| p.problem.contains("decode"))
+        .collect();
+    assert!(decoding.is_empty(), "{decoding:?}");
+    assert_eq!(report.problems.len(), 7, "{report}");
+
+    // Rewritten through the typed operations, every record is stored as the same bytes.
+    for task in store.tasks().unwrap() {
+        store.put_task(&task).unwrap();
+    }
+    for demo in samples::demos() {
+        store.put_demo(&demo).unwrap();
+    }
+    for c in samples::controllers() {
+        store.put_controller(&c).unwrap();
+    }
+    for job in store.jobs().unwrap() {
+        store.put_job(&job).unwrap();
+    }
+    // Already deprecated: deprecating again rewrites it unchanged.
+    store.deprecate_skill_version("open-blue", 2).unwrap();
+    drop(store);
+    let db = RawDb::open(dir.path()).unwrap();
+    for (kind, file) in [
+        (Kind::SkillHead, "skill_heads.jsonl"),
+        (Kind::SkillVersion, "skill_versions.jsonl"),
+        (Kind::Task, "tasks.jsonl"),
+        (Kind::Demo, "demos.jsonl"),
+        (Kind::Controller, "controllers.jsonl"),
+        (Kind::Job, "jobs.jsonl"),
+    ] {
+        let mut stored: Vec<Vec<u8>> = db
+            .entries(kind)
+            .unwrap()
+            .into_iter()
+            .map(|(_, v)| v)
+            .collect();
+        let mut lines = fixture_lines(file);
+        stored.sort();
+        lines.sort();
+        assert!(stored == lines, "{file}: the stored bytes changed");
+    }
+}
