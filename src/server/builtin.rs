@@ -112,7 +112,7 @@ pub fn packages() -> anyhow::Result<Vec<SkillPackage>> {
 
 /// Adds the built-in pool `pool` when the database has no skills at all; returns how many.
 pub async fn seed(lib: &Library, pool: BuiltinPool) -> ServiceResult<usize> {
-    if !lib.store.skills.is_empty() {
+    if lib.store.has_skills() {
         return Ok(0);
     }
     let packages = pool.packages()?;

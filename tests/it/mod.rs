@@ -19,6 +19,7 @@ mod serve;
 mod service;
 mod sessions;
 mod shutdown;
+mod store_format;
 mod tls;
 mod trust;
 mod versions;
