@@ -54,6 +54,9 @@ pub enum Command {
     /// Fit a FIRL controller over the six colour skills from a demonstration file and print
     /// the match table, the chosen features and the fit; optionally evaluate it.
     Fit(FitArgs),
+    /// Draw a layout or an episode (the instructor, a skill, a server task's fitted agent, or
+    /// given actions) of either world as PNG frames and an animated GIF, MiniGrid's style.
+    Render(crate::render::cli::RenderArgs),
     /// Regenerate the paper's tables (Table 2, ablation, automatic minimization, harder tasks)
     /// into a results folder (Markdown, CSV, PNG).
     Reproduce(ReproduceArgs),
@@ -462,7 +465,7 @@ impl TaskArgs {
     }
 }
 
-fn parse_actions(items: &[String]) -> Result<Vec<Action>> {
+pub(crate) fn parse_actions(items: &[String]) -> Result<Vec<Action>> {
     items
         .iter()
         .filter(|s| !s.trim().is_empty())
@@ -471,7 +474,7 @@ fn parse_actions(items: &[String]) -> Result<Vec<Action>> {
         .context("--actions")
 }
 
-fn load_layout(path: &PathBuf) -> Result<Episode> {
+pub(crate) fn load_layout(path: &PathBuf) -> Result<Episode> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("reading layout {}", path.display()))?;
     let layout = Layout::from_json(&text).with_context(|| format!("layout {}", path.display()))?;
@@ -505,6 +508,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::TrainSkill(args) => run_train_skill(args),
         Command::Reproduce(args) => run_reproduce(args),
         Command::Fit(args) => run_fit(args),
+        Command::Render(args) => crate::render::cli::run(args),
         Command::Bench(BenchCommand::Fit { skills, repeats }) => {
             crate::bench::fit_bench(&skills, repeats)
         }

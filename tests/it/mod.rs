@@ -13,6 +13,7 @@ mod model;
 mod ops;
 mod overload;
 mod pool_check;
+mod render;
 mod reproduce;
 mod sb3;
 mod serve;
