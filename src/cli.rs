@@ -57,6 +57,10 @@ pub enum Command {
     /// Draw a layout or an episode (the instructor, a skill, a server task's fitted agent, or
     /// given actions) of either world as PNG frames and an animated GIF, MiniGrid's style.
     Render(crate::render::cli::RenderArgs),
+    /// A terminal app (80×24 is enough) in which a person plays door episodes with the keyboard,
+    /// keeps or discards each, saves them as demonstrations, uploads them to a server task, fits
+    /// it, watches the fit and replays the fitted agent on a fresh episode.
+    Teach(crate::teach::TeachArgs),
     /// Regenerate the paper's tables (Table 2, ablation, automatic minimization, harder tasks)
     /// into a results folder (Markdown, CSV, PNG).
     Reproduce(ReproduceArgs),
@@ -509,6 +513,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Reproduce(args) => run_reproduce(args),
         Command::Fit(args) => run_fit(args),
         Command::Render(args) => crate::render::cli::run(args),
+        Command::Teach(args) => crate::teach::run(args),
         Command::Bench(BenchCommand::Fit { skills, repeats }) => {
             crate::bench::fit_bench(&skills, repeats)
         }

@@ -18,4 +18,5 @@ pub mod robot;
 pub mod server;
 pub mod service;
 pub mod store;
+pub mod teach;
 pub mod telemetry;

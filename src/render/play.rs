@@ -239,13 +239,14 @@ fn chooser_of(reply: &pb::ActResponse) -> String {
     }
 }
 
-/// Plays `steps` through one `ActStream` session on `task`: `observe` gives each step's
-/// observation, `apply` steps the episode with the reply and records it.
-async fn stream_episode(
+/// Plays an episode through one `ActStream` session on `task`: `observe` gives each step's
+/// observation from `state` (none: the episode is over), `apply` steps it with the reply.
+async fn stream_episode<S>(
     client: &mut Client,
     task: &str,
-    mut observe: impl FnMut() -> Option<pb::Observation>,
-    mut apply: impl FnMut(&pb::ActResponse) -> Result<()>,
+    state: &mut S,
+    observe: impl Fn(&S) -> Option<pb::Observation>,
+    mut apply: impl FnMut(&mut S, &pb::ActResponse) -> Result<()>,
 ) -> Result<()> {
     let (tx, rx) = tokio::sync::mpsc::channel::<pb::ActStreamRequest>(1);
     let mut replies = client
@@ -255,7 +256,7 @@ async fn stream_episode(
         .with_context(|| format!("ActStream on task {task:?}"))?
         .into_inner();
     let mut first = true;
-    while let Some(observation) = observe() {
+    while let Some(observation) = observe(state) {
         tx.send(pb::ActStreamRequest {
             task: if first { task.into() } else { String::new() },
             observation: Some(observation),
@@ -269,7 +270,7 @@ async fn stream_episode(
             .await
             .with_context(|| format!("ActStream on task {task:?}"))?
             .context("the ActStream session ended early")?;
-        apply(&reply)?;
+        apply(state, &reply)?;
     }
     Ok(())
 }
@@ -282,35 +283,32 @@ pub async fn grid_agent(
     task: &str,
     ep: crate::env::Episode,
 ) -> Result<Vec<Frame>> {
-    let ep = std::cell::RefCell::new(ep);
-    let mut rec = Recorder::grid(&ep.borrow(), &format!("the fitted agent of task {task}"));
+    let rec = Recorder::grid(&ep, &format!("the fitted agent of task {task}"));
+    let mut state = (ep, rec);
     stream_episode(
         client,
         task,
-        || {
-            let ep = ep.borrow();
-            (!ep.is_done()).then(|| observation_with(&ep, MemoryInputs::DoorsAndUnseen))
-        },
-        |reply| {
+        &mut state,
+        |(ep, _)| (!ep.is_done()).then(|| observation_with(ep, MemoryInputs::DoorsAndUnseen)),
+        |(ep, rec), reply| {
             let Some(action) = Action::from_index(reply.action as usize) else {
                 bail!(
                     "the server returned action {} outside MiniGrid's seven",
                     reply.action
                 );
             };
-            let mut ep = ep.borrow_mut();
             let t = ep.step(action);
             let note = StepNote {
                 action: action.name().into(),
                 chooser: chooser_of(reply),
                 reward: t.reward,
             };
-            rec.push_grid(&ep, Some(note));
+            rec.push_grid(ep, Some(note));
             Ok(())
         },
     )
     .await?;
-    Ok(rec.frames)
+    Ok(state.1.frames)
 }
 
 /// `[vx, vy, press]` in words.
@@ -381,37 +379,35 @@ pub async fn buttons_agent(
     task: &str,
     ep: crate::robot::Episode,
 ) -> Result<Vec<Frame>> {
-    let ep = std::cell::RefCell::new(ep);
-    let mut rec = Recorder::buttons(&ep.borrow(), &format!("the fitted agent of task {task}"));
-    let mut heading = 0.0;
+    let rec = Recorder::buttons(&ep, &format!("the fitted agent of task {task}"));
+    let mut state = (ep, rec, 0.0f32);
     stream_episode(
         client,
         task,
-        || {
-            let ep = ep.borrow();
+        &mut state,
+        |(ep, _, _)| {
             (!ep.is_done()).then(|| pb::Observation {
                 observation: ep.observe(),
                 minimal: ep.minimal_obs(),
                 features: ep.features(),
             })
         },
-        |reply| {
+        |(ep, rec, heading), reply| {
             let a = &reply.continuous_action;
             if a.len() != crate::robot::ACTION_LEN {
                 bail!("the server returned {} continuous values, the buttons world takes [vx, vy, press]", a.len());
             }
-            let mut ep = ep.borrow_mut();
             let t = ep.step(a);
-            heading = super::buttons::heading_of(a, heading);
+            *heading = super::buttons::heading_of(a, *heading);
             let note = StepNote {
                 action: describe_press(a),
                 chooser: chooser_of(reply),
                 reward: t.reward,
             };
-            rec.push_buttons(&ep, heading, Some(note));
+            rec.push_buttons(ep, *heading, Some(note));
             Ok(())
         },
     )
     .await?;
-    Ok(rec.frames)
+    Ok(state.1.frames)
 }

@@ -19,6 +19,7 @@ mod sb3;
 mod serve;
 mod service;
 mod shutdown;
+mod teach;
 mod tls;
 mod trust;
 mod versions;

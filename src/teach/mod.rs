@@ -1,0 +1,247 @@
+//! `firl teach`: a person demonstrates a door task in the terminal (ratatui + crossterm).
+//! Each finished episode is kept or discarded; kept ones are saved as a `firl-demos` file
+//! and uploaded to a server as demonstrations of a task, a fit is started and watched, and
+//! the fitted agent replays a fresh episode through `ActStream`. The terminal is restored on
+//! exit, on error and on panic (ratatui's hook).
+
+pub mod app;
+pub mod remote;
+pub mod view;
+
+use crate::cli::access::ConnectArgs;
+use crate::env::{Color, TaskKind, TaskSpec};
+use anyhow::{Context, Result};
+use app::{App, Command, Replay, command_of};
+use clap::Args;
+use ratatui::crossterm::event::{self, Event, KeyEventKind};
+use remote::{Remote, Report};
+use std::path::PathBuf;
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+#[derive(Args, Debug)]
+pub struct TeachArgs {
+    /// Door colours to open in order (OpenDoors).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "red,blue,yellow",
+        conflicts_with = "one_door"
+    )]
+    pub order: Vec<Color>,
+    /// A single target colour among doors of other colours (OpenOneDoor).
+    #[arg(long)]
+    pub one_door: Option<Color>,
+    /// Grid side including walls.
+    #[arg(long, default_value_t = 9)]
+    pub size: usize,
+    /// Extra closed doors of other colours (OpenDoors); opening one fails the episode.
+    #[arg(long, default_value_t = 0)]
+    pub distractors: usize,
+    /// Seed of the first episode; each next episode takes the next seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Where `s` saves the kept episodes (firl-demos JSON).
+    #[arg(long, default_value = "teach-demos.json")]
+    pub out: PathBuf,
+    /// The server task the demonstrations teach (uploads, fits and replays use it).
+    #[arg(long, default_value = "taught")]
+    pub task: String,
+    /// Create the task over the built-in pool on the first upload if the server lacks it.
+    #[arg(long)]
+    pub create_task: bool,
+    /// Milliseconds per step when the fitted agent replays.
+    #[arg(long, default_value_t = 300)]
+    pub replay_delay_ms: u64,
+    #[command(flatten)]
+    pub connect: ConnectArgs,
+}
+
+impl TeachArgs {
+    fn spec(&self) -> Result<TaskSpec> {
+        let mut spec = match self.one_door {
+            Some(c) => TaskSpec::open_one_door(c),
+            None => TaskSpec::open_doors(self.order.clone()),
+        };
+        if let TaskKind::OpenDoors { distractors, .. } = &mut spec.kind {
+            *distractors = self.distractors;
+        }
+        spec.size = self.size;
+        spec.validate().map_err(anyhow::Error::msg)?;
+        Ok(spec)
+    }
+}
+
+pub fn run(args: TeachArgs) -> Result<()> {
+    let spec = args.spec()?;
+    if !(10..=5000).contains(&args.replay_delay_ms) {
+        anyhow::bail!(
+            "--replay-delay-ms: {} is outside 10..=5000",
+            args.replay_delay_ms
+        );
+    }
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()?;
+    let remote = Remote {
+        connect: args.connect.connect(),
+        task: args.task.clone(),
+        create_task: args.create_task,
+    };
+    let mut app = App::new(spec, args.seed);
+    let mut terminal = ratatui::try_init().context("setting up the terminal")?;
+    let result = event_loop(&mut terminal, &mut app, &args, &remote, &rt);
+    ratatui::restore();
+    let kept = app.kept.len();
+    println!(
+        "firl teach: {kept} kept, {} discarded, {} uploaded{}",
+        app.discarded,
+        app.uploaded,
+        app.saved_to
+            .map_or(String::new(), |p| format!(", saved to {p}"))
+    );
+    rt.shutdown_timeout(Duration::from_secs(1));
+    result
+}
+
+fn event_loop(
+    terminal: &mut ratatui::DefaultTerminal,
+    app: &mut App,
+    args: &TeachArgs,
+    remote: &Remote,
+    rt: &tokio::runtime::Runtime,
+) -> Result<()> {
+    let (tx, rx) = mpsc::channel::<Report>();
+    let delay = Duration::from_millis(args.replay_delay_ms);
+    let mut next_tick = Instant::now() + delay;
+    let server = remote.connect.url.clone();
+    while !app.quit {
+        terminal.draw(|f| view::draw(f, app, &server, &remote.task))?;
+        while let Ok(report) = rx.try_recv() {
+            apply_report(app, report);
+        }
+        let wait = next_tick
+            .saturating_duration_since(Instant::now())
+            .min(Duration::from_millis(50));
+        if event::poll(wait)?
+            && let Event::Key(key) = event::read()?
+            && key.kind != KeyEventKind::Release
+        {
+            if app.replay.as_ref().is_some_and(|r| r.at_end()) {
+                app.replay = None; // any key returns to the person's episode
+                app.status = "Back to your episode.".into();
+                continue;
+            }
+            if let Some(cmd) = command_of(key.code) {
+                handle(app, cmd, args, remote, rt, &tx);
+            }
+        }
+        if Instant::now() >= next_tick {
+            app.tick_replay();
+            next_tick = Instant::now() + delay;
+        }
+    }
+    Ok(())
+}
+
+fn handle(
+    app: &mut App,
+    cmd: Command,
+    args: &TeachArgs,
+    remote: &Remote,
+    rt: &tokio::runtime::Runtime,
+    tx: &mpsc::Sender<Report>,
+) {
+    let server_call = matches!(cmd, Command::Upload | Command::Fit | Command::Replay);
+    if server_call && app.busy {
+        app.status = "Still waiting for the server; try again when it answers.".into();
+        return;
+    }
+    if app.replay.is_some() && !matches!(cmd, Command::Quit) {
+        return; // the replay plays to its end first
+    }
+    match cmd {
+        Command::Act(a) => app.act(a),
+        Command::Keep => app.keep(),
+        Command::Discard => app.discard(),
+        Command::Restart => app.restart(),
+        Command::Quit => app.quit = true,
+        Command::Save => {
+            if app.kept.is_empty() {
+                app.status = "Nothing kept to save yet.".into();
+                return;
+            }
+            match app.demo_file().save(&args.out) {
+                Ok(()) => {
+                    let path = args.out.display().to_string();
+                    app.status = format!("Saved {} demonstrations to {path}.", app.kept.len());
+                    app.saved_to = Some(path);
+                }
+                Err(e) => app.status = format!("Saving to {} failed: {e:#}", args.out.display()),
+            }
+        }
+        Command::Upload => {
+            let pending = app.kept[app.uploaded..].to_vec();
+            if pending.is_empty() {
+                app.status = "Nothing new to upload: keep an episode first.".into();
+                return;
+            }
+            app.busy = true;
+            app.status = format!(
+                "Uploading {} demonstrations to task {}…",
+                pending.len(),
+                remote.task
+            );
+            let already = app.uploaded;
+            remote.spawn(rt, tx.clone(), move |r, tx| r.upload(tx, pending, already));
+        }
+        Command::Fit => {
+            app.busy = true;
+            app.status = format!("Starting a fit of task {}…", remote.task);
+            remote.spawn(rt, tx.clone(), |r, tx| r.fit(tx));
+        }
+        Command::Replay => {
+            app.busy = true;
+            app.replays += 1;
+            let seed = crate::reproduce::held_out_seed(args.seed) + app.replays;
+            app.status = format!("The fitted agent plays episode {seed}…");
+            let spec = app.spec.clone();
+            remote.spawn(rt, tx.clone(), move |r, tx| r.replay(tx, spec, seed));
+        }
+    }
+}
+
+fn apply_report(app: &mut App, report: Report) {
+    match report {
+        Report::Status(s) => app.status = s,
+        Report::Uploaded { count, message } => {
+            app.uploaded = count;
+            app.status = message;
+        }
+        Report::Fit(view) => {
+            app.status = if view.finished {
+                format!(
+                    "Fit {} {}: controller v{}. r replays the agent.",
+                    view.job, view.state, view.controller_version
+                )
+            } else {
+                format!(
+                    "Fit {} {}: epoch {}, loss {:.2e}",
+                    view.job, view.state, view.epoch, view.loss
+                )
+            };
+            app.fit = Some(view);
+        }
+        Report::Replay { seed, frames } => {
+            app.status = format!("The fitted agent plays episode {seed}.");
+            app.replay = Some(Replay {
+                seed,
+                frames,
+                shown: 0,
+            });
+        }
+        Report::Failed(e) => app.status = format!("Error: {e}"),
+        Report::Done => app.busy = false,
+    }
+}

@@ -1,0 +1,206 @@
+//! `firl teach` driven as a person drives it: the real binary in an 80×24 tmux pane, keys sent
+//! with send-keys, the screen read with capture-pane, against a real in-process server.
+
+use super::service::{config, connect};
+use firl::api::v1 as pb;
+use firl::demo::DemoFile;
+use firl::env::{Action, Color, TaskSpec};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+/// A tmux session of this test, killed when dropped.
+struct Pane {
+    name: String,
+}
+
+impl Pane {
+    fn start(command: &str) -> Pane {
+        let found = Command::new("sh").args(["-c", "command -v tmux"]).output();
+        assert!(
+            found.is_ok_and(|o| o.status.success()),
+            "tmux is not installed: the firl teach test drives the app in tmux \
+             (apt-get install tmux; .ci/run installs it)"
+        );
+        let name = format!("firl-teach-{}", std::process::id());
+        let ok = Command::new("tmux")
+            .args([
+                "new-session",
+                "-d",
+                "-s",
+                &name,
+                "-x",
+                "80",
+                "-y",
+                "24",
+                command,
+            ])
+            .status()
+            .unwrap();
+        assert!(ok.success(), "tmux new-session failed");
+        Pane { name }
+    }
+
+    fn keys(&self, keys: &[&str]) {
+        for k in keys {
+            let ok = Command::new("tmux")
+                .args(["send-keys", "-t", &self.name, k])
+                .status()
+                .unwrap();
+            assert!(ok.success(), "tmux send-keys {k}");
+        }
+    }
+
+    fn screen(&self) -> String {
+        let out = Command::new("tmux")
+            .args(["capture-pane", "-p", "-t", &self.name])
+            .output()
+            .unwrap();
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    }
+
+    fn alternate_screen(&self) -> bool {
+        let out = Command::new("tmux")
+            .args(["display-message", "-p", "-t", &self.name, "#{alternate_on}"])
+            .output()
+            .unwrap();
+        String::from_utf8_lossy(&out.stdout).trim() == "1"
+    }
+
+    /// Waits (polling, at most `secs`) until the screen shows `text`; returns the screen.
+    async fn wait_for(&self, text: &str, secs: u64) -> String {
+        let deadline = Instant::now() + Duration::from_secs(secs);
+        loop {
+            let screen = self.screen();
+            if screen.contains(text) {
+                return screen;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "the screen never showed {text:?}; it shows:\n{screen}"
+            );
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    }
+}
+
+impl Drop for Pane {
+    fn drop(&mut self) {
+        let _ = Command::new("tmux")
+            .args(["kill-session", "-t", &self.name])
+            .status();
+    }
+}
+
+fn key_of(a: Action) -> &'static str {
+    match a {
+        Action::Left => "Left",
+        Action::Right => "Right",
+        Action::Forward => "Up",
+        Action::Toggle => "Space",
+        Action::Pickup => "PageUp",
+        Action::Drop => "PageDown",
+        Action::Done => "Enter",
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_person_teaches_a_door_in_tmux_and_the_fitted_agent_replays() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = firl::server::start(&config(dir.path())).await.unwrap();
+    let demos = dir.path().join("kept.json");
+    let seed = 11;
+    let command = format!(
+        "{} teach --server http://{} --order red --seed {seed} --task taught --create-task \
+         --out {} --replay-delay-ms 40; sleep 120",
+        env!("CARGO_BIN_EXE_firl"),
+        server.addr,
+        demos.display()
+    );
+    let pane = Pane::start(&command);
+    let first = pane.wait_for("step 0/14", 30).await;
+    assert!(
+        first.contains("Order: red") && first.contains("k keep"),
+        "{first}"
+    );
+    assert!(
+        pane.alternate_screen(),
+        "the app runs on the alternate screen"
+    );
+
+    // A wrong move first, then a restart, then the instructor's optimal actions as keys.
+    pane.keys(&["Left"]);
+    pane.wait_for("step 1/14", 10).await;
+    pane.keys(&["n"]);
+    pane.wait_for("restarted", 10).await;
+    let spec = TaskSpec::open_doors(vec![Color::Red]);
+    let plan = firl::env::instructor::plan_within_limit(&spec.generate(seed)).unwrap();
+    let keys: Vec<&str> = plan.iter().map(|&a| key_of(a)).collect();
+    pane.keys(&keys);
+    let over = pane.wait_for("Episode over: success, return 1", 10).await;
+    assert!(over.contains(&format!("step {}/14", plan.len())), "{over}");
+    pane.keys(&["k"]);
+    pane.wait_for("Kept 1 · discarded 0 · uploaded 0", 10).await;
+    pane.wait_for(&format!("Episode {} · step 0/14", seed + 1), 10)
+        .await;
+
+    // Saved as a firl-demos file: the demonstration of exactly those actions.
+    pane.keys(&["s"]);
+    pane.wait_for("Saved 1 demonstrations", 10).await;
+    let file = DemoFile::load(&demos).unwrap();
+    assert_eq!(file.recorder, "person-teach");
+    let same = firl::demo::record_with_instructor(&spec, 1, seed);
+    assert_eq!(file.demonstrations, same.demonstrations);
+
+    // Uploaded (the task created on the way), fitted and watched, then the agent replays.
+    pane.keys(&["u"]);
+    pane.wait_for("uploaded 1", 30).await;
+    pane.keys(&["f"]);
+    let fitted = pane.wait_for("controller v1", 120).await;
+    assert!(
+        fitted.contains("100%"),
+        "the progress gauge is full:\n{fitted}"
+    );
+    pane.keys(&["r"]);
+    let replayed = pane.wait_for("The agent's episode", 60).await;
+    assert!(replayed.contains("Agent replay, seed"), "{replayed}");
+    assert!(
+        replayed.contains("by open-"),
+        "the chooser skill is shown:\n{replayed}"
+    );
+    pane.keys(&["Space"]);
+    pane.wait_for("Back to your episode", 10).await;
+
+    // The server holds the demonstration and the controller.
+    let mut client = connect(server.addr).await;
+    let listed = client
+        .demos
+        .list_demonstrations(pb::ListDemonstrationsRequest {
+            task: "taught".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(listed.demonstrations.len(), 1);
+    assert_eq!(listed.demonstrations[0].steps as usize, plan.len());
+    let task = client
+        .tasks
+        .get_task(pb::GetTaskRequest {
+            name: "taught".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(task.controller_version, 1);
+
+    // A clean exit leaves the alternate screen and prints a summary.
+    pane.keys(&["q"]);
+    let after = pane
+        .wait_for("firl teach: 1 kept, 0 discarded, 1 uploaded, saved to", 10)
+        .await;
+    assert!(
+        !pane.alternate_screen(),
+        "the terminal is restored:\n{after}"
+    );
+    drop(pane);
+    server.stop().await.unwrap();
+}
