@@ -13,11 +13,11 @@ use std::path::PathBuf;
 use tokio_stream::StreamExt;
 use tonic::Code;
 
-fn pool_dir() -> PathBuf {
+pub(super) fn pool_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("skills/robot")
 }
 
-async fn put(client: &mut Client, skill: &Skill) -> pb::SkillVersion {
+pub(super) async fn put(client: &mut Client, skill: &Skill) -> pb::SkillVersion {
     let p = &skill.package;
     let bytes = firl::policy::skill::weights_to_safetensors(&p.weights);
     let firl::policy::ActionSpec::Continuous { low, high, .. } = &p.meta.action else {
@@ -53,7 +53,7 @@ async fn put(client: &mut Client, skill: &Skill) -> pb::SkillVersion {
         .unwrap()
 }
 
-async fn upload(
+pub(super) async fn upload(
     client: &mut Client,
     task: &str,
     steps: Vec<pb::DemoStep>,

@@ -255,3 +255,88 @@ async fn a_fitted_agent_is_drawn_through_a_real_server() {
     assert_eq!(gif_frames(&out), steps + 1);
     server.stop().await.unwrap();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_fitted_buttons_agent_is_drawn_through_a_real_server() {
+    use super::buttons::{pool_dir, put, upload};
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = config(dir.path());
+    cfg.seed_builtin_skills = false;
+    let server = firl::server::start(&cfg).await.unwrap();
+    let mut client = connect(server.addr).await;
+    let mut pool = Vec::new();
+    for skill in &firl::robot::firl::load_pool(&pool_dir()).unwrap() {
+        let v = put(&mut client, skill).await;
+        pool.push(pb::SkillRef {
+            name: v.name,
+            version: v.version,
+        });
+    }
+    let matching = firl::robot::firl::BUTTONS_MATCHING;
+    let task = pb::TaskSpec {
+        name: "rgb".into(),
+        description: String::new(),
+        pool,
+        observation: Some(pb::ObservationSelection {
+            kind: Some(pb::observation_selection::Kind::Minimal(true)),
+        }),
+        fit: Some(pb::FitConfig {
+            loss: pb::Loss::ReturnToGo as i32,
+            action_epsilon: matching.epsilon,
+            action_match: pb::ActionMatch::Graded as i32,
+            ..Default::default()
+        }),
+        auto_refit: false,
+    };
+    client
+        .tasks
+        .create_task(pb::CreateTaskRequest { spec: Some(task) })
+        .await
+        .unwrap();
+    let spec = firl::robot::TaskSpec::press_buttons(vec![Color::Red, Color::Green, Color::Blue]);
+    let demo = firl::robot::demo::record(&spec, 1, 1_000)
+        .demonstrations
+        .remove(0);
+    let steps = demo
+        .steps
+        .iter()
+        .map(firl::server::convert::pb_demo_step)
+        .collect();
+    upload(&mut client, "rgb", steps).await.unwrap();
+    let job = client.fit("rgb").await.unwrap();
+    assert_eq!(job.state, pb::JobState::Succeeded as i32, "{job:?}");
+
+    let out = dir.path().join("buttons-agent");
+    let url = format!("http://{}", server.addr);
+    let args: Vec<String> = [
+        "render",
+        "--world",
+        "buttons",
+        "--order",
+        "red,green,blue",
+        "--server",
+        &url,
+        "--task",
+        "rgb",
+        "--seed",
+        "5",
+        "--cell-size",
+        "12",
+        "--out",
+        out.to_str().unwrap(),
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let stdout = tokio::task::spawn_blocking(move || {
+        let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+        firl(&refs)
+    })
+    .await
+    .unwrap();
+    let steps: usize = stdout.split(' ').next().unwrap().parse().unwrap();
+    assert!(steps >= 1, "{stdout}");
+    assert_eq!(frame_files(&out), steps + 1);
+    assert_eq!(gif_frames(&out), steps + 1);
+    server.stop().await.unwrap();
+}
