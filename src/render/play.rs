@@ -241,9 +241,11 @@ fn chooser_of(reply: &pb::ActResponse) -> String {
 
 /// Plays an episode through one `ActStream` session on `task`: `observe` gives each step's
 /// observation from `state` (none: the episode is over), `apply` steps it with the reply.
+/// `grid_size` (grid world; 0 otherwise) goes with the episode's first message.
 async fn stream_episode<S>(
     client: &mut Client,
     task: &str,
+    grid_size: u32,
     state: &mut S,
     observe: impl Fn(&S) -> Option<pb::Observation>,
     mut apply: impl FnMut(&mut S, &pb::ActResponse) -> Result<()>,
@@ -261,6 +263,8 @@ async fn stream_episode<S>(
             task: if first { task.into() } else { String::new() },
             observation: Some(observation),
             episode_start: first,
+            grid_size: if first { grid_size } else { 0 },
+            executed_action: None,
         })
         .await
         .context("the ActStream session closed")?;
@@ -276,18 +280,20 @@ async fn stream_episode<S>(
 }
 
 /// A task's fitted agent plays a grid episode through the server. The observation carries
-/// the image, the door memory and the unseen-cell counts (the server reads what the task's
-/// skills need).
+/// the image and the episode's own door memory and unseen-cell counts (exact; a server reads
+/// what the task's skills need, and would reckon them from the images alone otherwise).
 pub async fn grid_agent(
     client: &mut Client,
     task: &str,
     ep: crate::env::Episode,
 ) -> Result<Vec<Frame>> {
     let rec = Recorder::grid(&ep, &format!("the fitted agent of task {task}"));
+    let grid_size = ep.world.size() as u32;
     let mut state = (ep, rec);
     stream_episode(
         client,
         task,
+        grid_size,
         &mut state,
         |(ep, _)| (!ep.is_done()).then(|| observation_with(ep, MemoryInputs::DoorsAndUnseen)),
         |(ep, rec), reply| {
@@ -384,6 +390,7 @@ pub async fn buttons_agent(
     stream_episode(
         client,
         task,
+        0,
         &mut state,
         |(ep, _, _)| {
             (!ep.is_done()).then(|| pb::Observation {

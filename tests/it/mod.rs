@@ -18,6 +18,7 @@ mod reproduce;
 mod sb3;
 mod serve;
 mod service;
+mod sessions;
 mod shutdown;
 mod teach;
 mod tls;
