@@ -496,7 +496,10 @@ pub fn run(cli: Cli) -> Result<()> {
     if let Command::Serve(args) = &cli.command {
         return run_serve(args);
     }
-    crate::telemetry::init_tracing(false);
+    // `firl teach` owns the terminal: log lines on stderr would tear its screen.
+    if !matches!(cli.command, Command::Teach(_)) {
+        crate::telemetry::init_tracing(false);
+    }
     match cli.command {
         Command::Serve(_) => unreachable!("handled above"),
         Command::Quickstart(args) => {
