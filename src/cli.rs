@@ -54,6 +54,13 @@ pub enum Command {
     /// Fit a FIRL controller over the six colour skills from a demonstration file and print
     /// the match table, the chosen features and the fit; optionally evaluate it.
     Fit(FitArgs),
+    /// Draw a layout or an episode (the instructor, a skill, a server task's fitted agent, or
+    /// given actions) of either world as PNG frames and an animated GIF, MiniGrid's style.
+    Render(crate::render::cli::RenderArgs),
+    /// A terminal app (80×24 is enough) in which a person plays door episodes with the keyboard,
+    /// keeps or discards each, saves them as demonstrations, uploads them to a server task, fits
+    /// it, watches the fit and replays the fitted agent on a fresh episode.
+    Teach(crate::teach::TeachArgs),
     /// Regenerate the paper's tables (Table 2, ablation, automatic minimization, harder tasks)
     /// into a results folder (Markdown, CSV, PNG).
     Reproduce(ReproduceArgs),
@@ -469,7 +476,7 @@ impl TaskArgs {
     }
 }
 
-fn parse_actions(items: &[String]) -> Result<Vec<Action>> {
+pub(crate) fn parse_actions(items: &[String]) -> Result<Vec<Action>> {
     items
         .iter()
         .filter(|s| !s.trim().is_empty())
@@ -478,7 +485,7 @@ fn parse_actions(items: &[String]) -> Result<Vec<Action>> {
         .context("--actions")
 }
 
-fn load_layout(path: &PathBuf) -> Result<Episode> {
+pub(crate) fn load_layout(path: &PathBuf) -> Result<Episode> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("reading layout {}", path.display()))?;
     let layout = Layout::from_json(&text).with_context(|| format!("layout {}", path.display()))?;
@@ -489,7 +496,10 @@ pub fn run(cli: Cli) -> Result<()> {
     if let Command::Serve(args) = &cli.command {
         return run_serve(args);
     }
-    crate::telemetry::init_tracing(false);
+    // `firl teach` owns the terminal: log lines on stderr would tear its screen.
+    if !matches!(cli.command, Command::Teach(_)) {
+        crate::telemetry::init_tracing(false);
+    }
     match cli.command {
         Command::Serve(_) => unreachable!("handled above"),
         Command::Quickstart(args) => {
@@ -512,6 +522,8 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::TrainSkill(args) => run_train_skill(args),
         Command::Reproduce(args) => run_reproduce(args),
         Command::Fit(args) => run_fit(args),
+        Command::Render(args) => crate::render::cli::run(args),
+        Command::Teach(args) => crate::teach::run(args),
         Command::Bench(BenchCommand::Fit { skills, repeats }) => {
             crate::bench::fit_bench(&skills, repeats)
         }
