@@ -147,9 +147,8 @@ pub fn print_env_bench(iters: usize) {
 }
 
 /// FIRL fit latency from one demonstration, skill queries included (`firl bench fit`).
-pub fn fit_bench(skills: &std::path::Path, repeats: usize) -> anyhow::Result<()> {
+pub fn fit_bench(all: Vec<crate::policy::Skill>, repeats: usize) -> anyhow::Result<()> {
     use crate::learn::firl::{FirlOptions, fit_model};
-    let all = crate::learn::skills::load_color_pool(skills)?;
     let spec = TaskSpec::open_doors(vec![Color::Red, Color::Blue, Color::Yellow]);
     let demo = crate::demo::record_with_instructor(&spec, 1, crate::reproduce::DEMO_SEED)
         .demonstrations
@@ -216,7 +215,7 @@ pub fn service_bench(requests: usize, seconds: f64, auth: bool) -> anyhow::Resul
         let server = crate::server::start(&cfg).await?;
         let connect = crate::client::Connect {
             token,
-            ..crate::client::Connect::new(format!("http://{}", server.addr))
+            ..crate::client::Connect::new(server.addr.to_string())
         };
         let mut client = crate::client::Client::connect_with(&connect).await?;
         let spec = TaskSpec::open_doors(vec![Color::Red, Color::Blue, Color::Yellow]);

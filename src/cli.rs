@@ -10,6 +10,15 @@ use clap::{Args, Parser, Subcommand};
 use std::path::PathBuf;
 
 pub mod access;
+pub mod act;
+pub mod demos;
+pub mod fit;
+pub mod output;
+pub mod pool;
+pub mod remote;
+pub mod skill;
+pub mod task;
+pub mod task_spec;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -40,9 +49,18 @@ pub enum Command {
     /// The grid world: replay, show, statistics.
     #[command(subcommand)]
     Env(EnvCommand),
-    /// Demonstrations recorded by the instructor.
+    /// Demonstrations: record them with the instructor; upload, list, delete on a server.
     #[command(subcommand)]
     Demo(DemoCommand),
+    /// Skills on a server: put (upload a skill package), list, show, versions, deprecate.
+    #[command(subcommand)]
+    Skill(skill::SkillCommand),
+    /// Tasks on a server: create, show, list, pool (print or change a task's pool).
+    #[command(subcommand)]
+    Task(task::TaskCommand),
+    /// One observation through a task's controller on a server: prints the action and the
+    /// skill that chose it.
+    Act(act::ActArgs),
     /// Benchmarks (printed figures; compare numbers from one run only).
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -51,9 +69,10 @@ pub enum Command {
     Robot(crate::robot::cli::RobotCommand),
     /// Train an OpenOneDoor(colour) skill with PPO and write a skill package.
     TrainSkill(TrainSkillArgs),
-    /// Fit a FIRL controller over the six colour skills from a demonstration file and print
-    /// the match table, the chosen features and the fit; optionally evaluate it.
-    Fit(FitArgs),
+    /// Fit a FIRL controller here over the six colour skills from a demonstration file
+    /// (--demos) and print the match table, the chosen features and the fit; or manage fits
+    /// on a server (start, watch, cancel, list).
+    Fit(FitCommand),
     /// Regenerate the paper's tables (Table 2, ablation, automatic minimization, harder tasks)
     /// into a results folder (Markdown, CSV, PNG).
     Reproduce(ReproduceArgs),
@@ -74,9 +93,9 @@ pub enum Command {
     /// next door in order (what a perfectly fitted controller does) and explain the failures
     /// (loops, running out of steps, wrong doors) and the steps lost per stage.
     EvalPool {
-        /// Folder with the six colour skill packages.
-        #[arg(long, default_value = "skills")]
-        skills: PathBuf,
+        /// The six colour skills: `embedded` (built into firl) or a folder of packages.
+        #[arg(long, default_value = pool::SkillPool::EMBEDDED)]
+        skills: pool::SkillPool,
         #[command(flatten)]
         task: TaskArgs,
         #[arg(long, default_value_t = 1000)]
@@ -114,14 +133,24 @@ pub enum FitLoss {
     ReturnToGo,
 }
 
+/// `firl fit`: a local fit (`--demos …`) or a server's fit jobs (`fit start|watch|cancel|list`).
+#[derive(Args, Debug)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+pub struct FitCommand {
+    #[command(subcommand)]
+    pub server: Option<fit::FitServerCommand>,
+    #[command(flatten)]
+    pub local: Option<FitArgs>,
+}
+
 #[derive(Args, Debug)]
 pub struct FitArgs {
     /// Demonstrations (firl-demos JSON, e.g. from `firl demo record`).
     #[arg(long)]
     pub demos: PathBuf,
-    /// Folder with the six colour skill packages.
-    #[arg(long, default_value = "skills")]
-    pub skills: PathBuf,
+    /// The six colour skills: `embedded` (built into firl) or a folder of packages.
+    #[arg(long, default_value = pool::SkillPool::EMBEDDED)]
+    pub skills: pool::SkillPool,
     #[arg(long, value_enum, default_value = "minimal")]
     pub input: FitInput,
     #[arg(long, value_enum, default_value = "reward")]
@@ -225,8 +254,9 @@ pub enum World {
 pub enum BenchCommand {
     /// FIRL fit latency from one demonstration (k = 3 and k = 6), skill queries included.
     Fit {
-        #[arg(long, default_value = "skills")]
-        skills: PathBuf,
+        /// The six colour skills: `embedded` (built into firl) or a folder of packages.
+        #[arg(long, default_value = pool::SkillPool::EMBEDDED)]
+        skills: pool::SkillPool,
         #[arg(long, default_value_t = 21)]
         repeats: usize,
     },
@@ -415,6 +445,8 @@ pub enum DemoCommand {
         #[arg(long)]
         out: PathBuf,
     },
+    #[command(flatten)]
+    Server(demos::DemoServerCommand),
 }
 
 /// Which door task: an ordered list (`--task red,blue,yellow`, OpenDoors) or one colour
@@ -504,9 +536,20 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Admin(cmd) => crate::admin::run(cmd),
         Command::TrainSkill(args) => run_train_skill(args),
         Command::Reproduce(args) => run_reproduce(args),
-        Command::Fit(args) => run_fit(args),
+        Command::Skill(cmd) => skill::run(cmd),
+        Command::Task(cmd) => task::run(cmd),
+        Command::Act(args) => act::run(args),
+        Command::Fit(FitCommand {
+            server: Some(cmd), ..
+        }) => fit::run(cmd),
+        Command::Fit(FitCommand {
+            local: Some(args), ..
+        }) => run_fit(args),
+        Command::Fit(FitCommand { .. }) => {
+            unreachable!("clap requires --demos or a subcommand")
+        }
         Command::Bench(BenchCommand::Fit { skills, repeats }) => {
-            crate::bench::fit_bench(&skills, repeats)
+            crate::bench::fit_bench(skills.load()?, repeats)
         }
         Command::Bench(BenchCommand::Service {
             requests,
@@ -561,12 +604,7 @@ pub fn run(cli: Cli) -> Result<()> {
             let c = if planners {
                 check_planners(&spec, episodes, seed)
             } else {
-                check_pool(
-                    &crate::learn::skills::load_color_pool(&skills)?,
-                    &spec,
-                    episodes,
-                    seed,
-                )
+                check_pool(&skills.load()?, &spec, episodes, seed)
             };
             let who = if planners {
                 "single-door planners"
@@ -719,6 +757,7 @@ fn run_env(cmd: EnvCommand) -> Result<()> {
 
 fn run_demo(cmd: DemoCommand) -> Result<()> {
     match cmd {
+        DemoCommand::Server(cmd) => demos::run(cmd),
         DemoCommand::Record {
             task,
             episodes,
@@ -792,7 +831,7 @@ fn run_serve(args: &ServeArgs) -> Result<()> {
 fn run_fit(args: FitArgs) -> Result<()> {
     use crate::learn::firl::{self, FirlOptions, InputChoice, StepWeighting};
     let file = DemoFile::load(&args.demos)?;
-    let pool = crate::learn::skills::load_color_pool(&args.skills)?;
+    let pool = args.skills.load()?;
     let refs: Vec<&Skill> = pool.iter().collect();
     let mut opts = FirlOptions {
         input: match args.input {

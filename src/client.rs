@@ -14,7 +14,8 @@ use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Channel;
 
 mod connect;
-pub use connect::{Connect, Credentials, Transport};
+pub use connect::{Connect, Credentials, Transport, server_url};
+pub mod upload;
 
 #[derive(Clone)]
 pub struct Client {

@@ -16,7 +16,9 @@ fn main() -> std::process::ExitCode {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(err) => {
             eprintln!("error: {err:#}");
-            std::process::ExitCode::FAILURE
+            // 1 refused or failed, 2 usage, 3 unreachable, 4 a watched fit did not succeed
+            // (src/cli/output.rs).
+            std::process::ExitCode::from(firl::cli::output::exit_code(&err))
         }
     }
 }

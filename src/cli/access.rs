@@ -83,8 +83,8 @@ impl ServeAccessArgs {
 /// How a client command reaches the server.
 #[derive(Args, Debug)]
 pub struct ConnectArgs {
-    /// Server URL (https:// for TLS).
-    #[arg(long, default_value = "http://127.0.0.1:50051")]
+    /// Server: host:port, or an http:// or https:// URL (https:// for TLS).
+    #[arg(long, default_value = "127.0.0.1:50051", value_parser = crate::client::server_url)]
     pub server: String,
     /// Bearer token (prefer the variable: flags show in the process list).
     #[arg(long, env = "FIRL_TOKEN", hide_env_values = true)]

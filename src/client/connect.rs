@@ -1,6 +1,6 @@
-//! How a client reaches a server: the URL (`http://` or `https://`), a bearer token sent as
-//! `authorization: Bearer <token>` on every call, and for `https://` the CA to trust and
-//! optionally a client certificate (mutual TLS).
+//! How a client reaches a server: the address (`host:port`, or an `http://` or `https://`
+//! URL), a bearer token sent as `authorization: Bearer <token>` on every call, and for
+//! `https://` the CA to trust and optionally a client certificate (mutual TLS).
 
 use anyhow::{Context, Result, bail};
 use std::path::{Path, PathBuf};
@@ -12,9 +12,57 @@ use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint, Identity
 /// The channel every generated client of [`super::Client`] runs on.
 pub type Transport = InterceptedService<Channel, Credentials>;
 
+/// The one reading of a server address, shared by every client (`--server`, [`Connect`]): a
+/// bare `host:port` (as `firl serve --listen` takes) means `http://host:port`; a URL must be
+/// `http://` or `https://` with a host and nothing after the authority but `/`. Returns the
+/// URL to dial.
+pub fn server_url(server: &str) -> Result<String, String> {
+    let server = server.trim();
+    let url = match server.split_once("://") {
+        Some(("http" | "https", rest)) if rest.trim_end_matches('/').is_empty() => {
+            return Err(format!("{server:?}: no host"));
+        }
+        Some(("http" | "https", _)) => server.trim_end_matches('/').to_string(),
+        Some((scheme, _)) => {
+            return Err(format!(
+                "{server:?}: scheme {scheme:?} is not http or https (or give host:port)"
+            ));
+        }
+        None => {
+            let port = server.rsplit_once(':').map(|(_, p)| p);
+            if !port.is_some_and(|p| !p.is_empty() && p.bytes().all(|b| b.is_ascii_digit())) {
+                return Err(format!(
+                    "{server:?}: expected host:port (e.g. 127.0.0.1:50051) or an http(s):// URL"
+                ));
+            }
+            format!("http://{server}")
+        }
+    };
+    let uri: tonic::codegen::http::Uri = url
+        .parse()
+        .map_err(|e| format!("{server:?} is not a server address: {e}"))?;
+    if uri.host().is_none_or(str::is_empty) {
+        return Err(format!("{server:?}: no host"));
+    }
+    let authority = uri.authority().map_or("", |a| a.as_str());
+    let port_digits = authority
+        .rsplit_once(':')
+        .is_some_and(|(_, p)| !p.is_empty() && p.bytes().all(|b| b.is_ascii_digit()));
+    if port_digits && uri.port_u16().is_none() {
+        return Err(format!("{server:?}: the port is not in 1..=65535"));
+    }
+    if uri.path_and_query().is_some_and(|p| p.as_str() != "/") {
+        return Err(format!(
+            "{server:?}: a server address has no path (give host:port or scheme://host:port)"
+        ));
+    }
+    Ok(url)
+}
+
 /// Where and how to connect.
 #[derive(Clone, Debug, Default)]
 pub struct Connect {
+    /// The server: `host:port` or an `http(s)://` URL (read by [`server_url`]).
     pub url: String,
     /// The bearer token (`firl token create`); none: calls carry no `authorization`.
     pub token: Option<String>,
@@ -70,9 +118,10 @@ impl Connect {
     }
 
     pub fn endpoint(&self) -> Result<Endpoint> {
-        let endpoint = Endpoint::from_shared(self.url.clone())
+        let url = server_url(&self.url).map_err(anyhow::Error::msg)?;
+        let endpoint = Endpoint::from_shared(url.clone())
             .with_context(|| format!("{:?} is not a server URL", self.url))?;
-        let https = self.url.starts_with("https://");
+        let https = url.starts_with("https://");
         let tls_flags =
             self.ca_file.is_some() || self.cert_file.is_some() || self.key_file.is_some();
         if !https {
@@ -136,5 +185,44 @@ impl Interceptor for Credentials {
             req.metadata_mut().insert("authorization", h.clone());
         }
         Ok(req)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::server_url;
+
+    #[test]
+    fn bare_host_port_and_urls_read_alike() {
+        let ok = [
+            ("127.0.0.1:50062", "http://127.0.0.1:50062"),
+            ("localhost:50051", "http://localhost:50051"),
+            ("[::1]:50051", "http://[::1]:50051"),
+            (" 127.0.0.1:1 ", "http://127.0.0.1:1"),
+            ("http://127.0.0.1:50051", "http://127.0.0.1:50051"),
+            ("http://127.0.0.1:50051/", "http://127.0.0.1:50051"),
+            ("https://firl.example:443", "https://firl.example:443"),
+            ("https://localhost", "https://localhost"),
+        ];
+        for (given, url) in ok {
+            assert_eq!(server_url(given).as_deref(), Ok(url), "{given}");
+        }
+    }
+
+    #[test]
+    fn bad_addresses_are_refused_with_the_reason() {
+        for (given, says) in [
+            ("127.0.0.1", "expected host:port"),
+            ("localhost:", "expected host:port"),
+            ("localhost:http", "expected host:port"),
+            ("", "expected host:port"),
+            ("ftp://127.0.0.1:21", "is not http or https"),
+            ("http://", "no host"),
+            ("http://127.0.0.1:50051/firl.v1", "no path"),
+            ("127.0.0.1:99999999", "port is not in"),
+        ] {
+            let err = server_url(given).unwrap_err();
+            assert!(err.contains(says), "{given:?}: {err}");
+        }
     }
 }

@@ -11,6 +11,8 @@ mod library;
 mod limits;
 mod model;
 mod ops;
+mod ops_cli;
+mod ops_session;
 mod overload;
 mod pool_check;
 mod reproduce;

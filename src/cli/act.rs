@@ -1,0 +1,175 @@
+//! `firl act`: one observation through a task's controller (`Act`); prints the action and the
+//! skill that chose it.
+
+use super::output::{call, fields_table};
+use super::remote::{RemoteArgs, block_on, read_input, usage};
+use super::task::{SkillRefView, skill_ref_view};
+use crate::api::v1 as pb;
+use anyhow::Result;
+use clap::Args;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+#[derive(Args, Debug)]
+pub struct ActArgs {
+    pub task: String,
+    /// The observation, inline or as a file (`-`: stdin): a JSON array of the raw values the
+    /// task's skills read, or an object {"observation": [...], "minimal": [...], "features":
+    /// [...]}; a line of `firl env replay` or a step of a firl-demos file works too.
+    pub observation: String,
+    /// The minimal observation s^m (e.g. 0,0,0: no target door open yet), for controllers
+    /// that read it; overrides the object's "minimal".
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    pub minimal: Option<Vec<f32>>,
+    /// Named feature values, for controllers that read features; overrides "features".
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    pub features: Option<Vec<f32>>,
+    /// 0: the task's current controller.
+    #[arg(long, default_value_t = 0)]
+    pub controller_version: u32,
+    #[command(flatten)]
+    pub remote: RemoteArgs,
+}
+
+/// The object form of an observation. `obs`, `door_memory` and `unseen_cells` (as `firl env
+/// replay` prints them and firl-demos steps hold them) are concatenated in that order; a
+/// step's `minimal_obs` is its `minimal`.
+#[derive(Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct ObservationJson {
+    #[serde(default)]
+    observation: Vec<f32>,
+    #[serde(default)]
+    obs: Vec<f32>,
+    #[serde(default)]
+    door_memory: Vec<f32>,
+    #[serde(default)]
+    unseen_cells: Vec<f32>,
+    #[serde(default, alias = "minimal_obs")]
+    minimal: Vec<f32>,
+    #[serde(default)]
+    features: Vec<f32>,
+    // Replay lines and demonstration steps also carry these; they are not observed values.
+    #[serde(default, rename = "step")]
+    _step: serde::de::IgnoredAny,
+    #[serde(default, rename = "action")]
+    _action: serde::de::IgnoredAny,
+    #[serde(default, rename = "reward")]
+    _reward: serde::de::IgnoredAny,
+    #[serde(default, rename = "done")]
+    _done: serde::de::IgnoredAny,
+}
+
+#[derive(Deserialize)]
+#[serde(untagged)]
+enum ObservationInput {
+    Values(Vec<f32>),
+    Object(Box<ObservationJson>),
+}
+
+fn read_observation(args: &ActArgs) -> Result<pb::Observation> {
+    let text = args.observation.trim_start();
+    let (bytes, origin) = if text.starts_with('[') || text.starts_with('{') {
+        (text.as_bytes().to_vec(), "the observation".to_string())
+    } else {
+        let path = Path::new(&args.observation);
+        (read_input(path, "observation")?, path.display().to_string())
+    };
+    let input: ObservationInput = serde_json::from_slice(&bytes).map_err(|e| {
+        usage(format!(
+            "{origin}: expected a JSON array of numbers or an object with \"observation\": {e}"
+        ))
+    })?;
+    let mut o = match input {
+        ObservationInput::Values(observation) => pb::Observation {
+            observation,
+            ..Default::default()
+        },
+        ObservationInput::Object(o) => {
+            if !o.observation.is_empty() && !o.obs.is_empty() {
+                return Err(usage(format!(
+                    "{origin}: give \"observation\" or \"obs\", not both"
+                )));
+            }
+            let mut observation = o.observation;
+            observation.extend(o.obs);
+            observation.extend(o.door_memory);
+            observation.extend(o.unseen_cells);
+            pb::Observation {
+                observation,
+                minimal: o.minimal,
+                features: o.features,
+            }
+        }
+    };
+    if let Some(m) = &args.minimal {
+        o.minimal = m.clone();
+    }
+    if let Some(f) = &args.features {
+        o.features = f.clone();
+    }
+    Ok(o)
+}
+
+/// `--json` form of an action: `action` for discrete skills, `continuous_action` for
+/// continuous ones; `weights` are the controller's, one per pool skill in pool order.
+#[derive(Serialize, Debug)]
+pub struct ActView {
+    pub task: String,
+    pub action: u32,
+    pub continuous_action: Vec<f32>,
+    pub skill: Option<SkillRefView>,
+    pub weights: Vec<f32>,
+    pub controller_version: u32,
+}
+
+fn act_table(a: &ActView) -> comfy_table::Table {
+    let action = if a.continuous_action.is_empty() {
+        match crate::env::Action::from_index(a.action as usize) {
+            Some(name) => format!("{} ({} in MiniGrid)", a.action, name.name()),
+            None => a.action.to_string(),
+        }
+    } else {
+        format!("{:?}", a.continuous_action)
+    };
+    let weights: Vec<String> = a.weights.iter().map(|w| format!("{w:.3}")).collect();
+    fields_table(vec![
+        ("action", action),
+        (
+            "skill",
+            a.skill
+                .as_ref()
+                .map_or("-".into(), |s| format!("{} version {}", s.name, s.version)),
+        ),
+        (
+            "controller",
+            format!("{} version {}", a.task, a.controller_version),
+        ),
+        ("weights", weights.join(" ")),
+    ])
+}
+
+pub fn run(args: ActArgs) -> Result<()> {
+    let observation = read_observation(&args)?;
+    block_on(async move {
+        let mut client = args.remote.client().await?;
+        let reply = call(
+            format!("acting in task {:?}", args.task),
+            client.acting.act(pb::ActRequest {
+                task: args.task.clone(),
+                controller_version: args.controller_version,
+                observation: Some(observation),
+            }),
+        )
+        .await?;
+        let view = ActView {
+            task: args.task.clone(),
+            action: reply.action,
+            continuous_action: reply.continuous_action,
+            skill: reply.skill.map(skill_ref_view),
+            weights: reply.weights,
+            controller_version: reply.controller_version,
+        };
+        args.remote.printer().show(&view, act_table)
+    })
+}

@@ -1,0 +1,266 @@
+//! `firl fit start|watch|cancel|list`: fit jobs on a server, watched with a progress bar.
+
+use super::output::{
+    Failure, Printer, call, fields_table, or_dash, progress_bar, rows_table, time,
+};
+use super::remote::{RemoteArgs, block_on};
+use crate::api::v1 as pb;
+use crate::client::Client;
+use anyhow::Result;
+use clap::Subcommand;
+use serde::Serialize;
+
+#[derive(Subcommand, Debug)]
+pub enum FitServerCommand {
+    /// Start a fit of a task from its stored demonstrations (prints the queued job, or with
+    /// --watch follows it to its end).
+    Start {
+        task: String,
+        /// Follow the job to its end, as `fit watch` does.
+        #[arg(long)]
+        watch: bool,
+        #[command(flatten)]
+        remote: RemoteArgs,
+    },
+    /// Follow a job to its end: a progress bar of epochs (with --json one JSON line per
+    /// update); exit code 4 if it ends FAILED or CANCELLED.
+    Watch {
+        job: String,
+        #[command(flatten)]
+        remote: RemoteArgs,
+    },
+    /// Cancel a job (a running fit stops at its next epoch; a finished job is unchanged).
+    Cancel {
+        job: String,
+        #[command(flatten)]
+        remote: RemoteArgs,
+    },
+    /// Fit jobs, oldest first.
+    List {
+        /// Only this task's jobs.
+        #[arg(long)]
+        task: Option<String>,
+        #[command(flatten)]
+        remote: RemoteArgs,
+    },
+}
+
+/// `--json` form of a fit job; `state` is one of queued, running, succeeded, failed,
+/// cancelled.
+#[derive(Serialize, Debug)]
+pub struct JobView {
+    pub id: String,
+    pub task: String,
+    pub state: String,
+    pub epoch: u32,
+    pub loss: f64,
+    /// Set when the job succeeded.
+    pub controller_version: u32,
+    pub error: String,
+    /// "user" or "auto-refit".
+    pub trigger: String,
+    pub created: Option<String>,
+    pub finished: Option<String>,
+}
+
+pub fn state_name(state: i32) -> String {
+    match pb::JobState::try_from(state) {
+        Ok(s) => s
+            .as_str_name()
+            .trim_start_matches("JOB_STATE_")
+            .to_lowercase(),
+        Err(_) => format!("unknown ({state})"),
+    }
+}
+
+impl From<pb::Job> for JobView {
+    fn from(j: pb::Job) -> JobView {
+        JobView {
+            id: j.id,
+            task: j.task,
+            state: state_name(j.state),
+            epoch: j.epoch,
+            loss: j.loss,
+            controller_version: j.controller_version,
+            error: j.error,
+            trigger: j.trigger,
+            created: time(j.created.as_ref()),
+            finished: time(j.finished.as_ref()),
+        }
+    }
+}
+
+fn jobs_table(jobs: &[JobView]) -> comfy_table::Table {
+    let rows = jobs
+        .iter()
+        .map(|j| {
+            vec![
+                j.id.clone(),
+                j.task.clone(),
+                j.state.clone(),
+                j.trigger.clone(),
+                j.epoch.to_string(),
+                format!("{:.3e}", j.loss),
+                match j.controller_version {
+                    0 => "-".into(),
+                    v => v.to_string(),
+                },
+                or_dash(j.finished.clone()),
+                or_dash(Some(j.error.clone())),
+            ]
+        })
+        .collect();
+    let headers = [
+        "id",
+        "task",
+        "state",
+        "trigger",
+        "epoch",
+        "loss",
+        "controller",
+        "finished",
+        "error",
+    ];
+    rows_table(&headers, &["id", "epoch", "loss", "controller"], rows)
+}
+
+fn job_table(j: &JobView) -> comfy_table::Table {
+    fields_table(vec![
+        ("job", j.id.clone()),
+        ("task", j.task.clone()),
+        ("state", j.state.clone()),
+        ("trigger", j.trigger.clone()),
+        ("epoch", j.epoch.to_string()),
+        ("loss", format!("{:.3e}", j.loss)),
+        (
+            "controller",
+            match j.controller_version {
+                0 => "-".into(),
+                v => format!("version {v}"),
+            },
+        ),
+        ("error", or_dash(Some(j.error.clone()))),
+        ("created", or_dash(j.created.clone())),
+        ("finished", or_dash(j.finished.clone())),
+    ])
+}
+
+/// Follows job `id` to its end; a job that ends otherwise than SUCCEEDED is a
+/// [`Failure::JobDidNotSucceed`].
+async fn watch(client: &mut Client, printer: Printer, id: &str) -> Result<()> {
+    let job = call(
+        format!("getting job {id:?}"),
+        client.fits.get_job(pb::GetJobRequest { id: id.into() }),
+    )
+    .await?;
+    // The bar's length is the task's epoch budget; a fit that converges ends before it.
+    let max_epochs = match client
+        .tasks
+        .get_task(pb::GetTaskRequest {
+            name: job.task.clone(),
+        })
+        .await
+    {
+        Ok(t) => t
+            .into_inner()
+            .spec
+            .and_then(|s| s.fit)
+            .map_or(0, |f| f.max_epochs),
+        Err(_) => 0,
+    };
+    let bar = progress_bar(
+        printer,
+        u64::from(max_epochs.max(1)),
+        "fitting {bar:40} epoch {pos}/{len} {msg}",
+    );
+    let mut stream = call(
+        format!("watching job {id:?}"),
+        client.fits.watch_job(pb::GetJobRequest { id: id.into() }),
+    )
+    .await?;
+    let mut last = job;
+    loop {
+        let update = match stream.message().await {
+            Ok(Some(u)) => u,
+            Ok(None) => break,
+            Err(status) => {
+                bar.finish_and_clear();
+                return Err(Failure::from_status(format!("watching job {id:?}"), status).into());
+            }
+        };
+        bar.set_position(u64::from(update.epoch));
+        bar.set_message(format!(
+            "{} loss {:.3e}",
+            state_name(update.state),
+            update.loss
+        ));
+        if printer.json {
+            printer.line(&JobView::from(update.clone()), String::new)?;
+        }
+        last = update;
+    }
+    bar.finish_and_clear();
+    let view = JobView::from(last);
+    if !printer.json {
+        println!("{}", job_table(&view).trim_fmt());
+    }
+    if view.state != "succeeded" {
+        return Err(Failure::JobDidNotSucceed {
+            id: view.id,
+            task: view.task,
+            state: view.state.to_uppercase(),
+            error: view.error,
+        }
+        .into());
+    }
+    Ok(())
+}
+
+pub fn run(cmd: FitServerCommand) -> Result<()> {
+    block_on(async move {
+        match cmd {
+            FitServerCommand::Start {
+                task,
+                watch: follow,
+                remote,
+            } => {
+                let printer = remote.printer();
+                let mut client = remote.client().await?;
+                let job = call(
+                    format!("starting a fit of task {task:?}"),
+                    client.fits.start_fit(pb::StartFitRequest { task }),
+                )
+                .await?;
+                if follow {
+                    return watch(&mut client, printer, &job.id).await;
+                }
+                printer.show(&JobView::from(job), job_table)
+            }
+            FitServerCommand::Watch { job, remote } => {
+                let mut client = remote.client().await?;
+                watch(&mut client, remote.printer(), &job).await
+            }
+            FitServerCommand::Cancel { job, remote } => {
+                let mut client = remote.client().await?;
+                let j = call(
+                    format!("cancelling job {job:?}"),
+                    client.fits.cancel_job(pb::CancelJobRequest { id: job }),
+                )
+                .await?;
+                remote.printer().show(&JobView::from(j), job_table)
+            }
+            FitServerCommand::List { task, remote } => {
+                let mut client = remote.client().await?;
+                let reply = call(
+                    "listing jobs",
+                    client.fits.list_jobs(pb::ListJobsRequest {
+                        task: task.unwrap_or_default(),
+                    }),
+                )
+                .await?;
+                let jobs: Vec<JobView> = reply.jobs.into_iter().map(JobView::from).collect();
+                remote.printer().show(jobs.as_slice(), jobs_table)
+            }
+        }
+    })
+}

@@ -1,0 +1,468 @@
+//! `firl task create|show|list|pool`: tasks over gRPC.
+
+use super::output::{Printer, call, fields_table, or_dash, rows_table, time};
+use super::remote::{RemoteArgs, block_on, read_input, usage};
+pub use super::task_spec::{
+    FitJson, InputJson, LossJson, MatchJson, SkillRefView, TaskSpecView, parse_skill_ref,
+    skill_ref_view,
+};
+use crate::api::v1 as pb;
+use anyhow::Result;
+use clap::{Args, Subcommand, ValueEnum};
+use serde::Serialize;
+use std::path::PathBuf;
+
+#[derive(Subcommand, Debug)]
+pub enum TaskCommand {
+    /// Create a task: its pool of skills, what the controller reads, fit options, auto_refit
+    /// (flags, or a JSON task spec file).
+    Create(CreateArgs),
+    /// One task, with its current controller.
+    Show {
+        name: String,
+        #[command(flatten)]
+        remote: RemoteArgs,
+    },
+    /// Every task (all pages).
+    List {
+        #[command(flatten)]
+        remote: RemoteArgs,
+    },
+    /// Print a task's pool, or change it (one atomic UpdatePool; a task with auto_refit is
+    /// refitted by the server).
+    Pool {
+        task: String,
+        /// Replace the pool with these skills (NAME follows the latest version, NAME@N pins N).
+        #[arg(long, value_delimiter = ',', value_parser = parse_skill_ref, conflicts_with_all = ["add", "remove"])]
+        set: Vec<SkillRefView>,
+        /// Add (or repin) these skills.
+        #[arg(long, value_delimiter = ',', value_parser = parse_skill_ref)]
+        add: Vec<SkillRefView>,
+        /// Remove the skills of these names.
+        #[arg(long, value_delimiter = ',')]
+        remove: Vec<String>,
+        #[command(flatten)]
+        remote: RemoteArgs,
+    },
+}
+
+#[derive(Args, Debug)]
+pub struct CreateArgs {
+    /// The task's name (required without --spec; with it, replaces the file's).
+    #[arg(required_unless_present = "spec")]
+    pub name: Option<String>,
+    /// A JSON task spec file (the `spec` of `firl task show --json`; `-` reads stdin).
+    #[arg(long, conflicts_with_all = ["pool", "description", "input", "features", "max_features", "loss", "hidden", "learning_rate", "max_epochs", "fit_seed", "action_epsilon", "action_match", "auto_refit"])]
+    pub spec: Option<PathBuf>,
+    /// The pool: skills NAME (following the latest version) or NAME@N (pinned to version N)
+    /// [default: the six built-in skills open-red … open-grey, following the latest].
+    #[arg(long, value_delimiter = ',', value_parser = parse_skill_ref)]
+    pub pool: Vec<SkillRefView>,
+    #[arg(long)]
+    pub description: Option<String>,
+    /// What the controller reads.
+    #[arg(long, value_enum, default_value = "minimal")]
+    pub input: InputFlag,
+    /// With --input features: the feature names (README, "The grid world").
+    #[arg(long, value_delimiter = ',')]
+    pub features: Vec<String>,
+    /// With --input auto: the most features to select.
+    #[arg(long, default_value_t = 4)]
+    pub max_features: u32,
+    /// The fit's loss [server default: reward].
+    #[arg(long, value_enum)]
+    pub loss: Option<LossJson>,
+    /// The controller's hidden widths [server default: 32].
+    #[arg(long, value_delimiter = ',')]
+    pub hidden: Vec<u32>,
+    /// [server default: 0.02]
+    #[arg(long)]
+    pub learning_rate: Option<f64>,
+    /// [server default: 2000]
+    #[arg(long)]
+    pub max_epochs: Option<u32>,
+    /// Seed of the fit [default: 0].
+    #[arg(long)]
+    pub fit_seed: Option<u64>,
+    /// Continuous skills: the match distance ε in units of each action range [server default: 0.1].
+    #[arg(long)]
+    pub action_epsilon: Option<f32>,
+    /// Continuous skills: threshold (the paper's) or graded indicator [server default: threshold].
+    #[arg(long, value_enum)]
+    pub action_match: Option<MatchJson>,
+    /// Refit from the stored demonstrations when the pool changes or a followed skill gets a
+    /// new version.
+    #[arg(long)]
+    pub auto_refit: bool,
+    #[command(flatten)]
+    pub remote: RemoteArgs,
+}
+
+#[derive(ValueEnum, Clone, Copy, Debug)]
+pub enum InputFlag {
+    /// The minimal observation s^m sent with each step.
+    Minimal,
+    /// The full observation.
+    Full,
+    /// The features named by --features.
+    Features,
+    /// At most --max-features features chosen automatically.
+    Auto,
+}
+
+/// `--json` form of a task; `controller` is its current controller (`task show`; null in
+/// `task list` and before the first fit).
+#[derive(Serialize, Debug)]
+pub struct TaskView {
+    pub spec: TaskSpecView,
+    pub controller_version: u32,
+    pub created: Option<String>,
+    pub updated: Option<String>,
+    pub notices: Vec<String>,
+    pub controller: Option<ControllerView>,
+}
+
+#[derive(Serialize, Debug)]
+pub struct ControllerView {
+    pub version: u32,
+    /// The skill versions it was fitted against.
+    pub skills: Vec<SkillRefView>,
+    pub features: Vec<String>,
+    pub final_loss: f64,
+    pub matched_fraction: f64,
+    pub epochs: u32,
+    pub job_id: String,
+    pub created: Option<String>,
+}
+
+impl From<pb::Controller> for ControllerView {
+    fn from(c: pb::Controller) -> ControllerView {
+        ControllerView {
+            version: c.version,
+            skills: c.skills.into_iter().map(skill_ref_view).collect(),
+            features: c.features,
+            final_loss: c.final_loss,
+            matched_fraction: c.matched_fraction,
+            epochs: c.epochs,
+            job_id: c.job_id,
+            created: time(c.created.as_ref()),
+        }
+    }
+}
+
+impl From<pb::Task> for TaskView {
+    fn from(t: pb::Task) -> TaskView {
+        TaskView {
+            spec: t.spec.unwrap_or_default().into(),
+            controller_version: t.controller_version,
+            created: time(t.created.as_ref()),
+            updated: time(t.updated.as_ref()),
+            notices: t.notices,
+            controller: None,
+        }
+    }
+}
+
+fn joined<T: ToString>(items: &[T]) -> String {
+    items
+        .iter()
+        .map(ToString::to_string)
+        .collect::<Vec<_>>()
+        .join(",")
+}
+
+fn input_text(i: &InputJson) -> String {
+    match i {
+        InputJson::Minimal => "minimal".into(),
+        InputJson::Full => "full".into(),
+        InputJson::Features(names) => format!("features {}", names.join(",")),
+        InputJson::Automatic(n) => format!("automatic (at most {n})"),
+    }
+}
+
+fn tasks_table(tasks: &[TaskView]) -> comfy_table::Table {
+    let rows = tasks
+        .iter()
+        .map(|t| {
+            vec![
+                t.spec.name.clone(),
+                joined(&t.spec.pool),
+                input_text(&t.spec.input),
+                if t.spec.auto_refit { "yes" } else { "no" }.into(),
+                t.controller_version.to_string(),
+                or_dash(t.updated.clone()),
+            ]
+        })
+        .collect();
+    let headers = [
+        "name",
+        "pool",
+        "input",
+        "auto-refit",
+        "controller",
+        "updated",
+    ];
+    rows_table(&headers, &["controller"], rows)
+}
+
+fn task_table(t: &TaskView) -> comfy_table::Table {
+    let f = &t.spec.fit;
+    let mut fields = vec![
+        ("name", t.spec.name.clone()),
+        ("description", or_dash(Some(t.spec.description.clone()))),
+        ("pool", joined(&t.spec.pool)),
+        ("input", input_text(&t.spec.input)),
+        (
+            "fit",
+            format!(
+                "loss {}, hidden {}, learning rate {}, at most {} epochs, seed {}",
+                f.loss
+                    .to_possible_value()
+                    .map_or("?".into(), |v| v.get_name().to_string()),
+                joined(&f.hidden),
+                f.learning_rate,
+                f.max_epochs,
+                f.seed
+            ),
+        ),
+        ("auto-refit", t.spec.auto_refit.to_string()),
+        ("controller", t.controller_version.to_string()),
+    ];
+    if let Some(c) = &t.controller {
+        fields.push((
+            "fitted",
+            format!(
+                "job {}: loss {:.3e}, {:.1}% of steps matched, {} epochs, against {}",
+                c.job_id,
+                c.final_loss,
+                100.0 * c.matched_fraction,
+                c.epochs,
+                joined(&c.skills)
+            ),
+        ));
+    }
+    fields.push(("updated", or_dash(t.updated.clone())));
+    for n in &t.notices {
+        fields.push(("notice", n.clone()));
+    }
+    fields_table(fields)
+}
+
+fn create_spec(args: &CreateArgs) -> Result<TaskSpecView> {
+    if let Some(path) = &args.spec {
+        let mut spec: TaskSpecView = serde_json::from_slice(&read_input(path, "--spec")?)
+            .map_err(|e| usage(format!("--spec {}: {e}", path.display())))?;
+        if let Some(name) = &args.name {
+            spec.name = name.clone();
+        }
+        return Ok(spec);
+    }
+    let input = match args.input {
+        InputFlag::Minimal => InputJson::Minimal,
+        InputFlag::Full => InputJson::Full,
+        InputFlag::Features if args.features.is_empty() => {
+            return Err(usage("--input features needs --features NAME,…"));
+        }
+        InputFlag::Features => InputJson::Features(args.features.clone()),
+        InputFlag::Auto => InputJson::Automatic(args.max_features),
+    };
+    let pool = if args.pool.is_empty() {
+        crate::client::builtin_pool()
+            .into_iter()
+            .map(skill_ref_view)
+            .collect()
+    } else {
+        args.pool.clone()
+    };
+    Ok(TaskSpecView {
+        name: args
+            .name
+            .clone()
+            .expect("clap requires a name without --spec"),
+        description: args.description.clone().unwrap_or_default(),
+        pool,
+        input,
+        fit: FitJson {
+            loss: args.loss.unwrap_or_default(),
+            hidden: args.hidden.clone(),
+            learning_rate: args.learning_rate.unwrap_or(0.0),
+            max_epochs: args.max_epochs.unwrap_or(0),
+            seed: args.fit_seed.unwrap_or(0),
+            action_epsilon: args.action_epsilon.unwrap_or(0.0),
+            action_match: args.action_match.unwrap_or_default(),
+        },
+        auto_refit: args.auto_refit,
+    })
+}
+
+pub fn run(cmd: TaskCommand) -> Result<()> {
+    block_on(async move {
+        match cmd {
+            TaskCommand::Create(args) => {
+                let spec = create_spec(&args)?;
+                let mut client = args.remote.client().await?;
+                let task = call(
+                    format!("creating task {:?}", spec.name),
+                    client.tasks.create_task(pb::CreateTaskRequest {
+                        spec: Some((&spec).into()),
+                    }),
+                )
+                .await?;
+                args.remote
+                    .printer()
+                    .show(&TaskView::from(task), task_table)
+            }
+            TaskCommand::Show { name, remote } => {
+                let mut client = remote.client().await?;
+                let view = task_with_controller(&mut client, &name).await?;
+                remote.printer().show(&view, task_table)
+            }
+            TaskCommand::List { remote } => {
+                let mut client = remote.client().await?;
+                let mut tasks = Vec::new();
+                let mut page_token = String::new();
+                loop {
+                    let page = call(
+                        "listing tasks",
+                        client.tasks.list_tasks(pb::ListTasksRequest {
+                            page_size: 100,
+                            page_token,
+                        }),
+                    )
+                    .await?;
+                    tasks.extend(page.tasks.into_iter().map(TaskView::from));
+                    if page.next_page_token.is_empty() {
+                        break;
+                    }
+                    page_token = page.next_page_token;
+                }
+                remote.printer().show(tasks.as_slice(), tasks_table)
+            }
+            TaskCommand::Pool {
+                task,
+                set,
+                add,
+                remove,
+                remote,
+            } => {
+                let printer = remote.printer();
+                let mut client = remote.client().await?;
+                let current = task_with_controller(&mut client, &task).await?;
+                if set.is_empty() && add.is_empty() && remove.is_empty() {
+                    return show_pool(printer, &current);
+                }
+                let pool = edited_pool(&current.spec.pool, set, add, &remove)?;
+                let updated = call(
+                    format!("updating the pool of task {task:?}"),
+                    client.tasks.update_pool(pb::UpdatePoolRequest {
+                        task: task.clone(),
+                        pool: pool
+                            .iter()
+                            .map(|r| pb::SkillRef {
+                                name: r.name.clone(),
+                                version: r.version,
+                            })
+                            .collect(),
+                    }),
+                )
+                .await?;
+                show_pool(printer, &TaskView::from(updated))
+            }
+        }
+    })
+}
+
+/// The pool after `--set`, or after `--remove` then `--add` (an added name already in the
+/// pool is repinned in place).
+fn edited_pool(
+    current: &[SkillRefView],
+    set: Vec<SkillRefView>,
+    add: Vec<SkillRefView>,
+    remove: &[String],
+) -> Result<Vec<SkillRefView>> {
+    if !set.is_empty() {
+        return Ok(set);
+    }
+    for name in remove {
+        if !current.iter().any(|r| &r.name == name) {
+            return Err(usage(format!(
+                "--remove {name}: not in the pool ({})",
+                joined(current)
+            )));
+        }
+    }
+    let mut pool: Vec<SkillRefView> = current
+        .iter()
+        .filter(|r| !remove.contains(&r.name))
+        .cloned()
+        .collect();
+    for r in add {
+        match pool.iter_mut().find(|p| p.name == r.name) {
+            Some(p) => p.version = r.version,
+            None => pool.push(r),
+        }
+    }
+    Ok(pool)
+}
+
+fn show_pool(printer: Printer, task: &TaskView) -> Result<()> {
+    printer.show(task, |t| {
+        let rows = t
+            .spec
+            .pool
+            .iter()
+            .map(|r| {
+                vec![
+                    r.name.clone(),
+                    match r.version {
+                        0 => "latest".into(),
+                        v => v.to_string(),
+                    },
+                ]
+            })
+            .collect();
+        rows_table(&["skill", "version"], &[], rows)
+    })
+}
+
+async fn task_with_controller(client: &mut crate::client::Client, name: &str) -> Result<TaskView> {
+    let task = call(
+        format!("getting task {name:?}"),
+        client
+            .tasks
+            .get_task(pb::GetTaskRequest { name: name.into() }),
+    )
+    .await?;
+    let mut view = TaskView::from(task);
+    if view.controller_version > 0 {
+        let c = call(
+            format!("getting the controller of task {name:?}"),
+            client.tasks.get_controller(pb::GetControllerRequest {
+                task: name.into(),
+                version: 0,
+            }),
+        )
+        .await?;
+        view.controller = Some(c.into());
+    }
+    Ok(view)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::task_spec::parse_skill_ref;
+    use super::*;
+
+    #[test]
+    fn pool_edits_remove_add_and_repin() {
+        let r = |s: &str| parse_skill_ref(s).unwrap();
+        let current = vec![r("a"), r("b"), r("c@1")];
+        let got = edited_pool(&current, vec![], vec![r("c@2"), r("d")], &["a".into()]).unwrap();
+        assert_eq!(got, vec![r("b"), r("c@2"), r("d")]);
+        assert!(edited_pool(&current, vec![], vec![], &["z".into()]).is_err());
+        assert_eq!(
+            edited_pool(&current, vec![r("x")], vec![], &[]).unwrap(),
+            vec![r("x")]
+        );
+    }
+}
