@@ -184,7 +184,14 @@ pub fn rows_table(headers: &[&str], right: &[&str], rows: Vec<Vec<String>>) -> T
     let mut t = Table::new();
     t.load_style(presets::NOTHING)
         .set_content_arrangement(ContentArrangement::Disabled)
-        .set_header(headers.iter().map(|h| h.to_uppercase()));
+        .set_header(headers.iter().map(|h| {
+            let cell = comfy_table::Cell::new(h.to_uppercase());
+            if right.contains(h) {
+                cell.set_alignment(CellAlignment::Right)
+            } else {
+                cell
+            }
+        }));
     for row in rows {
         t.add_row(row);
     }

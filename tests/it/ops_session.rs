@@ -60,7 +60,8 @@ fn a_trained_skill_goes_live_and_the_task_following_it_is_refitted() {
     assert_eq!(code, Some(0), "{stderr}");
     assert_eq!(updates.last().unwrap()["controller_version"], 1);
 
-    // A short continuation of the built-in red skill (one PPO update), as the README runs it.
+    // A short, gentle continuation of the built-in red skill (one PPO update at a small learning
+    // rate), as the README runs it.
     let red = package_dir(tmp.path(), "red-v1", 0);
     let red_v2 = tmp.path().join("red-v2");
     let out = firl_in(
@@ -83,6 +84,8 @@ fn a_trained_skill_goes_live_and_the_task_following_it_is_refitted() {
             "50",
             "--seed",
             "1",
+            "--lr",
+            "1e-5",
             "--quiet",
         ],
     );
