@@ -14,7 +14,6 @@ pub mod act;
 pub mod demos;
 pub mod fit;
 pub mod output;
-pub mod pool;
 pub mod remote;
 pub mod skill;
 pub mod task;
@@ -94,8 +93,8 @@ pub enum Command {
     /// (loops, running out of steps, wrong doors) and the steps lost per stage.
     EvalPool {
         /// The six colour skills: `embedded` (built into firl) or a folder of packages.
-        #[arg(long, default_value = pool::SkillPool::EMBEDDED)]
-        skills: pool::SkillPool,
+        #[arg(long, default_value = crate::learn::skill_pool::SkillPool::EMBEDDED)]
+        skills: crate::learn::skill_pool::SkillPool,
         #[command(flatten)]
         task: TaskArgs,
         #[arg(long, default_value_t = 1000)]
@@ -149,8 +148,8 @@ pub struct FitArgs {
     #[arg(long)]
     pub demos: PathBuf,
     /// The six colour skills: `embedded` (built into firl) or a folder of packages.
-    #[arg(long, default_value = pool::SkillPool::EMBEDDED)]
-    pub skills: pool::SkillPool,
+    #[arg(long, default_value = crate::learn::skill_pool::SkillPool::EMBEDDED)]
+    pub skills: crate::learn::skill_pool::SkillPool,
     #[arg(long, value_enum, default_value = "minimal")]
     pub input: FitInput,
     #[arg(long, value_enum, default_value = "reward")]
@@ -211,12 +210,13 @@ pub struct ReproduceArgs {
     /// world's PressButtons task (continuous observations and actions).
     #[arg(long, value_enum, default_value = "opendoors")]
     pub world: World,
-    /// Folder with the six colour skill packages (`<dir>/<colour>/`); the default is the
-    /// unseen-cell pool (skills/unseen), for the buttons world skills/robot.
+    /// Folder with the six colour skill packages (`<dir>/<colour>/`), or `embedded` (the pool
+    /// built into firl); the default is the unseen-cell pool (skills/unseen), for the buttons
+    /// world skills/robot.
     #[arg(long)]
     pub skills: Option<PathBuf>,
-    /// More pools (comma-separated) whose FIRL(O+R) results Table 2 shows after the first
-    /// ("none" to skip).
+    /// More pools (comma-separated folders, or `embedded`) whose FIRL(O+R) results Table 2
+    /// shows after the first ("none" to skip).
     #[arg(long, value_delimiter = ',', default_value = "skills/memory,skills")]
     pub compare_skills: Vec<PathBuf>,
     /// Results folder (results.md, one CSV per table, PNG plots).
@@ -255,8 +255,8 @@ pub enum BenchCommand {
     /// FIRL fit latency from one demonstration (k = 3 and k = 6), skill queries included.
     Fit {
         /// The six colour skills: `embedded` (built into firl) or a folder of packages.
-        #[arg(long, default_value = pool::SkillPool::EMBEDDED)]
-        skills: pool::SkillPool,
+        #[arg(long, default_value = crate::learn::skill_pool::SkillPool::EMBEDDED)]
+        skills: crate::learn::skill_pool::SkillPool,
         #[arg(long, default_value_t = 21)]
         repeats: usize,
     },
@@ -937,10 +937,11 @@ fn run_reproduce(args: ReproduceArgs) -> Result<()> {
     if args.world == World::Buttons {
         return run_reproduce_buttons(args);
     }
-    let skills = args
-        .skills
-        .clone()
-        .unwrap_or_else(|| PathBuf::from("skills/unseen"));
+    let skills = crate::learn::skill_pool::SkillPool::from(
+        args.skills
+            .clone()
+            .unwrap_or_else(|| PathBuf::from("skills/unseen")),
+    );
     let out = args.out.clone();
     let mut cfg = if args.quick {
         ReproduceConfig::quick(skills, out)
@@ -951,6 +952,7 @@ fn run_reproduce(args: ReproduceArgs) -> Result<()> {
         .compare_skills
         .into_iter()
         .filter(|p| p.as_os_str() != "none")
+        .map(crate::learn::skill_pool::SkillPool::from)
         .collect();
     cfg.seeds = args.seeds.unwrap_or(cfg.seeds);
     cfg.episodes = args.episodes.unwrap_or(cfg.episodes);

@@ -9,4 +9,5 @@ pub mod grad;
 pub mod init;
 pub mod pool_check;
 pub mod ppo;
+pub mod skill_pool;
 pub mod skills;

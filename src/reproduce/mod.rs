@@ -20,6 +20,7 @@ use crate::learn::firl::{
     FirlAgent, FirlOptions, InputChoice, Selection, StepWeighting, fit_model,
 };
 use crate::learn::ppo::{self, GreedyActor, PpoConfig};
+use crate::learn::skill_pool::SkillPool;
 use crate::policy::Skill;
 use anyhow::{Context, Result};
 use report::{Table, mean_std, pct, pm};
@@ -31,10 +32,10 @@ pub const HELD_OUT_SEED: u64 = 3_000_000_000;
 
 #[derive(Clone, Debug, Serialize)]
 pub struct ReproduceConfig {
-    /// Folder with the six colour skills (`<dir>/<colour>/`).
-    pub skills: PathBuf,
-    /// Another pool whose FIRL(O+R) result Table 2 shows beside the main one.
-    pub compare_skills: Vec<PathBuf>,
+    /// The six colour skills: embedded, or a folder `<dir>/<colour>/`.
+    pub skills: SkillPool,
+    /// Other pools whose FIRL(O+R) result Table 2 shows beside the main one.
+    pub compare_skills: Vec<SkillPool>,
     pub out: PathBuf,
     pub seeds: usize,
     pub episodes: usize,
@@ -47,7 +48,7 @@ pub struct ReproduceConfig {
 }
 
 impl ReproduceConfig {
-    pub fn full(skills: PathBuf, out: PathBuf) -> Self {
+    pub fn full(skills: SkillPool, out: PathBuf) -> Self {
         ReproduceConfig {
             skills,
             compare_skills: Vec::new(),
@@ -63,7 +64,7 @@ impl ReproduceConfig {
     }
 
     /// A CI-sized run: fewer seeds and episodes, short baselines, one harder task.
-    pub fn quick(skills: PathBuf, out: PathBuf) -> Self {
+    pub fn quick(skills: SkillPool, out: PathBuf) -> Self {
         ReproduceConfig {
             seeds: 2,
             episodes: 50,
@@ -364,11 +365,11 @@ pub fn harder(cfg: &ReproduceConfig, pool: &[Skill]) -> Result<Table> {
 pub fn run(cfg: &ReproduceConfig, on_table: &mut dyn FnMut(&Table)) -> Result<Reproduction> {
     let started = std::time::Instant::now();
     std::fs::create_dir_all(&cfg.out).with_context(|| format!("creating {}", cfg.out.display()))?;
-    let pool = crate::learn::skills::load_color_pool(&cfg.skills)?;
+    let pool = cfg.skills.load()?;
     let compare = cfg
         .compare_skills
         .iter()
-        .map(|dir| crate::learn::skills::load_color_pool(dir))
+        .map(SkillPool::load)
         .collect::<Result<Vec<_>>>()?;
     let mut tables = Vec::new();
     let mut emit = |t: Table, stem: &str, tables: &mut Vec<Table>| -> Result<()> {

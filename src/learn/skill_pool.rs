@@ -48,6 +48,22 @@ impl std::str::FromStr for SkillPool {
     }
 }
 
+impl From<PathBuf> for SkillPool {
+    fn from(p: PathBuf) -> SkillPool {
+        match p.to_str() {
+            Some(SkillPool::EMBEDDED) => SkillPool::Embedded,
+            _ => SkillPool::Dir(p),
+        }
+    }
+}
+
+/// As its flag value (`embedded` or the folder), e.g. in `firl reproduce`'s results.md.
+impl serde::Serialize for SkillPool {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(self)
+    }
+}
+
 impl std::fmt::Display for SkillPool {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
