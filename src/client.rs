@@ -77,6 +77,7 @@ impl Client {
                     .map(|s| s.to_string())
                     .collect(),
                 description: format!("instructor demonstration, episode seed {}", demo.seed),
+                ..Default::default()
             }),
             steps: Vec::new(),
         }];
@@ -140,6 +141,7 @@ impl Client {
                     task: if first { task.into() } else { String::new() },
                     observation: Some(observation_with(&ep, self.memory)),
                     episode_start: first,
+                    ..Default::default()
                 })
                 .await
                 .context("the session closed")?;
