@@ -92,8 +92,9 @@ pub enum Command {
     /// next door in order (what a perfectly fitted controller does) and explain the failures
     /// (loops, running out of steps, wrong doors) and the steps lost per stage.
     EvalPool {
-        /// The six colour skills: `embedded` (built into firl) or a folder of packages.
-        #[arg(long, default_value = crate::learn::skill_pool::SkillPool::EMBEDDED)]
+        /// The six colour skills: a pool built into firl (memoryless, door-memory,
+        /// unseen-cells) or a folder of packages.
+        #[arg(long, default_value = crate::learn::skill_pool::SkillPool::MEMORYLESS)]
         skills: crate::learn::skill_pool::SkillPool,
         #[command(flatten)]
         task: TaskArgs,
@@ -151,8 +152,9 @@ pub struct FitArgs {
     /// Demonstrations (firl-demos JSON, e.g. from `firl demo record`).
     #[arg(long)]
     pub demos: PathBuf,
-    /// The six colour skills: `embedded` (built into firl) or a folder of packages.
-    #[arg(long, default_value = crate::learn::skill_pool::SkillPool::EMBEDDED)]
+    /// The six colour skills: a pool built into firl (memoryless, door-memory,
+    /// unseen-cells) or a folder of packages.
+    #[arg(long, default_value = crate::learn::skill_pool::SkillPool::MEMORYLESS)]
     pub skills: crate::learn::skill_pool::SkillPool,
     #[arg(long, value_enum, default_value = "minimal")]
     pub input: FitInput,
@@ -217,14 +219,14 @@ pub struct ReproduceArgs {
     /// world's PressButtons task (continuous observations and actions).
     #[arg(long, value_enum, default_value = "opendoors")]
     pub world: World,
-    /// Folder with the six colour skill packages (`<dir>/<colour>/`), or `embedded` (the pool
-    /// built into firl); the default is the unseen-cell pool (skills/unseen), for the buttons
-    /// world skills/robot.
+    /// The six colour skills: a pool built into firl (memoryless, door-memory, unseen-cells)
+    /// or a folder of packages (`<dir>/<colour>/`); default unseen-cells, for the buttons
+    /// world the folder skills/robot.
     #[arg(long)]
     pub skills: Option<PathBuf>,
-    /// More pools (comma-separated folders, or `embedded`) whose FIRL(O+R) results Table 2
-    /// shows after the first ("none" to skip).
-    #[arg(long, value_delimiter = ',', default_value = "skills/memory,skills")]
+    /// More pools (comma-separated built-in pool names or folders) whose FIRL(O+R) results
+    /// Table 2 shows after the first ("none" to skip).
+    #[arg(long, value_delimiter = ',', default_value = "door-memory,memoryless")]
     pub compare_skills: Vec<PathBuf>,
     /// Results folder (results.md, one CSV per table, PNG plots).
     #[arg(long, default_value = "results")]
@@ -261,8 +263,9 @@ pub enum World {
 pub enum BenchCommand {
     /// FIRL fit latency from one demonstration (k = 3 and k = 6), skill queries included.
     Fit {
-        /// The six colour skills: `embedded` (built into firl) or a folder of packages.
-        #[arg(long, default_value = crate::learn::skill_pool::SkillPool::EMBEDDED)]
+        /// The six colour skills: a pool built into firl (memoryless, door-memory,
+        /// unseen-cells) or a folder of packages.
+        #[arg(long, default_value = crate::learn::skill_pool::SkillPool::MEMORYLESS)]
         skills: crate::learn::skill_pool::SkillPool,
         #[arg(long, default_value_t = 21)]
         repeats: usize,
@@ -612,12 +615,7 @@ pub fn run(cli: Cli) -> Result<()> {
             let c = if planners {
                 check_planners(&spec, episodes, seed)
             } else if reckoned {
-                check_pool_reckoned(
-                    &crate::learn::skills::load_color_pool(&skills)?,
-                    &spec,
-                    episodes,
-                    seed,
-                )
+                check_pool_reckoned(&skills.load()?, &spec, episodes, seed)
             } else {
                 check_pool(&skills.load()?, &spec, episodes, seed)
             };
@@ -952,13 +950,14 @@ fn run_reproduce_buttons(args: ReproduceArgs) -> Result<()> {
 
 fn run_reproduce(args: ReproduceArgs) -> Result<()> {
     use crate::reproduce::{ReproduceConfig, run};
+    use crate::server::builtin::BuiltinPool;
     if args.world == World::Buttons {
         return run_reproduce_buttons(args);
     }
     let skills = crate::learn::skill_pool::SkillPool::from(
         args.skills
             .clone()
-            .unwrap_or_else(|| PathBuf::from("skills/unseen")),
+            .unwrap_or_else(|| PathBuf::from(BuiltinPool::UnseenCells.name())),
     );
     let out = args.out.clone();
     let mut cfg = if args.quick {

@@ -27,6 +27,18 @@ pub struct ActArgs {
     /// 0: the task's current controller.
     #[arg(long, default_value_t = 0)]
     pub controller_version: u32,
+    /// For pools that read the door memory or unseen cells from a 147-value image: the
+    /// previous step's `session_state` (hex, as `--json` prints it); none: this step starts
+    /// an episode.
+    #[arg(long, value_parser = parse_hex)]
+    pub session_state: Option<SessionState>,
+    /// The MiniGrid grid side, walls included, when this step starts an episode [server
+    /// default: 9].
+    #[arg(long, default_value_t = 0)]
+    pub grid_size: u32,
+    /// The action executed after the previous step, when it was not the one returned.
+    #[arg(long, requires = "session_state")]
+    pub executed_action: Option<u32>,
     #[command(flatten)]
     pub remote: RemoteArgs,
 }
@@ -112,7 +124,8 @@ fn read_observation(args: &ActArgs) -> Result<pb::Observation> {
 }
 
 /// `--json` form of an action: `action` for discrete skills, `continuous_action` for
-/// continuous ones; `weights` are the controller's, one per pool skill in pool order.
+/// continuous ones; `weights` are the controller's, one per pool skill in pool order;
+/// `session_state` (hex, empty when the server reckoned nothing) goes with the next step.
 #[derive(Serialize, Debug)]
 pub struct ActView {
     pub task: String,
@@ -121,6 +134,17 @@ pub struct ActView {
     pub skill: Option<SkillRefView>,
     pub weights: Vec<f32>,
     pub controller_version: u32,
+    pub session_state: String,
+}
+
+/// An opaque episode record from a previous `ActResponse`.
+#[derive(Clone, Debug)]
+pub struct SessionState(pub Vec<u8>);
+
+fn parse_hex(s: &str) -> Result<SessionState, String> {
+    hex::decode(s.trim())
+        .map(SessionState)
+        .map_err(|e| format!("not hex: {e}"))
 }
 
 fn act_table(a: &ActView) -> comfy_table::Table {
@@ -133,7 +157,7 @@ fn act_table(a: &ActView) -> comfy_table::Table {
         format!("{:?}", a.continuous_action)
     };
     let weights: Vec<String> = a.weights.iter().map(|w| format!("{w:.3}")).collect();
-    fields_table(vec![
+    let mut fields = vec![
         ("action", action),
         (
             "skill",
@@ -146,7 +170,15 @@ fn act_table(a: &ActView) -> comfy_table::Table {
             format!("{} version {}", a.task, a.controller_version),
         ),
         ("weights", weights.join(" ")),
-    ])
+    ];
+    if !a.session_state.is_empty() {
+        let bytes = a.session_state.len() / 2;
+        fields.push((
+            "session state",
+            format!("{bytes} bytes (--json prints it for --session-state)"),
+        ));
+    }
+    fields_table(fields)
 }
 
 pub fn run(args: ActArgs) -> Result<()> {
@@ -159,6 +191,9 @@ pub fn run(args: ActArgs) -> Result<()> {
                 task: args.task.clone(),
                 controller_version: args.controller_version,
                 observation: Some(observation),
+                session_state: args.session_state.clone().map_or_else(Vec::new, |s| s.0),
+                grid_size: args.grid_size,
+                executed_action: args.executed_action,
             }),
         )
         .await?;
@@ -169,6 +204,7 @@ pub fn run(args: ActArgs) -> Result<()> {
             skill: reply.skill.map(skill_ref_view),
             weights: reply.weights,
             controller_version: reply.controller_version,
+            session_state: hex::encode(&reply.session_state),
         };
         args.remote.printer().show(&view, act_table)
     })

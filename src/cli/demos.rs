@@ -24,6 +24,11 @@ pub enum DemoServerCommand {
         /// file's own].
         #[arg(long)]
         description: Option<String>,
+        /// The MiniGrid grid side, walls included, for steps that send only the 147 image
+        /// values (the server reckons their memory) [default: a firl-demos file's task size, a
+        /// steps file's "grid_size", else 9].
+        #[arg(long)]
+        grid_size: Option<u32>,
         /// Steps per message after the header.
         #[arg(long, default_value_t = 64, value_parser = clap::value_parser!(u32).range(1..))]
         chunk_steps: u32,
@@ -45,8 +50,8 @@ pub enum DemoServerCommand {
     },
 }
 
-/// A JSON steps file: `{"feature_names": [...], "description": "...", "steps": [...]}`, or
-/// just the array of steps.
+/// A JSON steps file: `{"feature_names": [...], "description": "...", "grid_size": N,
+/// "steps": [...]}`, or just the array of steps.
 #[derive(Deserialize)]
 #[serde(untagged)]
 enum StepsFile {
@@ -56,6 +61,8 @@ enum StepsFile {
         feature_names: Vec<String>,
         #[serde(default)]
         description: String,
+        #[serde(default)]
+        grid_size: u32,
         steps: Vec<StepJson>,
     },
 }
@@ -119,10 +126,12 @@ fn demos_table(demos: &[DemoView]) -> comfy_table::Table {
     rows_table(&headers, &["id", "steps", "return"], rows)
 }
 
-/// One upload: its description, feature names and wire steps.
+/// One upload: its description, feature names, grid side (0: the server's default) and wire
+/// steps.
 struct Upload {
     description: String,
     feature_names: Vec<String>,
+    grid_size: u32,
     steps: Vec<pb::DemoStep>,
 }
 
@@ -149,6 +158,7 @@ fn read_uploads(path: &Path, index: Option<usize>) -> Result<Vec<Upload>> {
             .map(|d| Upload {
                 description: format!("{} demonstration, episode seed {}", file.recorder, d.seed),
                 feature_names: file.feature_names.clone(),
+                grid_size: file.task.size as u32,
                 steps: d
                     .steps
                     .iter()
@@ -166,13 +176,14 @@ fn read_uploads(path: &Path, index: Option<usize>) -> Result<Vec<Upload>> {
              (an array of steps, or an object with \"steps\"): {e}"
         ))
     })?;
-    let (feature_names, description, steps) = match file {
-        StepsFile::Steps(steps) => (Vec::new(), String::new(), steps),
+    let (feature_names, description, grid_size, steps) = match file {
+        StepsFile::Steps(steps) => (Vec::new(), String::new(), 0, steps),
         StepsFile::Object {
             feature_names,
             description,
+            grid_size,
             steps,
-        } => (feature_names, description, steps),
+        } => (feature_names, description, grid_size, steps),
     };
     let steps = steps
         .into_iter()
@@ -208,6 +219,7 @@ fn read_uploads(path: &Path, index: Option<usize>) -> Result<Vec<Upload>> {
     Ok(vec![Upload {
         description,
         feature_names,
+        grid_size,
         steps,
     }])
 }
@@ -220,6 +232,7 @@ pub fn run(cmd: DemoServerCommand) -> Result<()> {
                 file,
                 index,
                 description,
+                grid_size,
                 chunk_steps,
                 remote,
             } => {
@@ -238,6 +251,7 @@ pub fn run(cmd: DemoServerCommand) -> Result<()> {
                         task: task.clone(),
                         feature_names: u.feature_names,
                         description: description.clone().unwrap_or(u.description),
+                        grid_size: grid_size.unwrap_or(u.grid_size),
                     };
                     let tick = bar.clone();
                     let reply = call(

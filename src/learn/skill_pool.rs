@@ -1,35 +1,40 @@
-//! Where a command reads the six colour skills (`--skills`): the pool compiled into the
-//! binary, so the command works from any directory, or a folder of packages `<dir>/<colour>/`.
+//! Where a command reads the six colour skills (`--skills`): one of the pools compiled into
+//! the binary (`memoryless`, `door-memory`, `unseen-cells`), so the command works from any
+//! directory, or a folder of packages `<dir>/<colour>/`.
 
 use crate::policy::Skill;
+use crate::server::builtin::BuiltinPool;
 use anyhow::{Context, Result};
 use std::path::PathBuf;
 
-/// `--skills embedded` (the default) or `--skills DIR`.
+/// `--skills memoryless|door-memory|unseen-cells` or `--skills DIR`.
 #[derive(Clone, Debug, PartialEq)]
 pub enum SkillPool {
-    /// The built-in skills `firl serve` seeds (`server::builtin`).
-    Embedded,
+    /// A pool built into firl (`server::builtin`, compiled from the repository's folders).
+    Builtin(BuiltinPool),
     /// A folder with one package per colour (`<dir>/red/`, …).
     Dir(PathBuf),
 }
 
 impl SkillPool {
-    pub const EMBEDDED: &str = "embedded";
+    /// The default of the commands that read one pool (`fit`, `eval-pool`, `bench fit`): the
+    /// memoryless skills, the paper's setting.
+    pub const MEMORYLESS: &str = "memoryless";
 
     /// The six skills, in the order of `Color::ALL`.
     pub fn load(&self) -> Result<Vec<Skill>> {
         match self {
-            SkillPool::Embedded => crate::server::builtin::packages()
-                .context("the embedded skill pool")?
+            SkillPool::Builtin(pool) => pool
+                .packages()
+                .with_context(|| format!("the built-in {} pool", pool.name()))?
                 .into_iter()
                 .map(Skill::new)
                 .collect(),
             SkillPool::Dir(dir) => crate::learn::skills::load_color_pool(dir).with_context(|| {
                 format!(
-                    "--skills {} (a folder of skill packages; `--skills {}` uses the pool built into firl)",
-                    dir.display(),
-                    Self::EMBEDDED
+                    "--skills {} (a folder of skill packages; `--skills memoryless`, \
+                     `door-memory` or `unseen-cells` uses a pool built into firl)",
+                    dir.display()
                 )
             }),
         }
@@ -40,24 +45,26 @@ impl std::str::FromStr for SkillPool {
     type Err = String;
 
     fn from_str(s: &str) -> Result<SkillPool, String> {
-        match s {
-            "" => Err("--skills: empty (give `embedded` or a folder)".into()),
-            Self::EMBEDDED => Ok(SkillPool::Embedded),
-            dir => Ok(SkillPool::Dir(PathBuf::from(dir))),
+        if s.is_empty() {
+            return Err(
+                "--skills: empty (give memoryless, door-memory, unseen-cells or a folder)".into(),
+            );
         }
+        Ok(s.parse::<BuiltinPool>()
+            .map_or_else(|_| SkillPool::Dir(PathBuf::from(s)), SkillPool::Builtin))
     }
 }
 
 impl From<PathBuf> for SkillPool {
     fn from(p: PathBuf) -> SkillPool {
-        match p.to_str() {
-            Some(SkillPool::EMBEDDED) => SkillPool::Embedded,
+        match p.to_str().map(str::parse::<BuiltinPool>) {
+            Some(Ok(pool)) => SkillPool::Builtin(pool),
             _ => SkillPool::Dir(p),
         }
     }
 }
 
-/// As its flag value (`embedded` or the folder), e.g. in `firl reproduce`'s results.md.
+/// As its flag value (the pool's name or the folder), e.g. in `firl reproduce`'s results.md.
 impl serde::Serialize for SkillPool {
     fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
         s.collect_str(self)
@@ -67,7 +74,7 @@ impl serde::Serialize for SkillPool {
 impl std::fmt::Display for SkillPool {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            SkillPool::Embedded => f.write_str(Self::EMBEDDED),
+            SkillPool::Builtin(pool) => f.write_str(pool.name()),
             SkillPool::Dir(d) => write!(f, "{}", d.display()),
         }
     }
@@ -77,26 +84,31 @@ impl std::fmt::Display for SkillPool {
 mod tests {
     use super::SkillPool;
     use crate::env::Color;
+    use crate::server::builtin::BuiltinPool;
 
     #[test]
-    fn the_embedded_pool_loads_from_anywhere_in_colour_order() {
-        let pool = "embedded".parse::<SkillPool>().unwrap().load().unwrap();
-        let names: Vec<&str> = pool.iter().map(|s| s.name()).collect();
-        let expected: Vec<String> = Color::ALL
-            .iter()
-            .map(|&c| crate::learn::skills::skill_name(c))
-            .collect();
-        assert_eq!(names, expected);
+    fn each_builtin_pool_loads_from_anywhere_as_its_folder_does() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        for pool in BuiltinPool::ALL {
+            let built_in = pool.name().parse::<SkillPool>().unwrap();
+            assert_eq!(built_in, SkillPool::Builtin(pool));
+            let skills = built_in.load().unwrap();
+            let from_disk = SkillPool::Dir(root.join(pool.dir())).load().unwrap();
+            for (c, (a, b)) in Color::ALL.iter().zip(skills.iter().zip(&from_disk)) {
+                assert_eq!(a.name(), crate::learn::skills::skill_name(*c));
+                assert_eq!(a.package, b.package, "{} {c}", pool.name());
+            }
+        }
     }
 
     #[test]
-    fn a_missing_folder_says_how_to_use_the_embedded_pool() {
+    fn a_missing_folder_says_how_to_use_a_builtin_pool() {
         let Err(err) = "no/such/skills".parse::<SkillPool>().unwrap().load() else {
             panic!("a missing folder loaded");
         };
         let text = format!("{err:#}");
         assert!(
-            text.contains("--skills no/such/skills") && text.contains("`--skills embedded`"),
+            text.contains("--skills no/such/skills") && text.contains("`--skills memoryless`"),
             "{text}"
         );
     }

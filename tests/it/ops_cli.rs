@@ -100,12 +100,14 @@ pub(super) fn path(p: &Path) -> &str {
     p.to_str().unwrap()
 }
 
-/// A built-in skill package written to `dir/name` (as `firl train-skill` writes one).
+/// A built-in skill package of the pool the test server seeds, written to `dir/name` (as
+/// `firl train-skill` writes one).
 pub(super) fn package_dir(dir: &Path, name: &str, color_index: usize) -> std::path::PathBuf {
     let out = dir.join(name);
-    firl::server::builtin::packages().unwrap()[color_index]
-        .save(&out)
-        .unwrap();
+    // The pool the test server seeds, so that a package put as a new version of a seeded
+    // skill reads and acts as its first version.
+    let pool = config(dir).builtin_pool;
+    pool.packages().unwrap()[color_index].save(&out).unwrap();
     out
 }
 
@@ -145,13 +147,22 @@ fn skill_commands_put_list_show_versions_deprecate() {
         "{table}"
     );
 
+    // The seeded red skill as its package declares it.
+    let seeded = config(tmp.path())
+        .builtin_pool
+        .packages()
+        .unwrap()
+        .remove(0);
     let red = live.json(&["skill", "show", "open-red"]);
     assert_eq!(red["version"], 1);
-    assert_eq!(red["observation"]["kind"], "minigrid-egocentric");
+    assert_eq!(
+        red["observation"]["kind"],
+        seeded.meta.observation.kind.name()
+    );
     assert_eq!(red["action"]["discrete"]["n"], 7);
     assert_eq!(
         red["network"]["sizes"],
-        serde_json::json!([147, 980, 64, 64, 7])
+        serde_json::json!(seeded.network.sizes)
     );
 
     // A package folder goes in under another name, twice: versions 1 and 2.
@@ -328,6 +339,7 @@ fn task_demo_fit_and_act_commands() {
             task: "doors".into(),
             controller_version: 0,
             observation: Some(obs.clone()),
+            ..Default::default()
         }))
         .unwrap()
         .into_inner();
@@ -344,6 +356,39 @@ fn task_demo_fit_and_act_commands() {
         table.contains(&format!("{} version {}", skill.name, skill.version)),
         "{table}"
     );
+    // The seeded skills read the door memory and unseen cells, which the server reckons from
+    // the 147 image values: the reply's session state (hex) goes with the next step, and the
+    // CLI answers that step as Act does with the same state.
+    let state = acted["session_state"].as_str().unwrap().to_string();
+    assert_eq!(hex::decode(&state).unwrap(), direct.session_state);
+    assert!(!state.is_empty());
+    let mut episode = episode;
+    episode.step(firl::env::Action::from_index(direct.action as usize).unwrap());
+    let next = firl::client::observation(&episode);
+    let inline = serde_json::to_string(&next.observation).unwrap();
+    let minimal: Vec<String> = next.minimal.iter().map(|v| v.to_string()).collect();
+    let args = [
+        "act",
+        "doors",
+        &inline,
+        "--minimal",
+        &minimal.join(","),
+        "--session-state",
+        &state,
+    ];
+    let acted = live.json(&args);
+    let direct = live
+        .rt
+        .block_on(client.acting.act(pb::ActRequest {
+            task: "doors".into(),
+            observation: Some(next),
+            session_state: direct.session_state,
+            ..Default::default()
+        }))
+        .unwrap()
+        .into_inner();
+    assert_eq!(acted["action"], direct.action);
+    assert_eq!(acted["session_state"], hex::encode(&direct.session_state));
 
     // Pools: printed, then edited (remove, add) in one UpdatePool.
     let pool = live.ok(&["task", "pool", "doors"]);

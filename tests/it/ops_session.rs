@@ -1,12 +1,12 @@
 //! The README's "Operator CLI" session through the real `firl` binary, and the commands that
-//! read skills from disk working outside the repository (the embedded pool by default).
+//! read skills from disk working outside the repository (pools built into firl by default).
 
 use super::ops_cli::{Live, firl_in, package_dir, path, record, text};
 use firl::env::Color;
 use serde_json::Value;
 
 #[test]
-fn commands_that_read_skills_default_to_the_embedded_pool_outside_the_repository() {
+fn commands_that_read_skills_default_to_builtin_pools_outside_the_repository() {
     let tmp = tempfile::tempdir().unwrap();
     let demos = record(
         tmp.path(),
@@ -34,10 +34,34 @@ fn commands_that_read_skills_default_to_the_embedded_pool_outside_the_repository
     );
     assert_eq!(out.status.code(), Some(1));
     assert!(
-        text(&out.stderr).contains("`--skills embedded`"),
+        text(&out.stderr).contains("`--skills memoryless`"),
         "{}",
         text(&out.stderr)
     );
+
+    // reproduce's three default pools are built in too (a tiny run: 1 seed, 5 episodes, short
+    // baselines).
+    let args = [
+        "reproduce",
+        "--quick",
+        "--seeds",
+        "1",
+        "--episodes",
+        "5",
+        "--max-demos",
+        "1",
+        "--ppo-steps",
+        "2048",
+        "--apex-steps",
+        "2048",
+        "--out",
+        "results",
+    ];
+    let out = firl_in(Some(tmp.path()), &args);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    let results = std::fs::read_to_string(tmp.path().join("results/results.md")).unwrap();
+    let wanted = r#""skills":"unseen-cells","compare_skills":["door-memory","memoryless"]"#;
+    assert!(results.contains(wanted), "{results}");
 }
 
 /// The README's "Operator CLI" session: a skill trained with `firl train-skill` goes into the
@@ -86,6 +110,8 @@ fn a_trained_skill_goes_live_and_the_task_following_it_is_refitted() {
             "1",
             "--lr",
             "1e-5",
+            "--door-memory",
+            "--unseen-cells",
             "--quiet",
         ],
     );
