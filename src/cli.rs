@@ -15,6 +15,7 @@ pub mod demos;
 pub mod fit;
 pub mod output;
 pub mod remote;
+pub mod report;
 pub mod skill;
 pub mod task;
 pub mod task_spec;
@@ -119,6 +120,27 @@ pub enum Command {
         /// them from the 147 image values and the actions taken, not the episode's record.
         #[arg(long, conflicts_with = "planners")]
         reckoned: bool,
+    },
+    /// Check that the fit quality gate separates a complete pool from pools missing one
+    /// stage's skill: instructor demonstrations with ties broken at random, each fitted
+    /// against the complete pool and every pool with a gap, judged by the default gate and
+    /// played on held-out episodes. Prints a Markdown table and a summary; exits 1 when the
+    /// gate refuses a complete-pool fit or passes one with a gap.
+    GateCheck {
+        /// The six colour skills: a pool built into firl or a folder of packages.
+        #[arg(long, default_value = "unseen-cells")]
+        skills: crate::learn::skill_pool::SkillPool,
+        /// Door counts of the tasks (a random order of distinct colours per demonstration).
+        #[arg(long, value_delimiter = ',', default_value = "3,4")]
+        doors: Vec<usize>,
+        /// Demonstrations per door count.
+        #[arg(long, default_value_t = 8)]
+        demos: usize,
+        /// Held-out episodes each fitted controller plays.
+        #[arg(long, default_value_t = 50)]
+        episodes: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
     },
 }
 
@@ -612,6 +634,35 @@ pub fn run(cli: Cli) -> Result<()> {
                 r.std_return,
                 r.mean_length
             );
+            Ok(())
+        }
+        Command::GateCheck {
+            skills,
+            doors,
+            demos,
+            episodes,
+            seed,
+        } => {
+            use crate::reproduce::gate::{GateCheckConfig, gate_check};
+            if let Some(d) = doors.iter().find(|&&d| d == 0 || d > 6) {
+                return Err(remote::usage(format!("--doors: {d} is not 1..=6")));
+            }
+            let check = gate_check(
+                &skills.load()?,
+                &GateCheckConfig {
+                    doors,
+                    demos,
+                    episodes,
+                    seed,
+                },
+            )?;
+            print!("{}", check.render());
+            let (passed, complete, refused, gaps) = check.counts();
+            if passed < complete || refused < gaps {
+                return Err(anyhow::anyhow!(
+                    "the gate did not separate the pools: passed {passed} of {complete} complete, refused {refused} of {gaps} with a gap"
+                ));
+            }
             Ok(())
         }
         Command::EvalPool {

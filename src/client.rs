@@ -98,7 +98,10 @@ impl Client {
     pub async fn fit(&mut self, task: &str) -> Result<pb::Job> {
         let job = self
             .fits
-            .start_fit(pb::StartFitRequest { task: task.into() })
+            .start_fit(pb::StartFitRequest {
+                task: task.into(),
+                force: false,
+            })
             .await?
             .into_inner();
         self.wait(&job.id).await

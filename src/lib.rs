@@ -20,3 +20,4 @@ pub mod service;
 pub mod store;
 pub mod teach;
 pub mod telemetry;
+pub mod valves;

@@ -4,8 +4,10 @@ use super::output::{
     Failure, Printer, call, fields_table, or_dash, progress_bar, rows_table, time,
 };
 use super::remote::{RemoteArgs, block_on};
+use super::report::report_fields;
 use crate::api::v1 as pb;
 use crate::client::Client;
+use crate::learn::firl::FitQuality;
 use anyhow::Result;
 use clap::Subcommand;
 use serde::Serialize;
@@ -19,6 +21,10 @@ pub enum FitServerCommand {
         /// Follow the job to its end, as `fit watch` does.
         #[arg(long)]
         watch: bool,
+        /// Make the controller live even when the quality gate refuses it (its report says
+        /// it was forced).
+        #[arg(long)]
+        force: bool,
         #[command(flatten)]
         remote: RemoteArgs,
     },
@@ -61,6 +67,10 @@ pub struct JobView {
     pub trigger: String,
     pub created: Option<String>,
     pub finished: Option<String>,
+    /// Started with --force.
+    pub force: bool,
+    /// The fit report once the fit ran (the new controller's, or the refused one's).
+    pub report: Option<FitQuality>,
 }
 
 pub fn state_name(state: i32) -> String {
@@ -86,6 +96,8 @@ impl From<pb::Job> for JobView {
             trigger: j.trigger,
             created: time(j.created.as_ref()),
             finished: time(j.finished.as_ref()),
+            force: j.force,
+            report: j.report.map(FitQuality::from),
         }
     }
 }
@@ -125,7 +137,7 @@ fn jobs_table(jobs: &[JobView]) -> comfy_table::Table {
 }
 
 fn job_table(j: &JobView) -> comfy_table::Table {
-    fields_table(vec![
+    let mut fields = vec![
         ("job", j.id.clone()),
         ("task", j.task.clone()),
         ("state", j.state.clone()),
@@ -142,7 +154,14 @@ fn job_table(j: &JobView) -> comfy_table::Table {
         ("error", or_dash(Some(j.error.clone()))),
         ("created", or_dash(j.created.clone())),
         ("finished", or_dash(j.finished.clone())),
-    ])
+    ];
+    if j.force {
+        fields.push(("force", "true".into()));
+    }
+    if let Some(r) = &j.report {
+        fields.extend(report_fields(r));
+    }
+    fields_table(fields)
 }
 
 /// Follows job `id` to its end; a job that ends otherwise than SUCCEEDED is a
@@ -222,13 +241,14 @@ pub fn run(cmd: FitServerCommand) -> Result<()> {
             FitServerCommand::Start {
                 task,
                 watch: follow,
+                force,
                 remote,
             } => {
                 let printer = remote.printer();
                 let mut client = remote.client().await?;
                 let job = call(
                     format!("starting a fit of task {task:?}"),
-                    client.fits.start_fit(pb::StartFitRequest { task }),
+                    client.fits.start_fit(pb::StartFitRequest { task, force }),
                 )
                 .await?;
                 if follow {

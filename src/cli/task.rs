@@ -2,11 +2,13 @@
 
 use super::output::{Printer, call, fields_table, or_dash, rows_table, time};
 use super::remote::{RemoteArgs, block_on, read_input, usage};
+use super::report::report_fields;
 pub use super::task_spec::{
-    FitJson, InputJson, LossJson, MatchJson, SkillRefView, TaskSpecView, parse_skill_ref,
+    FitJson, GateJson, InputJson, LossJson, MatchJson, SkillRefView, TaskSpecView, parse_skill_ref,
     skill_ref_view,
 };
 use crate::api::v1 as pb;
+use crate::learn::firl::FitQuality;
 use anyhow::Result;
 use clap::{Args, Subcommand, ValueEnum};
 use serde::Serialize;
@@ -52,7 +54,7 @@ pub struct CreateArgs {
     #[arg(required_unless_present = "spec")]
     pub name: Option<String>,
     /// A JSON task spec file (the `spec` of `firl task show --json`; `-` reads stdin).
-    #[arg(long, conflicts_with_all = ["pool", "description", "input", "features", "max_features", "loss", "hidden", "learning_rate", "max_epochs", "fit_seed", "action_epsilon", "action_match", "auto_refit"])]
+    #[arg(long, conflicts_with_all = ["pool", "description", "input", "features", "max_features", "loss", "hidden", "learning_rate", "max_epochs", "fit_seed", "action_epsilon", "action_match", "min_stage_evidence", "min_coverage", "min_decisive_agreement", "min_agreement", "auto_refit"])]
     pub spec: Option<PathBuf>,
     /// The pool: skills NAME (following the latest version) or NAME@N (pinned to version N)
     /// [default: the six built-in skills open-red … open-grey, following the latest].
@@ -84,12 +86,29 @@ pub struct CreateArgs {
     /// Seed of the fit [default: 0].
     #[arg(long)]
     pub fit_seed: Option<u64>,
-    /// Continuous skills: the match distance ε in units of each action range [server default: 0.1].
+    /// Continuous skills: the match distance ε in units of each action range [server
+    /// default: chosen at each fit from the demonstrations and the pool; README "Quality gate"].
     #[arg(long)]
     pub action_epsilon: Option<f32>,
-    /// Continuous skills: threshold (the paper's) or graded indicator [server default: threshold].
+    /// Continuous skills: threshold (the paper's) or graded indicator [server default: graded
+    /// with the automatic ε, threshold with --action-epsilon].
     #[arg(long, value_enum)]
     pub action_match: Option<MatchJson>,
+    /// Quality gate: every stage needs a skill explaining its actions by at least this many
+    /// nats per step over a random policy [server default: -1].
+    #[arg(long)]
+    pub min_stage_evidence: Option<f64>,
+    /// Quality gate: fraction of demonstration steps some skill must match [server default: 0.5].
+    #[arg(long)]
+    pub min_coverage: Option<f64>,
+    /// Quality gate: fraction of decisive steps (reward above the demonstration's median) the
+    /// fitted controller must match [server default: 1].
+    #[arg(long)]
+    pub min_decisive_agreement: Option<f64>,
+    /// Quality gate: fraction of all steps the fitted controller must match [server default:
+    /// 0.5].
+    #[arg(long)]
+    pub min_agreement: Option<f64>,
     /// Refit from the stored demonstrations when the pool changes or a followed skill gets a
     /// new version.
     #[arg(long)]
@@ -133,6 +152,8 @@ pub struct ControllerView {
     pub epochs: u32,
     pub job_id: String,
     pub created: Option<String>,
+    /// The fit report (null for controllers fitted before firl kept reports).
+    pub report: Option<FitQuality>,
 }
 
 impl From<pb::Controller> for ControllerView {
@@ -146,6 +167,7 @@ impl From<pb::Controller> for ControllerView {
             epochs: c.epochs,
             job_id: c.job_id,
             created: time(c.created.as_ref()),
+            report: c.report.map(FitQuality::from),
         }
     }
 }
@@ -240,6 +262,9 @@ fn task_table(t: &TaskView) -> comfy_table::Table {
                 joined(&c.skills)
             ),
         ));
+        if let Some(r) = &c.report {
+            fields.extend(report_fields(r));
+        }
     }
     fields.push(("updated", or_dash(t.updated.clone())));
     for n in &t.notices {
@@ -290,6 +315,12 @@ fn create_spec(args: &CreateArgs) -> Result<TaskSpecView> {
             seed: args.fit_seed.unwrap_or(0),
             action_epsilon: args.action_epsilon.unwrap_or(0.0),
             action_match: args.action_match.unwrap_or_default(),
+            gate: GateJson {
+                min_stage_evidence: args.min_stage_evidence,
+                min_coverage: args.min_coverage,
+                min_decisive_agreement: args.min_decisive_agreement,
+                min_agreement: args.min_agreement,
+            },
         },
         auto_refit: args.auto_refit,
     })

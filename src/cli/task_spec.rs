@@ -103,6 +103,17 @@ pub struct FitJson {
     pub seed: u64,
     pub action_epsilon: f32,
     pub action_match: MatchJson,
+    pub gate: GateJson,
+}
+
+/// The quality gate's thresholds; absent: the server's defaults.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct GateJson {
+    pub min_stage_evidence: Option<f64>,
+    pub min_coverage: Option<f64>,
+    pub min_decisive_agreement: Option<f64>,
+    pub min_agreement: Option<f64>,
 }
 
 #[derive(Serialize, Deserialize, ValueEnum, Clone, Copy, Debug, PartialEq, Default)]
@@ -122,7 +133,9 @@ pub enum LossJson {
 #[derive(Serialize, Deserialize, ValueEnum, Clone, Copy, Debug, PartialEq, Default)]
 #[serde(rename_all = "kebab-case")]
 pub enum MatchJson {
+    /// Graded with the automatic ε, threshold with an explicit one.
     #[default]
+    Automatic,
     Threshold,
     Graded,
 }
@@ -164,9 +177,16 @@ impl From<&TaskSpecView> for pb::TaskSpec {
                 seed: s.fit.seed,
                 action_epsilon: s.fit.action_epsilon,
                 action_match: match s.fit.action_match {
+                    MatchJson::Automatic => pb::ActionMatch::Unspecified,
                     MatchJson::Threshold => pb::ActionMatch::Threshold,
                     MatchJson::Graded => pb::ActionMatch::Graded,
                 } as i32,
+                gate: Some(pb::QualityGate {
+                    min_stage_evidence: s.fit.gate.min_stage_evidence,
+                    min_coverage: s.fit.gate.min_coverage,
+                    min_decisive_agreement: s.fit.gate.min_decisive_agreement,
+                    min_agreement: s.fit.gate.min_agreement,
+                }),
             }),
             auto_refit: s.auto_refit,
         }
@@ -209,8 +229,18 @@ impl From<pb::TaskSpec> for TaskSpecView {
                 action_epsilon: fit.action_epsilon,
                 action_match: match pb::ActionMatch::try_from(fit.action_match) {
                     Ok(pb::ActionMatch::Graded) => MatchJson::Graded,
-                    _ => MatchJson::Threshold,
+                    Ok(pb::ActionMatch::Threshold) => MatchJson::Threshold,
+                    _ => MatchJson::Automatic,
                 },
+                gate: fit
+                    .gate
+                    .map(|g| GateJson {
+                        min_stage_evidence: g.min_stage_evidence,
+                        min_coverage: g.min_coverage,
+                        min_decisive_agreement: g.min_decisive_agreement,
+                        min_agreement: g.min_agreement,
+                    })
+                    .unwrap_or_default(),
             },
             auto_refit,
         }

@@ -25,6 +25,30 @@ struct State {
 /// never opening a door out of order. `None` when no sequence exists (or the episode has no
 /// task). The step limit is not applied here; compare the length with the steps left.
 pub fn plan(episode: &Episode) -> Option<Vec<Action>> {
+    plan_ordered(episode, &mut |_| [0, 1, 2, 3])
+}
+
+/// A shortest plan like [`plan`], but ties between equally short paths broken at random
+/// (seeded): the order in which each state's actions are tried is shuffled. What a person
+/// does who takes any of several equally short paths; the gate's separation check
+/// (`learn::firl::separation`) records its demonstrations with it.
+pub fn plan_with_ties(episode: &Episode, seed: u64) -> Option<Vec<Action>> {
+    use rand::SeedableRng;
+    use rand::seq::SliceRandom;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    plan_ordered(episode, &mut |_| {
+        let mut order = [0, 1, 2, 3];
+        order.shuffle(&mut rng);
+        order
+    })
+}
+
+/// The breadth-first search behind both planners; `order` gives, for each expanded state,
+/// the order in which [`PLAN_ACTIONS`] are tried (the first path found to a state is kept).
+fn plan_ordered(
+    episode: &Episode,
+    order: &mut dyn FnMut(usize) -> [usize; 4],
+) -> Option<Vec<Action>> {
     let order_len = episode.order().len();
     if order_len == 0 || episode.is_done() {
         return None;
@@ -76,7 +100,8 @@ pub fn plan(episode: &Episode) -> Option<Vec<Action>> {
         _ => false,
     };
     while let Some(s) = queue.pop_front() {
-        for (a, &action) in PLAN_ACTIONS.iter().enumerate() {
+        for a in order(index(&s)) {
+            let action = PLAN_ACTIONS[a];
             let mut next = s;
             match action {
                 Action::Left => next.dir = (s.dir + 3) % 4,

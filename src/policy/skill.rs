@@ -338,13 +338,31 @@ impl Skill {
     /// spec: its declared normalisation), in one forward pass. The observations must have
     /// been decoded by a layout that fits the spec ([`InputLayout::fits`]).
     pub fn act(&self, observations: &[&Observation]) -> Vec<SkillAction> {
+        self.actions_from_outputs(&self.outputs(observations))
+    }
+
+    /// The network's raw outputs (logits, or the mean before clipping or squashing) for a
+    /// batch of decoded observations, row-major, `action.output_len()` values a row.
+    pub fn outputs(&self, observations: &[&Observation]) -> Vec<f32> {
+        if observations.is_empty() {
+            return Vec::new();
+        }
         let spec = &self.package.meta.observation;
         let len = spec.len();
         let mut rows = vec![0f32; observations.len() * len];
         for (obs, row) in observations.iter().zip(rows.chunks_exact_mut(len)) {
             spec.encode(obs, row);
         }
-        self.act_encoded(&rows, observations.len())
+        self.forward(&rows, observations.len())
+    }
+
+    /// The actions of rows of raw outputs ([`Skill::outputs`]).
+    pub fn actions_from_outputs(&self, outputs: &[f32]) -> Vec<SkillAction> {
+        let action = &self.package.meta.action;
+        outputs
+            .chunks_exact(action.output_len())
+            .map(|row| action.action(row))
+            .collect()
     }
 
     /// The skill's actions for `batch` already encoded input rows.
@@ -352,12 +370,7 @@ impl Skill {
         if batch == 0 {
             return Vec::new();
         }
-        let outputs = self.forward(rows, batch);
-        let action = &self.package.meta.action;
-        outputs
-            .chunks_exact(action.output_len())
-            .map(|row| action.action(row))
-            .collect()
+        self.actions_from_outputs(&self.forward(rows, batch))
     }
 }
 

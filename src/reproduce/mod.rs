@@ -5,6 +5,7 @@
 //! `DEMO_SEED + 10_000·s …`, fits with seed `s`, and is evaluated on held-out episodes
 //! `HELD_OUT_SEED + 100_000·s …`, disjoint from every demonstration and training seed.
 
+pub mod gate;
 pub mod plots;
 pub mod report;
 
@@ -123,6 +124,18 @@ pub struct FirlRun {
     pub eval: EvalResult,
     pub fit: FitReport,
     pub selected: Option<Vec<String>>,
+    /// The default quality gate passed the fit's report (`learn::firl::quality`).
+    pub gate_passed: bool,
+}
+
+/// A table note: how many of these fits the default quality gate passed.
+fn gate_note<'a>(runs: impl Iterator<Item = &'a FirlRun>) -> String {
+    let (mut passed, mut all) = (0, 0);
+    for r in runs {
+        passed += r.gate_passed as usize;
+        all += 1;
+    }
+    format!("The service's default quality gate passed {passed} of these {all} FIRL fits.")
 }
 
 pub fn firl_run(
@@ -138,13 +151,15 @@ pub fn firl_run(
     opts.fit.seed = seed;
     let refs: Vec<&Skill> = pool.iter().collect();
     let steps: Vec<&[crate::demo::DemoStep]> = demos.iter().map(|d| d.steps.as_slice()).collect();
-    let model = fit_model(&refs, &steps, &opts)?;
+    let mut model = fit_model(&refs, &steps, &opts)?;
+    model.quality.judge(&opts.fit.gate, false);
     let mut agent = FirlAgent::new(refs, &model, Selection::Greedy, seed);
     let eval = evaluate(&mut agent, spec, episodes, held_out_seed(seed));
     Ok(FirlRun {
         eval,
         fit: model.report.clone(),
         selected: model.selection.as_ref().map(|s| s.names.clone()),
+        gate_passed: model.quality.gate.passed,
     })
 }
 
@@ -231,12 +246,14 @@ pub fn ablation(cfg: &ReproduceConfig, pool: &[Skill]) -> Result<Table> {
             )
         })
         .collect();
+    let mut all_runs = Vec::new();
     for (minimize, reward) in variants {
         let opts = ablation_variant(minimize, reward);
         for demos in 1..=cfg.max_demos {
             let runs: Vec<FirlRun> = (0..cfg.seeds as u64)
                 .map(|s| firl_run(pool, &spec, demos, s, &opts, cfg.episodes))
                 .collect::<Result<_>>()?;
+            all_runs.extend(runs.iter().cloned());
             let rew: Vec<f64> = runs.iter().map(|r| r.eval.mean_return).collect();
             let succ: Vec<f64> = runs.iter().map(|r| r.eval.success_rate).collect();
             let reached: Vec<f64> = runs
@@ -277,6 +294,7 @@ pub fn ablation(cfg: &ReproduceConfig, pool: &[Skill]) -> Result<Table> {
         &legend,
         &bars,
     )?;
+    t.notes.push(gate_note(all_runs.iter()));
     t.notes.push("Epochs to fit decisive steps: first epoch at which the controller's greedy skill matches the demonstrator on every rewarded step (the same criterion for all variants, since L and L' are not on one scale).".into());
     Ok(t)
 }
@@ -308,7 +326,10 @@ pub fn auto_minimization(cfg: &ReproduceConfig, pool: &[Skill]) -> Result<Table>
     row.remove(1);
     row.insert(1, "door_open.{red,blue,yellow} (task order)".into());
     t.row(row);
+    let mut gated: Vec<FirlRun> = runs.iter().map(|(r, _)| r.clone()).collect();
     let runs = firl_seeds(cfg, pool, &spec, &auto, 1)?;
+    gated.extend(runs.iter().map(|(r, _)| r.clone()));
+    t.notes.push(gate_note(gated.iter()));
     let picked: Vec<String> = runs
         .iter()
         .map(|(r, _)| r.selected.clone().unwrap_or_default().join("+"))
@@ -351,13 +372,16 @@ pub fn harder(cfg: &ReproduceConfig, pool: &[Skill]) -> Result<Table> {
         }
         tasks.push(("3 doors + 2 distractor doors, 9×9".into(), distract));
     }
+    let mut gated = Vec::new();
     for (name, spec) in tasks {
         spec.validate()
             .map_err(anyhow::Error::msg)
             .context(name.clone())?;
         let runs = firl_seeds(cfg, pool, &spec, &FirlOptions::default(), 1)?;
         t.row(success_row(&name, &runs, &spec.max_steps().to_string()));
+        gated.extend(runs.into_iter().map(|(r, _)| r));
     }
+    t.notes.push(gate_note(gated.iter()));
     Ok(t)
 }
 
@@ -580,8 +604,10 @@ pub fn table2(cfg: &ReproduceConfig, pool: &[Skill], compare: &[Vec<Skill>]) -> 
     let optimum_per_seed: Vec<f64> = (0..cfg.seeds as u64)
         .map(|s| optimum(&spec, cfg.episodes, s))
         .collect();
-    let firl = |pool: &[Skill]| -> Result<MethodRuns> {
+    let mut gated = Vec::new();
+    let mut firl = |pool: &[Skill]| -> Result<MethodRuns> {
         let runs = firl_seeds(cfg, pool, &spec, &FirlOptions::default(), 1)?;
+        gated.extend(runs.iter().map(|(r, _)| r.clone()));
         Ok(MethodRuns {
             name: format!("FIRL(O+R) ({})", pool_name(pool)),
             demos: "1".into(),
@@ -594,6 +620,7 @@ pub fn table2(cfg: &ReproduceConfig, pool: &[Skill], compare: &[Vec<Skill>]) -> 
     for other in compare {
         methods.push(firl(other)?);
     }
+    t.notes.push(gate_note(gated.iter()));
     methods.extend([
         ppo_baseline(cfg, &spec),
         apex_baseline(cfg, &spec),

@@ -62,12 +62,14 @@ pub enum RobotCommand {
         demos: usize,
         #[arg(long, default_value_t = 1000)]
         seed: u64,
-        /// Match radius ε (in units of each action dimension's range).
-        #[arg(long, default_value_t = crate::robot::firl::BUTTONS_MATCHING.epsilon)]
-        epsilon: f32,
-        /// Match indicator: threshold (1 within ε, the paper's) or graded (1 − d/ε within ε).
-        #[arg(long, default_value_t = crate::robot::firl::BUTTONS_MATCHING.kernel.name().to_string())]
-        indicator: String,
+        /// Match radius ε (in units of each action dimension's range) [default: the
+        /// service's automatic rule, chosen from the demonstrations and the pool].
+        #[arg(long)]
+        epsilon: Option<f32>,
+        /// Match indicator: threshold (1 within ε, the paper's) or graded (1 − d/ε within ε)
+        /// [default: graded with the automatic ε, threshold with --epsilon].
+        #[arg(long)]
+        indicator: Option<String>,
         /// Loss: return-to-go (γ 0.9), plain (L) or reward (the paper's L').
         #[arg(long, default_value = "return-to-go")]
         loss: String,
@@ -283,7 +285,8 @@ pub fn run(cmd: RobotCommand) -> Result<()> {
             let matching = crate::robot::firl::Matching {
                 epsilon,
                 kernel: indicator
-                    .parse()
+                    .map(|i| i.parse())
+                    .transpose()
                     .map_err(|e| anyhow::anyhow!("--indicator: {e}"))?,
             };
             crate::robot::firl::print_fit(&spec, &skills, demos, seed, matching, &loss, episodes)

@@ -27,8 +27,8 @@ pub const BUTTONS_EPSILON: f32 = 0.7;
 pub const BUTTONS_WEIGHTING: StepWeighting = StepWeighting::ReturnToGo { gamma: 0.9 };
 /// The match rule `firl robot fit` uses by default (the headline row's).
 pub const BUTTONS_MATCHING: Matching = Matching {
-    epsilon: BUTTONS_EPSILON,
-    kernel: MatchKernel::Graded,
+    epsilon: Some(BUTTONS_EPSILON),
+    kernel: Some(MatchKernel::Graded),
 };
 
 /// The six press skills, in `Color::ALL` order, from `<dir>/<colour>/`.
@@ -49,16 +49,36 @@ pub fn minimal_from_row(order: &[Color], row: &[f32]) -> Vec<f32> {
     order.iter().map(|c| row[5 + 4 * c.index()]).collect()
 }
 
-/// How demonstrated actions are matched to the skills': radius ε and kernel.
+/// How demonstrated actions are matched to the skills': radius ε and kernel, or (`None`)
+/// the service's automatic rule (`learn::firl::evidence`).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Matching {
-    pub epsilon: f32,
-    pub kernel: MatchKernel,
+    pub epsilon: Option<f32>,
+    pub kernel: Option<MatchKernel>,
+}
+
+impl Matching {
+    /// What a task that leaves ε to the service gets.
+    pub const AUTOMATIC: Matching = Matching {
+        epsilon: None,
+        kernel: None,
+    };
+
+    pub fn explicit(epsilon: f32, kernel: MatchKernel) -> Matching {
+        Matching {
+            epsilon: Some(epsilon),
+            kernel: Some(kernel),
+        }
+    }
 }
 
 impl std::fmt::Display for Matching {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{} ε = {}", self.kernel.name(), self.epsilon)
+        match (self.epsilon, self.kernel) {
+            (Some(e), k) => write!(f, "{} ε = {e}", k.unwrap_or_default().name()),
+            (None, Some(k)) => write!(f, "{} ε automatic", k.name()),
+            (None, None) => write!(f, "automatic (graded)"),
+        }
     }
 }
 
@@ -171,20 +191,27 @@ pub fn print_fit(
         .iter()
         .map(|d| d.steps.as_slice())
         .collect();
-    let fit_cfg = crate::learn::firl::FitConfig {
-        action_epsilon: matching.epsilon,
-        action_match: matching.kernel,
-        ..Default::default()
+    let mut opts = FirlOptions {
+        weighting,
+        ..FirlOptions::default()
     };
-    let table = crate::learn::firl::match_table(&pool, &steps, &fit_cfg)?;
+    opts.fit.action_epsilon = matching.epsilon;
+    opts.fit.action_match = matching.kernel;
+    let (evidence, demo_actions) = crate::learn::firl::agent::pool_evidence(&pool, &steps, &opts)?;
+    let table = evidence.match_table(&demo_actions);
     let names: Vec<String> = pool
         .iter()
         .map(|s| format!("{:>8}", s.name().trim_start_matches("press-")))
         .collect();
     println!(
-        "step  s^m    reward  demonstrated action       distance to each skill's action (* within ε = {}, {} indicator)",
-        matching.epsilon,
-        matching.kernel.name()
+        "step  s^m    reward  demonstrated action       distance to each skill's action (* within ε = {:.3}, {} indicator{})",
+        evidence.epsilon(),
+        evidence.indicator(),
+        if matching.epsilon.is_none() {
+            ", automatic"
+        } else {
+            ""
+        }
     );
     println!("{:<46}{}", "", names.join(" "));
     let mut t = 0;
@@ -218,7 +245,17 @@ pub fn print_fit(
             t += 1;
         }
     }
-    let model = fit(&pool, &demos, weighting, matching, seed)?;
+    let mut model = fit(&pool, &demos, weighting, matching, seed)?;
+    model.quality.judge(&opts.fit.gate, false);
+    println!(
+        "fit report: ε {:.3} ({}); quality gate {}",
+        model.quality.epsilon,
+        model.quality.epsilon_rule,
+        match model.quality.refusal() {
+            None => "passed".to_string(),
+            Some(r) => r,
+        }
+    );
     println!(
         "fit ({}): {} epochs, final loss {:.3e}, matched {:.1}% of steps, skill coverage {:.1}%",
         weighting.name(),

@@ -132,15 +132,35 @@ fn sweep(cfg: &ReproduceConfig, runner: &Runner) -> Result<(String, String, [Mat
     )?;
     writeln!(md, "|---|---|---|---|---|---|---|")?;
     let mut csv = String::from("epsilon,indicator,loss,seed,success,matched,coverage\n");
-    let mut best = KERNELS.map(|kernel| {
-        (
-            f64::NEG_INFINITY,
-            Matching {
-                epsilon: 0.0,
-                kernel,
-            },
-        )
-    });
+    let mut best = KERNELS.map(|kernel| (f64::NEG_INFINITY, Matching::explicit(0.0, kernel)));
+    // The service's default first: ε chosen from the demonstration and the pool.
+    let mut automatic = [Cells::default(), Cells::default()];
+    for s in 0..cfg.seeds {
+        for (weighting, cell) in [BUTTONS_WEIGHTING, StepWeighting::Reward]
+            .into_iter()
+            .zip(&mut automatic)
+        {
+            let run = runner.run(selection_seeds_of(s), 1, weighting, Matching::AUTOMATIC)?;
+            cell.success.push(run.success);
+            cell.matched.push(run.matched);
+            cell.coverage.push(run.coverage);
+            writeln!(
+                csv,
+                "automatic,graded,{},{s},{},{},{}",
+                weighting.name(),
+                run.success,
+                run.matched,
+                run.coverage
+            )?;
+        }
+    }
+    writeln!(
+        md,
+        "| automatic (the service's default) | | | {} | {} | {} | |",
+        pct(&automatic[0].success),
+        pct(&automatic[0].matched),
+        pct(&automatic[0].coverage),
+    )?;
     for &epsilon in &cfg.epsilons {
         let runs = [
             (MatchKernel::Threshold, BUTTONS_WEIGHTING),
@@ -150,10 +170,7 @@ fn sweep(cfg: &ReproduceConfig, runner: &Runner) -> Result<(String, String, [Mat
         let mut cells: Vec<Cells> = runs.iter().map(|_| Cells::default()).collect();
         for s in 0..cfg.seeds {
             for ((kernel, weighting), cell) in runs.iter().zip(&mut cells) {
-                let matching = Matching {
-                    epsilon,
-                    kernel: *kernel,
-                };
+                let matching = Matching::explicit(epsilon, *kernel);
                 let loss = weighting.name();
                 let kernel = kernel.name();
                 match runner.run(selection_seeds_of(s), 1, *weighting, matching) {
@@ -182,7 +199,7 @@ fn sweep(cfg: &ReproduceConfig, runner: &Runner) -> Result<(String, String, [Mat
                 best[k] = (
                     mean,
                     Matching {
-                        epsilon,
+                        epsilon: Some(epsilon),
                         ..best[k].1
                     },
                 );
@@ -218,6 +235,12 @@ pub fn reproduce(cfg: &ReproduceConfig) -> Result<String> {
     eprintln!("sweep: threshold {threshold}, graded {graded}");
 
     let variants = [
+        (
+            "FIRL (O + return-to-go, γ 0.9)",
+            1,
+            BUTTONS_WEIGHTING,
+            Matching::AUTOMATIC,
+        ),
         (
             "FIRL (O + return-to-go, γ 0.9)",
             1,
@@ -324,7 +347,7 @@ pub fn reproduce(cfg: &ReproduceConfig) -> Result<String> {
     let (instr_mean, _) = mean_std(&instructor);
     writeln!(
         md,
-        "\nFIRL (O + return-to-go, graded indicator) from one demonstration reaches {:.1}% of the instructor's success (bar 90%).\n",
+        "\nFIRL (O + return-to-go) from one demonstration with the service's default (automatic ε) reaches {:.1}% of the instructor's success (bar 90%).\n",
         100.0 * firl_mean / instr_mean.max(1e-9),
     )?;
     md.push_str(&sweep_md);
@@ -337,11 +360,12 @@ pub fn reproduce(cfg: &ReproduceConfig) -> Result<String> {
 
     let mut csv = String::from("method,seed,success\n");
     for (name, v) in [
-        ("firl_return_to_go_graded", &firl[0]),
-        ("firl_return_to_go_threshold", &firl[1]),
-        ("firl_plain_graded", &firl[2]),
-        ("firl_reward_threshold", &firl[3]),
-        ("firl_return_to_go_graded_2_demos", &firl[4]),
+        ("firl_return_to_go_automatic", &firl[0]),
+        ("firl_return_to_go_graded", &firl[1]),
+        ("firl_return_to_go_threshold", &firl[2]),
+        ("firl_plain_graded", &firl[3]),
+        ("firl_reward_threshold", &firl[4]),
+        ("firl_return_to_go_graded_2_demos", &firl[5]),
         ("flat_ppo", &ppo),
         ("bc1", &bc1),
         ("bc5", &bc5),

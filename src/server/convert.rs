@@ -4,6 +4,7 @@
 use crate::api::v1 as pb;
 use crate::demo::DemoStep;
 use crate::env::OBS_MAX;
+use crate::learn::firl::quality::{self, FitQuality};
 use crate::learn::firl::{FirlOptions, InputChoice, MatchKernel, StepWeighting};
 use crate::policy::sb3::Sb3Policy;
 use crate::policy::{
@@ -244,11 +245,12 @@ pub fn task_record(spec: &pb::TaskSpec) -> ServiceResult<TaskRecord> {
                     fit.action_epsilon
                 )));
             }
-            options.fit.action_epsilon = fit.action_epsilon;
+            options.fit.action_epsilon = Some(fit.action_epsilon);
         }
         options.fit.action_match = match pb::ActionMatch::try_from(fit.action_match) {
-            Ok(pb::ActionMatch::Unspecified | pb::ActionMatch::Threshold) => MatchKernel::Threshold,
-            Ok(pb::ActionMatch::Graded) => MatchKernel::Graded,
+            Ok(pb::ActionMatch::Unspecified) => None,
+            Ok(pb::ActionMatch::Threshold) => Some(MatchKernel::Threshold),
+            Ok(pb::ActionMatch::Graded) => Some(MatchKernel::Graded),
             Err(_) => {
                 return Err(invalid(format!(
                     "spec.fit.action_match: unknown value {}",
@@ -256,6 +258,47 @@ pub fn task_record(spec: &pb::TaskSpec) -> ServiceResult<TaskRecord> {
                 )));
             }
         };
+        if let Some(gate) = &fit.gate {
+            let g = &mut options.fit.gate;
+            for (field, value, low, high, slot) in [
+                (
+                    "min_stage_evidence",
+                    gate.min_stage_evidence,
+                    -10.0,
+                    10.0,
+                    &mut g.min_stage_evidence,
+                ),
+                (
+                    "min_coverage",
+                    gate.min_coverage,
+                    0.0,
+                    1.0,
+                    &mut g.min_coverage,
+                ),
+                (
+                    "min_decisive_agreement",
+                    gate.min_decisive_agreement,
+                    0.0,
+                    1.0,
+                    &mut g.min_decisive_agreement,
+                ),
+                (
+                    "min_agreement",
+                    gate.min_agreement,
+                    0.0,
+                    1.0,
+                    &mut g.min_agreement,
+                ),
+            ] {
+                let Some(v) = value else { continue };
+                if !(v.is_finite() && (low..=high).contains(&v)) {
+                    return Err(invalid(format!(
+                        "spec.fit.gate.{field}: {v} is outside [{low}, {high}]"
+                    )));
+                }
+                *slot = v;
+            }
+        }
     }
     Ok(TaskRecord {
         name: spec.name.clone(),
@@ -299,11 +342,18 @@ pub fn task(t: &TaskRecord) -> pb::Task {
                 learning_rate: t.options.fit.learning_rate,
                 max_epochs: t.options.fit.max_epochs as u32,
                 seed: t.options.fit.seed,
-                action_epsilon: t.options.fit.action_epsilon,
+                action_epsilon: t.options.fit.action_epsilon.unwrap_or(0.0),
                 action_match: match t.options.fit.action_match {
-                    MatchKernel::Threshold => pb::ActionMatch::Threshold,
-                    MatchKernel::Graded => pb::ActionMatch::Graded,
+                    None => pb::ActionMatch::Unspecified,
+                    Some(MatchKernel::Threshold) => pb::ActionMatch::Threshold,
+                    Some(MatchKernel::Graded) => pb::ActionMatch::Graded,
                 } as i32,
+                gate: Some(pb::QualityGate {
+                    min_stage_evidence: Some(t.options.fit.gate.min_stage_evidence),
+                    min_coverage: Some(t.options.fit.gate.min_coverage),
+                    min_decisive_agreement: Some(t.options.fit.gate.min_decisive_agreement),
+                    min_agreement: Some(t.options.fit.gate.min_agreement),
+                }),
             }),
             auto_refit: t.auto_refit,
         }),
@@ -386,6 +436,68 @@ pub fn job(j: &JobRecord) -> pb::Job {
         trigger: j.trigger.clone(),
         created: timestamp(j.created_ms),
         finished: timestamp(j.finished_ms),
+        report: j.report.as_ref().map(fit_report),
+        force: j.force,
+    }
+}
+
+pub fn fit_report(r: &FitQuality) -> pb::FitReport {
+    let FitQuality {
+        indicator,
+        epsilon,
+        epsilon_rule,
+        overall,
+        demos,
+        stages,
+        unmatched_runs,
+        unmatched_runs_total,
+        decisive_misses,
+        leave_one_out_agreement,
+        gate,
+    } = r;
+    let run = |u: &quality::UnmatchedRun| pb::UnmatchedRun {
+        demo_id: u.demo_id,
+        first_step: u.first_step,
+        last_step: u.last_step,
+        action: u.action.clone(),
+        nearest_skill: u.nearest_skill.clone(),
+        distance: u.distance,
+    };
+    let demo = |d: &quality::DemoQuality| pb::DemoQuality {
+        demo_id: d.demo_id,
+        steps: d.steps,
+        covered: d.covered,
+        ambiguous: d.ambiguous,
+        agreement: d.agreement,
+        decisive_agreement: d.decisive_agreement,
+        leave_one_out_agreement: d.leave_one_out_agreement,
+    };
+    pb::FitReport {
+        indicator: indicator.clone(),
+        epsilon: *epsilon,
+        epsilon_rule: epsilon_rule.clone(),
+        overall: Some(demo(overall)),
+        demos: demos.iter().map(demo).collect(),
+        stages: stages
+            .iter()
+            .map(|s| pb::StageQuality {
+                demo_id: s.demo_id,
+                first_step: s.first_step,
+                last_step: s.last_step,
+                best_skill: s.best_skill.clone(),
+                evidence: s.evidence,
+                matched: s.matched,
+            })
+            .collect(),
+        unmatched_runs: unmatched_runs.iter().map(run).collect(),
+        unmatched_runs_total: *unmatched_runs_total,
+        decisive_misses: decisive_misses.iter().map(run).collect(),
+        leave_one_out_agreement: *leave_one_out_agreement,
+        gate: Some(pb::GateVerdict {
+            passed: gate.passed,
+            forced: gate.forced,
+            reasons: gate.reasons.clone(),
+        }),
     }
 }
 
@@ -400,6 +512,7 @@ pub fn controller(c: &ControllerRecord) -> pb::Controller {
         epochs: c.epochs,
         job_id: c.job_id.to_string(),
         created: timestamp(c.created_ms),
+        report: c.report.as_ref().map(fit_report),
     }
 }
 

@@ -5,7 +5,7 @@
 use super::metrics::Metrics;
 use crate::service::error::{ServiceResult, not_found, precondition, shown};
 use crate::service::records::{JobRecord, JobStateRecord, TaskRecord, now_ms};
-use crate::service::{Library, ServiceError};
+use crate::service::{FitOutcome, Library, ServiceError};
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -69,7 +69,12 @@ impl Jobs {
     }
 
     /// Queues a fit of `task`; returns the job at once (durably recorded).
-    pub async fn start(self: &Arc<Self>, task: &str, trigger: &str) -> ServiceResult<JobRecord> {
+    pub async fn start(
+        self: &Arc<Self>,
+        task: &str,
+        trigger: &str,
+        force: bool,
+    ) -> ServiceResult<JobRecord> {
         let t: TaskRecord = self.lib.task(task)?;
         if self.lib.demos(task)?.is_empty() {
             return Err(precondition(format!(
@@ -89,6 +94,8 @@ impl Jobs {
             trigger: trigger.into(),
             created_ms: now_ms(),
             finished_ms: 0,
+            force,
+            report: None,
         };
         self.save(&job).await?;
         self.spawn(job.clone());
@@ -213,7 +220,7 @@ impl Jobs {
         job.state = JobStateRecord::Running;
         self.save(&job).await?;
         let span = tracing::info_span!("fit", job = job.id, task = %job.task);
-        let (lib, task, id) = (self.lib.clone(), job.task.clone(), job.id);
+        let (lib, task, id, force) = (self.lib.clone(), job.task.clone(), job.id, job.force);
         let progress = self.watchers.lock().expect("lock").get(&id).cloned();
         let base = job.clone();
         let flag = cancel.clone();
@@ -221,7 +228,7 @@ impl Jobs {
         let result = tokio::task::spawn_blocking(move || {
             let _e = span.enter();
             let mut last = std::time::Instant::now();
-            lib.fit_blocking(&task, id, &mut |epoch, loss| {
+            lib.fit_blocking(&task, id, force, &mut |epoch, loss| {
                 if let Some(tx) = &progress
                     && last.elapsed().as_millis() >= 20
                 {
@@ -237,7 +244,7 @@ impl Jobs {
         .unwrap_or_else(|e| Err(panicked(e)));
         job.finished_ms = now_ms();
         match result {
-            Ok(controller) => {
+            Ok(FitOutcome::Stored(controller)) => {
                 self.lib
                     .set_current_controller(&job.task, controller.version)
                     .await?;
@@ -245,11 +252,20 @@ impl Jobs {
                 job.controller_version = controller.version;
                 job.epoch = controller.epochs;
                 job.loss = controller.final_loss;
+                let forced = controller.report.as_ref().is_some_and(|r| r.gate.forced);
                 tracing::info!(
                     controller = controller.version,
                     loss = controller.final_loss,
+                    forced,
                     "fit succeeded"
                 );
+                job.report = controller.report;
+            }
+            Ok(FitOutcome::Refused { report, reason }) => {
+                job.state = JobStateRecord::Failed;
+                tracing::warn!(error = %reason, "fit refused by the quality gate; the live controller stays");
+                job.error = reason;
+                job.report = Some(*report);
             }
             Err(ServiceError::Cancelled) if self.stopping.load(Ordering::SeqCst) => {
                 // Interrupted by shutdown, not by a user: run it again at the next start.
@@ -278,7 +294,7 @@ impl Jobs {
     pub async fn skill_changed(self: &Arc<Self>, skill: &str) -> ServiceResult<Vec<JobRecord>> {
         let mut jobs = Vec::new();
         for task in self.lib.tasks_to_refit_for_skill(skill)? {
-            jobs.push(self.start(&task, "auto-refit").await?);
+            jobs.push(self.start(&task, "auto-refit", false).await?);
         }
         Ok(jobs)
     }
@@ -292,7 +308,7 @@ impl Jobs {
         if !self.lib.refits_after_pool_edit(task)? {
             return Ok(None);
         }
-        Ok(Some(self.start(&task.name, "auto-refit").await?))
+        Ok(Some(self.start(&task.name, "auto-refit", false).await?))
     }
 }
 

@@ -6,19 +6,35 @@ use super::error::{ServiceError, ServiceResult, not_found, precondition, shown};
 use super::library::Library;
 use super::records::*;
 use crate::demo::DemoStep;
-use crate::learn::firl::{self, ControllerConfig, FirlModel, FitError};
+use crate::learn::firl::{self, ControllerConfig, FirlModel, FitError, FitQuality};
 use crate::policy::{InputLayout, Skill};
 use std::sync::Arc;
 
+/// What a fit that ran produced.
+#[derive(Debug)]
+pub enum FitOutcome {
+    /// A new controller version, stored (its report passed the quality gate, or was forced).
+    Stored(Box<ControllerRecord>),
+    /// The quality gate refused the controller; nothing was stored. `reason` names the worst
+    /// stage or run, the nearest skill and what to do.
+    Refused {
+        report: Box<FitQuality>,
+        reason: String,
+    },
+}
+
 impl Library {
     /// Fits a controller for `task` from its stored demonstrations (blocking; run it off the
-    /// async threads). Stores the new controller version and returns it.
+    /// async threads) and judges its report by the task's quality gate. A controller that
+    /// passes, or fails with `force`, is stored as a new version and returned; otherwise
+    /// nothing is stored.
     pub fn fit_blocking(
         &self,
         task_name: &str,
         job_id: u64,
+        force: bool,
         on_epoch: &mut dyn FnMut(u32, f64) -> bool,
-    ) -> ServiceResult<ControllerRecord> {
+    ) -> ServiceResult<FitOutcome> {
         let task = self.task(task_name)?;
         let pool_records = self.check_pool(&task.pool)?.records;
         let demos = self.demos(task_name)?;
@@ -28,6 +44,7 @@ impl Library {
                 shown(task_name)
             )));
         }
+        let demo_ids: Vec<u64> = demos.iter().map(|d| d.id).collect();
         let demos: Vec<Vec<DemoStep>> = demos
             .iter()
             .map(|d| self.demo_steps(d))
@@ -40,13 +57,26 @@ impl Library {
         let refs: Vec<&Skill> = pool.iter().map(|s| s.as_ref()).collect();
         let mut opts = task.options.clone();
         opts.input = task.input.clone();
-        let model = firl::agent::fit_model_with(&refs, &demos, &opts, &mut |p| {
+        let mut model = firl::agent::fit_model_for(&refs, &demos, &demo_ids, &opts, &mut |p| {
             on_epoch(p.epoch as u32, p.loss)
         })
         .map_err(|e| match e.downcast_ref::<FitError>() {
             Some(FitError::Cancelled) => ServiceError::Cancelled,
             _ => precondition(format!("fit failed: {e:#}")),
         })?;
+        model.quality.judge(&opts.fit.gate, force);
+        if let Some(reason) = model.quality.refusal()
+            && !force
+        {
+            let live = match self.task(task_name)?.controller_version {
+                0 => "the task still has no controller".to_string(),
+                v => format!("controller {v} stays live"),
+            };
+            return Ok(FitOutcome::Refused {
+                report: Box::new(model.quality),
+                reason: format!("{reason}. {live}"),
+            });
+        }
         // Version allocation and insert under one lock: concurrent fits get distinct versions.
         let _guard = self.task_lock.lock().expect("lock");
         let version = self.store.latest_controller_version(task_name)? + 1;
@@ -73,9 +103,10 @@ impl Library {
             epochs: model.report.epochs as u32,
             job_id,
             created_ms: now_ms(),
+            report: Some(model.quality),
         };
         self.store.put_controller(&record)?;
-        Ok(record)
+        Ok(FitOutcome::Stored(Box::new(record)))
     }
 
     pub fn controller_record(&self, task: &str, version: u32) -> ServiceResult<ControllerRecord> {

@@ -13,5 +13,6 @@ pub mod skills;
 pub mod tasks;
 pub mod verify;
 
+pub use controllers::FitOutcome;
 pub use error::{ServiceError, ServiceResult};
 pub use library::{Library, Limits};

@@ -4,7 +4,7 @@
 //! change here is a compile error there until the stored form decides what to do with it.
 
 use crate::demo::DemoStep;
-use crate::learn::firl::{ControllerInput, FirlOptions, InputChoice};
+use crate::learn::firl::{ControllerInput, FirlOptions, FitQuality, InputChoice};
 use crate::policy::skill::{ActionSpec, ObservationSpec};
 use crate::policy::{LayerWeights, MlpConfig};
 use std::collections::BTreeMap;
@@ -93,6 +93,8 @@ pub struct ControllerRecord {
     pub epochs: u32,
     pub job_id: u64,
     pub created_ms: u64,
+    /// The fit report (None for controllers fitted before firl kept reports).
+    pub report: Option<FitQuality>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -122,4 +124,8 @@ pub struct JobRecord {
     pub trigger: String,
     pub created_ms: u64,
     pub finished_ms: u64,
+    /// Keep the controller even when the quality gate refuses it.
+    pub force: bool,
+    /// The fit report once the fit ran (the new controller's, or the refused one's).
+    pub report: Option<FitQuality>,
 }

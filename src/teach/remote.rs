@@ -143,6 +143,7 @@ impl Remote {
             .fits
             .start_fit(pb::StartFitRequest {
                 task: self.task.clone(),
+                force: false,
             })
             .await
             .map_err(|s| anyhow::anyhow!("starting a fit of {}: {}", self.task, s.message()))?

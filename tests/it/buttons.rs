@@ -7,7 +7,7 @@ use firl::client::Client;
 use firl::env::Color;
 use firl::policy::{Observation, Skill, SkillAction};
 use firl::robot::TaskSpec;
-use firl::robot::firl::{BUTTONS_MATCHING, load_pool};
+use firl::robot::firl::load_pool;
 use firl::server::{ServeConfig, start};
 use std::path::PathBuf;
 use tokio_stream::StreamExt;
@@ -103,10 +103,9 @@ async fn buttons_world_is_taught_from_one_demo_and_played_through_act_stream() {
         observation: Some(pb::ObservationSelection {
             kind: Some(pb::observation_selection::Kind::Minimal(true)),
         }),
+        // ε and the indicator left to the service (its automatic rule).
         fit: Some(pb::FitConfig {
             loss: pb::Loss::ReturnToGo as i32,
-            action_epsilon: BUTTONS_MATCHING.epsilon,
-            action_match: pb::ActionMatch::Graded as i32,
             ..Default::default()
         }),
         auto_refit: false,
@@ -124,6 +123,7 @@ async fn buttons_world_is_taught_from_one_demo_and_played_through_act_stream() {
         .unwrap_err();
     assert_eq!(err.code(), tonic::Code::InvalidArgument, "{err:?}");
     assert!(err.message().contains("spec.fit.action_match"), "{err:?}");
+    let spec_proto = spec.clone();
     let task = client
         .tasks
         .create_task(pb::CreateTaskRequest { spec: Some(spec) })
@@ -131,8 +131,8 @@ async fn buttons_world_is_taught_from_one_demo_and_played_through_act_stream() {
         .unwrap()
         .into_inner();
     let fit = task.spec.unwrap().fit.unwrap();
-    assert_eq!(fit.action_match, pb::ActionMatch::Graded as i32);
-    assert_eq!(fit.action_epsilon, BUTTONS_MATCHING.epsilon);
+    assert_eq!(fit.action_match, pb::ActionMatch::Unspecified as i32);
+    assert_eq!(fit.action_epsilon, 0.0);
     let spec = TaskSpec::press_buttons(vec![Color::Red, Color::Green, Color::Blue]);
     let demo = firl::robot::demo::record(&spec, 1, 1_000)
         .demonstrations
@@ -227,6 +227,50 @@ async fn buttons_world_is_taught_from_one_demo_and_played_through_act_stream() {
     );
     let job = client.fit("rgb").await.unwrap();
     assert_eq!(job.state, pb::JobState::Succeeded as i32, "{}", job.error);
+    let report = job.report.expect("the job carries its fit report");
+    assert!(report.gate.as_ref().unwrap().passed, "{report:?}");
+    assert_eq!(report.indicator, "graded");
+    assert!(
+        report.epsilon_rule.starts_with("automatic") && report.epsilon > 0.0,
+        "{report:?}"
+    );
+
+    // The old default (threshold, ε 0.1) matches almost no step of this demonstrator: the
+    // gate refuses the fit, saying to change ε, and stores no controller.
+    let mut tight = spec_proto.clone();
+    tight.name = "rgb-tight".into();
+    tight.fit = Some(pb::FitConfig {
+        loss: pb::Loss::ReturnToGo as i32,
+        action_epsilon: 0.1,
+        action_match: pb::ActionMatch::Threshold as i32,
+        ..Default::default()
+    });
+    client
+        .tasks
+        .create_task(pb::CreateTaskRequest { spec: Some(tight) })
+        .await
+        .unwrap();
+    upload(&mut client, "rgb-tight", steps.clone())
+        .await
+        .unwrap();
+    let refused = client.fit("rgb-tight").await.unwrap();
+    assert_eq!(refused.state, pb::JobState::Failed as i32, "{refused:?}");
+    assert!(
+        refused.error.contains("quality gate") && refused.error.contains("action_epsilon"),
+        "{}",
+        refused.error
+    );
+    let gate = refused.report.unwrap().gate.unwrap();
+    assert!(!gate.passed && !gate.forced, "{gate:?}");
+    let tight_task = client
+        .tasks
+        .get_task(pb::GetTaskRequest {
+            name: "rgb-tight".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(tight_task.controller_version, 0);
 
     // Held-out episodes through one ActStream session; every reply is the chosen skill's own
     // action on the observation, as the library computes it.

@@ -133,3 +133,40 @@ fn stats_report_the_instructor_optimum() {
     assert!((0.97..0.999).contains(&solvable), "optimum {solvable}");
     assert_eq!(stats["max_steps"], 28);
 }
+
+#[test]
+fn gate_check_separates_complete_pools_from_pools_with_a_gap() {
+    // The README's `firl gate-check`, short: one 3-door demonstration, fitted against the
+    // complete pool and the three pools missing one of its doors' skills.
+    let out = firl(&[
+        "gate-check",
+        "--doors",
+        "3",
+        "--demos",
+        "1",
+        "--episodes",
+        "10",
+    ]);
+    let rows: Vec<&str> = out.lines().filter(|l| l.starts_with("| 3 |")).collect();
+    assert_eq!(rows.len(), 4, "{out}");
+    assert!(
+        rows[0].contains("| complete |") && rows[0].contains("| pass |"),
+        "{out}"
+    );
+    assert!(
+        rows[1..]
+            .iter()
+            .all(|r| r.contains("| without ") && r.contains("| refuse (")),
+        "{out}"
+    );
+    assert!(
+        out.contains("gate: passed 1 of 1 complete-pool fits, refused 3 of 3 fits with a gap"),
+        "{out}"
+    );
+    let bad = Command::new(env!("CARGO_BIN_EXE_firl"))
+        .args(["gate-check", "--doors", "9"])
+        .output()
+        .unwrap();
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--doors: 9 is not 1..=6"));
+}

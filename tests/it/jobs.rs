@@ -135,6 +135,7 @@ async fn a_fit_that_cannot_run_ends_failed_releases_watchers_and_is_not_resumed(
         .fits
         .start_fit(pb::StartFitRequest {
             task: "feat".into(),
+            force: false,
         })
         .await
         .unwrap()
@@ -197,6 +198,7 @@ async fn cancelling_a_running_fit_answers_cancelled() {
         .fits
         .start_fit(pb::StartFitRequest {
             task: "slow".into(),
+            force: false,
         })
         .await
         .unwrap()

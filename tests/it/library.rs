@@ -7,7 +7,7 @@ use firl::learn::firl::{FirlOptions, InputChoice};
 use firl::policy::{Observation, SkillPackage};
 use firl::service::library::{ActInput, NewSkill, RawStep};
 use firl::service::records::{SkillRefRecord, TaskRecord, now_ms};
-use firl::service::{Library, Limits, ServiceError};
+use firl::service::{FitOutcome, Library, Limits, ServiceError};
 use firl::store::raw::RawDb;
 use firl::store::{Kind, Store, keys, migrate};
 
@@ -122,7 +122,20 @@ fn skills_tasks_demos_fit_act_and_restart() {
         block(lib.add_demo("red-door", "instructor".into(), vec![], 0, steps)).unwrap();
         assert_eq!(lib.demos("red-door").unwrap().len(), 1);
 
-        let record = lib.fit_blocking("red-door", 1, &mut |_, _| true).unwrap();
+        let record = match lib
+            .fit_blocking("red-door", 1, false, &mut |_, _| true)
+            .unwrap()
+        {
+            FitOutcome::Stored(record) => *record,
+            FitOutcome::Refused { reason, .. } => {
+                panic!("the gate refused an honest fit: {reason}")
+            }
+        };
+        let report = record
+            .report
+            .as_ref()
+            .expect("a new controller keeps its fit report");
+        assert!(report.gate.passed, "{:?}", report.gate);
         assert_eq!(
             record.skills[0],
             SkillRefRecord {

@@ -250,7 +250,10 @@ async fn every_name_passes_one_rule_and_errors_echo_it_bounded() {
         check(d.delete_demonstration(delete).await.map(drop), "task");
 
         let f = &mut c.fits;
-        let start = pb::StartFitRequest { task: n() };
+        let start = pb::StartFitRequest {
+            task: n(),
+            force: false,
+        };
         check(f.start_fit(start).await.map(drop), "task");
         let jobs = pb::ListJobsRequest { task: n() };
         check(f.list_jobs(jobs).await.map(drop), "task");

@@ -40,7 +40,10 @@ async fn teach(client: &mut Client, task: &str) -> String {
     client.upload_demo(task, &demo, 16).await.unwrap();
     let job = client
         .fits
-        .start_fit(pb::StartFitRequest { task: task.into() })
+        .start_fit(pb::StartFitRequest {
+            task: task.into(),
+            force: false,
+        })
         .await
         .unwrap()
         .into_inner();
@@ -420,6 +423,7 @@ async fn backup_and_restore_carry_skills_tasks_controllers_and_actions() {
         .fits
         .start_fit(pb::StartFitRequest {
             task: "doors".into(),
+            force: false,
         })
         .await
         .unwrap()

@@ -272,7 +272,6 @@ async fn a_fitted_buttons_agent_is_drawn_through_a_real_server() {
             version: v.version,
         });
     }
-    let matching = firl::robot::firl::BUTTONS_MATCHING;
     let task = pb::TaskSpec {
         name: "rgb".into(),
         description: String::new(),
@@ -282,8 +281,6 @@ async fn a_fitted_buttons_agent_is_drawn_through_a_real_server() {
         }),
         fit: Some(pb::FitConfig {
             loss: pb::Loss::ReturnToGo as i32,
-            action_epsilon: matching.epsilon,
-            action_match: pb::ActionMatch::Graded as i32,
             ..Default::default()
         }),
         auto_refit: false,

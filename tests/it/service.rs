@@ -211,6 +211,7 @@ async fn one_demo_fit_act_stream_live_skill_restart() {
         .fits
         .start_fit(pb::StartFitRequest {
             task: "doors".into(),
+            force: false,
         })
         .await
         .unwrap()
@@ -313,8 +314,22 @@ async fn one_demo_fit_act_stream_live_skill_restart() {
         .await
         .unwrap();
     client.upload_demo("probe", &demo, 64).await.unwrap();
+    // A random network explains nothing of the door demonstration: the quality gate refuses
+    // the fit. The point here is the forward pass, so the fit is forced.
+    let refused = client.fit("probe").await.unwrap();
+    assert_eq!(refused.state, pb::JobState::Failed as i32, "{refused:?}");
+    assert!(refused.error.contains("quality gate"), "{}", refused.error);
+    let forced = client
+        .fits
+        .start_fit(pb::StartFitRequest {
+            task: "probe".into(),
+            force: true,
+        })
+        .await
+        .unwrap()
+        .into_inner();
     assert_eq!(
-        client.fit("probe").await.unwrap().state,
+        client.wait(&forced.id).await.unwrap().state,
         pb::JobState::Succeeded as i32
     );
     let episodes: Vec<_> = (0..32).map(|s| spec.generate(77 + s)).collect();
@@ -372,12 +387,11 @@ async fn one_demo_fit_act_stream_live_skill_restart() {
         .unwrap()
         .into_inner()
         .jobs;
-    assert_eq!(jobs.len(), 3);
-    assert!(
-        jobs.iter()
-            .all(|j| j.state == pb::JobState::Succeeded as i32),
-        "{jobs:?}"
-    );
+    // The three fits, and the probe's fit the quality gate refused before it was forced.
+    assert_eq!(jobs.len(), 4);
+    let states: Vec<i32> = jobs.iter().map(|j| j.state).collect();
+    let (ok, failed) = (pb::JobState::Succeeded as i32, pb::JobState::Failed as i32);
+    assert_eq!(states, [ok, ok, failed, ok], "{jobs:?}");
     let (ok, _) = client
         .play("doors", &spec, 10, 3_000_200_000)
         .await
@@ -753,6 +767,8 @@ async fn a_job_left_running_by_a_crash_runs_again_at_start() {
             trigger: "user".into(),
             created_ms: now_ms(),
             finished_ms: 0,
+            force: false,
+            report: None,
         };
         store.put_job(&job).unwrap();
         store.flush_blocking().unwrap();

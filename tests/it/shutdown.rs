@@ -88,6 +88,7 @@ async fn stop_ends_open_streams_and_requeues_the_fit_within_the_grace_period() {
         .fits
         .start_fit(pb::StartFitRequest {
             task: "slow".into(),
+            force: false,
         })
         .await
         .unwrap()

@@ -151,3 +151,37 @@ def test_a_cancelled_fit_raises_fit_failed(client, box_task):
     assert "ended JOB_STATE_CANCELLED" in str(e.value)
     assert client.watch(job.id, progress=False, raise_on_failure=False).id == job.id
     assert client.get_task("box-slow").controller_version == 0
+
+
+def box_demo_steps(nets):
+    """The box task's demonstration (conftest.box_task): action 0 with flag 0, box-mlp's
+    action 1 with flag 1, each phase ending with a rewarded step."""
+    rng = np.random.default_rng(11)
+    obs = observations(rng, nets["mlp"], 1, 16)
+    steps = [(o, 0, float(k == 7), [0.0]) for k, o in enumerate(obs[:8])]
+    return steps + [(o, 1, float(k == 7), [1.0]) for k, o in enumerate(obs[8:])]
+
+
+def test_a_fit_reports_its_quality_and_the_gate_refuses_a_pool_with_a_gap(client, nets, box_task):
+    report = client.get_controller("box-task", 1).report
+    assert report.gate.passed and not report.gate.forced and report.indicator == "discrete"
+    assert (report.overall.steps, report.overall.covered) == (16, 16)
+    assert report.overall.decisive_agreement == 1.0
+    assert [(s.best_skill, s.first_step, s.last_step) for s in report.stages] == [
+        ("box-left", 0, 7),
+        ("box-mlp", 8, 15),
+    ]
+    assert box_task["job"].report == report
+
+    # Without box-mlp no skill does the second phase: the fit is refused, naming it, and
+    # nothing goes live; forced, it does, and the report says so.
+    client.create_task("box-gap", ["box-left"], observation="minimal")
+    client.upload_demonstration("box-gap", box_demo_steps(nets))
+    with pytest.raises(firl.FitFailed) as failed:
+        client.fit("box-gap", progress=False)
+    assert "quality gate" in failed.value.job.error and "box-left" in failed.value.job.error
+    assert failed.value.report is not None and not failed.value.report.gate.passed
+    assert client.get_task("box-gap").controller_version == 0
+    forced = client.fit("box-gap", progress=False, force=True)
+    assert forced.force and forced.report.gate.forced and not forced.report.gate.passed
+    assert client.get_controller("box-gap").report.gate.forced

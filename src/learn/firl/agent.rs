@@ -2,9 +2,11 @@
 //! a pool of frozen skills.
 
 use super::controller::{Controller, ControllerConfig, FrozenController, Selection};
+use super::evidence::{PoolEvidence, StageSpan};
 use super::fit::{FitConfig, FitData, FitReport, fit_controller};
 use super::loss::StepWeighting;
-use super::matching::{ActionMatch, MatchTable};
+use super::matching::MatchTable;
+use super::quality::{self, FitQuality, ReportInputs};
 use super::select::{FeatureSelection, decisive_steps, select_features};
 use crate::demo::DemoStep;
 use crate::env::memory::{MEMORY_LEN, MemoryInputs, UNSEEN_LEN};
@@ -12,7 +14,7 @@ use crate::env::task::FEATURE_NAMES;
 use crate::env::vec_env::scale_obs;
 use crate::env::{Action, Episode, OBS_LEN};
 use crate::learn::eval::Agent;
-use crate::policy::{Observation, Skill};
+use crate::policy::{Observation, Skill, SkillAction, argmax};
 use anyhow::{Context, Result, bail};
 use burn::prelude::*;
 use rand::SeedableRng;
@@ -121,6 +123,8 @@ pub struct FirlModel {
     pub report: FitReport,
     /// Fraction of demonstration steps where some skill matches (an upper bound on imitation).
     pub coverage: f64,
+    /// The fit report (default for a stored controller rebuilt by [`FirlModel::from_parts`]).
+    pub quality: FitQuality,
     /// What acting queries: the controller frozen when it was fitted or loaded.
     frozen: FrozenController,
 }
@@ -128,13 +132,29 @@ pub struct FirlModel {
 /// The match table of one pool on some demonstrations: each skill is queried once, in one
 /// batch, on every demonstration step. Discrete actions match when equal, continuous ones
 /// by their distance in units of each dimension's range (the pool's skills share bounds)
-/// through `fit.action_match` with radius `fit.action_epsilon`.
+/// through the task's indicator and ε, or the automatic rule ([`super::evidence`]).
+/// The automatic rule weighs steps as the default loss does (the paper's `L'`).
 pub fn match_table(pool: &[&Skill], demos: &[&[DemoStep]], fit: &FitConfig) -> Result<MatchTable> {
+    let opts = FirlOptions {
+        fit: fit.clone(),
+        ..FirlOptions::default()
+    };
+    let (evidence, actions) = pool_evidence(pool, demos, &opts)?;
+    Ok(evidence.match_table(&actions))
+}
+
+/// What the pool says about every demonstration step ([`PoolEvidence`]), and the
+/// demonstrated actions, concatenated over demonstrations. Checks that every step can be
+/// shown to every skill and that the pool's skills act alike.
+pub fn pool_evidence(
+    pool: &[&Skill],
+    demos: &[&[DemoStep]],
+    opts: &FirlOptions,
+) -> Result<(PoolEvidence, Vec<SkillAction>)> {
     let Some(first) = pool.first() else {
         bail!("pool: at least one skill is needed");
     };
     let actions = &first.package.meta.action;
-    let rule = ActionMatch::for_actions(actions, fit.action_epsilon, fit.action_match);
     let steps: Vec<(String, &DemoStep)> = demos
         .iter()
         .enumerate()
@@ -149,8 +169,6 @@ pub fn match_table(pool: &[&Skill], demos: &[&[DemoStep]], fit: &FitConfig) -> R
             .check(field, &step.action)
             .map_err(anyhow::Error::msg)?;
     }
-    let observations: Vec<&Observation> = steps.iter().map(|(_, s)| &s.observation).collect();
-    let mut columns = Vec::with_capacity(pool.len());
     for skill in pool {
         if !skill.package.meta.action.compatible(actions) {
             bail!(
@@ -168,10 +186,38 @@ pub fn match_table(pool: &[&Skill], demos: &[&[DemoStep]], fit: &FitConfig) -> R
         {
             bail!("{}", missing_input(field, step, skill));
         }
-        columns.push(skill.act(&observations));
     }
-    let demo_actions: Vec<_> = steps.iter().map(|(_, s)| s.action.clone()).collect();
-    Ok(MatchTable::build(&rule, &columns, &demo_actions))
+    let observations: Vec<&Observation> = steps.iter().map(|(_, s)| &s.observation).collect();
+    let demo_actions: Vec<SkillAction> = steps.iter().map(|(_, s)| s.action.clone()).collect();
+    let lengths: Vec<usize> = demos.iter().map(|d| d.len()).collect();
+    let rewards: Vec<f32> = demos
+        .iter()
+        .flat_map(|d| d.iter().map(|s| s.reward))
+        .collect();
+    let decisive = quality::decisive(&rewards, &lengths);
+    let stages: Vec<StageSpan> = quality::stages(&rewards, &lengths)
+        .into_iter()
+        .map(|(_, first, last)| StageSpan {
+            first,
+            last,
+            ends_decisive: decisive[last],
+        })
+        .collect();
+    let mut step_weights = Vec::with_capacity(rewards.len());
+    for demo in demos {
+        let r: Vec<f32> = demo.iter().map(|s| s.reward).collect();
+        step_weights.extend(opts.weighting.weights(&r).map_err(anyhow::Error::msg)?);
+    }
+    let evidence = PoolEvidence::build(
+        pool,
+        &observations,
+        &demo_actions,
+        &stages,
+        &step_weights,
+        opts.fit.action_epsilon,
+        opts.fit.action_match,
+    );
+    Ok((evidence, demo_actions))
 }
 
 /// Why a demonstration step cannot be shown to `skill`.
@@ -205,18 +251,85 @@ pub fn fit_model(pool: &[&Skill], demos: &[&[DemoStep]], opts: &FirlOptions) -> 
     fit_model_with(pool, demos, opts, &mut |_| true)
 }
 
-/// [`fit_model`] with a progress callback (return `false` to cancel).
+/// [`fit_model`] with a progress callback (return `false` to cancel). The model carries its
+/// fit report ([`FitQuality`]) with leave-one-demonstration-out agreement when there are two
+/// or more demonstrations; the gate's verdict is left to the caller
+/// ([`FitQuality::judge`]), which knows whether the fit is forced. Demonstrations are
+/// numbered 1, 2, ... in the report ([`fit_model_for`] takes their ids).
 pub fn fit_model_with(
     pool: &[&Skill],
     demos: &[&[DemoStep]],
     opts: &FirlOptions,
     on_epoch: &mut dyn FnMut(&super::fit::EpochProgress) -> bool,
 ) -> Result<FirlModel> {
+    let ids: Vec<u64> = (1..=demos.len() as u64).collect();
+    fit_model_for(pool, demos, &ids, opts, on_epoch)
+}
+
+/// [`fit_model_with`] naming the demonstrations by `demo_ids` in the report.
+pub fn fit_model_for(
+    pool: &[&Skill],
+    demos: &[&[DemoStep]],
+    demo_ids: &[u64],
+    opts: &FirlOptions,
+    on_epoch: &mut dyn FnMut(&super::fit::EpochProgress) -> bool,
+) -> Result<FirlModel> {
     if demos.is_empty() {
         bail!("demonstrations: at least one is needed");
     }
-    let matches = match_table(pool, demos, &opts.fit)?;
-    fit_on_table(matches, demos, opts, on_epoch)
+    let (evidence, demo_actions) = pool_evidence(pool, demos, opts)?;
+    let matches = evidence.match_table(&demo_actions);
+    let mut model = fit_on_table(matches.clone(), demos, opts, on_epoch)?;
+    let lengths: Vec<usize> = demos.iter().map(|d| d.len()).collect();
+    let rewards: Vec<f32> = demos
+        .iter()
+        .flat_map(|d| d.iter().map(|s| s.reward))
+        .collect();
+    let names: Vec<String> = pool.iter().map(|s| s.name().to_string()).collect();
+    let chosen = model.greedy_choices(demos);
+    let mut quality = quality::report(&ReportInputs {
+        evidence: &evidence,
+        table: &matches,
+        demo_ids,
+        demo_lengths: &lengths,
+        rewards: &rewards,
+        demo_actions: &demo_actions,
+        skill_names: &names,
+        chosen: &chosen,
+    });
+    if demos.len() >= 2 {
+        let (mut agree, mut total) = (0usize, 0usize);
+        let mut start = 0;
+        for held in 0..demos.len() {
+            let rest: Vec<&[DemoStep]> = (0..demos.len())
+                .filter(|&d| d != held)
+                .map(|d| demos[d])
+                .collect();
+            let mut rows = Vec::new();
+            for d in 0..demos.len() {
+                if d != held {
+                    let offset: usize = lengths[..d].iter().sum();
+                    rows.extend(offset..offset + lengths[d]);
+                }
+            }
+            let rest_table = matches.select_steps(&rows);
+            let without = fit_on_table(rest_table, &rest, opts, on_epoch)?;
+            let picks = without.greedy_choices(&demos[held..=held]);
+            let hits = picks
+                .iter()
+                .enumerate()
+                .filter(|&(t, &i)| matches.is_match(start + t, i))
+                .count();
+            quality.demos[held].leave_one_out_agreement =
+                Some(hits as f64 / lengths[held].max(1) as f64);
+            (agree, total) = (agree + hits, total + lengths[held]);
+            start += lengths[held];
+        }
+        quality.leave_one_out_agreement = Some(agree as f64 / total.max(1) as f64);
+        quality.overall.leave_one_out_agreement = quality.leave_one_out_agreement;
+    }
+    model.quality = quality;
+    Ok(model)
 }
 
 /// The fit proper, from a precomputed match table (refits reuse columns of kept skills).
@@ -311,6 +424,7 @@ pub fn fit_on_table(
         selection,
         report,
         coverage,
+        quality: FitQuality::default(),
     })
 }
 
@@ -352,7 +466,21 @@ impl FirlModel {
             selection: None,
             report: FitReport::default(),
             coverage: 0.0,
+            quality: FitQuality::default(),
         })
+    }
+
+    /// The greedy skill the controller picks on every step of `demos` (concatenated).
+    pub fn greedy_choices(&self, demos: &[&[DemoStep]]) -> Vec<usize> {
+        let mut rows = Vec::new();
+        let mut steps = 0;
+        for s in demos.iter().flat_map(|d| d.iter()) {
+            self.input
+                .row(&s.observation, &s.minimal_obs, &s.features, &mut rows);
+            steps += 1;
+        }
+        let w = self.weights(&rows, steps);
+        w.chunks_exact(self.skills().max(1)).map(argmax).collect()
     }
 
     /// Skill weights `w` for a batch of input rows.

@@ -5,6 +5,7 @@
 use super::controller::{Controller, ControllerConfig};
 use super::loss::imitation_loss;
 use super::matching::{MatchKernel, MatchTable};
+use super::quality::GateThresholds;
 use crate::policy::argmax;
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
@@ -24,11 +25,16 @@ pub struct FitConfig {
     pub seed: u64,
     /// ε of the match indicator for continuous actions: a skill's action matches the
     /// demonstrated one when their distance, in units of each dimension's range, is at most
-    /// this ([`super::matching::ActionMatch`]). Unused for discrete actions.
-    pub action_epsilon: f32,
-    /// How a continuous action's distance becomes the indicator: the paper's threshold
-    /// (the default) or graded ([`MatchKernel`]). Unused for discrete actions.
-    pub action_match: MatchKernel,
+    /// this ([`super::matching::ActionMatch`]). `None` (the default): chosen from the
+    /// demonstration and the pool by the automatic rule of [`super::evidence`]. Unused for
+    /// discrete actions.
+    pub action_epsilon: Option<f32>,
+    /// How a continuous action's distance becomes the indicator: the paper's threshold or
+    /// graded ([`MatchKernel`]). `None`: graded with the automatic ε, the threshold with an
+    /// explicit one. Unused for discrete actions.
+    pub action_match: Option<MatchKernel>,
+    /// The quality gate's thresholds ([`super::quality`]).
+    pub gate: GateThresholds,
 }
 
 impl Default for FitConfig {
@@ -41,8 +47,9 @@ impl Default for FitConfig {
             min_delta: 1e-3,
             target_loss: 1e-4,
             seed: 0,
-            action_epsilon: super::matching::DEFAULT_ACTION_EPSILON,
-            action_match: MatchKernel::Threshold,
+            action_epsilon: None,
+            action_match: None,
+            gate: GateThresholds::default(),
         }
     }
 }

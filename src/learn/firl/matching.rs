@@ -7,10 +7,6 @@ pub use crate::policy::SkillAction;
 use crate::policy::action::ActionSpec;
 use serde::{Deserialize, Serialize};
 
-/// ε's default: a continuous skill action matches a demonstrated one within 0.1 of each
-/// dimension's range (Euclidean, in those units).
-pub const DEFAULT_ACTION_EPSILON: f32 = 0.1;
-
 /// The value of the indicator for a continuous action at distance `d` from the
 /// demonstrated one.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -210,6 +206,22 @@ impl MatchTable {
     /// Whether skill `skill` matches step `step` at all (a positive indicator).
     pub fn is_match(&self, step: usize, skill: usize) -> bool {
         self.row(step)[skill] > 0.0
+    }
+
+    /// Keeps the listed steps (rows), in the given order (leave-one-demonstration-out fits).
+    pub fn select_steps(&self, rows: &[usize]) -> MatchTable {
+        let mut matched = Vec::with_capacity(rows.len() * self.skills);
+        let mut distances = Vec::new();
+        for &t in rows {
+            matched.extend_from_slice(self.row(t));
+            distances.extend_from_slice(self.distance_row(t));
+        }
+        MatchTable {
+            steps: rows.len(),
+            skills: self.skills,
+            matched,
+            distances,
+        }
     }
 
     /// Appends another demonstration's rows (same skills).

@@ -8,7 +8,11 @@ impl fits_server::Fits for Api {
         let r = request.into_inner();
         name("task", &r.task)?;
         note_ids(&r.task, "");
-        let job = self.jobs.start(&r.task, "user").await.map_err(err)?;
+        let job = self
+            .jobs
+            .start(&r.task, "user", r.force)
+            .await
+            .map_err(err)?;
         Ok(Response::new(convert::job(&job)))
     }
 

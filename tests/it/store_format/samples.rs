@@ -3,7 +3,8 @@
 
 use firl::demo::DemoStep;
 use firl::learn::firl::{
-    ControllerInput, FirlOptions, FitConfig, InputChoice, MatchKernel, StepWeighting,
+    ControllerInput, FirlOptions, FitConfig, GateThresholds, InputChoice, MatchKernel,
+    StepWeighting,
 };
 use firl::policy::{
     ActionSpec, Activation, LayerWeights, MlpConfig, Observation, ObservationKind, ObservationSpec,
@@ -49,8 +50,9 @@ fn fit_defaults() -> FitConfig {
         min_delta: 1e-3,
         target_loss: 1e-4,
         seed: 0,
-        action_epsilon: 0.1,
-        action_match: MatchKernel::Threshold,
+        action_epsilon: Some(0.1),
+        action_match: Some(MatchKernel::Threshold),
+        gate: GateThresholds::default(),
     }
 }
 
@@ -212,8 +214,9 @@ pub fn tasks() -> Vec<TaskRecord> {
         min_delta: 0.0001,
         target_loss: 1e-6,
         seed: 18_446_744_073_709_551_615,
-        action_epsilon: 0.05,
-        action_match: MatchKernel::Graded,
+        action_epsilon: Some(0.05),
+        action_match: Some(MatchKernel::Graded),
+        gate: GateThresholds::default(),
     };
     let mut to_go = task(
         "return-to-go",
@@ -332,6 +335,7 @@ fn controller(task: &str, version: u32, input: ControllerInput) -> ControllerRec
         epochs: 250,
         job_id: 7,
         created_ms: 1_765_000_001_000,
+        report: None,
     }
 }
 
@@ -365,6 +369,8 @@ fn job(id: u64, state: JobStateRecord) -> JobRecord {
         trigger: "user".into(),
         created_ms: 1_765_000_002_000,
         finished_ms: 0,
+        force: false,
+        report: None,
     }
 }
 

@@ -328,9 +328,13 @@ class Client:
     # ------------------------------------------------------------------ fits
 
     @rpc("StartFit")
-    def start_fit(self, task: str) -> pb.Job:
-        """Queues a fit of `task`'s controller; returns the job at once."""
-        return self.fits.StartFit(pb.StartFitRequest(task=task))
+    def start_fit(self, task: str, *, force: bool = False) -> pb.Job:
+        """Queues a fit of `task`'s controller; returns the job at once. The fit's report
+        (`job.report` once it ran, `Controller.report`) says how well the pool and the
+        controller explain the demonstrations; a fit the task's quality gate refuses ends
+        FAILED naming the worst stage and the nearest skill, and the live controller stays,
+        unless `force` (then the report's `gate.forced` is set)."""
+        return self.fits.StartFit(pb.StartFitRequest(task=task, force=bool(force)))
 
     @rpc("GetJob")
     def get_job(self, job_id: str) -> pb.Job:
@@ -379,9 +383,17 @@ class Client:
             raise FitFailed(job)
         return job
 
-    def fit(self, task: str, *, progress: bool = True, raise_on_failure: bool = True) -> pb.Job:
-        """Starts a fit of `task` and watches it to the end (see `watch`)."""
-        job = self.start_fit(task)
+    def fit(
+        self,
+        task: str,
+        *,
+        progress: bool = True,
+        raise_on_failure: bool = True,
+        force: bool = False,
+    ) -> pb.Job:
+        """Starts a fit of `task` and watches it to the end (see `watch`); the final job
+        carries the fit report (`job.report`)."""
+        job = self.start_fit(task, force=force)
         return self.watch(job.id, progress=progress, raise_on_failure=raise_on_failure)
 
     # ------------------------------------------------------------------ acting

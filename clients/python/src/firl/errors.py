@@ -40,10 +40,12 @@ class FirlError(Exception):
 
 
 class FitFailed(Exception):
-    """A fit job that ended FAILED or CANCELLED; `job` is its final state."""
+    """A fit job that ended FAILED or CANCELLED; `job` is its final state, and `report` the
+    fit report when the fit ran (a fit the quality gate refused: `report.gate.reasons`)."""
 
     def __init__(self, job):
         self.job = job
+        self.report = job.report if job.HasField("report") else None
         state = pb.JobState.Name(job.state)
         reason = f": {job.error}" if job.error else ""
         super().__init__(f"fit job {job.id} of task {job.task!r} ended {state}{reason}")

@@ -1,6 +1,6 @@
 //! v1 controllers: a fitted FIRL controller's network, what it reads and its pinned pool.
 
-use super::{SkillRef, V, refs_from_stored, refs_to_stored};
+use super::{Report, SkillRef, V, refs_from_stored, refs_to_stored};
 use crate::learn::firl as domain_firl;
 use crate::policy::LayerWeights;
 use crate::service::records as domain;
@@ -22,6 +22,9 @@ pub struct Controller {
     pub epochs: u32,
     pub job_id: u64,
     pub created_ms: u64,
+    /// Added after v1 shipped: absent in controllers fitted before firl kept fit reports.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub report: Option<Report>,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -142,6 +145,7 @@ impl From<Controller> for domain::ControllerRecord {
             epochs,
             job_id,
             created_ms,
+            report,
         } = c;
         domain::ControllerRecord {
             task,
@@ -156,6 +160,7 @@ impl From<Controller> for domain::ControllerRecord {
             epochs,
             job_id,
             created_ms,
+            report: report.map(Into::into),
         }
     }
 }
@@ -175,6 +180,7 @@ impl From<&domain::ControllerRecord> for Controller {
             epochs,
             job_id,
             created_ms,
+            report,
         } = c;
         Controller {
             v: V,
@@ -190,6 +196,7 @@ impl From<&domain::ControllerRecord> for Controller {
             epochs: *epochs,
             job_id: *job_id,
             created_ms: *created_ms,
+            report: report.as_ref().map(Report::from),
         }
     }
 }

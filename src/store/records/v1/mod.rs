@@ -5,12 +5,14 @@
 
 mod controller;
 mod demo;
+mod report;
 mod skill;
 mod task;
 
 pub use controller::{Controller, ControllerInput, Layer};
 pub(in crate::store) use demo::steps_from_stored;
 pub use demo::{Demo, Step};
+pub use report::Report;
 pub use skill::{ActionSpec, Activation, Network, ObservationKind, ObservationSpec, SkillVersion};
 pub use task::{FirlOptions, FitConfig, InputChoice, MatchKernel, StepWeighting, Task};
 
@@ -92,6 +94,12 @@ pub struct Job {
     pub trigger: String,
     pub created_ms: u64,
     pub finished_ms: u64,
+    /// Added after v1 shipped (absent, and then not written, in older jobs): StartFit's
+    /// `force`, and the fit report once the fit ran.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub force: bool,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub report: Option<Report>,
 }
 
 #[derive(Clone, Copy, Debug, Serialize, Deserialize)]
@@ -143,6 +151,8 @@ impl From<Job> for domain::JobRecord {
             trigger,
             created_ms,
             finished_ms,
+            force,
+            report,
         } = j;
         domain::JobRecord {
             id,
@@ -155,6 +165,8 @@ impl From<Job> for domain::JobRecord {
             trigger,
             created_ms,
             finished_ms,
+            force,
+            report: report.map(Into::into),
         }
     }
 }
@@ -172,6 +184,8 @@ impl From<&domain::JobRecord> for Job {
             trigger,
             created_ms,
             finished_ms,
+            force,
+            report,
         } = j;
         Job {
             v: V,
@@ -185,6 +199,8 @@ impl From<&domain::JobRecord> for Job {
             trigger: trigger.clone(),
             created_ms: *created_ms,
             finished_ms: *finished_ms,
+            force: *force,
+            report: report.as_ref().map(Report::from),
         }
     }
 }

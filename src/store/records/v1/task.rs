@@ -72,8 +72,40 @@ pub struct FitConfig {
     pub min_delta: f64,
     pub target_loss: f64,
     pub seed: u64,
+    /// 0: the automatic rule (written only since fit reports; v1 before never held 0).
     pub action_epsilon: f32,
-    pub action_match: MatchKernel,
+    /// `null`: the indicator follows ε's rule (written only since fit reports).
+    pub action_match: Option<MatchKernel>,
+    /// Added after v1 shipped: the quality gate's thresholds, written only when they differ
+    /// from these defaults (so tasks stored before keep their bytes and read these).
+    #[serde(skip_serializing_if = "Gate::is_default")]
+    pub gate: Gate,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct Gate {
+    pub min_stage_evidence: f64,
+    pub min_coverage: f64,
+    pub min_decisive_agreement: f64,
+    pub min_agreement: f64,
+}
+
+impl Default for Gate {
+    fn default() -> Self {
+        Gate {
+            min_stage_evidence: -1.0,
+            min_coverage: 0.5,
+            min_decisive_agreement: 1.0,
+            min_agreement: 0.5,
+        }
+    }
+}
+
+impl Gate {
+    fn is_default(&self) -> bool {
+        *self == Gate::default()
+    }
 }
 
 impl Default for FitConfig {
@@ -87,7 +119,8 @@ impl Default for FitConfig {
             target_loss: 1e-4,
             seed: 0,
             action_epsilon: 0.1,
-            action_match: MatchKernel::Threshold,
+            action_match: Some(MatchKernel::Threshold),
+            gate: Gate::default(),
         }
     }
 }
@@ -181,7 +214,14 @@ impl From<FitConfig> for domain_firl::FitConfig {
             seed,
             action_epsilon,
             action_match,
+            gate,
         } = f;
+        let Gate {
+            min_stage_evidence,
+            min_coverage,
+            min_decisive_agreement,
+            min_agreement,
+        } = gate;
         domain_firl::FitConfig {
             hidden,
             learning_rate,
@@ -190,8 +230,14 @@ impl From<FitConfig> for domain_firl::FitConfig {
             min_delta,
             target_loss,
             seed,
-            action_epsilon,
-            action_match: action_match.into(),
+            action_epsilon: (action_epsilon != 0.0).then_some(action_epsilon),
+            action_match: action_match.map(Into::into),
+            gate: domain_firl::GateThresholds {
+                min_stage_evidence,
+                min_coverage,
+                min_decisive_agreement,
+                min_agreement,
+            },
         }
     }
 }
@@ -208,7 +254,14 @@ impl From<&domain_firl::FitConfig> for FitConfig {
             seed,
             action_epsilon,
             action_match,
+            gate,
         } = f;
+        let domain_firl::GateThresholds {
+            min_stage_evidence,
+            min_coverage,
+            min_decisive_agreement,
+            min_agreement,
+        } = gate;
         FitConfig {
             hidden: hidden.clone(),
             learning_rate: *learning_rate,
@@ -217,8 +270,14 @@ impl From<&domain_firl::FitConfig> for FitConfig {
             min_delta: *min_delta,
             target_loss: *target_loss,
             seed: *seed,
-            action_epsilon: *action_epsilon,
-            action_match: (*action_match).into(),
+            action_epsilon: action_epsilon.unwrap_or(0.0),
+            action_match: action_match.map(Into::into),
+            gate: Gate {
+                min_stage_evidence: *min_stage_evidence,
+                min_coverage: *min_coverage,
+                min_decisive_agreement: *min_decisive_agreement,
+                min_agreement: *min_agreement,
+            },
         }
     }
 }
