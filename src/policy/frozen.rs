@@ -302,14 +302,16 @@ mod tests {
             let d_out = frozen.outputs();
             // Relative to the output's size (logits reach tens). Seen: at most 1.2e-5 on the grid
             // skills (gemm's FMA and blocked sums against ours in input order; libm's tanhf
-            // instead of ours changes that little), 7e-7 on the buttons skills.
+            // instead of ours changes that little), 7e-7 on the buttons skills; 4.3e-5 on
+            // skills/unseen/red on an AVX2-only machine, whose gemm kernels block the sums
+            // otherwise. The argmax check below is exact.
             let worst = want
                 .iter()
                 .zip(&got)
                 .map(|(a, b)| (a - b).abs() / a.abs().max(1.0))
                 .fold(0f32, f32::max);
             assert!(
-                worst < 2e-5,
+                worst < 1e-4,
                 "{}: logits differ by up to {worst}",
                 dir.display()
             );
