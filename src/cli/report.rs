@@ -37,6 +37,7 @@ impl From<pb::FitReport> for FitQuality {
             overall,
             demos,
             stages,
+            stages_total,
             unmatched_runs,
             unmatched_runs_total,
             decisive_misses,
@@ -69,6 +70,7 @@ impl From<pb::FitReport> for FitQuality {
                     matched: s.matched,
                 })
                 .collect(),
+            stages_total,
             unmatched_runs: unmatched_runs.into_iter().map(run).collect(),
             unmatched_runs_total,
             decisive_misses: decisive_misses.into_iter().map(run).collect(),
@@ -137,7 +139,7 @@ pub fn report_fields(r: &FitQuality) -> Vec<(&'static str, String)> {
                 s.best_skill,
                 s.evidence,
                 100.0 * s.matched,
-                r.stages.len()
+                r.stages_total
             ),
         ));
     }

@@ -449,6 +449,7 @@ pub fn fit_report(r: &FitQuality) -> pb::FitReport {
         overall,
         demos,
         stages,
+        stages_total,
         unmatched_runs,
         unmatched_runs_total,
         decisive_misses,
@@ -489,6 +490,7 @@ pub fn fit_report(r: &FitQuality) -> pb::FitReport {
                 matched: s.matched,
             })
             .collect(),
+        stages_total: *stages_total,
         unmatched_runs: unmatched_runs.iter().map(run).collect(),
         unmatched_runs_total: *unmatched_runs_total,
         decisive_misses: decisive_misses.iter().map(run).collect(),

@@ -69,8 +69,8 @@ impl Library {
             && !force
         {
             let live = match self.task(task_name)?.controller_version {
-                0 => "the task still has no controller".to_string(),
-                v => format!("controller {v} stays live"),
+                0 => "The task still has no controller".to_string(),
+                v => format!("Controller {v} stays live"),
             };
             return Ok(FitOutcome::Refused {
                 report: Box::new(model.quality),

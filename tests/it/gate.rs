@@ -117,7 +117,7 @@ async fn a_pool_without_a_stage_skill_is_refused_and_the_live_controller_stays()
         "quality gate",
         "demonstration",
         "add or fix a skill",
-        "controller 1 stays live",
+        "Controller 1 stays live",
     ] {
         assert!(
             refused.error.contains(needle),

@@ -21,6 +21,10 @@ use serde::{Deserialize, Serialize};
 
 /// Most unmatched runs a report keeps (the longest first); `unmatched_runs_total` counts all.
 pub const MAX_REPORTED_RUNS: usize = 16;
+/// Most stages a report keeps (the weakest, in order); `stages_total` counts all. A stored
+/// report stays small whatever the demonstrations' rewards (a bonus every other step makes
+/// a stage of every two steps).
+pub const MAX_REPORTED_STAGES: usize = 64;
 
 /// The fit report of one controller version.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -34,8 +38,10 @@ pub struct FitQuality {
     pub epsilon_rule: String,
     pub overall: DemoQuality,
     pub demos: Vec<DemoQuality>,
-    /// Every stage of every demonstration, in order.
+    /// The stages of the demonstrations, in order: all of them, or the
+    /// [`MAX_REPORTED_STAGES`] with the least evidence.
     pub stages: Vec<StageQuality>,
+    pub stages_total: u32,
     /// Runs of consecutive steps no skill matches, longest first (at most
     /// [`MAX_REPORTED_RUNS`]).
     pub unmatched_runs: Vec<UnmatchedRun>,
@@ -325,7 +331,7 @@ pub fn report(inputs: &ReportInputs) -> FitQuality {
         decisive_agreement: fraction(decisive_agree, decisive_steps),
         leave_one_out_agreement: None,
     };
-    let stage_list = stages(rewards, demo_lengths)
+    let mut stage_list: Vec<StageQuality> = stages(rewards, demo_lengths)
         .into_iter()
         .map(|(d, first, last)| {
             let offset: usize = demo_lengths[..d].iter().sum();
@@ -341,6 +347,14 @@ pub fn report(inputs: &ReportInputs) -> FitQuality {
             }
         })
         .collect();
+    let stages_total = stage_list.len() as u32;
+    if stage_list.len() > MAX_REPORTED_STAGES {
+        let mut order: Vec<usize> = (0..stage_list.len()).collect();
+        order.sort_by(|&a, &b| stage_list[a].evidence.total_cmp(&stage_list[b].evidence));
+        let mut keep: Vec<usize> = order[..MAX_REPORTED_STAGES].to_vec();
+        keep.sort_unstable();
+        stage_list = keep.into_iter().map(|i| stage_list[i].clone()).collect();
+    }
     let total_runs = runs.len() as u32;
     runs.sort_by_key(|r: &UnmatchedRun| std::cmp::Reverse(r.last_step - r.first_step));
     runs.truncate(MAX_REPORTED_RUNS);
@@ -358,6 +372,7 @@ pub fn report(inputs: &ReportInputs) -> FitQuality {
         overall,
         demos: demos.into_iter().map(|d| d.0).collect(),
         stages: stage_list,
+        stages_total,
         unmatched_runs: runs,
         unmatched_runs_total: total_runs,
         decisive_misses: misses,
@@ -424,7 +439,7 @@ impl FitQuality {
             let mut text = format!(
                 "{} of {} stages are explained by no skill: worst is demonstration {} steps {}-{}, whose best skill {} has evidence {:.2} nats/step (threshold {:.2}) and matches {:.0}% of its steps",
                 weak.len(),
-                self.stages.len(),
+                self.stages_total,
                 s.demo_id,
                 s.first_step,
                 s.last_step,
@@ -488,6 +503,42 @@ impl FitQuality {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_report_keeps_the_weakest_stages_in_order() {
+        use super::super::evidence::RuleSource;
+        use super::super::matching::ActionMatch;
+        // 200 steps, a bonus every other step: 100 stages; evidence grows with the step.
+        let steps = 200;
+        let actions = vec![SkillAction::Discrete(0); steps];
+        let evidence = PoolEvidence {
+            steps,
+            skills: 1,
+            actions: vec![actions.clone()],
+            log_ratio: (0..steps).map(|t| t as f32).collect(),
+            distance: vec![0.0; steps],
+            rule: ActionMatch::Discrete,
+            source: RuleSource::Discrete,
+        };
+        let table = evidence.match_table(&actions);
+        let rewards: Vec<f32> = (0..steps).map(|t| (t % 2) as f32).collect();
+        let q = report(&ReportInputs {
+            evidence: &evidence,
+            table: &table,
+            demo_ids: &[9],
+            demo_lengths: &[steps],
+            rewards: &rewards,
+            demo_actions: &actions,
+            skill_names: &["only".to_string()],
+            chosen: &vec![0; steps],
+        });
+        assert_eq!(q.stages_total, 100);
+        assert_eq!(q.stages.len(), MAX_REPORTED_STAGES);
+        let firsts: Vec<u32> = q.stages.iter().map(|s| s.first_step).collect();
+        let want: Vec<u32> = (0..MAX_REPORTED_STAGES as u32).map(|k| 2 * k).collect();
+        assert_eq!(firsts, want, "the 64 weakest, in order");
+        assert_eq!(q.overall.decisive_agreement, 1.0);
+    }
 
     #[test]
     fn stages_end_at_rewards_and_demonstration_ends() {
