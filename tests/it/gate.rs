@@ -280,3 +280,37 @@ async fn a_pool_without_a_stage_skill_is_refused_and_the_live_controller_stays()
     assert_eq!(job.report, refused.report);
     server.stop().await.unwrap();
 }
+
+/// Two demonstrations, the second without a reward: the paper's `L'` fits on both, but not
+/// on the second alone, so only the first gets a leave-one-out figure (the second's fit
+/// without the first has nothing to learn from), and the fit itself succeeds.
+#[test]
+fn leave_one_out_skips_a_demonstration_whose_others_cannot_be_fitted() {
+    use firl::learn::firl::{FirlOptions, agent::fit_model};
+    use firl::policy::Skill;
+    let pool: Vec<Skill> = firl::server::builtin::BuiltinPool::UnseenCells
+        .packages()
+        .unwrap()
+        .into_iter()
+        .map(|p| Skill::new(p).unwrap())
+        .collect();
+    let refs: Vec<&Skill> = pool.iter().collect();
+    let spec = TaskSpec::open_doors(vec![Color::Red, Color::Blue, Color::Yellow]);
+    let demos = firl::demo::record_with_instructor(&spec, 2, 2_000_000_000).demonstrations;
+    let first = demos[0].steps.clone();
+    let mut second = demos[1].steps.clone();
+    second.iter_mut().for_each(|s| s.reward = 0.0);
+    let model = fit_model(&refs, &[&first, &second], &FirlOptions::default()).unwrap();
+    let q = &model.quality;
+    assert_eq!(q.demos.len(), 2);
+    assert!(
+        q.demos[0].leave_one_out_agreement.is_none(),
+        "{:?}",
+        q.demos
+    );
+    let second_loo = q.demos[1]
+        .leave_one_out_agreement
+        .expect("fitted on the first");
+    assert!((0.0..=1.0).contains(&second_loo));
+    assert_eq!(q.leave_one_out_agreement, Some(second_loo));
+}

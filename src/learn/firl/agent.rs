@@ -3,7 +3,7 @@
 
 use super::controller::{Controller, ControllerConfig, FrozenController, Selection};
 use super::evidence::{PoolEvidence, StageSpan};
-use super::fit::{FitConfig, FitData, FitReport, fit_controller};
+use super::fit::{FitConfig, FitData, FitError, FitReport, fit_controller};
 use super::loss::StepWeighting;
 use super::matching::MatchTable;
 use super::quality::{self, FitQuality, ReportInputs};
@@ -313,19 +313,28 @@ pub fn fit_model_for(
                 }
             }
             let rest_table = matches.select_steps(&rows);
-            let without = fit_on_table(rest_table, &rest, opts, on_epoch)?;
+            let offset = start;
+            start += lengths[held];
+            // The others alone may have nothing to fit on (no reward for L'): that
+            // demonstration then has no leave-one-out figure, and the fit goes on.
+            let without = match fit_on_table(rest_table, &rest, opts, on_epoch) {
+                Ok(m) => m,
+                Err(e) if e.downcast_ref::<FitError>() == Some(&FitError::Cancelled) => {
+                    return Err(e);
+                }
+                Err(_) => continue,
+            };
             let picks = without.greedy_choices(&demos[held..=held]);
             let hits = picks
                 .iter()
                 .enumerate()
-                .filter(|&(t, &i)| matches.is_match(start + t, i))
+                .filter(|&(t, &i)| matches.is_match(offset + t, i))
                 .count();
             quality.demos[held].leave_one_out_agreement =
                 Some(hits as f64 / lengths[held].max(1) as f64);
             (agree, total) = (agree + hits, total + lengths[held]);
-            start += lengths[held];
         }
-        quality.leave_one_out_agreement = Some(agree as f64 / total.max(1) as f64);
+        quality.leave_one_out_agreement = (total > 0).then(|| agree as f64 / total as f64);
         quality.overall.leave_one_out_agreement = quality.leave_one_out_agreement;
     }
     model.quality = quality;
