@@ -95,7 +95,8 @@ pub struct CreateArgs {
     #[arg(long, value_enum)]
     pub action_match: Option<MatchJson>,
     /// Quality gate: every stage needs a skill explaining its actions by at least this many
-    /// nats per step over a random policy [server default: -1].
+    /// nats per step over a random policy (discrete skills) or the pool's average skill
+    /// (continuous ones) [server default: -1].
     #[arg(long)]
     pub min_stage_evidence: Option<f64>,
     /// Quality gate: fraction of demonstration steps some skill must match [server default: 0.5].

@@ -6,13 +6,14 @@
 //! reward of its demonstration (with sparse rewards, the rewarded steps; with a constant
 //! reward every step, none; with a step cost and a bonus, the bonuses). A *stage* is a run of
 //! steps that ends at a decisive step or at the demonstration's end: in the door tasks, the
-//! walk to one door and its toggle, i.e. one value of the door flags the controller reads. A good pool has, for every stage,
-//! one skill that explains the stage's actions: its *stage evidence* is the mean per-step
-//! log-likelihood ratio of the demonstrated actions under that skill against a policy acting
-//! uniformly at random ([`super::evidence`]). Argmax agreement alone does not separate a
-//! complete pool from one missing a stage's skill (a demonstrator often takes another of
-//! several equally short paths, which a skill still finds likely; a wrong skill that happens
-//! to walk the same corridor is confident elsewhere), the likelihood does.
+//! walk to one door and its toggle, i.e. one value of the door flags the controller reads.
+//! A good pool has, for every stage, one skill that explains the stage's actions: its *stage
+//! evidence* is the mean per-step log-likelihood ratio of the demonstrated actions under that
+//! skill ([`super::evidence`]), and the controller runs a skill that takes the decisive
+//! action. Argmax agreement alone does not separate a complete pool from one missing a
+//! stage's skill (a demonstrator often takes another of several equally short paths; a wrong
+//! skill may walk the same corridor): in `firl gate-check` the decisive-step check refuses
+//! every pool with a gap, and the evidence check names the stages the skills contradict.
 
 use super::evidence::{PoolEvidence, RuleSource};
 use super::matching::MatchTable;
@@ -113,8 +114,9 @@ pub struct GateVerdict {
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct GateThresholds {
-    /// Every stage's best skill must explain its actions at least this much better than a
-    /// uniformly random policy (nats per step).
+    /// Every stage's best skill must explain its actions at least this much better than the
+    /// baseline (a uniformly random policy for discrete skills, the pool's average skill for
+    /// continuous ones; nats per step).
     pub min_stage_evidence: f64,
     /// Fraction of all steps some skill must match.
     pub min_coverage: f64,
@@ -136,9 +138,9 @@ impl Default for GateThresholds {
 }
 
 /// A stage is refused when even its best skill finds the demonstrated actions less likely
-/// than a random policy would by a factor e per step: the skills contradict the stage. (An
-/// honest demonstrator who takes another of several equally short paths costs a good skill
-/// some evidence, so 0, "no better than random", refuses honest stages: `firl gate-check`.)
+/// than the baseline does by a factor e per step: the skills contradict the stage. (Below 0,
+/// "no better than the baseline", because a demonstrator who takes other equally short paths
+/// than a skill costs it evidence; honest stages in `firl gate-check` reach 0.10 or more.)
 pub const DEFAULT_MIN_STAGE_EVIDENCE: f64 = -1.0;
 pub const DEFAULT_MIN_COVERAGE: f64 = 0.5;
 pub const DEFAULT_MIN_DECISIVE_AGREEMENT: f64 = 1.0;
