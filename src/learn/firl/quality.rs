@@ -252,7 +252,6 @@ pub fn report(inputs: &ReportInputs) -> FitQuality {
         chosen,
     } = inputs;
     let k = table.skills;
-    let covered = |t: usize| (0..k).any(|i| table.is_match(t, i));
     let decisive = decisive(rewards, demo_lengths);
     let mut demos = Vec::new();
     let mut runs = Vec::new();
@@ -288,7 +287,7 @@ pub fn report(inputs: &ReportInputs) -> FitQuality {
                     ));
                 }
             }
-            match (covered(t), run_start) {
+            match (matches > 0, run_start) {
                 (false, None) => run_start = Some(t),
                 (true, Some(s)) => {
                     runs.push(unmatched_run(
