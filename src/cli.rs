@@ -16,6 +16,7 @@ pub mod fit;
 pub mod output;
 pub mod remote;
 pub mod report;
+pub mod rollout;
 pub mod skill;
 pub mod task;
 pub mod task_spec;

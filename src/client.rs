@@ -232,6 +232,7 @@ pub async fn quickstart(
         }),
         fit: None,
         auto_refit: true,
+        rollout: None,
     };
     match client
         .tasks

@@ -39,6 +39,10 @@ pub struct ActArgs {
     /// The action executed after the previous step, when it was not the one returned.
     #[arg(long, requires = "session_state")]
     pub executed_action: Option<u32>,
+    /// The episode this step belongs to: during a canary rollout it picks the version (the
+    /// same id always gets the same one). Report how it ended with `firl task report-episode`.
+    #[arg(long)]
+    pub episode_id: Option<String>,
     #[command(flatten)]
     pub remote: RemoteArgs,
 }
@@ -194,6 +198,7 @@ pub fn run(args: ActArgs) -> Result<()> {
                 session_state: args.session_state.clone().map_or_else(Vec::new, |s| s.0),
                 grid_size: args.grid_size,
                 executed_action: args.executed_action,
+                episode_id: args.episode_id.clone().unwrap_or_default(),
             }),
         )
         .await?;

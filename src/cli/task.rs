@@ -1,8 +1,10 @@
-//! `firl task create|show|list|pool`: tasks over gRPC.
+//! `firl task create|show|list|pool`: tasks over gRPC (outcomes and rollout commands in
+//! [`super::rollout`]).
 
 use super::output::{Printer, call, fields_table, or_dash, rows_table, time};
 use super::remote::{RemoteArgs, block_on, read_input, usage};
 use super::report::report_fields;
+use super::rollout::{DecisionView, RolloutCommand, RolloutFlags, StatsView};
 pub use super::task_spec::{
     FitJson, GateJson, InputJson, LossJson, MatchJson, SkillRefView, TaskSpecView, parse_skill_ref,
     skill_ref_view,
@@ -18,7 +20,7 @@ use std::path::PathBuf;
 pub enum TaskCommand {
     /// Create a task: its pool of skills, what the controller reads, fit options, auto_refit
     /// (flags, or a JSON task spec file).
-    Create(CreateArgs),
+    Create(Box<CreateArgs>),
     /// One task, with its current controller.
     Show {
         name: String,
@@ -46,6 +48,8 @@ pub enum TaskCommand {
         #[command(flatten)]
         remote: RemoteArgs,
     },
+    #[command(flatten)]
+    Rollout(RolloutCommand),
 }
 
 #[derive(Args, Debug)]
@@ -54,7 +58,7 @@ pub struct CreateArgs {
     #[arg(required_unless_present = "spec")]
     pub name: Option<String>,
     /// A JSON task spec file (the `spec` of `firl task show --json`; `-` reads stdin).
-    #[arg(long, conflicts_with_all = ["pool", "description", "input", "features", "max_features", "loss", "hidden", "learning_rate", "max_epochs", "fit_seed", "action_epsilon", "action_match", "min_stage_evidence", "min_coverage", "min_decisive_agreement", "min_agreement", "auto_refit"])]
+    #[arg(long, conflicts_with_all = ["pool", "description", "input", "features", "max_features", "loss", "hidden", "learning_rate", "max_epochs", "fit_seed", "action_epsilon", "action_match", "min_stage_evidence", "min_coverage", "min_decisive_agreement", "min_agreement", "auto_refit", "mode", "canary_share", "min_episodes", "max_episodes", "margin"])]
     pub spec: Option<PathBuf>,
     /// The pool: skills NAME (following the latest version) or NAME@N (pinned to version N)
     /// [default: the six built-in skills open-red … open-grey, following the latest].
@@ -115,6 +119,8 @@ pub struct CreateArgs {
     #[arg(long)]
     pub auto_refit: bool,
     #[command(flatten)]
+    pub rollout: RolloutFlags,
+    #[command(flatten)]
     pub remote: RemoteArgs,
 }
 
@@ -139,6 +145,11 @@ pub struct TaskView {
     pub created: Option<String>,
     pub updated: Option<String>,
     pub notices: Vec<String>,
+    /// The controller being rolled out beside the live one (0: none).
+    pub candidate_version: u32,
+    pub rejected_versions: Vec<u32>,
+    /// The latest rollout decisions, oldest first.
+    pub decisions: Vec<DecisionView>,
     pub controller: Option<ControllerView>,
 }
 
@@ -155,6 +166,9 @@ pub struct ControllerView {
     pub created: Option<String>,
     /// The fit report (null for controllers fitted before firl kept reports).
     pub report: Option<FitQuality>,
+    /// "live", "candidate", "rejected" or "retired".
+    pub role: String,
+    pub outcomes: StatsView,
 }
 
 impl From<pb::Controller> for ControllerView {
@@ -169,6 +183,8 @@ impl From<pb::Controller> for ControllerView {
             job_id: c.job_id,
             created: time(c.created.as_ref()),
             report: c.report.map(FitQuality::from),
+            role: c.role,
+            outcomes: c.outcomes.unwrap_or_default().into(),
         }
     }
 }
@@ -181,6 +197,9 @@ impl From<pb::Task> for TaskView {
             created: time(t.created.as_ref()),
             updated: time(t.updated.as_ref()),
             notices: t.notices,
+            candidate_version: t.candidate_version,
+            rejected_versions: t.rejected_versions,
+            decisions: t.decisions.into_iter().map(DecisionView::from).collect(),
             controller: None,
         }
     }
@@ -249,8 +268,15 @@ fn task_table(t: &TaskView) -> comfy_table::Table {
             ),
         ),
         ("auto-refit", t.spec.auto_refit.to_string()),
+        ("rollout", rollout_text(&t.spec.rollout)),
         ("controller", t.controller_version.to_string()),
     ];
+    if t.candidate_version > 0 {
+        fields.push(("candidate", t.candidate_version.to_string()));
+    }
+    if !t.rejected_versions.is_empty() {
+        fields.push(("rejected", joined(&t.rejected_versions)));
+    }
     if let Some(c) = &t.controller {
         fields.push((
             "fitted",
@@ -266,6 +292,20 @@ fn task_table(t: &TaskView) -> comfy_table::Table {
         if let Some(r) = &c.report {
             fields.extend(report_fields(r));
         }
+        fields.push(("outcomes", c.outcomes.text()));
+    }
+    for d in &t.decisions {
+        fields.push((
+            "decision",
+            format!(
+                "{} {} controller {} by {}: {}",
+                or_dash(d.at.clone()),
+                d.kind,
+                d.version,
+                d.by,
+                d.reason
+            ),
+        ));
     }
     fields.push(("updated", or_dash(t.updated.clone())));
     for n in &t.notices {
@@ -324,7 +364,29 @@ fn create_spec(args: &CreateArgs) -> Result<TaskSpecView> {
             },
         },
         auto_refit: args.auto_refit,
+        rollout: args.rollout.policy(),
     })
+}
+
+fn rollout_text(r: &super::task_spec::RolloutJson) -> String {
+    use super::task_spec::RolloutModeJson;
+    let or = |v: Option<String>| v.unwrap_or_else(|| "default".into());
+    match r.mode {
+        RolloutModeJson::Immediate => "immediate".into(),
+        RolloutModeJson::Shadow => "shadow (an operator promotes)".into(),
+        RolloutModeJson::Canary => format!(
+            "canary: share {}, at least {} episodes each, budget {}, margin {}",
+            or(r.canary_share.map(|v| v.to_string())),
+            or(r.min_episodes.map(|v| v.to_string())),
+            or(r.max_episodes.map(|v| v.to_string())),
+            or(r.margin.map(|v| v.to_string())),
+        ),
+    }
+}
+
+/// Prints a task a rollout command returned.
+pub fn show_task(remote: &RemoteArgs, t: pb::Task) -> Result<()> {
+    remote.printer().show(&TaskView::from(t), task_table)
 }
 
 pub fn run(cmd: TaskCommand) -> Result<()> {
@@ -340,10 +402,9 @@ pub fn run(cmd: TaskCommand) -> Result<()> {
                     }),
                 )
                 .await?;
-                args.remote
-                    .printer()
-                    .show(&TaskView::from(task), task_table)
+                show_task(&args.remote, task)
             }
+            TaskCommand::Rollout(cmd) => super::rollout::run(cmd).await,
             TaskCommand::Show { name, remote } => {
                 let mut client = remote.client().await?;
                 let view = task_with_controller(&mut client, &name).await?;

@@ -79,6 +79,64 @@ pub struct TaskSpecView {
     pub fit: FitJson,
     #[serde(default)]
     pub auto_refit: bool,
+    #[serde(default)]
+    pub rollout: RolloutJson,
+}
+
+/// How new controller versions go live; absent fields: the server's defaults.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct RolloutJson {
+    pub mode: RolloutModeJson,
+    pub canary_share: Option<f64>,
+    pub min_episodes: Option<u32>,
+    pub max_episodes: Option<u32>,
+    pub margin: Option<f64>,
+}
+
+#[derive(Serialize, Deserialize, ValueEnum, Clone, Copy, Debug, PartialEq, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum RolloutModeJson {
+    /// Every fitted controller that passes the gate goes live at once.
+    #[default]
+    Immediate,
+    /// A share of new episodes acts with the candidate; the canary rule promotes or rolls it
+    /// back from reported outcomes.
+    Canary,
+    /// The candidate decides beside the live version on live steps; an operator promotes it.
+    Shadow,
+}
+
+impl From<&RolloutJson> for pb::RolloutPolicy {
+    fn from(r: &RolloutJson) -> pb::RolloutPolicy {
+        pb::RolloutPolicy {
+            mode: match r.mode {
+                RolloutModeJson::Immediate => pb::RolloutMode::Immediate,
+                RolloutModeJson::Canary => pb::RolloutMode::Canary,
+                RolloutModeJson::Shadow => pb::RolloutMode::Shadow,
+            } as i32,
+            canary_share: r.canary_share,
+            min_episodes: r.min_episodes,
+            max_episodes: r.max_episodes,
+            margin: r.margin,
+        }
+    }
+}
+
+impl From<pb::RolloutPolicy> for RolloutJson {
+    fn from(r: pb::RolloutPolicy) -> RolloutJson {
+        RolloutJson {
+            mode: match pb::RolloutMode::try_from(r.mode) {
+                Ok(pb::RolloutMode::Canary) => RolloutModeJson::Canary,
+                Ok(pb::RolloutMode::Shadow) => RolloutModeJson::Shadow,
+                _ => RolloutModeJson::Immediate,
+            },
+            canary_share: r.canary_share,
+            min_episodes: r.min_episodes,
+            max_episodes: r.max_episodes,
+            margin: r.margin,
+        }
+    }
 }
 
 /// `"minimal"`, `"full"`, `{"features": [names]}` or `{"automatic": max_features}`.
@@ -189,6 +247,7 @@ impl From<&TaskSpecView> for pb::TaskSpec {
                 }),
             }),
             auto_refit: s.auto_refit,
+            rollout: Some(pb::RolloutPolicy::from(&s.rollout)),
         }
     }
 }
@@ -203,6 +262,7 @@ impl From<pb::TaskSpec> for TaskSpecView {
             observation,
             fit,
             auto_refit,
+            rollout,
         } = s;
         let fit = fit.unwrap_or_default();
         TaskSpecView {
@@ -243,6 +303,7 @@ impl From<pb::TaskSpec> for TaskSpecView {
                     .unwrap_or_default(),
             },
             auto_refit,
+            rollout: rollout.map(RolloutJson::from).unwrap_or_default(),
         }
     }
 }
@@ -271,7 +332,7 @@ mod tests {
     fn a_spec_file_round_trips_through_the_wire_form() {
         let text = r#"{"name": "doors", "pool": ["open-red", "open-blue@2", {"name": "open-yellow"}],
             "input": {"features": ["door_open.red"]}, "fit": {"loss": "plain", "max_epochs": 300},
-            "auto_refit": true}"#;
+            "auto_refit": true, "rollout": {"mode": "canary", "min_episodes": 20}}"#;
         let spec: TaskSpecView = serde_json::from_str(text).unwrap();
         assert_eq!(spec.pool[1], parse_skill_ref("open-blue@2").unwrap());
         let back = TaskSpecView::from(pb::TaskSpec::from(&spec));

@@ -265,6 +265,7 @@ async fn stream_episode<S>(
             episode_start: first,
             grid_size: if first { grid_size } else { 0 },
             executed_action: None,
+            ..Default::default()
         })
         .await
         .context("the ActStream session closed")?;

@@ -21,7 +21,7 @@ use tonic::codegen::http;
 /// What a token may do; each role may do everything the roles below it may.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Role {
-    /// Reads (Get/List/Watch), acting (Act, ActBatch, ActStream) and Ping.
+    /// Reads (Get/List/Watch), acting (Act, ActBatch, ActStream, ReportEpisode) and Ping.
     Reader,
     /// A reader that also teaches: tasks, demonstrations, fits.
     Instructor,
@@ -52,7 +52,7 @@ impl std::fmt::Display for Role {
 }
 
 /// Every firl.v1 RPC by its full path, with the least role that may call it.
-pub const METHOD_ROLES: [(&str, Role); 22] = {
+pub const METHOD_ROLES: [(&str, Role); 27] = {
     use Role::{Instructor, Operator, Reader};
     [
         ("/firl.v1.Skills/PutSkill", Operator),
@@ -65,6 +65,10 @@ pub const METHOD_ROLES: [(&str, Role); 22] = {
         ("/firl.v1.Tasks/ListTasks", Reader),
         ("/firl.v1.Tasks/UpdatePool", Instructor),
         ("/firl.v1.Tasks/GetController", Reader),
+        ("/firl.v1.Tasks/PromoteController", Instructor),
+        ("/firl.v1.Tasks/RollbackController", Instructor),
+        ("/firl.v1.Tasks/SetRollout", Instructor),
+        ("/firl.v1.Tasks/GetTaskStats", Reader),
         ("/firl.v1.Demonstrations/UploadDemonstration", Instructor),
         ("/firl.v1.Demonstrations/ListDemonstrations", Reader),
         ("/firl.v1.Demonstrations/DeleteDemonstration", Instructor),
@@ -76,6 +80,7 @@ pub const METHOD_ROLES: [(&str, Role); 22] = {
         ("/firl.v1.Acting/Act", Reader),
         ("/firl.v1.Acting/ActBatch", Reader),
         ("/firl.v1.Acting/ActStream", Reader),
+        ("/firl.v1.Acting/ReportEpisode", Reader),
         ("/firl.v1.Acting/Ping", Reader),
     ]
 };

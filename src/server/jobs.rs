@@ -246,7 +246,7 @@ impl Jobs {
         match result {
             Ok(FitOutcome::Stored(controller)) => {
                 self.lib
-                    .set_current_controller(&job.task, controller.version)
+                    .controller_fitted(&job.task, controller.version)
                     .await?;
                 job.state = JobStateRecord::Succeeded;
                 job.controller_version = controller.version;

@@ -151,6 +151,10 @@ pub async fn serve_then_shut_down<E: std::error::Error + Send + Sync + 'static>(
     tokio::join!(fits, drain);
     // Whatever ended early, nothing may wait past the deadline for more.
     parts.tree.enter(Phase::Closing);
+    // Shadow agreement counted in memory since the last report is stored with the rest.
+    if let Err(e) = parts.lib.flush_shadow().await {
+        tracing::warn!(error = %e, "storing the pending shadow agreement failed");
+    }
     parts.lib.store.durable().await?;
     tracing::info!(took = ?started.elapsed(), "stopped");
     Ok(())

@@ -130,24 +130,12 @@ impl Library {
         })
     }
 
-    /// A controller ready to act: version 0 is the task's current one. Resolved from memory
+    /// A controller ready to act: version 0 is the task's live one. Resolved from memory
     /// when cached (no record is read or decoded per request); controller versions are
-    /// immutable, and the current one is forgotten whenever it changes.
+    /// immutable, and a task's routing is forgotten whenever it changes.
     pub fn live_controller(&self, task: &str, version: u32) -> ServiceResult<Arc<LiveController>> {
         if version == 0 {
-            let generation = {
-                let current = self.current.read().expect("lock");
-                if let Some(live) = current.by_task.get(task) {
-                    return Ok(live.clone());
-                }
-                current.generation
-            };
-            let live = self.load_controller(task, 0)?;
-            let mut current = self.current.write().expect("lock");
-            if current.generation == generation {
-                current.by_task.insert(task.to_string(), live.clone());
-            }
-            return Ok(live);
+            return Ok(self.routing(task)?.live.clone());
         }
         if let Some(c) = self
             .controllers
@@ -162,7 +150,11 @@ impl Library {
 
     /// Reads a controller's record (0: the current one) and loads it with its pool (cached
     /// by version).
-    fn load_controller(&self, task: &str, version: u32) -> ServiceResult<Arc<LiveController>> {
+    pub(super) fn load_controller(
+        &self,
+        task: &str,
+        version: u32,
+    ) -> ServiceResult<Arc<LiveController>> {
         let record = self.controller_record(task, version)?;
         let key = (task.to_string(), record.version);
         if let Some(c) = self.controllers.read().expect("lock").get(&key) {

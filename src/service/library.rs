@@ -40,7 +40,7 @@ impl Default for Limits {
 /// (checked under the write lock), so a controller replaced meanwhile is never cached.
 #[derive(Default)]
 pub(super) struct CurrentControllers {
-    pub(super) by_task: HashMap<String, Arc<LiveController>>,
+    pub(super) by_task: HashMap<String, Arc<super::routing::TaskRouting>>,
     pub(super) generation: u64,
 }
 
@@ -53,6 +53,10 @@ pub struct Library {
     pub(super) current: RwLock<CurrentControllers>,
     /// Serialises read-modify-write of task records.
     pub(super) task_lock: Mutex<()>,
+    /// Shadow candidates' agreement not yet stored, by (task, candidate version): (live
+    /// steps compared, steps agreed). Stored with the task's next episode report, rollout
+    /// decision or at shutdown.
+    pub(super) shadow: Mutex<HashMap<(String, u32), (u64, u64)>>,
 }
 
 impl Library {
@@ -64,6 +68,7 @@ impl Library {
             controllers: RwLock::default(),
             current: RwLock::default(),
             task_lock: Mutex::new(()),
+            shadow: Mutex::default(),
         }
     }
 }

@@ -3,6 +3,8 @@
 //! frozen, versioned types (`crate::store::records`) and converts them to and from these, so a
 //! change here is a compile error there until the stored form decides what to do with it.
 
+pub use super::outcomes::OutcomeCounts;
+pub use super::rollout::{RolloutPolicy, RolloutState};
 use crate::demo::DemoStep;
 use crate::learn::firl::{ControllerInput, FirlOptions, FitQuality, InputChoice};
 use crate::policy::skill::{ActionSpec, ObservationSpec};
@@ -62,6 +64,18 @@ pub struct TaskRecord {
     /// What the service changed on its own and why (e.g. a pool entry pinned before a
     /// breaking skill version), oldest first.
     pub notices: Vec<String>,
+    /// How new controller versions go live.
+    pub rollout: RolloutPolicy,
+    /// The candidate, rejected versions and decisions of that rollout.
+    pub rollout_state: RolloutState,
+}
+
+/// One controller version's episode outcomes (`outcomes` tree).
+#[derive(Clone, Debug, PartialEq)]
+pub struct OutcomeRecord {
+    pub task: String,
+    pub version: u32,
+    pub counts: OutcomeCounts,
 }
 
 #[derive(Clone, Debug, PartialEq)]

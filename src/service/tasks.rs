@@ -124,22 +124,6 @@ impl Library {
         Ok(task)
     }
 
-    /// Makes `version` the task's current controller.
-    pub async fn set_current_controller(&self, name: &str, version: u32) -> ServiceResult<()> {
-        {
-            let _g = self.task_lock.lock().expect("lock");
-            let mut task = self.task(name)?;
-            if version > task.controller_version {
-                task.controller_version = version;
-                task.updated_ms = now_ms();
-                self.store.put_task(&task)?;
-            }
-        }
-        self.store.durable().await?;
-        self.forget_current(Some(name));
-        Ok(())
-    }
-
     /// Drops cached current controllers (one task's, or all), after the change is stored.
     pub(super) fn forget_current(&self, task: Option<&str>) {
         let mut current = self.current.write().expect("lock");

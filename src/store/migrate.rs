@@ -9,6 +9,8 @@ use anyhow::{Context, Result, bail};
 mod m0001;
 #[path = "../../migrations/m0002_weights_to_blobs.rs"]
 mod m0002;
+#[path = "../../migrations/m0003_outcomes.rs"]
+mod m0003;
 
 /// One schema step: applying it to a database at schema `number - 1` makes it `number`.
 pub struct Migration {
@@ -28,6 +30,11 @@ pub const MIGRATIONS: &[Migration] = &[
         number: 2,
         description: m0002::DESCRIPTION,
         apply: m0002::apply,
+    },
+    Migration {
+        number: 3,
+        description: m0003::DESCRIPTION,
+        apply: |db, _| Ok(m0003::apply(db)?),
     },
 ];
 

@@ -6,8 +6,10 @@
 //! and return the service's records; the trees stay private. Trees: `skills` (name → head),
 //! `versions` (name 0x00 version:u32 BE → skill version), `tasks` (name → task), `demos`
 //! (task 0x00 id:u64 BE → demonstration), `controllers` (task 0x00 version:u32 BE →
-//! controller), `jobs` (id:u64 BE → job), `meta` (schema version, id counters). Every record
-//! is JSON with a `v` format marker, decoded through the frozen types of [`records`].
+//! controller), `jobs` (id:u64 BE → job), `outcomes` (task 0x00 version:u32 BE → episode
+//! counts), `meta` (schema version, id counters). Every record is JSON with a `v` format
+//! marker, decoded through the frozen types of [`records`]. Two index trees remember recent
+//! episode ids (`outcomes.rs`).
 //!
 //! Durability: the mutating operations write; callers acknowledge a mutation only after
 //! [`Store::durable`] (`flush_async`) completed, so an acknowledged write survives a crash.
@@ -18,6 +20,7 @@ mod demos;
 mod fits;
 pub mod keys;
 pub mod migrate;
+mod outcomes;
 pub mod raw;
 pub mod records;
 mod skills;
@@ -49,6 +52,9 @@ struct Trees {
     demos: sled::Tree,
     controllers: sled::Tree,
     jobs: sled::Tree,
+    outcomes: sled::Tree,
+    episode_ids: sled::Tree,
+    episode_log: sled::Tree,
     meta: sled::Tree,
 }
 
@@ -129,6 +135,9 @@ impl Store {
                 demos: tree(Kind::Demo.tree())?,
                 controllers: tree(Kind::Controller.tree())?,
                 jobs: tree(Kind::Job.tree())?,
+                outcomes: tree(Kind::Outcome.tree())?,
+                episode_ids: tree("episode_ids")?,
+                episode_log: tree("episode_log")?,
                 meta: tree("meta")?,
             },
             blobs,
@@ -163,6 +172,7 @@ impl Store {
             Kind::Demo => &self.trees.demos,
             Kind::Controller => &self.trees.controllers,
             Kind::Job => &self.trees.jobs,
+            Kind::Outcome => &self.trees.outcomes,
         }
     }
 

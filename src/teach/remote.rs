@@ -78,6 +78,7 @@ impl Remote {
                 }),
                 fit: None,
                 auto_refit: false,
+                rollout: None,
             };
             match client
                 .tasks

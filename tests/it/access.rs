@@ -109,6 +109,26 @@ async fn call(c: &mut Client, method: &str) -> Code {
             .get_controller(pb::GetControllerRequest::default())
             .await
             .map(drop),
+        "/firl.v1.Tasks/PromoteController" => c
+            .tasks
+            .promote_controller(pb::PromoteControllerRequest::default())
+            .await
+            .map(drop),
+        "/firl.v1.Tasks/RollbackController" => c
+            .tasks
+            .rollback_controller(pb::RollbackControllerRequest::default())
+            .await
+            .map(drop),
+        "/firl.v1.Tasks/SetRollout" => c
+            .tasks
+            .set_rollout(pb::SetRolloutRequest::default())
+            .await
+            .map(drop),
+        "/firl.v1.Tasks/GetTaskStats" => c
+            .tasks
+            .get_task_stats(pb::GetTaskStatsRequest::default())
+            .await
+            .map(drop),
         "/firl.v1.Demonstrations/UploadDemonstration" => c
             .demos
             .upload_demonstration(iter([pb::UploadDemonstrationRequest::default()]))
@@ -154,6 +174,11 @@ async fn call(c: &mut Client, method: &str) -> Code {
         "/firl.v1.Acting/ActStream" => c
             .acting
             .act_stream(iter([pb::ActStreamRequest::default()]))
+            .await
+            .map(drop),
+        "/firl.v1.Acting/ReportEpisode" => c
+            .acting
+            .report_episode(pb::ReportEpisodeRequest::default())
             .await
             .map(drop),
         "/firl.v1.Acting/Ping" => c.acting.ping(pb::PingRequest {}).await.map(drop),

@@ -109,6 +109,7 @@ async fn buttons_world_is_taught_from_one_demo_and_played_through_act_stream() {
             ..Default::default()
         }),
         auto_refit: false,
+        rollout: None,
     };
     // An indicator the proto does not define is refused, naming the field, and no task is
     // stored.

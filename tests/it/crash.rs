@@ -240,6 +240,7 @@ async fn client_loop(
                     }),
                     fit: None,
                     auto_refit: false,
+                    rollout: None,
                 };
                 client
                     .tasks

@@ -26,6 +26,7 @@ fn feature_task(name: &str) -> pb::TaskSpec {
         }),
         fit: None,
         auto_refit: false,
+        rollout: None,
     }
 }
 

@@ -104,6 +104,8 @@ fn skills_tasks_demos_fit_act_and_restart() {
             created_ms: now_ms(),
             updated_ms: now_ms(),
             notices: Vec::new(),
+            rollout: Default::default(),
+            rollout_state: Default::default(),
         };
         block(lib.create_task(task.clone())).unwrap();
         assert!(matches!(
@@ -143,7 +145,7 @@ fn skills_tasks_demos_fit_act_and_restart() {
                 version: 2
             }
         );
-        block(lib.set_current_controller("red-door", record.version)).unwrap();
+        block(lib.controller_fitted("red-door", record.version)).unwrap();
         let live = lib.live_controller("red-door", 0).unwrap();
         // Play episodes through the controller: it must pick the red skill and succeed.
         let mut successes = 0;

@@ -55,6 +55,7 @@ fn task_spec(name: &str, skill: &str) -> pb::TaskSpec {
         }),
         fit: None,
         auto_refit: false,
+        rollout: None,
     }
 }
 

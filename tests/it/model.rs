@@ -293,6 +293,8 @@ fn run(ops: &[Op]) -> Result<(), TestCaseError> {
                     created_ms: now_ms(),
                     updated_ms: now_ms(),
                     notices: Vec::new(),
+                    rollout: Default::default(),
+                    rollout_state: Default::default(),
                 };
                 let got = outcome(block(lib.create_task(record)), |t| t.pool);
                 let want = match model.pool_resolves(&pool) {

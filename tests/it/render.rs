@@ -284,6 +284,7 @@ async fn a_fitted_buttons_agent_is_drawn_through_a_real_server() {
             ..Default::default()
         }),
         auto_refit: false,
+        rollout: None,
     };
     client
         .tasks

@@ -316,6 +316,7 @@ async fn sb3_skills_serve_sb3_actions_through_the_server() {
                         ..Default::default()
                     }),
                     auto_refit: false,
+                    rollout: None,
                 }),
             })
             .await

@@ -58,6 +58,7 @@ pub(super) async fn slow_task(client: &mut Client) {
             ..Default::default()
         }),
         auto_refit: false,
+        rollout: None,
     };
     client
         .tasks

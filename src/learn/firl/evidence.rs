@@ -335,7 +335,7 @@ pub fn chi_square_quantile(dims: usize, p: f64) -> f32 {
 }
 
 /// Acklam's rational approximation of the standard normal quantile (|error| < 1.2e-9).
-fn standard_normal_quantile(p: f64) -> f64 {
+pub fn standard_normal_quantile(p: f64) -> f64 {
     const A: [f64; 6] = [
         -3.969_683_028_665_376e1,
         2.209_460_984_245_205e2,

@@ -4,6 +4,8 @@ use super::*;
 use crate::env::OBS_LEN;
 use crate::policy::SkillAction;
 use crate::service::session::EpisodeRecord;
+use std::sync::OnceLock;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 /// One ActStream session: the task, the controller of the current episode, and the
 /// episode's record when the controller's skills read one.
@@ -11,6 +13,68 @@ struct Session {
     task: String,
     live: Arc<LiveController>,
     record: Option<EpisodeRecord>,
+    /// The session's number on this server and its episodes so far.
+    number: u64,
+    episodes: u64,
+    /// The client's id for the current episode (empty: none given).
+    episode_id: String,
+    /// Whether the current episode was closed by an episode_end message.
+    ended: bool,
+}
+
+/// What picks a new episode's version in a canary rollout: the client's episode id, else
+/// the session's own numbering.
+fn routing_key(number: u64, episodes: u64, client_id: &str) -> String {
+    if client_id.is_empty() {
+        format!("stream-{number}-episode-{episodes}")
+    } else {
+        client_id.to_string()
+    }
+}
+
+impl Session {
+    /// The id an episode_end is counted under: the one given, else the episode's, else one
+    /// unique to this server process (so a restart never makes a new episode look like a
+    /// retry).
+    fn report_id(&self, given: &str) -> Result<String, Status> {
+        if !given.is_empty() && !self.episode_id.is_empty() && given != self.episode_id {
+            return Err(err(invalid(format!(
+                "episode_end.episode_id: {} differs from the episode's id {} given at its start",
+                shown(given),
+                shown(&self.episode_id)
+            ))));
+        }
+        Ok(if !given.is_empty() {
+            given.to_string()
+        } else if !self.episode_id.is_empty() {
+            self.episode_id.clone()
+        } else {
+            format!(
+                "server-{}-stream-{}-episode-{}",
+                boot_id(),
+                self.number,
+                self.episodes
+            )
+        })
+    }
+}
+
+/// ActStream sessions opened by this process.
+static STREAM_SESSIONS: AtomicU64 = AtomicU64::new(0);
+
+/// A random id for this server process, in the ids of episodes clients did not name.
+fn boot_id() -> &'static str {
+    static BOOT: OnceLock<String> = OnceLock::new();
+    BOOT.get_or_init(|| {
+        let mut bytes = [0u8; 8];
+        if getrandom::fill(&mut bytes).is_err() {
+            let t = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .unwrap_or_default();
+            bytes = (t.as_nanos() as u64 ^ u64::from(std::process::id())).to_be_bytes();
+        }
+        bytes.iter().map(|b| format!("{b:02x}")).collect()
+    })
 }
 
 /// Decodes one step by what the controller's skills read; with the episode's `record`, an
@@ -93,6 +157,7 @@ fn responses(live: &LiveController, decisions: Vec<Decision>) -> Vec<pb::ActResp
                 weights: d.weights,
                 controller_version: live.record.version,
                 session_state: Vec::new(),
+                episode_recorded: false,
             }
         })
         .collect()
@@ -106,11 +171,12 @@ impl Api {
     ) -> Result<Vec<pb::ActResponse>, Status> {
         let _slot = self.act_slots.acquire().await?;
         if inputs.len() <= INLINE_ACT_BATCH {
-            let decisions = live.decide(&inputs).map_err(err)?;
+            let decisions = self.lib.decide(&live, &inputs).map_err(err)?;
             return Ok(responses(&live, decisions));
         }
+        let lib = self.lib.clone();
         tokio::task::spawn_blocking(move || {
-            let decisions = live.decide(&inputs)?;
+            let decisions = lib.decide(&live, &inputs)?;
             Ok::<_, ServiceError>(responses(&live, decisions))
         })
         .await
@@ -122,6 +188,52 @@ impl Api {
         let lib = self.lib.clone();
         lib.live_controller(task, version).map_err(err)
     }
+
+    /// The controller an Act step uses: a named version, else (with an episode id) the
+    /// episode's version in a canary rollout, else the live one.
+    fn act_controller(&self, r: &pb::ActRequest) -> Result<Arc<LiveController>, Status> {
+        check_optional_name("episode_id", &r.episode_id).map_err(err)?;
+        if r.controller_version == 0 && !r.episode_id.is_empty() {
+            return self
+                .lib
+                .episode_controller(&r.task, r.episode_id.as_bytes())
+                .map_err(err);
+        }
+        self.live(&r.task, r.controller_version)
+    }
+
+    /// Counts an ActStream session's episode_end for the version that acted in it.
+    async fn end_episode(
+        &self,
+        s: &mut Session,
+        end: &pb::EpisodeEnd,
+        observation: bool,
+    ) -> Result<pb::ActResponse, Status> {
+        if observation {
+            return Err(err(invalid(
+                "observation: an episode_end message carries no observation; send the step before it",
+            )));
+        }
+        if s.ended {
+            return Err(err(invalid(
+                "episode_end: no episode is open (the message after an episode_end starts the next one)",
+            )));
+        }
+        let mut report = convert::episode_report(end);
+        report.episode_id = s.report_id(&end.episode_id)?;
+        let version = s.live.record.version;
+        let counted = self
+            .lib
+            .report_episode(&s.task, version, &report, "episode_end.")
+            .await
+            .map_err(err)?;
+        s.ended = true;
+        Ok(pb::ActResponse {
+            controller_version: version,
+            episode_recorded: counted.recorded,
+            ..Default::default()
+        })
+    }
 }
 
 #[tonic::async_trait]
@@ -131,7 +243,7 @@ impl acting_server::Acting for Api {
         let r = request.into_inner();
         name("task", &r.task)?;
         note_ids(&r.task, "");
-        let live = self.live(&r.task, r.controller_version)?;
+        let live = self.act_controller(&r)?;
         let mut record = act_record(&live, &r)?;
         let step = record.as_mut().map(|rec| (rec, r.executed_action));
         let input = act_input(&live, "observation", r.observation.as_ref(), step)?;
@@ -189,12 +301,31 @@ impl acting_server::Acting for Api {
                 let reply = async {
                     let msg = msg.map_err(super::super::transport::request_status)?;
                     check_optional_name("task", &msg.task).map_err(err)?;
+                    check_optional_name("episode_id", &msg.episode_id).map_err(err)?;
+                    if let Some(end) = &msg.episode_end {
+                        let s = session.as_mut().ok_or_else(|| {
+                            err(invalid("episode_end: no episode is open; the first message must name the task and carry a step"))
+                        })?;
+                        return api.end_episode(s, end, msg.observation.is_some()).await;
+                    }
                     let switch = match &session {
                         None => true,
                         Some(s) => {
-                            msg.episode_start || (!msg.task.is_empty() && msg.task != s.task)
+                            msg.episode_start
+                                || s.ended
+                                || (!msg.task.is_empty() && msg.task != s.task)
                         }
                     };
+                    if !switch
+                        && let Some(s) = &session
+                        && !msg.episode_id.is_empty()
+                        && msg.episode_id != s.episode_id
+                    {
+                        return Err(err(invalid(format!(
+                            "episode_id: {} is not the episode in progress; set episode_start to begin a new one",
+                            shown(&msg.episode_id)
+                        ))));
+                    }
                     if switch {
                         let task = if msg.task.is_empty() {
                             session.as_ref().map(|s| s.task.clone()).ok_or_else(|| {
@@ -203,13 +334,29 @@ impl acting_server::Acting for Api {
                         } else {
                             msg.task.clone()
                         };
-                        let live = api.live(&task, 0)?;
+                        let (number, episodes) = match &session {
+                            Some(s) => (s.number, s.episodes + 1),
+                            None => (STREAM_SESSIONS.fetch_add(1, Ordering::Relaxed), 0),
+                        };
+                        let key = routing_key(number, episodes, &msg.episode_id);
+                        let live = api
+                            .lib
+                            .episode_controller(&task, key.as_bytes())
+                            .map_err(err)?;
                         let record = if live.reads_record() {
                             Some(EpisodeRecord::start(msg.grid_size).map_err(err)?)
                         } else {
                             None
                         };
-                        session = Some(Session { task, live, record });
+                        session = Some(Session {
+                            task,
+                            live,
+                            record,
+                            number,
+                            episodes,
+                            episode_id: msg.episode_id.clone(),
+                            ended: false,
+                        });
                     }
                     let s = session.as_mut().expect("session set");
                     let step = s.record.as_mut().map(|r| (r, msg.executed_action));
@@ -229,6 +376,33 @@ impl acting_server::Acting for Api {
             }
         });
         Ok(Response::new(stream))
+    }
+
+    async fn report_episode(
+        &self,
+        request: Request<pb::ReportEpisodeRequest>,
+    ) -> Rpc<pb::ReportEpisodeResponse> {
+        let r = request.into_inner();
+        name("task", &r.task)?;
+        note_ids(&r.task, "");
+        let end = r
+            .episode
+            .as_ref()
+            .ok_or_else(|| err(invalid("episode: required")))?;
+        let counted = self
+            .lib
+            .report_episode(
+                &r.task,
+                r.controller_version,
+                &convert::episode_report(end),
+                "episode.",
+            )
+            .await
+            .map_err(err)?;
+        Ok(Response::new(pb::ReportEpisodeResponse {
+            recorded: counted.recorded,
+            stats: Some(convert::episode_stats(&counted.counts)),
+        }))
     }
 
     async fn ping(&self, _request: Request<pb::PingRequest>) -> Rpc<pb::PingResponse> {

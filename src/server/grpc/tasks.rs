@@ -1,6 +1,7 @@
 //! The Tasks service: tasks, their pools and controllers.
 
 use super::*;
+use crate::service::rollout;
 
 #[tonic::async_trait]
 impl tasks_server::Tasks for Api {
@@ -71,6 +72,76 @@ impl tasks_server::Tasks for Api {
             .lib
             .controller_record(&r.task, r.version)
             .map_err(err)?;
-        Ok(Response::new(convert::controller(&c)))
+        let task = self.lib.task(&r.task).map_err(err)?;
+        let outcomes = self.lib.version_outcomes(&r.task, c.version).map_err(err)?;
+        Ok(Response::new(convert::controller(
+            &c,
+            &outcomes,
+            rollout::role(&task, c.version),
+        )))
+    }
+
+    async fn promote_controller(
+        &self,
+        request: Request<pb::PromoteControllerRequest>,
+    ) -> Rpc<pb::Task> {
+        let r = request.into_inner();
+        name("task", &r.task)?;
+        note_ids(&r.task, "");
+        let task = self.lib.promote(&r.task, r.version).await.map_err(err)?;
+        Ok(Response::new(convert::task(&task)))
+    }
+
+    async fn rollback_controller(
+        &self,
+        request: Request<pb::RollbackControllerRequest>,
+    ) -> Rpc<pb::Task> {
+        let r = request.into_inner();
+        name("task", &r.task)?;
+        note_ids(&r.task, "");
+        let task = self
+            .lib
+            .rollback(&r.task, r.to_version)
+            .await
+            .map_err(err)?;
+        Ok(Response::new(convert::task(&task)))
+    }
+
+    async fn set_rollout(&self, request: Request<pb::SetRolloutRequest>) -> Rpc<pb::Task> {
+        let r = request.into_inner();
+        name("task", &r.task)?;
+        note_ids(&r.task, "");
+        let policy = r
+            .rollout
+            .as_ref()
+            .ok_or_else(|| err(invalid("rollout: required")))
+            .and_then(|p| convert::rollout_policy(Some(p), "rollout.").map_err(err))?;
+        let task = self.lib.set_rollout(&r.task, policy).await.map_err(err)?;
+        Ok(Response::new(convert::task(&task)))
+    }
+
+    async fn get_task_stats(
+        &self,
+        request: Request<pb::GetTaskStatsRequest>,
+    ) -> Rpc<pb::GetTaskStatsResponse> {
+        let r = request.into_inner();
+        name("task", &r.task)?;
+        note_ids(&r.task, "");
+        let task = self.lib.task(&r.task).map_err(err)?;
+        let versions = self
+            .lib
+            .outcomes(&r.task)
+            .map_err(err)?
+            .into_iter()
+            .map(|(version, counts)| pb::VersionStats {
+                version,
+                role: rollout::role(&task, version).name().into(),
+                stats: Some(convert::episode_stats(&counts)),
+            })
+            .collect();
+        Ok(Response::new(pb::GetTaskStatsResponse {
+            task: r.task,
+            versions,
+        }))
     }
 }

@@ -46,6 +46,8 @@ pub struct Metrics {
     fits: IntCounterVec,
     fit_seconds: HistogramVec,
     pool_size: IntGaugeVec,
+    episodes: IntGaugeVec,
+    successes: IntGaugeVec,
     db_bytes: IntGauge,
     blobs: IntGauge,
     blob_bytes: IntGauge,
@@ -100,6 +102,20 @@ impl Metrics {
                 Opts::new("firl_task_pool_size", "Skills in each task's pool"),
                 &["task"],
             )?,
+            episodes: IntGaugeVec::new(
+                Opts::new(
+                    "firl_controller_episodes",
+                    "Episodes reported for the live and candidate controller versions of each task",
+                ),
+                &["task", "version", "role"],
+            )?,
+            successes: IntGaugeVec::new(
+                Opts::new(
+                    "firl_controller_successes",
+                    "Successful episodes reported for the live and candidate controller versions of each task",
+                ),
+                &["task", "version", "role"],
+            )?,
             db_bytes: IntGauge::new(
                 "firl_store_disk_bytes",
                 "Bytes the database (sled, db/) takes on disk, blobs not included",
@@ -117,6 +133,8 @@ impl Metrics {
         r.register(Box::new(m.fits.clone()))?;
         r.register(Box::new(m.fit_seconds.clone()))?;
         r.register(Box::new(m.pool_size.clone()))?;
+        r.register(Box::new(m.episodes.clone()))?;
+        r.register(Box::new(m.successes.clone()))?;
         r.register(Box::new(m.db_bytes.clone()))?;
         r.register(Box::new(m.blobs.clone()))?;
         r.register(Box::new(m.blob_bytes.clone()))?;
@@ -155,10 +173,28 @@ impl Metrics {
     pub fn refresh(&self, lib: &Library) -> Result<()> {
         let tasks = lib.store.tasks()?;
         self.pool_size.reset();
+        self.episodes.reset();
+        self.successes.reset();
         for t in &tasks {
             self.pool_size
                 .with_label_values(&[t.name.as_str()])
                 .set(t.pool.len() as i64);
+            for (version, role) in [
+                (t.controller_version, "live"),
+                (t.rollout_state.candidate, "candidate"),
+            ] {
+                if version == 0 {
+                    continue;
+                }
+                let counts = lib.version_outcomes(&t.name, version)?;
+                let labels = [t.name.as_str(), &version.to_string(), role];
+                self.episodes
+                    .with_label_values(&labels)
+                    .set(counts.episodes as i64);
+                self.successes
+                    .with_label_values(&labels)
+                    .set(counts.successes as i64);
+            }
         }
         self.db_bytes.set(lib.store.db_bytes_on_disk()? as i64);
         let (n, bytes) = lib.store.blobs.usage()?;

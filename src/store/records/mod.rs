@@ -12,7 +12,8 @@ pub mod v1;
 use super::keys;
 use crate::demo::DemoStep;
 use crate::service::records::{
-    ControllerRecord, DemoRecord, JobRecord, SkillHead, SkillVersionRecord, TaskRecord,
+    ControllerRecord, DemoRecord, JobRecord, OutcomeRecord, SkillHead, SkillVersionRecord,
+    TaskRecord,
 };
 use serde::Serialize;
 use serde::de::DeserializeOwned;
@@ -27,6 +28,7 @@ pub enum Kind {
     Demo,
     Controller,
     Job,
+    Outcome,
 }
 
 impl Kind {
@@ -39,6 +41,7 @@ impl Kind {
             Kind::Demo => "demonstration",
             Kind::Controller => "controller",
             Kind::Job => "job",
+            Kind::Outcome => "outcome",
         }
     }
 
@@ -51,6 +54,7 @@ impl Kind {
             Kind::Demo => "demos",
             Kind::Controller => "controllers",
             Kind::Job => "jobs",
+            Kind::Outcome => "outcomes",
         }
     }
 }
@@ -190,7 +194,9 @@ impl Record for TaskRecord {
     }
     fn decode(key: &[u8], bytes: &[u8]) -> Result<Self, DecodeError> {
         match format_version(Self::KIND, key, bytes)? {
-            1 => parse::<v1::Task>(Self::KIND, key, bytes).map(Into::into),
+            1 => parse::<v1::Task>(Self::KIND, key, bytes)?
+                .try_into()
+                .map_err(|e| error(Self::KIND, key, Problem::Invalid(e))),
             v => Err(unknown(Self::KIND, key, v, "v1")),
         }
     }
@@ -246,6 +252,22 @@ impl Record for JobRecord {
     }
     fn encode(&self) -> Vec<u8> {
         to_json(&v1::Job::from(self))
+    }
+}
+
+impl Record for OutcomeRecord {
+    const KIND: Kind = Kind::Outcome;
+    fn key(&self) -> Vec<u8> {
+        keys::numbered(&self.task, self.version)
+    }
+    fn decode(key: &[u8], bytes: &[u8]) -> Result<Self, DecodeError> {
+        match format_version(Self::KIND, key, bytes)? {
+            1 => parse::<v1::Outcome>(Self::KIND, key, bytes).map(Into::into),
+            v => Err(unknown(Self::KIND, key, v, "v1")),
+        }
+    }
+    fn encode(&self) -> Vec<u8> {
+        to_json(&v1::Outcome::from(self))
     }
 }
 

@@ -181,6 +181,8 @@ fn task(name: &str, input: InputChoice, weighting: StepWeighting) -> TaskRecord 
         created_ms: 1_765_000_000_000,
         updated_ms: 1_765_000_000_000,
         notices: Vec::new(),
+        rollout: Default::default(),
+        rollout_state: Default::default(),
     }
 }
 

@@ -6,6 +6,7 @@
 mod controller;
 mod demo;
 mod report;
+mod rollout;
 mod skill;
 mod task;
 
@@ -13,6 +14,7 @@ pub use controller::{Controller, ControllerInput, Layer};
 pub(in crate::store) use demo::steps_from_stored;
 pub use demo::{Demo, Step};
 pub use report::Report;
+pub use rollout::Outcome;
 pub use skill::{ActionSpec, Activation, Network, ObservationKind, ObservationSpec, SkillVersion};
 pub use task::{FirlOptions, FitConfig, InputChoice, MatchKernel, StepWeighting, Task};
 

@@ -1,5 +1,6 @@
 //! v1 tasks and what they carry: the controller's input choice and the FIRL fit options.
 
+use super::rollout::{Rollout, RolloutState};
 use super::{SkillRef, V, refs_from_stored, refs_to_stored};
 use crate::learn::firl as domain_firl;
 use crate::service::records as domain;
@@ -21,6 +22,12 @@ pub struct Task {
     /// Absent in tasks stored before the service recorded what it changed on its own.
     #[serde(default)]
     pub notices: Vec<String>,
+    /// Added after v1 shipped: written only when not the immediate default.
+    #[serde(default, skip_serializing_if = "Rollout::is_default")]
+    pub rollout: Rollout,
+    /// Added after v1 shipped: written only once a rollout left a trace.
+    #[serde(default, skip_serializing_if = "RolloutState::is_empty")]
+    pub rollout_state: RolloutState,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -312,8 +319,9 @@ impl From<&domain_firl::FirlOptions> for FirlOptions {
     }
 }
 
-impl From<Task> for domain::TaskRecord {
-    fn from(t: Task) -> Self {
+impl TryFrom<Task> for domain::TaskRecord {
+    type Error = String;
+    fn try_from(t: Task) -> Result<Self, String> {
         let Task {
             v: _,
             name,
@@ -326,8 +334,10 @@ impl From<Task> for domain::TaskRecord {
             created_ms,
             updated_ms,
             notices,
+            rollout,
+            rollout_state,
         } = t;
-        domain::TaskRecord {
+        Ok(domain::TaskRecord {
             name,
             description,
             pool: refs_from_stored(pool),
@@ -338,7 +348,9 @@ impl From<Task> for domain::TaskRecord {
             created_ms,
             updated_ms,
             notices,
-        }
+            rollout: rollout.into(),
+            rollout_state: rollout_state.try_into()?,
+        })
     }
 }
 
@@ -355,6 +367,8 @@ impl From<&domain::TaskRecord> for Task {
             created_ms,
             updated_ms,
             notices,
+            rollout,
+            rollout_state,
         } = t;
         Task {
             v: V,
@@ -368,6 +382,8 @@ impl From<&domain::TaskRecord> for Task {
             created_ms: *created_ms,
             updated_ms: *updated_ms,
             notices: notices.clone(),
+            rollout: rollout.into(),
+            rollout_state: rollout_state.into(),
         }
     }
 }

@@ -14,6 +14,9 @@ use crate::service::error::{ServiceError, ServiceResult, invalid, shown};
 use crate::service::library::RawStep;
 use crate::service::records::*;
 
+mod rollout;
+pub use rollout::{episode_report, episode_stats, pb_rollout_policy, rollout_policy};
+
 pub fn timestamp(ms: u64) -> Option<prost_types::Timestamp> {
     (ms > 0).then(|| prost_types::Timestamp {
         seconds: (ms / 1000) as i64,
@@ -311,6 +314,8 @@ pub fn task_record(spec: &pb::TaskSpec) -> ServiceResult<TaskRecord> {
         created_ms: now_ms(),
         updated_ms: now_ms(),
         notices: Vec::new(),
+        rollout: rollout_policy(spec.rollout.as_ref(), "spec.rollout.")?,
+        rollout_state: Default::default(),
     })
 }
 
@@ -330,6 +335,8 @@ pub fn task(t: &TaskRecord) -> pb::Task {
         StepWeighting::PositiveReward => pb::Loss::PositiveReward,
         StepWeighting::ReturnToGo { .. } | StepWeighting::Affine { .. } => pb::Loss::ReturnToGo,
     };
+    let (candidate_version, rejected_versions, decisions) =
+        rollout::rollout_state(&t.rollout_state);
     pb::Task {
         spec: Some(pb::TaskSpec {
             name: t.name.clone(),
@@ -356,11 +363,15 @@ pub fn task(t: &TaskRecord) -> pb::Task {
                 }),
             }),
             auto_refit: t.auto_refit,
+            rollout: Some(pb_rollout_policy(&t.rollout)),
         }),
         controller_version: t.controller_version,
         created: timestamp(t.created_ms),
         updated: timestamp(t.updated_ms),
         notices: t.notices.clone(),
+        candidate_version,
+        rejected_versions,
+        decisions,
     }
 }
 
@@ -503,7 +514,12 @@ pub fn fit_report(r: &FitQuality) -> pb::FitReport {
     }
 }
 
-pub fn controller(c: &ControllerRecord) -> pb::Controller {
+/// A controller reply with its outcomes and its role in the task.
+pub fn controller(
+    c: &ControllerRecord,
+    outcomes: &crate::service::outcomes::OutcomeCounts,
+    role: crate::service::rollout::Role,
+) -> pb::Controller {
     pb::Controller {
         task: c.task.clone(),
         version: c.version,
@@ -515,6 +531,8 @@ pub fn controller(c: &ControllerRecord) -> pb::Controller {
         job_id: c.job_id.to_string(),
         created: timestamp(c.created_ms),
         report: c.report.as_ref().map(fit_report),
+        outcomes: Some(episode_stats(outcomes)),
+        role: role.name().into(),
     }
 }
 

@@ -1,0 +1,111 @@
+//! Typed operations on episode outcomes: each controller version's counts, and the index of
+//! recent episode ids that makes a report count once. A report updates the counts and the
+//! index in one sled transaction, so a crash never leaves an episode counted but not
+//! remembered (or the reverse).
+
+use super::records::Record;
+use super::{Store, keys};
+use crate::service::outcomes::{EpisodeReport, OutcomeCounts, REMEMBERED_EPISODES};
+use crate::service::records::OutcomeRecord;
+use anyhow::{Result, anyhow};
+use sled::transaction::{ConflictableTransactionError, TransactionError};
+
+/// `task 0x00 version seq`: a version's `seq`-th reported episode in `episode_log`.
+fn log_key(task: &str, version: u32, seq: u64) -> Vec<u8> {
+    [keys::numbered(task, version).as_slice(), &seq.to_be_bytes()].concat()
+}
+
+fn id_key(task: &str, episode_id: &str) -> Vec<u8> {
+    [keys::prefix(task).as_slice(), episode_id.as_bytes()].concat()
+}
+
+fn aborted(e: impl std::fmt::Display) -> ConflictableTransactionError<anyhow::Error> {
+    ConflictableTransactionError::Abort(anyhow!("{e}"))
+}
+
+impl Store {
+    /// Counts `report` for `task`'s controller `version` unless its episode id is already
+    /// remembered, adding `shadow` (steps, agreed) either way. Returns whether it was counted
+    /// and the version's counts after.
+    pub fn record_episode(
+        &self,
+        task: &str,
+        version: u32,
+        report: &EpisodeReport,
+        shadow: (u64, u64),
+    ) -> Result<(bool, OutcomeCounts)> {
+        let key = keys::numbered(task, version);
+        let id = id_key(task, &report.episode_id);
+        let trees = (
+            &self.trees.outcomes,
+            &self.trees.episode_ids,
+            &self.trees.episode_log,
+        );
+        let result = sled::Transactional::transaction(&trees, |(outcomes, ids, log)| {
+            let mut record = match outcomes.get(&key)? {
+                Some(bytes) => OutcomeRecord::decode(&key, &bytes).map_err(aborted)?,
+                None => OutcomeRecord {
+                    task: task.into(),
+                    version,
+                    counts: OutcomeCounts::default(),
+                },
+            };
+            record.counts.shadow_steps += shadow.0;
+            record.counts.shadow_agreed += shadow.1;
+            let fresh = ids.get(&id)?.is_none();
+            if fresh {
+                record.counts.add(report);
+                let seq = record.counts.episodes;
+                ids.insert(
+                    id.as_slice(),
+                    [version.to_be_bytes().as_slice(), &seq.to_be_bytes()].concat(),
+                )?;
+                log.insert(log_key(task, version, seq), report.episode_id.as_bytes())?;
+                if seq > REMEMBERED_EPISODES {
+                    let old = log_key(task, version, seq - REMEMBERED_EPISODES);
+                    if let Some(old_id) = log.remove(old)? {
+                        ids.remove([keys::prefix(task).as_slice(), &old_id].concat())?;
+                    }
+                }
+            }
+            if fresh || shadow != (0, 0) {
+                outcomes.insert(key.as_slice(), record.encode())?;
+            }
+            Ok((fresh, record.counts))
+        });
+        result.map_err(|e| match e {
+            TransactionError::Abort(e) => e,
+            TransactionError::Storage(e) => e.into(),
+        })
+    }
+
+    /// Adds a shadow candidate's agreement to its counts.
+    pub fn add_shadow(&self, task: &str, version: u32, steps: u64, agreed: u64) -> Result<()> {
+        let key = keys::numbered(task, version);
+        let mut record = self.get::<OutcomeRecord>(&key)?.unwrap_or(OutcomeRecord {
+            task: task.into(),
+            version,
+            counts: OutcomeCounts::default(),
+        });
+        record.counts.shadow_steps += steps;
+        record.counts.shadow_agreed += agreed;
+        self.put(&record)
+    }
+
+    /// A version's counts (zero when nothing was reported).
+    pub fn outcome_counts(&self, task: &str, version: u32) -> Result<OutcomeCounts> {
+        Ok(self
+            .get::<OutcomeRecord>(&keys::numbered(task, version))?
+            .map(|r| r.counts)
+            .unwrap_or_default())
+    }
+
+    /// Every version of `task` with reported outcomes, by version.
+    pub fn task_outcomes(&self, task: &str) -> Result<Vec<(u32, OutcomeCounts)>> {
+        Ok(self
+            .scan::<OutcomeRecord>(&keys::prefix(task))?
+            .into_iter()
+            .map(|r| (r.version, r.counts))
+            .collect())
+    }
+}
