@@ -120,8 +120,9 @@ impl Client {
         last.context("the watch stream ended without a job")
     }
 
-    /// Plays `episodes` seeded episodes of `spec` through one `ActStream` session; returns the
-    /// number of successes and the controller versions used.
+    /// Plays `episodes` seeded episodes of `spec` through one `ActStream` session, reporting
+    /// how each ended (`episode_end`); returns the number of successes and the controller
+    /// versions used.
     pub async fn play(
         &mut self,
         task: &str,
@@ -139,6 +140,7 @@ impl Client {
         for k in 0..episodes as u64 {
             let mut ep: Episode = spec.generate(seed + k);
             let mut first = true;
+            let mut total_return = 0.0f64;
             while !ep.is_done() {
                 tx.send(pb::ActStreamRequest {
                     task: if first { task.into() } else { String::new() },
@@ -162,9 +164,26 @@ impl Client {
                         reply.action
                     );
                 };
-                ep.step(action);
+                total_return += f64::from(ep.step(action).reward);
             }
             successes += ep.is_success() as usize;
+            // The outcome is counted for the version that acted (README "Outcomes and
+            // rollout"); the id makes the episode's report unique.
+            tx.send(pb::ActStreamRequest {
+                episode_end: Some(pb::EpisodeEnd {
+                    episode_id: String::new(),
+                    success: ep.is_success(),
+                    total_return,
+                    steps: ep.steps() as u32,
+                }),
+                ..Default::default()
+            })
+            .await
+            .context("the session closed")?;
+            replies
+                .message()
+                .await?
+                .context("the session ended before the episode's end was counted")?;
         }
         Ok((successes, versions))
     }

@@ -79,17 +79,28 @@ impl Store {
         })
     }
 
-    /// Adds a shadow candidate's agreement to its counts.
+    /// Adds a shadow candidate's agreement to its counts (a transaction too, so it cannot
+    /// overwrite an episode counted at the same moment).
     pub fn add_shadow(&self, task: &str, version: u32, steps: u64, agreed: u64) -> Result<()> {
         let key = keys::numbered(task, version);
-        let mut record = self.get::<OutcomeRecord>(&key)?.unwrap_or(OutcomeRecord {
-            task: task.into(),
-            version,
-            counts: OutcomeCounts::default(),
+        let result = self.trees.outcomes.transaction(|outcomes| {
+            let mut record = match outcomes.get(&key)? {
+                Some(bytes) => OutcomeRecord::decode(&key, &bytes).map_err(aborted)?,
+                None => OutcomeRecord {
+                    task: task.into(),
+                    version,
+                    counts: OutcomeCounts::default(),
+                },
+            };
+            record.counts.shadow_steps += steps;
+            record.counts.shadow_agreed += agreed;
+            outcomes.insert(key.as_slice(), record.encode())?;
+            Ok(())
         });
-        record.counts.shadow_steps += steps;
-        record.counts.shadow_agreed += agreed;
-        self.put(&record)
+        result.map_err(|e| match e {
+            TransactionError::Abort(e) => e,
+            TransactionError::Storage(e) => e.into(),
+        })
     }
 
     /// A version's counts (zero when nothing was reported).

@@ -26,7 +26,7 @@ fn doors() -> TaskSpec {
 
 /// Creates `task` over the built-in pool, uploads one instructor demonstration and fits it
 /// (watched to SUCCEEDED); returns the job's id.
-async fn teach(client: &mut Client, task: &str) -> String {
+pub(super) async fn teach(client: &mut Client, task: &str) -> String {
     client
         .tasks
         .create_task(pb::CreateTaskRequest {
@@ -72,7 +72,7 @@ fn act(task: &str, seed: u64) -> pb::ActRequest {
 }
 
 /// `GET path` over HTTP/1.1 on loopback: (status line, body).
-async fn http_get(addr: std::net::SocketAddr, path: &str) -> (String, String) {
+pub(super) async fn http_get(addr: std::net::SocketAddr, path: &str) -> (String, String) {
     let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
     s.write_all(
         format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").as_bytes(),
@@ -86,7 +86,7 @@ async fn http_get(addr: std::net::SocketAddr, path: &str) -> (String, String) {
 }
 
 /// Samples of the text exposition: `name{labels}` → value.
-fn samples(text: &str) -> HashMap<String, f64> {
+pub(super) fn samples(text: &str) -> HashMap<String, f64> {
     text.lines()
         .filter(|l| !l.starts_with('#') && !l.is_empty())
         .map(|l| {
