@@ -6,11 +6,15 @@ sends only the 147 image values: the server rebuilds the rest from the images an
 it returned (README "Sessions"). It needs the grid side at each episode's start (`grid_size`,
 0: 9) and, after a step whose returned action was not the one executed (a person took over,
 a wrapper changed it), that action (`executed_action`).
+
+Both report how an episode ended with `end_episode()`, counted for the controller version
+that acted in it once per episode id (README "Outcomes and rollout").
 """
 
 from __future__ import annotations
 
 import queue
+import uuid
 
 import grpc
 
@@ -25,13 +29,29 @@ def _executed(executed_action) -> int | None:
     return None if executed_action is None else count(executed_action, "executed_action")
 
 
+def new_episode_id() -> str:
+    """A fresh episode id (passes the server's name rule)."""
+    return f"ep-{uuid.uuid4().hex}"
+
+
+def _episode_end(success, total_return, steps, episode_id: str = "") -> pb.EpisodeEnd:
+    return pb.EpisodeEnd(
+        episode_id=episode_id,
+        success=bool(success),
+        total_return=float(total_return),
+        steps=count(steps, "steps"),
+    )
+
+
 class ActSession:
     """A bidirectional ActStream on one task, kept open across episodes.
 
     `step()` sends one observation and waits for its decision. Mark the first step of every
     episode with `episode_start=True`: the server switches to the task's current controller
-    only there and starts the episode's record afresh, in a grid of side `grid_size`.
-    A server error ends the session (FirlError); open a new one to go on.
+    only there (during a canary rollout: the version the episode's id picks) and starts the
+    episode's record afresh, in a grid of side `grid_size`. `end_episode()` reports how the
+    episode ended; the next step starts a new one. A server error ends the session
+    (FirlError); open a new one to go on.
     """
 
     def __init__(self, acting_stub, task: str):
@@ -40,6 +60,7 @@ class ActSession:
         self._replies = acting_stub.ActStream(self._outgoing())
         self._sent = 0
         self._closed = False
+        self._ended = False
 
     def _outgoing(self):
         while True:
@@ -57,15 +78,18 @@ class ActSession:
         episode_start: bool = False,
         grid_size: int = 0,
         executed_action: int | None = None,
+        episode_id: str = "",
     ) -> Decision:
         """The decision for one raw observation (what the pool's skills read) with its
-        minimal observation s^m and features. `grid_size` goes with episode starts (the
-        session's first step is one); `executed_action` is the action executed after the
-        previous step when it was not the one returned (None: the returned one)."""
+        minimal observation s^m and features. `grid_size` and `episode_id` go with episode
+        starts (the session's first step and the one after `end_episode()` are ones; without
+        an id the server numbers the session's episodes); `executed_action` is the action
+        executed after the previous step when it was not the one returned (None: the
+        returned one)."""
         if self._closed:
             raise RuntimeError("step: the ActStream session is closed")
         message = observation_message(observation, minimal, features)
-        episode_start = episode_start or self._sent == 0
+        episode_start = episode_start or self._sent == 0 or self._ended
         request = pb.ActStreamRequest(
             # The task goes with the first message (required) and every episode start
             # (harmless, and it keeps each episode's messages self-describing in traces).
@@ -73,10 +97,32 @@ class ActSession:
             observation=message,
             episode_start=episode_start,
             grid_size=count(grid_size, "grid_size") if episode_start else 0,
+            episode_id=episode_id if episode_start else "",
         )
         executed = _executed(executed_action)
         if executed is not None and not episode_start:
             request.executed_action = executed
+        self._ended = False
+        return Decision.from_message(self._exchange(request))
+
+    def end_episode(
+        self, *, success: bool, total_return: float, steps: int, episode_id: str = ""
+    ) -> bool:
+        """Reports how the episode in progress ended (counted for the version that acted in
+        it; `episode_id` empty: the one its first step gave, else the server's own); returns
+        False when its id had been counted already. The next step starts a new episode."""
+        if self._closed:
+            raise RuntimeError("end_episode: the ActStream session is closed")
+        if self._sent == 0 or self._ended:
+            raise RuntimeError("end_episode: no episode is in progress")
+        request = pb.ActStreamRequest(
+            episode_end=_episode_end(success, total_return, steps, episode_id)
+        )
+        reply = self._exchange(request)
+        self._ended = True
+        return reply.episode_recorded
+
+    def _exchange(self, request):
         self._requests.put(request)
         self._sent += 1
         try:
@@ -89,7 +135,7 @@ class ActSession:
             raise FirlError(
                 grpc.StatusCode.UNAVAILABLE, "the server ended the ActStream session", "ActStream"
             ) from None
-        return Decision.from_message(reply)
+        return reply
 
     def close(self) -> None:
         """Ends the request stream and waits for the server to end the call; idempotent."""
@@ -115,8 +161,10 @@ class UnarySession:
     `session_state` the previous step's reply returned (none at an episode start), so the
     server, which keeps nothing between Act calls, can still compute the record of pools that
     read one. Like ActStream, an episode keeps the controller version its first step got
-    (`controller_version`, 0: the task's current one at each episode start). Steps may go
-    through any server of a fleet sharing the store: the state travels with them."""
+    (`controller_version`, 0: the task's current one at each episode start, or during a
+    canary rollout the one the episode's id picks). Each episode has an id (`episode_id` at
+    its start, else a fresh one) that `end_episode()` reports under. Steps may go through
+    any server of a fleet sharing the store: the state travels with them."""
 
     def __init__(self, client, task: str, controller_version: int = 0):
         self.client = client
@@ -124,6 +172,7 @@ class UnarySession:
         self.controller_version = count(controller_version, "controller_version")
         self._state: bytes | None = None  # None: the next step starts an episode
         self._episode_version = 0
+        self.episode_id = ""
 
     def step(
         self,
@@ -134,8 +183,11 @@ class UnarySession:
         episode_start: bool = False,
         grid_size: int = 0,
         executed_action: int | None = None,
+        episode_id: str = "",
     ) -> Decision:
         starting = episode_start or self._state is None
+        if starting:
+            self.episode_id = episode_id or new_episode_id()
         decision = self.client.act(
             self.task,
             observation,
@@ -145,10 +197,30 @@ class UnarySession:
             session_state=b"" if starting else self._state,
             grid_size=grid_size if starting else 0,
             executed_action=None if starting else executed_action,
+            episode_id=self.episode_id,
         )
         self._state = decision.session_state
         self._episode_version = decision.controller_version
         return decision
+
+    def end_episode(
+        self, *, success: bool, total_return: float, steps: int, episode_id: str = ""
+    ) -> bool:
+        """Reports how the episode ended (ReportEpisode, for the version its steps got);
+        returns False when its id had been counted already. The next step starts a new
+        episode."""
+        if self._state is None or not self._episode_version:
+            raise RuntimeError("end_episode: no episode is in progress")
+        reply = self.client.report_episode(
+            self.task,
+            self._episode_version,
+            episode_id or self.episode_id,
+            success=success,
+            total_return=total_return,
+            steps=steps,
+        )
+        self._state = None
+        return reply.recorded
 
     def close(self) -> None:
         """Nothing to release (no call stays open); the next step starts an episode."""

@@ -62,6 +62,28 @@ def _fit_config(fit) -> pb.FitConfig | None:
     return pb.FitConfig(**fit)
 
 
+_ROLLOUT_MODES = {
+    "immediate": pb.ROLLOUT_MODE_IMMEDIATE,
+    "canary": pb.ROLLOUT_MODE_CANARY,
+    "shadow": pb.ROLLOUT_MODE_SHADOW,
+}
+
+
+def rollout_policy(rollout) -> pb.RolloutPolicy | None:
+    """A RolloutPolicy from "immediate" / "canary" / "shadow", a dict of its fields (mode
+    by name, e.g. {"mode": "canary", "canary_share": 0.2, "min_episodes": 50}) or the
+    message itself; unset fields take the server's defaults."""
+    if rollout is None or isinstance(rollout, pb.RolloutPolicy):
+        return rollout
+    if isinstance(rollout, str):
+        rollout = {"mode": rollout}
+    fields = dict(rollout)
+    mode = fields.pop("mode", "immediate")
+    if mode not in _ROLLOUT_MODES:
+        raise ValueError(f"rollout.mode: expected one of {sorted(_ROLLOUT_MODES)}, got {mode!r}")
+    return pb.RolloutPolicy(mode=_ROLLOUT_MODES[mode], **fields)
+
+
 class Client:
     """A connection to a firl server.
 
@@ -239,11 +261,13 @@ class Client:
         fit: pb.FitConfig | Mapping | None = None,
         auto_refit: bool = False,
         description: str = "",
+        rollout=None,
     ) -> pb.Task:
         """Creates a task over `pool` (skill names following their latest version, (name,
         version) pairs or SkillRefs). `observation` is what the controller reads: "minimal",
         "full", feature names, or a maximum number of automatic features. `fit` a FitConfig
-        or its fields as a dict (e.g. {"seed": 1, "max_epochs": 500})."""
+        or its fields as a dict (e.g. {"seed": 1, "max_epochs": 500}). `rollout` how new
+        controllers go live (see `rollout_policy`; default immediate)."""
         spec = pb.TaskSpec(
             name=name,
             description=description,
@@ -251,6 +275,7 @@ class Client:
             observation=_selection(observation),
             fit=_fit_config(fit),
             auto_refit=auto_refit,
+            rollout=rollout_policy(rollout),
         )
         return self.tasks.CreateTask(pb.CreateTaskRequest(spec=spec))
 
@@ -277,6 +302,34 @@ class Client:
     @rpc("GetController")
     def get_controller(self, task: str, version: int = 0) -> pb.Controller:
         return self.tasks.GetController(pb.GetControllerRequest(task=task, version=version))
+
+    @rpc("PromoteController")
+    def promote(self, task: str, version: int = 0) -> pb.Task:
+        """Makes `version` (0: the candidate) live."""
+        return self.tasks.PromoteController(
+            pb.PromoteControllerRequest(task=task, version=count(version, "version"))
+        )
+
+    @rpc("RollbackController")
+    def rollback(self, task: str, to_version: int = 0) -> pb.Task:
+        """Rejects the candidate; with none, makes `to_version` live again (the live one is
+        rejected)."""
+        return self.tasks.RollbackController(
+            pb.RollbackControllerRequest(task=task, to_version=count(to_version, "to_version"))
+        )
+
+    @rpc("SetRollout")
+    def set_rollout(self, task: str, rollout) -> pb.Task:
+        """Replaces the task's rollout policy (see `rollout_policy`)."""
+        return self.tasks.SetRollout(
+            pb.SetRolloutRequest(task=task, rollout=rollout_policy(rollout))
+        )
+
+    @rpc("GetTaskStats")
+    def task_stats(self, task: str) -> list[pb.VersionStats]:
+        """Every controller version of `task`, oldest first: its role ("live", "candidate",
+        "rejected", "retired") and how its episodes ended (`stats`)."""
+        return list(self.tasks.GetTaskStats(pb.GetTaskStatsRequest(task=task)).versions)
 
     # ------------------------------------------------------------------ demonstrations
 
@@ -410,23 +463,53 @@ class Client:
         session_state: bytes = b"",
         grid_size: int = 0,
         executed_action: int | None = None,
+        episode_id: str = "",
     ) -> Decision:
         """One decision for a raw observation (what the pool's skills read). Act keeps
         nothing between calls: for pools whose skills read the door memory or unseen cells, a
         client sending only the 147 image values passes the previous step's
         `Decision.session_state` (empty: this step starts an episode, in a grid of side
         `grid_size`, 0: 9) and, when it executed another action than the one returned then,
-        `executed_action`. `firl.UnarySession` chains them."""
+        `executed_action`. With `controller_version` 0, `episode_id` picks the episode's
+        version during a canary rollout. `firl.UnarySession` chains them."""
         request = pb.ActRequest(
             task=task,
             controller_version=count(controller_version, "controller_version"),
             observation=observation_message(observation, minimal, features),
             session_state=bytes(session_state),
             grid_size=count(grid_size, "grid_size"),
+            episode_id=episode_id,
         )
         if executed_action is not None:
             request.executed_action = count(executed_action, "executed_action")
         return Decision.from_message(self.acting.Act(request))
+
+    @rpc("ReportEpisode")
+    def report_episode(
+        self,
+        task: str,
+        controller_version: int,
+        episode_id: str,
+        *,
+        success: bool,
+        total_return: float,
+        steps: int,
+    ) -> pb.ReportEpisodeResponse:
+        """Counts how an episode ended for the controller version that acted in it (its
+        decisions' `controller_version`). A retry with the same `episode_id` is not counted
+        again (`recorded` False); `stats` are the version's outcomes after the report."""
+        return self.acting.ReportEpisode(
+            pb.ReportEpisodeRequest(
+                task=task,
+                controller_version=count(controller_version, "controller_version"),
+                episode=pb.EpisodeEnd(
+                    episode_id=episode_id,
+                    success=bool(success),
+                    total_return=float(total_return),
+                    steps=count(steps, "steps"),
+                ),
+            )
+        )
 
     @rpc("ActBatch")
     def act_batch(

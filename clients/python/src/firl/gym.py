@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .acting import new_episode_id
 from .records import Decision
 
 # (env, obs, info) -> values; env is the environment as given (use env.unwrapped for its state).
@@ -106,6 +107,11 @@ class Agent:
     as an episode start, with the grid side (`grid_size`, default `grid_size_of(env)`). When
     the environment is stepped with another action than `act()` returned (a person took
     over), say so with `override(action)` before the next `act()`.
+
+    Each episode gets a fresh id (`episode_id`), sent with its first step: during a canary
+    rollout it picks the episode's controller version. With `report` (the default),
+    `run_episode` (and so `play`) reports how each episode ended, counted for the version
+    that acted; an agent driven by hand calls `end_episode(result)` itself.
     """
 
     def __init__(
@@ -118,6 +124,7 @@ class Agent:
         encode: ObservationFn | None = None,
         grid_size: int | None = None,
         unary: bool = False,
+        report: bool = True,
     ):
         self.client = client
         self.task = task
@@ -126,9 +133,12 @@ class Agent:
         self._encode = encode
         self._grid_size = grid_size
         self._unary = unary
+        self.report = report
         self._session = None
         self._episode_start = True
         self._executed: int | None = None
+        self._acted = False
+        self.episode_id = new_episode_id()
         self.last: Decision | None = None
 
     def _encoder(self) -> ObservationFn:
@@ -141,9 +151,11 @@ class Agent:
         return self._encode
 
     def reset(self) -> None:
-        """The next act() starts an episode."""
+        """The next act() starts an episode (with a fresh `episode_id`)."""
         self._episode_start = True
         self._executed = None
+        self._acted = False
+        self.episode_id = new_episode_id()
         if self._encode is not None:
             _reset_encoder(self._encode)
 
@@ -175,8 +187,10 @@ class Agent:
             episode_start=self._episode_start,
             grid_size=grid_size if self._episode_start else 0,
             executed_action=self._executed,
+            episode_id=self.episode_id if self._episode_start else "",
         )
         self._episode_start = False
+        self._acted = True
         self._executed = None
         self.last = decision
         return decision.env_action
@@ -208,7 +222,24 @@ class Agent:
             result.terminated, result.truncated, result.info = terminated, truncated, dict(info)
             if terminated or truncated:
                 break
+        if self.report:
+            self.end_episode(result)
         return result
+
+    def end_episode(self, result: EpisodeResult) -> bool:
+        """Reports how the episode ended (`result.success`, its return and steps), counted
+        for the controller version that acted; False when it had been counted already. An
+        episode with no step is not reported. The next act() starts a new episode."""
+        if not self._acted or self._session is None or result.steps == 0:
+            return False
+        recorded = self._session.end_episode(
+            success=result.success,
+            total_return=result.total_reward,
+            steps=result.steps,
+            episode_id=self.episode_id,
+        )
+        self.reset()
+        return recorded
 
     def close(self) -> None:
         if self._session is not None:
@@ -230,8 +261,9 @@ def play(
     max_steps: int | None = None,
     progress: bool = False,
 ) -> list[EpisodeResult]:
-    """Plays one episode per seed with `agent` (one ActStream for all); with `progress` a
-    tqdm bar showing the success rate so far."""
+    """Plays one episode per seed with `agent` (one ActStream for all), each reported to the
+    server unless the agent was made with `report=False`; with `progress` a tqdm bar showing
+    the success rate so far."""
     seeds = list(seeds)
     results = []
     bar = None
