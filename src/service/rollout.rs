@@ -512,11 +512,16 @@ fn make_live(t: &mut TaskRecord, version: u32, by: &str, reason: String) {
     }
     t.rollout_state.rejected.retain(|&v| v != version);
     t.controller_version = version;
+    let fate = if t.rollout_state.rejected.contains(&old) {
+        "rejected"
+    } else {
+        "retired"
+    };
     t.rollout_state.log(
         DecisionKind::Promoted,
         version,
         by,
-        format!("{reason}; controller {old} retired"),
+        format!("{reason}; controller {old} {fate}"),
     );
 }
 

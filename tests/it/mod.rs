@@ -20,6 +20,7 @@ mod pool_check;
 mod render;
 mod reproduce;
 mod rollout;
+mod rollout_cli;
 mod sb3;
 mod serve;
 mod service;
