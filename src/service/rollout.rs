@@ -202,54 +202,113 @@ pub enum Verdict {
     RollBack(String),
 }
 
-/// The canary rule. It looks after each candidate episode once the candidate and the live
-/// version have each `min_episodes` since the candidate arrived; look `k` uses the normal
-/// quantile of `1 − α_k/2` with `α_k = α / (k (k + 1))` (the `α_k` sum to α = 0.05 over
-/// all looks, so repeated looking keeps the chance of any wrong call under 5%) and
-/// Newcombe's interval `[L, U]` on (candidate − live) success rates. `U < 0`: clearly worse,
-/// rolled back. `L > −margin`: not worse by more than the margin, promoted. Still open at
-/// `max_episodes` candidate episodes: rolled back (it could not be shown to be not worse).
+/// Whose episode a report counted, for [`canary_verdict`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Reported {
+    Candidate,
+    Live,
+}
+
+/// The canary rule, judged after each report. Counts are since the candidate arrived; the
+/// rule waits until the candidate and the live version each have `min_episodes` (n₀). Two
+/// checks, each with its own chance of error spent over its looks, on Newcombe's interval
+/// `[L, U]` (method 10) on candidate − live success rate at z = Φ⁻¹(1 − α_k/2):
+///
+/// - **rollback**, after every candidate episode: look k = n − n₀ + 1 for a candidate with
+///   n episodes, α_k = 0.05 / (k (k + 1)); `U < 0`, clearly worse: rolled back at once.
+/// - **promotion**, at the candidate's episode counts n₀, 2n₀, 4n₀, … below `max_episodes`
+///   and at `max_episodes` itself: look j = 0, 1, 2, …, α_j = 0.05 / ((j + 1)(j + 2));
+///   `L > −margin`, not worse by more than the margin: promoted.
+///
+/// Each α sequence sums to 0.05, so the chance that the rule ever promotes a candidate worse
+/// than the margin, or ever rolls back one that is not worse, stays under 5% however long it
+/// watches. Promotion looks double the sample between them, so a candidate as good as the
+/// live version is promoted within its budget; rollback looks follow every episode, so a
+/// clearly worse one stops as soon as the data show it. At `max_episodes` a candidate not
+/// promoted is rolled back (it could not be shown not worse). A look that falls while the
+/// live version still has fewer than n₀ episodes is made when it reaches them.
 pub fn canary_verdict(
     policy: &RolloutPolicy,
     live: &OutcomeCounts,
     candidate: &OutcomeCounts,
+    reported: Reported,
 ) -> Option<Verdict> {
     let min = u64::from(policy.min_episodes);
+    let max = u64::from(policy.max_episodes);
     let (nc, nl) = (candidate.episodes, live.episodes);
-    let budget = nc >= u64::from(policy.max_episodes);
-    if (nc < min || nl < min) && !budget {
-        return None;
+    let (prev_c, prev_l) = match reported {
+        Reported::Candidate => (nc.saturating_sub(1), nl),
+        Reported::Live => (nc, nl.saturating_sub(1)),
+    };
+    let ready = |c: u64, l: u64| c >= min && l >= min;
+    let at_budget = nc >= max;
+    if !ready(nc, nl) {
+        return at_budget.then(|| {
+            Verdict::RollBack(format!(
+                "undecided after its budget of {max} episodes: the live version has {nl} since the candidate arrived, fewer than the {min} the rule needs"
+            ))
+        });
     }
-    let look = nc.saturating_sub(min) + 1;
-    let alpha = ALPHA / (look as f64 * (look as f64 + 1.0));
-    let z = standard_normal_quantile(1.0 - alpha / 2.0);
-    let (lo, hi) = difference_interval(candidate, live, z);
-    let figures = format!(
-        "candidate {}/{} successes ({:.1}%), live {}/{} ({:.1}%) since the candidate arrived; difference in [{:+.3}, {:+.3}] at look {look} (z {z:.2}), margin {}",
-        candidate.successes,
-        nc,
-        100.0 * candidate.success_rate().unwrap_or(0.0),
-        live.successes,
-        nl,
-        100.0 * live.success_rate().unwrap_or(0.0),
-        lo,
-        hi,
-        policy.margin
-    );
-    if nc >= min && nl >= min {
+    let figures = |check: &str, look: u64, alpha: f64| {
+        let z = standard_normal_quantile(1.0 - alpha / 2.0);
+        let (lo, hi) = difference_interval(candidate, live, z);
+        let text = format!(
+            "candidate {}/{} successes ({:.1}%), live {}/{} ({:.1}%) since the candidate arrived; difference in [{:+.3}, {:+.3}] at {check} look {look} (z {z:.2}), margin {}",
+            candidate.successes,
+            nc,
+            100.0 * candidate.success_rate().unwrap_or(0.0),
+            live.successes,
+            nl,
+            100.0 * live.success_rate().unwrap_or(0.0),
+            lo,
+            hi,
+            policy.margin
+        );
+        (lo, hi, text)
+    };
+    // The rollback check: due after a candidate episode, or when the live version has just
+    // become ready.
+    if reported == Reported::Candidate || !ready(prev_c, prev_l) {
+        let k = nc - min + 1;
+        let (_, hi, text) = figures("rollback", k, ALPHA / (k as f64 * (k as f64 + 1.0)));
         if hi < 0.0 {
-            return Some(Verdict::RollBack(format!("clearly worse: {figures}")));
-        }
-        if lo > -policy.margin {
-            return Some(Verdict::Promote(format!("not worse: {figures}")));
+            return Some(Verdict::RollBack(format!("clearly worse: {text}")));
         }
     }
-    budget.then(|| {
-        Verdict::RollBack(format!(
-            "undecided after its budget of {} episodes: {figures}",
-            policy.max_episodes
-        ))
-    })
+    // The promotion check: due when the candidate reaches its next look, or when the live
+    // version has just become ready with one pending.
+    let look = promotion_look(nc, min, max);
+    let due = !ready(prev_c, prev_l) || promotion_look(prev_c, min, max) != look;
+    if due {
+        let (lo, _, text) = figures(
+            "promotion",
+            look,
+            ALPHA / ((look as f64 + 1.0) * (look as f64 + 2.0)),
+        );
+        if lo > -policy.margin {
+            return Some(Verdict::Promote(format!("not worse: {text}")));
+        }
+        if at_budget {
+            return Some(Verdict::RollBack(format!(
+                "undecided after its budget of {max} episodes: {text}"
+            )));
+        }
+    }
+    None
+}
+
+/// The promotion look a candidate with `n ≥ min` episodes has reached: j for n in
+/// [min·2^j, min·2^(j+1)) below `max`; at `max`, the look after the last of those.
+fn promotion_look(n: u64, min: u64, max: u64) -> u64 {
+    let doublings = |n: u64| (n / min.max(1)).max(1).ilog2() as u64;
+    if n >= max {
+        // The look index of the last doubling strictly below max, plus one.
+        let last = (0..64u64)
+            .take_while(|&j| min.saturating_mul(1 << j) < max)
+            .last();
+        return last.map_or(0, |j| j + 1);
+    }
+    doublings(n)
 }
 
 /// Whether an episode keyed `key` goes to the candidate: the first 8 bytes of its SHA-256,
@@ -409,26 +468,21 @@ impl Library {
     }
 
     /// After an episode of `version` was counted: applies the canary rule's verdict, if it
-    /// has one. The rule looks after each candidate episode, and once when the live version
-    /// reaches its minimum (so the looks are the ones its α spending counts).
+    /// has one (see [`canary_verdict`] for when it looks).
     pub(super) async fn judge_rollout(&self, task: &str, version: u32) -> ServiceResult<()> {
         let t = self.task(task)?;
         if t.rollout.mode != RolloutMode::Canary || t.rollout_state.candidate == 0 {
             return Ok(());
         }
         let candidate = t.rollout_state.candidate;
-        if version != candidate {
-            let live = self
-                .store
-                .outcome_counts(task, t.controller_version)?
-                .since(&t.rollout_state.baseline);
-            if version != t.controller_version || live.episodes != u64::from(t.rollout.min_episodes)
-            {
-                return Ok(());
-            }
-        }
-        let verdict = self.verdict(&t)?;
-        if verdict.is_none() {
+        let reported = if version == candidate {
+            Reported::Candidate
+        } else if version == t.controller_version {
+            Reported::Live
+        } else {
+            return Ok(());
+        };
+        if self.verdict(&t, reported)?.is_none() {
             return Ok(());
         }
         self.edit_rollout(task, |t, lib| {
@@ -436,7 +490,7 @@ impl Library {
             if t.rollout_state.candidate != candidate {
                 return Ok(());
             }
-            match lib.verdict(t)? {
+            match lib.verdict(t, reported)? {
                 Some(Verdict::Promote(why)) => make_live(t, candidate, "rule", why),
                 Some(Verdict::RollBack(why)) => {
                     t.rollout_state.candidate = 0;
@@ -452,7 +506,7 @@ impl Library {
         .map(drop)
     }
 
-    fn verdict(&self, t: &TaskRecord) -> ServiceResult<Option<Verdict>> {
+    fn verdict(&self, t: &TaskRecord, reported: Reported) -> ServiceResult<Option<Verdict>> {
         let live = self
             .store
             .outcome_counts(&t.name, t.controller_version)?
@@ -460,7 +514,7 @@ impl Library {
         let candidate = self
             .store
             .outcome_counts(&t.name, t.rollout_state.candidate)?;
-        Ok(canary_verdict(&t.rollout, &live, &candidate))
+        Ok(canary_verdict(&t.rollout, &live, &candidate, reported))
     }
 
     fn candidate_figures(&self, t: &TaskRecord, version: u32) -> ServiceResult<String> {
@@ -545,9 +599,11 @@ mod tests {
         }
     }
 
+    use Reported::{Candidate, Live};
+
     #[test]
     fn a_clearly_worse_candidate_is_rolled_back_at_the_first_look() {
-        let v = canary_verdict(&canary(), &counts(95, 100), &counts(0, 10));
+        let v = canary_verdict(&canary(), &counts(95, 100), &counts(0, 10), Candidate);
         assert!(
             matches!(v, Some(Verdict::RollBack(ref why)) if why.starts_with("clearly worse")),
             "{v:?}"
@@ -557,63 +613,110 @@ mod tests {
     #[test]
     fn a_better_candidate_is_promoted_and_nothing_is_decided_early() {
         assert_eq!(
-            canary_verdict(&canary(), &counts(0, 100), &counts(9, 9)),
+            canary_verdict(&canary(), &counts(0, 100), &counts(9, 9), Candidate),
             None
         );
         assert_eq!(
-            canary_verdict(&canary(), &counts(0, 9), &counts(10, 10)),
+            canary_verdict(&canary(), &counts(0, 9), &counts(10, 10), Candidate),
             None
         );
-        let v = canary_verdict(&canary(), &counts(0, 20), &counts(10, 10));
+        let v = canary_verdict(&canary(), &counts(0, 20), &counts(10, 10), Candidate);
         assert!(matches!(v, Some(Verdict::Promote(_))), "{v:?}");
+        // The look that fell while the live version had too few is made when it has them.
+        let v = canary_verdict(&canary(), &counts(0, 10), &counts(14, 14), Live);
+        assert!(
+            matches!(v, Some(Verdict::Promote(ref why)) if why.contains("promotion look 0")),
+            "{v:?}"
+        );
     }
 
     #[test]
-    fn an_equal_candidate_waits_and_an_undecided_one_is_rolled_back_at_its_budget() {
+    fn promotion_looks_double_the_sample_and_the_budget_is_the_last() {
+        let looks: Vec<u64> = [30, 59, 60, 119, 120, 240, 480, 959, 960, 999, 1000]
+            .iter()
+            .map(|&n| promotion_look(n, 30, 1000))
+            .collect();
+        assert_eq!(looks, [0, 0, 1, 1, 2, 3, 4, 4, 5, 5, 6]);
+        assert_eq!(promotion_look(10, 10, 10), 0);
+        // Between looks an equal candidate is left alone; at its budget it is rolled back.
         let p = RolloutPolicy {
             max_episodes: 100,
             ..canary()
         };
-        assert_eq!(canary_verdict(&p, &counts(45, 90), &counts(25, 50)), None);
-        let v = canary_verdict(&p, &counts(90, 180), &counts(50, 100));
+        assert_eq!(
+            canary_verdict(&p, &counts(45, 90), &counts(25, 50), Candidate),
+            None
+        );
+        let v = canary_verdict(&p, &counts(90, 180), &counts(50, 100), Candidate);
         assert!(
             matches!(v, Some(Verdict::RollBack(ref why)) if why.starts_with("undecided")),
             "{v:?}"
         );
     }
 
-    /// The rule's α spending keeps wrong promotions rare under a look after every episode:
-    /// of 200 seeded canaries of a candidate 15 points worse than a 90% live version (well
-    /// beyond the 5-point margin), at most 5% are promoted.
-    #[test]
-    fn a_worse_candidate_is_not_promoted_under_repeated_looks() {
+    /// Seeded canaries at the default policy (share 0.1: nine live episodes per candidate
+    /// episode, every report judged): the shares of runs promoted, rolled back as clearly
+    /// worse, and rolled back undecided at the budget.
+    fn simulate(live_rate: f64, candidate_rate: f64, runs: usize, seed: u64) -> [f64; 3] {
         use rand::{Rng, SeedableRng};
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-        let p = canary();
-        let mut promoted = 0;
-        for _ in 0..200 {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let p = RolloutPolicy {
+            mode: RolloutMode::Canary,
+            ..RolloutPolicy::default()
+        };
+        let mut outcomes = [0usize; 3];
+        for _ in 0..runs {
             let (mut live, mut cand) = (counts(0, 0), counts(0, 0));
-            loop {
-                for _ in 0..9 {
-                    live.episodes += 1;
-                    live.successes += u64::from(rng.random::<f64>() < 0.9);
-                }
-                cand.episodes += 1;
-                cand.successes += u64::from(rng.random::<f64>() < 0.75);
-                match canary_verdict(&p, &live, &cand) {
-                    Some(Verdict::Promote(_)) => {
-                        promoted += 1;
-                        break;
+            'run: loop {
+                for k in 0..10 {
+                    let (counts, rate, who) = if k < 9 {
+                        (&mut live, live_rate, Live)
+                    } else {
+                        (&mut cand, candidate_rate, Candidate)
+                    };
+                    counts.episodes += 1;
+                    counts.successes += u64::from(rng.random::<f64>() < rate);
+                    match canary_verdict(&p, &live, &cand, who) {
+                        Some(Verdict::Promote(_)) => {
+                            outcomes[0] += 1;
+                            break 'run;
+                        }
+                        Some(Verdict::RollBack(why)) => {
+                            outcomes[if why.starts_with("clearly") { 1 } else { 2 }] += 1;
+                            break 'run;
+                        }
+                        None => {}
                     }
-                    Some(Verdict::RollBack(_)) => break,
-                    None => {}
                 }
             }
         }
-        assert!(
-            promoted <= 10,
-            "{promoted} of 200 worse candidates promoted"
-        );
+        outcomes.map(|n| n as f64 / runs as f64)
+    }
+
+    /// The two errors the α spending bounds, and the power the doubling looks buy, at the
+    /// defaults: a candidate 10 points worse than a 90% live version (twice the margin) is
+    /// promoted in under 5% of runs; an equal one is promoted within its budget in most runs
+    /// (the rest rolled back undecided at the budget) and called clearly worse in under 5%.
+    #[test]
+    fn the_rule_rarely_promotes_a_worse_candidate_and_promotes_an_equal_one() {
+        for (candidate, seed) in [(0.8, 7), (0.9, 8), (0.95, 9)] {
+            let [promoted, worse, undecided] = simulate(0.9, candidate, 100, seed);
+            println!(
+                "candidate {candidate} vs live 0.9: promoted {promoted}, clearly worse {worse}, undecided at the budget {undecided}"
+            );
+            if candidate < 0.9 {
+                assert!(promoted <= 0.05, "{promoted} of worse candidates promoted");
+            } else {
+                assert!(
+                    promoted >= 0.85,
+                    "{promoted} of candidates as good promoted"
+                );
+                assert!(
+                    worse <= 0.05,
+                    "{worse} of candidates as good called clearly worse"
+                );
+            }
+        }
     }
 
     #[test]
