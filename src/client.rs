@@ -175,6 +175,7 @@ impl Client {
                     success: ep.is_success(),
                     total_return,
                     steps: ep.steps() as u32,
+                    ..Default::default()
                 }),
                 ..Default::default()
             })
@@ -252,6 +253,7 @@ pub async fn quickstart(
         fit: None,
         auto_refit: true,
         rollout: None,
+        learn_from_corrections: false,
     };
     match client
         .tasks

@@ -328,6 +328,7 @@ pub async fn run(cmd: RolloutCommand) -> Result<()> {
                         success,
                         total_return,
                         steps,
+                        ..Default::default()
                     }),
                 }),
             )

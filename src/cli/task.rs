@@ -58,7 +58,7 @@ pub struct CreateArgs {
     #[arg(required_unless_present = "spec")]
     pub name: Option<String>,
     /// A JSON task spec file (the `spec` of `firl task show --json`; `-` reads stdin).
-    #[arg(long, conflicts_with_all = ["pool", "description", "input", "features", "max_features", "loss", "hidden", "learning_rate", "max_epochs", "fit_seed", "action_epsilon", "action_match", "min_stage_evidence", "min_coverage", "min_decisive_agreement", "min_agreement", "auto_refit", "mode", "canary_share", "min_episodes", "max_episodes", "margin"])]
+    #[arg(long, conflicts_with_all = ["pool", "description", "input", "features", "max_features", "loss", "hidden", "learning_rate", "max_epochs", "fit_seed", "action_epsilon", "action_match", "min_stage_evidence", "min_coverage", "min_decisive_agreement", "min_agreement", "auto_refit", "mode", "canary_share", "min_episodes", "max_episodes", "margin", "learn_from_corrections"])]
     pub spec: Option<PathBuf>,
     /// The pool: skills NAME (following the latest version) or NAME@N (pinned to version N)
     /// [default: the six built-in skills open-red … open-grey, following the latest].
@@ -120,6 +120,10 @@ pub struct CreateArgs {
     pub auto_refit: bool,
     #[command(flatten)]
     pub rollout: RolloutFlags,
+    /// Fits also use the correction demonstrations ActStream sessions keep after a person
+    /// takes over and the episode then succeeds (README "Corrections").
+    #[arg(long)]
+    pub learn_from_corrections: bool,
     #[command(flatten)]
     pub remote: RemoteArgs,
 }
@@ -268,6 +272,15 @@ fn task_table(t: &TaskView) -> comfy_table::Table {
             ),
         ),
         ("auto-refit", t.spec.auto_refit.to_string()),
+        (
+            "corrections",
+            if t.spec.learn_from_corrections {
+                "fits use them"
+            } else {
+                "kept, not used by fits"
+            }
+            .into(),
+        ),
         ("rollout", rollout_text(&t.spec.rollout)),
         ("controller", t.controller_version.to_string()),
     ];
@@ -365,6 +378,7 @@ fn create_spec(args: &CreateArgs) -> Result<TaskSpecView> {
         },
         auto_refit: args.auto_refit,
         rollout: args.rollout.policy(),
+        learn_from_corrections: args.learn_from_corrections,
     })
 }
 

@@ -81,6 +81,8 @@ pub struct TaskSpecView {
     pub auto_refit: bool,
     #[serde(default)]
     pub rollout: RolloutJson,
+    #[serde(default)]
+    pub learn_from_corrections: bool,
 }
 
 /// How new controller versions go live; absent fields: the server's defaults.
@@ -248,6 +250,7 @@ impl From<&TaskSpecView> for pb::TaskSpec {
             }),
             auto_refit: s.auto_refit,
             rollout: Some(pb::RolloutPolicy::from(&s.rollout)),
+            learn_from_corrections: s.learn_from_corrections,
         }
     }
 }
@@ -263,6 +266,7 @@ impl From<pb::TaskSpec> for TaskSpecView {
             fit,
             auto_refit,
             rollout,
+            learn_from_corrections,
         } = s;
         let fit = fit.unwrap_or_default();
         TaskSpecView {
@@ -304,6 +308,7 @@ impl From<pb::TaskSpec> for TaskSpecView {
             },
             auto_refit,
             rollout: rollout.map(RolloutJson::from).unwrap_or_default(),
+            learn_from_corrections,
         }
     }
 }

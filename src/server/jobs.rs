@@ -3,7 +3,7 @@
 //! written durably. Jobs found queued or running at start-up (a crash or restart) run again.
 
 use super::metrics::Metrics;
-use crate::service::error::{ServiceResult, not_found, precondition, shown};
+use crate::service::error::{ServiceResult, not_found, precondition};
 use crate::service::records::{JobRecord, JobStateRecord, TaskRecord, now_ms};
 use crate::service::{FitOutcome, Library, ServiceError};
 use std::collections::HashMap;
@@ -76,11 +76,8 @@ impl Jobs {
         force: bool,
     ) -> ServiceResult<JobRecord> {
         let t: TaskRecord = self.lib.task(task)?;
-        if self.lib.demos(task)?.is_empty() {
-            return Err(precondition(format!(
-                "task {} has no demonstrations; upload one first",
-                shown(task)
-            )));
+        if let Some(why) = self.lib.nothing_to_fit(&t)? {
+            return Err(precondition(why));
         }
         let id = self.lib.store.next_job_id()?;
         let job = JobRecord {

@@ -37,7 +37,7 @@ impl Library {
     ) -> ServiceResult<FitOutcome> {
         let task = self.task(task_name)?;
         let pool_records = self.check_pool(&task.pool)?.records;
-        let demos = self.demos(task_name)?;
+        let demos = self.fit_demos(&task)?;
         if demos.is_empty() {
             return Err(precondition(format!(
                 "task {} has no demonstrations to fit on",

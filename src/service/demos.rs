@@ -97,6 +97,31 @@ impl Library {
         grid_size: u32,
         steps: Vec<RawStep>,
     ) -> ServiceResult<DemoRecord> {
+        self.insert_demo(task, description, feature_names, grid_size, steps, false)
+            .await
+    }
+
+    /// Stores the steps an ActStream session kept from a person's takeover to the episode's
+    /// successful end as a correction demonstration, checked like any upload.
+    pub async fn add_correction(
+        &self,
+        task: &str,
+        description: String,
+        steps: Vec<RawStep>,
+    ) -> ServiceResult<DemoRecord> {
+        self.insert_demo(task, description, Vec::new(), 0, steps, true)
+            .await
+    }
+
+    async fn insert_demo(
+        &self,
+        task: &str,
+        description: String,
+        feature_names: Vec<String>,
+        grid_size: u32,
+        steps: Vec<RawStep>,
+        correction: bool,
+    ) -> ServiceResult<DemoRecord> {
         let t = self.task(task)?;
         if steps.is_empty() {
             return Err(invalid("steps: a demonstration needs at least one step"));
@@ -132,6 +157,7 @@ impl Library {
             steps: inline,
             steps_blob: blob,
             created_ms: now_ms(),
+            correction,
         };
         self.store.put_demo(&record)?;
         self.store.durable().await?;
@@ -217,6 +243,34 @@ impl Library {
     pub fn demos(&self, task: &str) -> ServiceResult<Vec<DemoRecord>> {
         self.task(task)?;
         Ok(self.store.demos(task)?)
+    }
+
+    /// The demonstrations a fit of `task` uses: corrections only when it learns from them.
+    pub fn fit_demos(&self, task: &TaskRecord) -> ServiceResult<Vec<DemoRecord>> {
+        Ok(self
+            .demos(&task.name)?
+            .into_iter()
+            .filter(|d| task.learn_from_corrections || !d.correction)
+            .collect())
+    }
+
+    /// Why `task` has nothing to fit on, or `None` when it has.
+    pub fn nothing_to_fit(&self, task: &TaskRecord) -> ServiceResult<Option<String>> {
+        if !self.fit_demos(task)?.is_empty() {
+            return Ok(None);
+        }
+        let corrections = self.demos(&task.name)?.len();
+        Ok(Some(if corrections == 0 {
+            format!(
+                "task {} has no demonstrations; upload one first",
+                shown(&task.name)
+            )
+        } else {
+            format!(
+                "task {} has only correction demonstrations ({corrections}), which fits use when the task's learn_from_corrections is on; upload a demonstration or turn it on",
+                shown(&task.name)
+            )
+        }))
     }
 
     pub fn demo_steps(&self, d: &DemoRecord) -> ServiceResult<Vec<DemoStep>> {

@@ -3,6 +3,7 @@
 
 pub mod acting;
 pub mod controllers;
+pub mod corrections;
 pub mod demos;
 pub mod error;
 pub mod library;

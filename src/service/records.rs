@@ -68,6 +68,8 @@ pub struct TaskRecord {
     pub rollout: RolloutPolicy,
     /// The candidate, rejected versions and decisions of that rollout.
     pub rollout_state: RolloutState,
+    /// Whether fits use the correction demonstrations sessions kept after takeovers.
+    pub learn_from_corrections: bool,
 }
 
 /// One controller version's episode outcomes (`outcomes` tree).
@@ -90,6 +92,9 @@ pub struct DemoRecord {
     pub steps: Option<Vec<DemoStep>>,
     pub steps_blob: Option<String>,
     pub created_ms: u64,
+    /// Kept by an ActStream session from a person's takeover to the episode's successful end
+    /// (used by fits only when the task learns from corrections).
+    pub correction: bool,
 }
 
 #[derive(Clone, Debug, PartialEq)]

@@ -139,7 +139,7 @@ impl Library {
     /// Lifelong learning's rule, for a task whose pool was just edited: refit it when it asks
     /// for automatic refits and has demonstrations to fit on.
     pub fn refits_after_pool_edit(&self, task: &TaskRecord) -> ServiceResult<bool> {
-        Ok(task.auto_refit && !self.demos(&task.name)?.is_empty())
+        Ok(task.auto_refit && !self.fit_demos(task)?.is_empty())
     }
 
     /// Lifelong learning's rule, for a skill that just got a new version: the tasks to refit

@@ -79,6 +79,7 @@ impl Remote {
                 fit: None,
                 auto_refit: false,
                 rollout: None,
+                learn_from_corrections: false,
             };
             match client
                 .tasks

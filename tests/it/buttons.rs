@@ -110,6 +110,7 @@ async fn buttons_world_is_taught_from_one_demo_and_played_through_act_stream() {
         }),
         auto_refit: false,
         rollout: None,
+        learn_from_corrections: false,
     };
     // An indicator the proto does not define is refused, naming the field, and no task is
     // stored.

@@ -241,6 +241,7 @@ async fn client_loop(
                     fit: None,
                     auto_refit: false,
                     rollout: None,
+                    learn_from_corrections: false,
                 };
                 client
                     .tasks

@@ -27,6 +27,7 @@ fn feature_task(name: &str) -> pb::TaskSpec {
         fit: None,
         auto_refit: false,
         rollout: None,
+        learn_from_corrections: false,
     }
 }
 

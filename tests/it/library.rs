@@ -106,6 +106,7 @@ fn skills_tasks_demos_fit_act_and_restart() {
             notices: Vec::new(),
             rollout: Default::default(),
             rollout_state: Default::default(),
+            learn_from_corrections: false,
         };
         block(lib.create_task(task.clone())).unwrap();
         assert!(matches!(

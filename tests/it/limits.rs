@@ -56,6 +56,7 @@ fn task_spec(name: &str, skill: &str) -> pb::TaskSpec {
         fit: None,
         auto_refit: false,
         rollout: None,
+        learn_from_corrections: false,
     }
 }
 

@@ -1,6 +1,7 @@
 mod access;
 mod buttons;
 mod cli;
+mod corrections;
 mod crash;
 mod decoders;
 mod deploy;

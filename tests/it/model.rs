@@ -295,6 +295,7 @@ fn run(ops: &[Op]) -> Result<(), TestCaseError> {
                     notices: Vec::new(),
                     rollout: Default::default(),
                     rollout_state: Default::default(),
+                    learn_from_corrections: false,
                 };
                 let got = outcome(block(lib.create_task(record)), |t| t.pool);
                 let want = match model.pool_resolves(&pool) {

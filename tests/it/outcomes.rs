@@ -28,6 +28,7 @@ fn end(id: &str, t: &Truth) -> pb::EpisodeEnd {
         success: t.success,
         total_return: t.total_return,
         steps: t.steps,
+        ..Default::default()
     }
 }
 

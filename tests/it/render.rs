@@ -285,6 +285,7 @@ async fn a_fitted_buttons_agent_is_drawn_through_a_real_server() {
         }),
         auto_refit: false,
         rollout: None,
+        learn_from_corrections: false,
     };
     client
         .tasks

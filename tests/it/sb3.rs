@@ -317,6 +317,7 @@ async fn sb3_skills_serve_sb3_actions_through_the_server() {
                     }),
                     auto_refit: false,
                     rollout: None,
+                    learn_from_corrections: false,
                 }),
             })
             .await

@@ -33,6 +33,7 @@ pub(super) fn paper_task_spec(name: &str) -> pb::TaskSpec {
         fit: None,
         auto_refit: true,
         rollout: None,
+        learn_from_corrections: false,
     }
 }
 

@@ -59,6 +59,7 @@ pub(super) async fn slow_task(client: &mut Client) {
         }),
         auto_refit: false,
         rollout: None,
+        learn_from_corrections: false,
     };
     client
         .tasks

@@ -123,3 +123,38 @@ def test_a_canary_routes_by_episode_id_and_the_operator_promotes_and_rolls_back(
     with pytest.raises(firl.FirlError) as e:
         client.set_rollout("box-canary", {"mode": "canary", "canary_share": 1.5})
     assert e.value.code == grpc.StatusCode.INVALID_ARGUMENT and "rollout.canary_share" in e.value.message
+
+
+def test_a_takeover_in_a_successful_episode_becomes_a_correction_demonstration(client, nets):
+    """CartPole through the box skills: a task reading flag 0 acts as box-left; a person who
+    takes over every step with box-mlp's action (and succeeds by the environment's own
+    measure, here: the episode ran its 10 steps) leaves a correction demonstration with the
+    executed actions and rewards."""
+    client.create_task(
+        "box-corrections",
+        ["box-left", "box-mlp"],
+        observation="minimal",
+        fit={"seed": 3},
+        learn_from_corrections=True,
+    )
+    obs = observations(np.random.default_rng(11), nets["mlp"], want=1, n=16)
+    steps = [(o, 0, float(k == 7), [0.0]) for k, o in enumerate(obs[:8])]
+    steps += [(o, 1, float(k == 7), [1.0]) for k, o in enumerate(obs[8:])]
+    client.upload_demonstration("box-corrections", steps)
+    client.fit("box-corrections", progress=False)
+
+    env = gym.make("CartPole-v1")
+    with firl.Agent(client, "box-corrections", minimal=flag(0.0), report=False) as agent:
+        result = agent.run_episode(
+            env, seed=3, max_steps=10, takeover=lambda env, obs, info, decision: 1
+        )
+        # CartPole pays 1 a step and 10 steps did not end it: success by `info`.
+        result.info["success"] = True
+        assert agent.end_episode(result)
+        demo_id, refused = agent._session.last_correction
+    assert refused == "" and demo_id > 0
+    kept = [d for d in client.list_demonstrations("box-corrections") if d.correction]
+    assert [d.id for d in kept] == [demo_id]
+    assert kept[0].steps == result.steps and kept[0].total_reward == result.total_reward
+    client.delete_demonstration("box-corrections", demo_id)
+    assert not [d for d in client.list_demonstrations("box-corrections") if d.correction]

@@ -316,6 +316,7 @@ pub fn task_record(spec: &pb::TaskSpec) -> ServiceResult<TaskRecord> {
         notices: Vec::new(),
         rollout: rollout_policy(spec.rollout.as_ref(), "spec.rollout.")?,
         rollout_state: Default::default(),
+        learn_from_corrections: spec.learn_from_corrections,
     })
 }
 
@@ -364,6 +365,7 @@ pub fn task(t: &TaskRecord) -> pb::Task {
             }),
             auto_refit: t.auto_refit,
             rollout: Some(pb_rollout_policy(&t.rollout)),
+            learn_from_corrections: t.learn_from_corrections,
         }),
         controller_version: t.controller_version,
         created: timestamp(t.created_ms),
@@ -419,6 +421,7 @@ pub fn pb_demo_step(s: &DemoStep) -> pb::DemoStep {
 
 pub fn demo(d: &DemoRecord) -> pb::Demonstration {
     pb::Demonstration {
+        correction: d.correction,
         task: d.task.clone(),
         id: d.id,
         steps: d.steps_count,

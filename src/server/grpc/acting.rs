@@ -3,6 +3,8 @@
 use super::*;
 use crate::env::OBS_LEN;
 use crate::policy::SkillAction;
+use crate::service::corrections::CorrectionTracker;
+use crate::service::library::RawStep;
 use crate::service::session::EpisodeRecord;
 use std::sync::OnceLock;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -20,6 +22,8 @@ struct Session {
     episode_id: String,
     /// Whether the current episode was closed by an episode_end message.
     ended: bool,
+    /// What the episode keeps for a correction demonstration (none for continuous skills).
+    corrections: Option<CorrectionTracker>,
 }
 
 /// What picks a new episode's version in a canary rollout: the client's episode id, else
@@ -105,6 +109,13 @@ fn act_input(
     })
 }
 
+fn finite_reward(field: &str, reward: Option<f32>) -> Result<(), Status> {
+    match reward {
+        Some(r) if !r.is_finite() => Err(err(invalid(format!("{field}: {r} is not finite")))),
+        _ => Ok(()),
+    }
+}
+
 /// The discrete action a reply returned, as the next step's record folds it in.
 fn returned(reply: &pb::ActResponse) -> SkillAction {
     if reply.continuous_action.is_empty() {
@@ -157,7 +168,7 @@ fn responses(live: &LiveController, decisions: Vec<Decision>) -> Vec<pb::ActResp
                 weights: d.weights,
                 controller_version: live.record.version,
                 session_state: Vec::new(),
-                episode_recorded: false,
+                ..Default::default()
             }
         })
         .collect()
@@ -221,6 +232,7 @@ impl Api {
         }
         let mut report = convert::episode_report(end);
         report.episode_id = s.report_id(&end.episode_id)?;
+        finite_reward("episode_end.reward", end.reward)?;
         let version = s.live.record.version;
         let counted = self
             .lib
@@ -228,11 +240,30 @@ impl Api {
             .await
             .map_err(err)?;
         s.ended = true;
-        Ok(pb::ActResponse {
+        let mut reply = pb::ActResponse {
             controller_version: version,
             episode_recorded: counted.recorded,
             ..Default::default()
-        })
+        };
+        let kept = s
+            .corrections
+            .take()
+            .and_then(|mut t| t.finish(end.executed_action, end.reward));
+        if let (true, true, Some((first, steps))) = (report.success, counted.recorded, kept) {
+            let description = format!(
+                "correction: episode {} from its takeover at step {first}, {} steps, controller {version}",
+                report.episode_id,
+                steps.len()
+            );
+            match self.lib.add_correction(&s.task, description, steps).await {
+                Ok(demo) => reply.correction_demo_id = demo.id,
+                Err(e) => {
+                    tracing::info!(task = %s.task, error = %e, "a correction was not stored");
+                    reply.correction_refused = e.to_string();
+                }
+            }
+        }
+        Ok(reply)
     }
 }
 
@@ -356,12 +387,38 @@ impl acting_server::Acting for Api {
                             episodes,
                             episode_id: msg.episode_id.clone(),
                             ended: false,
+                            corrections: Some(CorrectionTracker::default()),
                         });
                     }
+                    finite_reward("reward", msg.reward)?;
                     let s = session.as_mut().expect("session set");
                     let step = s.record.as_mut().map(|r| (r, msg.executed_action));
                     let input = act_input(&s.live, "observation", msg.observation.as_ref(), step)?;
+                    let kept = s.corrections.is_some().then(|| RawStep {
+                        observation: input.observation.to_values(),
+                        minimal: input.minimal.clone(),
+                        features: input.features.clone(),
+                        action: 0,
+                        continuous_action: Vec::new(),
+                        reward: 0.0,
+                    });
                     let reply = api.decide(s.live.clone(), vec![input]).await?.remove(0);
+                    if let Some(mut kept) = kept {
+                        if reply.continuous_action.is_empty() {
+                            kept.action = reply.action;
+                            // At an episode's first message these refer to no step of it.
+                            let (executed, reward) = if switch {
+                                (None, None)
+                            } else {
+                                (msg.executed_action, msg.reward)
+                            };
+                            if let Some(t) = &mut s.corrections {
+                                t.step(executed, reward, kept);
+                            }
+                        } else {
+                            s.corrections = None;
+                        }
+                    }
                     if let Some(record) = &mut s.record {
                         record.returned(&returned(&reply));
                     }

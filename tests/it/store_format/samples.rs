@@ -183,6 +183,7 @@ fn task(name: &str, input: InputChoice, weighting: StepWeighting) -> TaskRecord 
         notices: Vec::new(),
         rollout: Default::default(),
         rollout_state: Default::default(),
+        learn_from_corrections: false,
     }
 }
 
@@ -286,6 +287,7 @@ pub fn demos() -> Vec<DemoRecord> {
         steps: Some(steps),
         steps_blob: None,
         created_ms: 1_765_000_000_500,
+        correction: false,
     };
     let blob = DemoRecord {
         task: "full".into(),
@@ -297,6 +299,7 @@ pub fn demos() -> Vec<DemoRecord> {
         steps: None,
         steps_blob: Some("9f86d081884c7d659a2feaa0c55ad015a3bf4f1b2b0b822cd15d6c15b0f00a08".into()),
         created_ms: 1_765_000_000_501,
+        correction: false,
     };
     vec![inline, blob]
 }

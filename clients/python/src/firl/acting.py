@@ -34,13 +34,21 @@ def new_episode_id() -> str:
     return f"ep-{uuid.uuid4().hex}"
 
 
-def _episode_end(success, total_return, steps, episode_id: str = "") -> pb.EpisodeEnd:
-    return pb.EpisodeEnd(
+def _episode_end(
+    success, total_return, steps, episode_id: str = "", executed_action=None, reward=None
+) -> pb.EpisodeEnd:
+    end = pb.EpisodeEnd(
         episode_id=episode_id,
         success=bool(success),
         total_return=float(total_return),
         steps=count(steps, "steps"),
     )
+    executed = _executed(executed_action)
+    if executed is not None:
+        end.executed_action = executed
+    if reward is not None:
+        end.reward = float(reward)
+    return end
 
 
 class ActSession:
@@ -61,6 +69,8 @@ class ActSession:
         self._sent = 0
         self._closed = False
         self._ended = False
+        # (demonstration id, refusal) of the correction the last end_episode() kept.
+        self.last_correction: tuple[int, str] = (0, "")
 
     def _outgoing(self):
         while True:
@@ -79,13 +89,15 @@ class ActSession:
         grid_size: int = 0,
         executed_action: int | None = None,
         episode_id: str = "",
+        reward: float | None = None,
     ) -> Decision:
         """The decision for one raw observation (what the pool's skills read) with its
         minimal observation s^m and features. `grid_size` and `episode_id` go with episode
         starts (the session's first step and the one after `end_episode()` are ones; without
         an id the server numbers the session's episodes); `executed_action` is the action
         executed after the previous step when it was not the one returned (None: the
-        returned one)."""
+        returned one) and `reward` what that step earned (kept for a correction
+        demonstration when a person took over: README "Corrections")."""
         if self._closed:
             raise RuntimeError("step: the ActStream session is closed")
         message = observation_message(observation, minimal, features)
@@ -102,24 +114,39 @@ class ActSession:
         executed = _executed(executed_action)
         if executed is not None and not episode_start:
             request.executed_action = executed
+        if reward is not None and not episode_start:
+            request.reward = float(reward)
         self._ended = False
         return Decision.from_message(self._exchange(request))
 
     def end_episode(
-        self, *, success: bool, total_return: float, steps: int, episode_id: str = ""
+        self,
+        *,
+        success: bool,
+        total_return: float,
+        steps: int,
+        episode_id: str = "",
+        executed_action: int | None = None,
+        reward: float | None = None,
     ) -> bool:
         """Reports how the episode in progress ended (counted for the version that acted in
-        it; `episode_id` empty: the one its first step gave, else the server's own); returns
-        False when its id had been counted already. The next step starts a new episode."""
+        it; `episode_id` empty: the one its first step gave, else the server's own), with the
+        last step's `executed_action` (when a person took over) and `reward`; returns False
+        when its id had been counted already. After a takeover in a successful episode the
+        server keeps a correction demonstration: its id (or why it was refused) is in
+        `last_correction`. The next step starts a new episode."""
         if self._closed:
             raise RuntimeError("end_episode: the ActStream session is closed")
         if self._sent == 0 or self._ended:
             raise RuntimeError("end_episode: no episode is in progress")
         request = pb.ActStreamRequest(
-            episode_end=_episode_end(success, total_return, steps, episode_id)
+            episode_end=_episode_end(
+                success, total_return, steps, episode_id, executed_action, reward
+            )
         )
         reply = self._exchange(request)
         self._ended = True
+        self.last_correction = (reply.correction_demo_id, reply.correction_refused)
         return reply.episode_recorded
 
     def _exchange(self, request):
@@ -184,7 +211,10 @@ class UnarySession:
         grid_size: int = 0,
         executed_action: int | None = None,
         episode_id: str = "",
+        reward: float | None = None,
     ) -> Decision:
+        """As `ActSession.step`; `reward` is accepted and ignored (corrections are kept by
+        ActStream sessions only)."""
         starting = episode_start or self._state is None
         if starting:
             self.episode_id = episode_id or new_episode_id()
@@ -204,11 +234,19 @@ class UnarySession:
         return decision
 
     def end_episode(
-        self, *, success: bool, total_return: float, steps: int, episode_id: str = ""
+        self,
+        *,
+        success: bool,
+        total_return: float,
+        steps: int,
+        episode_id: str = "",
+        executed_action: int | None = None,
+        reward: float | None = None,
     ) -> bool:
         """Reports how the episode ended (ReportEpisode, for the version its steps got);
         returns False when its id had been counted already. The next step starts a new
-        episode."""
+        episode. (`executed_action` and `reward` are accepted for ActSession's signature;
+        unary sessions keep no corrections.)"""
         if self._state is None or not self._episode_version:
             raise RuntimeError("end_episode: no episode is in progress")
         reply = self.client.report_episode(

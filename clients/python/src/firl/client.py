@@ -262,12 +262,15 @@ class Client:
         auto_refit: bool = False,
         description: str = "",
         rollout=None,
+        learn_from_corrections: bool = False,
     ) -> pb.Task:
         """Creates a task over `pool` (skill names following their latest version, (name,
         version) pairs or SkillRefs). `observation` is what the controller reads: "minimal",
         "full", feature names, or a maximum number of automatic features. `fit` a FitConfig
         or its fields as a dict (e.g. {"seed": 1, "max_epochs": 500}). `rollout` how new
-        controllers go live (see `rollout_policy`; default immediate)."""
+        controllers go live (see `rollout_policy`; default immediate). With
+        `learn_from_corrections`, fits also use the correction demonstrations ActStream
+        sessions keep after a person takes over (README "Corrections")."""
         spec = pb.TaskSpec(
             name=name,
             description=description,
@@ -276,6 +279,7 @@ class Client:
             fit=_fit_config(fit),
             auto_refit=auto_refit,
             rollout=rollout_policy(rollout),
+            learn_from_corrections=bool(learn_from_corrections),
         )
         return self.tasks.CreateTask(pb.CreateTaskRequest(spec=spec))
 

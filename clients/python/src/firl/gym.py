@@ -138,6 +138,7 @@ class Agent:
         self._episode_start = True
         self._executed: int | None = None
         self._acted = False
+        self._reward: float | None = None
         self.episode_id = new_episode_id()
         self.last: Decision | None = None
 
@@ -155,6 +156,7 @@ class Agent:
         self._episode_start = True
         self._executed = None
         self._acted = False
+        self._reward = None
         self.episode_id = new_episode_id()
         if self._encode is not None:
             _reset_encoder(self._encode)
@@ -168,6 +170,11 @@ class Agent:
         if isinstance(action, bool) or not isinstance(action, (int, np.integer)):
             raise TypeError(f"action: override takes a discrete action index, got {action!r}")
         self._executed = None if int(action) == self.last.action else int(action)
+
+    def rewarded(self, reward: float) -> None:
+        """What the last step earned, sent with the next act() (the server keeps it with a
+        correction demonstration after a takeover); `run_episode` calls it."""
+        self._reward = float(reward)
 
     def act(self, env, obs, info=None):
         """The action for `obs`, ready for env.step (an index or a float32 array);
@@ -188,9 +195,11 @@ class Agent:
             grid_size=grid_size if self._episode_start else 0,
             executed_action=self._executed,
             episode_id=self.episode_id if self._episode_start else "",
+            reward=self._reward,
         )
         self._episode_start = False
         self._acted = True
+        self._reward = None
         self._executed = None
         self.last = decision
         return decision.env_action
@@ -217,6 +226,7 @@ class Agent:
                     self.override(taken)
                     action = taken
             obs, reward, terminated, truncated, info = env.step(action)
+            self.rewarded(reward)
             result.steps += 1
             result.total_reward += float(reward)
             result.terminated, result.truncated, result.info = terminated, truncated, dict(info)
@@ -237,6 +247,8 @@ class Agent:
             total_return=result.total_reward,
             steps=result.steps,
             episode_id=self.episode_id,
+            executed_action=self._executed,
+            reward=self._reward,
         )
         self.reset()
         return recorded

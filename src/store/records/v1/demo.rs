@@ -22,6 +22,9 @@ pub struct Demo {
     pub steps: Option<Vec<Step>>,
     pub steps_blob: Option<String>,
     pub created_ms: u64,
+    /// Added after v1 shipped: written only for correction demonstrations.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub correction: bool,
 }
 
 /// One step. A grid step holds `obs` (the 147-value image) with the agent's record when it
@@ -163,6 +166,7 @@ impl TryFrom<Demo> for domain::DemoRecord {
             steps,
             steps_blob,
             created_ms,
+            correction,
         } = d;
         Ok(domain::DemoRecord {
             task,
@@ -174,6 +178,7 @@ impl TryFrom<Demo> for domain::DemoRecord {
             steps: steps.map(steps_from_stored).transpose()?,
             steps_blob,
             created_ms,
+            correction,
         })
     }
 }
@@ -190,6 +195,7 @@ impl From<&domain::DemoRecord> for Demo {
             steps,
             steps_blob,
             created_ms,
+            correction,
         } = d;
         Demo {
             v: V,
@@ -204,6 +210,7 @@ impl From<&domain::DemoRecord> for Demo {
                 .map(|steps| steps.iter().map(Step::from).collect()),
             steps_blob: steps_blob.clone(),
             created_ms: *created_ms,
+            correction: *correction,
         }
     }
 }

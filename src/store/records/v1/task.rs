@@ -28,6 +28,9 @@ pub struct Task {
     /// Added after v1 shipped: written only once a rollout left a trace.
     #[serde(default, skip_serializing_if = "RolloutState::is_empty")]
     pub rollout_state: RolloutState,
+    /// Added after v1 shipped: written only when on.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub learn_from_corrections: bool,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -336,6 +339,7 @@ impl TryFrom<Task> for domain::TaskRecord {
             notices,
             rollout,
             rollout_state,
+            learn_from_corrections,
         } = t;
         Ok(domain::TaskRecord {
             name,
@@ -350,6 +354,7 @@ impl TryFrom<Task> for domain::TaskRecord {
             notices,
             rollout: rollout.into(),
             rollout_state: rollout_state.try_into()?,
+            learn_from_corrections,
         })
     }
 }
@@ -369,6 +374,7 @@ impl From<&domain::TaskRecord> for Task {
             notices,
             rollout,
             rollout_state,
+            learn_from_corrections,
         } = t;
         Task {
             v: V,
@@ -384,6 +390,7 @@ impl From<&domain::TaskRecord> for Task {
             notices: notices.clone(),
             rollout: rollout.into(),
             rollout_state: rollout_state.into(),
+            learn_from_corrections: *learn_from_corrections,
         }
     }
 }
