@@ -93,6 +93,8 @@ pub struct DemoView {
     pub total_reward: f32,
     pub description: String,
     pub created: Option<String>,
+    /// Kept by a session after a takeover (README "Corrections").
+    pub correction: bool,
 }
 
 impl From<pb::Demonstration> for DemoView {
@@ -104,6 +106,7 @@ impl From<pb::Demonstration> for DemoView {
             total_reward: d.total_reward,
             description: d.description,
             created: time(d.created.as_ref()),
+            correction: d.correction,
         }
     }
 }
@@ -117,6 +120,7 @@ fn demos_table(demos: &[DemoView]) -> comfy_table::Table {
                 d.task.clone(),
                 d.steps.to_string(),
                 d.total_reward.to_string(),
+                // A correction's description says so ("correction: episode …").
                 or_dash(Some(d.description.clone())),
                 or_dash(d.created.clone()),
             ]
