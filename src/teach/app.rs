@@ -16,6 +16,8 @@ pub enum Command {
     Upload,
     Fit,
     Replay,
+    /// Take over the agent's replay from the frame shown.
+    TakeOver,
     Quit,
 }
 
@@ -38,6 +40,7 @@ pub fn command_of(key: ratatui::crossterm::event::KeyCode) -> Option<Command> {
         Char('u') => Command::Upload,
         Char('f') => Command::Fit,
         Char('r') => Command::Replay,
+        Char('o') => Command::TakeOver,
         Char('q') | Esc => Command::Quit,
         _ => return None,
     })
@@ -53,6 +56,17 @@ pub struct FitView {
     pub loss: f64,
     pub controller_version: u32,
     pub finished: bool,
+}
+
+/// The person drives the agent's episode from a replay frame on; at its end it goes to the
+/// server as a correction, and the person's own episode comes back.
+#[derive(Clone, Debug)]
+pub struct TakeOver {
+    pub seed: u64,
+    /// The step the person took over at (the agent's steps before it).
+    pub at: usize,
+    /// The person's episode as it was, restored afterwards.
+    parked: (Episode, Vec<Action>, f32, Option<Action>),
 }
 
 /// The fitted agent's episode being shown, a frame per tick.
@@ -91,6 +105,7 @@ pub struct App {
     pub status: String,
     pub fit: Option<FitView>,
     pub replay: Option<Replay>,
+    pub takeover: Option<TakeOver>,
     /// Replays played so far (each takes a fresh held-out seed).
     pub replays: u64,
     /// A server call is under way (further server commands wait).
@@ -115,6 +130,7 @@ impl App {
             status: "Play the episode: open the doors in the order shown.".into(),
             fit: None,
             replay: None,
+            takeover: None,
             replays: 0,
             busy: false,
             quit: false,
@@ -146,9 +162,71 @@ impl App {
         }
     }
 
+    /// Takes over the replay at the frame shown: the agent's actions so far are replayed in
+    /// a fresh episode of its seed, and the person's keys drive it from there.
+    pub fn take_over(&mut self) {
+        let Some(replay) = self.replay.take() else {
+            self.status = "o takes over while the agent replays (r).".into();
+            return;
+        };
+        let agent: Vec<Action> = replay.frames[1..=replay.shown.min(replay.frames.len() - 1)]
+            .iter()
+            .filter_map(|f| f.note.as_ref())
+            .filter_map(|n| Action::ALL.iter().copied().find(|a| a.name() == n.action))
+            .collect();
+        let mut episode = self.spec.generate(replay.seed);
+        let mut total = 0.0;
+        for &a in &agent {
+            if !episode.is_done() {
+                total += episode.step(a).reward;
+            }
+        }
+        let parked = (
+            std::mem::replace(&mut self.episode, episode),
+            std::mem::replace(&mut self.actions, agent),
+            std::mem::replace(&mut self.total_reward, total),
+            self.last_action.take(),
+        );
+        let at = self.actions.len();
+        self.takeover = Some(TakeOver {
+            seed: replay.seed,
+            at,
+            parked,
+        });
+        self.status = if self.episode.is_done() {
+            "The agent's episode was over already; nothing to take over.".into()
+        } else {
+            format!(
+                "You took over episode {} at step {at}: finish it; a success goes to the server as a correction.",
+                replay.seed
+            )
+        };
+        if self.episode.is_done() {
+            self.end_takeover();
+        }
+    }
+
+    /// A finished takeover: (seed, every action executed) for the server, and the person's
+    /// own episode back.
+    pub fn end_takeover(&mut self) -> Option<(u64, Vec<Action>)> {
+        let t = self.takeover.take()?;
+        let actions = std::mem::take(&mut self.actions);
+        (
+            self.episode,
+            self.actions,
+            self.total_reward,
+            self.last_action,
+        ) = t.parked;
+        Some((t.seed, actions))
+    }
+
     /// Keeps the finished episode as a demonstration (replayed from its seed and actions,
     /// so it holds exactly what the episode observed) and starts the next one.
     pub fn keep(&mut self) {
+        if self.takeover.is_some() {
+            self.status = "Finish the episode you took over first.".into();
+            return;
+        }
         if !self.episode.is_done() {
             self.status = "Finish the episode first (n restarts it).".into();
             return;
@@ -243,6 +321,46 @@ mod tests {
     use super::*;
     use crate::env::Color;
     use crate::env::instructor::plan_within_limit;
+
+    /// `o` during a replay hands the agent's episode, as far as it was shown, to the person;
+    /// its end gives back every action executed (the agent's, then the person's) and the
+    /// person's own episode as it was.
+    #[test]
+    fn a_takeover_continues_the_agents_episode_and_gives_the_persons_back() {
+        assert_eq!(
+            command_of(ratatui::crossterm::event::KeyCode::Char('o')),
+            Some(Command::TakeOver)
+        );
+        let spec = TaskSpec::open_doors(vec![Color::Red]);
+        let mut app = App::new(spec.clone(), 5);
+        app.act(Action::Left);
+        let plan = plan_within_limit(&spec.generate(77)).unwrap();
+        app.replay = Some(Replay {
+            seed: 77,
+            frames: crate::render::play::grid_actions(spec.generate(77), &plan),
+            shown: 2,
+        });
+        app.take_over();
+        let t = app.takeover.as_ref().expect("taken over");
+        assert_eq!((t.seed, t.at), (77, 2));
+        assert!(app.replay.is_none());
+        assert_eq!(app.actions, plan[..2]);
+        app.keep();
+        assert!(
+            app.kept.is_empty(),
+            "a takeover is not kept as a demonstration"
+        );
+        for &a in &plan[2..] {
+            app.act(a);
+        }
+        assert!(app.episode.is_success());
+        let (seed, actions) = app.end_takeover().unwrap();
+        assert_eq!((seed, actions), (77, plan.clone()));
+        assert_eq!(app.actions, [Action::Left], "the person's episode is back");
+        assert!(app.takeover.is_none() && !app.episode.is_done());
+        app.take_over();
+        assert!(app.takeover.is_none(), "no replay, nothing to take over");
+    }
 
     #[test]
     fn a_played_episode_is_kept_as_the_demonstration_of_its_actions() {

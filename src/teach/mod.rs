@@ -158,11 +158,29 @@ fn handle(
         app.status = "Still waiting for the server; try again when it answers.".into();
         return;
     }
-    if app.replay.is_some() && !matches!(cmd, Command::Quit) {
-        return; // the replay plays to its end first
+    if app.replay.is_some() && !matches!(cmd, Command::Quit | Command::TakeOver) {
+        return; // the replay plays to its end first, unless the person takes over
     }
     match cmd {
-        Command::Act(a) => app.act(a),
+        Command::TakeOver => app.take_over(),
+        Command::Act(a) => {
+            app.act(a);
+            if app.takeover.is_some() && app.episode.is_done() {
+                let success = app.episode.is_success();
+                let (seed, actions) = app.end_takeover().expect("a takeover");
+                if success {
+                    app.status = format!("Sending your correction of episode {seed}…");
+                    let spec = app.spec.clone();
+                    remote.spawn(rt, tx.clone(), move |r, tx| {
+                        r.correct(tx, spec, seed, actions)
+                    });
+                } else {
+                    app.status = format!(
+                        "Episode {seed} failed after your takeover: no correction kept. Back to your episode."
+                    );
+                }
+            }
+        }
         Command::Keep => app.keep(),
         Command::Discard => app.discard(),
         Command::Restart => app.restart(),
@@ -234,7 +252,7 @@ fn apply_report(app: &mut App, report: Report) {
             app.fit = Some(view);
         }
         Report::Replay { seed, frames } => {
-            app.status = format!("The fitted agent plays episode {seed}.");
+            app.status = format!("The fitted agent plays episode {seed}; o takes over.");
             app.replay = Some(Replay {
                 seed,
                 frames,

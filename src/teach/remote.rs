@@ -179,6 +179,103 @@ impl Remote {
         Ok(())
     }
 
+    /// A correction: the episode of `spec` from `seed`, `actions` executed in it (the
+    /// agent's first, then the person's from the takeover), sent through one ActStream as a
+    /// person taking over sends it (each step's `executed_action` when it differs from the
+    /// returned action, and its reward), then its end; the server keeps the steps from the
+    /// takeover on as a correction demonstration when the episode succeeded.
+    pub async fn correct(
+        self,
+        tx: Sender<Report>,
+        spec: TaskSpec,
+        seed: u64,
+        actions: Vec<crate::env::Action>,
+    ) -> Result<()> {
+        use crate::env::memory::MemoryInputs;
+        let mut client = self.client().await?;
+        let (stream_tx, rx) = tokio::sync::mpsc::channel::<pb::ActStreamRequest>(1);
+        let mut replies = client
+            .acting
+            .act_stream(tokio_stream::wrappers::ReceiverStream::new(rx))
+            .await
+            .context("opening an ActStream for the correction")?
+            .into_inner();
+        let mut ep = spec.generate(seed);
+        let grid_size = ep.world.size() as u32;
+        let (mut executed, mut reward, mut total) = (None, None, 0.0f64);
+        for (k, &action) in actions.iter().enumerate() {
+            if ep.is_done() {
+                break;
+            }
+            stream_tx
+                .send(pb::ActStreamRequest {
+                    task: if k == 0 {
+                        self.task.clone()
+                    } else {
+                        String::new()
+                    },
+                    observation: Some(crate::client::observation_with(
+                        &ep,
+                        MemoryInputs::DoorsAndUnseen,
+                    )),
+                    episode_start: k == 0,
+                    grid_size: if k == 0 { grid_size } else { 0 },
+                    executed_action: executed,
+                    reward,
+                    ..Default::default()
+                })
+                .await
+                .context("the ActStream session closed")?;
+            let reply = replies
+                .message()
+                .await
+                .context("sending the correction")?
+                .context("the session ended early")?;
+            executed = (action as u32 != reply.action).then_some(action as u32);
+            let r = ep.step(action).reward;
+            reward = Some(r);
+            total += f64::from(r);
+        }
+        stream_tx
+            .send(pb::ActStreamRequest {
+                episode_end: Some(pb::EpisodeEnd {
+                    success: ep.is_success(),
+                    total_return: total,
+                    steps: ep.steps() as u32,
+                    executed_action: executed,
+                    reward,
+                    ..Default::default()
+                }),
+                ..Default::default()
+            })
+            .await
+            .context("the ActStream session closed")?;
+        let end = replies
+            .message()
+            .await
+            .context("ending the correction's episode")?
+            .context("the session ended early")?;
+        let _ = tx.send(Report::Status(
+            match (end.correction_demo_id, ep.is_success()) {
+                (id, _) if id > 0 => format!(
+                    "Your correction of episode {seed} is demonstration {id} of task {}.",
+                    self.task
+                ),
+                (_, true) if !end.correction_refused.is_empty() => {
+                    format!(
+                        "The server refused the correction: {}",
+                        end.correction_refused
+                    )
+                }
+                (_, true) => "You did as the agent would have: no correction to keep.".into(),
+                (_, false) => {
+                    format!("Episode {seed} failed after your takeover: no correction kept.")
+                }
+            },
+        ));
+        Ok(())
+    }
+
     /// The task's fitted agent plays a fresh episode of `spec` through ActStream.
     pub async fn replay(self, tx: Sender<Report>, spec: TaskSpec, seed: u64) -> Result<()> {
         let mut client = self.client().await?;

@@ -318,3 +318,82 @@ async fn two_takeovers_correct_a_failing_class_and_the_refit_wins_there() {
     assert!(e.message().starts_with("reward:"), "{e:?}");
     server.stop().await.unwrap();
 }
+
+/// `firl teach`'s take-over (`o` during a replay) sends the episode through ActStream as a
+/// person taking over does: here the agent of a task fitted on the wrong door order acts,
+/// and the person's actions are the instructor's for the right order, so the server keeps
+/// the steps from the first one that differs as a correction.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_teach_takeover_sends_a_correction_from_the_first_step_that_differs() {
+    use firl::env::{Color, TaskSpec};
+    let dir = tempfile::tempdir().unwrap();
+    let server = start(&config(dir.path())).await.unwrap();
+    let mut client = connect(server.addr).await;
+    client
+        .tasks
+        .create_task(pb::CreateTaskRequest {
+            spec: Some(pb::TaskSpec {
+                auto_refit: false,
+                ..super::service::paper_task_spec("doors")
+            }),
+        })
+        .await
+        .unwrap();
+    let wrong = TaskSpec::open_doors(vec![Color::Blue, Color::Red]);
+    let demo = firl::demo::record_with_instructor(&wrong, 1, 5)
+        .demonstrations
+        .remove(0);
+    client.upload_demo("doors", &demo, 16).await.unwrap();
+    let job = client
+        .fits
+        .start_fit(pb::StartFitRequest {
+            task: "doors".into(),
+            force: true,
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    client.wait(&job.id).await.unwrap();
+
+    let spec = TaskSpec::open_doors(vec![Color::Red, Color::Blue]);
+    let seed = 4_100_000_000;
+    let plan = firl::env::instructor::plan_within_limit(&spec.generate(seed)).unwrap();
+    let remote = firl::teach::remote::Remote {
+        connect: firl::client::Connect::new(format!("http://{}", server.addr)),
+        task: "doors".into(),
+        create_task: false,
+    };
+    let (tx, rx) = std::sync::mpsc::channel();
+    remote
+        .correct(tx, spec.clone(), seed, plan.clone())
+        .await
+        .unwrap();
+    let status = match rx.recv().unwrap() {
+        firl::teach::remote::Report::Status(s) => s,
+        _ => panic!("a status line"),
+    };
+    assert!(
+        status.starts_with(&format!(
+            "Your correction of episode {seed} is demonstration"
+        )),
+        "{status}"
+    );
+    let kept = corrections(&mut client, "doors").await;
+    assert_eq!(kept.len(), 1);
+    // The agent's first action that the person did not take starts the correction.
+    let agent_frames = firl::render::play::grid_agent(&mut client, "doors", spec.generate(seed))
+        .await
+        .unwrap();
+    let agent: Vec<&str> = agent_frames[1..]
+        .iter()
+        .map(|f| f.note.as_ref().unwrap().action.as_str())
+        .collect();
+    let first = plan
+        .iter()
+        .zip(&agent)
+        .position(|(p, a)| p.name() != *a)
+        .expect("the wrong-order agent leaves the plan");
+    assert_eq!(kept[0].steps as usize, plan.len() - first, "{:?}", kept[0]);
+    assert_eq!(kept[0].total_reward, 2.0);
+    server.stop().await.unwrap();
+}

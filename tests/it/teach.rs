@@ -66,14 +66,18 @@ impl Pane {
         String::from_utf8_lossy(&out.stdout).trim() == "1"
     }
 
-    /// Waits (polling, at most `secs`) until the screen shows `text`; returns the screen.
+    /// Waits (polling, at most `secs`) until the screen shows `text` and has stopped
+    /// changing (a capture can land while the app is half-way through drawing a frame);
+    /// returns the screen.
     async fn wait_for(&self, text: &str, secs: u64) -> String {
         let deadline = Instant::now() + Duration::from_secs(secs);
+        let mut last = String::new();
         loop {
             let screen = self.screen();
-            if screen.contains(text) {
+            if screen.contains(text) && screen == last {
                 return screen;
             }
+            last = screen.clone();
             assert!(
                 Instant::now() < deadline,
                 "the screen never showed {text:?}; it shows:\n{screen}"
