@@ -102,6 +102,10 @@ pub fn records(data: &[u8]) {
         // Decoding converts the layers to the network's weights.
         4 => drop(decode::<ControllerRecord>(key, json)),
         5 => drop(decode::<JobRecord>(key, json)),
-        _ => drop(decode_demo_steps(json)),
+        // The committed corpus keeps its kinds: 6 feeds the steps and the outcome decoders.
+        _ => {
+            drop(decode_demo_steps(json));
+            drop(decode::<OutcomeRecord>(key, json));
+        }
     }
 }

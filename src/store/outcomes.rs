@@ -23,6 +23,23 @@ fn aborted(e: impl std::fmt::Display) -> ConflictableTransactionError<anyhow::Er
     ConflictableTransactionError::Abort(anyhow!("{e}"))
 }
 
+/// A version's stored outcome record inside a transaction, or a new empty one.
+fn stored_or_new(
+    outcomes: &sled::transaction::TransactionalTree,
+    key: &[u8],
+    task: &str,
+    version: u32,
+) -> Result<OutcomeRecord, ConflictableTransactionError<anyhow::Error>> {
+    Ok(match outcomes.get(key)? {
+        Some(bytes) => OutcomeRecord::decode(key, &bytes).map_err(aborted)?,
+        None => OutcomeRecord {
+            task: task.into(),
+            version,
+            counts: OutcomeCounts::default(),
+        },
+    })
+}
+
 impl Store {
     /// Counts `report` for `task`'s controller `version` unless its episode id is already
     /// remembered, adding `shadow` (steps, agreed) either way. Returns whether it was counted
@@ -42,14 +59,7 @@ impl Store {
             &self.trees.episode_log,
         );
         let result = sled::Transactional::transaction(&trees, |(outcomes, ids, log)| {
-            let mut record = match outcomes.get(&key)? {
-                Some(bytes) => OutcomeRecord::decode(&key, &bytes).map_err(aborted)?,
-                None => OutcomeRecord {
-                    task: task.into(),
-                    version,
-                    counts: OutcomeCounts::default(),
-                },
-            };
+            let mut record = stored_or_new(outcomes, &key, task, version)?;
             record.counts.shadow_steps += shadow.0;
             record.counts.shadow_agreed += shadow.1;
             let fresh = ids.get(&id)?.is_none();
@@ -84,14 +94,7 @@ impl Store {
     pub fn add_shadow(&self, task: &str, version: u32, steps: u64, agreed: u64) -> Result<()> {
         let key = keys::numbered(task, version);
         let result = self.trees.outcomes.transaction(|outcomes| {
-            let mut record = match outcomes.get(&key)? {
-                Some(bytes) => OutcomeRecord::decode(&key, &bytes).map_err(aborted)?,
-                None => OutcomeRecord {
-                    task: task.into(),
-                    version,
-                    counts: OutcomeCounts::default(),
-                },
-            };
+            let mut record = stored_or_new(outcomes, &key, task, version)?;
             record.counts.shadow_steps += steps;
             record.counts.shadow_agreed += agreed;
             outcomes.insert(key.as_slice(), record.encode())?;
