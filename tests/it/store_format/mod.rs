@@ -166,7 +166,9 @@ fn a_database_of_f07b41b_records_opens_and_reads_back_through_the_typed_operatio
             ("task", 5),
             ("demonstration", 2),
             ("controller", 3),
-            ("job", 5)
+            ("job", 5),
+            // The f07b41b database predates outcomes: the migration creates the tree empty.
+            ("outcome", 0),
         ]
     );
     let decoding: Vec<_> = report
