@@ -35,6 +35,11 @@ use std::path::{Path, PathBuf};
 /// Values above this size go to the blob store.
 pub const INLINE_LIMIT: usize = 64 * 1024;
 
+/// How many `flush_async` calls may wait at once, process-wide (see [`Store::durable`]):
+/// fewer than sled's 7 idle IO workers.
+const FLUSHES_AT_ONCE: usize = 4;
+static FLUSHES: tokio::sync::Semaphore = tokio::sync::Semaphore::const_new(FLUSHES_AT_ONCE);
+
 #[derive(Clone)]
 pub struct Store {
     db: sled::Db,
@@ -152,6 +157,12 @@ impl Store {
 
     /// Waits until everything written so far is on disk (concurrent writers share flushes).
     pub async fn durable(&self) -> Result<()> {
+        // sled 0.34 runs each flush_async on its process-wide IO pool, which keeps 7 idle
+        // workers and adds one only when more than 7 tasks queue: with 7 flushes waiting for
+        // a buffer to become stable, the task that writes it waits behind them forever (seen
+        // under concurrent reports in the test suite: every worker parked in make_stable).
+        // At most FLUSHES_AT_ONCE flushes wait at a time, so a worker is always free.
+        let _turn = FLUSHES.acquire().await.context("flushing the database")?;
         self.db
             .flush_async()
             .await
