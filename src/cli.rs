@@ -56,7 +56,8 @@ pub enum Command {
     /// Skills on a server: put (upload a skill package), list, show, versions, deprecate.
     #[command(subcommand)]
     Skill(skill::SkillCommand),
-    /// Tasks on a server: create, show, list, pool (print or change a task's pool).
+    /// Tasks on a server: create, show, list, pool (print or change a task's pool), and their
+    /// controllers' outcomes and rollout: stats, promote, rollback, rollout, report-episode.
     #[command(subcommand)]
     Task(task::TaskCommand),
     /// One observation through a task's controller on a server: prints the action and the

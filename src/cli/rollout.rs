@@ -12,7 +12,8 @@ use serde::Serialize;
 /// Rollout flags of `task create` and `task rollout`; absent ones take the server's defaults.
 #[derive(Args, Debug, Clone, Default)]
 pub struct RolloutFlags {
-    /// How new controller versions go live [default: immediate].
+    /// How new controller versions go live (`task create`: default immediate; `task
+    /// rollout`: required).
     #[arg(long = "rollout", value_enum)]
     pub mode: Option<RolloutModeJson>,
     /// Canary: the share of new episodes that act with the candidate, in (0, 1] [server
