@@ -55,7 +55,7 @@ impl CorrectionTracker {
             previous.action = a;
             self.taken_over_at.get_or_insert(self.steps - 1);
         }
-        if self.taken_over_at.is_some() {
+        if self.taken_over_at.is_some() && !self.overflow {
             if self.kept.len() < MAX_CORRECTION_STEPS {
                 self.kept.push(previous);
             } else {

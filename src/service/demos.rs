@@ -256,10 +256,15 @@ impl Library {
 
     /// Why `task` has nothing to fit on, or `None` when it has.
     pub fn nothing_to_fit(&self, task: &TaskRecord) -> ServiceResult<Option<String>> {
-        if !self.fit_demos(task)?.is_empty() {
+        let all = self.demos(&task.name)?;
+        if all
+            .iter()
+            .any(|d| task.learn_from_corrections || !d.correction)
+        {
             return Ok(None);
         }
-        let corrections = self.demos(&task.name)?.len();
+        // Every stored demonstration is a correction here.
+        let corrections = all.len();
         Ok(Some(if corrections == 0 {
             format!(
                 "task {} has no demonstrations; upload one first",

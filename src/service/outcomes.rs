@@ -157,7 +157,7 @@ impl Library {
                 "controller_version: say which controller version acted (the controller_version of the episode's ActResponses)",
             ));
         }
-        if self.store.controller(task, version)?.is_none() {
+        if !self.store.has_controller(task, version)? {
             return Err(not_found(format!(
                 "controller_version: task {} has no controller {version}",
                 shown(task)
@@ -184,11 +184,8 @@ impl Library {
         let latest = self.store.latest_controller_version(task)?;
         Ok((1..=latest)
             .map(|version| {
-                let mut counts = reported.get(&version).copied().unwrap_or_default();
-                let (steps, agreed) = self.pending_shadow(task, version);
-                counts.shadow_steps += steps;
-                counts.shadow_agreed += agreed;
-                (version, counts)
+                let stored = reported.get(&version).copied().unwrap_or_default();
+                (version, self.with_pending_shadow(task, version, stored))
             })
             .collect())
     }
@@ -196,11 +193,21 @@ impl Library {
     /// One version's counts (zero when nothing was reported), pending shadow agreement
     /// included.
     pub fn version_outcomes(&self, task: &str, version: u32) -> ServiceResult<OutcomeCounts> {
-        let mut counts = self.store.outcome_counts(task, version)?;
+        let stored = self.store.outcome_counts(task, version)?;
+        Ok(self.with_pending_shadow(task, version, stored))
+    }
+
+    /// Stored counts plus the shadow agreement counted in memory since the last store.
+    fn with_pending_shadow(
+        &self,
+        task: &str,
+        version: u32,
+        mut counts: OutcomeCounts,
+    ) -> OutcomeCounts {
         let (steps, agreed) = self.pending_shadow(task, version);
         counts.shadow_steps += steps;
         counts.shadow_agreed += agreed;
-        Ok(counts)
+        counts
     }
 }
 

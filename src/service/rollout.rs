@@ -375,7 +375,7 @@ impl Library {
                 0 => t.rollout_state.candidate,
                 v => v,
             };
-            if lib.store.controller(task, version)?.is_none() {
+            if !lib.store.has_controller(task, version)? {
                 return Err(not_found(format!(
                     "version: task {} has no controller {version}",
                     shown(task)
@@ -432,7 +432,7 @@ impl Library {
                     "to_version: controller {to_version} is already live"
                 )));
             }
-            if lib.store.controller(task, to_version)?.is_none() {
+            if !lib.store.has_controller(task, to_version)? {
                 return Err(not_found(format!(
                     "to_version: task {} has no controller {to_version}",
                     shown(task)

@@ -83,6 +83,7 @@ impl Library {
     pub async fn create_task(&self, task: TaskRecord) -> ServiceResult<TaskRecord> {
         super::names::check_name("spec.name", &task.name)?;
         self.check_pool(&task.pool)?;
+        task.rollout.check("spec.rollout.")?;
         {
             let _g = self.task_lock.lock().expect("lock");
             if !self.store.insert_task(&task)? {

@@ -88,13 +88,15 @@ pub fn verify(store: &Store) -> Result<Report> {
             .collect()
     })?;
     r.check::<JobRecord>(store, |_, _| vec![])?;
-    r.check::<OutcomeRecord>(store, |_, o| match store.controller(&o.task, o.version) {
-        Ok(Some(_)) => vec![],
-        Ok(None) => vec![format!(
-            "counts episodes of controller {} of task {:?}, which is not stored",
-            o.version, o.task
-        )],
-        Err(e) => vec![format!("{e:#}")],
+    r.check::<OutcomeRecord>(store, |_, o| {
+        match store.has_controller(&o.task, o.version) {
+            Ok(true) => vec![],
+            Ok(false) => vec![format!(
+                "counts episodes of controller {} of task {:?}, which is not stored",
+                o.version, o.task
+            )],
+            Err(e) => vec![format!("{e:#}")],
+        }
     })?;
     Ok(r)
 }

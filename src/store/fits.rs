@@ -26,6 +26,14 @@ impl Store {
         self.get(&keys::numbered(task, version))
     }
 
+    /// Whether `task` has controller `version`, without decoding it (its layers).
+    pub fn has_controller(&self, task: &str, version: u32) -> Result<bool> {
+        Ok(self
+            .trees
+            .controllers
+            .contains_key(keys::numbered(task, version))?)
+    }
+
     pub fn put_controller(&self, controller: &ControllerRecord) -> Result<()> {
         self.put(controller)
     }

@@ -7,7 +7,8 @@ use crate::service::error::{ServiceResult, invalid};
 use crate::service::outcomes::{EpisodeReport, OutcomeCounts, Z95};
 use crate::service::rollout::{RolloutDecision, RolloutMode, RolloutPolicy, RolloutState};
 
-/// A rollout policy from the wire: unset fields take the defaults; every field is checked.
+/// A rollout policy from the wire: unset fields take the defaults (the library checks the
+/// values: `create_task`, `set_rollout`).
 pub fn rollout_policy(p: Option<&pb::RolloutPolicy>, prefix: &str) -> ServiceResult<RolloutPolicy> {
     let mut policy = RolloutPolicy::default();
     let Some(p) = p else {
@@ -31,7 +32,6 @@ pub fn rollout_policy(p: Option<&pb::RolloutPolicy>, prefix: &str) -> ServiceRes
     if let Some(v) = p.margin {
         policy.margin = v;
     }
-    policy.check(prefix)?;
     Ok(policy)
 }
 
