@@ -192,3 +192,35 @@ async fn tokens_over_tls() {
         .unwrap();
     server.stop().await.unwrap();
 }
+
+/// A CLI client refused by a server that wants a client certificate ends with a message and
+/// its exit code, never by SIGPIPE (h2 writes with writev, which raises it on a closed socket):
+/// 20 runs each without a certificate and with a foreign one.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn refused_cli_clients_end_with_a_message_not_a_signal() {
+    let pki = Pki::new();
+    let data = tempfile::tempdir().unwrap();
+    let server = tls_server(&pki, data.path(), true).await;
+    let url = format!("https://127.0.0.1:{}", server.addr.port());
+    let ca = pki.path("ca.pem");
+    let (cert, key) = (pki.path("other-client.pem"), pki.path("other-client.key"));
+    tokio::task::spawn_blocking(move || {
+        for foreign in [false, true] {
+            for _ in 0..20 {
+                let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_firl"));
+                cmd.args(["health", "--server", &url, "--ca"]).arg(&ca);
+                if foreign {
+                    cmd.arg("--cert").arg(&cert).arg("--key").arg(&key);
+                }
+                let out = cmd.output().unwrap();
+                let stderr = String::from_utf8_lossy(&out.stderr);
+                assert!(out.status.code().is_some(), "{:?}: {stderr}", out.status);
+                assert_ne!(out.status.code(), Some(0), "{stderr}");
+                assert!(stderr.contains("error:"), "{:?}: {stderr}", out.status);
+            }
+        }
+    })
+    .await
+    .unwrap();
+    server.stop().await.unwrap();
+}
