@@ -18,6 +18,7 @@ mod ops_session;
 mod outcomes;
 mod overload;
 mod pool_check;
+mod refusals;
 mod render;
 mod reproduce;
 mod rollout;

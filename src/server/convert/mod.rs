@@ -226,25 +226,35 @@ pub fn task_record(spec: &pb::TaskSpec) -> ServiceResult<TaskRecord> {
             }
         };
         if !fit.hidden.is_empty() {
-            if fit.hidden.iter().any(|&h| h == 0 || h > 4096) {
-                return Err(invalid("spec.fit.hidden: widths must be 1..=4096"));
-            }
+            check_hidden(&fit.hidden)?;
             options.fit.hidden = fit.hidden.iter().map(|&h| h as usize).collect();
         }
         if fit.learning_rate != 0.0 {
-            if !(fit.learning_rate.is_finite() && fit.learning_rate > 0.0) {
-                return Err(invalid("spec.fit.learning_rate: must be positive"));
+            let lr = fit.learning_rate;
+            if !(lr.is_finite() && lr > 0.0 && lr <= MAX_LEARNING_RATE) {
+                return Err(invalid(format!(
+                    "spec.fit.learning_rate: {lr} is outside (0, {MAX_LEARNING_RATE}]"
+                )));
             }
-            options.fit.learning_rate = fit.learning_rate;
+            options.fit.learning_rate = lr;
         }
         if fit.max_epochs != 0 {
-            options.fit.max_epochs = fit.max_epochs.min(100_000) as usize;
+            if fit.max_epochs > MAX_EPOCHS {
+                return Err(invalid(format!(
+                    "spec.fit.max_epochs: {} is above {MAX_EPOCHS}",
+                    fit.max_epochs
+                )));
+            }
+            options.fit.max_epochs = fit.max_epochs as usize;
         }
         options.fit.seed = fit.seed;
         if fit.action_epsilon != 0.0 {
-            if !(fit.action_epsilon.is_finite() && fit.action_epsilon > 0.0) {
+            if !(fit.action_epsilon.is_finite()
+                && fit.action_epsilon > 0.0
+                && fit.action_epsilon <= MAX_ACTION_EPSILON)
+            {
                 return Err(invalid(format!(
-                    "spec.fit.action_epsilon: {} must be positive",
+                    "spec.fit.action_epsilon: {} is outside (0, {MAX_ACTION_EPSILON}]",
                     fit.action_epsilon
                 )));
             }
@@ -318,6 +328,43 @@ pub fn task_record(spec: &pb::TaskSpec) -> ServiceResult<TaskRecord> {
         rollout_state: Default::default(),
         learn_from_corrections: spec.learn_from_corrections,
     })
+}
+
+/// Bounds of a controller's shape and of the fit settings (README "Limits"). Adam's step is
+/// about the learning rate in every weight, so above 1 no fit converges; a controller reads
+/// one observation and weighs at most a pool, so 8 layers of 4,096 and 4M weights between
+/// hidden layers (16 MB, 64 MB with Adam's state and gradients) are far beyond any task's need
+/// while keeping one fit's memory known before it starts.
+pub const MAX_HIDDEN_LAYERS: usize = 8;
+pub const MAX_HIDDEN_WIDTH: u32 = 4096;
+pub const MAX_HIDDEN_WEIGHTS: u64 = 4 << 20;
+pub const MAX_LEARNING_RATE: f64 = 1.0;
+pub const MAX_EPOCHS: u32 = 100_000;
+pub const MAX_ACTION_EPSILON: f32 = 1e3;
+
+fn check_hidden(hidden: &[u32]) -> ServiceResult<()> {
+    if hidden.len() > MAX_HIDDEN_LAYERS {
+        return Err(invalid(format!(
+            "spec.fit.hidden: {} layers; at most {MAX_HIDDEN_LAYERS}",
+            hidden.len()
+        )));
+    }
+    if let Some(i) = hidden.iter().position(|&h| h == 0 || h > MAX_HIDDEN_WIDTH) {
+        return Err(invalid(format!(
+            "spec.fit.hidden[{i}]: width {} is outside 1..={MAX_HIDDEN_WIDTH}",
+            hidden[i]
+        )));
+    }
+    let between: u64 = hidden
+        .windows(2)
+        .map(|w| u64::from(w[0]) * u64::from(w[1]))
+        .sum();
+    if between > MAX_HIDDEN_WEIGHTS {
+        return Err(invalid(format!(
+            "spec.fit.hidden: {between} weights between hidden layers; at most {MAX_HIDDEN_WEIGHTS}"
+        )));
+    }
+    Ok(())
 }
 
 pub fn task(t: &TaskRecord) -> pb::Task {
