@@ -221,7 +221,9 @@ pub struct ServeArgs {
     pub json_logs: bool,
     #[command(flatten)]
     pub access: access::ServeAccessArgs,
-    /// Serve Prometheus metrics over HTTP at ADDR/metrics [default: off].
+    /// Serve Prometheus metrics over HTTP at ADDR/metrics [default: off]. The page has no
+    /// access control and its labels name tasks and skills: keep ADDR on loopback or behind a
+    /// firewall (the server warns when it is not loopback).
     #[arg(long, value_name = "ADDR")]
     pub metrics_listen: Option<std::net::SocketAddr>,
 }

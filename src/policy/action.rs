@@ -85,13 +85,11 @@ impl ActionSpec {
                         high.len()
                     ));
                 }
-                match low
-                    .iter()
-                    .zip(high)
-                    .position(|(l, h)| !(l.is_finite() && h.is_finite() && l <= h))
-                {
+                match low.iter().zip(high).position(|(l, h)| {
+                    !(l.abs() <= super::MAX_ABS_VALUE && h.abs() <= super::MAX_ABS_VALUE && l <= h)
+                }) {
                     Some(k) => Err(format!(
-                        "continuous: bound {k} is [{}, {}]; bounds must be finite with low <= high",
+                        "continuous: bound {k} is [{}, {}]; bounds must be within ±1e9 with low <= high",
                         low[k], high[k]
                     )),
                     None => Ok(()),

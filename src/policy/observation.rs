@@ -195,9 +195,14 @@ impl ObservationSpec {
                 self.len()
             ));
         }
-        if let Some(k) = self.scale.iter().position(|s| !s.is_finite() || *s == 0.0) {
+        // Divisors between 1e-9 and 1e9 in magnitude keep a scaled value finite.
+        if let Some(k) = self
+            .scale
+            .iter()
+            .position(|s| !(1.0 / super::MAX_ABS_VALUE..=super::MAX_ABS_VALUE).contains(&s.abs()))
+        {
             return Err(format!(
-                "scale[{k}]: {} must be finite and non-zero",
+                "scale[{k}]: {} must be finite, with magnitude in [1e-9, 1e9]",
                 self.scale[k]
             ));
         }
@@ -208,8 +213,11 @@ impl ObservationSpec {
                 self.len()
             ));
         }
-        if let Some(k) = self.offset.iter().position(|s| !s.is_finite()) {
-            return Err(format!("offset[{k}]: {} is not finite", self.offset[k]));
+        if let Some(k) = super::first_out_of_range(&self.offset, super::MAX_ABS_VALUE) {
+            return Err(format!(
+                "offset[{k}]: {} is not finite or beyond ±1e9",
+                self.offset[k]
+            ));
         }
         match self.kind.memory() {
             None => Ok(()),
@@ -351,8 +359,12 @@ impl InputLayout {
                         values.len()
                     ));
                 }
-                if let Some(i) = values.iter().position(|v| !v.is_finite()) {
-                    return Err(format!("{field}[{i}]: {} is not finite", values[i]));
+                if let Some(i) = super::first_out_of_range(values, super::MAX_ABS_VALUE) {
+                    return Err(format!(
+                        "{field}[{i}]: {} is not finite or beyond ±{:e}",
+                        values[i],
+                        super::MAX_ABS_VALUE
+                    ));
                 }
                 Ok(Observation::Vector(values.to_vec()))
             }

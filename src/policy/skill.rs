@@ -137,11 +137,18 @@ fn f32s(view: &TensorView<'_>, name: &str) -> Result<Vec<f32>> {
         "tensor {name}: dtype {:?}, expected F32",
         view.dtype()
     );
-    Ok(view
+    let values: Vec<f32> = view
         .data()
         .chunks_exact(4)
         .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-        .collect())
+        .collect();
+    if let Some(i) = super::first_out_of_range(&values, super::MAX_ABS_VALUE) {
+        anyhow::bail!(
+            "tensor {name}[{i}]: {} is not finite or beyond ±1e9",
+            values[i]
+        );
+    }
+    Ok(values)
 }
 
 /// One `Linear` layer from its weight (`[out, in]`) and bias (`[out]`) tensors.

@@ -89,7 +89,17 @@ pub async fn start_with_shutdown(
         .with_context(|| format!("binding {}", cfg.listen))?;
     let addr = listener.local_addr()?;
     let metrics_endpoint = match cfg.metrics_listen {
-        Some(a) => Some(metrics::http::Endpoint::bind(a).await?),
+        Some(a) => {
+            if !a.ip().is_loopback() {
+                // The page has no access control and its labels name tasks and skills.
+                tracing::warn!(
+                    metrics_listen = %a,
+                    "metrics are served beyond loopback without access control; their labels \
+                     name tasks and skills: bind 127.0.0.1 or keep the port behind a firewall"
+                );
+            }
+            Some(metrics::http::Endpoint::bind(a).await?)
+        }
         None => None,
     };
     let metrics_addr = metrics_endpoint.as_ref().map(|e| e.addr);

@@ -9,7 +9,13 @@ use crate::demo::DemoStep;
 use crate::env::OBS_LEN;
 use crate::env::memory::MemoryInputs;
 use crate::learn::firl::InputChoice;
-use crate::policy::{InputLayout, SkillAction};
+use crate::policy::{
+    InputLayout, MAX_ABS_REWARD, MAX_ABS_VALUE, SkillAction, first_out_of_range, within,
+};
+
+/// The most `s^m` or feature values one step may send (README "Limits"): the controller's
+/// input, far more than any minimal observation needs.
+pub const MAX_STEP_VALUES: usize = 1024;
 
 /// One demonstration step as a client sends it, before it is checked against the task's pool.
 #[derive(Clone, Debug, PartialEq)]
@@ -50,16 +56,22 @@ impl PoolSpec {
             .decode(&format!("{field}.observation"), &s.observation)
             .map_err(invalid)?;
         for (name, values) in [("minimal", &s.minimal), ("features", &s.features)] {
-            if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+            if values.len() > MAX_STEP_VALUES {
                 return Err(invalid(format!(
-                    "{field}.{name}[{i}]: {} is not finite",
+                    "{field}.{name}: {} values; at most {MAX_STEP_VALUES}",
+                    values.len()
+                )));
+            }
+            if let Some(i) = first_out_of_range(values, MAX_ABS_VALUE) {
+                return Err(invalid(format!(
+                    "{field}.{name}[{i}]: {} is not finite or beyond ±{MAX_ABS_VALUE:e}",
                     values[i]
                 )));
             }
         }
-        if !s.reward.is_finite() {
+        if !within(s.reward, MAX_ABS_REWARD) {
             return Err(invalid(format!(
-                "{field}.reward: {} is not finite",
+                "{field}.reward: {} is not finite or beyond ±{MAX_ABS_REWARD:e}",
                 s.reward
             )));
         }
@@ -82,6 +94,13 @@ impl PoolSpec {
             reward: s.reward,
         })
     }
+}
+
+fn reads_features(task: &TaskRecord) -> bool {
+    matches!(
+        task.input,
+        InputChoice::Named { .. } | InputChoice::Automatic { .. }
+    )
 }
 
 impl Library {
@@ -143,6 +162,13 @@ impl Library {
             super::session::complete_demo(&mut steps, grid_size)?;
         }
         self.check_controller_inputs(&t, &feature_names, &steps)?;
+        if feature_names.is_empty() && !reads_features(&t) {
+            // Unnamed features the controller does not read could never be read by anything:
+            // they are not stored (named ones are kept, for tasks that read them later).
+            for s in &mut steps {
+                s.features.clear();
+            }
+        }
         let id = self.store.next_demo_id(task)?;
         let total_reward = steps.iter().map(|s| s.reward).sum();
         let steps_count = steps.len() as u32;
@@ -200,10 +226,7 @@ impl Library {
                 }
             }
         }
-        let reads_features = matches!(
-            task.input,
-            InputChoice::Named { .. } | InputChoice::Automatic { .. }
-        );
+        let reads_features = reads_features(task);
         let expected = if reads_features {
             crate::env::FEATURE_NAMES.len()
         } else if !feature_names.is_empty() {

@@ -19,7 +19,7 @@ impl Store {
         &self,
         steps: Vec<DemoStep>,
     ) -> Result<(Option<Vec<DemoStep>>, Option<String>)> {
-        let json = records::encode_demo_steps(&steps);
+        let json = records::encode_demo_steps(&steps)?;
         if json.len() > INLINE_LIMIT {
             Ok((None, Some(self.blobs.put(&json)?)))
         } else {

@@ -189,7 +189,8 @@ impl Store {
 
     /// Writes `record` under its key (durable after [`Store::durable`]).
     fn put<T: Record>(&self, record: &T) -> Result<()> {
-        self.tree(T::KIND).insert(record.key(), record.encode())?;
+        self.tree(T::KIND)
+            .insert(record.key(), records::encode_checked(record)?)?;
         Ok(())
     }
 

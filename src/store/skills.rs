@@ -63,9 +63,12 @@ impl Store {
             latest: version.version,
         };
         // Encoded before the transaction: its closure may run more than once.
-        let (version_key, version_bytes) = (version.key(), version.encode());
-        let (head_key, head_bytes) = (head.key(), head.encode());
-        let tasks: Vec<_> = tasks.iter().map(|t| (t.key(), t.encode())).collect();
+        let (version_key, version_bytes) = (version.key(), records::encode_checked(version)?);
+        let (head_key, head_bytes) = (head.key(), records::encode_checked(&head)?);
+        let tasks = tasks
+            .iter()
+            .map(|t| Ok((t.key(), records::encode_checked(t)?)))
+            .collect::<Result<Vec<_>>>()?;
         let written = (&self.trees.versions, &self.trees.skills, &self.trees.tasks).transaction(
             |(versions, skills, task_tree)| {
                 versions.insert(version_key.as_slice(), version_bytes.as_slice())?;

@@ -1,6 +1,6 @@
 //! Typed operations on tasks.
 
-use super::records::Record;
+use super::records::{Record, encode_checked};
 use super::{Store, keys};
 use crate::service::records::TaskRecord;
 use anyhow::Result;
@@ -18,10 +18,11 @@ impl Store {
     /// Stores a new task; `false` (and nothing written) when a task of that name exists. An
     /// insert-if-absent by compare-and-swap, so two creators never both succeed.
     pub fn insert_task(&self, task: &TaskRecord) -> Result<bool> {
-        let swapped =
-            self.trees
-                .tasks
-                .compare_and_swap(task.key(), None::<&[u8]>, Some(task.encode()))?;
+        let swapped = self.trees.tasks.compare_and_swap(
+            task.key(),
+            None::<&[u8]>,
+            Some(encode_checked(task)?),
+        )?;
         Ok(swapped.is_ok())
     }
 

@@ -116,3 +116,137 @@ async fn fit_settings_outside_their_ranges_are_refused() {
         .unwrap();
     server.stop().await.unwrap();
 }
+
+async fn upload(
+    client: &mut Client,
+    task: &str,
+    feature_names: Vec<String>,
+    steps: Vec<pb::DemoStep>,
+) -> Result<pb::Demonstration, tonic::Status> {
+    let upload = vec![pb::UploadDemonstrationRequest {
+        header: Some(pb::DemoHeader {
+            task: task.into(),
+            feature_names,
+            ..Default::default()
+        }),
+        steps,
+    }];
+    client
+        .demos
+        .upload_demonstration(tokio_stream::iter(upload))
+        .await
+        .map(|r| r.into_inner())
+}
+
+fn box_step(reward: f32) -> pb::DemoStep {
+    pb::DemoStep {
+        observation: vec![0.1, 0.2, 0.3, 0.4],
+        minimal: vec![1.0],
+        features: Vec::new(),
+        action: 1,
+        continuous_action: Vec::new(),
+        reward,
+    }
+}
+
+/// Items 4 and 8: 14 steps of reward -3e38 summed to -inf, stored as `null`, and made the task
+/// unreadable (ListDemonstrations, StartFit, uploads and backup failed); a million features
+/// were stored on a task that reads none. Each is refused naming its field; unnamed features
+/// the task does not read are not stored; the task stays readable and holds the good
+/// demonstrations only.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn demonstration_values_outside_their_ranges_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let (server, mut client) = server(dir.path()).await;
+    let (manifest, bytes) = tiny_skill("s", 1);
+    put_skill(&mut client, manifest, &bytes).await.unwrap();
+    client
+        .tasks
+        .create_task(pb::CreateTaskRequest {
+            spec: Some(minimal_task("t", "s", None)),
+        })
+        .await
+        .unwrap();
+    let with = |f: &dyn Fn(&mut pb::DemoStep)| {
+        let mut s = box_step(0.0);
+        f(&mut s);
+        (0..14).map(|_| s.clone()).collect::<Vec<_>>()
+    };
+    let none = Vec::new;
+    let cases: Vec<(&str, Vec<String>, Vec<pb::DemoStep>)> = vec![
+        ("steps[0].reward", none(), with(&|s| s.reward = -3e38)),
+        ("steps[0].reward", none(), with(&|s| s.reward = f32::NAN)),
+        ("steps[0].reward", none(), with(&|s| s.reward = 2e6)),
+        (
+            "steps[0].observation[2]",
+            none(),
+            with(&|s| s.observation[2] = 3e38),
+        ),
+        (
+            "steps[0].observation[0]",
+            none(),
+            with(&|s| s.observation[0] = f32::NEG_INFINITY),
+        ),
+        (
+            "steps[0].minimal[0]",
+            none(),
+            with(&|s| s.minimal[0] = -3e38),
+        ),
+        (
+            "steps[0].minimal",
+            none(),
+            with(&|s| s.minimal = vec![0.0; 5000]),
+        ),
+        (
+            "steps[0].features",
+            none(),
+            with(&|s| s.features = vec![0.5; 1_000_000])[..1].to_vec(),
+        ),
+        (
+            "steps[0].features",
+            vec!["a".into(), "b".into()],
+            with(&|s| s.features = vec![0.5; 3]),
+        ),
+        (
+            "steps[0].features[1]",
+            vec!["a".into(), "b".into()],
+            with(&|s| s.features = vec![0.5, f32::INFINITY]),
+        ),
+    ];
+    for (field, names, steps) in cases {
+        let msg = refused(upload(&mut client, "t", names, steps).await, field);
+        println!("{field}: {msg}");
+    }
+    // The bounds themselves are accepted, and named features are kept.
+    let edge = with(&|s| {
+        s.reward = -1e6;
+        s.observation[0] = 1e9;
+        s.features = vec![0.5, -1e9];
+    });
+    let demo = upload(&mut client, "t", vec!["a".into(), "b".into()], edge)
+        .await
+        .unwrap();
+    assert_eq!(demo.total_reward, -14e6);
+    let unnamed = with(&|s| s.features = vec![0.5; 3]);
+    upload(&mut client, "t", Vec::new(), unnamed).await.unwrap();
+    let lib = server.lib.clone();
+    let stored: Vec<usize> = lib
+        .demos("t")
+        .unwrap()
+        .iter()
+        .map(|d| lib.demo_steps(d).unwrap()[0].features.len())
+        .collect();
+    assert_eq!(stored, [2, 0], "named features kept, unnamed ones dropped");
+    drop(lib);
+    let listed = client
+        .demos
+        .list_demonstrations(pb::ListDemonstrationsRequest { task: "t".into() })
+        .await
+        .unwrap()
+        .into_inner()
+        .demonstrations;
+    assert_eq!(listed.len(), 2);
+    server.stop().await.unwrap();
+    let (clean, report) = super::trust::verify(dir.path());
+    assert!(clean, "{report}");
+}

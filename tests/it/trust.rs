@@ -160,7 +160,7 @@ async fn reuploading_weights_replaces_a_corrupt_blob() {
     server.stop().await.unwrap();
 }
 
-fn verify(dir: &Path) -> (bool, String) {
+pub(super) fn verify(dir: &Path) -> (bool, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_firl"))
         .args(["admin", "verify", "--data-dir"])
         .arg(dir)

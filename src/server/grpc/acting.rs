@@ -111,7 +111,12 @@ fn act_input(
 
 fn finite_reward(field: &str, reward: Option<f32>) -> Result<(), Status> {
     match reward {
-        Some(r) if !r.is_finite() => Err(err(invalid(format!("{field}: {r} is not finite")))),
+        Some(r) if !crate::policy::within(r, crate::policy::MAX_ABS_REWARD) => {
+            Err(err(invalid(format!(
+                "{field}: {r} is not finite or beyond ±{:e}",
+                crate::policy::MAX_ABS_REWARD
+            ))))
+        }
         _ => Ok(()),
     }
 }

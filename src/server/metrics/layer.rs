@@ -2,8 +2,8 @@
 //! status code. The code is read where gRPC puts it: the response headers of a trailers-only
 //! answer (most refusals), else the trailers at the end of the body; a body dropped before its
 //! trailers (the client went away) counts as CANCELLED. Paths that are not a served method
-//! (tonic answers UNIMPLEMENTED) are counted under `unknown`, so clients cannot grow the number
-//! of series.
+//! (not in the access table, or UNIMPLEMENTED under an open service) are counted under
+//! `unknown`, whatever status they got, so clients cannot grow the number of series.
 
 use super::Metrics;
 use http_body::Frame;
@@ -100,9 +100,18 @@ impl Call {
         if std::mem::replace(&mut self.done, true) {
             return;
         }
-        let (service, method) = match (code, split_path(&self.path)) {
-            (Code::Unimplemented, _) | (_, None) => ("unknown", "unknown"),
-            (_, Some(sm)) => sm,
+        // Only firl's own methods and the open services' answered ones get their own series:
+        // a path refused before routing (UNAUTHENTICATED with tokens on) is `unknown` too.
+        let served = |service: &str| {
+            crate::server::auth::METHOD_ROLES
+                .iter()
+                .any(|(p, _)| *p == self.path)
+                || (code != Code::Unimplemented
+                    && crate::server::auth::OPEN_SERVICES.contains(&service))
+        };
+        let (service, method) = match split_path(&self.path) {
+            Some((service, method)) if served(service) => (service, method),
+            _ => ("unknown", "unknown"),
         };
         self.metrics
             .grpc_call(service, method, code, self.started.elapsed().as_secs_f64());

@@ -107,6 +107,19 @@ pub fn encode<T: Record>(record: &T) -> Vec<u8> {
     record.encode()
 }
 
+/// Encodes a record and decodes it back, so nothing is written that a later read could not
+/// decode: JSON has no NaN or infinity, and serde_json writes them as `null`, which a float
+/// field then refuses (a demonstration whose rewards summed to -inf made its task unreadable).
+/// The services bound every float before it gets here; this is the store's own guarantee.
+pub fn encode_checked<T: Record>(record: &T) -> anyhow::Result<Vec<u8>> {
+    let key = record.key();
+    let bytes = record.encode();
+    match T::decode(&key, &bytes) {
+        Ok(_) => Ok(bytes),
+        Err(e) => anyhow::bail!("refusing to store a record that would not decode: {e}"),
+    }
+}
+
 fn error(kind: Kind, key: &[u8], problem: Problem) -> DecodeError {
     DecodeError {
         kind,
@@ -279,7 +292,12 @@ pub fn decode_demo_steps(bytes: &[u8]) -> Result<Vec<DemoStep>, String> {
     v1::steps_from_stored(steps)
 }
 
-/// The blob bytes of `steps` ([`decode_demo_steps`] reads them).
-pub fn encode_demo_steps(steps: &[DemoStep]) -> Vec<u8> {
-    to_json(&steps.iter().map(v1::Step::from).collect::<Vec<_>>())
+/// The blob bytes of `steps` ([`decode_demo_steps`] reads them), decoded back before they are
+/// returned (see [`encode_checked`]).
+pub fn encode_demo_steps(steps: &[DemoStep]) -> anyhow::Result<Vec<u8>> {
+    let bytes = to_json(&steps.iter().map(v1::Step::from).collect::<Vec<_>>());
+    if let Err(e) = decode_demo_steps(&bytes) {
+        anyhow::bail!("refusing to store demonstration steps that would not decode: {e}");
+    }
+    Ok(bytes)
 }

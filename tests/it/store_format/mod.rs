@@ -50,7 +50,7 @@ fn every_fixture_record_decodes_to_its_values_and_encodes_to_the_same_bytes() {
         + round_trip("jobs.jsonl", samples::jobs());
     let blob = &fixture_lines("demo_steps.jsonl")[0];
     assert_eq!(decode_demo_steps(blob).unwrap(), samples::steps());
-    assert_eq!(encode_demo_steps(&samples::steps()), *blob);
+    assert_eq!(encode_demo_steps(&samples::steps()).unwrap(), *blob);
     println!(
         "{} records and 1 steps blob: decoded and re-encoded byte for byte",
         n
