@@ -27,6 +27,23 @@ pub enum AdminCommand {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Accept a database that lost acknowledged writes (`serve` and `verify` refuse it, naming
+    /// what the witness remembers as lost) as it is now: its witness is rewritten to what the
+    /// database holds. Prefer restoring the last backup; this keeps whatever survived.
+    AcceptDatabase {
+        /// The data directory (`firl serve --data-dir`).
+        #[arg(long)]
+        data_dir: PathBuf,
+    },
+    /// Put a new key first in the data directory's session-keys file, keeping the current one
+    /// as the previous: unary Act's session_state sealed with either still opens; with the
+    /// one before, it is refused. A server reads the file at start: restart it to use the new
+    /// key.
+    RotateSessionKey {
+        /// The data directory (`firl serve --data-dir`).
+        #[arg(long)]
+        data_dir: PathBuf,
+    },
     /// Restore a backup into a new data directory (absent or empty). Every entry is checked
     /// against the manifest before anything is written; the restored directory is verified.
     Restore {
@@ -63,6 +80,26 @@ pub fn run(cmd: AdminCommand) -> Result<()> {
                 out.display()
             );
             print!("{summary}");
+            Ok(())
+        }
+        AdminCommand::AcceptDatabase { data_dir } => {
+            let count = crate::store::Store::accept(&data_dir)?;
+            println!(
+                "firl admin accept-database {}: the witness now records the {count} acknowledged write(s) the database holds",
+                data_dir.display()
+            );
+            verify(&data_dir)
+        }
+        AdminCommand::RotateSessionKey { data_dir } => {
+            if !data_dir.is_dir() {
+                bail!("{} is not a directory", data_dir.display());
+            }
+            let id = crate::service::session_keys::SessionKeys::rotate(&data_dir)?;
+            println!(
+                "firl admin rotate-session-key {}: key {id} is current; states sealed with key {} still open; restart the server to use it",
+                data_dir.display(),
+                id - 1
+            );
             Ok(())
         }
         AdminCommand::Restore { from, data_dir } => {

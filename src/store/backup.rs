@@ -396,6 +396,9 @@ pub fn restore(from: &Path, data_dir: &Path) -> Result<Summary> {
             Ok(())
         })?;
         db.flush()?;
+        // The restored database is everything acknowledged from here on.
+        let count = super::acknowledged_count(&db)?;
+        super::witness::reset(tmp.path(), count, "restored from a backup")?;
         m
     };
     let _ = std::fs::remove_dir(data_dir);

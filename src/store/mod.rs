@@ -12,7 +12,8 @@
 //! episode ids (`outcomes.rs`).
 //!
 //! Durability: the mutating operations write; callers acknowledge a mutation only after
-//! [`Store::durable`] (`flush_async`) completed, so an acknowledged write survives a crash.
+//! [`Store::durable`] (`flush_async`, then the witness) completed, so an acknowledged write
+//! survives a crash, and a database that loses one anyway is refused at open ([`witness`]).
 
 pub mod backup;
 pub mod blobs;
@@ -25,12 +26,14 @@ pub mod raw;
 pub mod records;
 mod skills;
 mod tasks;
+pub mod witness;
 
 pub use blobs::BlobStore;
 pub use records::{DecodeError, Kind, Record};
 
 use anyhow::{Context, Result, bail};
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
 
 /// Values above this size go to the blob store.
 pub const INLINE_LIMIT: usize = 64 * 1024;
@@ -46,6 +49,10 @@ pub struct Store {
     pub blobs: BlobStore,
     trees: Trees,
     dir: PathBuf,
+    /// `None` for a store opened to be checked (`open_existing`), which writes nothing.
+    witness: Option<Arc<witness::Witness>>,
+    /// Labels of what was written since the last `durable` call, for the witness.
+    written: Arc<Mutex<Vec<String>>>,
 }
 
 /// One sled tree per record kind (`Kind::tree`), and `meta` (schema version, id counters).
@@ -73,12 +80,30 @@ pub struct Audited<T> {
 
 impl Store {
     /// Opens (creating if needed) the database under `dir`, applying pending migrations.
+    /// Refuses a database that lost acknowledged writes (see [`witness::check`]).
     pub fn open(dir: &Path) -> Result<Store> {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("creating data directory {}", dir.display()))?;
+        let existed = dir.join("db").exists();
         let (db, blobs) = Self::open_parts(dir)?;
+        let count = acknowledged_count(&db)?;
+        witness::check(dir, existed, count)?;
         migrate::run(&db, &blobs)?;
-        Self::with_trees(db, blobs, dir)
+        let mut store = Self::with_trees(db, blobs, dir)?;
+        store.witness = Some(Arc::new(witness::Witness::open(dir, count)?));
+        Ok(store)
+    }
+
+    /// Records the database as it is now as everything acknowledged (`firl admin
+    /// accept-database`, after a loss was reported and the operator chose to go on).
+    pub fn accept(dir: &Path) -> Result<u64> {
+        if !dir.join("db").is_dir() {
+            bail!("{} holds no firl database (no db/ inside)", dir.display());
+        }
+        let (db, _) = Self::open_parts(dir)?;
+        let count = acknowledged_count(&db)?;
+        witness::reset(dir, count, "accepted by the operator")?;
+        Ok(count)
     }
 
     /// Opens an existing database to check it (`firl admin verify`): refuses a missing one
@@ -88,6 +113,7 @@ impl Store {
             bail!("{} holds no firl database (no db/ inside)", dir.display());
         }
         let (db, blobs) = Self::open_parts(dir)?;
+        witness::check(dir, true, acknowledged_count(&db)?)?;
         let version = migrate::schema_version(&db)?;
         if version != migrate::SCHEMA_VERSION {
             bail!(
@@ -100,7 +126,11 @@ impl Store {
 
     fn open_parts(dir: &Path) -> Result<(sled::Db, BlobStore)> {
         let held = |e: &sled::Error| matches!(e, sled::Error::Io(io) if io.to_string().contains("could not acquire lock"));
-        let open = || sled::Config::new().path(dir.join("db")).open();
+        // sled may panic on a damaged log instead of returning an error.
+        let open = || {
+            std::panic::catch_unwind(|| sled::Config::new().path(dir.join("db")).open())
+                .unwrap_or_else(|_| Err(sled::Error::Corruption { at: None, bt: () }))
+        };
         // A database this process just closed can stay locked for a moment while sled's
         // background threads wind down (seen under load when a store is reopened in-process),
         // so a held lock is retried briefly before it is reported.
@@ -120,6 +150,14 @@ impl Store {
                         "opening database in {}: another process (a running `firl serve`?) holds it; stop it first",
                         dir.display()
                     ))
+                } else if matches!(
+                    e.downcast_ref::<sled::Error>(),
+                    Some(sled::Error::Corruption { .. })
+                ) {
+                    anyhow::anyhow!(
+                        "opening database in {}: it is damaged (sled found data that fails its checksum); restore the last backup (`firl admin restore`)",
+                        dir.display()
+                    )
                 } else {
                     e.context(format!("opening database in {}", dir.display()))
                 }
@@ -148,6 +186,8 @@ impl Store {
             blobs,
             db,
             dir: dir.to_path_buf(),
+            witness: None,
+            written: Arc::default(),
         })
     }
 
@@ -163,10 +203,20 @@ impl Store {
         // under concurrent reports in the test suite: every worker parked in make_stable).
         // At most FLUSHES_AT_ONCE flushes wait at a time, so a worker is always free.
         let _turn = FLUSHES.acquire().await.context("flushing the database")?;
+        let labels = std::mem::take(&mut *self.written.lock().expect("written lock"));
+        // Counted after the writes it acknowledges, flushed with them, then witnessed.
+        let count = bump_count(&self.trees.meta)?;
         self.db
             .flush_async()
             .await
             .context("flushing the database")?;
+        if let Some(witness) = &self.witness {
+            let witness = witness.clone();
+            let labels = witness::summarize(labels);
+            tokio::task::spawn_blocking(move || witness.record(count, &labels))
+                .await
+                .context("recording the acknowledgement")??;
+        }
         Ok(())
     }
 
@@ -187,8 +237,17 @@ impl Store {
         }
     }
 
+    /// Notes what was written, for the witness line of the next [`Store::durable`].
+    fn note(&self, kind: Kind, key: &[u8]) {
+        let mut written = self.written.lock().expect("written lock");
+        if written.len() < 64 {
+            written.push(format!("{} {}", kind.tree(), keys::label(kind, key)));
+        }
+    }
+
     /// Writes `record` under its key (durable after [`Store::durable`]).
     fn put<T: Record>(&self, record: &T) -> Result<()> {
+        self.note(T::KIND, &record.key());
         self.tree(T::KIND)
             .insert(record.key(), records::encode_checked(record)?)?;
         Ok(())
@@ -251,4 +310,27 @@ impl Store {
     pub fn schema_version(&self) -> Result<u32> {
         migrate::schema_version(&self.db)
     }
+}
+
+/// How many `durable` calls the database has counted (`meta/acknowledged_writes`).
+fn acknowledged_count(db: &sled::Db) -> Result<u64> {
+    let meta = db.open_tree("meta")?;
+    Ok(match meta.get(witness::COUNT_KEY)? {
+        Some(b) => u64::from_be_bytes(b.as_ref().try_into().context("acknowledged_writes width")?),
+        None => 0,
+    })
+}
+
+fn bump_count(meta: &sled::Tree) -> Result<u64> {
+    let next = meta.update_and_fetch(witness::COUNT_KEY, |old| {
+        let n = old.map_or(0, |b| u64::from_be_bytes(b.try_into().unwrap_or([0; 8])));
+        Some((n + 1).to_be_bytes().to_vec())
+    })?;
+    let bytes = next.context("acknowledged_writes vanished")?;
+    Ok(u64::from_be_bytes(
+        bytes
+            .as_ref()
+            .try_into()
+            .context("acknowledged_writes width")?,
+    ))
 }

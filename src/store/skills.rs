@@ -62,6 +62,7 @@ impl Store {
             name: version.name.clone(),
             latest: version.version,
         };
+        self.note(SkillVersionRecord::KIND, &version.key());
         // Encoded before the transaction: its closure may run more than once.
         let (version_key, version_bytes) = (version.key(), records::encode_checked(version)?);
         let (head_key, head_bytes) = (head.key(), records::encode_checked(&head)?);

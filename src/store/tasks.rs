@@ -18,6 +18,7 @@ impl Store {
     /// Stores a new task; `false` (and nothing written) when a task of that name exists. An
     /// insert-if-absent by compare-and-swap, so two creators never both succeed.
     pub fn insert_task(&self, task: &TaskRecord) -> Result<bool> {
+        self.note(TaskRecord::KIND, &task.key());
         let swapped = self.trees.tasks.compare_and_swap(
             task.key(),
             None::<&[u8]>,

@@ -2,6 +2,7 @@ mod access;
 mod buttons;
 mod cli;
 mod corrections;
+mod corruption;
 mod crash;
 mod decoders;
 mod deploy;
