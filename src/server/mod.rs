@@ -18,6 +18,7 @@ pub mod transport;
 use crate::api::v1::{
     acting_server, demonstrations_server, fits_server, skills_server, tasks_server,
 };
+use crate::service::session_keys::SessionKeys;
 use crate::service::{Library, ServiceError};
 use crate::store::Store;
 use anyhow::{Context, Result};
@@ -137,7 +138,12 @@ pub async fn start_with_shutdown(
         cfg.act_workers
     };
     let (tree, closing) = shutdown::Shutdown::new();
+    let session_keys = {
+        let dir = cfg.data_dir.clone();
+        tokio::task::spawn_blocking(move || SessionKeys::load_or_create(&dir)).await??
+    };
     let api = Api {
+        session_keys: Arc::new(session_keys),
         lib: lib.clone(),
         jobs: jobs.clone(),
         act_slots: Arc::new(load::ActSlots::new(act_workers, cfg.max_pending_acts)),

@@ -13,6 +13,7 @@ pub mod records;
 pub mod rollout;
 pub mod routing;
 pub mod session;
+pub mod session_keys;
 pub mod skills;
 pub mod tasks;
 pub mod verify;

@@ -10,11 +10,6 @@ use crate::env::dead_reckoning::{DEFAULT_GRID_SIZE, DeadReckoning, ReckoningErro
 use crate::policy::{Observation, SkillAction};
 use serde::{Deserialize, Serialize};
 
-/// Format marker of an encoded `session_state`.
-const STATE_FORMAT: u8 = 1;
-/// Encoded states are a few hundred bytes; anything far larger is not one of ours.
-const MAX_STATE_BYTES: usize = 8 * 1024;
-
 /// One episode's record as the server rebuilds it.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct EpisodeRecord {
@@ -111,36 +106,16 @@ impl EpisodeRecord {
         };
     }
 
-    /// The opaque `session_state` bytes.
-    pub fn encode(&self) -> Vec<u8> {
-        let mut out = vec![STATE_FORMAT];
-        out.extend(postcard::to_stdvec(self).expect("an episode record always encodes"));
-        out
-    }
-
-    /// Decodes and checks `session_state` bytes a client sent back.
-    pub fn decode(bytes: &[u8]) -> ServiceResult<EpisodeRecord> {
-        let bad = |why: String| {
-            invalid(format!(
-                "session_state: {why}; send the bytes the previous ActResponse returned, or none to start an episode"
-            ))
-        };
-        if bytes.len() > MAX_STATE_BYTES {
-            return Err(bad(format!("{} bytes", bytes.len())));
+    /// Decodes and checks the record inside a sealed `session_state`
+    /// ([`super::session_keys`] checked its tag first).
+    pub(super) fn from_sealed(bytes: &[u8]) -> Result<EpisodeRecord, String> {
+        let record: EpisodeRecord =
+            postcard::from_bytes(bytes).map_err(|e| format!("not a session state ({e})"))?;
+        record.reckoning.validate()?;
+        if record.returned.is_some_and(|a| a > 6) {
+            return Err("the returned action is not a MiniGrid action".into());
         }
-        match bytes.split_first() {
-            Some((&STATE_FORMAT, rest)) => {
-                let record: EpisodeRecord = postcard::from_bytes(rest)
-                    .map_err(|e| bad(format!("not a session state ({e})")))?;
-                record.reckoning.validate().map_err(bad)?;
-                if record.returned.is_some_and(|a| a > 6) {
-                    return Err(bad("the returned action is not a MiniGrid action".into()));
-                }
-                Ok(record)
-            }
-            Some((v, _)) => Err(bad(format!("format {v} is not {STATE_FORMAT}"))),
-            None => Err(bad("empty".into())),
-        }
+        Ok(record)
     }
 }
 
@@ -187,21 +162,22 @@ mod tests {
 
     #[test]
     fn states_round_trip_and_bad_ones_are_refused() {
+        let keys = super::super::session_keys::SessionKeys::ephemeral().unwrap();
         let spec = TaskSpec::open_doors(vec![Color::Red, Color::Blue]);
         let episode = spec.generate(3);
         let mut record = EpisodeRecord::start(0).unwrap();
         record.step("o", None, &episode.observe()).unwrap();
         record.returned(&SkillAction::Discrete(2));
-        let bytes = record.encode();
+        let bytes = keys.seal("t", 1, &record);
         assert!(bytes.len() < 1024, "{} bytes", bytes.len());
-        assert_eq!(EpisodeRecord::decode(&bytes).unwrap(), record);
+        assert_eq!(keys.open("t", &bytes).unwrap(), (1, record));
         for bad in [
             vec![],
             vec![2],
             bytes[..bytes.len() / 2].to_vec(),
-            vec![1; 9000],
+            vec![2; 9000],
         ] {
-            let e = EpisodeRecord::decode(&bad).unwrap_err().to_string();
+            let e = keys.open("t", &bad).unwrap_err().to_string();
             assert!(e.starts_with("session_state: "), "{e}");
         }
         assert!(

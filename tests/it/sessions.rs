@@ -211,3 +211,129 @@ async fn bad_session_inputs_are_refused_naming_the_field() {
     assert!(status.message().contains("ActStream session"), "{status:?}");
     server.stop().await.unwrap();
 }
+
+/// Issue 20 item 7: `session_state` is sealed with a keyed MAC bound to its task and
+/// controller version. Every single-bit flip of a real state is refused (622 of 872 were
+/// accepted before), as is a state sent to another task or to another controller version, or
+/// after two key rotations; one rotation keeps it valid across a restart. A state keeps the
+/// version that sealed it after a refit, as an ActStream episode does.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn session_state_is_authenticated_and_bound_to_its_task_and_version() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = start(&config(dir.path())).await.unwrap();
+    let mut client = connect(server.addr).await;
+    let spec = TaskSpec::open_doors(vec![Color::Red, Color::Blue]);
+    teach(&mut client, &spec).await;
+    let mut other = paper_task_spec("other");
+    other.auto_refit = false;
+    client
+        .tasks
+        .create_task(pb::CreateTaskRequest { spec: Some(other) })
+        .await
+        .unwrap();
+    let ep = spec.generate(5);
+    let act = |task: &str, state: Vec<u8>, version: u32| pb::ActRequest {
+        task: task.into(),
+        observation: Some(with_minimal(observation(&ep), &ep)),
+        session_state: state,
+        controller_version: version,
+        ..Default::default()
+    };
+    let first = client
+        .acting
+        .act(act("doors", vec![], 0))
+        .await
+        .unwrap()
+        .into_inner();
+    let state = first.session_state.clone();
+    let refused = |status: tonic::Status| {
+        assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
+        assert!(
+            status.message().starts_with("session_state: "),
+            "{status:?}"
+        );
+    };
+    let mut accepted = 0;
+    for bit in 0..state.len() * 8 {
+        let mut flipped = state.clone();
+        flipped[bit / 8] ^= 1 << (bit % 8);
+        match client.acting.act(act("doors", flipped, 0)).await {
+            Ok(_) => accepted += 1,
+            Err(status) => refused(status),
+        }
+    }
+    println!(
+        "{} single-bit flips of a {}-byte state: {accepted} accepted",
+        state.len() * 8,
+        state.len()
+    );
+    assert_eq!(accepted, 0);
+    refused(
+        client
+            .acting
+            .act(act("other", state.clone(), 0))
+            .await
+            .unwrap_err(),
+    );
+    refused(
+        client
+            .acting
+            .act(act("doors", state.clone(), 7))
+            .await
+            .unwrap_err(),
+    );
+
+    // A refit makes version 2 live; the episode sealed by version 1 keeps version 1.
+    let demo = firl::demo::record_with_instructor(&spec, 1, 2_000_000_001)
+        .demonstrations
+        .remove(0);
+    client.upload_demo("doors", &demo, 5).await.unwrap();
+    client.fit("doors").await.unwrap();
+    let next = client
+        .acting
+        .act(act("doors", state.clone(), 0))
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(next.controller_version, first.controller_version);
+    let fresh = client
+        .acting
+        .act(act("doors", vec![], 0))
+        .await
+        .unwrap()
+        .into_inner();
+    assert!(
+        fresh.controller_version > first.controller_version,
+        "{fresh:?}"
+    );
+    server.stop().await.unwrap();
+
+    let rotate = || {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_firl"))
+            .args(["admin", "rotate-session-key", "--data-dir"])
+            .arg(dir.path())
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{out:?}");
+    };
+    rotate();
+    let server = start(&config(dir.path())).await.unwrap();
+    let mut client = connect(server.addr).await;
+    client
+        .acting
+        .act(act("doors", state.clone(), 0))
+        .await
+        .unwrap();
+    server.stop().await.unwrap();
+    rotate();
+    let server = start(&config(dir.path())).await.unwrap();
+    let mut client = connect(server.addr).await;
+    let status = client
+        .acting
+        .act(act("doors", state.clone(), 0))
+        .await
+        .unwrap_err();
+    refused(status.clone());
+    assert!(status.message().contains("no longer holds"), "{status:?}");
+    server.stop().await.unwrap();
+}

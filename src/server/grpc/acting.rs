@@ -131,10 +131,14 @@ fn returned(reply: &pb::ActResponse) -> SkillAction {
 }
 
 /// The record a unary Act step continues: none when the skills read none or the client sends
-/// the record itself; else the one in `session_state`, or a new episode's.
-fn act_record(live: &LiveController, r: &pb::ActRequest) -> Result<Option<EpisodeRecord>, Status> {
+/// the record itself; else the one opened from `session_state`, or a new episode's.
+fn act_record(
+    live: &LiveController,
+    r: &pb::ActRequest,
+    sealed: Option<EpisodeRecord>,
+) -> Result<Option<EpisodeRecord>, Status> {
     if !live.reads_record() {
-        if !r.session_state.is_empty() {
+        if sealed.is_some() {
             return Err(err(invalid(
                 "session_state: the task's skills read no door memory or unseen cells, so Act keeps no session state; send none",
             )));
@@ -145,15 +149,11 @@ fn act_record(live: &LiveController, r: &pb::ActRequest) -> Result<Option<Episod
         .observation
         .as_ref()
         .is_some_and(|o| o.observation.len() == OBS_LEN);
-    if r.session_state.is_empty() {
-        if !image_only {
-            return Ok(None);
-        }
-        return EpisodeRecord::start(r.grid_size).map(Some).map_err(err);
+    match sealed {
+        Some(record) => Ok(Some(record)),
+        None if !image_only => Ok(None),
+        None => EpisodeRecord::start(r.grid_size).map(Some).map_err(err),
     }
-    EpisodeRecord::decode(&r.session_state)
-        .map(Some)
-        .map_err(err)
 }
 
 /// Batches up to this many observations are decided on the async worker itself: a few tens
@@ -207,8 +207,24 @@ impl Api {
 
     /// The controller an Act step uses: a named version, else (with an episode id) the
     /// episode's version in a canary rollout, else the live one.
-    fn act_controller(&self, r: &pb::ActRequest) -> Result<Arc<LiveController>, Status> {
+    /// The controller a unary Act step uses: the version its `session_state` was sealed for
+    /// (an episode keeps its version, as in ActStream), else the one asked for, else the
+    /// episode's route or the live one.
+    fn act_controller(
+        &self,
+        r: &pb::ActRequest,
+        sealed_for: Option<u32>,
+    ) -> Result<Arc<LiveController>, Status> {
         check_optional_name("episode_id", &r.episode_id).map_err(err)?;
+        if let Some(version) = sealed_for {
+            if r.controller_version != 0 && r.controller_version != version {
+                return Err(err(invalid(format!(
+                    "session_state: sealed for controller version {version}, but controller_version asks for {}; an episode keeps its version (send none to start a new one)",
+                    r.controller_version
+                ))));
+            }
+            return self.live(&r.task, version);
+        }
         if r.controller_version == 0 && !r.episode_id.is_empty() {
             return self
                 .lib
@@ -279,14 +295,25 @@ impl acting_server::Acting for Api {
         let r = request.into_inner();
         name("task", &r.task)?;
         note_ids(&r.task, "");
-        let live = self.act_controller(&r)?;
-        let mut record = act_record(&live, &r)?;
+        let sealed = if r.session_state.is_empty() {
+            None
+        } else {
+            Some(
+                self.session_keys
+                    .open(&r.task, &r.session_state)
+                    .map_err(err)?,
+            )
+        };
+        let live = self.act_controller(&r, sealed.as_ref().map(|(v, _)| *v))?;
+        let mut record = act_record(&live, &r, sealed.map(|(_, record)| record))?;
         let step = record.as_mut().map(|rec| (rec, r.executed_action));
         let input = act_input(&live, "observation", r.observation.as_ref(), step)?;
         let mut reply = self.decide(live, vec![input]).await?.remove(0);
         if let Some(mut record) = record {
             record.returned(&returned(&reply));
-            reply.session_state = record.encode();
+            reply.session_state =
+                self.session_keys
+                    .seal(&r.task, reply.controller_version, &record);
         }
         self.metrics.act_answered(ActRpc::Act, started);
         Ok(Response::new(reply))

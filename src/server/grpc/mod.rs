@@ -34,6 +34,8 @@ type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send>>;
 #[derive(Clone)]
 pub struct Api {
     pub lib: Arc<Library>,
+    /// Seals and opens unary Act's `session_state` (`service::session_keys`).
+    pub session_keys: Arc<crate::service::session_keys::SessionKeys>,
     pub jobs: Arc<Jobs>,
     /// Bounds concurrent acting CPU work and its queue (`server::load`).
     pub act_slots: Arc<super::load::ActSlots>,
