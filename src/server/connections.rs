@@ -8,6 +8,14 @@
 //! finds that state in the request (tonic puts each connection's [`ConnInfo`] into its
 //! requests' extensions) and counts the stream until its response body ends. `Conn` reports
 //! end-of-file to hyper once the connection has been idle long enough, which closes it.
+//!
+//! `Conn` also follows the HTTP/2 frame headers both ways ([`FrameCursor`]), so frames that
+//! carry no call keep nothing open: only a new stream's HEADERS postpones the idle close (a
+//! PING does not), and PINGs are policed as gRPC's own servers do (grpc-core's defaults): a
+//! PING that comes less than [`MIN_PING_INTERVAL`] after the previous one, with no HEADERS or
+//! DATA sent by the server in between, is a strike; after [`MAX_PING_STRIKES`] the connection
+//! gets GOAWAY ENHANCE_YOUR_CALM "too_many_pings" and is closed. An idle close sends GOAWAY
+//! NO_ERROR first. Both are written at a frame boundary of what the server writes.
 
 use std::future::Future;
 use std::io;
@@ -15,7 +23,7 @@ use std::pin::Pin;
 use std::sync::Arc;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::task::{Context, Poll};
+use std::task::{Context, Poll, ready};
 use std::time::Duration;
 use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
 use tokio::net::{TcpListener, TcpStream};
@@ -27,16 +35,179 @@ use tonic::codegen::http::{Request, Response};
 use tonic::codegen::{Bytes, Service};
 use tonic::transport::server::{Connected, TcpConnectInfo, TcpIncoming, TlsConnectInfo};
 
-/// Bytes read within this long before the idle timer fires postpone the close: they may be a
-/// new stream's headers that the service has not counted yet.
+/// A HEADERS frame read within this long before the idle timer fires postpones the close: it
+/// may open a stream the service has not counted yet.
 const READ_GUARD: Duration = Duration::from_secs(1);
+/// PINGs closer than this with nothing sent between are strikes (grpc-core's
+/// min_recv_ping_interval_without_data).
+pub const MIN_PING_INTERVAL: Duration = Duration::from_secs(300);
+/// Strikes allowed before GOAWAY too_many_pings (grpc-core's max_ping_strikes).
+pub const MAX_PING_STRIKES: u32 = 2;
+
+const PREFACE_LEN: usize = 24;
+const FRAME_DATA: u8 = 0;
+const FRAME_HEADERS: u8 = 1;
+const FRAME_PING: u8 = 6;
+const ENHANCE_YOUR_CALM: u32 = 0xb;
+const NO_ERROR: u32 = 0;
+
+/// Where a byte stream of HTTP/2 frames is: the preface (client side), a frame header being
+/// read, or a payload being skipped.
+#[derive(Debug)]
+struct FrameCursor {
+    preface_left: usize,
+    header: [u8; 9],
+    have: usize,
+    payload_left: usize,
+}
+
+impl FrameCursor {
+    fn new(preface: usize) -> FrameCursor {
+        FrameCursor {
+            preface_left: preface,
+            header: [0; 9],
+            have: 0,
+            payload_left: 0,
+        }
+    }
+
+    /// Whether the next byte starts a frame.
+    fn at_boundary(&self) -> bool {
+        self.preface_left == 0 && self.have == 0 && self.payload_left == 0
+    }
+
+    /// Follows `bytes`, calling `frame(type, flags, stream id)` at each complete header.
+    fn feed(&mut self, mut bytes: &[u8], mut frame: impl FnMut(u8, u8, u32)) {
+        while !bytes.is_empty() {
+            if self.preface_left > 0 {
+                let n = self.preface_left.min(bytes.len());
+                self.preface_left -= n;
+                bytes = &bytes[n..];
+            } else if self.payload_left > 0 {
+                let n = self.payload_left.min(bytes.len());
+                self.payload_left -= n;
+                bytes = &bytes[n..];
+            } else {
+                let n = (9 - self.have).min(bytes.len());
+                self.header[self.have..self.have + n].copy_from_slice(&bytes[..n]);
+                self.have += n;
+                bytes = &bytes[n..];
+                if self.have == 9 {
+                    let h = self.header;
+                    self.have = 0;
+                    self.payload_left = u32::from_be_bytes([0, h[0], h[1], h[2]]) as usize;
+                    let stream = u32::from_be_bytes([h[5], h[6], h[7], h[8]]) & 0x7fff_ffff;
+                    frame(h[3], h[4], stream);
+                }
+            }
+        }
+    }
+}
+
+/// A GOAWAY frame: the last stream the server will process, an error code and debug text.
+fn goaway(last_stream: u32, code: u32, debug: &str) -> Vec<u8> {
+    let len = 8 + debug.len();
+    let mut f = vec![
+        (len >> 16) as u8,
+        (len >> 8) as u8,
+        len as u8,
+        7,
+        0,
+        0,
+        0,
+        0,
+        0,
+    ];
+    f.extend(last_stream.to_be_bytes());
+    f.extend(code.to_be_bytes());
+    f.extend(debug.as_bytes());
+    f
+}
+
+/// What the frames read and written say about a connection.
+#[derive(Debug)]
+struct Frames {
+    read: FrameCursor,
+    written: FrameCursor,
+    last_headers: Option<Instant>,
+    last_ping: Option<Instant>,
+    /// The server sent HEADERS or DATA since the last PING.
+    sent_since_ping: bool,
+    strikes: u32,
+    highest_stream: u32,
+}
+
+impl Frames {
+    fn new() -> Frames {
+        Frames {
+            read: FrameCursor::new(PREFACE_LEN),
+            written: FrameCursor::new(0),
+            last_headers: None,
+            last_ping: None,
+            sent_since_ping: false,
+            strikes: 0,
+            highest_stream: 0,
+        }
+    }
+
+    /// Follows bytes the client sent; true when its PINGs are over the limit.
+    fn client_sent(&mut self, bytes: &[u8]) -> bool {
+        let now = Instant::now();
+        let mut flood = false;
+        let Frames {
+            read,
+            last_headers,
+            last_ping,
+            sent_since_ping,
+            strikes,
+            highest_stream,
+            ..
+        } = self;
+        read.feed(bytes, |kind, flags, stream| match kind {
+            FRAME_HEADERS => {
+                *last_headers = Some(now);
+                *highest_stream = (*highest_stream).max(stream);
+            }
+            FRAME_PING if flags & 1 == 0 => {
+                let early = last_ping.is_some_and(|t| now.duration_since(t) < MIN_PING_INTERVAL);
+                if early && !*sent_since_ping {
+                    *strikes += 1;
+                    flood |= *strikes > MAX_PING_STRIKES;
+                }
+                *last_ping = Some(now);
+                *sent_since_ping = false;
+            }
+            _ => {}
+        });
+        flood
+    }
+
+    fn server_sent(&mut self, bytes: &[u8]) {
+        let Frames {
+            written,
+            sent_since_ping,
+            strikes,
+            ..
+        } = self;
+        written.feed(bytes, |kind, _, _| {
+            if kind == FRAME_HEADERS || kind == FRAME_DATA {
+                *sent_since_ping = true;
+                *strikes = 0;
+            }
+        });
+    }
+}
 
 /// The accepted connections, at most `max_connections` open at once (`TCP_NODELAY` on each:
 /// small replies must not wait for delayed ACKs, 40 ms stalls otherwise).
+/// `plaintext`: the sockets carry HTTP/2 itself, so its frames can be followed; under TLS
+/// they carry ciphertext, and any bytes read postpone the idle close as a HEADERS frame
+/// would, up to twice the idle timeout.
 pub fn incoming(
     listener: TcpListener,
     max_connections: usize,
     idle_timeout: Option<Duration>,
+    plaintext: bool,
 ) -> impl Stream<Item = io::Result<Conn>> {
     let permits = Arc::new(Semaphore::new(max_connections));
     TcpIncoming::from(listener)
@@ -44,7 +215,7 @@ pub fn incoming(
         .filter_map(move |accepted| match accepted {
             Err(e) => Some(Err(e)),
             Ok(stream) => match permits.clone().try_acquire_owned() {
-                Ok(permit) => Some(Ok(Conn::new(stream, permit, idle_timeout))),
+                Ok(permit) => Some(Ok(Conn::new(stream, permit, idle_timeout, plaintext))),
                 Err(_) => {
                     tracing::debug!(
                         max_connections,
@@ -77,17 +248,27 @@ impl ConnState {
     }
 }
 
-/// An accepted socket with its connection permit and idle timer.
+/// An accepted socket with its connection permit, idle timer and frame tracking.
 pub struct Conn {
     io: TcpStream,
     state: Arc<ConnState>,
     idle: Option<(Duration, Pin<Box<Sleep>>)>,
+    frames: Frames,
+    /// Whether `frames` follows the bytes (plaintext); else they are ciphertext.
+    plaintext: bool,
     last_read: Instant,
+    /// Set once the connection is being closed: reads end, writes are discarded.
+    closing: bool,
     _permit: OwnedSemaphorePermit,
 }
 
 impl Conn {
-    fn new(io: TcpStream, permit: OwnedSemaphorePermit, timeout: Option<Duration>) -> Conn {
+    fn new(
+        io: TcpStream,
+        permit: OwnedSemaphorePermit,
+        timeout: Option<Duration>,
+        plaintext: bool,
+    ) -> Conn {
         let now = Instant::now();
         Conn {
             io,
@@ -96,7 +277,10 @@ impl Conn {
                 idle_since: Mutex::new(now),
             }),
             idle: timeout.map(|t| (t, Box::pin(tokio::time::sleep_until(now + t)))),
+            frames: Frames::new(),
+            plaintext,
             last_read: now,
+            closing: false,
             _permit: permit,
         }
     }
@@ -112,7 +296,15 @@ impl Conn {
             let next = if self.state.streams.load(Ordering::SeqCst) > 0 {
                 now + *timeout
             } else {
-                (self.state.idle_since() + *timeout).max(self.last_read + READ_GUARD)
+                let since = self.state.idle_since();
+                let idle_end = since + *timeout;
+                match self.frames.last_headers {
+                    Some(t) if self.plaintext => idle_end.max(t + READ_GUARD),
+                    _ if self.plaintext => idle_end,
+                    _ => idle_end
+                        .max(self.last_read + READ_GUARD)
+                        .min(since + 2 * *timeout),
+                }
             };
             if next <= now {
                 return true;
@@ -120,6 +312,16 @@ impl Conn {
             sleep.as_mut().reset(next);
         }
         false
+    }
+
+    /// Sends GOAWAY (when the server's writes are at a frame boundary and the socket takes it
+    /// at once) and marks the connection closing; the caller reports end-of-file.
+    fn close_with(&mut self, cx: &mut Context<'_>, code: u32, debug: &str) {
+        if self.plaintext && !self.closing && self.frames.written.at_boundary() {
+            let frame = goaway(self.frames.highest_stream, code, debug);
+            let _ = Pin::new(&mut self.io).poll_write(cx, &frame);
+        }
+        self.closing = true;
     }
 }
 
@@ -140,16 +342,28 @@ impl AsyncRead for Conn {
         cx: &mut Context<'_>,
         buf: &mut ReadBuf<'_>,
     ) -> Poll<io::Result<()>> {
+        if self.closing {
+            return Poll::Ready(Ok(()));
+        }
         let before = buf.filled().len();
         match Pin::new(&mut self.io).poll_read(cx, buf) {
-            Poll::Ready(r) => {
+            Poll::Ready(Ok(())) => {
+                let this = &mut *self;
                 if buf.filled().len() > before {
-                    self.last_read = Instant::now();
+                    this.last_read = Instant::now();
                 }
-                Poll::Ready(r)
+                if this.plaintext && this.frames.client_sent(&buf.filled()[before..]) {
+                    tracing::info!(peer = ?this.io.peer_addr().ok(), "closing a connection: too many pings");
+                    this.close_with(cx, ENHANCE_YOUR_CALM, "too_many_pings");
+                    // What was read is dropped: the connection ends here.
+                    buf.set_filled(before);
+                }
+                Poll::Ready(Ok(()))
             }
+            Poll::Ready(r) => Poll::Ready(r),
             Poll::Pending if self.idle_expired(cx) => {
                 tracing::debug!(peer = ?self.io.peer_addr().ok(), "closing an idle connection");
+                self.close_with(cx, NO_ERROR, "idle timeout");
                 // End of file: hyper ends the connection and drops the socket.
                 Poll::Ready(Ok(()))
             }
@@ -164,7 +378,15 @@ impl AsyncWrite for Conn {
         cx: &mut Context<'_>,
         buf: &[u8],
     ) -> Poll<io::Result<usize>> {
-        Pin::new(&mut self.io).poll_write(cx, buf)
+        if self.closing {
+            // After our GOAWAY nothing more goes out; hyper is ending the connection.
+            return Poll::Ready(Ok(buf.len()));
+        }
+        let written = ready!(Pin::new(&mut self.io).poll_write(cx, buf))?;
+        if self.plaintext {
+            self.frames.server_sent(&buf[..written]);
+        }
+        Poll::Ready(Ok(written))
     }
 
     fn poll_flush(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<io::Result<()>> {
@@ -180,7 +402,23 @@ impl AsyncWrite for Conn {
         cx: &mut Context<'_>,
         bufs: &[io::IoSlice<'_>],
     ) -> Poll<io::Result<usize>> {
-        Pin::new(&mut self.io).poll_write_vectored(cx, bufs)
+        if self.closing {
+            return Poll::Ready(Ok(bufs.iter().map(|b| b.len()).sum()));
+        }
+        let mut left = ready!(Pin::new(&mut self.io).poll_write_vectored(cx, bufs))?;
+        let written = left;
+        if !self.plaintext {
+            return Poll::Ready(Ok(written));
+        }
+        for b in bufs {
+            let n = left.min(b.len());
+            self.frames.server_sent(&b[..n]);
+            left -= n;
+            if left == 0 {
+                break;
+            }
+        }
+        Poll::Ready(Ok(written))
     }
 
     fn is_write_vectored(&self) -> bool {

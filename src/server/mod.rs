@@ -202,7 +202,12 @@ pub async fn start_with_shutdown(
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let grace = std::time::Duration::from_secs(cfg.shutdown_grace_seconds);
     let metrics_serving = metrics_endpoint.map(|e| e.serve(metrics, Arc::downgrade(&lib)));
-    let incoming = connections::incoming(listener, cfg.max_connections, cfg.idle_timeout());
+    let incoming = connections::incoming(
+        listener,
+        cfg.max_connections,
+        cfg.idle_timeout(),
+        !cfg.tls.enabled(),
+    );
     let serve = router.serve_with_incoming_shutdown(incoming, tree.draining());
     let parts = shutdown::Parts {
         tree,

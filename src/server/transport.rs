@@ -82,11 +82,32 @@ where
     }
 }
 
+/// tonic's INTERNAL messages for bytes a client sent that are not a gRPC message of the
+/// method's type: bad protobuf, a compressed flag without an encoding or an unknown flag, a
+/// length prefix longer than the data, a body that does not decompress.
+const CLIENT_FAULTS: [&str; 5] = [
+    "failed to decode Protobuf message",
+    "protocol error: received message with",
+    "Unexpected EOF decoding stream",
+    "Error decompressing",
+    "Error, decoded message",
+];
+
 /// RESOURCE_EXHAUSTED naming the limit for tonic's "decoded message length too large"
-/// (OUT_OF_RANGE); any other status as it is. Streaming handlers map their stream's errors
-/// with it too.
+/// (OUT_OF_RANGE); INVALID_ARGUMENT for what tonic calls INTERNAL but is the client's bad
+/// bytes ([`CLIENT_FAULTS`]: INTERNAL is firl's own faults only, though gRPC's compression
+/// document asks INTERNAL for a compressed flag without an encoding); any other status as it
+/// is. Streaming handlers map their stream's errors with it too.
 pub fn request_status(status: Status) -> Status {
     const TOO_LARGE: &str = "Error, decoded message length too large";
+    if status.code() == tonic::Code::Internal
+        && CLIENT_FAULTS.iter().any(|m| status.message().contains(m))
+    {
+        return Status::invalid_argument(format!(
+            "request message: not a well-formed message of this method's type ({})",
+            status.message()
+        ));
+    }
     if status.code() != tonic::Code::OutOfRange || !status.message().starts_with(TOO_LARGE) {
         return status;
     }
@@ -112,11 +133,14 @@ fn rewrite_response(mut res: Response<Body>) -> Response<Body> {
     let Some(status) = Status::from_header_map(res.headers()) else {
         return res;
     };
-    if status.code() != tonic::Code::OutOfRange {
+    if !matches!(
+        status.code(),
+        tonic::Code::OutOfRange | tonic::Code::Internal
+    ) {
         return res;
     }
-    let mapped = request_status(status);
-    if mapped.code() == tonic::Code::OutOfRange {
+    let mapped = request_status(status.clone());
+    if mapped.code() == status.code() {
         return res;
     }
     let headers = res.headers_mut();

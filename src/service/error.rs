@@ -65,6 +65,29 @@ pub fn precondition(msg: impl Into<String>) -> ServiceError {
     ServiceError::FailedPrecondition(msg.into())
 }
 
+/// firl's own fault, as a client sees it: logged in full with an id, answered with the id and
+/// no detail (details name server paths). A full volume is the operator's to fix and the
+/// client's to retry, so it is RESOURCE_EXHAUSTED, still without the path.
+fn internal_status(err: &anyhow::Error) -> tonic::Status {
+    static NEXT_ID: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
+    let id = NEXT_ID.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let full = err.chain().any(|cause| {
+        cause
+            .downcast_ref::<std::io::Error>()
+            .is_some_and(|io| io.kind() == std::io::ErrorKind::StorageFull)
+            || cause.to_string().contains("No space left on device")
+    });
+    tracing::error!(error = %format!("{err:#}"), error_id = id, "internal error");
+    if full {
+        return tonic::Status::resource_exhausted(format!(
+            "the server's data volume is full; nothing was stored (error {id} in the server log); retry once the operator has made room"
+        ));
+    }
+    tonic::Status::internal(format!(
+        "internal error {id}: the server log has the details"
+    ))
+}
+
 impl From<ServiceError> for tonic::Status {
     fn from(e: ServiceError) -> tonic::Status {
         use tonic::Code;
@@ -75,10 +98,7 @@ impl From<ServiceError> for tonic::Status {
             ServiceError::FailedPrecondition(_) => Code::FailedPrecondition,
             ServiceError::ResourceExhausted(_) => Code::ResourceExhausted,
             ServiceError::Cancelled => Code::Cancelled,
-            ServiceError::Internal(err) => {
-                tracing::error!(error = %format!("{err:#}"), "internal error");
-                Code::Internal
-            }
+            ServiceError::Internal(err) => return internal_status(err),
         };
         tonic::Status::new(code, bounded(e.to_string()))
     }

@@ -8,6 +8,7 @@ mod decoders;
 mod deploy;
 mod gate;
 mod golden;
+mod hostile;
 mod jobs;
 mod learning;
 mod library;

@@ -269,12 +269,17 @@ async fn served_state(client: &mut Client) -> Vec<String> {
         .into_inner();
     out.push(format!("{controller:?}"));
     for seed in 0..8 {
-        let a = client
+        let mut a = client
             .acting
             .act(act("doors", seed))
             .await
             .unwrap()
             .into_inner();
+        // Sealed with the data directory's session key, which a backup does not carry (a
+        // restored directory gets a new one): the state's record is compared, not its seal.
+        a.session_state
+            .truncate(a.session_state.len().saturating_sub(32));
+        a.session_state.drain(..a.session_state.len().min(5));
         out.push(format!("{a:?}"));
     }
     out
