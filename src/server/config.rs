@@ -36,6 +36,14 @@ pub struct ServeConfig {
     pub max_connections: usize,
     /// Close a connection that carried no gRPC stream for this many seconds (0: never).
     pub idle_timeout_seconds: u64,
+    /// Concurrent streams one connection may open (HTTP/2 SETTINGS_MAX_CONCURRENT_STREAMS).
+    pub max_streams_per_connection: u32,
+    /// Skill weights being sent (GetSkill with include_weights) at once, over all clients;
+    /// a reader beyond it gets RESOURCE_EXHAUSTED until others finish.
+    pub max_sending_weights_bytes: u64,
+    /// Close a connection that leaves a reply unread this many seconds (its reader stopped
+    /// opening its HTTP/2 window); 0: never.
+    pub send_stall_timeout_seconds: u64,
     /// Send an HTTP/2 PING on a connection silent for this many seconds (0: never).
     pub http2_keepalive_interval_seconds: u64,
     /// Close a connection whose PING is not answered within this many seconds.
@@ -65,6 +73,9 @@ impl Default for ServeConfig {
             max_pending_acts: 64,
             max_connections: 200,
             idle_timeout_seconds: 300,
+            max_streams_per_connection: 100,
+            max_sending_weights_bytes: 256 * 1024 * 1024,
+            send_stall_timeout_seconds: 30,
             http2_keepalive_interval_seconds: 60,
             http2_keepalive_timeout_seconds: 20,
             json_logs: false,
@@ -154,6 +165,9 @@ impl ServeConfig {
         if self.max_connections == 0 {
             bail!("max_connections must be at least 1");
         }
+        if self.max_streams_per_connection == 0 {
+            bail!("max_streams_per_connection must be at least 1");
+        }
         if self.http2_keepalive_interval_seconds > 0 && self.http2_keepalive_timeout_seconds == 0 {
             bail!("http2_keepalive_timeout_seconds must be at least 1 when keepalive is on");
         }
@@ -171,6 +185,10 @@ fn seconds(s: u64) -> Option<Duration> {
 }
 
 impl ServeConfig {
+    pub fn send_stall_timeout(&self) -> Option<Duration> {
+        seconds(self.send_stall_timeout_seconds)
+    }
+
     pub fn idle_timeout(&self) -> Option<Duration> {
         seconds(self.idle_timeout_seconds)
     }

@@ -207,6 +207,7 @@ pub fn incoming(
     listener: TcpListener,
     max_connections: usize,
     idle_timeout: Option<Duration>,
+    stall_timeout: Option<Duration>,
     plaintext: bool,
 ) -> impl Stream<Item = io::Result<Conn>> {
     let permits = Arc::new(Semaphore::new(max_connections));
@@ -215,7 +216,13 @@ pub fn incoming(
         .filter_map(move |accepted| match accepted {
             Err(e) => Some(Err(e)),
             Ok(stream) => match permits.clone().try_acquire_owned() {
-                Ok(permit) => Some(Ok(Conn::new(stream, permit, idle_timeout, plaintext))),
+                Ok(permit) => Some(Ok(Conn::new(
+                    stream,
+                    permit,
+                    idle_timeout,
+                    stall_timeout,
+                    plaintext,
+                ))),
                 Err(_) => {
                     tracing::debug!(
                         max_connections,
@@ -240,6 +247,48 @@ struct ConnState {
     streams: AtomicUsize,
     /// When the stream count last dropped to zero (or the connection opened).
     idle_since: Mutex<Instant>,
+    /// Streams that handed hyper a reply frame and were not polled since, by stream number,
+    /// with when: a stream stays here while its reader leaves the reply unread.
+    waiting: Mutex<std::collections::HashMap<u64, Instant>>,
+    next_stream: std::sync::atomic::AtomicU64,
+    /// Reply bytes handed to hyper, and bytes written to the socket: their difference is
+    /// about what h2 holds for a slow reader ([`CONN_SEND_BUFFER`] at most).
+    produced: std::sync::atomic::AtomicU64,
+    written: std::sync::atomic::AtomicU64,
+    /// Replies held back until the socket takes more.
+    gated: Mutex<Vec<std::task::Waker>>,
+}
+
+/// Reply bytes one connection may have handed to hyper beyond what its socket took: h2
+/// buffers a reply whole whatever the reader's window, so replies wait here instead (and
+/// keep their send permits) while a reader does not read.
+pub const CONN_SEND_BUFFER: u64 = 4 * 1024 * 1024;
+
+impl ConnState {
+    fn buffered(&self) -> u64 {
+        self.produced
+            .load(Ordering::SeqCst)
+            .saturating_sub(self.written.load(Ordering::SeqCst))
+    }
+
+    fn wrote(&self, n: usize) {
+        self.written.fetch_add(n as u64, Ordering::SeqCst);
+        let wakers = std::mem::take(&mut *self.gated.lock().expect("lock"));
+        for w in wakers {
+            w.wake();
+        }
+    }
+}
+
+/// Permits of the server's send budget that a reply holds until its body ends (put in the
+/// response's extensions by the handler; [`StreamLayer`] keeps them with the body).
+#[derive(Clone, Debug)]
+pub struct HeldBytes(#[allow(dead_code)] Arc<OwnedSemaphorePermit>);
+
+impl HeldBytes {
+    pub fn new(permit: OwnedSemaphorePermit) -> HeldBytes {
+        HeldBytes(Arc::new(permit))
+    }
 }
 
 impl ConnState {
@@ -253,6 +302,8 @@ pub struct Conn {
     io: TcpStream,
     state: Arc<ConnState>,
     idle: Option<(Duration, Pin<Box<Sleep>>)>,
+    /// How long a reply may stay unread, and the timer that checks.
+    stall: Option<(Duration, Pin<Box<Sleep>>)>,
     frames: Frames,
     /// Whether `frames` follows the bytes (plaintext); else they are ciphertext.
     plaintext: bool,
@@ -267,6 +318,7 @@ impl Conn {
         io: TcpStream,
         permit: OwnedSemaphorePermit,
         timeout: Option<Duration>,
+        stall: Option<Duration>,
         plaintext: bool,
     ) -> Conn {
         let now = Instant::now();
@@ -275,7 +327,13 @@ impl Conn {
             state: Arc::new(ConnState {
                 streams: AtomicUsize::new(0),
                 idle_since: Mutex::new(now),
+                waiting: Mutex::default(),
+                next_stream: Default::default(),
+                produced: Default::default(),
+                written: Default::default(),
+                gated: Mutex::default(),
             }),
+            stall: stall.map(|t| (t, Box::pin(tokio::time::sleep_until(now + t)))),
             idle: timeout.map(|t| (t, Box::pin(tokio::time::sleep_until(now + t)))),
             frames: Frames::new(),
             plaintext,
@@ -306,6 +364,31 @@ impl Conn {
                         .min(since + 2 * *timeout),
                 }
             };
+            if next <= now {
+                return true;
+            }
+            sleep.as_mut().reset(next);
+        }
+        false
+    }
+
+    /// Whether a reply has stayed unread for the stall timeout; otherwise re-arms the timer
+    /// for when the oldest waiting one would be.
+    fn stalled(&mut self, cx: &mut Context<'_>) -> bool {
+        let Some((timeout, sleep)) = &mut self.stall else {
+            return false;
+        };
+        while sleep.as_mut().poll(cx).is_ready() {
+            let now = Instant::now();
+            let oldest = self
+                .state
+                .waiting
+                .lock()
+                .expect("lock")
+                .values()
+                .min()
+                .copied();
+            let next = oldest.map_or(now + *timeout, |t| t + *timeout);
             if next <= now {
                 return true;
             }
@@ -361,6 +444,11 @@ impl AsyncRead for Conn {
                 Poll::Ready(Ok(()))
             }
             Poll::Ready(r) => Poll::Ready(r),
+            Poll::Pending if self.stalled(cx) => {
+                tracing::info!(peer = ?self.io.peer_addr().ok(), "closing a connection: its reader left a reply unread past send_stall_timeout_seconds");
+                self.close_with(cx, ENHANCE_YOUR_CALM, "reply left unread");
+                Poll::Ready(Ok(()))
+            }
             Poll::Pending if self.idle_expired(cx) => {
                 tracing::debug!(peer = ?self.io.peer_addr().ok(), "closing an idle connection");
                 self.close_with(cx, NO_ERROR, "idle timeout");
@@ -383,6 +471,7 @@ impl AsyncWrite for Conn {
             return Poll::Ready(Ok(buf.len()));
         }
         let written = ready!(Pin::new(&mut self.io).poll_write(cx, buf))?;
+        self.state.wrote(written);
         if self.plaintext {
             self.frames.server_sent(&buf[..written]);
         }
@@ -407,6 +496,7 @@ impl AsyncWrite for Conn {
         }
         let mut left = ready!(Pin::new(&mut self.io).poll_write_vectored(cx, bufs))?;
         let written = left;
+        self.state.wrote(written);
         if !self.plaintext {
             return Poll::Ready(Ok(written));
         }
@@ -444,17 +534,29 @@ pub struct StreamService<S> {
 }
 
 /// One open stream of a connection; dropping it ends the stream.
-struct StreamGuard(Arc<ConnState>);
+struct StreamGuard(Arc<ConnState>, u64);
 
 impl StreamGuard {
     fn new(state: Arc<ConnState>) -> StreamGuard {
         state.streams.fetch_add(1, Ordering::SeqCst);
-        StreamGuard(state)
+        let n = state.next_stream.fetch_add(1, Ordering::Relaxed);
+        StreamGuard(state, n)
+    }
+
+    /// The reply handed hyper a frame: it waits for the reader until polled again.
+    fn waiting(&self, yes: bool) {
+        let mut waiting = self.0.waiting.lock().expect("lock");
+        if yes {
+            waiting.insert(self.1, Instant::now());
+        } else {
+            waiting.remove(&self.1);
+        }
     }
 }
 
 impl Drop for StreamGuard {
     fn drop(&mut self) {
+        self.waiting(false);
         let mut since = self.0.idle_since.lock().expect("lock");
         if self.0.streams.fetch_sub(1, Ordering::SeqCst) == 1 {
             *since = Instant::now();
@@ -487,13 +589,15 @@ where
         let guard = state.map(StreamGuard::new);
         let inner = self.inner.call(req);
         Box::pin(async move {
-            let res = inner.await?;
+            let mut res = inner.await?;
+            let held = res.extensions_mut().remove::<HeldBytes>();
             Ok(match guard {
-                None => res,
-                Some(guard) => res.map(|body| {
+                None if held.is_none() => res,
+                guard => res.map(|body| {
                     Body::new(Guarded {
                         body,
-                        _guard: guard,
+                        guard,
+                        _held: held,
                     })
                 }),
             })
@@ -501,10 +605,12 @@ where
     }
 }
 
-/// A response body that keeps its stream counted until it ends or is dropped.
+/// A response body that keeps its stream counted (and its send permits held) until it ends
+/// or is dropped, and notes when it waits for its reader.
 struct Guarded {
     body: Body,
-    _guard: StreamGuard,
+    guard: Option<StreamGuard>,
+    _held: Option<HeldBytes>,
 }
 
 impl http_body::Body for Guarded {
@@ -515,7 +621,30 @@ impl http_body::Body for Guarded {
         mut self: Pin<&mut Self>,
         cx: &mut Context<'_>,
     ) -> Poll<Option<Result<http_body::Frame<Bytes>, tonic::Status>>> {
-        Pin::new(&mut self.body).poll_frame(cx)
+        if let Some(guard) = &self.guard {
+            let state = &guard.0;
+            if state.buffered() > CONN_SEND_BUFFER {
+                state.gated.lock().expect("lock").push(cx.waker().clone());
+                // Checked again after registering: a write may have come between.
+                if state.buffered() > CONN_SEND_BUFFER {
+                    guard.waiting(true);
+                    return Poll::Pending;
+                }
+            }
+        }
+        let polled = Pin::new(&mut self.body).poll_frame(cx);
+        if let Some(guard) = &self.guard {
+            let data = match &polled {
+                Poll::Ready(Some(Ok(f))) => f.data_ref().map(|d| d.len() as u64),
+                _ => None,
+            };
+            if let Some(n) = data {
+                guard.0.produced.fetch_add(n, Ordering::SeqCst);
+            }
+            // hyper polls again once the frame handed over is on its way to the reader.
+            guard.waiting(data.is_some());
+        }
+        polled
     }
 
     fn is_end_stream(&self) -> bool {

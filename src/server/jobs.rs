@@ -222,6 +222,12 @@ impl Jobs {
         let base = job.clone();
         let flag = cancel.clone();
         let started = std::time::Instant::now();
+        let budget = match self.lib.limits.max_fit_seconds {
+            0 => None,
+            s => Some(std::time::Duration::from_secs(s)),
+        };
+        let over_budget = Arc::new(AtomicBool::new(false));
+        let over = over_budget.clone();
         let result = tokio::task::spawn_blocking(move || {
             let _e = span.enter();
             let mut last = std::time::Instant::now();
@@ -233,6 +239,10 @@ impl Jobs {
                     let mut p = base.clone();
                     (p.epoch, p.loss) = (epoch, loss);
                     tx.send_replace(p);
+                }
+                if budget.is_some_and(|b| started.elapsed() > b) {
+                    over.store(true, Ordering::SeqCst);
+                    return false;
                 }
                 !flag.load(Ordering::SeqCst)
             })
@@ -263,6 +273,14 @@ impl Jobs {
                 tracing::warn!(error = %reason, "fit refused by the quality gate; the live controller stays");
                 job.error = reason;
                 job.report = Some(*report);
+            }
+            Err(ServiceError::Cancelled) if over_budget.load(Ordering::SeqCst) => {
+                job.state = JobStateRecord::Failed;
+                job.error = format!(
+                    "fit ran past max_fit_seconds ({} s); use narrower spec.fit.hidden layers, fewer max_epochs or fewer demonstration steps, or raise the limit",
+                    self.lib.limits.max_fit_seconds
+                );
+                tracing::warn!(error = %job.error, "fit stopped");
             }
             Err(ServiceError::Cancelled) if self.stopping.load(Ordering::SeqCst) => {
                 // Interrupted by shutdown, not by a user: run it again at the next start.

@@ -144,6 +144,7 @@ pub async fn start_with_shutdown(
     };
     let api = Api {
         session_keys: Arc::new(session_keys),
+        sending_weights: Arc::new(grpc::SendBudget::new(cfg.max_sending_weights_bytes)),
         lib: lib.clone(),
         jobs: jobs.clone(),
         act_slots: Arc::new(load::ActSlots::new(act_workers, cfg.max_pending_acts)),
@@ -160,6 +161,7 @@ pub async fn start_with_shutdown(
         .build_v1alpha()?;
     let max = cfg.max_message_bytes;
     let mut builder = tonic::transport::Server::builder()
+        .max_concurrent_streams(Some(cfg.max_streams_per_connection))
         .http2_keepalive_interval(cfg.http2_keepalive_interval())
         .http2_keepalive_timeout(cfg.http2_keepalive_timeout());
     if let Some(tls) = tls {
@@ -206,6 +208,7 @@ pub async fn start_with_shutdown(
         listener,
         cfg.max_connections,
         cfg.idle_timeout(),
+        cfg.send_stall_timeout(),
         !cfg.tls.enabled(),
     );
     let serve = router.serve_with_incoming_shutdown(incoming, tree.draining());

@@ -24,6 +24,40 @@ pub enum FitOutcome {
 }
 
 impl Library {
+    /// Refuses a fit whose memory estimate is above `max_fit_memory_bytes`: 16 bytes per
+    /// weight (the weight, its gradient, Adam's two moments) and 12 per activation of every
+    /// demonstration step (forward value, gradient, the layer's output buffer), over the
+    /// widest input the controller may read.
+    fn check_fit_memory(
+        &self,
+        task: &TaskRecord,
+        demos: &[&[DemoStep]],
+        pool: usize,
+    ) -> ServiceResult<()> {
+        let steps: u64 = demos.iter().map(|d| d.len() as u64).sum();
+        let input = demos
+            .iter()
+            .flat_map(|d| d.first())
+            .map(|s| s.observation.to_values().len() + s.minimal_obs.len() + s.features.len())
+            .max()
+            .unwrap_or(0) as u64;
+        let mut widths = vec![input];
+        widths.extend(task.options.fit.hidden.iter().map(|&h| h as u64));
+        widths.push(pool as u64);
+        let weights: u64 = widths.windows(2).map(|w| (w[0] + 1) * w[1]).sum();
+        let activations: u64 = steps * widths.iter().sum::<u64>();
+        let estimate = 16 * weights + 12 * activations;
+        let limit = self.limits.max_fit_memory_bytes;
+        if estimate > limit {
+            return Err(precondition(format!(
+                "fit needs about {} MB ({weights} weights, {steps} steps), above max_fit_memory_bytes ({} MB): use narrower spec.fit.hidden layers or fewer demonstration steps",
+                estimate >> 20,
+                limit >> 20
+            )));
+        }
+        Ok(())
+    }
+
     /// Fits a controller for `task` from its stored demonstrations (blocking; run it off the
     /// async threads) and judges its report by the task's quality gate. A controller that
     /// passes, or fails with `force`, is stored as a new version and returned; otherwise
@@ -50,6 +84,7 @@ impl Library {
             .map(|d| self.demo_steps(d))
             .collect::<ServiceResult<_>>()?;
         let demos: Vec<&[DemoStep]> = demos.iter().map(Vec::as_slice).collect();
+        self.check_fit_memory(&task, &demos, pool_records.len())?;
         let pool: Vec<Arc<Skill>> = pool_records
             .iter()
             .map(|r| self.load_skill(r))

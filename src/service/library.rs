@@ -22,6 +22,12 @@ pub struct Limits {
     pub max_demo_steps: usize,
     pub max_pool_size: usize,
     pub max_batch: usize,
+    /// A fit whose estimated memory (weights, gradients, Adam's moments and every step's
+    /// activations) is above this is refused before it starts.
+    pub max_fit_memory_bytes: u64,
+    /// A fit still running after this many seconds ends FAILED, so one fit cannot hold a fit
+    /// worker for ever (0: no limit).
+    pub max_fit_seconds: u64,
 }
 
 impl Default for Limits {
@@ -31,6 +37,8 @@ impl Default for Limits {
             max_demo_steps: 100_000,
             max_pool_size: 64,
             max_batch: 4096,
+            max_fit_memory_bytes: 1 << 30,
+            max_fit_seconds: 600,
         }
     }
 }

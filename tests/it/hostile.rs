@@ -362,3 +362,101 @@ async fn sockets_without_calls_are_closed_after_the_idle_timeout_whatever_they_s
     assert!(ping_ok(server.addr).await, "new clients are served again");
     server.stop().await.unwrap();
 }
+
+/// Item 2: readers that never open their HTTP/2 window cannot pin memory. One connection
+/// opens 60 GetSkill(include_weights) streams with a stream window of 0: the replies being
+/// sent are bounded by max_sending_weights_bytes (the rest get RESOURCE_EXHAUSTED naming it),
+/// and the connection is closed at the send stall timeout, which frees the budget for a
+/// well-behaved reader. Memory is printed before, at the peak and after.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn zero_window_readers_are_bounded_and_closed_at_the_stall_timeout() {
+    use prost::Message;
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = config(dir.path());
+    cfg.max_sending_weights_bytes = 8 * 1024 * 1024;
+    cfg.send_stall_timeout_seconds = 2;
+    let server = start(&cfg).await.unwrap();
+    let addr = server.addr;
+    let (rss0, fds0) = rss_and_fds();
+    let tcp = TcpStream::connect(addr).await.unwrap();
+    let (h2, conn) = h2::client::Builder::new()
+        .initial_window_size(0)
+        .handshake::<_, tonic::codegen::Bytes>(tcp)
+        .await
+        .unwrap();
+    let closed_at = std::sync::Arc::new(std::sync::Mutex::new(None));
+    let closed = closed_at.clone();
+    tokio::spawn(async move {
+        let _ = conn.await;
+        *closed.lock().unwrap() = Some(Instant::now());
+    });
+    let request = pb::GetSkillRequest {
+        name: "open-red".into(),
+        version: 0,
+        include_weights: true,
+    }
+    .encode_to_vec();
+    let opened = Instant::now();
+    let mut responses = Vec::new();
+    for _ in 0..60 * scale() {
+        let mut h2 = h2.clone().ready().await.unwrap();
+        let req = http::Request::builder()
+            .method("POST")
+            .uri(format!("http://{addr}/firl.v1.Skills/GetSkill"))
+            .header("content-type", "application/grpc")
+            .header("te", "trailers")
+            .body(())
+            .unwrap();
+        let (response, mut send) = h2.send_request(req, false).unwrap();
+        let _ = send.send_data(framed(0, request.len() as u32, &request).into(), true);
+        responses.push(response);
+    }
+    let (mut sending, mut refused) = (0, 0);
+    // Kept, unread: dropping one would reset its stream.
+    let mut unread = Vec::new();
+    for r in responses {
+        let Ok(Ok(r)) = tokio::time::timeout(Duration::from_secs(5), r).await else {
+            continue;
+        };
+        match tonic::Status::from_header_map(r.headers()) {
+            Some(s) if s.code() == Code::ResourceExhausted => {
+                assert!(s.message().contains("max_sending_weights_bytes"), "{s:?}");
+                refused += 1;
+            }
+            Some(s) => panic!("{s:?}"),
+            None => sending += 1,
+        }
+        unread.push(r);
+    }
+    let peak = rss_and_fds();
+    // A good reader is refused while the budget is held, then served once the stalled
+    // connection is closed.
+    let mut good = super::service::connect(addr).await;
+    let get = pb::GetSkillRequest {
+        name: "open-red".into(),
+        version: 0,
+        include_weights: true,
+    };
+    let mut served_after = None;
+    while opened.elapsed() < Duration::from_secs(6) {
+        if good.skills.get_skill(get.clone()).await.is_ok() {
+            served_after = Some(opened.elapsed());
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let closed_after = closed_at.lock().unwrap().map(|t| t - opened);
+    drop(unread);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let after = rss_and_fds();
+    println!(
+        "60 zero-window GetSkill streams: {sending} sending, {refused} refused; stalled connection closed after {closed_after:?}, good reader served after {served_after:?}; RSS {rss0:.0} MB -> peak {:.0} -> after {:.0}; fds {fds0} -> {} -> {}",
+        peak.0, after.0, peak.1, after.1
+    );
+    assert!(sending <= 8, "{sending} replies pinned at once");
+    assert!(refused >= 50, "{refused}");
+    let closed_after = closed_after.expect("the stalled connection is closed");
+    assert!(closed_after < Duration::from_secs(5), "{closed_after:?}");
+    assert!(served_after.is_some(), "the good reader is served");
+    server.stop().await.unwrap();
+}

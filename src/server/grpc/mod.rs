@@ -36,6 +36,8 @@ pub struct Api {
     pub lib: Arc<Library>,
     /// Seals and opens unary Act's `session_state` (`service::session_keys`).
     pub session_keys: Arc<crate::service::session_keys::SessionKeys>,
+    /// Bounds the weights being sent at once (`max_sending_weights_bytes`).
+    pub sending_weights: Arc<SendBudget>,
     pub jobs: Arc<Jobs>,
     /// Bounds concurrent acting CPU work and its queue (`server::load`).
     pub act_slots: Arc<super::load::ActSlots>,
@@ -74,4 +76,35 @@ where
     let (tx, rx) = tokio::sync::mpsc::channel(16);
     tokio::spawn(body(tx));
     Box::pin(tokio_stream::wrappers::ReceiverStream::new(rx))
+}
+
+/// Bytes of replies being sent at once, counted in KiB permits; a reply holds its permits
+/// (through [`super::connections::HeldBytes`] in its response extensions) until its body has
+/// been sent or dropped, so stalled readers cannot pin more than the budget.
+pub struct SendBudget {
+    permits: Arc<tokio::sync::Semaphore>,
+    total: u32,
+}
+
+impl SendBudget {
+    pub fn new(bytes: u64) -> SendBudget {
+        let total = (bytes / 1024).clamp(1, u64::from(u32::MAX >> 4)) as u32;
+        SendBudget {
+            permits: Arc::new(tokio::sync::Semaphore::new(total as usize)),
+            total,
+        }
+    }
+
+    /// Permits for a reply of `bytes`, or RESOURCE_EXHAUSTED naming the limit.
+    pub fn reserve(&self, bytes: u64) -> Result<super::connections::HeldBytes, Status> {
+        let want = (bytes.div_ceil(1024) as u32).clamp(1, self.total);
+        match self.permits.clone().try_acquire_many_owned(want) {
+            Ok(p) => Ok(super::connections::HeldBytes::new(p)),
+            Err(_) => Err(Status::resource_exhausted(format!(
+                "max_sending_weights_bytes: {} MiB of weights are being sent to other readers (at most {} MiB at once); retry shortly",
+                (self.total as usize - self.permits.available_permits()) >> 10,
+                self.total >> 10
+            ))),
+        }
+    }
 }

@@ -92,15 +92,20 @@ impl skills_server::Skills for Api {
         name("name", &r.name)?;
         note_ids("", &r.name);
         let record = self.lib.skill_version(&r.name, r.version).map_err(err)?;
-        let weights = if r.include_weights {
-            self.lib.skill_weights(&record).map_err(err)?
+        let (weights, held) = if r.include_weights {
+            let held = self.sending_weights.reserve(record.weights_bytes)?;
+            (self.lib.skill_weights(&record).map_err(err)?, Some(held))
         } else {
-            Vec::new()
+            (Vec::new(), None)
         };
-        Ok(Response::new(pb::GetSkillResponse {
+        let mut response = Response::new(pb::GetSkillResponse {
             skill: Some(convert::skill_version(&record)),
             weights,
-        }))
+        });
+        if let Some(held) = held {
+            response.extensions_mut().insert(held);
+        }
+        Ok(response)
     }
 
     async fn list_skills(
