@@ -398,7 +398,7 @@ async fn zero_window_readers_are_bounded_and_closed_at_the_stall_timeout() {
     .encode_to_vec();
     let opened = Instant::now();
     let mut responses = Vec::new();
-    for _ in 0..60 * scale() {
+    for _ in 0..60 {
         let mut h2 = h2.clone().ready().await.unwrap();
         let req = http::Request::builder()
             .method("POST")

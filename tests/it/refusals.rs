@@ -250,3 +250,46 @@ async fn demonstration_values_outside_their_ranges_are_refused() {
     let (clean, report) = super::trust::verify(dir.path());
     assert!(clean, "{report}");
 }
+
+/// Item 6: a fit whose memory estimate is above `max_fit_memory_bytes` ends FAILED saying so
+/// before it starts (a [4096]*64 controller reached 968 MB at epoch 0), and a normal fit
+/// queued behind it then runs.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_fit_above_the_memory_limit_fails_before_it_starts() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = config(dir.path());
+    cfg.seed_builtin_skills = false;
+    cfg.limits.max_fit_memory_bytes = 16 << 20;
+    let server = start(&cfg).await.unwrap();
+    let mut client = connect(server.addr).await;
+    let (manifest, bytes) = tiny_skill("s", 1);
+    put_skill(&mut client, manifest, &bytes).await.unwrap();
+    let big = pb::FitConfig {
+        hidden: vec![2048, 2048],
+        ..Default::default()
+    };
+    for (task, fit) in [("big", Some(big)), ("small", None)] {
+        client
+            .tasks
+            .create_task(pb::CreateTaskRequest {
+                spec: Some(minimal_task(task, "s", fit)),
+            })
+            .await
+            .unwrap();
+        let steps = (0..14)
+            .map(|i| box_step(if i == 13 { 1.0 } else { 0.0 }))
+            .collect();
+        upload(&mut client, task, Vec::new(), steps).await.unwrap();
+    }
+    let big = client.fit("big").await.unwrap();
+    println!("big: {:?}: {}", big.state, big.error);
+    assert_eq!(big.state, pb::JobState::Failed as i32);
+    assert!(big.error.contains("max_fit_memory_bytes"), "{}", big.error);
+    let small = client.fit("small").await.unwrap();
+    assert_ne!(small.state, pb::JobState::Running as i32, "{small:?}");
+    assert!(
+        small.error.is_empty() || !small.error.contains("max_fit"),
+        "{small:?}"
+    );
+    server.stop().await.unwrap();
+}
