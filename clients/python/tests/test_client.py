@@ -138,7 +138,7 @@ def test_act_stream_session_answers_each_step_and_reports_errors(client, nets):
 def test_a_cancelled_fit_raises_fit_failed(client, box_task):
     # A learning rate this small never converges: the fit runs until it is cancelled.
     client.create_task(
-        "box-slow", ["box-left", "box-mlp"], fit={"learning_rate": 1e-9, "max_epochs": 10_000_000}
+        "box-slow", ["box-left", "box-mlp"], fit={"learning_rate": 1e-9, "max_epochs": 100_000}
     )
     steps = [([0.1, 0.2, 0.3, 0.4], 0, 1.0, [0.0])]
     client.upload_demonstration("box-slow", steps)
