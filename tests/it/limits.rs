@@ -43,21 +43,7 @@ async fn stored(client: &mut Client) -> (Vec<(String, u32, bool)>, Vec<String>) 
 }
 
 fn task_spec(name: &str, skill: &str) -> pb::TaskSpec {
-    pb::TaskSpec {
-        name: name.into(),
-        description: String::new(),
-        pool: vec![pb::SkillRef {
-            name: skill.into(),
-            version: 0,
-        }],
-        observation: Some(pb::ObservationSelection {
-            kind: Some(pb::observation_selection::Kind::Minimal(true)),
-        }),
-        fit: None,
-        auto_refit: false,
-        rollout: None,
-        learn_from_corrections: false,
-    }
+    super::refusals::minimal_task(name, skill, None)
 }
 
 fn expect<T: std::fmt::Debug>(r: Result<T, tonic::Status>, code: Code, field: &str) -> String {
