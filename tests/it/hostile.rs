@@ -460,3 +460,64 @@ async fn zero_window_readers_are_bounded_and_closed_at_the_stall_timeout() {
     assert!(served_after.is_some(), "the good reader is served");
     server.stop().await.unwrap();
 }
+
+/// A request's HEADERS block in HPACK with literal fields only (no Huffman).
+fn request_headers(addr: SocketAddr, path: &str) -> Vec<u8> {
+    let mut block = vec![0x83, 0x86]; // :method POST, :scheme http (static table)
+    let mut literal = |prefix: &[u8], name: Option<&str>, value: &str| {
+        block.extend_from_slice(prefix);
+        if let Some(name) = name {
+            block.push(name.len() as u8);
+            block.extend_from_slice(name.as_bytes());
+        }
+        block.push(value.len() as u8);
+        block.extend_from_slice(value.as_bytes());
+    };
+    // Literals without indexing: name by static index (:path 4, :authority 1,
+    // content-type 31), or new ("te").
+    literal(&[0x04], None, path);
+    literal(&[0x01], None, &addr.to_string());
+    literal(&[0x0f, 0x10], None, "application/grpc");
+    literal(&[0x00], Some("te"), "trailers");
+    block
+}
+
+const HEADERS: u8 = 1;
+const RST_STREAM: u8 = 3;
+
+/// Rapid reset (CVE-2023-44487): a socket opens streams and resets each at once, 2,000 times.
+/// The server ends that connection (h2's pending-reset bound answers GOAWAY) or absorbs it; a
+/// well-behaved client is served throughout, and memory and descriptors stay bounded.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn rapid_resets_do_not_hurt_other_clients() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = start(&idle_server(dir.path(), 1000)).await.unwrap();
+    let (rss0, fds0) = rss_and_fds();
+    let mut conn = RawConn::open(server.addr).await;
+    let block = request_headers(server.addr, "/firl.v1.Acting/Ping");
+    let started = Instant::now();
+    let mut sent = 0;
+    for k in 0..2000u32 * scale() as u32 {
+        let stream = 2 * k + 1;
+        let mut bytes = frame(HEADERS, 0x4, stream, &block); // END_HEADERS
+        bytes.extend(frame(RST_STREAM, 0, stream, &8u32.to_be_bytes())); // CANCEL
+        if !conn.send(&bytes).await || conn.closed() {
+            break;
+        }
+        sent += 1;
+    }
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let served = ping_ok(server.addr).await;
+    let peak = rss_and_fds();
+    println!(
+        "rapid reset: {sent} streams opened and reset in {:?}; connection closed: {}, GOAWAY {:?}; a good client served: {served}; RSS {rss0:.0} -> {:.0} MB, fds {fds0} -> {}",
+        started.elapsed(),
+        conn.closed(),
+        conn.goaway(),
+        peak.0,
+        peak.1
+    );
+    assert!(served);
+    assert!(peak.1 < fds0 + 20, "descriptors: {fds0} -> {}", peak.1);
+    server.stop().await.unwrap();
+}
