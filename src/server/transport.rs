@@ -85,12 +85,11 @@ where
 /// tonic's INTERNAL messages for bytes a client sent that are not a gRPC message of the
 /// method's type: bad protobuf, a compressed flag without an encoding or an unknown flag, a
 /// length prefix longer than the data, a body that does not decompress.
-const CLIENT_FAULTS: [&str; 5] = [
+const CLIENT_FAULTS: [&str; 4] = [
     "failed to decode Protobuf message",
     "protocol error: received message with",
     "Unexpected EOF decoding stream",
     "Error decompressing",
-    "Error, decoded message",
 ];
 
 /// RESOURCE_EXHAUSTED naming the limit for tonic's "decoded message length too large"
