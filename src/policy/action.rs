@@ -85,11 +85,22 @@ impl ActionSpec {
                         high.len()
                     ));
                 }
-                match low.iter().zip(high).position(|(l, h)| {
-                    !(l.abs() <= super::MAX_ABS_VALUE && h.abs() <= super::MAX_ABS_VALUE && l <= h)
-                }) {
+                let within = |v: &f32| v.abs() <= super::MAX_ABS_VALUE;
+                if let Some(k) = low.iter().position(|v| !within(v)) {
+                    return Err(format!(
+                        "continuous.low[{k}]: {} must be finite, within ±1e9",
+                        low[k]
+                    ));
+                }
+                if let Some(k) = high.iter().position(|v| !within(v)) {
+                    return Err(format!(
+                        "continuous.high[{k}]: {} must be finite, within ±1e9",
+                        high[k]
+                    ));
+                }
+                match low.iter().zip(high).position(|(l, h)| l > h) {
                     Some(k) => Err(format!(
-                        "continuous: bound {k} is [{}, {}]; bounds must be within ±1e9 with low <= high",
+                        "continuous.low[{k}]: {} is above high[{k}] {}; low <= high",
                         low[k], high[k]
                     )),
                     None => Ok(()),
@@ -253,7 +264,11 @@ mod tests {
     fn specs_and_demonstrated_actions_are_checked() {
         assert!(boxed(false).validate().is_ok());
         let bad = ActionSpec::continuous(vec![1.0], vec![0.0]);
-        assert!(bad.validate().unwrap_err().contains("bound 0"));
+        assert!(
+            bad.validate()
+                .unwrap_err()
+                .starts_with("continuous.low[0]: 1 is above high[0]")
+        );
         let err = boxed(false)
             .check("steps[2]", &SkillAction::Continuous(vec![0.0, 1.5]))
             .unwrap_err();

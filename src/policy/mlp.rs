@@ -41,10 +41,21 @@ pub struct LayerWeights {
     pub bias: Vec<f32>,
 }
 
+/// Layers of one network (skills from SB3 or PyTorch have 2 to 4; deeper ones are not
+/// small policy nets, and each layer costs a matrix product on every Act).
+pub const MAX_LAYERS: usize = 32;
+
 impl MlpConfig {
     pub fn validate(&self) -> Result<(), String> {
         if self.sizes.len() < 2 {
             return Err("an MLP needs at least an input and an output size".into());
+        }
+        if self.sizes.len() > MAX_LAYERS + 1 {
+            return Err(format!(
+                "{} sizes make {} layers; at most {MAX_LAYERS}",
+                self.sizes.len(),
+                self.sizes.len() - 1
+            ));
         }
         if let Some(k) = self.sizes.iter().position(|&s| s == 0 || s > 65_536) {
             return Err(format!(

@@ -10,6 +10,9 @@ use crate::env::memory::{MEMORY_LEN, MEMORY_PER_COLOR, MemoryInputs, UNSEEN_LEN}
 use crate::env::{Episode, OBS_LEN, OBS_MAX};
 use serde::{Deserialize, Serialize};
 
+/// Dimensions of a skill's observation shape (images are 3, batched video 5).
+pub const MAX_SHAPE_DIMS: usize = 8;
+
 /// Largest unseen-cell count a client may send (a 64×64 room).
 const MAX_UNSEEN_COUNT: f32 = 4096.0;
 /// Largest door-memory offset a client may send, in cells.
@@ -183,6 +186,12 @@ impl ObservationSpec {
     pub fn validate(&self) -> Result<(), String> {
         if self.shape.is_empty() || self.shape.contains(&0) {
             return Err("shape: needs at least one dimension, none zero".into());
+        }
+        if self.shape.len() > MAX_SHAPE_DIMS {
+            return Err(format!(
+                "shape: {} dimensions; at most {MAX_SHAPE_DIMS}",
+                self.shape.len()
+            ));
         }
         if self.len() > 1 << 20 {
             return Err(format!("shape: {} values exceed 2^20", self.len()));

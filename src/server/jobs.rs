@@ -240,11 +240,15 @@ impl Jobs {
                     (p.epoch, p.loss) = (epoch, loss);
                     tx.send_replace(p);
                 }
+                // A user's cancel wins over the time limit when both came during one epoch.
+                if flag.load(Ordering::SeqCst) {
+                    return false;
+                }
                 if budget.is_some_and(|b| started.elapsed() > b) {
                     over.store(true, Ordering::SeqCst);
                     return false;
                 }
-                !flag.load(Ordering::SeqCst)
+                true
             })
         })
         .await

@@ -17,6 +17,46 @@ use crate::policy::{
 /// input, far more than any minimal observation needs.
 pub const MAX_STEP_VALUES: usize = 1024;
 
+/// A step's `s^m` or feature values, in a demonstration or an action query: at most
+/// [`MAX_STEP_VALUES`], each finite within ±`MAX_ABS_VALUE`. Errors name `field`.
+pub fn check_step_values(field: &str, values: &[f32]) -> ServiceResult<()> {
+    if values.len() > MAX_STEP_VALUES {
+        return Err(invalid(format!(
+            "{field}: {} values; at most {MAX_STEP_VALUES}",
+            values.len()
+        )));
+    }
+    if let Some(i) = first_out_of_range(values, MAX_ABS_VALUE) {
+        return Err(invalid(format!(
+            "{field}[{i}]: {} is not finite or beyond ±{MAX_ABS_VALUE:e}",
+            values[i]
+        )));
+    }
+    Ok(())
+}
+
+/// A header's feature names: at most one per feature value a step may send, each 1 to
+/// [`MAX_NAME_LEN`](super::names::MAX_NAME_LEN) bytes without control characters.
+fn check_feature_names(names: &[String]) -> ServiceResult<()> {
+    if names.len() > MAX_STEP_VALUES {
+        return Err(invalid(format!(
+            "header.feature_names: {} names; at most {MAX_STEP_VALUES}",
+            names.len()
+        )));
+    }
+    let bad = |n: &String| {
+        n.is_empty() || n.len() > super::names::MAX_NAME_LEN || n.chars().any(char::is_control)
+    };
+    match names.iter().position(bad) {
+        Some(i) => Err(invalid(format!(
+            "header.feature_names[{i}]: {} must be 1-{} bytes without control characters",
+            super::error::shown(&names[i]),
+            super::names::MAX_NAME_LEN
+        ))),
+        None => Ok(()),
+    }
+}
+
 /// One demonstration step as a client sends it, before it is checked against the task's pool.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RawStep {
@@ -55,20 +95,8 @@ impl PoolSpec {
         let observation = layout
             .decode(&format!("{field}.observation"), &s.observation)
             .map_err(invalid)?;
-        for (name, values) in [("minimal", &s.minimal), ("features", &s.features)] {
-            if values.len() > MAX_STEP_VALUES {
-                return Err(invalid(format!(
-                    "{field}.{name}: {} values; at most {MAX_STEP_VALUES}",
-                    values.len()
-                )));
-            }
-            if let Some(i) = first_out_of_range(values, MAX_ABS_VALUE) {
-                return Err(invalid(format!(
-                    "{field}.{name}[{i}]: {} is not finite or beyond ±{MAX_ABS_VALUE:e}",
-                    values[i]
-                )));
-            }
-        }
+        check_step_values(&format!("{field}.minimal"), &s.minimal)?;
+        check_step_values(&format!("{field}.features"), &s.features)?;
         if !within(s.reward, MAX_ABS_REWARD) {
             return Err(invalid(format!(
                 "{field}.reward: {} is not finite or beyond ±{MAX_ABS_REWARD:e}",
@@ -142,6 +170,8 @@ impl Library {
         correction: bool,
     ) -> ServiceResult<DemoRecord> {
         let t = self.task(task)?;
+        super::text::check_description("header.description", &description)?;
+        check_feature_names(&feature_names)?;
         if steps.is_empty() {
             return Err(invalid("steps: a demonstration needs at least one step"));
         }

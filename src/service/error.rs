@@ -23,6 +23,23 @@ pub enum ServiceError {
 
 pub type ServiceResult<T> = Result<T, ServiceError>;
 
+impl ServiceError {
+    /// The same error with its field path placed under `parent` (a check written for
+    /// `pool` answering for `spec.pool`); internal errors name no field and stay as they are.
+    pub fn under(self, parent: &str) -> ServiceError {
+        use ServiceError::*;
+        let at = |m: String| format!("{parent}.{m}");
+        match self {
+            InvalidArgument(m) => InvalidArgument(at(m)),
+            NotFound(m) => NotFound(at(m)),
+            AlreadyExists(m) => AlreadyExists(at(m)),
+            FailedPrecondition(m) => FailedPrecondition(at(m)),
+            ResourceExhausted(m) => ResourceExhausted(at(m)),
+            other => other,
+        }
+    }
+}
+
 /// Echoed client values are cut to this many characters (messages travel in trailers).
 pub const SHOWN_CHARS: usize = 64;
 

@@ -16,6 +16,7 @@ pub mod session;
 pub mod session_keys;
 pub mod skills;
 pub mod tasks;
+pub mod text;
 pub mod verify;
 
 pub use controllers::FitOutcome;

@@ -58,6 +58,8 @@ impl Library {
     /// Stores a new immutable version; returns it (durable when this returns).
     pub async fn put_skill(&self, new: NewSkill) -> ServiceResult<SkillVersionRecord> {
         super::names::check_name("manifest.name", &new.name)?;
+        super::text::check_description("manifest.description", &new.description)?;
+        super::text::check_labels("manifest.labels", &new.labels)?;
         let meta = SkillMeta {
             format: crate::policy::skill::SKILL_FORMAT.into(),
             version: crate::policy::skill::SKILL_VERSION,

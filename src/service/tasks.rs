@@ -82,7 +82,8 @@ impl Library {
 
     pub async fn create_task(&self, task: TaskRecord) -> ServiceResult<TaskRecord> {
         super::names::check_name("spec.name", &task.name)?;
-        self.check_pool(&task.pool)?;
+        super::text::check_description("spec.description", &task.description)?;
+        self.check_pool(&task.pool).map_err(|e| e.under("spec"))?;
         task.rollout.check("spec.rollout.")?;
         {
             let _g = self.task_lock.lock().expect("lock");

@@ -6,36 +6,15 @@
 //! Each test prints its figures; `scripts/hostile.sh` runs the suite with larger counts
 //! (`FIRL_HOSTILE_SCALE`).
 
+use super::raw_h2::*;
 use super::service::config;
 use firl::api::v1 as pb;
-use firl::server::{ServeConfig, start};
+use firl::server::start;
 use std::net::SocketAddr;
 use std::time::{Duration, Instant};
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
 use tonic::Code;
 use tonic::codegen::http;
-
-/// Multiplies the suite's counts (`FIRL_HOSTILE_SCALE`, default 1).
-fn scale() -> usize {
-    std::env::var("FIRL_HOSTILE_SCALE")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(1)
-}
-
-/// This process's resident memory in MB and its open file descriptors (the server runs
-/// in-process, so these are the server's plus the test's own).
-fn rss_and_fds() -> (f64, usize) {
-    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
-    let kb: f64 = status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
-        .unwrap_or(0.0);
-    let fds = std::fs::read_dir("/proc/self/fd").map_or(0, |d| d.count());
-    (kb / 1024.0, fds)
-}
 
 /// One gRPC call over a bare HTTP/2 stream with `body` as the whole request body: the status
 /// from the trailers-only headers or the trailers.
@@ -193,93 +172,6 @@ async fn made_up_method_names_do_not_grow_the_metrics() {
         r#"firl_grpc_server_handled_total{grpc_code="UNAUTHENTICATED",grpc_method="unknown",grpc_service="unknown"}"#
     ));
     server.stop().await.unwrap();
-}
-
-const PREFACE: &[u8] = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n";
-
-fn frame(kind: u8, flags: u8, stream: u32, payload: &[u8]) -> Vec<u8> {
-    let len = payload.len();
-    let mut f = vec![(len >> 16) as u8, (len >> 8) as u8, len as u8, kind, flags];
-    f.extend(stream.to_be_bytes());
-    f.extend(payload);
-    f
-}
-
-const SETTINGS: u8 = 4;
-const PING: u8 = 6;
-const GOAWAY: u8 = 7;
-
-type Events = (Option<(u32, String)>, Option<Instant>);
-
-/// A raw HTTP/2 client socket: the preface and an empty SETTINGS sent; a reader task follows
-/// the server's frames and reports a GOAWAY's code and debug text, and when the socket closed.
-struct RawConn {
-    write: tokio::net::tcp::OwnedWriteHalf,
-    events: tokio::sync::watch::Receiver<Events>,
-}
-
-impl RawConn {
-    async fn open(addr: SocketAddr) -> RawConn {
-        let tcp = TcpStream::connect(addr).await.unwrap();
-        let (mut read, mut write) = tcp.into_split();
-        write.write_all(PREFACE).await.unwrap();
-        write.write_all(&frame(SETTINGS, 0, 0, &[])).await.unwrap();
-        let (tx, events) = tokio::sync::watch::channel::<Events>((None, None));
-        tokio::spawn(async move {
-            let mut buf = Vec::new();
-            let mut chunk = [0u8; 4096];
-            loop {
-                match read.read(&mut chunk).await {
-                    Ok(0) | Err(_) => break,
-                    Ok(n) => buf.extend_from_slice(&chunk[..n]),
-                }
-                while buf.len() >= 9 {
-                    let len = u32::from_be_bytes([0, buf[0], buf[1], buf[2]]) as usize;
-                    if buf.len() < 9 + len {
-                        break;
-                    }
-                    if buf[3] == GOAWAY && len >= 8 {
-                        let code = u32::from_be_bytes(buf[13..17].try_into().unwrap());
-                        let debug = String::from_utf8_lossy(&buf[17..9 + len]).to_string();
-                        tx.send_modify(|e| e.0 = Some((code, debug)));
-                    }
-                    buf.drain(..9 + len);
-                }
-            }
-            tx.send_modify(|e| e.1 = Some(Instant::now()));
-        });
-        RawConn { write, events }
-    }
-
-    async fn send(&mut self, bytes: &[u8]) -> bool {
-        self.write.write_all(bytes).await.is_ok()
-    }
-
-    fn closed(&self) -> bool {
-        self.events.borrow().1.is_some()
-    }
-
-    fn goaway(&self) -> Option<(u32, String)> {
-        self.events.borrow().0.clone()
-    }
-}
-
-async fn ping_ok(addr: SocketAddr) -> bool {
-    let connect = tokio::time::timeout(Duration::from_secs(2), async {
-        let mut c = firl::client::Client::connect(&format!("http://{addr}"))
-            .await
-            .ok()?;
-        c.acting.ping(pb::PingRequest::default()).await.ok()
-    });
-    matches!(connect.await, Ok(Some(_)))
-}
-
-fn idle_server(dir: &std::path::Path, max_connections: usize) -> ServeConfig {
-    let mut cfg = config(dir);
-    cfg.seed_builtin_skills = false;
-    cfg.idle_timeout_seconds = 2;
-    cfg.max_connections = max_connections;
-    cfg
 }
 
 /// Item 3, pings: a socket that sends a PING every 50 ms with no call gets GOAWAY
@@ -460,30 +352,6 @@ async fn zero_window_readers_are_bounded_and_closed_at_the_stall_timeout() {
     assert!(served_after.is_some(), "the good reader is served");
     server.stop().await.unwrap();
 }
-
-/// A request's HEADERS block in HPACK with literal fields only (no Huffman).
-fn request_headers(addr: SocketAddr, path: &str) -> Vec<u8> {
-    let mut block = vec![0x83, 0x86]; // :method POST, :scheme http (static table)
-    let mut literal = |prefix: &[u8], name: Option<&str>, value: &str| {
-        block.extend_from_slice(prefix);
-        if let Some(name) = name {
-            block.push(name.len() as u8);
-            block.extend_from_slice(name.as_bytes());
-        }
-        block.push(value.len() as u8);
-        block.extend_from_slice(value.as_bytes());
-    };
-    // Literals without indexing: name by static index (:path 4, :authority 1,
-    // content-type 31), or new ("te").
-    literal(&[0x04], None, path);
-    literal(&[0x01], None, &addr.to_string());
-    literal(&[0x0f, 0x10], None, "application/grpc");
-    literal(&[0x00], Some("te"), "trailers");
-    block
-}
-
-const HEADERS: u8 = 1;
-const RST_STREAM: u8 = 3;
 
 /// Rapid reset (CVE-2023-44487): a socket opens streams and resets each at once, 2,000 times.
 /// The server ends that connection (h2's pending-reset bound answers GOAWAY) or absorbs it; a

@@ -16,7 +16,7 @@ async fn server(dir: &std::path::Path) -> (Running, Client) {
     (server, client)
 }
 
-fn refused<T: std::fmt::Debug>(r: Result<T, tonic::Status>, field: &str) -> String {
+pub(super) fn refused<T: std::fmt::Debug>(r: Result<T, tonic::Status>, field: &str) -> String {
     let s = r.expect_err(field);
     assert_eq!(s.code(), Code::InvalidArgument, "{field}: {s:?}");
     assert!(
@@ -117,7 +117,7 @@ async fn fit_settings_outside_their_ranges_are_refused() {
     server.stop().await.unwrap();
 }
 
-async fn upload(
+pub(super) async fn upload(
     client: &mut Client,
     task: &str,
     feature_names: Vec<String>,
@@ -138,7 +138,7 @@ async fn upload(
         .map(|r| r.into_inner())
 }
 
-fn box_step(reward: f32) -> pb::DemoStep {
+pub(super) fn box_step(reward: f32) -> pb::DemoStep {
     pb::DemoStep {
         observation: vec![0.1, 0.2, 0.3, 0.4],
         minimal: vec![1.0],
@@ -291,5 +291,83 @@ async fn a_fit_above_the_memory_limit_fails_before_it_starts() {
         small.error.is_empty() || !small.error.contains("max_fit"),
         "{small:?}"
     );
+    server.stop().await.unwrap();
+}
+
+/// Item 6: one fit cannot starve the queue. With one fit worker, a fit that would run for
+/// minutes ends FAILED at `max_fit_seconds` naming it, and a cancelled one ends CANCELLED at
+/// once; the normal fit queued behind each then succeeds (it stayed RUNNING for over 60 s).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_long_fit_ends_at_its_time_limit_or_cancel_and_the_queue_moves_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = config(dir.path());
+    cfg.seed_builtin_skills = false;
+    cfg.fit_workers = 1;
+    cfg.limits.max_fit_seconds = 1;
+    let server = start(&cfg).await.unwrap();
+    let mut client = connect(server.addr).await;
+    let (manifest, bytes) = tiny_skill("s", 1);
+    put_skill(&mut client, manifest, &bytes).await.unwrap();
+    let slow = pb::FitConfig {
+        hidden: vec![1024, 1024],
+        max_epochs: 100_000,
+        ..Default::default()
+    };
+    // The slow task's 2,000 steps share one input but alternate the demonstrated action, so
+    // its loss has a floor above the target and only the time limit (or a cancel) ends it.
+    for (task, fit, steps) in [("slow", Some(slow), 2000), ("small", None, 14)] {
+        client
+            .tasks
+            .create_task(pb::CreateTaskRequest {
+                spec: Some(minimal_task(task, "s", fit)),
+            })
+            .await
+            .unwrap();
+        let steps = (0..steps)
+            .map(|i| pb::DemoStep {
+                action: if steps > 14 { i % 2 } else { 0 },
+                ..box_step(if i == steps - 1 { 1.0 } else { 0.0 })
+            })
+            .collect();
+        upload(&mut client, task, Vec::new(), steps).await.unwrap();
+    }
+    let start_fit = |task: &str| pb::StartFitRequest {
+        task: task.into(),
+        force: false,
+    };
+    for cancel in [false, true] {
+        let started = std::time::Instant::now();
+        let slow = client.fits.start_fit(start_fit("slow")).await.unwrap();
+        let small = client.fits.start_fit(start_fit("small")).await.unwrap();
+        let (slow, small) = (slow.into_inner().id, small.into_inner().id);
+        if cancel {
+            tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+            client
+                .fits
+                .cancel_job(pb::CancelJobRequest { id: slow.clone() })
+                .await
+                .unwrap();
+        }
+        let slow = client.wait(&slow).await.unwrap();
+        let small = client.wait(&small).await.unwrap();
+        println!(
+            "cancel {cancel}: slow fit {:?} ({}), small fit {:?}, both done after {:?}",
+            pb::JobState::try_from(slow.state).unwrap(),
+            slow.error,
+            pb::JobState::try_from(small.state).unwrap(),
+            started.elapsed()
+        );
+        if cancel {
+            assert_eq!(slow.state, pb::JobState::Cancelled as i32, "{slow:?}");
+        } else {
+            assert_eq!(slow.state, pb::JobState::Failed as i32, "{slow:?}");
+            assert!(
+                slow.error.contains("max_fit_seconds (1 s)"),
+                "{}",
+                slow.error
+            );
+        }
+        assert_eq!(small.state, pb::JobState::Succeeded as i32, "{small:?}");
+    }
     server.stop().await.unwrap();
 }

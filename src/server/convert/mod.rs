@@ -424,16 +424,6 @@ pub fn task(t: &TaskRecord) -> pb::Task {
     }
 }
 
-pub fn finite(field: &str, values: &[f32]) -> ServiceResult<()> {
-    match values.iter().position(|v| !v.is_finite()) {
-        Some(i) => Err(invalid(format!(
-            "{field}[{i}]: {} is not finite",
-            values[i]
-        ))),
-        None => Ok(()),
-    }
-}
-
 /// A demonstration step as sent; it is checked against the task's pool by the library.
 pub fn raw_step(s: &pb::DemoStep) -> RawStep {
     let pb::DemoStep {

@@ -4,6 +4,7 @@ use super::*;
 use crate::env::OBS_LEN;
 use crate::policy::SkillAction;
 use crate::service::corrections::CorrectionTracker;
+use crate::service::demos::check_step_values;
 use crate::service::library::RawStep;
 use crate::service::session::EpisodeRecord;
 use std::sync::OnceLock;
@@ -100,8 +101,8 @@ fn act_input(
         None => live.decode(&values_field, observation),
     }
     .map_err(err)?;
-    convert::finite(&format!("{field}.minimal"), minimal).map_err(err)?;
-    convert::finite(&format!("{field}.features"), features).map_err(err)?;
+    check_step_values(&format!("{field}.minimal"), minimal).map_err(err)?;
+    check_step_values(&format!("{field}.features"), features).map_err(err)?;
     Ok(ActInput {
         observation,
         minimal: minimal.clone(),
