@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Prints the README's skill table from skills/<colour>/skill.json and curve.csv: final greedy
+# Prints the skill table of docs/skill-pools.md from skills/<colour>/skill.json and curve.csv: final greedy
 # success (1,000 fresh episodes), env steps and wall time of all training behind the package
 # (a run continued with --init adds the steps of the package it started from), and the first
 # periodic greedy evaluation (500 validation episodes) of the last run at or above 98%, counted

@@ -236,8 +236,15 @@ pub fn service_bench(requests: usize, seconds: f64, auth: bool) -> anyhow::Resul
             fit_ms.push(t.elapsed().as_secs_f64() * 1e3);
         }
         fit_ms.sort_by(f64::total_cmp);
+        // What the seeded pool reads (the unseen-cell pool by default: 175 values), so Act
+        // needs no session state and measures the stateless path.
+        let memory = server.lib.live_controller("bench", 0)?.pool[0]
+            .package
+            .meta
+            .observation
+            .memory();
         let ep = spec.generate(1);
-        let obs = crate::client::observation(&ep);
+        let obs = crate::client::observation_with(&ep, memory);
         let time = |label: &str, lat: &mut Vec<f64>| {
             lat.sort_by(f64::total_cmp);
             let (p50, p99) = (percentile(lat, 0.5), percentile(lat, 0.99));

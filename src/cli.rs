@@ -232,9 +232,10 @@ pub struct ServeArgs {
 pub struct QuickstartArgs {
     #[command(flatten)]
     pub connect: access::ConnectArgs,
-    /// Task name to create (reused if it exists).
-    #[arg(long, default_value = "opendoors-red-blue-yellow")]
-    pub task_name: String,
+    /// Task name to create (reused if it exists with the same order); default
+    /// `opendoors-` and the order, e.g. `opendoors-red-blue-yellow`.
+    #[arg(long)]
+    pub task_name: Option<String>,
     /// Door order.
     #[arg(long, value_delimiter = ',', default_value = "red,blue,yellow")]
     pub order: Vec<Color>,
@@ -390,7 +391,7 @@ pub struct TrainSkillArgs {
     #[arg(long, default_value_t = 0.0)]
     pub hidden_starts: f64,
     /// The skill also reads the episode's door memory (where each door colour was last seen,
-    /// relative to the agent; see README, "Door memory"). With --init from a skill without
+    /// relative to the agent; see docs/worlds.md "Door memory"). With --init from a skill without
     /// memory, it starts as that skill exactly (the memory's weights start at zero).
     #[arg(long)]
     pub door_memory: bool,
@@ -399,7 +400,7 @@ pub struct TrainSkillArgs {
     #[arg(long, default_value_t = 0.0, requires = "door_memory")]
     pub prior_sightings: f64,
     /// With --door-memory: the skill also reads the unseen-cell counts (never-seen cells of the
-    /// room ahead, right, behind and left of the agent; see README, "Unseen cells"). With
+    /// room ahead, right, behind and left of the agent; see docs/worlds.md "Unseen cells"). With
     /// --init from a skill without them, it starts as that skill exactly.
     #[arg(long, requires = "door_memory")]
     pub unseen_cells: bool,
@@ -435,7 +436,7 @@ pub enum EnvCommand {
     /// Replay actions on a layout; prints one JSON object per line (step, obs, door_memory, unseen_cells, reward,
     /// done): the initial state, then one per action.
     Replay {
-        /// A JSON layout file (see README, "Layouts").
+        /// A JSON layout file (see docs/worlds.md "Layouts").
         #[arg(long)]
         layout: PathBuf,
         /// Comma-separated actions: names (left,right,forward,pickup,drop,toggle,done) or indices 0..6.
@@ -565,9 +566,13 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Serve(_) => unreachable!("handled above"),
         Command::Quickstart(args) => {
             let rt = tokio::runtime::Runtime::new()?;
+            let name = args.task_name.clone().unwrap_or_else(|| {
+                let order: Vec<&str> = args.order.iter().map(|c| c.name()).collect();
+                format!("opendoors-{}", order.join("-"))
+            });
             rt.block_on(crate::client::quickstart(
                 &args.connect.connect(),
-                &args.task_name,
+                &name,
                 args.order,
                 args.episodes,
                 args.seed,

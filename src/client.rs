@@ -167,8 +167,8 @@ impl Client {
                 total_return += f64::from(ep.step(action).reward);
             }
             successes += ep.is_success() as usize;
-            // The outcome is counted for the version that acted (README "Outcomes and
-            // rollout"); the id makes the episode's report unique.
+            // The outcome is counted for the version that acted (docs/service.md "Outcomes
+            // and rollout"); the id makes the episode's report unique.
             tx.send(pb::ActStreamRequest {
                 episode_end: Some(pb::EpisodeEnd {
                     episode_id: String::new(),
@@ -243,9 +243,10 @@ pub async fn quickstart(
         demo.steps.len(),
         demo.total_reward
     );
+    let description = format!("open the doors in the order {:?}", spec.order());
     let spec_msg = pb::TaskSpec {
         name: task_name.into(),
-        description: format!("open the doors in the order {:?}", spec.order()),
+        description: description.clone(),
         pool: builtin_pool(),
         observation: Some(pb::ObservationSelection {
             kind: Some(pb::observation_selection::Kind::Minimal(true)),
@@ -264,6 +265,23 @@ pub async fn quickstart(
     {
         Ok(_) => println!("created task {task_name:?} over the six built-in skills"),
         Err(s) if s.code() == tonic::Code::AlreadyExists => {
+            // Adding this order's demonstration to a task of another order (or someone
+            // else's task) would mix two tasks in one controller.
+            let existing = client
+                .tasks
+                .get_task(pb::GetTaskRequest {
+                    name: task_name.into(),
+                })
+                .await
+                .context("reading the existing task")?
+                .into_inner();
+            let theirs = existing.spec.map(|s| s.description).unwrap_or_default();
+            if theirs != description {
+                bail!(
+                    "task {task_name:?} exists on the server as {theirs:?}, not {description:?}; \
+                     pass another --task-name (or leave it out: it follows --order)"
+                );
+            }
             println!("task {task_name:?} exists; adding to it")
         }
         Err(s) => return Err(s).context("creating the task"),

@@ -1,7 +1,7 @@
 //! firl: Fast Imitation and policy Reuse Learning.
 //!
 //! A pool of frozen skills (small policy nets trained with PPO) is steered by a controller fitted
-//! from one human demonstration; see the README for the method and the service.
+//! from one human demonstration; see docs/firl.md for the method and docs/service.md for the service.
 
 pub mod admin;
 pub mod api;

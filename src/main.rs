@@ -3,6 +3,10 @@ use clap::Parser;
 fn main() -> std::process::ExitCode {
     #[cfg(unix)]
     sigpipe::install();
+    // `--json` asks for JSON errors too, whichever command carries the flag.
+    let json = std::env::args()
+        .take_while(|a| a != "--")
+        .any(|a| a == "--json");
     let cli = firl::cli::Cli::parse();
     // `serve` must outlive a closed stderr: it ignores SIGPIPE whatever raised it.
     #[cfg(unix)]
@@ -15,7 +19,7 @@ fn main() -> std::process::ExitCode {
     match firl::cli::run(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(err) => {
-            eprintln!("error: {err:#}");
+            firl::cli::output::print_error(&err, json);
             // 1 refused or failed, 2 usage, 3 unreachable, 4 a watched fit did not succeed
             // (src/cli/output.rs).
             std::process::ExitCode::from(firl::cli::output::exit_code(&err))

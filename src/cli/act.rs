@@ -151,10 +151,13 @@ fn parse_hex(s: &str) -> Result<SessionState, String> {
         .map_err(|e| format!("not hex: {e}"))
 }
 
-fn act_table(a: &ActView) -> comfy_table::Table {
+/// The table for people; `minigrid` says whether the acting skill reads MiniGrid
+/// observations, whose action indices have names (`2 (forward)`); other skills' indices are
+/// only numbers (a CartPole skill's 1 is not MiniGrid's `right`).
+fn act_table(a: &ActView, minigrid: bool) -> comfy_table::Table {
     let action = if a.continuous_action.is_empty() {
-        match crate::env::Action::from_index(a.action as usize) {
-            Some(name) => format!("{} ({} in MiniGrid)", a.action, name.name()),
+        match crate::env::Action::from_index(a.action as usize).filter(|_| minigrid) {
+            Some(name) => format!("{} ({})", a.action, name.name()),
             None => a.action.to_string(),
         }
     } else {
@@ -211,6 +214,22 @@ pub fn run(args: ActArgs) -> Result<()> {
             controller_version: reply.controller_version,
             session_state: hex::encode(&reply.session_state),
         };
-        args.remote.printer().show(&view, act_table)
+        let printer = args.remote.printer();
+        let mut minigrid = false;
+        if let (false, Some(skill)) = (printer.json, &view.skill) {
+            let kind = client
+                .skills
+                .get_skill(pb::GetSkillRequest {
+                    name: skill.name.clone(),
+                    version: skill.version,
+                    include_weights: false,
+                })
+                .await
+                .ok()
+                .and_then(|r| r.into_inner().skill?.observation)
+                .map(|o| o.kind);
+            minigrid = kind.is_some_and(|k| k.starts_with("minigrid"));
+        }
+        printer.show(&view, |v| act_table(v, minigrid))
     })
 }

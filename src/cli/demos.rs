@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 #[derive(Subcommand, Debug)]
 pub enum DemoServerCommand {
     /// Upload demonstrations of a task: every demonstration of a firl-demos file (or one,
-    /// --index), or the steps of a JSON steps file (README, "Operator CLI"; `-` reads stdin).
+    /// --index), or the steps of a JSON steps file (docs/operator-cli.md; `-` reads stdin).
     Upload {
         task: String,
         file: PathBuf,
@@ -93,7 +93,7 @@ pub struct DemoView {
     pub total_reward: f32,
     pub description: String,
     pub created: Option<String>,
-    /// Kept by a session after a takeover (README "Corrections").
+    /// Kept by a session after a takeover (docs/service.md "Corrections").
     pub correction: bool,
 }
 

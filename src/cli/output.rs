@@ -107,29 +107,45 @@ pub fn exit_code(err: &anyhow::Error) -> u8 {
     1
 }
 
-/// A status code as gRPC spells it (`NOT_FOUND`), as grpcurl and the proto comments do.
-pub fn code_name(code: tonic::Code) -> &'static str {
-    use tonic::Code::*;
-    match code {
-        Ok => "OK",
-        Cancelled => "CANCELLED",
-        Unknown => "UNKNOWN",
-        InvalidArgument => "INVALID_ARGUMENT",
-        DeadlineExceeded => "DEADLINE_EXCEEDED",
-        NotFound => "NOT_FOUND",
-        AlreadyExists => "ALREADY_EXISTS",
-        PermissionDenied => "PERMISSION_DENIED",
-        ResourceExhausted => "RESOURCE_EXHAUSTED",
-        FailedPrecondition => "FAILED_PRECONDITION",
-        Aborted => "ABORTED",
-        OutOfRange => "OUT_OF_RANGE",
-        Unimplemented => "UNIMPLEMENTED",
-        Internal => "INTERNAL",
-        Unavailable => "UNAVAILABLE",
-        DataLoss => "DATA_LOSS",
-        Unauthenticated => "UNAUTHENTICATED",
+/// An error from any command as it is printed: its causes joined by ": ", a gRPC status
+/// among them as `CODE: message` (the operator commands' form, also for commands such as
+/// `quickstart` that pass a status up unclassified), with the status's gRPC code.
+pub fn error_text(err: &anyhow::Error) -> (Option<&'static str>, String) {
+    let mut parts: Vec<String> = Vec::new();
+    let mut code = None;
+    for cause in err.chain() {
+        if let Some(s) = cause.downcast_ref::<tonic::Status>() {
+            code = Some(code_name(s.code()));
+            parts.push(format!("{}: {}", code_name(s.code()), status_message(s)));
+            break;
+        }
+        if let Some(Failure::Refused { code: c, .. }) = cause.downcast_ref::<Failure>() {
+            code = Some(code_name(*c));
+        }
+        let text = cause.to_string();
+        // A cause whose text its parent already quoted adds nothing.
+        if !parts.last().is_some_and(|p| p.ends_with(&text)) {
+            parts.push(text);
+        }
+    }
+    (code, parts.join(": "))
+}
+
+/// Prints an error on stderr: `error: …` for people, or with `--json` one JSON object
+/// `{"error": {"code": "NOT_FOUND" or null, "message": "…", "exit_code": 1}}`.
+pub fn print_error(err: &anyhow::Error, json: bool) {
+    let (code, message) = error_text(err);
+    if json {
+        let value = serde_json::json!({
+            "error": {"code": code, "message": message, "exit_code": exit_code(err)}
+        });
+        eprintln!("{value}");
+    } else {
+        eprintln!("error: {message}");
     }
 }
+
+pub use crate::api::code_name;
 
 /// Awaits one call, naming it (`what`) in the error it may become.
 pub async fn call<T>(

@@ -13,7 +13,7 @@ use std::time::Duration;
 pub struct RemoteArgs {
     #[command(flatten)]
     pub connect: ConnectArgs,
-    /// Print JSON for scripts (fields documented in the README, "Operator CLI") instead of a
+    /// Print JSON for scripts (fields documented in docs/operator-cli.md) instead of a
     /// table.
     #[arg(long)]
     pub json: bool,

@@ -1,5 +1,5 @@
 //! `firl task stats|promote|rollback|rollout|report-episode`: outcomes and safe promotion
-//! over gRPC (README "Outcomes and rollout").
+//! over gRPC (docs/service.md "Outcomes and rollout").
 
 use super::output::{call, fields_table, rows_table, time};
 use super::remote::{RemoteArgs, usage};

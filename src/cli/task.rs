@@ -69,7 +69,7 @@ pub struct CreateArgs {
     /// What the controller reads.
     #[arg(long, value_enum, default_value = "minimal")]
     pub input: InputFlag,
-    /// With --input features: the feature names (README, "The grid world").
+    /// With --input features: the feature names (docs/worlds.md "Tasks").
     #[arg(long, value_delimiter = ',')]
     pub features: Vec<String>,
     /// With --input auto: the most features to select.
@@ -91,7 +91,7 @@ pub struct CreateArgs {
     #[arg(long)]
     pub fit_seed: Option<u64>,
     /// Continuous skills: the match distance ε in units of each action range [server
-    /// default: chosen at each fit from the demonstrations and the pool; README "Quality gate"].
+    /// default: chosen at each fit from the demonstrations and the pool; docs/firl.md "Quality gate"].
     #[arg(long)]
     pub action_epsilon: Option<f32>,
     /// Continuous skills: threshold (the paper's) or graded indicator [server default: graded
@@ -121,7 +121,7 @@ pub struct CreateArgs {
     #[command(flatten)]
     pub rollout: RolloutFlags,
     /// Fits also use the correction demonstrations ActStream sessions keep after a person
-    /// takes over and the episode then succeeds (README "Corrections").
+    /// takes over and the episode then succeeds (docs/service.md "Corrections").
     #[arg(long)]
     pub learn_from_corrections: bool,
     #[command(flatten)]

@@ -13,7 +13,7 @@
 //! without inner walls (firl's door tasks) place it exactly once the agent has seen a wall on
 //! each axis; until then several squares fit, and the counts are their mean, rounded. An inner
 //! wall can rule out every square: walls are then ignored and only the seen floor constrains
-//! the square. README "Sessions" gives the measured agreement with the true counts.
+//! the square. docs/sessions.md gives the measured agreement with the true counts.
 
 use super::grid::{DIR_TO_VEC, OBS_LEN, VIEW};
 use super::memory::{MEMORY_LEN, MEMORY_PER_COLOR, UNSEEN_LEN, sector};

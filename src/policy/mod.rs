@@ -13,8 +13,8 @@ pub mod tanh;
 pub use action::{ActionSpec, SkillAction};
 
 /// The largest magnitude of a value firl stores or computes with: observation, `s^m` and
-/// feature values, observation offsets, continuous action bounds and skill weights (README
-/// "Limits"). Far beyond any sensor's or network's range, and small enough that scaling, sums
+/// feature values, observation offsets, continuous action bounds and skill weights (docs/
+/// operations.md "Limits and guarantees"). Far beyond any sensor's or network's range, and small enough that scaling, sums
 /// over a demonstration and distances between actions stay finite in f32.
 pub const MAX_ABS_VALUE: f32 = 1e9;
 /// The largest magnitude of one step's reward: a demonstration's total over its at most

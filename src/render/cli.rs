@@ -16,19 +16,15 @@ pub struct RenderArgs {
     /// Which world: the grid world's door tasks or the buttons world.
     #[arg(long, value_enum, default_value = "opendoors")]
     pub world: World,
-    /// Draw this layout (grid world: a layout JSON, see README "Layouts"; buttons world: a
+    /// Draw this layout (grid world: a layout JSON, see docs/worlds.md "Layouts"; buttons world: a
     /// world JSON as in its demonstration files) instead of a seeded episode.
     #[arg(long)]
     pub layout: Option<PathBuf>,
     /// Door (button) colours to open (press) in order, for a seeded episode; with a buttons
-    /// --layout, the order to press its buttons in.
-    #[arg(
-        long,
-        value_delimiter = ',',
-        default_value = "red,blue,yellow",
-        conflicts_with = "one_door"
-    )]
-    pub order: Vec<Color>,
+    /// --layout, the order to press its buttons in [default: red,blue,yellow; with --task
+    /// required, since a server task does not record which doors it opens].
+    #[arg(long, value_delimiter = ',', conflicts_with = "one_door")]
+    pub order: Option<Vec<Color>>,
     /// One target colour among others (OpenOneDoor / PressOne), the task a single skill solves.
     #[arg(long)]
     pub one_door: Option<Color>,
@@ -132,10 +128,25 @@ fn grid_frames(args: &RenderArgs) -> Result<Vec<Frame>> {
     Ok(play::Recorder::grid(&ep, "nobody (the starting state)").frames)
 }
 
+impl RenderArgs {
+    /// The order to play: `--order`, or red,blue,yellow unless a server task plays (its
+    /// episode must be the one it was taught on, and only the user knows it).
+    fn order(&self) -> Result<Vec<Color>> {
+        match (&self.order, &self.task) {
+            (Some(order), _) => Ok(order.clone()),
+            (None, Some(task)) => Err(crate::cli::output::Failure::Usage(format!(
+                "--task {task}: a server task does not record which doors (buttons) it opens; pass --order as it was taught (e.g. --order red,blue,yellow) or --one-door"
+            ))
+            .into()),
+            (None, None) => Ok(vec![Color::Red, Color::Blue, Color::Yellow]),
+        }
+    }
+}
+
 fn grid_spec(args: &RenderArgs) -> Result<crate::env::TaskSpec> {
     let mut spec = match args.one_door {
         Some(c) => crate::env::TaskSpec::open_one_door(c),
-        None => crate::env::TaskSpec::open_doors(args.order.clone()),
+        None => crate::env::TaskSpec::open_doors(args.order()?),
     };
     if let (TaskKind::OpenDoors { distractors, .. }, Some(d)) = (&mut spec.kind, args.distractors) {
         *distractors = d;
@@ -185,7 +196,7 @@ fn buttons_frames(args: &RenderArgs) -> Result<Vec<Frame>> {
                 .with_context(|| format!("--layout {}: not a buttons world", path.display()))?;
             let order = match args.one_door {
                 Some(c) => vec![c],
-                None => args.order.clone(),
+                None => args.order()?,
             };
             if let Some(c) = order.iter().find(|c| world.button(**c).is_none()) {
                 bail!("--order: the layout has no {c} button");
@@ -196,7 +207,7 @@ fn buttons_frames(args: &RenderArgs) -> Result<Vec<Frame>> {
         None => {
             let mut spec = match args.one_door {
                 Some(c) => TaskSpec::press_one(c),
-                None => TaskSpec::press_buttons(args.order.clone()),
+                None => TaskSpec::press_buttons(args.order()?),
             };
             if let (crate::robot::TaskKind::PressButtons { distractors, .. }, Some(d)) =
                 (&mut spec.kind, args.distractors)

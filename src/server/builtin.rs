@@ -38,7 +38,7 @@ const MEMORYLESS: Files = pool!("skills");
 const DOOR_MEMORY: Files = pool!("skills/memory");
 const UNSEEN_CELLS: Files = pool!("skills/unseen");
 
-/// Which committed pool (README "The committed skill pool" and after).
+/// Which committed pool (docs/skill-pools.md).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum BuiltinPool {

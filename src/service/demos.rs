@@ -13,7 +13,7 @@ use crate::policy::{
     InputLayout, MAX_ABS_REWARD, MAX_ABS_VALUE, SkillAction, first_out_of_range, within,
 };
 
-/// The most `s^m` or feature values one step may send (README "Limits"): the controller's
+/// The most `s^m` or feature values one step may send (docs/operations.md "Limits and guarantees"): the controller's
 /// input, far more than any minimal observation needs.
 pub const MAX_STEP_VALUES: usize = 1024;
 

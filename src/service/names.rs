@@ -9,7 +9,7 @@ use super::error::{ServiceResult, invalid, shown};
 /// The longest name, in characters (= bytes: names are ASCII).
 pub const MAX_NAME_LEN: usize = 128;
 
-/// What the rule says, for error messages and the README.
+/// What the rule says, for error messages and docs/service.md.
 pub const NAME_RULE: &str = "a name is 1-128 characters of ASCII letters, digits, '-', '_' or '.', beginning with a letter or digit";
 
 /// Checks `name` against the rule; the error names `field`.

@@ -136,7 +136,7 @@ fn stats_report_the_instructor_optimum() {
 
 #[test]
 fn gate_check_separates_complete_pools_from_pools_with_a_gap() {
-    // The README's `firl gate-check`, short: one 3-door demonstration, fitted against the
+    // docs/firl.md's `firl gate-check`, short: one 3-door demonstration, fitted against the
     // complete pool and the three pools missing one of its doors' skills.
     let out = firl(&[
         "gate-check",

@@ -113,7 +113,7 @@ fn observations_match_real_minigrid() {
 }
 
 /// The door memory as any MiniGrid client computes it from what Minigrid returns (the image
-/// and the agent's pose), following the README's recipe: every door cell the image shows,
+/// and the agent's pose), following docs/worlds.md's recipe: every door cell the image shows,
 /// except the agent's own cell, is recorded at `agent + ahead·f + right·r`, later cells in
 /// image order overwriting earlier ones of the same colour.
 fn client_side_memory(memory: &mut [Option<((i32, i32), bool)>; 6], obs: &[u8], agent: [usize; 3]) {
@@ -175,7 +175,7 @@ fn door_memory_matches_the_recipe_applied_to_real_minigrid_output() {
     );
 }
 
-/// The unseen-cell counts as any MiniGrid client computes them, following the README's
+/// The unseen-cell counts as any MiniGrid client computes them, following docs/worlds.md's
 /// recipe: every image cell whose type is not `unseen` (0) marks its world cell
 /// `agent + ahead·f + right·r` (inside the grid) as seen; the counts are the never-seen
 /// interior cells by sector of their offset from the agent: `|right| <= |ahead|` ahead or

@@ -1,4 +1,4 @@
-//! Issue 13 defect 7: limits and deadlines get the codes the README promises, every name
+//! Issue 13 defect 7: limits and deadlines get the codes docs/service.md promises, every name
 //! passes one rule wherever it arrives, and errors echo client strings bounded.
 
 use super::service::{config, connect, put_skill};

@@ -1,6 +1,8 @@
 mod access;
+mod benches;
 mod buttons;
 mod cli;
+mod cli_defects;
 mod corrections;
 mod corruption;
 mod crash;

@@ -1,6 +1,6 @@
 //! The operator CLI: the real `firl` binary against an in-process server on 127.0.0.1:0 (real
 //! sled database in a temp dir): every `skill`, `task`, `demo`, `fit` and `act` subcommand,
-//! their `--json` output and the exit codes (the README session is in ops_session.rs).
+//! their `--json` output and the exit codes (docs/operator-cli.md's session is in ops_session.rs).
 
 use super::service::config;
 use firl::api::v1 as pb;

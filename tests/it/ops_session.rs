@@ -1,4 +1,4 @@
-//! The README's "Operator CLI" session through the real `firl` binary, and the commands that
+//! The docs/operator-cli.md session through the real `firl` binary, and the commands that
 //! read skills from disk working outside the repository (pools built into firl by default).
 
 use super::ops_cli::{Live, firl_in, package_dir, path, record, text};
@@ -64,7 +64,7 @@ fn commands_that_read_skills_default_to_builtin_pools_outside_the_repository() {
     assert!(results.contains(wanted), "{results}");
 }
 
-/// The README's "Operator CLI" session: a skill trained with `firl train-skill` goes into the
+/// The docs/operator-cli.md session: a skill trained with `firl train-skill` goes into the
 /// running server with one command, and the task that follows it (auto_refit) is refitted and
 /// serves the new version without a restart.
 #[test]
@@ -85,7 +85,7 @@ fn a_trained_skill_goes_live_and_the_task_following_it_is_refitted() {
     assert_eq!(updates.last().unwrap()["controller_version"], 1);
 
     // A short, gentle continuation of the built-in red skill (one PPO update at a small learning
-    // rate), as the README runs it.
+    // rate), as docs/operator-cli.md runs it.
     let red = package_dir(tmp.path(), "red-v1", 0);
     let red_v2 = tmp.path().join("red-v2");
     let out = firl_in(

@@ -239,11 +239,33 @@ async fn a_fitted_agent_is_drawn_through_a_real_server() {
         url,
         "--task".into(),
         "doors3".into(),
+        "--order".into(),
+        "red,blue,yellow".into(),
         "--seed".into(),
         seed.to_string(),
         "--out".into(),
         out.to_str().unwrap().into(),
     ];
+    // Without --order it refuses (it used to play red,blue,yellow whatever the task was).
+    let no_order: Vec<String> = args
+        .iter()
+        .filter(|a| !a.contains("red,") && *a != "--order")
+        .cloned()
+        .collect();
+    let refused = tokio::task::spawn_blocking(move || {
+        std::process::Command::new(env!("CARGO_BIN_EXE_firl"))
+            .args(&no_order)
+            .output()
+            .unwrap()
+    })
+    .await
+    .unwrap();
+    assert_eq!(refused.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        stderr.contains("--task doors3: a server task does not record"),
+        "{stderr}"
+    );
     let stdout = tokio::task::spawn_blocking(move || {
         let refs: Vec<&str> = args.iter().map(String::as_str).collect();
         firl(&refs)

@@ -1,6 +1,6 @@
 //! The rollout commands of the operator CLI (`firl task stats|promote|rollback|rollout|
 //! report-episode`, `task create --rollout`, `act --episode-id`): the real binary against an
-//! in-process server, as README "Outcomes and rollout" shows them.
+//! in-process server, as docs/service.md "Outcomes and rollout" shows them.
 
 use super::ops_cli::{Live, path, record, text};
 use firl::env::Color;
@@ -51,7 +51,7 @@ fn rollout_commands_route_report_promote_and_roll_back() {
     assert_eq!(task["decisions"][0]["kind"], "candidate");
     assert_eq!(task["controller"]["role"], "live");
 
-    // As in the README: ep-1 falls in the candidate's half, ep-3 in the live one's, and an
+    // As in docs/service.md: ep-1 falls in the candidate's half, ep-3 in the live one's, and an
     // episode without an id gets the live version.
     let file = firl::demo::DemoFile::load(&demos).unwrap();
     let step = firl::server::convert::pb_demo_step(&file.demonstrations[0].steps[0]);

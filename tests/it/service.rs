@@ -825,6 +825,36 @@ async fn quickstart_runs_against_a_fresh_server() {
         .unwrap()
         .into_inner();
     assert_eq!(demos.demonstrations.len(), 2);
+    // Another order under the same name is refused before anything is added.
+    let err = firl::client::quickstart(
+        &firl::client::Connect::new(&url),
+        "qs",
+        vec![Color::Blue, Color::Green],
+        5,
+        2,
+    )
+    .await
+    .unwrap_err();
+    assert!(
+        format!("{err:#}").contains("exists on the server as"),
+        "{err:#}"
+    );
+    // The CLI names the task after its order: a second order is a second task.
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_firl"))
+        .args(["quickstart", "--server", &url, "--order", "blue,green"])
+        .args(["--episodes", "3"])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains(r#"created task "opendoors-blue-green""#),
+        "{stdout}"
+    );
     server.stop().await.unwrap();
 }
 

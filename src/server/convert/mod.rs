@@ -330,7 +330,7 @@ pub fn task_record(spec: &pb::TaskSpec) -> ServiceResult<TaskRecord> {
     })
 }
 
-/// Bounds of a controller's shape and of the fit settings (README "Limits"). Adam's step is
+/// Bounds of a controller's shape and of the fit settings (docs/operations.md "Limits and guarantees"). Adam's step is
 /// about the learning rate in every weight, so above 1 no fit converges; a controller reads
 /// one observation and weighs at most a pool, so 8 layers of 4,096 and 4M weights between
 /// hidden layers (16 MB, 64 MB with Adam's state and gradients) are far beyond any task's need

@@ -162,7 +162,7 @@ impl Metrics {
 
     fn grpc_call(&self, service: &str, method: &str, code: tonic::Code, seconds: f64) {
         self.grpc_handled
-            .with_label_values(&[service, method, code_label(code)])
+            .with_label_values(&[service, method, crate::api::code_name(code)])
             .inc();
         self.grpc_seconds
             .with_label_values(&[service, method])
@@ -218,30 +218,6 @@ fn state_label(state: JobStateRecord) -> &'static str {
         JobStateRecord::Succeeded => "SUCCEEDED",
         JobStateRecord::Failed => "FAILED",
         JobStateRecord::Cancelled => "CANCELLED",
-    }
-}
-
-/// The code's name as the gRPC spec writes it.
-pub fn code_label(code: tonic::Code) -> &'static str {
-    use tonic::Code::*;
-    match code {
-        Ok => "OK",
-        Cancelled => "CANCELLED",
-        Unknown => "UNKNOWN",
-        InvalidArgument => "INVALID_ARGUMENT",
-        DeadlineExceeded => "DEADLINE_EXCEEDED",
-        NotFound => "NOT_FOUND",
-        AlreadyExists => "ALREADY_EXISTS",
-        PermissionDenied => "PERMISSION_DENIED",
-        ResourceExhausted => "RESOURCE_EXHAUSTED",
-        FailedPrecondition => "FAILED_PRECONDITION",
-        Aborted => "ABORTED",
-        OutOfRange => "OUT_OF_RANGE",
-        Unimplemented => "UNIMPLEMENTED",
-        Internal => "INTERNAL",
-        Unavailable => "UNAVAILABLE",
-        DataLoss => "DATA_LOSS",
-        Unauthenticated => "UNAUTHENTICATED",
     }
 }
 

@@ -1,0 +1,78 @@
+//! Commands that did not do what the docs say, through the binary against a real server:
+//! `firl act` named MiniGrid actions for any skill, errors came in two formats and stayed
+//! plain text under `--json`.
+
+use super::float_fields::fitted_task;
+use super::ops_cli::text;
+use std::process::Output;
+
+async fn firl(args: Vec<String>) -> Output {
+    tokio::task::spawn_blocking(move || {
+        std::process::Command::new(env!("CARGO_BIN_EXE_firl"))
+            .args(&args)
+            .output()
+            .unwrap()
+    })
+    .await
+    .unwrap()
+}
+
+fn args(list: &[&str], addr: &str) -> Vec<String> {
+    let mut v: Vec<String> = list.iter().map(|s| s.to_string()).collect();
+    v.extend(["--server".to_string(), addr.to_string()]);
+    v
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn act_names_only_minigrid_actions_and_errors_have_one_form() {
+    let dir = tempfile::tempdir().unwrap();
+    let (server, _client) = fitted_task(dir.path()).await;
+    let addr = server.addr.to_string();
+
+    // A box skill's action is a number only (it printed "0 (left in MiniGrid)").
+    let out = firl(args(
+        &["act", "t", "[0.1, 0.2, 0.3, 0.4]", "--minimal", "1"],
+        &addr,
+    ))
+    .await;
+    let table = text(&out.stdout);
+    assert!(out.status.success(), "{table}{}", text(&out.stderr));
+    let action_row = table
+        .lines()
+        .find(|l| l.trim_start().starts_with("action"))
+        .unwrap();
+    assert_eq!(
+        action_row.split_whitespace().collect::<Vec<_>>(),
+        ["action:", "0"],
+        "{table}"
+    );
+
+    // One error form: `error: what: CODE: message`, from operator commands and from
+    // commands that pass a status up (quickstart); with --json one JSON object on stderr.
+    let out = firl(args(&["task", "show", "nope"], &addr)).await;
+    let stderr = text(&out.stderr);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(
+        stderr.starts_with("error: ") && stderr.contains(": NOT_FOUND: "),
+        "{stderr}"
+    );
+    let out = firl(args(
+        &["quickstart", "--task-name", "bad name", "--episodes", "1"],
+        &addr,
+    ))
+    .await;
+    let stderr = text(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.starts_with("error: creating the task: INVALID_ARGUMENT: spec.name: "),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("Client specified"), "{stderr}");
+    let out = firl(args(&["task", "show", "nope", "--json"], &addr)).await;
+    let error: serde_json::Value = serde_json::from_str(text(&out.stderr).trim()).unwrap();
+    assert_eq!(error["error"]["code"], "NOT_FOUND", "{error}");
+    assert_eq!(error["error"]["exit_code"], 1);
+    assert!(error["error"]["message"].as_str().unwrap().contains("nope"));
+    assert!(out.stdout.is_empty());
+    server.stop().await.unwrap();
+}
