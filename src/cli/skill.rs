@@ -179,6 +179,55 @@ impl SkillView {
         }
     }
 
+    /// What `firl skill show` prints of the normalisation: `(x - offset) / scale`, each
+    /// list cycled over the values as the proto says.
+    fn normalisation_text(&self) -> String {
+        let list = |v: &[f32]| {
+            let items: Vec<String> = v.iter().map(f32::to_string).collect();
+            format!("[{}]", items.join(", "))
+        };
+        match (
+            self.observation.scale.is_empty(),
+            self.observation.offset.is_empty(),
+        ) {
+            (true, true) if self.observation.kind.starts_with("minigrid") => {
+                "the kind's own".into()
+            }
+            (true, true) => "none".into(),
+            (false, true) => format!("x / {}", list(&self.observation.scale)),
+            (true, false) => format!("x - {}", list(&self.observation.offset)),
+            (false, false) => format!(
+                "(x - {}) / {}",
+                list(&self.observation.offset),
+                list(&self.observation.scale)
+            ),
+        }
+    }
+
+    /// The actions with their bounds, for the one-skill view.
+    fn action_detail(&self) -> String {
+        match &self.action {
+            Some(ActionView::Continuous {
+                low,
+                high,
+                tanh_squash,
+            }) => {
+                let bounds: Vec<String> = low
+                    .iter()
+                    .zip(high)
+                    .map(|(l, h)| format!("[{l}, {h}]"))
+                    .collect();
+                let how = if *tanh_squash {
+                    "tanh-squashed"
+                } else {
+                    "clipped"
+                };
+                format!("box {}: {} ({how})", low.len(), bounds.join(" "))
+            }
+            _ => self.action_text(),
+        }
+    }
+
     fn network_text(&self) -> String {
         let sizes: Vec<String> = self.network.sizes.iter().map(u32::to_string).collect();
         format!("{} {}", sizes.join("-"), self.network.activation)
@@ -223,7 +272,8 @@ fn skill_table(s: &SkillView) -> comfy_table::Table {
         ("description", or_dash(Some(s.description.clone()))),
         ("labels", or_dash(Some(labels.join(", ")))),
         ("observation", s.observation_text()),
-        ("actions", s.action_text()),
+        ("normalisation", s.normalisation_text()),
+        ("actions", s.action_detail()),
         ("network", s.network_text()),
         (
             "weights",

@@ -101,6 +101,26 @@ impl Library {
                         .or_else(|_| self.skill_version(&new.name, h.latest))?,
                 ),
             };
+            // A version that says nothing of labels keeps the previous version's, so a pool
+            // chosen by label does not silently lose the skill's next version.
+            let labels = match (&head, new.labels.is_empty()) {
+                (Some(h), true) => self.skill_version(&new.name, h.latest)?.labels,
+                _ => new.labels.clone(),
+            };
+            // The same upload again (a retried PutSkill, a re-run deploy script) is the
+            // version already there, not a new one that refits every follower.
+            if let Some(old) = followed.as_ref().filter(|old| {
+                !old.deprecated
+                    && old.weights_sha256 == digest
+                    && old.network == new.network
+                    && old.observation == new.observation
+                    && old.action == new.action
+                    && old.description == new.description
+                    && old.labels == labels
+            }) {
+                tracing::info!(skill = %old.name, version = old.version, "identical upload: the stored version answers");
+                return Ok(old.clone());
+            }
             let breaking = followed.as_ref().and_then(|old| {
                 breaking_difference(old, &new.observation, &new.action).map(|d| (old, d))
             });
@@ -108,7 +128,7 @@ impl Library {
                 && !new.breaking_change
             {
                 return Err(precondition(format!(
-                    "manifest: skill {} {difference}; tasks that follow the skill would stop working. Set manifest.breaking_change to store it anyway: tasks following {} are then pinned to the version they use",
+                    "manifest: skill {} {difference}; tasks that follow the skill would stop working. Set manifest.breaking_change (`firl skill put --breaking-change`, Python `put_skill(..., breaking_change=True)`) to store it anyway: tasks following {} are then pinned to the version they use",
                     shown(&new.name),
                     shown(&new.name)
                 )));
@@ -123,7 +143,7 @@ impl Library {
                 name: new.name.clone(),
                 version,
                 description: new.description,
-                labels: new.labels,
+                labels,
                 observation: new.observation,
                 action: new.action,
                 network: new.network,
@@ -238,7 +258,8 @@ impl Library {
         Ok(skill)
     }
 
-    /// Latest version of every skill, by name, optionally filtered by labels; paged by name.
+    /// The current version of every skill (the latest not deprecated, else the latest), by
+    /// name, optionally filtered by labels; paged by name.
     pub fn list_skills(
         &self,
         labels: &BTreeMap<String, String>,
@@ -248,7 +269,9 @@ impl Library {
         let mut out = Vec::new();
         for head in self.store.skill_heads_after(after) {
             let head = head?;
-            let latest = self.skill_version(&head.name, head.latest)?;
+            let latest = self
+                .skill_version(&head.name, 0)
+                .or_else(|_| self.skill_version(&head.name, head.latest))?;
             if labels.iter().all(|(k, v)| latest.labels.get(k) == Some(v)) {
                 if out.len() == limit {
                     let next = out.last().map(|r: &SkillVersionRecord| r.name.clone());

@@ -26,7 +26,7 @@ fn args(list: &[&str], addr: &str) -> Vec<String> {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn act_names_only_minigrid_actions_and_errors_have_one_form() {
     let dir = tempfile::tempdir().unwrap();
-    let (server, _client) = fitted_task(dir.path()).await;
+    let (server, mut client) = fitted_task(dir.path()).await;
     let addr = server.addr.to_string();
 
     // A box skill's action is a number only (it printed "0 (left in MiniGrid)").
@@ -74,5 +74,28 @@ async fn act_names_only_minigrid_actions_and_errors_have_one_form() {
     assert_eq!(error["error"]["exit_code"], 1);
     assert!(error["error"]["message"].as_str().unwrap().contains("nope"));
     assert!(out.stdout.is_empty());
+    // `skill show` prints the normalisation and a box's bounds (only --json had them).
+    let (mut manifest, bytes) = super::trust::tiny_skill("arm", 3);
+    let observation = manifest.observation.as_mut().unwrap();
+    (observation.scale, observation.offset) = (vec![2.0], vec![0.5, -0.5]);
+    manifest.action = Some(firl::api::v1::ActionSpec {
+        kind: Some(firl::api::v1::action_spec::Kind::Continuous(
+            firl::api::v1::ContinuousActions {
+                low: vec![-1.0, 0.0],
+                high: vec![1.0, 2.5],
+                tanh_squash: false,
+            },
+        )),
+    });
+    super::service::put_skill(&mut client, manifest, &bytes)
+        .await
+        .unwrap();
+    let out = firl(args(&["skill", "show", "arm"], &addr)).await;
+    let table = text(&out.stdout);
+    assert!(table.contains("(x - [0.5, -0.5]) / [2]"), "{table}");
+    assert!(
+        table.contains("box 2: [-1, 1] [0, 2.5] (clipped)"),
+        "{table}"
+    );
     server.stop().await.unwrap();
 }

@@ -165,7 +165,7 @@ fn skill_commands_put_list_show_versions_deprecate() {
         serde_json::json!(seeded.network.sizes)
     );
 
-    // A package folder goes in under another name, twice: versions 1 and 2.
+    // A package folder goes in under another name.
     let dir = package_dir(tmp.path(), "red", 0);
     let sha =
         firl::policy::skill::sha256_hex(&std::fs::read(dir.join("weights.safetensors")).unwrap());
@@ -185,7 +185,22 @@ fn skill_commands_put_list_show_versions_deprecate() {
     );
     assert_eq!(v1["labels"]["team"], "ops");
     assert_eq!(v1["weights_sha256"], sha.as_str());
-    assert_eq!(live.json(&args)["version"], 2);
+    // The same package again is the stored version; another description makes version 2,
+    // which keeps the labels it does not name.
+    assert_eq!(live.json(&args)["version"], 1);
+    let v2 = live.json(&[
+        "skill",
+        "put",
+        path(&dir),
+        "--name",
+        "probe-red",
+        "--description",
+        "retouched",
+    ]);
+    assert_eq!(
+        (v2["version"].as_u64(), &v2["labels"]["team"]),
+        (Some(2), &serde_json::json!("ops"))
+    );
     let versions = live.json(&["skill", "versions", "probe-red"]);
     let numbers: Vec<u64> = versions
         .as_array()

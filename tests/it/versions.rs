@@ -52,7 +52,8 @@ async fn a_breaking_version_is_refused_unless_declared_and_then_pins_followers()
         msg.contains("manifest: skill \"open-red\" v1 reads")
             && msg.contains("minigrid-egocentric")
             && msg.contains("minigrid-egocentric+door-memory+unseen-cells")
-            && msg.contains("manifest.breaking_change"),
+            && msg.contains("manifest.breaking_change")
+            && msg.contains("firl skill put --breaking-change"),
         "{msg}"
     );
     assert_eq!(versions(&mut client).await, 1, "nothing stored");
@@ -113,5 +114,63 @@ async fn a_breaking_version_is_refused_unless_declared_and_then_pins_followers()
         .into_inner();
     assert_eq!(task.spec.unwrap().pool[red].version, 1);
     assert_eq!(task.notices.len(), 1);
+    server.stop().await.unwrap();
+}
+
+/// A new version carries its labels when it names none (a label-filtered pool lost it),
+/// ListSkills shows the current version, not a deprecated latest one, and an identical
+/// re-upload answers the stored version instead of making a new one.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn versions_keep_labels_list_the_current_one_and_identical_uploads_are_one_version() {
+    use super::trust::tiny_skill;
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = config(dir.path());
+    cfg.seed_builtin_skills = false;
+    let server = start(&cfg).await.unwrap();
+    let mut client = connect(server.addr).await;
+    let (mut first, bytes) = tiny_skill("s", 1);
+    first.labels = [("team".to_string(), "arm".to_string())].into();
+    let v1 = put_skill(&mut client, first.clone(), &bytes).await.unwrap();
+    assert_eq!(v1.version, 1);
+    let again = put_skill(&mut client, first.clone(), &bytes).await.unwrap();
+    assert_eq!(
+        again.version, 1,
+        "an identical upload is the stored version"
+    );
+    let (second, bytes2) = tiny_skill("s", 2);
+    assert!(second.labels.is_empty());
+    let v2 = put_skill(&mut client, second, &bytes2).await.unwrap();
+    assert_eq!(v2.version, 2);
+    assert_eq!(v2.labels, first.labels, "labels carry over");
+    let listed = |client: &mut firl::client::Client| {
+        let mut c = client.skills.clone();
+        async move {
+            c.list_skills(pb::ListSkillsRequest {
+                label_filter: [("team".to_string(), "arm".to_string())].into(),
+                ..Default::default()
+            })
+            .await
+            .unwrap()
+            .into_inner()
+            .skills
+            .iter()
+            .map(|s| (s.name.clone(), s.version))
+            .collect::<Vec<_>>()
+        }
+    };
+    assert_eq!(listed(&mut client).await, [("s".to_string(), 2)]);
+    client
+        .skills
+        .deprecate_skill_version(pb::DeprecateSkillVersionRequest {
+            name: "s".into(),
+            version: 2,
+        })
+        .await
+        .unwrap();
+    assert_eq!(
+        listed(&mut client).await,
+        [("s".to_string(), 1)],
+        "the current version"
+    );
     server.stop().await.unwrap();
 }

@@ -149,7 +149,7 @@ pub fn fit_controller(
     }
     if !data.step_weights.iter().any(|c| *c > 0.0) {
         return Err(invalid(
-            "every step weight is zero (no positive reward in the demonstrations for the reward-augmented loss); use uniform, affine or return_to_go",
+            "every step weight is zero: the reward-augmented loss weighs each step by its reward and no demonstration step has a positive one; choose the plain or the return-to-go loss (spec.fit.loss LOSS_PLAIN or LOSS_RETURN_TO_GO; `firl task create --loss plain|return-to-go`)",
         ));
     }
     let config = ControllerConfig::new(data.input_len, k).with_hidden(cfg.hidden.clone());

@@ -38,7 +38,7 @@ impl StepWeighting {
             StepWeighting::Reward => {
                 if let Some(t) = rewards.iter().position(|r| *r < 0.0) {
                     return Err(format!(
-                        "reward-augmented loss needs rewards >= 0, step {t} has {}; use positive_reward, affine or return_to_go",
+                        "the reward-augmented loss needs rewards >= 0, step {t} has {}; choose the positive-reward, return-to-go or plain loss (spec.fit.loss LOSS_POSITIVE_REWARD, LOSS_RETURN_TO_GO or LOSS_PLAIN; `firl task create --loss positive-reward|return-to-go|plain`)",
                         rewards[t]
                     ));
                 }
