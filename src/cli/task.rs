@@ -1,4 +1,4 @@
-//! `firl task create|show|list|pool`: tasks over gRPC (outcomes and rollout commands in
+//! `firl task create|show|list|pool|set-fit`: tasks over gRPC (outcomes and rollout commands in
 //! [`super::rollout`]).
 
 use super::output::{Printer, call, fields_table, or_dash, rows_table, time};
@@ -48,6 +48,15 @@ pub enum TaskCommand {
         #[command(flatten)]
         remote: RemoteArgs,
     },
+    /// Replace a task's fit settings (one SetFit; the live controller stays, the next fit
+    /// uses them; a task with auto_refit is refitted by the server).
+    SetFit {
+        task: String,
+        #[command(flatten)]
+        fit: FitFlags,
+        #[command(flatten)]
+        remote: RemoteArgs,
+    },
     #[command(flatten)]
     Rollout(RolloutCommand),
 }
@@ -75,6 +84,26 @@ pub struct CreateArgs {
     /// With --input auto: the most features to select.
     #[arg(long, default_value_t = 4)]
     pub max_features: u32,
+    #[command(flatten)]
+    pub fit: FitFlags,
+    /// Refit from the stored demonstrations when the pool changes or a followed skill gets a
+    /// new version.
+    #[arg(long)]
+    pub auto_refit: bool,
+    #[command(flatten)]
+    pub rollout: RolloutFlags,
+    /// Fits also use the correction demonstrations ActStream sessions keep after a person
+    /// takes over and the episode then succeeds (docs/service.md "Corrections").
+    #[arg(long)]
+    pub learn_from_corrections: bool,
+    #[command(flatten)]
+    pub remote: RemoteArgs,
+}
+
+/// A task's fit settings (`task create`, `task set-fit`); unset flags take the server's
+/// defaults.
+#[derive(Args, Debug)]
+pub struct FitFlags {
     /// The fit's loss [server default: reward].
     #[arg(long, value_enum)]
     pub loss: Option<LossJson>,
@@ -114,18 +143,26 @@ pub struct CreateArgs {
     /// 0.5].
     #[arg(long)]
     pub min_agreement: Option<f64>,
-    /// Refit from the stored demonstrations when the pool changes or a followed skill gets a
-    /// new version.
-    #[arg(long)]
-    pub auto_refit: bool,
-    #[command(flatten)]
-    pub rollout: RolloutFlags,
-    /// Fits also use the correction demonstrations ActStream sessions keep after a person
-    /// takes over and the episode then succeeds (docs/service.md "Corrections").
-    #[arg(long)]
-    pub learn_from_corrections: bool,
-    #[command(flatten)]
-    pub remote: RemoteArgs,
+}
+
+impl FitFlags {
+    pub fn fit_json(&self) -> FitJson {
+        FitJson {
+            loss: self.loss.unwrap_or_default(),
+            hidden: self.hidden.clone(),
+            learning_rate: self.learning_rate.unwrap_or(0.0),
+            max_epochs: self.max_epochs.unwrap_or(0),
+            seed: self.fit_seed.unwrap_or(0),
+            action_epsilon: self.action_epsilon.unwrap_or(0.0),
+            action_match: self.action_match.unwrap_or_default(),
+            gate: GateJson {
+                min_stage_evidence: self.min_stage_evidence,
+                min_coverage: self.min_coverage,
+                min_decisive_agreement: self.min_decisive_agreement,
+                min_agreement: self.min_agreement,
+            },
+        }
+    }
 }
 
 #[derive(ValueEnum, Clone, Copy, Debug)]
@@ -361,21 +398,7 @@ fn create_spec(args: &CreateArgs) -> Result<TaskSpecView> {
         description: args.description.clone().unwrap_or_default(),
         pool,
         input,
-        fit: FitJson {
-            loss: args.loss.unwrap_or_default(),
-            hidden: args.hidden.clone(),
-            learning_rate: args.learning_rate.unwrap_or(0.0),
-            max_epochs: args.max_epochs.unwrap_or(0),
-            seed: args.fit_seed.unwrap_or(0),
-            action_epsilon: args.action_epsilon.unwrap_or(0.0),
-            action_match: args.action_match.unwrap_or_default(),
-            gate: GateJson {
-                min_stage_evidence: args.min_stage_evidence,
-                min_coverage: args.min_coverage,
-                min_decisive_agreement: args.min_decisive_agreement,
-                min_agreement: args.min_agreement,
-            },
-        },
+        fit: args.fit.fit_json(),
         auto_refit: args.auto_refit,
         rollout: args.rollout.policy(),
         learn_from_corrections: args.learn_from_corrections,
@@ -419,6 +442,18 @@ pub fn run(cmd: TaskCommand) -> Result<()> {
                 show_task(&args.remote, task)
             }
             TaskCommand::Rollout(cmd) => super::rollout::run(cmd).await,
+            TaskCommand::SetFit { task, fit, remote } => {
+                let mut client = remote.client().await?;
+                let updated = call(
+                    format!("setting the fit of task {task:?}"),
+                    client.tasks.set_fit(pb::SetFitRequest {
+                        task: task.clone(),
+                        fit: Some(pb::FitConfig::from(&fit.fit_json())),
+                    }),
+                )
+                .await?;
+                show_task(&remote, updated)
+            }
             TaskCommand::Show { name, remote } => {
                 let mut client = remote.client().await?;
                 let view = task_with_controller(&mut client, &name).await?;

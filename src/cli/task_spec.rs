@@ -200,6 +200,35 @@ pub enum MatchJson {
     Graded,
 }
 
+impl From<&FitJson> for pb::FitConfig {
+    fn from(f: &FitJson) -> pb::FitConfig {
+        pb::FitConfig {
+            loss: match f.loss {
+                LossJson::Plain => pb::Loss::Plain,
+                LossJson::Reward => pb::Loss::RewardAugmented,
+                LossJson::PositiveReward => pb::Loss::PositiveReward,
+                LossJson::ReturnToGo => pb::Loss::ReturnToGo,
+            } as i32,
+            hidden: f.hidden.clone(),
+            learning_rate: f.learning_rate,
+            max_epochs: f.max_epochs,
+            seed: f.seed,
+            action_epsilon: f.action_epsilon,
+            action_match: match f.action_match {
+                MatchJson::Automatic => pb::ActionMatch::Unspecified,
+                MatchJson::Threshold => pb::ActionMatch::Threshold,
+                MatchJson::Graded => pb::ActionMatch::Graded,
+            } as i32,
+            gate: Some(pb::QualityGate {
+                min_stage_evidence: f.gate.min_stage_evidence,
+                min_coverage: f.gate.min_coverage,
+                min_decisive_agreement: f.gate.min_decisive_agreement,
+                min_agreement: f.gate.min_agreement,
+            }),
+        }
+    }
+}
+
 impl From<&TaskSpecView> for pb::TaskSpec {
     fn from(s: &TaskSpecView) -> pb::TaskSpec {
         use pb::observation_selection::Kind;
@@ -224,30 +253,7 @@ impl From<&TaskSpecView> for pb::TaskSpec {
                     InputJson::Automatic(n) => Kind::AutomaticMaxFeatures(*n),
                 }),
             }),
-            fit: Some(pb::FitConfig {
-                loss: match s.fit.loss {
-                    LossJson::Plain => pb::Loss::Plain,
-                    LossJson::Reward => pb::Loss::RewardAugmented,
-                    LossJson::PositiveReward => pb::Loss::PositiveReward,
-                    LossJson::ReturnToGo => pb::Loss::ReturnToGo,
-                } as i32,
-                hidden: s.fit.hidden.clone(),
-                learning_rate: s.fit.learning_rate,
-                max_epochs: s.fit.max_epochs,
-                seed: s.fit.seed,
-                action_epsilon: s.fit.action_epsilon,
-                action_match: match s.fit.action_match {
-                    MatchJson::Automatic => pb::ActionMatch::Unspecified,
-                    MatchJson::Threshold => pb::ActionMatch::Threshold,
-                    MatchJson::Graded => pb::ActionMatch::Graded,
-                } as i32,
-                gate: Some(pb::QualityGate {
-                    min_stage_evidence: s.fit.gate.min_stage_evidence,
-                    min_coverage: s.fit.gate.min_coverage,
-                    min_decisive_agreement: s.fit.gate.min_decisive_agreement,
-                    min_agreement: s.fit.gate.min_agreement,
-                }),
-            }),
+            fit: Some(pb::FitConfig::from(&s.fit)),
             auto_refit: s.auto_refit,
             rollout: Some(pb::RolloutPolicy::from(&s.rollout)),
             learn_from_corrections: s.learn_from_corrections,

@@ -52,7 +52,7 @@ impl std::fmt::Display for Role {
 }
 
 /// Every firl.v1 RPC by its full path, with the least role that may call it.
-pub const METHOD_ROLES: [(&str, Role); 27] = {
+pub const METHOD_ROLES: [(&str, Role); 28] = {
     use Role::{Instructor, Operator, Reader};
     [
         ("/firl.v1.Skills/PutSkill", Operator),
@@ -68,6 +68,7 @@ pub const METHOD_ROLES: [(&str, Role); 27] = {
         ("/firl.v1.Tasks/PromoteController", Instructor),
         ("/firl.v1.Tasks/RollbackController", Instructor),
         ("/firl.v1.Tasks/SetRollout", Instructor),
+        ("/firl.v1.Tasks/SetFit", Instructor),
         ("/firl.v1.Tasks/GetTaskStats", Reader),
         ("/firl.v1.Demonstrations/UploadDemonstration", Instructor),
         ("/firl.v1.Demonstrations/ListDemonstrations", Reader),

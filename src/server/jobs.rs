@@ -318,9 +318,9 @@ impl Jobs {
         Ok(jobs)
     }
 
-    /// Lifelong learning: refits a task whose pool was just edited, if the domain's rule says
-    /// so (`Library::refits_after_pool_edit`).
-    pub async fn pool_changed(
+    /// Lifelong learning: refits a task whose pool or fit settings were just edited, if the
+    /// domain's rule says so (`Library::refits_after_pool_edit`).
+    pub async fn settings_changed(
         self: &Arc<Self>,
         task: &TaskRecord,
     ) -> ServiceResult<Option<JobRecord>> {

@@ -4,6 +4,7 @@
 use super::error::{ServiceError, ServiceResult, invalid, not_found, precondition, shown};
 use super::library::Library;
 use super::records::*;
+use crate::learn::firl::FirlOptions;
 use crate::policy::{ActionSpec, InputLayout};
 
 /// A pool's skill versions and what they share: the values clients send and the actions.
@@ -118,6 +119,21 @@ impl Library {
             let _g = self.task_lock.lock().expect("lock");
             let mut task = self.task(name)?;
             task.pool = pool;
+            task.updated_ms = now_ms();
+            self.store.put_task(&task)?;
+            task
+        };
+        self.store.durable().await?;
+        Ok(task)
+    }
+
+    /// Replaces a task's fit settings (checked by the caller against their ranges). The live
+    /// controller stays; the next fit uses them.
+    pub async fn set_fit(&self, name: &str, options: FirlOptions) -> ServiceResult<TaskRecord> {
+        let task = {
+            let _g = self.task_lock.lock().expect("lock");
+            let mut task = self.task(name)?;
+            task.options = options;
             task.updated_ms = now_ms();
             self.store.put_task(&task)?;
             task

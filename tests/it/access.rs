@@ -124,6 +124,11 @@ async fn call(c: &mut Client, method: &str) -> Code {
             .set_rollout(pb::SetRolloutRequest::default())
             .await
             .map(drop),
+        "/firl.v1.Tasks/SetFit" => c
+            .tasks
+            .set_fit(pb::SetFitRequest::default())
+            .await
+            .map(drop),
         "/firl.v1.Tasks/GetTaskStats" => c
             .tasks
             .get_task_stats(pb::GetTaskStatsRequest::default())

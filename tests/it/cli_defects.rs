@@ -99,3 +99,60 @@ async fn act_names_only_minigrid_actions_and_errors_have_one_form() {
     );
     server.stop().await.unwrap();
 }
+
+/// A task's fit settings could not be changed after creation, and the refusal of a
+/// zero-reward demonstration named losses that exist nowhere. Now it names the plain loss,
+/// and `firl task set-fit` (SetFit) switches to it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_refused_loss_is_named_and_set_fit_changes_it() {
+    use firl::api::v1 as pb;
+    let dir = tempfile::tempdir().unwrap();
+    let (server, mut client) = fitted_task(dir.path()).await;
+    let addr = server.addr.to_string();
+    client
+        .tasks
+        .create_task(pb::CreateTaskRequest {
+            spec: Some(super::refusals::minimal_task("z", "s", None)),
+        })
+        .await
+        .unwrap();
+    let steps = (0..14)
+        .map(|_| pb::DemoStep {
+            action: 0,
+            ..super::refusals::box_step(0.0)
+        })
+        .collect();
+    super::refusals::upload(&mut client, "z", Vec::new(), steps)
+        .await
+        .unwrap();
+    let job = client.fit("z").await.unwrap();
+    assert_eq!(job.state, pb::JobState::Failed as i32, "{job:?}");
+    assert!(
+        job.error.contains("LOSS_PLAIN") && job.error.contains("--loss plain"),
+        "{}",
+        job.error
+    );
+    let out = firl(args(
+        &["task", "set-fit", "z", "--loss", "plain", "--json"],
+        &addr,
+    ))
+    .await;
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let shown: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(shown["spec"]["fit"]["loss"], "plain", "{shown}");
+    let job = client.fit("z").await.unwrap();
+    assert_eq!(job.state, pb::JobState::Succeeded as i32, "{job:?}");
+    // Out of range is refused naming the field; the settings stay.
+    let out = firl(args(
+        &["task", "set-fit", "z", "--learning-rate", "2"],
+        &addr,
+    ))
+    .await;
+    assert_eq!(out.status.code(), Some(1));
+    assert!(
+        text(&out.stderr).contains("INVALID_ARGUMENT: fit.learning_rate: 2 is outside (0, 1]"),
+        "{}",
+        text(&out.stderr)
+    );
+    server.stop().await.unwrap();
+}

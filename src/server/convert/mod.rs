@@ -183,46 +183,19 @@ pub fn pb_skill_ref(r: &SkillRefRecord) -> pb::SkillRef {
     }
 }
 
-pub fn task_record(spec: &pb::TaskSpec) -> ServiceResult<TaskRecord> {
-    use pb::observation_selection::Kind;
-    let input = match spec.observation.as_ref().and_then(|o| o.kind.as_ref()) {
-        None | Some(Kind::Minimal(_)) => InputChoice::Minimal,
-        Some(Kind::Full(_)) => InputChoice::Full,
-        Some(Kind::Features(f)) => {
-            for (i, n) in f.names.iter().enumerate() {
-                if !crate::env::FEATURE_NAMES.contains(&n.as_str()) {
-                    return Err(invalid(format!(
-                        "spec.observation.features.names[{i}]: unknown feature {}; known: {:?}",
-                        shown(n),
-                        crate::env::FEATURE_NAMES
-                    )));
-                }
-            }
-            InputChoice::Named {
-                names: f.names.clone(),
-            }
-        }
-        Some(Kind::AutomaticMaxFeatures(n)) if *n > 0 => InputChoice::Automatic {
-            max_features: *n as usize,
-        },
-        Some(Kind::AutomaticMaxFeatures(_)) => {
-            return Err(invalid(
-                "spec.observation.automatic_max_features: must be at least 1",
-            ));
-        }
-    };
+/// A task's fit settings from the wire, each checked against its documented range (the
+/// proto's `FitConfig`); unset fields keep the defaults. Errors name the field relative to
+/// the `FitConfig` (callers place them: `spec.fit.` or `fit.`).
+pub fn fit_options(fit: Option<&pb::FitConfig>) -> ServiceResult<FirlOptions> {
     let mut options = FirlOptions::default();
-    if let Some(fit) = &spec.fit {
+    if let Some(fit) = fit {
         options.weighting = match pb::Loss::try_from(fit.loss) {
             Ok(pb::Loss::Unspecified | pb::Loss::RewardAugmented) => StepWeighting::Reward,
             Ok(pb::Loss::Plain) => StepWeighting::Uniform,
             Ok(pb::Loss::PositiveReward) => StepWeighting::PositiveReward,
             Ok(pb::Loss::ReturnToGo) => StepWeighting::ReturnToGo { gamma: 0.9 },
             Err(_) => {
-                return Err(invalid(format!(
-                    "spec.fit.loss: unknown value {}",
-                    fit.loss
-                )));
+                return Err(invalid(format!("loss: unknown value {}", fit.loss)));
             }
         };
         if !fit.hidden.is_empty() {
@@ -233,7 +206,7 @@ pub fn task_record(spec: &pb::TaskSpec) -> ServiceResult<TaskRecord> {
             let lr = fit.learning_rate;
             if !(lr.is_finite() && lr > 0.0 && lr <= MAX_LEARNING_RATE) {
                 return Err(invalid(format!(
-                    "spec.fit.learning_rate: {lr} is outside (0, {MAX_LEARNING_RATE}]"
+                    "learning_rate: {lr} is outside (0, {MAX_LEARNING_RATE}]"
                 )));
             }
             options.fit.learning_rate = lr;
@@ -241,7 +214,7 @@ pub fn task_record(spec: &pb::TaskSpec) -> ServiceResult<TaskRecord> {
         if fit.max_epochs != 0 {
             if fit.max_epochs > MAX_EPOCHS {
                 return Err(invalid(format!(
-                    "spec.fit.max_epochs: {} is above {MAX_EPOCHS}",
+                    "max_epochs: {} is above {MAX_EPOCHS}",
                     fit.max_epochs
                 )));
             }
@@ -254,7 +227,7 @@ pub fn task_record(spec: &pb::TaskSpec) -> ServiceResult<TaskRecord> {
                 && fit.action_epsilon <= MAX_ACTION_EPSILON)
             {
                 return Err(invalid(format!(
-                    "spec.fit.action_epsilon: {} is outside (0, {MAX_ACTION_EPSILON}]",
+                    "action_epsilon: {} is outside (0, {MAX_ACTION_EPSILON}]",
                     fit.action_epsilon
                 )));
             }
@@ -266,7 +239,7 @@ pub fn task_record(spec: &pb::TaskSpec) -> ServiceResult<TaskRecord> {
             Ok(pb::ActionMatch::Graded) => Some(MatchKernel::Graded),
             Err(_) => {
                 return Err(invalid(format!(
-                    "spec.fit.action_match: unknown value {}",
+                    "action_match: unknown value {}",
                     fit.action_match
                 )));
             }
@@ -306,13 +279,45 @@ pub fn task_record(spec: &pb::TaskSpec) -> ServiceResult<TaskRecord> {
                 let Some(v) = value else { continue };
                 if !(v.is_finite() && (low..=high).contains(&v)) {
                     return Err(invalid(format!(
-                        "spec.fit.gate.{field}: {v} is outside [{low}, {high}]"
+                        "gate.{field}: {v} is outside [{low}, {high}]"
                     )));
                 }
                 *slot = v;
             }
         }
     }
+    Ok(options)
+}
+
+pub fn task_record(spec: &pb::TaskSpec) -> ServiceResult<TaskRecord> {
+    use pb::observation_selection::Kind;
+    let input = match spec.observation.as_ref().and_then(|o| o.kind.as_ref()) {
+        None | Some(Kind::Minimal(_)) => InputChoice::Minimal,
+        Some(Kind::Full(_)) => InputChoice::Full,
+        Some(Kind::Features(f)) => {
+            for (i, n) in f.names.iter().enumerate() {
+                if !crate::env::FEATURE_NAMES.contains(&n.as_str()) {
+                    return Err(invalid(format!(
+                        "spec.observation.features.names[{i}]: unknown feature {}; known: {:?}",
+                        shown(n),
+                        crate::env::FEATURE_NAMES
+                    )));
+                }
+            }
+            InputChoice::Named {
+                names: f.names.clone(),
+            }
+        }
+        Some(Kind::AutomaticMaxFeatures(n)) if *n > 0 => InputChoice::Automatic {
+            max_features: *n as usize,
+        },
+        Some(Kind::AutomaticMaxFeatures(_)) => {
+            return Err(invalid(
+                "spec.observation.automatic_max_features: must be at least 1",
+            ));
+        }
+    };
+    let options = fit_options(spec.fit.as_ref()).map_err(|e| e.under("spec.fit"))?;
     Ok(TaskRecord {
         name: spec.name.clone(),
         description: spec.description.clone(),
@@ -345,13 +350,13 @@ pub const MAX_ACTION_EPSILON: f32 = 1e3;
 fn check_hidden(hidden: &[u32]) -> ServiceResult<()> {
     if hidden.len() > MAX_HIDDEN_LAYERS {
         return Err(invalid(format!(
-            "spec.fit.hidden: {} layers; at most {MAX_HIDDEN_LAYERS}",
+            "hidden: {} layers; at most {MAX_HIDDEN_LAYERS}",
             hidden.len()
         )));
     }
     if let Some(i) = hidden.iter().position(|&h| h == 0 || h > MAX_HIDDEN_WIDTH) {
         return Err(invalid(format!(
-            "spec.fit.hidden[{i}]: width {} is outside 1..={MAX_HIDDEN_WIDTH}",
+            "hidden[{i}]: width {} is outside 1..={MAX_HIDDEN_WIDTH}",
             hidden[i]
         )));
     }
@@ -361,7 +366,7 @@ fn check_hidden(hidden: &[u32]) -> ServiceResult<()> {
         .sum();
     if between > MAX_HIDDEN_WEIGHTS {
         return Err(invalid(format!(
-            "spec.fit.hidden: {between} weights between hidden layers; at most {MAX_HIDDEN_WEIGHTS}"
+            "hidden: {between} weights between hidden layers; at most {MAX_HIDDEN_WEIGHTS}"
         )));
     }
     Ok(())

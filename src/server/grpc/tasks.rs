@@ -57,7 +57,7 @@ impl tasks_server::Tasks for Api {
         note_ids(&r.task, "");
         let pool: Vec<SkillRefRecord> = r.pool.iter().map(convert::skill_ref).collect();
         let task = self.lib.update_pool(&r.task, pool).await.map_err(err)?;
-        self.jobs.pool_changed(&task).await.map_err(err)?;
+        self.jobs.settings_changed(&task).await.map_err(err)?;
         Ok(Response::new(convert::task(&task)))
     }
 
@@ -117,6 +117,20 @@ impl tasks_server::Tasks for Api {
             .ok_or_else(|| err(invalid("rollout: required")))
             .and_then(|p| convert::rollout_policy(Some(p), "rollout.").map_err(err))?;
         let task = self.lib.set_rollout(&r.task, policy).await.map_err(err)?;
+        Ok(Response::new(convert::task(&task)))
+    }
+
+    async fn set_fit(&self, request: Request<pb::SetFitRequest>) -> Rpc<pb::Task> {
+        let r = request.into_inner();
+        name("task", &r.task)?;
+        note_ids(&r.task, "");
+        let fit = r
+            .fit
+            .as_ref()
+            .ok_or_else(|| err(invalid("fit: required")))?;
+        let options = convert::fit_options(Some(fit)).map_err(|e| err(e.under("fit")))?;
+        let task = self.lib.set_fit(&r.task, options).await.map_err(err)?;
+        self.jobs.settings_changed(&task).await.map_err(err)?;
         Ok(Response::new(convert::task(&task)))
     }
 
