@@ -21,8 +21,11 @@ import argparse
 import math
 import sys
 import time
+from collections.abc import Sequence
+from typing import Any
 
 import gymnasium as gym
+import numpy as np
 
 import firl
 import firl.minigrid as fm
@@ -30,7 +33,7 @@ import firl.minigrid as fm
 ORDERS = {3: ("red", "blue", "yellow"), 4: ("red", "blue", "yellow", "green")}
 
 
-def arguments(argv=None):
+def arguments(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--server", default="127.0.0.1:50051", help="host:port, http://… or https://…")
     p.add_argument("--token", help="bearer token (default: $FIRL_TOKEN); needs role instructor")
@@ -89,7 +92,9 @@ def builtin_pool(client: firl.Client) -> list[str]:
     return sorted((s.name for s in skills), key=lambda n: (rank.get(n, len(rank)), n))
 
 
-def create_task(client: firl.Client, name: str | None, order, pool, fit_seed: int) -> str:
+def create_task(
+    client: firl.Client, name: str | None, order: Sequence[str], pool: list[str], fit_seed: int
+) -> str:
     """Creates the task; without --task, numbers the default name until one is free."""
     base = name or "teach-minigrid-" + "-".join(order)
     for k in range(1, 1000):
@@ -109,13 +114,13 @@ def create_task(client: firl.Client, name: str | None, order, pool, fit_seed: in
     sys.exit(f"error: no free task name {base}-N")
 
 
-def encoder(client_record: bool):
+def encoder(client_record: bool) -> Any:
     """What a step sends: the 147 image values (the server computes the rest), or with
     `client_record` the image followed by the client-side record."""
     return fm.MinigridObservation(memory=True) if client_record else fm.image
 
 
-def record_demonstration(env, seed: int, client_record: bool) -> firl.Recording:
+def record_demonstration(env: gym.Env[Any, Any], seed: int, client_record: bool) -> firl.Recording:
     """One demonstration by the scripted demonstrator, on the first solvable seed from `seed`.
     Whatever its steps send, the stored demonstration has the door memory and unseen-cell
     counts, so it serves any of the built-in pools."""
@@ -139,7 +144,7 @@ def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return centre - half, centre + half
 
 
-def main(argv=None) -> float:
+def main(argv: Sequence[str] | None = None) -> float:
     args = arguments(argv)
     order = ORDERS[args.doors]
     env = gym.make(fm.ENV_ID, order=order)
@@ -162,7 +167,7 @@ def main(argv=None) -> float:
             description=f"scripted demonstrator, Minigrid reset seed {demo.seed}",
             grid_size=demo.grid_size,
         )
-        sent = len(demo.steps[0].observation)
+        sent = int(np.size(demo.steps[0].observation))
         print(f"uploaded demonstration {uploaded.id} ({uploaded.steps} steps, {sent} values each)")
 
         job = client.fit(task, progress=not args.no_progress)

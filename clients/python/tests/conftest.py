@@ -140,7 +140,7 @@ def box_task(server, nets):
         steps += [(o, 1, float(k == 7), [1.0]) for k, o in enumerate(obs[8:])]
         demo = c.upload_demonstration("box-task", steps, description="two phases")
         job = c.fit("box-task", progress=False)
-    return {"demo": demo, "job": job}
+    return {"demo": demo, "job": job, "steps": steps}
 
 
 def builtin_pool(client) -> list[str]:

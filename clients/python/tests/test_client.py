@@ -19,7 +19,11 @@ from firl import skills
 def test_put_skill_stores_versions_with_their_digest(client, nets):
     weights = skills.numpy_weights(nets["mlp"], activation="tanh")
     first = client.put_skill("box-versions", weights, skills.box([OBS]), skills.discrete(2))
-    second = client.put_skill("box-versions", weights, skills.box([OBS]), skills.discrete(2))
+    # Another description: a server stores nothing for an upload identical to the current
+    # version (proto SkillManifest.breaking_change's comment).
+    second = client.put_skill(
+        "box-versions", weights, skills.box([OBS]), skills.discrete(2), description="second"
+    )
     assert (first.version, second.version) == (1, 2)
     assert list(first.network.sizes) == [OBS, 8, 2]  # read from the tensors
     assert [v.version for v in client.skill_versions("box-versions")] == [1, 2]

@@ -91,18 +91,30 @@ def test_a_retried_report_is_not_counted_again_and_bad_ones_name_the_field(clien
 
 
 def test_a_canary_routes_by_episode_id_and_the_operator_promotes_and_rolls_back(client, nets):
-    fitted_box_task(client, nets, "box-canary", rollout={"mode": "canary", "canary_share": 1.0, "min_episodes": 5})
+    fitted_box_task(
+        client,
+        nets,
+        "box-canary",
+        rollout={"mode": "canary", "canary_share": 1.0, "min_episodes": 5},
+    )
     assert client.get_task("box-canary").controller_version == 1
     job = client.fit("box-canary", progress=False)
     task = client.get_task("box-canary")
-    assert (task.controller_version, task.candidate_version) == (1, job.controller_version) == (1, 2)
+    assert (
+        (task.controller_version, task.candidate_version) == (1, job.controller_version) == (1, 2)
+    )
     assert task.spec.rollout.mode == firl.pb.ROLLOUT_MODE_CANARY
     assert task.decisions[-1].kind == "candidate"
     # With a share of 1 every new episode acts with the candidate; a named version still wins.
     x = np.zeros(4, dtype=np.float32)
     assert client.act("box-canary", x, [1.0], episode_id="py-e1").controller_version == 2
     assert client.act("box-canary", x, [1.0]).controller_version == 1
-    assert client.act("box-canary", x, [1.0], controller_version=1, episode_id="py-e1").controller_version == 1
+    assert (
+        client.act(
+            "box-canary", x, [1.0], controller_version=1, episode_id="py-e1"
+        ).controller_version
+        == 1
+    )
     with client.unary_session("box-canary") as session:
         assert session.step(x, [1.0]).controller_version == 2
         assert session.step(x, [1.0]).controller_version == 2
@@ -122,7 +134,10 @@ def test_a_canary_routes_by_episode_id_and_the_operator_promotes_and_rolls_back(
         client.set_rollout("box-canary", "sometimes")
     with pytest.raises(firl.FirlError) as e:
         client.set_rollout("box-canary", {"mode": "canary", "canary_share": 1.5})
-    assert e.value.code == grpc.StatusCode.INVALID_ARGUMENT and "rollout.canary_share" in e.value.message
+    assert (
+        e.value.code == grpc.StatusCode.INVALID_ARGUMENT
+        and "rollout.canary_share" in e.value.message
+    )
 
 
 def test_a_takeover_in_a_successful_episode_becomes_a_correction_demonstration(client, nets):
@@ -158,3 +173,15 @@ def test_a_takeover_in_a_successful_episode_becomes_a_correction_demonstration(c
     assert kept[0].steps == result.steps and kept[0].total_reward == result.total_reward
     client.delete_demonstration("box-corrections", demo_id)
     assert not [d for d in client.list_demonstrations("box-corrections") if d.correction]
+
+
+def test_set_fit_replaces_the_fit_settings_and_names_a_bad_field(client, box_task):
+    """SetFit: a task's fit settings change after creation (they could not), by the names
+    `task create --loss` takes, and an out-of-range value is refused naming its field."""
+    client.create_task("box-setfit", ["box-left", "box-mlp"], observation="minimal")
+    task = client.set_fit("box-setfit", {"loss": "plain", "max_epochs": 300})
+    assert task.spec.fit.loss == firl.pb.LOSS_PLAIN
+    assert task.spec.fit.max_epochs == 300
+    with pytest.raises(firl.InvalidArgument, match="fit.learning_rate"):
+        client.set_fit("box-setfit", {"learning_rate": 2.0})
+    assert client.get_task("box-setfit").spec.fit.max_epochs == 300

@@ -15,17 +15,23 @@ from __future__ import annotations
 
 import queue
 import uuid
+from collections.abc import Iterator
+from types import TracebackType
+from typing import TYPE_CHECKING
 
 import grpc
 
-from .errors import FirlError
-from .records import Decision, count, observation_message
+from .errors import DeadlineExceeded, FailedPrecondition, FirlError
+from .records import Decision, Values, count, observation_message
+from .timeouts import DEFAULT_TIMEOUT, Timeout
 from .v1_stubs import pb
+from .v1_stubs import rpc as stubs
 
-_END = object()
+if TYPE_CHECKING:
+    from .client import Client
 
 
-def _executed(executed_action) -> int | None:
+def _executed(executed_action: int | None) -> int | None:
     return None if executed_action is None else count(executed_action, "executed_action")
 
 
@@ -35,7 +41,12 @@ def new_episode_id() -> str:
 
 
 def _episode_end(
-    success, total_return, steps, episode_id: str = "", executed_action=None, reward=None
+    success: bool,
+    total_return: float,
+    steps: int,
+    episode_id: str = "",
+    executed_action: int | None = None,
+    reward: float | None = None,
 ) -> pb.EpisodeEnd:
     end = pb.EpisodeEnd(
         episode_id=episode_id,
@@ -59,31 +70,46 @@ class ActSession:
     only there (during a canary rollout: the version the episode's id picks) and starts the
     episode's record afresh, in a grid of side `grid_size`. `end_episode()` reports how the
     episode ended; the next step starts a new one. A server error ends the session
-    (FirlError); open a new one to go on.
+    (FirlError); open a new one to go on. `timeout` (seconds; None: none) bounds the whole
+    stream, not each step: once it has passed, the next step raises DeadlineExceeded. Use
+    it as a context manager, or `close()` it.
     """
 
-    def __init__(self, acting_stub, task: str):
+    def __init__(
+        self, acting_stub: stubs.ActingStub, task: str, *, timeout: float | None = None
+    ) -> None:
         self.task = task
-        self._requests: queue.SimpleQueue = queue.SimpleQueue()
-        self._replies = acting_stub.ActStream(self._outgoing())
+        self.timeout = timeout
+        # Requests for the stream; None ends it.
+        self._requests: queue.SimpleQueue[pb.ActStreamRequest | None] = queue.SimpleQueue()
+        self._replies = acting_stub.ActStream(self._outgoing(), timeout=timeout)
         self._sent = 0
         self._closed = False
         self._ended = False
         # (demonstration id, refusal) of the correction the last end_episode() kept.
         self.last_correction: tuple[int, str] = (0, "")
 
-    def _outgoing(self):
+    def __repr__(self) -> str:
+        state = "closed" if self._closed else "open"
+        return f"<ActSession task={self.task!r} {state}, {self._sent} messages sent>"
+
+    @property
+    def closed(self) -> bool:
+        """Whether the stream has ended (`close()`, or a server error)."""
+        return self._closed
+
+    def _outgoing(self) -> Iterator[pb.ActStreamRequest]:
         while True:
             request = self._requests.get()
-            if request is _END:
+            if request is None:
                 return
             yield request
 
     def step(
         self,
-        observation,
-        minimal=(),
-        features=(),
+        observation: Values,
+        minimal: Values = (),
+        features: Values = (),
         *,
         episode_start: bool = False,
         grid_size: int = 0,
@@ -99,7 +125,7 @@ class ActSession:
         returned one) and `reward` what that step earned (kept for a correction
         demonstration when a person took over: README "Corrections")."""
         if self._closed:
-            raise RuntimeError("step: the ActStream session is closed")
+            raise FailedPrecondition("step: the ActStream session is closed")
         message = observation_message(observation, minimal, features)
         episode_start = episode_start or self._sent == 0 or self._ended
         request = pb.ActStreamRequest(
@@ -136,9 +162,9 @@ class ActSession:
         server keeps a correction demonstration: its id (or why it was refused) is in
         `last_correction`. The next step starts a new episode."""
         if self._closed:
-            raise RuntimeError("end_episode: the ActStream session is closed")
+            raise FailedPrecondition("end_episode: the ActStream session is closed")
         if self._sent == 0 or self._ended:
-            raise RuntimeError("end_episode: no episode is in progress")
+            raise FailedPrecondition("end_episode: no episode is in progress")
         request = pb.ActStreamRequest(
             episode_end=_episode_end(
                 success, total_return, steps, episode_id, executed_action, reward
@@ -149,14 +175,22 @@ class ActSession:
         self.last_correction = (reply.correction_demo_id, reply.correction_refused)
         return reply.episode_recorded
 
-    def _exchange(self, request):
+    def _exchange(self, request: pb.ActStreamRequest) -> pb.ActResponse:
         self._requests.put(request)
         self._sent += 1
         try:
             reply = next(self._replies)
         except grpc.RpcError as e:
             self.close()
-            raise FirlError.from_rpc_error(e, "ActStream") from None
+            error = FirlError.from_rpc_error(e, "ActStream", self.timeout)
+            if isinstance(error, DeadlineExceeded) and self.timeout is not None:
+                error = DeadlineExceeded(
+                    f"the session's timeout of {self.timeout:g} s passed, which ends its "
+                    "stream: open a new session to go on",
+                    "ActStream",
+                    self.timeout,
+                )
+            raise error from None
         except StopIteration:
             self.close()
             raise FirlError(
@@ -169,7 +203,7 @@ class ActSession:
         if self._closed:
             return
         self._closed = True
-        self._requests.put(_END)
+        self._requests.put(None)
         try:
             for _ in self._replies:
                 pass
@@ -179,7 +213,12 @@ class ActSession:
     def __enter__(self) -> ActSession:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        traceback: TracebackType | None,
+    ) -> None:
         self.close()
 
 
@@ -191,21 +230,36 @@ class UnarySession:
     (`controller_version`, 0: the task's current one at each episode start, or during a
     canary rollout the one the episode's id picks). Each episode has an id (`episode_id` at
     its start, else a fresh one) that `end_episode()` reports under. Steps may go through
-    any server of a fleet sharing the store: the state travels with them."""
+    any server of a fleet sharing the store: the state travels with them. `timeout` is each
+    call's (default: the client's)."""
 
-    def __init__(self, client, task: str, controller_version: int = 0):
+    def __init__(
+        self,
+        client: Client,
+        task: str,
+        controller_version: int = 0,
+        *,
+        timeout: Timeout = DEFAULT_TIMEOUT,
+    ) -> None:
         self.client = client
         self.task = task
         self.controller_version = count(controller_version, "controller_version")
+        self.timeout = timeout
         self._state: bytes | None = None  # None: the next step starts an episode
         self._episode_version = 0
         self.episode_id = ""
 
+    def __repr__(self) -> str:
+        return (
+            f"<UnarySession task={self.task!r} controller_version={self.controller_version} "
+            f"episode_id={self.episode_id!r}>"
+        )
+
     def step(
         self,
-        observation,
-        minimal=(),
-        features=(),
+        observation: Values,
+        minimal: Values = (),
+        features: Values = (),
         *,
         episode_start: bool = False,
         grid_size: int = 0,
@@ -224,10 +278,11 @@ class UnarySession:
             minimal,
             features,
             controller_version=self.controller_version if starting else self._episode_version,
-            session_state=b"" if starting else self._state,
+            session_state=b"" if starting or self._state is None else self._state,
             grid_size=grid_size if starting else 0,
             executed_action=None if starting else executed_action,
             episode_id=self.episode_id,
+            timeout=self.timeout,
         )
         self._state = decision.session_state
         self._episode_version = decision.controller_version
@@ -248,7 +303,7 @@ class UnarySession:
         episode. (`executed_action` and `reward` are accepted for ActSession's signature;
         unary sessions keep no corrections.)"""
         if self._state is None or not self._episode_version:
-            raise RuntimeError("end_episode: no episode is in progress")
+            raise FailedPrecondition("end_episode: no episode is in progress")
         reply = self.client.report_episode(
             self.task,
             self._episode_version,
@@ -256,6 +311,7 @@ class UnarySession:
             success=success,
             total_return=total_return,
             steps=steps,
+            timeout=self.timeout,
         )
         self._state = None
         return reply.recorded
@@ -267,5 +323,10 @@ class UnarySession:
     def __enter__(self) -> UnarySession:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        traceback: TracebackType | None,
+    ) -> None:
         self.close()

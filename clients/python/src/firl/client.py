@@ -1,20 +1,39 @@
 """Client: typed helpers over the firl.v1 services (skills, tasks, demonstrations, fits,
-acting), on one channel with an optional bearer token and TLS."""
+acting), on one channel with an optional bearer token and TLS.
+
+Every call method takes `timeout=`: seconds before the call gives up with
+`firl.DeadlineExceeded` (None: no deadline; left out: the client's `timeout`, itself None by
+default). Failed calls raise `firl.FirlError` with the server's status code and message.
+"""
 
 from __future__ import annotations
 
 import hashlib
 import os
-from collections.abc import Iterable, Mapping, Sequence
-from pathlib import Path
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from types import TracebackType
+from typing import Any, Literal, TypeAlias, TypeVar, overload
 
 import grpc
+import numpy as np
+from google.protobuf.message import Message
 
 from . import skills as specs
 from .acting import ActSession, UnarySession
-from .channel import open_channel
-from .errors import FirlError, FitFailed, rpc, stream
-from .records import Decision, Step, count, observation_message
+from .channel import PathLike, open_channel
+from .errors import (
+    DeadlineExceeded,
+    FailedPrecondition,
+    FirlError,
+    FitFailed,
+    InvalidArgument,
+    InvalidArgumentType,
+    stream,
+    translated,
+)
+from .jobs import Job, JobState
+from .records import Decision, Step, StepLike, Values, count, observation_message
+from .timeouts import DEFAULT_TIMEOUT, Timeout, check_timeout
 from .v1_stubs import pb
 from .v1_stubs import rpc as stubs
 
@@ -23,21 +42,94 @@ DEFAULT_SERVER = "127.0.0.1:50051"
 # server's default 4 MiB message limit.
 WEIGHTS_CHUNK_BYTES = 1 << 20
 DEMO_CHUNK_BYTES = 1 << 20
+# The states a job ends in (the proto's ints; JobState members compare equal to them).
 FINISHED = (pb.JOB_STATE_SUCCEEDED, pb.JOB_STATE_FAILED, pb.JOB_STATE_CANCELLED)
 
+# A pool entry: a skill name (following its latest version), a (name, version) pair or a
+# SkillRef.
+SkillRefLike: TypeAlias = str | tuple[str, int] | pb.SkillRef
+# What a controller reads: "minimal" (s^m), "full", feature names, a maximum number of
+# automatic features, or the ObservationSelection itself.
+ObservationChoice: TypeAlias = str | int | Sequence[str] | pb.ObservationSelection
+# A FitConfig or its fields as a dict (enums by name: see LOSSES and ACTION_MATCHES).
+FitChoice: TypeAlias = pb.FitConfig | Mapping[str, Any] | None
+# A RolloutPolicy, its mode's name, or its fields as a dict (see rollout_policy).
+RolloutChoice: TypeAlias = pb.RolloutPolicy | str | Mapping[str, Any] | None
 
-def _skill_ref(entry) -> pb.SkillRef:
+M = TypeVar("M", bound=Message)
+
+# The names each enum field of a task spec takes, as the firl CLI's flags and task-spec files
+# spell them (`firl task create --loss plain`, src/cli/task_spec.rs), then the proto's own
+# names; the enum's values (e.g. firl.pb.LOSS_PLAIN) are accepted too.
+LOSSES: Mapping[str, int] = {
+    "plain": pb.LOSS_PLAIN,
+    "reward": pb.LOSS_REWARD_AUGMENTED,
+    "positive-reward": pb.LOSS_POSITIVE_REWARD,
+    "return-to-go": pb.LOSS_RETURN_TO_GO,
+    **dict(pb.Loss.items()),
+}
+ACTION_MATCHES: Mapping[str, int] = {
+    "automatic": pb.ACTION_MATCH_UNSPECIFIED,
+    "threshold": pb.ACTION_MATCH_THRESHOLD,
+    "graded": pb.ACTION_MATCH_GRADED,
+    **dict(pb.ActionMatch.items()),
+}
+ROLLOUT_MODES: Mapping[str, int] = {
+    "immediate": pb.ROLLOUT_MODE_IMMEDIATE,
+    "canary": pb.ROLLOUT_MODE_CANARY,
+    "shadow": pb.ROLLOUT_MODE_SHADOW,
+    **dict(pb.RolloutMode.items()),
+}
+
+
+def enum_value(what: str, value: object, names: Mapping[str, int]) -> int:
+    """The enum value `value` names (one of `names`, or one of their values), refusing
+    anything else with the accepted names (naming `what`)."""
+    if isinstance(value, str) and value in names:
+        return names[value]
+    if (
+        isinstance(value, (int, np.integer))
+        and not isinstance(value, bool)
+        and int(value) in names.values()
+    ):
+        return int(value)
+    accepted = ", ".join(repr(n) for n in names)
+    raise InvalidArgument(f"{what}: {value!r} is not one of {accepted} (or their enum values)")
+
+
+def _message(cls: type[M], fields: Mapping[str, Any], what: str) -> M:
+    """cls(**fields), refusing unknown fields and bad values naming the field (`what`.name)."""
+    known = [f.name for f in cls.DESCRIPTOR.fields]
+    for name, value in fields.items():
+        if name not in known:
+            raise InvalidArgument(
+                f"{what}: {cls.DESCRIPTOR.name} has no field {name!r} (it has {', '.join(known)})"
+            )
+        try:
+            cls(**{name: value})
+        except ValueError as e:
+            raise InvalidArgument(f"{what}.{name}: {value!r}: {e}") from None
+        except TypeError as e:
+            raise InvalidArgumentType(f"{what}.{name}: {value!r}: {e}") from None
+    return cls(**fields)
+
+
+def _skill_ref(entry: SkillRefLike, k: int = 0) -> pb.SkillRef:
     """A pool entry from a name (following the latest version), a (name, version) pair or a
     SkillRef."""
     if isinstance(entry, pb.SkillRef):
         return entry
     if isinstance(entry, str):
         return pb.SkillRef(name=entry, version=0)
-    name, version = entry
-    return pb.SkillRef(name=name, version=int(version))
+    if isinstance(entry, (tuple, list)) and len(entry) == 2 and isinstance(entry[0], str):
+        name, version = entry
+        return pb.SkillRef(name=name, version=count(version, f"pool[{k}].version"))
+    raise InvalidArgumentType(
+        f"pool[{k}]: expected a skill name, a (name, version) pair or a SkillRef, got {entry!r}"
+    )
 
 
-def _selection(observation) -> pb.ObservationSelection:
+def _selection(observation: ObservationChoice) -> pb.ObservationSelection:
     """What a controller reads: "minimal" (s^m), "full", a list of feature names, or an int
     (features chosen automatically, at most that many)."""
     if isinstance(observation, pb.ObservationSelection):
@@ -48,50 +140,74 @@ def _selection(observation) -> pb.ObservationSelection:
         return pb.ObservationSelection(full=True)
     if isinstance(observation, int) and not isinstance(observation, bool):
         return pb.ObservationSelection(automatic_max_features=observation)
-    if isinstance(observation, (list, tuple)):
+    if isinstance(observation, (list, tuple)) and all(isinstance(n, str) for n in observation):
         return pb.ObservationSelection(features=pb.FeatureNames(names=list(observation)))
-    raise ValueError(
+    raise InvalidArgument(
         f"observation: expected 'minimal', 'full', a list of feature names or a maximum "
         f"number of automatic features, got {observation!r}"
     )
 
 
-def _fit_config(fit) -> pb.FitConfig | None:
+def fit_config(fit: FitChoice) -> pb.FitConfig | None:
+    """A FitConfig from its fields as a dict, e.g. {"loss": "plain", "seed": 1,
+    "max_epochs": 500, "gate": {"min_coverage": 0.4}}, or the message itself; unset fields
+    take the server's defaults. `loss` is one of LOSSES ("plain", "reward",
+    "positive-reward", "return-to-go", as `firl task create --loss` takes them, or the
+    proto's LOSS_* names), `action_match` one of ACTION_MATCHES ("automatic", "threshold",
+    "graded", or ACTION_MATCH_*)."""
     if fit is None or isinstance(fit, pb.FitConfig):
         return fit
-    return pb.FitConfig(**fit)
+    if not isinstance(fit, Mapping):
+        raise InvalidArgumentType(f"fit: expected a FitConfig or a dict of its fields, got {fit!r}")
+    fields = dict(fit)
+    if "loss" in fields:
+        fields["loss"] = enum_value("fit.loss", fields["loss"], LOSSES)
+    if "action_match" in fields:
+        fields["action_match"] = enum_value(
+            "fit.action_match", fields["action_match"], ACTION_MATCHES
+        )
+    return _message(pb.FitConfig, fields, "fit")
 
 
-_ROLLOUT_MODES = {
-    "immediate": pb.ROLLOUT_MODE_IMMEDIATE,
-    "canary": pb.ROLLOUT_MODE_CANARY,
-    "shadow": pb.ROLLOUT_MODE_SHADOW,
-}
-
-
-def rollout_policy(rollout) -> pb.RolloutPolicy | None:
-    """A RolloutPolicy from "immediate" / "canary" / "shadow", a dict of its fields (mode
-    by name, e.g. {"mode": "canary", "canary_share": 0.2, "min_episodes": 50}) or the
-    message itself; unset fields take the server's defaults."""
+def rollout_policy(rollout: RolloutChoice) -> pb.RolloutPolicy | None:
+    """A RolloutPolicy from "immediate" / "canary" / "shadow" (or the proto's ROLLOUT_MODE_*
+    names), a dict of its fields (mode by name, e.g. {"mode": "canary", "canary_share": 0.2,
+    "min_episodes": 50}) or the message itself; unset fields take the server's defaults."""
     if rollout is None or isinstance(rollout, pb.RolloutPolicy):
         return rollout
     if isinstance(rollout, str):
         rollout = {"mode": rollout}
+    if not isinstance(rollout, Mapping):
+        raise InvalidArgumentType(
+            f"rollout: expected a mode's name, a dict of RolloutPolicy's fields or a "
+            f"RolloutPolicy, got {rollout!r}"
+        )
     fields = dict(rollout)
-    mode = fields.pop("mode", "immediate")
-    if mode not in _ROLLOUT_MODES:
-        raise ValueError(f"rollout.mode: expected one of {sorted(_ROLLOUT_MODES)}, got {mode!r}")
-    return pb.RolloutPolicy(mode=_ROLLOUT_MODES[mode], **fields)
+    fields["mode"] = enum_value("rollout.mode", fields.get("mode", "immediate"), ROLLOUT_MODES)
+    return _message(pb.RolloutPolicy, fields, "rollout")
 
 
 class Client:
-    """A connection to a firl server.
+    """A connection to a firl server; close it when done (`with firl.Client(...) as
+    client:` does).
 
     `server` is "host:port" (plaintext, unless `tls`), "http://host:port" or
     "https://host:port". `token` is sent as `authorization: Bearer <token>` on every call
     (default: the FIRL_TOKEN environment variable, as firl's own clients read it). For TLS,
     `ca` is the PEM file of the CA that signed the server's certificate (default: the system's
-    roots) and `cert`/`key` a client certificate for servers that require one.
+    roots) and `cert`/`key` a client certificate for servers that require one. `options` are
+    extra grpc channel options.
+
+    `timeout` is the default deadline, in seconds, of every call that answers once (unary
+    calls and uploads; None: no deadline): past it the call raises `firl.DeadlineExceeded`.
+    Each call method's `timeout=` overrides it for that call (None: no deadline). Calls that
+    last as long as their work does have no default deadline: `watch`/`fit` (the wait for a
+    fit job to end) and `session` (an ActStream kept open across episodes) take their own
+    `timeout=`.
+
+    The typed helpers return the proto's messages (`firl.pb`), except fit jobs (`firl.Job`)
+    and decisions (`firl.Decision`); the raw stubs are `skills`, `tasks`, `demos`, `fits`
+    and `acting`.
     """
 
     def __init__(
@@ -100,32 +216,65 @@ class Client:
         *,
         token: str | None = None,
         tls: bool = False,
-        ca: str | Path | None = None,
-        cert: str | Path | None = None,
-        key: str | Path | None = None,
-        options: Sequence[tuple[str, object]] = (),
-    ):
+        ca: PathLike | None = None,
+        cert: PathLike | None = None,
+        key: PathLike | None = None,
+        options: Sequence[tuple[str, Any]] = (),
+        timeout: float | None = None,
+    ) -> None:
         if token is None:
             token = os.environ.get("FIRL_TOKEN") or None
         self.server = server
+        self.timeout = check_timeout(timeout)
         self._channel = open_channel(
             server, token=token, tls=tls, ca=ca, cert=cert, key=key, options=options
         )
+        self._closed = False
         self.skills = stubs.SkillsStub(self._channel)
         self.tasks = stubs.TasksStub(self._channel)
         self.demos = stubs.DemonstrationsStub(self._channel)
         self.fits = stubs.FitsStub(self._channel)
         self.acting = stubs.ActingStub(self._channel)
 
+    def __repr__(self) -> str:
+        timeout = f", timeout={self.timeout:g}" if self.timeout is not None else ""
+        closed = " (closed)" if self._closed else ""
+        return f"Client({self.server!r}{timeout}){closed}"
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise FailedPrecondition(f"the client of {self.server} is closed")
+
+    def _deadline(self, timeout: Timeout) -> float | None:
+        """A call's timeout in seconds: its own, or the client's default (and a refusal on
+        a closed client, where grpc would raise a bare ValueError)."""
+        self._check_open()
+        if timeout is DEFAULT_TIMEOUT:
+            return self.timeout
+        return check_timeout(timeout)
+
     # ------------------------------------------------------------------ connection
 
     def close(self) -> None:
-        self._channel.close()
+        """Closes the channel (idempotent); calls after it fail."""
+        if not self._closed:
+            self._closed = True
+            self._channel.close()
+
+    @property
+    def closed(self) -> bool:
+        """Whether `close()` was called (or the `with` block ended)."""
+        return self._closed
 
     def __enter__(self) -> Client:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        traceback: TracebackType | None,
+    ) -> None:
         self.close()
 
     def wait_ready(self, timeout: float = 10.0) -> None:
@@ -138,13 +287,14 @@ class Client:
                 f"no firl server answered at {self.server} in {timeout} s",
             ) from None
 
-    @rpc("Ping")
-    def ping(self) -> None:
-        self.acting.Ping(pb.PingRequest())
+    def ping(self, *, timeout: Timeout = DEFAULT_TIMEOUT) -> None:
+        """A round trip to the server (Ping)."""
+        t = self._deadline(timeout)
+        with translated("Ping", t):
+            self.acting.Ping(pb.PingRequest(), timeout=t)
 
     # ------------------------------------------------------------------ skills
 
-    @rpc("PutSkill")
     def put_skill(
         self,
         name: str,
@@ -156,13 +306,14 @@ class Client:
         labels: Mapping[str, str] | None = None,
         sizes: Sequence[int] = (),
         breaking_change: bool = False,
+        timeout: Timeout = DEFAULT_TIMEOUT,
     ) -> pb.SkillVersion:
         """Uploads a new version of skill `name` (manifest, then the weights in chunks; the
         server checks them against their SHA-256). Returns the stored version."""
         network = pb.NetworkConfig()
         network.CopyFrom(weights.network)
         if sizes:
-            network.sizes[:] = [int(s) for s in sizes]
+            network.sizes[:] = [count(s, f"sizes[{k}]") for k, s in enumerate(sizes)]
         manifest = pb.SkillManifest(
             name=name,
             description=description,
@@ -175,177 +326,304 @@ class Client:
             breaking_change=breaking_change,
         )
 
-        def messages():
+        def messages() -> Iterator[pb.PutSkillRequest]:
             yield pb.PutSkillRequest(manifest=manifest)
             for at in range(0, len(weights.data), WEIGHTS_CHUNK_BYTES):
                 yield pb.PutSkillRequest(weights_chunk=weights.data[at : at + WEIGHTS_CHUNK_BYTES])
 
-        return self.skills.PutSkill(messages())
+        t = self._deadline(timeout)
+        with translated("PutSkill", t):
+            return self.skills.PutSkill(messages(), timeout=t)
 
     def put_sb3_skill(
         self,
         name: str,
-        model,
+        model: Any,
         *,
         observation: pb.ObservationSpec | None = None,
         action: pb.ActionSpec | None = None,
-        **manifest,
+        description: str = "",
+        labels: Mapping[str, str] | None = None,
+        sizes: Sequence[int] = (),
+        breaking_change: bool = False,
+        timeout: Timeout = DEFAULT_TIMEOUT,
     ) -> pb.SkillVersion:
         """Uploads a Stable-Baselines3 model's policy as it is (PPO, A2C, SAC, TD3, DQN with
         an MlpPolicy). Observation and action specs default to the model's spaces (a raw
         `box`); pass `observation=firl.skills.minigrid(scale=[1])` e.g. for a policy trained
-        on MiniGrid's raw image. Needs torch and stable-baselines3."""
+        on MiniGrid's raw image. The other arguments are `put_skill`'s. Needs torch and
+        stable-baselines3."""
         if observation is None or action is None:
             model_observation, model_action = specs.sb3_specs(model)
             observation = model_observation if observation is None else observation
             action = model_action if action is None else action
         return self.put_skill(
-            name, specs.sb3_policy_weights(model), observation, action, **manifest
+            name,
+            specs.sb3_policy_weights(model),
+            observation,
+            action,
+            description=description,
+            labels=labels,
+            sizes=sizes,
+            breaking_change=breaking_change,
+            timeout=timeout,
         )
 
     def put_torch_skill(
         self,
         name: str,
-        module,
+        module: Any,
         observation: pb.ObservationSpec,
         action: pb.ActionSpec,
-        **manifest,
+        *,
+        description: str = "",
+        labels: Mapping[str, str] | None = None,
+        sizes: Sequence[int] = (),
+        breaking_change: bool = False,
+        timeout: Timeout = DEFAULT_TIMEOUT,
     ) -> pb.SkillVersion:
-        """Uploads a torch nn.Sequential of Linear layers and Tanh or ReLU. Needs torch."""
+        """Uploads a torch nn.Sequential of Linear layers and Tanh or ReLU (the other
+        arguments are `put_skill`'s). Needs torch."""
         return self.put_skill(
-            name, specs.torch_sequential_weights(module), observation, action, **manifest
+            name,
+            specs.torch_sequential_weights(module),
+            observation,
+            action,
+            description=description,
+            labels=labels,
+            sizes=sizes,
+            breaking_change=breaking_change,
+            timeout=timeout,
         )
 
-    @rpc("GetSkill")
-    def get_skill(self, name: str, version: int = 0, include_weights: bool = False):
+    @overload
+    def get_skill(
+        self,
+        name: str,
+        version: int = 0,
+        include_weights: Literal[False] = False,
+        *,
+        timeout: Timeout = DEFAULT_TIMEOUT,
+    ) -> pb.SkillVersion: ...
+
+    @overload
+    def get_skill(
+        self,
+        name: str,
+        version: int,
+        include_weights: Literal[True],
+        *,
+        timeout: Timeout = DEFAULT_TIMEOUT,
+    ) -> tuple[pb.SkillVersion, bytes]: ...
+
+    @overload
+    def get_skill(
+        self,
+        name: str,
+        version: int = 0,
+        *,
+        include_weights: Literal[True],
+        timeout: Timeout = DEFAULT_TIMEOUT,
+    ) -> tuple[pb.SkillVersion, bytes]: ...
+
+    @overload
+    def get_skill(
+        self,
+        name: str,
+        version: int = 0,
+        include_weights: bool = False,
+        *,
+        timeout: Timeout = DEFAULT_TIMEOUT,
+    ) -> pb.SkillVersion | tuple[pb.SkillVersion, bytes]: ...
+
+    def get_skill(
+        self,
+        name: str,
+        version: int = 0,
+        include_weights: bool = False,
+        *,
+        timeout: Timeout = DEFAULT_TIMEOUT,
+    ) -> pb.SkillVersion | tuple[pb.SkillVersion, bytes]:
         """The skill version (0: the latest non-deprecated); with `include_weights` a
         (SkillVersion, firl safetensors bytes) pair."""
-        r = self.skills.GetSkill(
-            pb.GetSkillRequest(name=name, version=version, include_weights=include_weights)
+        request = pb.GetSkillRequest(
+            name=name, version=count(version, "version"), include_weights=include_weights
         )
+        t = self._deadline(timeout)
+        with translated("GetSkill", t):
+            r = self.skills.GetSkill(request, timeout=t)
         return (r.skill, r.weights) if include_weights else r.skill
 
-    @rpc("ListSkills")
-    def list_skills(self, labels: Mapping[str, str] | None = None) -> list[pb.SkillVersion]:
-        """The latest version of every skill (all pages), optionally only those with all of
-        `labels`."""
-        out, token = [], ""
+    def list_skills(
+        self, labels: Mapping[str, str] | None = None, *, timeout: Timeout = DEFAULT_TIMEOUT
+    ) -> list[pb.SkillVersion]:
+        """The latest version of every skill (all pages, `timeout` each), optionally only
+        those with all of `labels`."""
+        out: list[pb.SkillVersion] = []
+        token = ""
+        t = self._deadline(timeout)
         while True:
-            r = self.skills.ListSkills(
-                pb.ListSkillsRequest(page_token=token, label_filter=dict(labels or {}))
-            )
+            request = pb.ListSkillsRequest(page_token=token, label_filter=dict(labels or {}))
+            with translated("ListSkills", t):
+                r = self.skills.ListSkills(request, timeout=t)
             out.extend(r.skills)
             token = r.next_page_token
             if not token:
                 return out
 
-    @rpc("ListSkillVersions")
-    def skill_versions(self, name: str) -> list[pb.SkillVersion]:
-        return list(self.skills.ListSkillVersions(pb.ListSkillVersionsRequest(name=name)).versions)
+    def skill_versions(
+        self, name: str, *, timeout: Timeout = DEFAULT_TIMEOUT
+    ) -> list[pb.SkillVersion]:
+        """Every version of skill `name`, oldest first."""
+        t = self._deadline(timeout)
+        with translated("ListSkillVersions", t):
+            r = self.skills.ListSkillVersions(pb.ListSkillVersionsRequest(name=name), timeout=t)
+        return list(r.versions)
 
-    @rpc("DeprecateSkillVersion")
-    def deprecate_skill(self, name: str, version: int) -> pb.SkillVersion:
-        return self.skills.DeprecateSkillVersion(
-            pb.DeprecateSkillVersionRequest(name=name, version=version)
-        )
+    def deprecate_skill(
+        self, name: str, version: int, *, timeout: Timeout = DEFAULT_TIMEOUT
+    ) -> pb.SkillVersion:
+        """Deprecates a version: `get_skill(name)` and new pools no longer follow it."""
+        request = pb.DeprecateSkillVersionRequest(name=name, version=count(version, "version"))
+        t = self._deadline(timeout)
+        with translated("DeprecateSkillVersion", t):
+            return self.skills.DeprecateSkillVersion(request, timeout=t)
 
     # ------------------------------------------------------------------ tasks
 
-    @rpc("CreateTask")
     def create_task(
         self,
         name: str,
-        pool: Iterable,
+        pool: Iterable[SkillRefLike],
         *,
-        observation="minimal",
-        fit: pb.FitConfig | Mapping | None = None,
+        observation: ObservationChoice = "minimal",
+        fit: FitChoice = None,
         auto_refit: bool = False,
         description: str = "",
-        rollout=None,
+        rollout: RolloutChoice = None,
         learn_from_corrections: bool = False,
+        timeout: Timeout = DEFAULT_TIMEOUT,
     ) -> pb.Task:
         """Creates a task over `pool` (skill names following their latest version, (name,
         version) pairs or SkillRefs). `observation` is what the controller reads: "minimal",
         "full", feature names, or a maximum number of automatic features. `fit` a FitConfig
-        or its fields as a dict (e.g. {"seed": 1, "max_epochs": 500}). `rollout` how new
-        controllers go live (see `rollout_policy`; default immediate). With
-        `learn_from_corrections`, fits also use the correction demonstrations ActStream
-        sessions keep after a person takes over (README "Corrections")."""
+        or its fields as a dict (e.g. {"seed": 1, "max_epochs": 500, "loss": "plain"}; see
+        `fit_config` for the names its enums take). `rollout` how new controllers go live
+        (see `rollout_policy`; default immediate). With `learn_from_corrections`, fits also
+        use the correction demonstrations ActStream sessions keep after a person takes over
+        (README "Corrections")."""
         spec = pb.TaskSpec(
             name=name,
             description=description,
-            pool=[_skill_ref(e) for e in pool],
+            pool=[_skill_ref(e, k) for k, e in enumerate(pool)],
             observation=_selection(observation),
-            fit=_fit_config(fit),
+            fit=fit_config(fit),
             auto_refit=auto_refit,
             rollout=rollout_policy(rollout),
             learn_from_corrections=bool(learn_from_corrections),
         )
-        return self.tasks.CreateTask(pb.CreateTaskRequest(spec=spec))
+        t = self._deadline(timeout)
+        with translated("CreateTask", t):
+            return self.tasks.CreateTask(pb.CreateTaskRequest(spec=spec), timeout=t)
 
-    @rpc("GetTask")
-    def get_task(self, name: str) -> pb.Task:
-        return self.tasks.GetTask(pb.GetTaskRequest(name=name))
+    def get_task(self, name: str, *, timeout: Timeout = DEFAULT_TIMEOUT) -> pb.Task:
+        """The task: its spec, live and candidate controller versions, rollout decisions."""
+        t = self._deadline(timeout)
+        with translated("GetTask", t):
+            return self.tasks.GetTask(pb.GetTaskRequest(name=name), timeout=t)
 
-    @rpc("ListTasks")
-    def list_tasks(self) -> list[pb.Task]:
-        out, token = [], ""
+    def list_tasks(self, *, timeout: Timeout = DEFAULT_TIMEOUT) -> list[pb.Task]:
+        """Every task (all pages, `timeout` each)."""
+        out: list[pb.Task] = []
+        token = ""
+        t = self._deadline(timeout)
         while True:
-            r = self.tasks.ListTasks(pb.ListTasksRequest(page_token=token))
+            with translated("ListTasks", t):
+                r = self.tasks.ListTasks(pb.ListTasksRequest(page_token=token), timeout=t)
             out.extend(r.tasks)
             token = r.next_page_token
             if not token:
                 return out
 
-    @rpc("UpdatePool")
-    def update_pool(self, task: str, pool: Iterable) -> pb.Task:
-        return self.tasks.UpdatePool(
-            pb.UpdatePoolRequest(task=task, pool=[_skill_ref(e) for e in pool])
+    def update_pool(
+        self, task: str, pool: Iterable[SkillRefLike], *, timeout: Timeout = DEFAULT_TIMEOUT
+    ) -> pb.Task:
+        """Replaces the task's pool (entries as `create_task` takes them)."""
+        request = pb.UpdatePoolRequest(
+            task=task, pool=[_skill_ref(e, k) for k, e in enumerate(pool)]
         )
+        t = self._deadline(timeout)
+        with translated("UpdatePool", t):
+            return self.tasks.UpdatePool(request, timeout=t)
 
-    @rpc("GetController")
-    def get_controller(self, task: str, version: int = 0) -> pb.Controller:
-        return self.tasks.GetController(pb.GetControllerRequest(task=task, version=version))
+    def get_controller(
+        self, task: str, version: int = 0, *, timeout: Timeout = DEFAULT_TIMEOUT
+    ) -> pb.Controller:
+        """A fitted controller of `task` (0: the live one), with its fit report."""
+        request = pb.GetControllerRequest(task=task, version=count(version, "version"))
+        t = self._deadline(timeout)
+        with translated("GetController", t):
+            return self.tasks.GetController(request, timeout=t)
 
-    @rpc("PromoteController")
-    def promote(self, task: str, version: int = 0) -> pb.Task:
+    def promote(
+        self, task: str, version: int = 0, *, timeout: Timeout = DEFAULT_TIMEOUT
+    ) -> pb.Task:
         """Makes `version` (0: the candidate) live."""
-        return self.tasks.PromoteController(
-            pb.PromoteControllerRequest(task=task, version=count(version, "version"))
-        )
+        request = pb.PromoteControllerRequest(task=task, version=count(version, "version"))
+        t = self._deadline(timeout)
+        with translated("PromoteController", t):
+            return self.tasks.PromoteController(request, timeout=t)
 
-    @rpc("RollbackController")
-    def rollback(self, task: str, to_version: int = 0) -> pb.Task:
+    def rollback(
+        self, task: str, to_version: int = 0, *, timeout: Timeout = DEFAULT_TIMEOUT
+    ) -> pb.Task:
         """Rejects the candidate; with none, makes `to_version` live again (the live one is
         rejected)."""
-        return self.tasks.RollbackController(
-            pb.RollbackControllerRequest(task=task, to_version=count(to_version, "to_version"))
+        request = pb.RollbackControllerRequest(
+            task=task, to_version=count(to_version, "to_version")
         )
+        t = self._deadline(timeout)
+        with translated("RollbackController", t):
+            return self.tasks.RollbackController(request, timeout=t)
 
-    @rpc("SetRollout")
-    def set_rollout(self, task: str, rollout) -> pb.Task:
+    def set_rollout(
+        self, task: str, rollout: RolloutChoice, *, timeout: Timeout = DEFAULT_TIMEOUT
+    ) -> pb.Task:
         """Replaces the task's rollout policy (see `rollout_policy`)."""
-        return self.tasks.SetRollout(
-            pb.SetRolloutRequest(task=task, rollout=rollout_policy(rollout))
-        )
+        request = pb.SetRolloutRequest(task=task, rollout=rollout_policy(rollout))
+        t = self._deadline(timeout)
+        with translated("SetRollout", t):
+            return self.tasks.SetRollout(request, timeout=t)
 
-    @rpc("GetTaskStats")
-    def task_stats(self, task: str) -> list[pb.VersionStats]:
+    def set_fit(self, task: str, fit: FitChoice, *, timeout: Timeout = DEFAULT_TIMEOUT) -> pb.Task:
+        """Replaces the task's fit settings (a dict as `fit_config` takes it, or a FitConfig;
+        unset fields take the server's defaults). The live controller stays; the next fit uses
+        them, and a task with auto_refit and demonstrations is refitted by the server."""
+        config = fit_config(fit)
+        request = pb.SetFitRequest(task=task, fit=config if config is not None else pb.FitConfig())
+        t = self._deadline(timeout)
+        with translated("SetFit", t):
+            return self.tasks.SetFit(request, timeout=t)
+
+    def task_stats(self, task: str, *, timeout: Timeout = DEFAULT_TIMEOUT) -> list[pb.VersionStats]:
         """Every controller version of `task`, oldest first: its role ("live", "candidate",
         "rejected", "retired") and how its episodes ended (`stats`)."""
-        return list(self.tasks.GetTaskStats(pb.GetTaskStatsRequest(task=task)).versions)
+        t = self._deadline(timeout)
+        with translated("GetTaskStats", t):
+            r = self.tasks.GetTaskStats(pb.GetTaskStatsRequest(task=task), timeout=t)
+        return list(r.versions)
 
     # ------------------------------------------------------------------ demonstrations
 
-    @rpc("UploadDemonstration")
     def upload_demonstration(
         self,
         task: str,
-        steps: Iterable,
+        steps: Iterable[StepLike],
         *,
         feature_names: Sequence[str] = (),
         description: str = "",
         grid_size: int = 0,
+        timeout: Timeout = DEFAULT_TIMEOUT,
     ) -> pb.Demonstration:
         """Uploads one demonstration of `task`: steps as firl.Step, dicts, or tuples
         (observation, action, reward[, minimal[, features]]), sent after a header in chunks.
@@ -355,7 +633,7 @@ class Client:
         side `grid_size` (0: 9)."""
         messages = [Step.of(s, k).message(k) for k, s in enumerate(steps)]
         if not messages:
-            raise ValueError("steps: a demonstration needs at least one step")
+            raise InvalidArgument("steps: a demonstration needs at least one step")
         per_step = max(1, messages[0].ByteSize())
         chunk = max(1, DEMO_CHUNK_BYTES // per_step)
         header = pb.DemoHeader(
@@ -365,49 +643,82 @@ class Client:
             grid_size=count(grid_size, "grid_size"),
         )
 
-        def requests():
+        def requests() -> Iterator[pb.UploadDemonstrationRequest]:
             yield pb.UploadDemonstrationRequest(header=header)
             for at in range(0, len(messages), chunk):
                 yield pb.UploadDemonstrationRequest(steps=messages[at : at + chunk])
 
-        return self.demos.UploadDemonstration(requests())
+        t = self._deadline(timeout)
+        with translated("UploadDemonstration", t):
+            return self.demos.UploadDemonstration(requests(), timeout=t)
 
-    @rpc("ListDemonstrations")
-    def list_demonstrations(self, task: str) -> list[pb.Demonstration]:
-        return list(
-            self.demos.ListDemonstrations(pb.ListDemonstrationsRequest(task=task)).demonstrations
-        )
+    def list_demonstrations(
+        self, task: str, *, timeout: Timeout = DEFAULT_TIMEOUT
+    ) -> list[pb.Demonstration]:
+        """The demonstrations of `task` (uploaded and corrections), oldest first."""
+        t = self._deadline(timeout)
+        with translated("ListDemonstrations", t):
+            r = self.demos.ListDemonstrations(pb.ListDemonstrationsRequest(task=task), timeout=t)
+        return list(r.demonstrations)
 
-    @rpc("DeleteDemonstration")
-    def delete_demonstration(self, task: str, demo_id: int) -> None:
-        self.demos.DeleteDemonstration(pb.DeleteDemonstrationRequest(task=task, id=demo_id))
+    def delete_demonstration(
+        self, task: str, demo_id: int, *, timeout: Timeout = DEFAULT_TIMEOUT
+    ) -> None:
+        """Deletes demonstration `demo_id` of `task`."""
+        request = pb.DeleteDemonstrationRequest(task=task, id=count(demo_id, "demo_id"))
+        t = self._deadline(timeout)
+        with translated("DeleteDemonstration", t):
+            self.demos.DeleteDemonstration(request, timeout=t)
 
     # ------------------------------------------------------------------ fits
 
-    @rpc("StartFit")
-    def start_fit(self, task: str, *, force: bool = False) -> pb.Job:
+    def start_fit(
+        self, task: str, *, force: bool = False, timeout: Timeout = DEFAULT_TIMEOUT
+    ) -> Job:
         """Queues a fit of `task`'s controller; returns the job at once. The fit's report
         (`job.report` once it ran, `Controller.report`) says how well the pool and the
         controller explain the demonstrations; a fit the task's quality gate refuses ends
         FAILED naming the worst stage and the nearest skill, and the live controller stays,
         unless `force` (then the report's `gate.forced` is set)."""
-        return self.fits.StartFit(pb.StartFitRequest(task=task, force=bool(force)))
+        t = self._deadline(timeout)
+        with translated("StartFit", t):
+            job = self.fits.StartFit(pb.StartFitRequest(task=task, force=bool(force)), timeout=t)
+        return Job.from_message(job)
 
-    @rpc("GetJob")
-    def get_job(self, job_id: str) -> pb.Job:
-        return self.fits.GetJob(pb.GetJobRequest(id=job_id))
+    def get_job(self, job_id: str, *, timeout: Timeout = DEFAULT_TIMEOUT) -> Job:
+        """The job's current state."""
+        t = self._deadline(timeout)
+        with translated("GetJob", t):
+            return Job.from_message(self.fits.GetJob(pb.GetJobRequest(id=job_id), timeout=t))
 
-    @rpc("ListJobs")
-    def list_jobs(self, task: str = "") -> list[pb.Job]:
-        return list(self.fits.ListJobs(pb.ListJobsRequest(task=task)).jobs)
+    def list_jobs(self, task: str = "", *, timeout: Timeout = DEFAULT_TIMEOUT) -> list[Job]:
+        """The fit jobs of `task` (empty: of every task)."""
+        t = self._deadline(timeout)
+        with translated("ListJobs", t):
+            r = self.fits.ListJobs(pb.ListJobsRequest(task=task), timeout=t)
+        return [Job.from_message(j) for j in r.jobs]
 
-    @rpc("CancelJob")
-    def cancel_job(self, job_id: str) -> pb.Job:
-        return self.fits.CancelJob(pb.CancelJobRequest(id=job_id))
+    def cancel_job(self, job_id: str, *, timeout: Timeout = DEFAULT_TIMEOUT) -> Job:
+        """Cancels a job: a queued one at once, a running one at its next epoch (the reply
+        waits up to 5 s for its final state); a finished one is returned unchanged."""
+        t = self._deadline(timeout)
+        with translated("CancelJob", t):
+            return Job.from_message(self.fits.CancelJob(pb.CancelJobRequest(id=job_id), timeout=t))
 
-    def watch(self, job_id: str, *, progress: bool = True, raise_on_failure: bool = True) -> pb.Job:
+    def watch(
+        self,
+        job_id: str,
+        *,
+        progress: bool = True,
+        raise_on_failure: bool = True,
+        timeout: float | None = None,
+    ) -> Job:
         """Follows a job (WatchJob) to its end, with a tqdm bar over epochs when `progress`;
-        returns the final job, raising FitFailed if it did not succeed (unless told not to)."""
+        returns the final job (its `state` a `firl.JobState`), raising FitFailed if it did not
+        succeed (unless told not to). `timeout` bounds the whole wait in seconds (None, the
+        default: as long as the fit takes; the client's default timeout does not apply):
+        past it DeadlineExceeded, and the job goes on (`cancel_job` stops it)."""
+        limit = check_timeout(timeout)
         job = self.get_job(job_id)
         bar = None
         if progress:
@@ -417,26 +728,37 @@ class Client:
             total = task.spec.fit.max_epochs if task.spec.HasField("fit") else 0
             bar = tqdm(total=total or 2000, desc=f"fit {job.task}", unit="epoch", leave=True)
         try:
-            updates = self.fits.WatchJob(pb.GetJobRequest(id=job_id))
-            for job in stream("WatchJob", updates):
+            updates = self.fits.WatchJob(pb.GetJobRequest(id=job_id), timeout=limit)
+            for update in stream("WatchJob", updates, limit):
+                job = Job.from_message(update)
                 if bar is not None:
                     bar.n = job.epoch
-                    bar.set_postfix(loss=f"{job.loss:.3g}", state=pb.JobState.Name(job.state)[10:])
+                    bar.set_postfix(loss=f"{job.loss:.3g}", state=str(job.state))
                     bar.refresh()
+        except DeadlineExceeded as e:
+            if limit is None:  # the server's own deadline, not this watch's
+                raise
+            raise DeadlineExceeded(
+                f"fit job {job_id} of task {job.task!r} did not end within {limit:g} s (last "
+                f"seen {job.state} at epoch {job.epoch}); it goes on: cancel_job({job_id!r}) "
+                "stops it",
+                "WatchJob",
+                limit,
+            ) from e
         finally:
             if bar is not None:
-                if job.state == pb.JOB_STATE_SUCCEEDED:
+                if job.state == JobState.SUCCEEDED:
                     bar.total = job.epoch  # a fit may converge before max_epochs
                     bar.n = job.epoch
                     bar.refresh()
                 bar.close()
-        if job.state not in FINISHED:
+        if not job.done:
             raise FirlError(
                 grpc.StatusCode.UNAVAILABLE,
-                f"the watch of job {job_id} ended in state {pb.JobState.Name(job.state)}",
+                f"the watch of job {job_id} ended in state {job.state}",
                 "WatchJob",
             )
-        if raise_on_failure and job.state != pb.JOB_STATE_SUCCEEDED:
+        if raise_on_failure and job.state != JobState.SUCCEEDED:
             raise FitFailed(job)
         return job
 
@@ -447,27 +769,31 @@ class Client:
         progress: bool = True,
         raise_on_failure: bool = True,
         force: bool = False,
-    ) -> pb.Job:
-        """Starts a fit of `task` and watches it to the end (see `watch`); the final job
-        carries the fit report (`job.report`)."""
+        timeout: float | None = None,
+    ) -> Job:
+        """Starts a fit of `task` and watches it to the end (see `watch`, whose `timeout` this
+        is; StartFit itself takes the client's default); the final job carries the fit report
+        (`job.report`) and prints its state by name (`job.state`, a `firl.JobState`)."""
         job = self.start_fit(task, force=force)
-        return self.watch(job.id, progress=progress, raise_on_failure=raise_on_failure)
+        return self.watch(
+            job.id, progress=progress, raise_on_failure=raise_on_failure, timeout=timeout
+        )
 
     # ------------------------------------------------------------------ acting
 
-    @rpc("Act")
     def act(
         self,
         task: str,
-        observation,
-        minimal=(),
-        features=(),
+        observation: Values,
+        minimal: Values = (),
+        features: Values = (),
         *,
         controller_version: int = 0,
         session_state: bytes = b"",
         grid_size: int = 0,
         executed_action: int | None = None,
         episode_id: str = "",
+        timeout: Timeout = DEFAULT_TIMEOUT,
     ) -> Decision:
         """One decision for a raw observation (what the pool's skills read). Act keeps
         nothing between calls: for pools whose skills read the door memory or unseen cells, a
@@ -486,9 +812,10 @@ class Client:
         )
         if executed_action is not None:
             request.executed_action = count(executed_action, "executed_action")
-        return Decision.from_message(self.acting.Act(request))
+        t = self._deadline(timeout)
+        with translated("Act", t):
+            return Decision.from_message(self.acting.Act(request, timeout=t))
 
-    @rpc("ReportEpisode")
     def report_episode(
         self,
         task: str,
@@ -498,54 +825,65 @@ class Client:
         success: bool,
         total_return: float,
         steps: int,
+        timeout: Timeout = DEFAULT_TIMEOUT,
     ) -> pb.ReportEpisodeResponse:
         """Counts how an episode ended for the controller version that acted in it (its
         decisions' `controller_version`). A retry with the same `episode_id` is not counted
         again (`recorded` False); `stats` are the version's outcomes after the report."""
-        return self.acting.ReportEpisode(
-            pb.ReportEpisodeRequest(
-                task=task,
-                controller_version=count(controller_version, "controller_version"),
-                episode=pb.EpisodeEnd(
-                    episode_id=episode_id,
-                    success=bool(success),
-                    total_return=float(total_return),
-                    steps=count(steps, "steps"),
-                ),
-            )
+        request = pb.ReportEpisodeRequest(
+            task=task,
+            controller_version=count(controller_version, "controller_version"),
+            episode=pb.EpisodeEnd(
+                episode_id=episode_id,
+                success=bool(success),
+                total_return=float(total_return),
+                steps=count(steps, "steps"),
+            ),
         )
+        t = self._deadline(timeout)
+        with translated("ReportEpisode", t):
+            return self.acting.ReportEpisode(request, timeout=t)
 
-    @rpc("ActBatch")
     def act_batch(
         self,
         task: str,
-        observations: Sequence,
-        minimal: Sequence = (),
+        observations: Sequence[Values],
+        minimal: Sequence[Values] = (),
         *,
         controller_version: int = 0,
+        timeout: Timeout = DEFAULT_TIMEOUT,
     ) -> list[Decision]:
         """Decisions for many observations at once; `minimal[k]` goes with `observations[k]`."""
-        if minimal and len(minimal) != len(observations):
-            raise ValueError(
+        if len(minimal) and len(minimal) != len(observations):
+            raise InvalidArgument(
                 f"minimal: {len(minimal)} minimal observations for {len(observations)} observations"
             )
         messages = [
-            observation_message(o, minimal[k] if minimal else ())
+            observation_message(o, minimal[k] if len(minimal) else ())
             for k, o in enumerate(observations)
         ]
-        r = self.acting.ActBatch(
-            pb.ActBatchRequest(
-                task=task, controller_version=controller_version, observations=messages
-            )
+        request = pb.ActBatchRequest(
+            task=task,
+            controller_version=count(controller_version, "controller_version"),
+            observations=messages,
         )
+        t = self._deadline(timeout)
+        with translated("ActBatch", t):
+            r = self.acting.ActBatch(request, timeout=t)
         return [Decision.from_message(a) for a in r.actions]
 
-    def session(self, task: str) -> ActSession:
+    def session(self, task: str, *, timeout: float | None = None) -> ActSession:
         """An ActStream session on `task`: one decision per step, episodes marked by
-        `episode_start` (the server switches controller only there). Close it when done."""
-        return ActSession(self.acting, task)
+        `episode_start` (the server switches controller only there). Close it when done (or
+        use it in a `with` block). `timeout` bounds the whole stream (None, the default: no
+        deadline; the client's default timeout does not apply)."""
+        self._check_open()
+        return ActSession(self.acting, task, timeout=check_timeout(timeout))
 
-    def unary_session(self, task: str, controller_version: int = 0) -> UnarySession:
+    def unary_session(
+        self, task: str, controller_version: int = 0, *, timeout: Timeout = DEFAULT_TIMEOUT
+    ) -> UnarySession:
         """Episodes on `task` over unary Act calls chaining `session_state`, with the same
-        `step()` as `session()`: for callers that cannot hold a stream open."""
-        return UnarySession(self, task, controller_version)
+        `step()` as `session()`: for callers that cannot hold a stream open. `timeout` is
+        each call's (default: the client's)."""
+        return UnarySession(self, task, controller_version, timeout=timeout)

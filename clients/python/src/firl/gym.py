@@ -10,33 +10,50 @@ minimal observation s^m from a function you give, and optionally named features.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from types import TracebackType
+from typing import TYPE_CHECKING, Any, TypeAlias
 
+import gymnasium
 import numpy as np
+import numpy.typing as npt
 
-from .acting import new_episode_id
-from .records import Decision
+from .acting import ActSession, UnarySession, new_episode_id
+from .errors import FailedPrecondition, InvalidArgument, InvalidArgumentType
+from .records import Decision, Values
 
-# (env, obs, info) -> values; env is the environment as given (use env.unwrapped for its state).
-ObservationFn = Callable[[object, object, dict], Sequence[float]]
+if TYPE_CHECKING:
+    from .client import Client
+
+# Any gymnasium environment (wrapped or not).
+Env: TypeAlias = gymnasium.Env[Any, Any]
+# (env, obs, info) -> values; env is the environment as given (use env.unwrapped for its
+# state), info the dict its reset or step returned.
+ObservationFn: TypeAlias = Callable[[Any, Any, dict[str, Any]], Values]
+# takeover(env, obs, info, decision) -> the action to execute instead, or None.
+TakeoverFn: TypeAlias = Callable[[Any, Any, dict[str, Any], Decision], Any]
 
 
-def flat_observation(env, obs, info=None) -> np.ndarray:
+def flat_observation(
+    env: Any, obs: Any, info: dict[str, Any] | None = None
+) -> npt.NDArray[np.float32]:
     """A Box observation flattened in C order."""
     if isinstance(obs, dict):
-        raise TypeError(
+        raise InvalidArgumentType(
             f"observation: the environment gives a Dict observation (keys {sorted(obs)}); "
             "pass encode= to say which values the skills read"
         )
     return np.asarray(obs, dtype=np.float32).reshape(-1)
 
 
-def minigrid_image(env, obs, info=None) -> np.ndarray:
+def minigrid_image(env: Any, obs: Any, info: dict[str, Any] | None = None) -> npt.NDArray[Any]:
     """MiniGrid's obs["image"] flattened in C order (147 values)."""
     img = np.asarray(obs["image"] if isinstance(obs, dict) else obs)
     if img.size != 147:
-        raise ValueError(f"observation: a MiniGrid image has 147 values, got shape {img.shape}")
+        raise InvalidArgument(
+            f"observation: a MiniGrid image has 147 values, got shape {img.shape}"
+        )
     return img.reshape(-1)
 
 
@@ -46,17 +63,17 @@ def encoder_for(kind: str) -> ObservationFn:
         return minigrid_image
     if kind in ("", "box"):
         return flat_observation
-    raise ValueError(f"kind: no default encoding for observation kind {kind!r}; pass encode=")
+    raise InvalidArgument(f"kind: no default encoding for observation kind {kind!r}; pass encode=")
 
 
-def default_encoder(env, obs, info=None):
+def default_encoder(env: Any, obs: Any, info: dict[str, Any] | None = None) -> npt.NDArray[Any]:
     """Without a pool to ask: MiniGrid's image for dict observations with one, else flat."""
     if isinstance(obs, dict) and "image" in obs:
         return minigrid_image(env, obs, info)
     return flat_observation(env, obs, info)
 
 
-def grid_size_of(env) -> int:
+def grid_size_of(env: Any) -> int:
     """The grid side a server session needs for the unseen-cell counts: for environments with
     an integer `width` (Minigrid's, walls included) that width, or the larger side of a
     non-square grid (the server's record assumes a square room); else 0 (the server's 9)."""
@@ -70,7 +87,7 @@ def grid_size_of(env) -> int:
     return int(max(width, height))
 
 
-def _reset_encoder(encode) -> None:
+def _reset_encoder(encode: object) -> None:
     reset = getattr(encode, "reset", None)
     if callable(reset):
         reset()
@@ -78,14 +95,17 @@ def _reset_encoder(encode) -> None:
 
 @dataclass
 class EpisodeResult:
+    """How one episode played by `Agent.run_episode` (or `play`) went: its reset seed, steps,
+    return, how it ended, the last `info`, and the skill that chose each step's action."""
+
     seed: int | None
     steps: int = 0
     total_reward: float = 0.0
     terminated: bool = False
     truncated: bool = False
-    info: dict = field(default_factory=dict)
+    info: dict[str, Any] = field(default_factory=dict)
     # The skill that chose each step's action.
-    skills: list[str] = field(default_factory=list)
+    skills: list[str] = field(default_factory=list, repr=False)
 
     @property
     def success(self) -> bool:
@@ -116,7 +136,7 @@ class Agent:
 
     def __init__(
         self,
-        client,
+        client: Client,
         task: str,
         *,
         minimal: ObservationFn | None = None,
@@ -125,7 +145,7 @@ class Agent:
         grid_size: int | None = None,
         unary: bool = False,
         report: bool = True,
-    ):
+    ) -> None:
         self.client = client
         self.task = task
         self._minimal = minimal
@@ -134,7 +154,7 @@ class Agent:
         self._grid_size = grid_size
         self._unary = unary
         self.report = report
-        self._session = None
+        self._session: ActSession | UnarySession | None = None
         self._episode_start = True
         self._executed: int | None = None
         self._acted = False
@@ -142,11 +162,15 @@ class Agent:
         self.episode_id = new_episode_id()
         self.last: Decision | None = None
 
+    def __repr__(self) -> str:
+        over = "Act" if self._unary else "ActStream"
+        return f"<Agent task={self.task!r} over {over}, episode_id={self.episode_id!r}>"
+
     def _encoder(self) -> ObservationFn:
         if self._encode is None:
             pool = self.client.get_task(self.task).spec.pool
             if not pool:
-                raise ValueError(f"task {self.task!r} has an empty pool")
+                raise InvalidArgument(f"task {self.task!r} has an empty pool")
             skill = self.client.get_skill(pool[0].name, pool[0].version)
             self._encode = encoder_for(skill.observation.kind)
         return self._encode
@@ -161,14 +185,16 @@ class Agent:
         if self._encode is not None:
             _reset_encoder(self._encode)
 
-    def override(self, action) -> None:
+    def override(self, action: int) -> None:
         """The environment was stepped with `action` (a discrete index) instead of what the
         last act() returned: the next act() tells the server, whose session rebuilds the
         agent's pose from the actions executed."""
         if self.last is None or self._episode_start:
-            raise RuntimeError("override: no act() in this episode to override")
+            raise FailedPrecondition("override: no act() in this episode to override")
         if isinstance(action, bool) or not isinstance(action, (int, np.integer)):
-            raise TypeError(f"action: override takes a discrete action index, got {action!r}")
+            raise InvalidArgumentType(
+                f"action: override takes a discrete action index, got {action!r}"
+            )
         self._executed = None if int(action) == self.last.action else int(action)
 
     def rewarded(self, reward: float) -> None:
@@ -176,18 +202,22 @@ class Agent:
         correction demonstration after a takeover); `run_episode` calls it."""
         self._reward = float(reward)
 
-    def act(self, env, obs, info=None):
+    def act(
+        self, env: Any, obs: Any, info: dict[str, Any] | None = None
+    ) -> int | npt.NDArray[np.float32]:
         """The action for `obs`, ready for env.step (an index or a float32 array);
         `self.last` holds the whole decision (skill, weights, controller version)."""
         info = info or {}
         encode = self._encoder()
-        if self._session is None:
+        session = self._session
+        if session is None:
             if self._unary:
-                self._session = self.client.unary_session(self.task)
+                session = self.client.unary_session(self.task)
             else:
-                self._session = self.client.session(self.task)
+                session = self.client.session(self.task)
+            self._session = session
         grid_size = self._grid_size if self._grid_size is not None else grid_size_of(env)
-        decision = self._session.step(
+        decision = session.step(
             encode(env, obs, info),
             self._minimal(env, obs, info) if self._minimal else (),
             self._features(env, obs, info) if self._features else (),
@@ -206,10 +236,10 @@ class Agent:
 
     def run_episode(
         self,
-        env,
+        env: Env,
         seed: int | None = None,
         max_steps: int | None = None,
-        takeover: Callable[[object, object, dict, Decision], object] | None = None,
+        takeover: TakeoverFn | None = None,
     ) -> EpisodeResult:
         """One episode from env.reset(seed=seed) to its end (or `max_steps`). `takeover(env,
         obs, info, decision)` may return another action to execute instead (None: the
@@ -218,18 +248,21 @@ class Agent:
         self.reset()
         result = EpisodeResult(seed=seed, info=dict(info))
         while max_steps is None or result.steps < max_steps:
-            action = self.act(env, obs, info)
-            result.skills.append(self.last.skill)
+            action: Any = self.act(env, obs, info)
+            decision = self.last
+            assert decision is not None  # act() sets it
+            result.skills.append(decision.skill)
             if takeover is not None:
-                taken = takeover(env, obs, info, self.last)
+                taken = takeover(env, obs, info, decision)
                 if taken is not None:
                     self.override(taken)
                     action = taken
             obs, reward, terminated, truncated, info = env.step(action)
-            self.rewarded(reward)
+            self.rewarded(float(reward))
             result.steps += 1
             result.total_reward += float(reward)
-            result.terminated, result.truncated, result.info = terminated, truncated, dict(info)
+            result.terminated, result.truncated = bool(terminated), bool(truncated)
+            result.info = dict(info)
             if terminated or truncated:
                 break
         if self.report:
@@ -254,6 +287,7 @@ class Agent:
         return recorded
 
     def close(self) -> None:
+        """Closes the agent's session (its ActStream); the next act() opens another."""
         if self._session is not None:
             self._session.close()
             self._session = None
@@ -261,12 +295,17 @@ class Agent:
     def __enter__(self) -> Agent:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        traceback: TracebackType | None,
+    ) -> None:
         self.close()
 
 
 def play(
-    env,
+    env: Env,
     agent: Agent,
     seeds: Iterable[int],
     *,
@@ -277,7 +316,7 @@ def play(
     server unless the agent was made with `report=False`; with `progress` a tqdm bar showing
     the success rate so far."""
     seeds = list(seeds)
-    results = []
+    results: list[EpisodeResult] = []
     bar = None
     if progress:
         from tqdm.auto import tqdm

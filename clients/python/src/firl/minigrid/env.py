@@ -15,12 +15,15 @@ draws for a seed, only the same distribution.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any, SupportsFloat
 
 from minigrid.core.actions import Actions
 from minigrid.core.grid import Grid
 from minigrid.core.mission import MissionSpace
 from minigrid.core.world_object import Door
 from minigrid.minigrid_env import MiniGridEnv
+
+from ..errors import InvalidArgument
 
 COLORS = ("red", "green", "blue", "purple", "yellow", "grey")
 MAX_DOORS = len(COLORS)
@@ -58,25 +61,25 @@ class OpenDoorsEnv(MiniGridEnv):
         size: int = 9,
         distractors: int = 0,
         see_through_walls: bool = False,
-        **kwargs,
-    ):
+        **kwargs: Any,
+    ) -> None:
         order = tuple(order)
         if not order:
-            raise ValueError("order: the task must name at least one door")
+            raise InvalidArgument("order: the task must name at least one door")
         for k, colour in enumerate(order):
             if colour not in COLORS:
-                raise ValueError(f"order[{k}]: {colour!r} is not one of {', '.join(COLORS)}")
+                raise InvalidArgument(f"order[{k}]: {colour!r} is not one of {', '.join(COLORS)}")
             if colour in order[:k]:
-                raise ValueError(f"order[{k}]: {colour} is listed twice")
+                raise InvalidArgument(f"order[{k}]: {colour} is listed twice")
         if not 5 <= size <= 32:
-            raise ValueError(f"size: must be 5..=32, got {size}")
+            raise InvalidArgument(f"size: must be 5..=32, got {size}")
         if distractors < 0 or len(order) + distractors > MAX_DOORS:
-            raise ValueError(
+            raise InvalidArgument(
                 f"distractors: {len(order)} targets + {distractors} distractors; at most "
                 f"{MAX_DOORS} doors (one per colour)"
             )
         if len(order) + distractors + 1 > (size - 2) ** 2:
-            raise ValueError(
+            raise InvalidArgument(
                 f"size: {len(order) + distractors} doors and the agent do not fit {size}x{size}"
             )
         self.order = order
@@ -93,7 +96,17 @@ class OpenDoorsEnv(MiniGridEnv):
             **kwargs,
         )
 
-    def _gen_grid(self, width, height):
+    def __repr__(self) -> str:
+        return (
+            f"OpenDoorsEnv(order={self.order}, size={self.width}, distractors={self.distractors})"
+        )
+
+    def _door(self, x: int, y: int) -> Door:
+        door = self.grid.get(x, y)
+        assert isinstance(door, Door), f"no door at ({x}, {y})"
+        return door
+
+    def _gen_grid(self, width: int, height: int) -> None:
         self.grid = Grid(width, height)
         self.grid.wall_rect(0, 0, width, height)
         others = [c for c in COLORS if c not in self.order]
@@ -101,7 +114,7 @@ class OpenDoorsEnv(MiniGridEnv):
         inner = width - 2
         cells = iter(self.np_random.permutation(inner * inner).tolist())
 
-        def free_cell():
+        def free_cell() -> tuple[int, int]:
             k = next(cells)
             return 1 + k % inner, 1 + k // inner
 
@@ -116,17 +129,19 @@ class OpenDoorsEnv(MiniGridEnv):
         self.agent_dir = int(self.np_random.integers(0, 4))
         self.progress = 0
 
-    def reset(self, *, seed=None, options=None):
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
         obs, _ = super().reset(seed=seed, options=options)
         return obs, self._info(False)
 
-    def step(self, action):
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         fx, fy = (int(v) for v in self.front_pos)
         front = self.grid.get(fx, fy) if 0 <= fx < self.width and 0 <= fy < self.height else None
-        closed_door = isinstance(front, Door) and not front.is_open
+        closed_door = front if isinstance(front, Door) and not front.is_open else None
         obs, _, _, _, _ = super().step(action)
         reward, terminated = 0.0, False
-        if closed_door and action == Actions.toggle and front.is_open:
+        if closed_door is not None and action == Actions.toggle and closed_door.is_open:
             k = self.targets.index((fx, fy)) if (fx, fy) in self.targets else None
             if k == self.progress:
                 reward = 1.0
@@ -139,14 +154,14 @@ class OpenDoorsEnv(MiniGridEnv):
         return obs, reward, terminated, truncated, self._info(success)
 
     def _targets_open(self) -> bool:
-        return all(self.grid.get(x, y).is_open for x, y in self.targets)
+        return all(self._door(x, y).is_open for x, y in self.targets)
 
-    def _info(self, success: bool) -> dict:
+    def _info(self, success: bool) -> dict[str, Any]:
         return {"success": success, "progress": self.progress}
 
     def minimal_obs(self) -> list[float]:
         """s^m: the open flags of the target doors, in task order (as firl's episodes give)."""
-        return [float(self.grid.get(x, y).is_open) for x, y in self.targets]
+        return [float(self._door(x, y).is_open) for x, y in self.targets]
 
     def features(self) -> list[float]:
         """The named features of FEATURE_NAMES, as firl's episodes give them."""
@@ -160,7 +175,7 @@ class OpenDoorsEnv(MiniGridEnv):
         f[10] = self.step_count / self.max_steps
         return f
 
-    def layout(self) -> dict:
+    def layout(self) -> dict[str, Any]:
         """The world as a firl layout (README "Layouts"), e.g. for `firl env replay`: call it
         right after reset (a layout has no record of doors already opened in order)."""
         doors, objects = [], []

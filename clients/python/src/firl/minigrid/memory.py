@@ -13,9 +13,14 @@ unseen counts are a mean over the places the room may still lie).
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
+import numpy.typing as npt
 
 from ..gym import minigrid_image
+
+Cell = tuple[int, int]
 
 IMAGE_LEN = 147
 DOOR = 4
@@ -26,24 +31,26 @@ DIR_TO_VEC = ((1, 0), (0, 1), (-1, 0), (0, -1))
 image = minigrid_image
 
 
-def minimal(env, obs=None, info=None) -> list[float]:
+def minimal(env: Any, obs: Any = None, info: dict[str, Any] | None = None) -> list[float]:
     """s^m of an OpenDoorsEnv: its target doors' open flags in task order."""
-    return env.unwrapped.minimal_obs()
+    flags: list[float] = env.unwrapped.minimal_obs()
+    return flags
 
 
-def _pose(env):
+def _pose(env: Any) -> tuple[Cell, int, int]:
     e = env.unwrapped
     return (int(e.agent_pos[0]), int(e.agent_pos[1])), int(e.agent_dir), int(e.width)
 
 
-def _world(pos, d, i, j):
+def _world(pos: Cell, d: int, i: int, j: int) -> Cell:
     """The grid cell shown at view cell (i, j) of an agent at `pos` facing `d`."""
     f, r = DIR_TO_VEC[d], DIR_TO_VEC[(d + 1) % 4]
     ahead, right = 6 - j, i - 3
     return pos[0] + ahead * f[0] + right * r[0], pos[1] + ahead * f[1] + right * r[1]
 
 
-def _egocentric(pos, d, x, y):
+def _egocentric(pos: Cell, d: int, x: int, y: int) -> tuple[int, int]:
+    """(ahead, right) of cell (x, y) from an agent at `pos` facing `d`."""
     f, r = DIR_TO_VEC[d], DIR_TO_VEC[(d + 1) % 4]
     dx, dy = x - pos[0], y - pos[1]
     return dx * f[0] + dy * f[1], dx * r[0] + dy * r[1]
@@ -53,11 +60,16 @@ class MemoryRecord:
     """The agent's record of one episode: the doors it has seen and the cells it has seen.
     Call `observe` after the reset and after every step, in order."""
 
-    def __init__(self):
-        self.doors: dict[int, tuple[tuple[int, int], bool]] = {}
-        self.seen: set[tuple[int, int]] = set()
+    def __init__(self) -> None:
+        self.doors: dict[int, tuple[Cell, bool]] = {}
+        self.seen: set[Cell] = set()
 
-    def observe(self, img, pos, d, size) -> None:
+    def __repr__(self) -> str:
+        return f"<MemoryRecord {len(self.doors)} doors known, {len(self.seen)} cells seen>"
+
+    def observe(self, img: npt.ArrayLike, pos: Cell, d: int, size: int) -> None:
+        """Adds what the image `img`, seen from `pos` facing `d` in a grid of side `size`,
+        shows."""
         img = np.asarray(img).reshape(7, 7, 3)
         for i in range(7):
             for j in range(7):
@@ -70,7 +82,7 @@ class MemoryRecord:
                 if obj == DOOR and (i, j) != (3, 6):  # not the agent's own cell
                     self.doors[colour] = ((x, y), state == 0)
 
-    def door_memory(self, pos, d) -> list[int]:
+    def door_memory(self, pos: Cell, d: int) -> list[int]:
         """24 raw values: per colour (red, green, blue, purple, yellow, grey) known, open,
         ahead, right; all 0 for a colour not seen."""
         out = []
@@ -82,7 +94,7 @@ class MemoryRecord:
             out += [1, int(is_open), *_egocentric(pos, d, x, y)]
         return out
 
-    def unseen_cells(self, pos, d, size) -> list[int]:
+    def unseen_cells(self, pos: Cell, d: int, size: int) -> list[int]:
         """4 raw counts of never-seen interior cells: ahead, right, behind, left."""
         out = [0, 0, 0, 0]
         for y in range(1, size - 1):
@@ -103,14 +115,18 @@ class MinigridObservation:
     counts (175 values). Stateful with `memory`: `reset()` starts a new episode's record, and
     it must see every observation of the episode in order."""
 
-    def __init__(self, memory: bool = False):
+    def __init__(self, memory: bool = False) -> None:
         self.memory = memory
         self.record = MemoryRecord()
 
+    def __repr__(self) -> str:
+        return f"MinigridObservation(memory={self.memory})"
+
     def reset(self) -> None:
+        """Starts a new episode's record."""
         self.record = MemoryRecord()
 
-    def __call__(self, env, obs, info=None) -> np.ndarray:
+    def __call__(self, env: Any, obs: Any, info: dict[str, Any] | None = None) -> npt.NDArray[Any]:
         img = image(env, obs)
         if not self.memory:
             return img

@@ -6,16 +6,22 @@ completes the episode without ever opening a door out of order."""
 from __future__ import annotations
 
 from collections import deque
+from typing import Any
 
 from minigrid.core.actions import Actions
 from minigrid.core.world_object import Door
+
+from ..errors import FailedPrecondition
+
+# (x, y, heading, open doors as a bit mask, targets opened in order)
+State = tuple[int, int, int, int, int]
 
 DIR_TO_VEC = ((1, 0), (0, 1), (-1, 0), (0, -1))
 # Tie-breaking order as firl's instructor: pickup, drop and done never help.
 PLAN_ACTIONS = (Actions.left, Actions.right, Actions.forward, Actions.toggle)
 
 
-def plan(env) -> list[int] | None:
+def plan(env: Any) -> list[int] | None:
     """The shortest action list completing `env`'s OpenDoors episode from its current state
     (an OpenDoorsEnv, wrapped or not), or None when none exists. The step limit is not
     applied; compare the length with `env.unwrapped.steps_remaining`."""
@@ -30,19 +36,25 @@ def plan(env) -> list[int] | None:
     targets = [index_of[p] for p in e.targets]
     all_targets = sum(1 << d for d in targets)
     open_mask = sum(1 << k for k, (_, door) in enumerate(doors) if door.is_open)
-    start = (int(e.agent_pos[0]), int(e.agent_pos[1]), int(e.agent_dir), open_mask, e.progress)
+    start: State = (
+        int(e.agent_pos[0]),
+        int(e.agent_pos[1]),
+        int(e.agent_dir),
+        open_mask,
+        int(e.progress),
+    )
 
-    def is_goal(state) -> bool:
+    def is_goal(state: State) -> bool:
         return state[4] == len(targets) and state[3] & all_targets == all_targets
 
-    def walkable(x, y, mask) -> bool:
+    def walkable(x: int, y: int, mask: int) -> bool:
         if (x, y) in index_of:
             return bool(mask >> index_of[(x, y)] & 1)
         return e.grid.get(x, y) is None
 
     if is_goal(start):
         return []
-    parent = {start: None}
+    parent: dict[State, tuple[State, int] | None] = {start: None}
     queue = deque([start])
     while queue:
         s = queue.popleft()
@@ -77,9 +89,11 @@ def plan(env) -> list[int] | None:
             parent[n] = (s, int(action))
             if is_goal(n):
                 path = []
-                while parent[n] is not None:
-                    n, a = parent[n]
+                step = parent[n]
+                while step is not None:
+                    n, a = step
                     path.append(a)
+                    step = parent[n]
                 return path[::-1]
             queue.append(n)
     return None
@@ -90,14 +104,17 @@ class Demonstrator:
     from the current state at every step (so it also takes over a half-played episode).
     Raises RuntimeError in an episode it cannot complete."""
 
-    def __call__(self, env, obs=None, info=None) -> int:
+    def __repr__(self) -> str:
+        return "Demonstrator()"
+
+    def __call__(self, env: Any, obs: Any = None, info: dict[str, Any] | None = None) -> int:
         actions = plan(env)
         if not actions:
-            raise RuntimeError("the OpenDoors episode cannot be completed from this state")
+            raise FailedPrecondition("the OpenDoors episode cannot be completed from this state")
         return actions[0]
 
 
-def solvable(env) -> bool:
+def solvable(env: Any) -> bool:
     """Whether the current episode can be completed within its remaining steps."""
     actions = plan(env)
     return actions is not None and len(actions) <= env.unwrapped.steps_remaining
