@@ -598,6 +598,8 @@ where
                         body,
                         guard,
                         _held: held,
+                        produced: 0,
+                        ended: false,
                     })
                 }),
             })
@@ -611,6 +613,32 @@ struct Guarded {
     body: Body,
     guard: Option<StreamGuard>,
     _held: Option<HeldBytes>,
+    /// Reply bytes this body handed hyper, and whether it reached its end (trailers).
+    produced: u64,
+    ended: bool,
+}
+
+impl Drop for Guarded {
+    /// A body dropped before its end belongs to a stream that was reset (a client's deadline
+    /// or cancel): h2 discards what it still held of it, which the socket will never take,
+    /// so it stops counting against the connection's send buffer. What the socket did take
+    /// of it is unknown; `buffered` stays at least 0, and the send budget and the stall
+    /// timeout still bound what a connection holds.
+    fn drop(&mut self) {
+        let Some(guard) = &self.guard else { return };
+        if self.ended || self.produced == 0 {
+            return;
+        }
+        let state = &guard.0;
+        let written = state.written.load(Ordering::SeqCst);
+        let forgive = self.produced;
+        let _ = state
+            .produced
+            .fetch_update(Ordering::SeqCst, Ordering::SeqCst, |p| {
+                Some(p.saturating_sub(forgive).max(written))
+            });
+        state.wrote(0);
+    }
 }
 
 impl http_body::Body for Guarded {
@@ -641,8 +669,15 @@ impl http_body::Body for Guarded {
             if let Some(n) = data {
                 guard.0.produced.fetch_add(n, Ordering::SeqCst);
             }
+            let end = match &polled {
+                Poll::Ready(Some(Ok(f))) => f.is_trailers(),
+                Poll::Ready(_) => true,
+                Poll::Pending => false,
+            };
             // hyper polls again once the frame handed over is on its way to the reader.
             guard.waiting(data.is_some());
+            self.produced += data.unwrap_or(0);
+            self.ended |= end;
         }
         polled
     }

@@ -111,7 +111,11 @@ pub async fn start_with_shutdown(
         let dir = cfg.data_dir.clone();
         tokio::task::spawn_blocking(move || Store::open(&dir)).await??
     };
-    let lib = Arc::new(Library::new(store, cfg.limits.clone()));
+    let limits = crate::service::library::Limits {
+        max_reply_bytes: cfg.max_message_bytes as u64,
+        ..cfg.limits.clone()
+    };
+    let lib = Arc::new(Library::new(store, limits));
     if cfg.seed_builtin_skills {
         let seeded = builtin::seed(&lib, cfg.builtin_pool)
             .await

@@ -28,6 +28,10 @@ pub struct Limits {
     /// A fit still running after this many seconds ends FAILED, so one fit cannot hold a fit
     /// worker for ever (0: no limit).
     pub max_fit_seconds: u64,
+    /// The largest reply the server sends (`max_message_bytes`, set by the server, not by
+    /// `[limits]`): a skill whose GetSkill reply would not fit is refused at upload.
+    #[serde(skip)]
+    pub max_reply_bytes: u64,
 }
 
 impl Default for Limits {
@@ -38,6 +42,7 @@ impl Default for Limits {
             max_pool_size: 64,
             max_batch: 4096,
             max_fit_memory_bytes: 1 << 30,
+            max_reply_bytes: 16 * 1024 * 1024,
             max_fit_seconds: 600,
         }
     }

@@ -54,12 +54,28 @@ fn breaking_difference(
     (!diffs.is_empty()).then(|| diffs.join("; "))
 }
 
+/// An upper bound of the GetSkill reply (with weights) for a new version: the weights as
+/// stored, its text and its float lists at protobuf's widest encodings, and 1 KiB for the
+/// rest (name, digest, tags, timestamps).
+fn reply_bytes(new: &NewSkill, weights: usize) -> u64 {
+    let labels: usize = new.labels.iter().map(|(k, v)| k.len() + v.len() + 12).sum();
+    let floats = new.observation.scale.len()
+        + new.observation.offset.len()
+        + match &new.action {
+            crate::policy::ActionSpec::Continuous { low, high, .. } => low.len() + high.len(),
+            crate::policy::ActionSpec::Discrete { .. } => 0,
+        };
+    let ints = new.observation.shape.len() + new.network.sizes.len();
+    (weights + new.description.len() + labels + 4 * floats + 10 * ints + 1024) as u64 + 16
+}
+
 impl Library {
     /// Stores a new immutable version; returns it (durable when this returns).
     pub async fn put_skill(&self, new: NewSkill) -> ServiceResult<SkillVersionRecord> {
         super::names::check_name("manifest.name", &new.name)?;
         super::text::check_description("manifest.description", &new.description)?;
         super::text::check_labels("manifest.labels", &new.labels)?;
+        let reply_beside_weights = reply_bytes(&new, 0);
         let meta = SkillMeta {
             format: crate::policy::skill::SKILL_FORMAT.into(),
             version: crate::policy::skill::SKILL_VERSION,
@@ -85,6 +101,14 @@ impl Library {
                 "weights: {} bytes exceed the limit of {}",
                 bytes.len(),
                 self.limits.max_weights_bytes
+            )));
+        }
+        let reply = reply_beside_weights + bytes.len() as u64;
+        if reply > self.limits.max_reply_bytes {
+            return Err(ServiceError::ResourceExhausted(format!(
+                "weights: the skill's GetSkill reply would be about {reply} bytes ({} of weights as stored), above the server's max_message_bytes of {}; upload a smaller network, or raise max_message_bytes",
+                bytes.len(),
+                self.limits.max_reply_bytes
             )));
         }
         let digest = self.store.blobs.put(&bytes)?;

@@ -212,3 +212,112 @@ async fn a_good_client_is_served_while_every_abuse_runs_at_once() {
     let (clean, report) = super::trust::verify(dir.path());
     assert!(clean, "{report}");
 }
+
+/// A box skill of about 8.4 MB (4-2048-1024-2), for replies that take a while to read.
+fn big_skill(name: &str) -> (pb::SkillManifest, Vec<u8>) {
+    let (mut manifest, _) = super::trust::tiny_skill(name, 1);
+    let zeros = |n: usize| vec![0.01f32; n];
+    let (w0, b0, w1, b1, w2, b2) = (
+        zeros(2048 * 4),
+        zeros(2048),
+        zeros(1024 * 2048),
+        zeros(1024),
+        zeros(2 * 1024),
+        zeros(2),
+    );
+    let bytes = super::service::safetensors_of(vec![
+        ("0.weight".into(), vec![2048, 4], &w0),
+        ("0.bias".into(), vec![2048], &b0),
+        ("2.weight".into(), vec![1024, 2048], &w1),
+        ("2.bias".into(), vec![1024], &b1),
+        ("4.weight".into(), vec![2, 1024], &w2),
+        ("4.bias".into(), vec![2], &b2),
+    ]);
+    manifest.network = Some(pb::NetworkConfig {
+        sizes: vec![4, 2048, 1024, 2],
+        activation: "tanh".into(),
+    });
+    manifest.weights_sha256 = firl::policy::skill::sha256_hex(&bytes);
+    (manifest, bytes)
+}
+
+/// A client whose deadline ends a large GetSkill reply mid-way (its stream reset) keeps its
+/// connection: the next calls on the same channel are served. The reply's bytes h2 dropped
+/// with the stream used to stay counted against the connection's send buffer, so every
+/// later reply waited until the stall timeout closed the connection.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_reply_cut_by_the_clients_deadline_does_not_wedge_its_connection() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = config(dir.path());
+    cfg.seed_builtin_skills = false;
+    let server = start(&cfg).await.unwrap();
+    let mut client = super::service::connect(server.addr).await;
+    let (manifest, bytes) = big_skill("big");
+    super::service::put_skill(&mut client, manifest, &bytes)
+        .await
+        .unwrap();
+    let get = pb::GetSkillRequest {
+        name: "big".into(),
+        version: 0,
+        include_weights: true,
+    };
+    let mut cut = 0;
+    for ms in (1..=40).step_by(3) {
+        let call = client.skills.get_skill(get.clone());
+        if tokio::time::timeout(Duration::from_millis(ms), call)
+            .await
+            .is_err()
+        {
+            cut += 1;
+        }
+        let ping = client.acting.ping(pb::PingRequest::default());
+        let served = tokio::time::timeout(Duration::from_secs(3), ping).await;
+        assert!(
+            matches!(served, Ok(Ok(_))),
+            "after a reply cut at {ms} ms the channel is not served: {served:?}"
+        );
+        let whole =
+            tokio::time::timeout(Duration::from_secs(5), client.skills.get_skill(get.clone()));
+        assert!(
+            matches!(whole.await, Ok(Ok(_))),
+            "a whole reply after the cut at {ms} ms"
+        );
+    }
+    println!("{cut} of 14 GetSkill replies (8.4 MB) cut by the deadline; every later call served");
+    assert!(cut > 0, "no reply was cut: the test did not test anything");
+    server.stop().await.unwrap();
+}
+
+/// PutSkill stored skills whose GetSkill reply was over the message limit (a 16.8 MB skill
+/// under 16 MiB), so they could never be read back: such an upload is refused naming the
+/// limit, and nothing is stored.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_skill_that_getskill_could_not_return_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = config(dir.path());
+    cfg.seed_builtin_skills = false;
+    cfg.max_message_bytes = 4 * 1024 * 1024;
+    let server = start(&cfg).await.unwrap();
+    let mut client = super::service::connect(server.addr).await;
+    let (manifest, bytes) = big_skill("big");
+    let refused = super::service::put_skill(&mut client, manifest, &bytes)
+        .await
+        .unwrap_err();
+    assert_eq!(
+        refused.code(),
+        tonic::Code::ResourceExhausted,
+        "{refused:?}"
+    );
+    assert!(
+        refused.message().contains("max_message_bytes"),
+        "{refused:?}"
+    );
+    let listed = client
+        .skills
+        .list_skills(pb::ListSkillsRequest::default())
+        .await
+        .unwrap()
+        .into_inner();
+    assert!(listed.skills.is_empty());
+    server.stop().await.unwrap();
+}

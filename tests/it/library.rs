@@ -81,8 +81,13 @@ fn skills_tasks_demos_fit_act_and_restart() {
     let controller_version = {
         let lib = Library::new(Store::open(dir.path()).unwrap(), Limits::default());
         let v1 = block(lib.put_skill(new_skill(Color::Red))).unwrap();
-        let v2 = block(lib.put_skill(new_skill(Color::Red))).unwrap();
-        assert_eq!((v1.version, v2.version), (1, 2));
+        let same = block(lib.put_skill(new_skill(Color::Red))).unwrap();
+        let retouched = NewSkill {
+            description: "retouched".into(),
+            ..new_skill(Color::Red)
+        };
+        let v2 = block(lib.put_skill(retouched)).unwrap();
+        assert_eq!((v1.version, same.version, v2.version), (1, 1, 2));
         block(lib.put_skill(new_skill(Color::Blue))).unwrap();
         let task = TaskRecord {
             name: "red-door".into(),

@@ -223,13 +223,17 @@ fn run(ops: &[Op]) -> Result<(), TestCaseError> {
                 });
                 let sha = sha256_hex(&weights_to_safetensors(&weights(content)));
                 let vs = model.skills.entry(skill).or_default();
-                vs.push((sha.clone(), false));
-                prop_assert_eq!(
-                    got,
-                    Outcome::Ok((vs.len() as u32, sha, false)),
-                    "{}",
-                    at("")
-                );
+                // The same upload as the current version (the latest not deprecated) is
+                // that version; anything else is a new one.
+                let current = vs.iter().rposition(|(_, dep)| !dep);
+                let version = match current {
+                    Some(i) if vs[i].0 == sha => i as u32 + 1,
+                    _ => {
+                        vs.push((sha.clone(), false));
+                        vs.len() as u32
+                    }
+                };
+                prop_assert_eq!(got, Outcome::Ok((version, sha, false)), "{}", at(""));
             }
             Op::GetSkill { skill, version } => {
                 let got = outcome(lib.skill_version(&skill_name(skill), version), |r| {

@@ -77,7 +77,8 @@ async fn get_with_weights(client: &mut Client, name: &str) -> Result<Vec<u8>, to
 
 /// Defect 4: concurrent uploads of identical new weights used to share one temp file name
 /// (per process), so some failed with INTERNAL. Every round uploads new content 8 times at
-/// once; all must succeed, get distinct versions and read back the same weights.
+/// once; all must succeed, be one version (identical uploads are the stored version) and
+/// read back the same weights.
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
 async fn concurrent_puts_of_identical_new_weights_all_succeed() {
     let dir = tempfile::tempdir().unwrap();
@@ -100,8 +101,8 @@ async fn concurrent_puts_of_identical_new_weights_all_succeed() {
                 .unwrap_or_else(|s| panic!("round {round}: {s:?}"));
             versions.push(v.version);
         }
-        versions.sort();
-        assert_eq!(versions, (1..=8).collect::<Vec<u32>>(), "round {round}");
+        // Identical uploads are one version, whichever lands first.
+        assert_eq!(versions, [1; 8], "round {round}");
         let stored = get_with_weights(&mut client.clone(), &name).await.unwrap();
         assert!(!stored.is_empty());
     }
@@ -142,9 +143,10 @@ async fn reuploading_weights_replaces_a_corrupt_blob() {
     let mut client = connect(server.addr).await;
     let s = get_with_weights(&mut client, "healed").await.unwrap_err();
     assert_eq!(s.code(), tonic::Code::Internal, "{s:?}");
-    let v2 = put_skill(&mut client, m, &bytes).await.unwrap();
-    assert_eq!(v2.version, 2);
-    for version in [1, 2] {
+    // The same upload is the stored version (no new one), and it heals the blob.
+    let again = put_skill(&mut client, m, &bytes).await.unwrap();
+    assert_eq!(again.version, 1);
+    for version in [1] {
         let r = client
             .skills
             .get_skill(pb::GetSkillRequest {
