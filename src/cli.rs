@@ -215,7 +215,7 @@ pub struct ServeArgs {
     pub no_seed: bool,
     /// Which built-in pool to seed [default: unseen-cells].
     #[arg(long, value_enum)]
-    pub builtin_pool: Option<crate::server::builtin::BuiltinPool>,
+    pub builtin_pool: Option<crate::policy::builtin::BuiltinPool>,
     /// Log JSON lines.
     #[arg(long)]
     pub json_logs: bool,
@@ -1021,8 +1021,8 @@ fn run_reproduce_buttons(args: ReproduceArgs) -> Result<()> {
 }
 
 fn run_reproduce(args: ReproduceArgs) -> Result<()> {
+    use crate::policy::builtin::BuiltinPool;
     use crate::reproduce::{ReproduceConfig, run};
-    use crate::server::builtin::BuiltinPool;
     if args.world == World::Buttons {
         return run_reproduce_buttons(args);
     }

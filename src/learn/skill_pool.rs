@@ -3,14 +3,14 @@
 //! directory, or a folder of packages `<dir>/<colour>/`.
 
 use crate::policy::Skill;
-use crate::server::builtin::BuiltinPool;
+use crate::policy::builtin::BuiltinPool;
 use anyhow::{Context, Result};
 use std::path::PathBuf;
 
 /// `--skills memoryless|door-memory|unseen-cells` or `--skills DIR`.
 #[derive(Clone, Debug, PartialEq)]
 pub enum SkillPool {
-    /// A pool built into firl (`server::builtin`, compiled from the repository's folders).
+    /// A pool built into firl (`policy::builtin`, compiled from the repository's folders).
     Builtin(BuiltinPool),
     /// A folder with one package per colour (`<dir>/red/`, …).
     Dir(PathBuf),
@@ -84,7 +84,7 @@ impl std::fmt::Display for SkillPool {
 mod tests {
     use super::SkillPool;
     use crate::env::Color;
-    use crate::server::builtin::BuiltinPool;
+    use crate::policy::builtin::BuiltinPool;
 
     #[test]
     fn each_builtin_pool_loads_from_anywhere_as_its_folder_does() {

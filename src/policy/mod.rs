@@ -2,6 +2,7 @@
 //! read (observation specs) and output (action specs), and inference.
 
 pub mod action;
+pub mod builtin;
 pub mod cell_mlp;
 pub mod frozen;
 pub mod mlp;

@@ -47,7 +47,7 @@ pub struct RenderArgs {
     #[arg(long, value_name = "NAME")]
     pub task: Option<String>,
     /// One skill plays every step: a skill package folder (e.g. skills/red, skills/robot/red)
-    /// or, for the grid world, a colour or skill name of the embedded pool (red, open-red).
+    /// or a colour of the built-in pool (grid world: red or open-red; buttons world: red).
     #[arg(long, value_name = "DIR|NAME")]
     pub skill: Option<String>,
     /// These actions are applied (grid world; names or indices 0..6, comma-separated).
@@ -163,7 +163,7 @@ fn grid_skill(name: &str) -> Result<Skill> {
     if dir.is_dir() {
         return Skill::new(SkillPackage::load(dir).with_context(|| format!("--skill {name}"))?);
     }
-    let packages = crate::server::builtin::packages()?;
+    let packages = crate::policy::builtin::packages()?;
     let wanted = match name.parse::<Color>() {
         Ok(c) => crate::learn::skills::skill_name(c),
         Err(_) => name.to_string(),
@@ -223,12 +223,19 @@ fn buttons_frames(args: &RenderArgs) -> Result<Vec<Frame>> {
     }
     if let Some(name) = &args.skill {
         let dir = Path::new(name);
-        if !dir.is_dir() {
-            bail!(
-                "--skill {name}: the buttons world has no embedded skills; name a package folder such as skills/robot/red"
-            );
-        }
-        let (package, _) = crate::robot::skills::load_skill(dir)?;
+        let package = if dir.is_dir() {
+            crate::robot::skills::load_skill(dir)?.0
+        } else {
+            // A colour (or the path a built-in skill was compiled from) names the embedded
+            // press skill of that colour.
+            let colour = name.rsplit('/').next().unwrap_or(name);
+            let Some(k) = Color::ALL.iter().position(|c| c.name() == colour) else {
+                bail!(
+                    "--skill {name}: not a package folder nor a colour of the built-in press skills (red, green, blue, purple, yellow, grey)"
+                );
+            };
+            crate::policy::builtin::buttons_packages()?.swap_remove(k)
+        };
         return play::buttons_skill(ep, &Skill::new(package)?);
     }
     if let Some(task) = &args.task {

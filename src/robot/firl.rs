@@ -31,8 +31,16 @@ pub const BUTTONS_MATCHING: Matching = Matching {
     kernel: Some(MatchKernel::Graded),
 };
 
-/// The six press skills, in `Color::ALL` order, from `<dir>/<colour>/`.
+/// The six press skills, in `Color::ALL` order, from `<dir>/<colour>/`; the default
+/// `skills/robot` outside a checkout is the copy compiled into firl (the same packages), so
+/// `firl reproduce --world buttons` runs from any directory as the grid world's does.
 pub fn load_pool(dir: &Path) -> Result<Vec<Skill>> {
+    if dir == Path::new(crate::policy::builtin::BUTTONS_DIR) && !dir.is_dir() {
+        return crate::policy::builtin::buttons_packages()?
+            .into_iter()
+            .map(Skill::new)
+            .collect();
+    }
     Color::ALL
         .iter()
         .map(|c| {

@@ -361,3 +361,33 @@ async fn a_fitted_buttons_agent_is_drawn_through_a_real_server() {
     assert_eq!(gif_frames(&out), steps + 1);
     server.stop().await.unwrap();
 }
+
+/// A built-in press skill plays by colour from any directory (the buttons world had no
+/// embedded skills: only a package folder worked, so only inside the repository).
+#[test]
+fn a_built_in_press_skill_plays_by_colour_outside_the_repository() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_firl"))
+        .current_dir(dir.path())
+        .args([
+            "render",
+            "--world",
+            "buttons",
+            "--skill",
+            "red",
+            "--one-door",
+            "red",
+        ])
+        .args(["--seed", "1", "--cell-size", "8", "--out", "r"])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let steps: usize = stdout.split(' ').next().unwrap().parse().unwrap();
+    assert!(steps >= 1, "{stdout}");
+    assert_eq!(frame_files(&dir.path().join("r")), steps + 1);
+}

@@ -32,3 +32,19 @@ fn quick_reproduction_writes_every_table_and_firl_succeeds_from_one_demo() {
     let md = std::fs::read_to_string(dir.path().join("results.md")).unwrap();
     assert!(md.contains("Ablation") && md.contains("Harder than the paper"));
 }
+
+/// `firl reproduce --world buttons`, small, run outside the repository: the buttons pool is
+/// built in as the grid pools are (it stopped with "reading skills/robot/red/skill.json").
+#[test]
+fn buttons_reproduction_runs_outside_the_repository() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_firl"))
+        .current_dir(dir.path())
+        .args(["reproduce", "--world", "buttons", "--quick", "--seeds", "1"])
+        .args(["--episodes", "5", "--ppo-steps", "2048", "--out", "r"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(dir.path().join("r/buttons").is_dir(), "{stderr}");
+}
