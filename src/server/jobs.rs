@@ -40,11 +40,15 @@ impl Jobs {
         })
     }
 
+    /// A job as stored, with a running fit's latest epoch and loss (progress is streamed to
+    /// watchers, not written to the store each epoch).
     pub fn get(&self, id: u64) -> ServiceResult<JobRecord> {
-        self.lib
+        let job = self
+            .lib
             .store
             .job(id)?
-            .ok_or_else(|| not_found(format!("id: no job {id}")))
+            .ok_or_else(|| not_found(format!("id: no job {id}")))?;
+        Ok(self.with_progress(job))
     }
 
     pub fn list(&self, task: &str) -> ServiceResult<Vec<JobRecord>> {
@@ -52,7 +56,18 @@ impl Jobs {
         Ok(all
             .into_iter()
             .filter(|j| task.is_empty() || j.task == task)
+            .map(|j| self.with_progress(j))
             .collect())
+    }
+
+    fn with_progress(&self, mut job: JobRecord) -> JobRecord {
+        if job.state == JobStateRecord::Running
+            && let Some(tx) = self.watchers.lock().expect("lock").get(&job.id)
+        {
+            let live = tx.borrow();
+            (job.epoch, job.loss) = (live.epoch, live.loss);
+        }
+        job
     }
 
     async fn save(&self, job: &JobRecord) -> ServiceResult<()> {

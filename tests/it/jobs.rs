@@ -246,3 +246,87 @@ async fn cancelling_a_running_fit_answers_cancelled() {
     );
     server.stop().await.unwrap();
 }
+
+/// GetJob and ListJobs showed epoch 0 and loss 0 for the whole of a running fit while
+/// WatchJob streamed its progress: they now show the running fit's latest epoch and loss.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn get_job_shows_a_running_fits_progress() {
+    use super::refusals::{box_step, minimal_task, upload};
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = super::service::config(dir.path());
+    cfg.seed_builtin_skills = false;
+    let server = firl::server::start(&cfg).await.unwrap();
+    let mut client = super::service::connect(server.addr).await;
+    let (manifest, bytes) = super::trust::tiny_skill("s", 1);
+    super::service::put_skill(&mut client, manifest, &bytes)
+        .await
+        .unwrap();
+    // Alternating actions on one input under the plain loss (every step weighs 1): a loss
+    // floor, so the fit runs until the plateau rule, and is cancelled before.
+    let fit = pb::FitConfig {
+        loss: pb::Loss::Plain as i32,
+        max_epochs: 100_000,
+        ..Default::default()
+    };
+    let mut spec = minimal_task("long", "s", Some(fit));
+    spec.fit.as_mut().unwrap().hidden = vec![256, 256];
+    client
+        .tasks
+        .create_task(pb::CreateTaskRequest { spec: Some(spec) })
+        .await
+        .unwrap();
+    let steps = (0..2000)
+        .map(|i| pb::DemoStep {
+            action: if i == 1999 { 0 } else { i % 2 },
+            ..box_step(if i == 1999 { 1.0 } else { 0.0 })
+        })
+        .collect();
+    upload(&mut client, "long", Vec::new(), steps)
+        .await
+        .unwrap();
+    let id = client
+        .fits
+        .start_fit(pb::StartFitRequest {
+            task: "long".into(),
+            force: false,
+        })
+        .await
+        .unwrap()
+        .into_inner()
+        .id;
+    let started = std::time::Instant::now();
+    let mut seen = None;
+    while started.elapsed() < std::time::Duration::from_secs(20) {
+        let job = client
+            .fits
+            .get_job(pb::GetJobRequest { id: id.clone() })
+            .await
+            .unwrap()
+            .into_inner();
+        if job.state == pb::JobState::Running as i32 && job.epoch > 0 {
+            seen = Some((job.epoch, job.loss));
+            break;
+        }
+        assert!(job.state != pb::JobState::Failed as i32, "{job:?}");
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    }
+    let (epoch, loss) = seen.expect("GetJob shows the running fit's epoch");
+    assert!(loss > 0.0, "epoch {epoch}, loss {loss}");
+    let listed = client
+        .fits
+        .list_jobs(pb::ListJobsRequest {
+            task: "long".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert!(listed.jobs[0].epoch >= epoch, "{listed:?}");
+    client
+        .fits
+        .cancel_job(pb::CancelJobRequest { id: id.clone() })
+        .await
+        .unwrap();
+    let end = client.wait(&id).await.unwrap();
+    assert_eq!(end.state, pb::JobState::Cancelled as i32, "{end:?}");
+    server.stop().await.unwrap();
+}
