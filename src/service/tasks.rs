@@ -115,25 +115,25 @@ impl Library {
         pool: Vec<SkillRefRecord>,
     ) -> ServiceResult<TaskRecord> {
         self.check_pool(&pool)?;
-        let task = {
-            let _g = self.task_lock.lock().expect("lock");
-            let mut task = self.task(name)?;
-            task.pool = pool;
-            task.updated_ms = now_ms();
-            self.store.put_task(&task)?;
-            task
-        };
-        self.store.durable().await?;
-        Ok(task)
+        self.edit_task(name, |t| t.pool = pool).await
     }
 
     /// Replaces a task's fit settings (checked by the caller against their ranges). The live
     /// controller stays; the next fit uses them.
     pub async fn set_fit(&self, name: &str, options: FirlOptions) -> ServiceResult<TaskRecord> {
+        self.edit_task(name, |t| t.options = options).await
+    }
+
+    /// One change to a stored task under the task lock, durable when this returns.
+    async fn edit_task(
+        &self,
+        name: &str,
+        change: impl FnOnce(&mut TaskRecord),
+    ) -> ServiceResult<TaskRecord> {
         let task = {
             let _g = self.task_lock.lock().expect("lock");
             let mut task = self.task(name)?;
-            task.options = options;
+            change(&mut task);
             task.updated_ms = now_ms();
             self.store.put_task(&task)?;
             task
