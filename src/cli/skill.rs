@@ -65,6 +65,56 @@ pub enum SkillCommand {
         #[command(flatten)]
         remote: RemoteArgs,
     },
+    /// One skill's action for an observation, or for each of a batch, with no task (one
+    /// ActSkill): OBS is a JSON array of the values the skill reads, or an array of such
+    /// arrays; inline, a file, or `-` for stdin.
+    Act {
+        name: String,
+        #[arg(value_name = "OBS")]
+        observation: String,
+        /// The version [default: the current one].
+        #[arg(long, default_value_t = 0)]
+        version: u32,
+        #[command(flatten)]
+        remote: RemoteArgs,
+    },
+}
+
+/// `skill act`'s OBS: inline JSON (starts with `[`), else a file or `-`; one observation or
+/// a batch.
+fn read_skill_observations(text: &str) -> Result<Vec<Vec<f32>>> {
+    let bytes = if text.trim_start().starts_with('[') {
+        text.as_bytes().to_vec()
+    } else {
+        super::remote::read_input(std::path::Path::new(text), "OBS")?
+    };
+    #[derive(serde::Deserialize)]
+    #[serde(untagged)]
+    enum Obs {
+        One(Vec<f32>),
+        Batch(Vec<Vec<f32>>),
+    }
+    match serde_json::from_slice::<Obs>(&bytes) {
+        Ok(Obs::One(v)) => Ok(vec![v]),
+        Ok(Obs::Batch(b)) => Ok(b),
+        Err(e) => Err(super::remote::usage(format!(
+            "OBS: {e}; expected a JSON array of numbers or an array of such arrays"
+        ))),
+    }
+}
+
+/// `--json` form of `skill act`: the version that acted and one action per observation
+/// (`action` for discrete skills, `continuous_action` for continuous ones).
+#[derive(Serialize, Debug)]
+pub struct SkillActView {
+    pub skill: super::task_spec::SkillRefView,
+    pub actions: Vec<SkillActionView>,
+}
+
+#[derive(Serialize, Debug)]
+pub struct SkillActionView {
+    pub action: u32,
+    pub continuous_action: Vec<f32>,
 }
 
 pub fn parse_label(s: &str) -> Result<(String, String), String> {
@@ -396,6 +446,63 @@ pub fn run(cmd: SkillCommand) -> Result<()> {
                 )
                 .await?;
                 show(remote.printer(), &SkillView::from(skill))
+            }
+            SkillCommand::Act {
+                name,
+                observation,
+                version,
+                remote,
+            } => {
+                let observations = read_skill_observations(&observation)?
+                    .into_iter()
+                    .map(|observation| pb::Observation {
+                        observation,
+                        ..Default::default()
+                    })
+                    .collect();
+                let mut client = remote.client().await?;
+                let reply = call(
+                    format!("acting with skill {name:?}"),
+                    client.acting.act_skill(pb::ActSkillRequest {
+                        skill: name,
+                        version,
+                        observations,
+                    }),
+                )
+                .await?;
+                let skill = super::task::skill_ref_view(reply.skill.unwrap_or_default());
+                let view = SkillActView {
+                    skill,
+                    actions: reply
+                        .actions
+                        .into_iter()
+                        .map(|a| SkillActionView {
+                            action: a.action,
+                            continuous_action: a.continuous_action,
+                        })
+                        .collect(),
+                };
+                remote.printer().show(&view, |v| {
+                    let rows = v
+                        .actions
+                        .iter()
+                        .enumerate()
+                        .map(|(i, a)| {
+                            let action = if a.continuous_action.is_empty() {
+                                a.action.to_string()
+                            } else {
+                                format!("{:?}", a.continuous_action)
+                            };
+                            vec![i.to_string(), action]
+                        })
+                        .collect();
+                    let mut t = rows_table(&["observation", "action"], &["observation"], rows);
+                    t.set_header(vec![
+                        "observation".to_string(),
+                        format!("action of {} v{}", v.skill.name, v.skill.version),
+                    ]);
+                    t
+                })
             }
         }
     })

@@ -52,7 +52,7 @@ impl std::fmt::Display for Role {
 }
 
 /// Every firl.v1 RPC by its full path, with the least role that may call it.
-pub const METHOD_ROLES: [(&str, Role); 28] = {
+pub const METHOD_ROLES: [(&str, Role); 29] = {
     use Role::{Instructor, Operator, Reader};
     [
         ("/firl.v1.Skills/PutSkill", Operator),
@@ -80,6 +80,7 @@ pub const METHOD_ROLES: [(&str, Role); 28] = {
         ("/firl.v1.Fits/CancelJob", Instructor),
         ("/firl.v1.Acting/Act", Reader),
         ("/firl.v1.Acting/ActBatch", Reader),
+        ("/firl.v1.Acting/ActSkill", Reader),
         ("/firl.v1.Acting/ActStream", Reader),
         ("/firl.v1.Acting/ReportEpisode", Reader),
         ("/firl.v1.Acting/Ping", Reader),

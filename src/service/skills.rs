@@ -282,6 +282,30 @@ impl Library {
         Ok(skill)
     }
 
+    /// One skill as a policy: its action for each observation (`observations[i]` named in
+    /// errors), decoded and normalised as in a task. Version 0 is the current version.
+    pub fn act_skill(
+        &self,
+        name: &str,
+        version: u32,
+        observations: &[&[f32]],
+    ) -> ServiceResult<(SkillVersionRecord, Vec<crate::policy::SkillAction>)> {
+        let record = self.skill_version(name, version)?;
+        let layout = record.observation.layout();
+        let decoded = observations
+            .iter()
+            .enumerate()
+            .map(|(i, values)| {
+                layout
+                    .decode(&format!("observations[{i}].observation"), values)
+                    .map_err(invalid)
+            })
+            .collect::<ServiceResult<Vec<_>>>()?;
+        let skill = self.load_skill(&record)?;
+        let actions = skill.act(&decoded.iter().collect::<Vec<_>>());
+        Ok((record, actions))
+    }
+
     /// The current version of every skill (the latest not deprecated, else the latest), by
     /// name, optionally filtered by labels; paged by name.
     pub fn list_skills(

@@ -124,6 +124,11 @@ async fn call(c: &mut Client, method: &str) -> Code {
             .set_rollout(pb::SetRolloutRequest::default())
             .await
             .map(drop),
+        "/firl.v1.Acting/ActSkill" => c
+            .acting
+            .act_skill(pb::ActSkillRequest::default())
+            .await
+            .map(drop),
         "/firl.v1.Tasks/SetFit" => c
             .tasks
             .set_fit(pb::SetFitRequest::default())

@@ -1,4 +1,5 @@
 mod access;
+mod act_skill;
 mod benches;
 mod buttons;
 mod cli;

@@ -185,3 +185,17 @@ def test_set_fit_replaces_the_fit_settings_and_names_a_bad_field(client, box_tas
     with pytest.raises(firl.InvalidArgument, match="fit.learning_rate"):
         client.set_fit("box-setfit", {"learning_rate": 2.0})
     assert client.get_task("box-setfit").spec.fit.max_epochs == 300
+
+
+def test_act_skill_serves_one_skill_without_a_task(client, box_task, nets):
+    """ActSkill: a skill of the library answers as a policy, with the same actions as a
+    forward pass of its network; a batch in one call; a bad observation names its field."""
+    from box_skills import action
+
+    rng = np.random.default_rng(5)
+    xs = [rng.uniform(-1, 1, 4).astype(np.float32) for _ in range(6)]
+    got = client.act_skill_batch("box-mlp", xs)
+    assert got == [action(nets["mlp"], x) for x in xs]
+    assert client.act_skill("box-mlp", xs[0]) == got[0]
+    with pytest.raises(firl.InvalidArgument, match=r"observations\[0\]\.observation"):
+        client.act_skill("box-mlp", [0.0, 1.0])

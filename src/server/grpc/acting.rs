@@ -160,7 +160,7 @@ fn act_record(
 /// Batches up to this many observations are decided on the async worker itself: a few tens
 /// of microseconds of CPU, less than the hand-off to the blocking pool costs. Larger batches
 /// go to the blocking pool so they cannot stall other requests.
-const INLINE_ACT_BATCH: usize = 4;
+pub(super) const INLINE_ACT_BATCH: usize = 4;
 
 fn responses(live: &LiveController, decisions: Vec<Decision>) -> Vec<pb::ActResponse> {
     decisions
@@ -318,6 +318,10 @@ impl acting_server::Acting for Api {
         }
         self.metrics.act_answered(ActRpc::Act, started);
         Ok(Response::new(reply))
+    }
+
+    async fn act_skill(&self, request: Request<pb::ActSkillRequest>) -> Rpc<pb::ActSkillResponse> {
+        self.act_one_skill(request).await
     }
 
     async fn act_batch(&self, request: Request<pb::ActBatchRequest>) -> Rpc<pb::ActBatchResponse> {

@@ -4,6 +4,7 @@
 mod acting;
 mod demos;
 mod fits;
+mod skill_acting;
 mod skills;
 mod tasks;
 

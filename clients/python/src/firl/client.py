@@ -816,6 +816,42 @@ class Client:
         with translated("Act", t):
             return Decision.from_message(self.acting.Act(request, timeout=t))
 
+    def act_skill(
+        self,
+        skill: str,
+        observation: Values,
+        *,
+        version: int = 0,
+        timeout: Timeout = DEFAULT_TIMEOUT,
+    ) -> int | list[float]:
+        """One skill as a policy, with no task: its action for one observation (the values
+        the skill reads), an index for discrete skills or the continuous values. `version`
+        0 is the skill's current version. See `act_skill_batch` for many at once."""
+        return self.act_skill_batch(skill, [observation], version=version, timeout=timeout)[0]
+
+    def act_skill_batch(
+        self,
+        skill: str,
+        observations: Iterable[Values],
+        *,
+        version: int = 0,
+        timeout: Timeout = DEFAULT_TIMEOUT,
+    ) -> list[int | list[float]]:
+        """`act_skill` for each observation, in one ActSkill call (at most the server's
+        max_batch)."""
+        request = pb.ActSkillRequest(
+            skill=skill,
+            version=count(version, "version"),
+            observations=[observation_message(o, (), ()) for o in observations],
+        )
+        t = self._deadline(timeout)
+        with translated("ActSkill", t):
+            reply = self.acting.ActSkill(request, timeout=t)
+        return [
+            list(a.continuous_action) if len(a.continuous_action) else int(a.action)
+            for a in reply.actions
+        ]
+
     def report_episode(
         self,
         task: str,
