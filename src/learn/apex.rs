@@ -134,14 +134,16 @@ impl DuelingQ {
     fn init(cfg: &ApexConfig, rng: &mut impl Rng) -> Vec<LayerWeights> {
         let sizes = [vec![OBS_LEN], cfg.hidden.clone()].concat();
         let mut layers = if sizes.len() > 1 {
-            super::init::orthogonal_mlp(&[sizes.clone(), vec![1]].concat(), 1.0, rng)
+            crate::policy::init::orthogonal_mlp(&[sizes.clone(), vec![1]].concat(), 1.0, rng)
         } else {
             Vec::new()
         };
         layers.pop();
         let width = *sizes.last().expect("input size");
-        layers.push(super::init::orthogonal_mlp(&[width, 1], 1.0, rng).remove(0));
-        layers.push(super::init::orthogonal_mlp(&[width, Action::COUNT], 0.01, rng).remove(0));
+        layers.push(crate::policy::init::orthogonal_mlp(&[width, 1], 1.0, rng).remove(0));
+        layers.push(
+            crate::policy::init::orthogonal_mlp(&[width, Action::COUNT], 0.01, rng).remove(0),
+        );
         layers
     }
 }

@@ -53,7 +53,7 @@ pub fn train_bc(demos: &[Demonstration], cfg: &BcConfig) -> BcOutcome {
     let config = MlpConfig::new([vec![OBS_LEN], cfg.hidden.clone(), vec![n_actions]].concat())
         .with_activation(Activation::Tanh);
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-    let layers = crate::learn::init::orthogonal_mlp(&config.sizes, 0.01, &mut rng);
+    let layers = crate::policy::init::orthogonal_mlp(&config.sizes, 0.01, &mut rng);
     let device = Device::flex().autodiff();
     let mut model = config.init_with(&layers, &device).expect("fresh layers");
     let mut optim = AdamConfig::new().init();

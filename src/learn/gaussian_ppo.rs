@@ -9,7 +9,7 @@
 //! policy is the mean, clipped.
 
 use super::grad::clip_grad_norm;
-use super::init::orthogonal_mlp;
+use crate::policy::init::orthogonal_mlp;
 use crate::policy::{Activation, Mlp, MlpConfig};
 use burn::module::Param;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};

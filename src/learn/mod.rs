@@ -6,7 +6,6 @@ pub mod eval;
 pub mod firl;
 pub mod gaussian_ppo;
 pub mod grad;
-pub mod init;
 pub mod pool_check;
 pub mod ppo;
 pub mod skill_pool;

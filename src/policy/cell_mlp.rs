@@ -155,7 +155,7 @@ impl CellMlpConfig {
             return wider;
         }
         let extra =
-            crate::learn::init::orthogonal_mlp(&[self.extra, self.extra_embed], 2f32.sqrt(), rng)
+            crate::policy::init::orthogonal_mlp(&[self.extra, self.extra_embed], 2f32.sqrt(), rng)
                 .remove(0);
         let mut body = narrow.body.clone();
         body[0] = zero_inputs_after(&body[0], body[0].inputs + self.extra_embed);
@@ -201,7 +201,7 @@ impl CellMlpConfig {
                 }
                 let added = outputs - old.outputs;
                 if added > 0 {
-                    weight.extend(crate::learn::init::orthogonal(
+                    weight.extend(crate::policy::init::orthogonal(
                         added,
                         inputs,
                         2f32.sqrt(),
@@ -262,22 +262,22 @@ impl CellMlpConfig {
         }
     }
 
-    /// Fresh, seeded layers (orthogonal, see `learn::init`).
+    /// Fresh, seeded layers (orthogonal, see `policy::init`).
     pub fn init_layers(&self, out_gain: f32, rng: &mut impl rand::Rng) -> CellMlpWeights {
         self.check();
         let embed = (self.embed > 0).then(|| {
             let mut layer =
-                crate::learn::init::orthogonal_mlp(&[self.channels, self.embed], 2f32.sqrt(), rng)
+                crate::policy::init::orthogonal_mlp(&[self.channels, self.embed], 2f32.sqrt(), rng)
                     .remove(0);
             if self.detectors {
                 threshold_detectors(&mut layer, &crate::env::grid::OBS_MAX);
             }
             layer
         });
-        let body = crate::learn::init::orthogonal_mlp(&self.body_config().sizes, out_gain, rng);
+        let body = crate::policy::init::orthogonal_mlp(&self.body_config().sizes, out_gain, rng);
         // Drawn last, so configs without extra inputs draw exactly what they always did.
         let extra = (self.extra > 0).then(|| {
-            crate::learn::init::orthogonal_mlp(&[self.extra, self.extra_embed], 2f32.sqrt(), rng)
+            crate::policy::init::orthogonal_mlp(&[self.extra, self.extra_embed], 2f32.sqrt(), rng)
                 .remove(0)
         });
         CellMlpWeights { embed, extra, body }
@@ -607,7 +607,7 @@ mod tests {
     #[test]
     fn threshold_detectors_separate_every_colour() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-        let mut layer = crate::learn::init::orthogonal_mlp(&[3, 20], 1.0, &mut rng).remove(0);
+        let mut layer = crate::policy::init::orthogonal_mlp(&[3, 20], 1.0, &mut rng).remove(0);
         threshold_detectors(&mut layer, &crate::env::grid::OBS_MAX);
         let unit = |u: usize, x: [f32; 3]| {
             let row = &layer.weight[u * 3..u * 3 + 3];

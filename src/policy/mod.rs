@@ -5,6 +5,7 @@ pub mod action;
 pub mod builtin;
 pub mod cell_mlp;
 pub mod frozen;
+pub mod init;
 pub mod mlp;
 pub mod observation;
 pub mod sb3;

@@ -11,7 +11,7 @@ use crate::env::Color;
 use crate::learn::gaussian_ppo::{
     self, CurvePoint, GaussianPpoConfig, GaussianPpoOutcome, GreedyEval, greedy_actions,
 };
-use crate::learn::init::orthogonal_mlp;
+use crate::policy::init::orthogonal_mlp;
 use crate::policy::skill::{ActionSpec, ObservationSpec, SKILL_FORMAT, SKILL_VERSION};
 use crate::policy::{Activation, Mlp, MlpConfig, SkillMeta, SkillPackage};
 use anyhow::{Context, Result};

@@ -14,7 +14,7 @@
 use super::world::{Episode, Layout, Outcome, TaskSpec, observation, valve_index};
 use super::{ACTION_HIGH, ACTION_LEN, ACTION_LOW, DT, OBS_LEN, SIDE, VALVES};
 use crate::env::Color;
-use crate::learn::init::orthogonal_mlp;
+use crate::policy::init::orthogonal_mlp;
 use crate::policy::skill::{ActionSpec, ObservationSpec, SKILL_FORMAT, SKILL_VERSION};
 use crate::policy::{Activation, MlpConfig, Skill, SkillAction, SkillMeta, SkillPackage};
 use anyhow::{Context, Result};

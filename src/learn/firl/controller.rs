@@ -33,7 +33,7 @@ impl ControllerConfig {
     pub fn init(&self, seed: u64, device: &Device) -> Controller {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let sizes = self.mlp_config().sizes;
-        let layers = crate::learn::init::orthogonal_mlp(&sizes, 1.0, &mut rng);
+        let layers = crate::policy::init::orthogonal_mlp(&sizes, 1.0, &mut rng);
         self.init_with(&layers, device).expect("fresh layers fit")
     }
 
