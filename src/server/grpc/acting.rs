@@ -181,6 +181,20 @@ fn responses(live: &LiveController, decisions: Vec<Decision>) -> Vec<pb::ActResp
 }
 
 impl Api {
+    /// A batch of `n` observations (ActBatch, ActSkill): at least one, at most `max_batch`.
+    pub(super) fn check_batch(&self, n: usize) -> Result<(), Status> {
+        if n == 0 {
+            return Err(err(invalid("observations: at least one is needed")));
+        }
+        if n > self.lib.limits.max_batch {
+            return Err(err(ServiceError::ResourceExhausted(format!(
+                "observations: {n} exceed the batch limit of {}",
+                self.lib.limits.max_batch
+            ))));
+        }
+        Ok(())
+    }
+
     async fn decide(
         &self,
         live: Arc<LiveController>,
@@ -329,16 +343,7 @@ impl acting_server::Acting for Api {
         let r = request.into_inner();
         name("task", &r.task)?;
         note_ids(&r.task, "");
-        if r.observations.is_empty() {
-            return Err(err(invalid("observations: at least one is needed")));
-        }
-        if r.observations.len() > self.lib.limits.max_batch {
-            return Err(err(ServiceError::ResourceExhausted(format!(
-                "observations: {} exceed the batch limit of {}",
-                r.observations.len(),
-                self.lib.limits.max_batch
-            ))));
-        }
+        self.check_batch(r.observations.len())?;
         let live = self.live(&r.task, r.controller_version)?;
         let obs = r
             .observations

@@ -11,16 +11,7 @@ impl Api {
         let r = request.into_inner();
         name("skill", &r.skill)?;
         note_ids("", &r.skill);
-        if r.observations.is_empty() {
-            return Err(err(invalid("observations: at least one is needed")));
-        }
-        if r.observations.len() > self.lib.limits.max_batch {
-            return Err(err(ServiceError::ResourceExhausted(format!(
-                "observations: {} exceed the batch limit of {}",
-                r.observations.len(),
-                self.lib.limits.max_batch
-            ))));
-        }
+        self.check_batch(r.observations.len())?;
         let _slot = self.act_slots.acquire().await?;
         // A few observations cost less than the hand-off to the blocking pool (as in Act).
         let inline = r.observations.len() <= super::acting::INLINE_ACT_BATCH;
