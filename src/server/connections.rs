@@ -273,6 +273,11 @@ impl ConnState {
 
     fn wrote(&self, n: usize) {
         self.written.fetch_add(n as u64, Ordering::SeqCst);
+        self.wake_gated();
+    }
+
+    /// Lets the replies waiting for room in the send buffer look again.
+    fn wake_gated(&self) {
         let wakers = std::mem::take(&mut *self.gated.lock().expect("lock"));
         for w in wakers {
             w.wake();
@@ -637,7 +642,7 @@ impl Drop for Guarded {
             .fetch_update(Ordering::SeqCst, Ordering::SeqCst, |p| {
                 Some(p.saturating_sub(forgive).max(written))
             });
-        state.wrote(0);
+        state.wake_gated();
     }
 }
 
