@@ -11,6 +11,7 @@ use std::path::PathBuf;
 
 pub mod access;
 pub mod act;
+pub mod buttons;
 pub mod demos;
 pub mod fit;
 pub mod output;
@@ -68,7 +69,7 @@ pub enum Command {
     Bench(BenchCommand),
     /// The buttons world (continuous robot-like task): skills, demonstrations, baselines.
     #[command(subcommand)]
-    Robot(crate::robot::cli::RobotCommand),
+    Robot(crate::cli::buttons::RobotCommand),
     /// Train an OpenOneDoor(colour) skill with PPO and write a skill package.
     TrainSkill(TrainSkillArgs),
     /// Fit a FIRL controller here over the six colour skills from a demonstration file
@@ -583,7 +584,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Health(args) => access::run_health(&args),
         Command::Env(cmd) => run_env(cmd),
         Command::Demo(cmd) => run_demo(cmd),
-        Command::Robot(cmd) => crate::robot::cli::run(cmd),
+        Command::Robot(cmd) => crate::cli::buttons::run(cmd),
         Command::Admin(cmd) => crate::admin::run(cmd),
         Command::TrainSkill(args) => run_train_skill(args),
         Command::Reproduce(args) => run_reproduce(args),
@@ -918,7 +919,7 @@ fn run_serve(args: &ServeArgs) -> Result<()> {
 
 fn run_fit(args: FitArgs) -> Result<()> {
     use crate::learn::firl::{self, FirlOptions, InputChoice, StepWeighting};
-    let file = DemoFile::load(&args.demos)?;
+    let file: DemoFile = DemoFile::load(&args.demos)?;
     let pool = args.skills.load()?;
     let refs: Vec<&Skill> = pool.iter().collect();
     let mut opts = FirlOptions {
@@ -1002,9 +1003,9 @@ fn run_fit(args: FitArgs) -> Result<()> {
     Ok(())
 }
 
-/// The buttons world's Table 2 and ε sweep (`robot::reproduce`).
+/// The buttons world's Table 2 and ε sweep (`reproduce::buttons`).
 fn run_reproduce_buttons(args: ReproduceArgs) -> Result<()> {
-    let mut cfg = crate::robot::reproduce::ReproduceConfig::new(args.quick);
+    let mut cfg = crate::reproduce::buttons::ReproduceConfig::new(args.quick);
     if let Some(skills) = args.skills {
         cfg.skills = skills;
     }
@@ -1015,7 +1016,7 @@ fn run_reproduce_buttons(args: ReproduceArgs) -> Result<()> {
     if cfg.seeds == 0 || cfg.episodes == 0 {
         bail!("--seeds and --episodes must be at least 1");
     }
-    println!("{}", crate::robot::reproduce::reproduce(&cfg)?);
+    println!("{}", crate::reproduce::buttons::reproduce(&cfg)?);
     println!("wrote {}", cfg.out.join("results.md").display());
     Ok(())
 }

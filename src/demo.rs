@@ -1,43 +1,55 @@
 //! Demonstrations: trajectories of (observation, minimal observation, features, action,
-//! reward), their versioned JSON file format, and recording them with the instructor.
+//! reward), their versioned JSON file format, and recording them with a world's instructor.
+//! One format for every world ([`crate::world::World`]): the file names its world's
+//! `format`, task and starting states; the steps are the service's.
 
-use crate::env::instructor::plan_within_limit;
-use crate::env::{Action, Episode, FEATURE_NAMES, Layout, OBS_LEN, TaskSpec};
+use crate::env::{OBS_LEN, TaskSpec};
 use crate::policy::{Observation, SkillAction};
+use crate::world::{Episode as _, Grid, World};
 use serde::{Deserialize, Serialize};
 
-/// `format` field of a demonstrations file.
-pub const DEMO_FORMAT: &str = "firl-demos";
 /// Current `version`; readers reject newer files.
 pub const DEMO_VERSION: u32 = 1;
+/// `format` of the grid world's demonstrations file.
+pub const DEMO_FORMAT: &str = Grid::DEMO_FORMAT;
 
+/// A world's demonstrations file (the grid world's unless named).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct DemoFile {
+#[serde(bound = "")]
+pub struct DemoFile<W: World = Grid> {
+    /// `W::DEMO_FORMAT`.
     pub format: String,
     pub version: u32,
     /// The task the demonstrations solve.
-    pub task: TaskSpec,
+    pub task: W::Task,
+    /// Names of the observation's values where it is a flat vector (absent for the grid
+    /// world's MiniGrid image).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub observation_names: Vec<String>,
     /// Names of `features` entries.
     pub feature_names: Vec<String>,
-    /// Names of `minimal_obs` entries (the task's door flags in order).
+    /// Names of `minimal_obs` entries (the task's stage flags in order).
     pub minimal_obs_names: Vec<String>,
-    /// Names of action indices.
+    /// Names of the actions (indices, or a continuous action's dimensions).
     pub action_names: Vec<String>,
     /// Who produced them, e.g. "instructor-bfs".
     pub recorder: String,
     /// Base seed; episode `i` uses `seed + i`.
     pub seed: u64,
-    /// Episodes tried; `skipped` of them could not be solved within `max_steps`.
+    /// Episodes tried; `skipped` of them the instructor did not solve (not recorded).
     pub attempted: usize,
     pub skipped: usize,
-    pub demonstrations: Vec<Demonstration>,
+    pub demonstrations: Vec<Demonstration<W>>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Demonstration {
+#[serde(bound = "")]
+pub struct Demonstration<W: World = Grid> {
     pub seed: u64,
-    /// The world at the first step, so the episode can be replayed exactly.
-    pub layout: Layout,
+    /// The state at the first step, so the episode can be replayed exactly (`layout` in the
+    /// grid and valves worlds, `world` in the buttons world).
+    #[serde(flatten)]
+    pub start: W::Start,
     pub steps: Vec<DemoStep>,
     pub total_reward: f32,
     pub success: bool,
@@ -170,18 +182,14 @@ impl From<DemoStep> for StoredStep {
     }
 }
 
-impl DemoFile {
-    pub fn load(path: &std::path::Path) -> anyhow::Result<DemoFile> {
-        load_versioned(path, DEMO_FORMAT, DEMO_VERSION, |f: &DemoFile| {
-            (f.format.as_str(), f.version)
-        })
+impl<W: World> DemoFile<W> {
+    pub fn load(path: &std::path::Path) -> anyhow::Result<DemoFile<W>> {
+        load_versioned(path, W::DEMO_FORMAT, DEMO_VERSION)
     }
 
     /// A demonstrations file from its bytes (`origin` names it in errors).
-    pub fn parse(bytes: &[u8], origin: &str) -> anyhow::Result<DemoFile> {
-        parse_versioned(bytes, origin, DEMO_FORMAT, DEMO_VERSION, |f: &DemoFile| {
-            (f.format.as_str(), f.version)
-        })
+    pub fn parse(bytes: &[u8], origin: &str) -> anyhow::Result<DemoFile<W>> {
+        parse_versioned(bytes, origin, W::DEMO_FORMAT, DEMO_VERSION)
     }
 
     pub fn save(&self, path: &std::path::Path) -> anyhow::Result<()> {
@@ -190,38 +198,45 @@ impl DemoFile {
 }
 
 /// Reads a JSON file of demonstrations whose `format` must be `format` and whose `version`
-/// (both read by `header`) must be at most `version`.
-pub fn load_versioned<T: serde::de::DeserializeOwned>(
+/// must be at most `version`.
+fn load_versioned<T: serde::de::DeserializeOwned>(
     path: &std::path::Path,
     format: &str,
     version: u32,
-    header: impl Fn(&T) -> (&str, u32),
 ) -> anyhow::Result<T> {
     let text = std::fs::read(path)
         .map_err(|e| anyhow::anyhow!("reading demonstrations {}: {e}", path.display()))?;
-    parse_versioned(&text, &path.display().to_string(), format, version, header)
+    parse_versioned(&text, &path.display().to_string(), format, version)
 }
 
-/// [`load_versioned`] on a file's bytes; `origin` names it in errors.
-pub fn parse_versioned<T: serde::de::DeserializeOwned>(
+/// [`load_versioned`] on a file's bytes; `origin` names it in errors. The header is checked
+/// first, so another world's file is named by its format rather than by its first field
+/// this world does not know.
+fn parse_versioned<T: serde::de::DeserializeOwned>(
     bytes: &[u8],
     origin: &str,
     format: &str,
     version: u32,
-    header: impl Fn(&T) -> (&str, u32),
 ) -> anyhow::Result<T> {
-    let file: T = serde_json::from_slice(bytes)
+    #[derive(Deserialize)]
+    struct Header {
+        format: String,
+        version: u32,
+    }
+    let header: Header = serde_json::from_slice(bytes)
         .map_err(|e| anyhow::anyhow!("parsing demonstrations {origin}: {e}"))?;
-    let (found, found_version) = header(&file);
     anyhow::ensure!(
-        found == format,
-        "{origin}: format is {found:?}, expected {format:?}"
+        header.format == format,
+        "{origin}: format is {:?}, expected {format:?}",
+        header.format
     );
     anyhow::ensure!(
-        found_version <= version,
-        "{origin}: version {found_version} is newer than this firl understands ({version})"
+        header.version <= version,
+        "{origin}: version {} is newer than this firl understands ({version})",
+        header.version
     );
-    Ok(file)
+    serde_json::from_slice(bytes)
+        .map_err(|e| anyhow::anyhow!("parsing demonstrations {origin}: {e}"))
 }
 
 /// Writes `value` as JSON, creating the folder.
@@ -233,72 +248,81 @@ pub fn save_json<T: Serialize>(path: &std::path::Path, value: &T) -> anyhow::Res
     Ok(())
 }
 
-/// Runs `actions` from the episode's current state, recording every step.
-pub fn record_episode(mut episode: Episode, seed: u64, actions: &[Action]) -> Demonstration {
-    let layout = episode.layout();
+/// Runs `actions` from the episode's current state, recording every step (stops when the
+/// episode ends).
+pub fn record_episode<W: World>(
+    mut episode: W::Episode,
+    seed: u64,
+    actions: &[<W::Episode as crate::world::Episode>::Action],
+) -> Demonstration<W> {
+    let start = W::start(&episode);
     let mut steps = Vec::with_capacity(actions.len());
     let mut total = 0.0;
-    for &action in actions {
-        let observation = Observation::from_episode_full(&episode);
+    for action in actions {
+        if episode.is_done() {
+            break;
+        }
+        let observation = episode.observation();
         let (minimal_obs, features) = (episode.minimal_obs(), episode.features());
-        let t = episode.step(action);
-        total += t.reward;
+        let reward = episode.act(action);
+        total += reward;
         steps.push(DemoStep {
             observation,
             minimal_obs,
             features,
-            action: SkillAction::Discrete(action as usize),
-            reward: t.reward,
+            action: W::Episode::executed(action),
+            reward,
         });
-        if t.done() {
-            break;
-        }
     }
     Demonstration {
         seed,
-        layout,
+        start,
         steps,
         total_reward: total,
         success: episode.is_success(),
     }
 }
 
-/// Records `count` optimal demonstrations of `spec` with the instructor, skipping (and
-/// counting) layouts it cannot solve within the step limit, like a person would.
-pub fn record_with_instructor(spec: &TaskSpec, count: usize, seed: u64) -> DemoFile {
+/// Records `count` demonstrations of `task` with the world's instructor, from episode `seed`
+/// on, skipping (and counting) the episodes it does not solve, like a person would.
+pub fn record<W: World>(task: &W::Task, count: usize, seed: u64) -> anyhow::Result<DemoFile<W>> {
     let mut demonstrations = Vec::with_capacity(count);
     let mut attempted = 0;
     while demonstrations.len() < count {
+        // A task the instructor almost never solves is refused rather than looped on.
+        anyhow::ensure!(
+            attempted < 1000 * count.max(1),
+            "the instructor solved {} of {attempted} episodes of {task}",
+            demonstrations.len()
+        );
         let episode_seed = seed.wrapping_add(attempted as u64);
         attempted += 1;
-        assert!(
-            attempted <= 1000 * count.max(1),
-            "the instructor solved almost no episodes of this task"
-        );
-        let episode = spec.generate(episode_seed);
-        if let Some(actions) = plan_within_limit(&episode) {
-            let demo = record_episode(episode, episode_seed, &actions);
+        let episode = W::generate(task, episode_seed);
+        if let Some(actions) = W::demonstrate(&episode, episode_seed) {
+            let demo = record_episode::<W>(episode, episode_seed, &actions);
             debug_assert!(demo.success);
             demonstrations.push(demo);
         }
     }
-    DemoFile {
-        format: DEMO_FORMAT.into(),
+    Ok(DemoFile {
+        format: W::DEMO_FORMAT.into(),
         version: DEMO_VERSION,
-        task: spec.clone(),
-        feature_names: FEATURE_NAMES.iter().map(|s| s.to_string()).collect(),
-        minimal_obs_names: spec
-            .order()
-            .iter()
-            .map(|c| format!("door_open.{c}"))
-            .collect(),
-        action_names: Action::ALL.iter().map(|a| a.name().to_string()).collect(),
-        recorder: "instructor-bfs".into(),
+        task: task.clone(),
+        observation_names: W::observation_names(),
+        feature_names: W::feature_names(),
+        minimal_obs_names: W::minimal_obs_names(task),
+        action_names: W::action_names(),
+        recorder: W::RECORDER.into(),
         seed,
         attempted,
         skipped: attempted - demonstrations.len(),
         demonstrations,
-    }
+    })
+}
+
+/// The grid world's [`record`] (the instructor solves every generated door task).
+pub fn record_with_instructor(spec: &TaskSpec, count: usize, seed: u64) -> DemoFile {
+    record::<Grid>(spec, count, seed).expect("the grid instructor solves door tasks")
 }
 
 /// Optimal episode lengths over seeded episodes: the instructor's optimum success rate.
@@ -374,7 +398,7 @@ pub fn optimum_stats(spec: &TaskSpec, episodes: usize, seed: u64) -> OptimumStat
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::Color;
+    use crate::env::{Action, Color, Episode};
 
     #[test]
     fn recorded_demos_replay_to_the_same_rewards() {
@@ -385,7 +409,7 @@ mod tests {
         for demo in &file.demonstrations {
             assert!(demo.success);
             assert_eq!(demo.total_reward, 3.0);
-            let mut ep = Episode::from_layout(&demo.layout).unwrap();
+            let mut ep = Episode::from_layout(&demo.start.layout).unwrap();
             for step in &demo.steps {
                 assert_eq!(Some(&ep.observe()), step.image());
                 assert_eq!(ep.minimal_obs(), step.minimal_obs);
@@ -439,5 +463,70 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("obs: 2 values"), "{err}");
+    }
+
+    #[test]
+    fn buttons_and_valves_recordings_replay_and_round_trip() {
+        use crate::robot::{self, TaskSpec as ButtonsTask};
+        use crate::world::{Buttons, Valves};
+        let spec = ButtonsTask::press_buttons(vec![Color::Red, Color::Green, Color::Blue]);
+        let file = record::<Buttons>(&spec, 3, 40).unwrap();
+        assert_eq!((file.attempted, file.skipped), (3, 0));
+        assert_eq!(file.format, "firl-robot-demos");
+        let demo = &file.demonstrations[1];
+        assert_eq!(demo.seed, 41);
+        assert!(demo.success && demo.total_reward == 3.0);
+        let rewards: Vec<f32> = demo
+            .steps
+            .iter()
+            .map(|s| s.reward)
+            .filter(|r| *r != 0.0)
+            .collect();
+        assert_eq!(rewards, vec![1.0, 1.0, 1.0]);
+        // The minimal observation steps through 000, 100, 110 and the features agree.
+        let first = &demo.steps[0];
+        assert_eq!(first.minimal_obs, vec![0.0; 3]);
+        assert_eq!(first.values().unwrap().len(), robot::OBS_LEN);
+        assert_eq!(first.features.len(), robot::FEATURE_NAMES.len());
+        let last = demo.steps.last().unwrap();
+        assert_eq!(last.minimal_obs, vec![1.0, 1.0, 0.0]);
+        assert_eq!(&last.features[..3], &[1.0, 1.0, 0.0]);
+        // Replaying the actions from the stored world gives the same steps.
+        let start = robot::Episode::new(demo.start.world.clone(), spec.order(), spec.max_steps());
+        let actions: Vec<Vec<f32>> = demo
+            .steps
+            .iter()
+            .map(|s| s.action.continuous().unwrap().to_vec())
+            .collect();
+        assert_eq!(&record_episode::<Buttons>(start, 41, &actions), demo);
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("d.json");
+        file.save(&path).unwrap();
+        assert_eq!(DemoFile::<Buttons>::load(&path).unwrap(), file);
+        // The starting world is written as `world`, the names of the 34 values beside it.
+        let json: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+        assert!(json["demonstrations"][0]["world"].is_object());
+        assert_eq!(
+            json["observation_names"].as_array().unwrap().len(),
+            robot::OBS_LEN
+        );
+        // A grid reader refuses it by its format.
+        let err = DemoFile::<Grid>::load(&path).unwrap_err().to_string();
+        assert!(err.contains("format is \"firl-robot-demos\""), "{err}");
+
+        let valves = crate::valves::TaskSpec::turn_valves(vec![Color::Blue, Color::Red]);
+        let file = record::<Valves>(&valves, 2, 5).unwrap();
+        assert_eq!(file.minimal_obs_names, ["turned.blue", "turned.red"]);
+        for demo in &file.demonstrations {
+            let mut ep = crate::valves::Episode::new(&valves, demo.start.layout.clone());
+            for step in &demo.steps {
+                assert_eq!(step.values(), Some(ep.observe().as_slice()));
+                assert_eq!(ep.step(step.action.continuous().unwrap()), step.reward);
+            }
+            assert!(ep.is_success());
+        }
+        file.save(&path).unwrap();
+        assert_eq!(DemoFile::<Valves>::load(&path).unwrap(), file);
     }
 }

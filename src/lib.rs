@@ -21,3 +21,4 @@ pub mod store;
 pub mod teach;
 pub mod telemetry;
 pub mod valves;
+pub mod world;

@@ -14,17 +14,20 @@ pub fn weights(data: &[u8]) {
     let _ = firl::policy::sb3::weights_from_sb3(data);
 }
 
-/// A demonstrations file (`firl fit --demos`, `firl robot fit`): the grid world's, whose
-/// layouts are then built into episodes, and the buttons world's.
+/// A demonstrations file (`firl fit --demos`, `firl demo upload`) of every world: the grid
+/// world's, whose layouts are then built into episodes, the buttons and the valves world's.
 pub fn demo_file(data: &[u8]) {
-    if let Ok(file) = firl::demo::DemoFile::parse(data, "fuzz input") {
+    use firl::demo::DemoFile;
+    use firl::world::{Buttons, Grid, Valves};
+    if let Ok(file) = DemoFile::<Grid>::parse(data, "fuzz input") {
         for demo in &file.demonstrations {
-            if let Ok(episode) = firl::env::Episode::from_layout(&demo.layout) {
+            if let Ok(episode) = firl::env::Episode::from_layout(&demo.start.layout) {
                 let _ = episode.observe();
             }
         }
     }
-    let _ = firl::robot::demo::DemoFile::parse(data, "fuzz input");
+    let _ = DemoFile::<Buttons>::parse(data, "fuzz input");
+    let _ = DemoFile::<Valves>::parse(data, "fuzz input");
 }
 
 /// Splits `data` into `n` parts at the first `n - 1` occurrences of `\n--\n` (the corpus

@@ -5,6 +5,7 @@ use super::output::{call, or_dash, progress_bar, rows_table, time};
 use super::remote::{RemoteArgs, block_on, read_input, usage};
 use crate::api::v1 as pb;
 use crate::demo::DemoFile;
+use crate::world::{Buttons, Grid, Valves, World};
 use anyhow::Result;
 use clap::Subcommand;
 use serde::{Deserialize, Serialize};
@@ -139,40 +140,60 @@ struct Upload {
     steps: Vec<pb::DemoStep>,
 }
 
+/// The uploads of one world's demonstrations file (all, or the one at `index`).
+fn world_uploads<W: World>(
+    bytes: &[u8],
+    origin: &str,
+    index: Option<usize>,
+) -> Result<Vec<Upload>> {
+    let file = DemoFile::<W>::parse(bytes, origin).map_err(|e| usage(format!("{e:#}")))?;
+    let count = file.demonstrations.len();
+    let chosen: Vec<_> = match index {
+        Some(i) if i >= count => {
+            return Err(usage(format!(
+                "--index {i}: {origin} holds {count} demonstrations"
+            )));
+        }
+        Some(i) => vec![&file.demonstrations[i]],
+        None => file.demonstrations.iter().collect(),
+    };
+    Ok(chosen
+        .into_iter()
+        .map(|d| Upload {
+            description: format!("{} demonstration, episode seed {}", file.recorder, d.seed),
+            feature_names: file.feature_names.clone(),
+            grid_size: W::grid_size(&file.task) as u32,
+            steps: d
+                .steps
+                .iter()
+                .map(crate::server::convert::pb_demo_step)
+                .collect(),
+        })
+        .collect())
+}
+
 /// The uploads a file holds, checked before anything is sent.
 fn read_uploads(path: &Path, index: Option<usize>) -> Result<Vec<Upload>> {
     let bytes = read_input(path, "demonstrations")?;
     let origin = path.display().to_string();
     let value: serde_json::Value = serde_json::from_slice(&bytes)
         .map_err(|e| usage(format!("demonstrations {origin}: not JSON: {e}")))?;
-    if value.get("format").is_some() {
-        let file = DemoFile::parse(&bytes, &origin).map_err(|e| usage(format!("{e:#}")))?;
-        let count = file.demonstrations.len();
-        let chosen: Vec<_> = match index {
-            Some(i) if i >= count => {
-                return Err(usage(format!(
-                    "--index {i}: {origin} holds {count} demonstrations"
-                )));
-            }
-            Some(i) => vec![&file.demonstrations[i]],
-            None => file.demonstrations.iter().collect(),
-        };
-        return Ok(chosen
-            .into_iter()
-            .map(|d| Upload {
-                description: format!("{} demonstration, episode seed {}", file.recorder, d.seed),
-                feature_names: file.feature_names.clone(),
-                grid_size: file.task.size as u32,
-                steps: d
-                    .steps
-                    .iter()
-                    .map(crate::server::convert::pb_demo_step)
-                    .collect(),
-            })
-            .collect());
+    match value.get("format").and_then(|f| f.as_str()) {
+        Some(Grid::DEMO_FORMAT) => return world_uploads::<Grid>(&bytes, &origin, index),
+        Some(Buttons::DEMO_FORMAT) => return world_uploads::<Buttons>(&bytes, &origin, index),
+        Some(Valves::DEMO_FORMAT) => return world_uploads::<Valves>(&bytes, &origin, index),
+        Some(other) => {
+            return Err(usage(format!(
+                "demonstrations {origin}: format {other:?} is none of {:?}, {:?}, {:?}",
+                Grid::DEMO_FORMAT,
+                Buttons::DEMO_FORMAT,
+                Valves::DEMO_FORMAT
+            )));
+        }
+        None => {}
     }
     if index.is_some() {
-        return Err(usage("--index: only for firl-demos files"));
+        return Err(usage("--index: only for demonstrations files"));
     }
     let file: StepsFile = serde_json::from_value(value).map_err(|e| {
         usage(format!(

@@ -59,21 +59,8 @@ pub trait ContinuousEnvs {
     fn step(&mut self, actions: &[f32], out: &mut Vec<EnvStep>);
 }
 
-/// A greedy evaluation's summary.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct GreedyEval {
-    pub episodes: usize,
-    pub seed: u64,
-    pub success_rate: f64,
-    pub mean_return: f64,
-    pub mean_length: f64,
-    /// Failed episodes that ran out of steps, and those ended by a wrong action (a task's own
-    /// failure, e.g. a wrong button).
-    #[serde(default)]
-    pub timeouts: usize,
-    #[serde(default)]
-    pub wrong_ends: usize,
-}
+/// A greedy evaluation's summary (every vector world's).
+pub use crate::world::GreedyEval;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct GaussianPpoConfig {

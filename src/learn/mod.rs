@@ -2,6 +2,7 @@
 
 pub mod apex;
 pub mod bc;
+pub mod buttons;
 pub mod eval;
 pub mod firl;
 pub mod gaussian_ppo;
@@ -10,3 +11,4 @@ pub mod pool_check;
 pub mod ppo;
 pub mod skill_pool;
 pub mod skills;
+pub mod valves;

@@ -224,7 +224,7 @@ fn buttons_frames(args: &RenderArgs) -> Result<Vec<Frame>> {
     if let Some(name) = &args.skill {
         let dir = Path::new(name);
         let package = if dir.is_dir() {
-            crate::robot::skills::load_skill(dir)?.0
+            crate::learn::buttons::skills::load_skill(dir)?.0
         } else {
             // A colour (or the path a built-in skill was compiled from) names the embedded
             // press skill of that colour.

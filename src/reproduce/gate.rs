@@ -13,6 +13,7 @@ use crate::learn::eval::evaluate;
 use crate::learn::firl::agent::fit_model;
 use crate::learn::firl::{FirlAgent, FirlOptions, GateThresholds, Selection};
 use crate::policy::Skill;
+use crate::world::Grid;
 use anyhow::{Context, Result};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
@@ -184,7 +185,7 @@ pub fn gate_check(pool: &[Skill], cfg: &GateCheckConfig) -> Result<GateCheck> {
             if episode.max_steps().is_some_and(|m| actions.len() > m) {
                 continue;
             }
-            let demo = record_episode(episode, demo_seed, &actions);
+            let demo = record_episode::<Grid>(episode, demo_seed, &actions);
             if !demo.success {
                 continue;
             }

@@ -5,6 +5,7 @@
 //! `DEMO_SEED + 10_000·s …`, fits with seed `s`, and is evaluated on held-out episodes
 //! `HELD_OUT_SEED + 100_000·s …`, disjoint from every demonstration and training seed.
 
+pub mod buttons;
 pub mod gate;
 pub mod plots;
 pub mod report;

@@ -39,14 +39,8 @@
 //! The minimal observation `s^m` is the pressed flags of the task's buttons in task order
 //! (`Episode::minimal_obs`); the named features are [`FEATURE_NAMES`].
 
-pub mod cli;
-pub mod demo;
-pub mod firl;
 pub mod instructor;
-pub mod reproduce;
-pub mod skills;
 pub mod task;
-pub mod vec_env;
 pub mod world;
 
 pub use task::{Episode, TaskKind, TaskSpec, Transition};

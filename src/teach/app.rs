@@ -280,6 +280,7 @@ impl App {
             format: DEMO_FORMAT.into(),
             version: DEMO_VERSION,
             task: self.spec.clone(),
+            observation_names: Vec::new(),
             feature_names: FEATURE_NAMES.iter().map(|s| s.to_string()).collect(),
             minimal_obs_names: self
                 .spec

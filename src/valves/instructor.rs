@@ -2,7 +2,7 @@
 //! box's full ±2 toward the next valve, 0 once that axis is within `TOLERANCE`) and a twist
 //! saturated at +1 when the next valve is within reach, −1 otherwise. No noise: its actions
 //! differ from every skill's by their style alone (the skills move proportionally and twist
-//! smoothly, see [`super::skills`]).
+//! smoothly, see [`crate::learn::valves::skills`]).
 
 use super::world::{Episode, TaskSpec};
 use super::{ACTION_HIGH, ACTION_LEN, REACH};

@@ -56,9 +56,7 @@
 //! right skill is at 0.55–0.78 and the others beyond 1.1) tells them apart, and return-to-go
 //! weighs the approach before it. `L'` weighs the decisive steps alone.
 
-pub mod firl;
 pub mod instructor;
-pub mod skills;
 pub mod world;
 
 use crate::env::Color;

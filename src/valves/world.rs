@@ -233,6 +233,13 @@ impl Episode {
     }
 }
 
+impl std::fmt::Display for TaskSpec {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let names: Vec<&str> = self.order.iter().map(|c| c.name()).collect();
+        write!(f, "TurnValves({})", names.join(","))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -5,9 +5,9 @@
 use firl::api::v1 as pb;
 use firl::client::Client;
 use firl::env::Color;
+use firl::learn::buttons::firl::load_pool;
 use firl::policy::{Observation, Skill, SkillAction};
 use firl::robot::TaskSpec;
-use firl::robot::firl::load_pool;
 use firl::server::{ServeConfig, start};
 use std::path::PathBuf;
 use tokio_stream::StreamExt;
@@ -136,7 +136,8 @@ async fn buttons_world_is_taught_from_one_demo_and_played_through_act_stream() {
     assert_eq!(fit.action_match, pb::ActionMatch::Unspecified as i32);
     assert_eq!(fit.action_epsilon, 0.0);
     let spec = TaskSpec::press_buttons(vec![Color::Red, Color::Green, Color::Blue]);
-    let demo = firl::robot::demo::record(&spec, 1, 1_000)
+    let demo = firl::demo::record::<firl::world::Buttons>(&spec, 1, 1_000)
+        .unwrap()
         .demonstrations
         .remove(0);
     let steps: Vec<pb::DemoStep> = demo

@@ -103,7 +103,7 @@ fn demo_record_writes_loadable_successful_demos() {
         path.to_str().unwrap(),
     ]);
     assert!(stdout.contains("recorded 5 demonstrations"), "{stdout}");
-    let file = DemoFile::load(&path).unwrap();
+    let file: DemoFile = DemoFile::load(&path).unwrap();
     assert_eq!(file.demonstrations.len(), 5);
     assert!(
         file.demonstrations

@@ -249,7 +249,7 @@ fn demonstrations_carry_the_door_memory_memory_skills_need() {
     // The match table queries the skill on the recorded image and memory: the same actions
     // as the skill playing the replayed episode.
     let table = match_table(&[&skill], &[steps], &FitConfig::default()).unwrap();
-    let mut ep = Episode::from_layout(&demos.demonstrations[0].layout).unwrap();
+    let mut ep = Episode::from_layout(&demos.demonstrations[0].start.layout).unwrap();
     for (t, step) in steps.iter().enumerate() {
         let acted = skill.act_episodes(&[&ep])[0] as usize;
         let demonstrated = step.action.discrete().unwrap();
@@ -300,7 +300,7 @@ fn unseen_cell_skills_widen_exactly_and_read_what_demonstrations_recorded() {
             ..
         }
     )));
-    let mut ep = Episode::from_layout(&demos.demonstrations[0].layout).unwrap();
+    let mut ep = Episode::from_layout(&demos.demonstrations[0].start.layout).unwrap();
     let table = match_table(&[&new], &[steps], &FitConfig::default()).unwrap();
     for (t, step) in steps.iter().enumerate() {
         let acted = new.act_episodes(&[&ep])[0];

@@ -274,7 +274,7 @@ fn task_demo_fit_and_act_commands() {
     assert_eq!(uploaded.as_array().unwrap().len(), 2);
     let one = live.json(&["demo", "upload", "doors", path(&demos), "--index", "1"]);
     assert_eq!(one[0]["steps"], uploaded[1]["steps"]);
-    let file = firl::demo::DemoFile::load(&demos).unwrap();
+    let file: firl::demo::DemoFile = firl::demo::DemoFile::load(&demos).unwrap();
     let steps: Vec<Value> = file.demonstrations[0]
         .steps
         .iter()

@@ -287,7 +287,7 @@ async fn a_fitted_buttons_agent_is_drawn_through_a_real_server() {
     let server = firl::server::start(&cfg).await.unwrap();
     let mut client = connect(server.addr).await;
     let mut pool = Vec::new();
-    for skill in &firl::robot::firl::load_pool(&pool_dir()).unwrap() {
+    for skill in &firl::learn::buttons::firl::load_pool(&pool_dir()).unwrap() {
         let v = put(&mut client, skill).await;
         pool.push(pb::SkillRef {
             name: v.name,
@@ -315,7 +315,8 @@ async fn a_fitted_buttons_agent_is_drawn_through_a_real_server() {
         .await
         .unwrap();
     let spec = firl::robot::TaskSpec::press_buttons(vec![Color::Red, Color::Green, Color::Blue]);
-    let demo = firl::robot::demo::record(&spec, 1, 1_000)
+    let demo = firl::demo::record::<firl::world::Buttons>(&spec, 1, 1_000)
+        .unwrap()
         .demonstrations
         .remove(0);
     let steps = demo

@@ -53,7 +53,7 @@ fn rollout_commands_route_report_promote_and_roll_back() {
 
     // As in docs/service.md: ep-1 falls in the candidate's half, ep-3 in the live one's, and an
     // episode without an id gets the live version.
-    let file = firl::demo::DemoFile::load(&demos).unwrap();
+    let file: firl::demo::DemoFile = firl::demo::DemoFile::load(&demos).unwrap();
     let step = firl::server::convert::pb_demo_step(&file.demonstrations[0].steps[0]);
     let step_file = tmp.path().join("step.json");
     std::fs::write(

@@ -2,11 +2,11 @@
 //! tuning) on a world unlike the buttons world, with a bang-bang instructor that is no skill.
 
 use firl::env::Color;
-use firl::policy::Skill;
-use firl::valves::firl::{
+use firl::learn::valves::firl::{
     DEMO_SEED, demonstration, describe_stages, describe_steps, evaluate_firl, fit_default,
 };
-use firl::valves::skills::{EVAL_SEED, evaluate_skill, load_pool, load_skills, pool_dir};
+use firl::learn::valves::skills::{EVAL_SEED, evaluate_skill, load_pool, load_skills, pool_dir};
+use firl::policy::Skill;
 use firl::valves::{TaskSpec, VALVES, instructor};
 
 const EPISODES: usize = 200;
@@ -123,7 +123,7 @@ fn a_pool_without_the_middle_skill_is_refused() {
 #[ignore]
 fn regenerate_valve_skills() {
     let started = std::time::Instant::now();
-    for r in firl::valves::skills::write_pool(&target_pool_dir()).unwrap() {
+    for r in firl::learn::valves::skills::write_pool(&target_pool_dir()).unwrap() {
         println!("{r:?}");
     }
     println!("{:.1} s", started.elapsed().as_secs_f64());
@@ -134,7 +134,7 @@ fn regenerate_valve_skills() {
 #[ignore]
 fn committed_valve_skills_are_reproduced_bit_identically() {
     let dir = tempfile::tempdir().unwrap();
-    firl::valves::skills::write_pool(dir.path()).unwrap();
+    firl::learn::valves::skills::write_pool(dir.path()).unwrap();
     for color in VALVES {
         for file in [
             "skill.json",
@@ -163,7 +163,7 @@ fn survey_default_rule() {
     let spec = TaskSpec::turn_valves(order());
     let skills = load_pool(&target_pool_dir()).unwrap();
     let pool: Vec<&Skill> = skills.iter().collect();
-    let mut opts = firl::valves::firl::options();
+    let mut opts = firl::learn::valves::firl::options();
     if std::env::var("VALVES_LOSS").is_ok_and(|l| l == "return-to-go") {
         opts.weighting = firl::learn::firl::StepWeighting::ReturnToGo { gamma: 0.9 };
     }

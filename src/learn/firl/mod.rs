@@ -10,7 +10,8 @@
 //! - [`controller`]: the controller network `π_φ(w | s^m)` and skill selection;
 //! - [`fit`]: the training loop with early stopping;
 //! - [`quality`]: the fit report and the quality gate;
-//! - [`agent`]: a fitted controller plus its pool, acting in the world.
+//! - [`agent`]: a fitted controller plus its pool, acting in the world;
+//! - [`play`]: a fitted controller playing a world of float-vector skills.
 
 pub mod agent;
 pub mod controller;
@@ -18,6 +19,7 @@ pub mod evidence;
 pub mod fit;
 pub mod loss;
 pub mod matching;
+pub mod play;
 pub mod quality;
 pub mod select;
 

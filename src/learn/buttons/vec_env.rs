@@ -1,11 +1,11 @@
 //! A batch of independent button episodes stepped together, with automatic resets and the
 //! training-only reward shaping, for Gaussian PPO (`learn::gaussian_ppo::ContinuousEnvs`).
 
-use super::instructor::{Occupancy, field_at};
-use super::task::{Episode, TaskSpec};
-use super::world::{AGENT_RADIUS, BUTTON_RADIUS, REACH};
-use super::{ACTION_LEN, OBS_LEN};
 use crate::learn::gaussian_ppo::{ContinuousEnvs, EnvStep, EpisodeEnd};
+use crate::robot::instructor::{Occupancy, field_at};
+use crate::robot::task::{Episode, TaskSpec};
+use crate::robot::world::{AGENT_RADIUS, BUTTON_RADIUS, REACH};
+use crate::robot::{ACTION_LEN, OBS_LEN};
 use parry2d::math::Vector;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -4,14 +4,15 @@
 //! `learn::firl::evidence`). The controller reads `s^m` (the turned flags in task order)
 //! and the heaviest skill acts.
 
-use super::skills::{Eval, evaluate, skill_actions};
-use super::world::TaskSpec;
-use super::{ACTION_LEN, OBS_LEN, instructor};
+use super::skills::Eval;
 use crate::demo::DemoStep;
 use crate::learn::firl::agent::pool_evidence;
+use crate::learn::firl::play::evaluate_controller;
 use crate::learn::firl::quality;
-use crate::learn::firl::{ControllerInput, FirlModel, FirlOptions, StepWeighting, fit_model};
-use crate::policy::{Skill, argmax};
+use crate::learn::firl::{FirlModel, FirlOptions, StepWeighting, fit_model};
+use crate::policy::Skill;
+use crate::valves::instructor;
+use crate::valves::world::{TaskSpec, valve_index};
 use anyhow::{Result, ensure};
 
 /// The loss of the valves world's fits: the service's default.
@@ -52,46 +53,17 @@ pub fn evaluate_firl(
     episodes: usize,
     seed: u64,
 ) -> Eval {
-    assert!(matches!(model.input, ControllerInput::Minimal { .. }));
-    assert_eq!(pool.len(), model.skills());
-    let order: Vec<usize> = spec
-        .order
-        .iter()
-        .map(|&c| super::world::valve_index(c))
-        .collect();
-    let k = pool.len();
-    evaluate(
-        &mut |rows, n| {
-            // s^m from the rows: valve v's turned flag is value 3v + 2.
-            let inputs: Vec<f32> = rows
-                .chunks_exact(OBS_LEN)
-                .flat_map(|row| order.iter().map(|&v| row[3 * v + 2]))
-                .collect();
-            let w = model.weights(&inputs, n);
-            let choice: Vec<usize> = w.chunks_exact(k).map(argmax).collect();
-            let mut actions = vec![0f32; n * ACTION_LEN];
-            for (s, skill) in pool.iter().enumerate() {
-                let members: Vec<usize> = (0..n).filter(|&b| choice[b] == s).collect();
-                if members.is_empty() {
-                    continue;
-                }
-                let sub: Vec<f32> = members
-                    .iter()
-                    .flat_map(|&b| &rows[b * OBS_LEN..(b + 1) * OBS_LEN])
-                    .copied()
-                    .collect();
-                let acts = skill_actions(skill, &sub, members.len());
-                for (j, &b) in members.iter().enumerate() {
-                    actions[b * ACTION_LEN..(b + 1) * ACTION_LEN]
-                        .copy_from_slice(&acts[j * ACTION_LEN..(j + 1) * ACTION_LEN]);
-                }
-            }
-            actions
-        },
-        spec,
+    let order: Vec<usize> = spec.order.iter().map(|&c| valve_index(c)).collect();
+    // s^m from the rows: valve v's turned flag is value 3v + 2.
+    let minimal = |row: &[f32]| order.iter().map(|&v| row[3 * v + 2]).collect();
+    Eval::from(&evaluate_controller(
+        pool,
+        model,
+        minimal,
+        |s| spec.generate(s),
         episodes,
         seed,
-    )
+    ))
 }
 
 /// One stage of a demonstration as the pool sees it (the match table summarised).

@@ -4,15 +4,16 @@
 //! the table is the one the sweep found best, so the table never chooses on the episodes it
 //! reports.
 
-use super::demo;
-use super::firl::{
+use crate::demo;
+use crate::env::Color;
+use crate::learn::buttons::firl::{
     BUTTONS_WEIGHTING, Matching, evaluate_firl, evaluate_instructor, fit, load_pool,
 };
-use super::skills::{BcConfig, EVAL_SEED, behaviour_cloning, flat_ppo};
-use super::task::TaskSpec;
-use crate::env::Color;
+use crate::learn::buttons::skills::{BcConfig, EVAL_SEED, behaviour_cloning, flat_ppo};
 use crate::learn::firl::{MatchKernel, StepWeighting};
 use crate::policy::Skill;
+use crate::robot::task::TaskSpec;
+use crate::world::Buttons;
 use anyhow::Result;
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -95,7 +96,7 @@ impl Runner<'_> {
         weighting: StepWeighting,
         matching: Matching,
     ) -> Result<FirlRun> {
-        let demos = demo::record(self.spec, demonstrations, demo_seed);
+        let demos = demo::record::<Buttons>(self.spec, demonstrations, demo_seed)?;
         anyhow::ensure!(
             demos.demonstrations.len() == demonstrations,
             "the instructor failed a demonstration episode from {demo_seed}"
@@ -294,7 +295,8 @@ pub fn reproduce(cfg: &ReproduceConfig) -> Result<String> {
         );
         let (demo_seed, _) = seeds_of(s);
         let bc = |n: usize| {
-            let demos = demo::record(&spec, n, demo_seed);
+            let demos = demo::record::<Buttons>(&spec, n, demo_seed)
+                .expect("the instructor solves the demonstration episodes");
             let cfg_bc = BcConfig {
                 seed: s as u64,
                 ..BcConfig::default()

@@ -2,19 +2,19 @@
 //! instructor demonstration whose actions are not any skill's (its own gain and speed, and
 //! seeded noise), matching actions by their distance in units of each action dimension's
 //! range (the threshold `‖a_i − a^d‖ ≤ ε` or the graded `max(0, 1 − ‖a_i − a^d‖/ε)`). The
-//! world's Table 2 is in [`super::reproduce`].
+//! world's Table 2 is in [`crate::reproduce::buttons`].
 
-use super::demo::{self, DemoFile};
-use super::instructor::demonstrate;
-use super::skills::{EVAL_SEED, evaluate, load_skill};
-use super::task::TaskSpec;
+use super::skills::{EVAL_SEED, load_skill};
 use crate::demo::DemoStep;
+use crate::demo::{self, DemoFile};
 use crate::env::Color;
-use crate::learn::firl::{
-    ControllerInput, FirlModel, FirlOptions, MatchKernel, StepWeighting, fit_model,
-};
+use crate::learn::firl::play::evaluate_controller;
+use crate::learn::firl::{FirlModel, FirlOptions, MatchKernel, StepWeighting, fit_model};
 use crate::learn::gaussian_ppo::GreedyEval;
-use crate::policy::{Observation, Skill, SkillAction, argmax};
+use crate::policy::Skill;
+use crate::robot::instructor::demonstrate;
+use crate::robot::task::TaskSpec;
+use crate::world::Buttons;
 use anyhow::{Context, Result};
 use std::path::Path;
 
@@ -93,7 +93,7 @@ impl std::fmt::Display for Matching {
 /// Fits a controller for `pool` from `demos` (minimal observation, `weighting`'s loss).
 pub fn fit(
     pool: &[&Skill],
-    demos: &DemoFile,
+    demos: &DemoFile<Buttons>,
     weighting: StepWeighting,
     matching: Matching,
     seed: u64,
@@ -123,38 +123,11 @@ pub fn evaluate_firl(
     seed: u64,
 ) -> GreedyEval {
     let order = spec.order();
-    let k = pool.len();
-    assert!(matches!(model.input, ControllerInput::Minimal { .. }));
-    evaluate(
-        &mut |rows, n| {
-            let len = rows.len() / n.max(1);
-            let inputs: Vec<f32> = rows
-                .chunks_exact(len)
-                .flat_map(|row| minimal_from_row(&order, row))
-                .collect();
-            let w = model.weights(&inputs, n);
-            let choice: Vec<usize> = w.chunks_exact(k).map(argmax).collect();
-            let mut actions = vec![0f32; n * super::ACTION_LEN];
-            for (s, skill) in pool.iter().enumerate() {
-                let members: Vec<usize> = (0..n).filter(|&b| choice[b] == s).collect();
-                if members.is_empty() {
-                    continue;
-                }
-                let obs: Vec<Observation> = members
-                    .iter()
-                    .map(|&b| Observation::Vector(rows[b * len..(b + 1) * len].to_vec()))
-                    .collect();
-                let refs: Vec<&Observation> = obs.iter().collect();
-                for (&b, a) in members.iter().zip(skill.act(&refs)) {
-                    let SkillAction::Continuous(a) = a else {
-                        unreachable!("buttons-world skills act continuously")
-                    };
-                    actions[b * super::ACTION_LEN..(b + 1) * super::ACTION_LEN].copy_from_slice(&a);
-                }
-            }
-            actions
-        },
-        spec,
+    evaluate_controller(
+        pool,
+        model,
+        |row| minimal_from_row(&order, row),
+        |s| spec.generate(s),
         episodes,
         seed,
     )
@@ -189,7 +162,7 @@ pub fn print_fit(
     };
     let skills = load_pool(skills)?;
     let pool: Vec<&Skill> = skills.iter().collect();
-    let demos = demo::record(spec, demonstrations, seed);
+    let demos = demo::record::<Buttons>(spec, demonstrations, seed)?;
     anyhow::ensure!(
         !demos.demonstrations.is_empty(),
         "the instructor solved none of the {demonstrations} episodes"

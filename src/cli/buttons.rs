@@ -1,16 +1,17 @@
 //! `firl robot …`: the buttons world's commands (train and evaluate skills, record
 //! demonstrations, show a layout, the flat-PPO and behaviour-cloning baselines).
 
-use super::demo::{self, DemoFile};
-use super::skills::{
+use crate::demo::{self, DemoFile};
+use crate::env::Color;
+use crate::learn::buttons::skills::{
     self, BcConfig, EVAL_SEED, behaviour_cloning, evaluate_net, flat_ppo, load_skill, save_skill,
     skill_config, skill_net, skill_package, train_on,
 };
-use super::task::{TaskKind, TaskSpec};
-use super::vec_env::Shaping;
-use super::{OBS_LEN, OBS_NAMES};
-use crate::env::Color;
+use crate::learn::buttons::vec_env::Shaping;
 use crate::learn::gaussian_ppo::{CurvePoint, GreedyEval};
+use crate::robot::task::{TaskKind, TaskSpec};
+use crate::robot::{OBS_LEN, OBS_NAMES};
+use crate::world::Buttons;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use std::path::PathBuf;
@@ -232,7 +233,7 @@ pub fn run(cmd: RobotCommand) -> Result<()> {
             out,
         }) => {
             let spec = task.spec()?;
-            let file = demo::record(&spec, episodes, seed);
+            let file = demo::record::<Buttons>(&spec, episodes, seed)?;
             let steps: usize = file.demonstrations.iter().map(|d| d.steps.len()).sum();
             file.save(&out)?;
             println!(
@@ -282,14 +283,16 @@ pub fn run(cmd: RobotCommand) -> Result<()> {
             episodes,
         } => {
             let spec = task.spec()?;
-            let matching = crate::robot::firl::Matching {
+            let matching = crate::learn::buttons::firl::Matching {
                 epsilon,
                 kernel: indicator
                     .map(|i| i.parse())
                     .transpose()
                     .map_err(|e| anyhow::anyhow!("--indicator: {e}"))?,
             };
-            crate::robot::firl::print_fit(&spec, &skills, demos, seed, matching, &loss, episodes)
+            crate::learn::buttons::firl::print_fit(
+                &spec, &skills, demos, seed, matching, &loss, episodes,
+            )
         }
         RobotCommand::Bc {
             task,
@@ -299,7 +302,7 @@ pub fn run(cmd: RobotCommand) -> Result<()> {
             episodes,
         } => {
             let spec = task.spec()?;
-            let file: DemoFile = demo::record(&spec, demos, seed);
+            let file: DemoFile<Buttons> = demo::record(&spec, demos, seed)?;
             if file.demonstrations.is_empty() {
                 bail!("the instructor solved none of the {demos} episodes");
             }

@@ -3,10 +3,8 @@
 //! and two baselines for `firl reproduce`: flat PPO on the whole task, and behaviour cloning
 //! of the instructor's continuous actions.
 
-use super::demo::{DemoFile, DemoStep};
-use super::task::{Episode, TaskSpec};
 use super::vec_env::{RobotEnvs, Shaping};
-use super::{ACTION_LEN, OBS_LEN};
+use crate::demo::{DemoFile, DemoStep};
 use crate::env::Color;
 use crate::learn::gaussian_ppo::{
     self, CurvePoint, GaussianPpoConfig, GaussianPpoOutcome, GreedyEval, greedy_actions,
@@ -14,6 +12,10 @@ use crate::learn::gaussian_ppo::{
 use crate::policy::init::orthogonal_mlp;
 use crate::policy::skill::{ActionSpec, ObservationSpec, SKILL_FORMAT, SKILL_VERSION};
 use crate::policy::{Activation, Mlp, MlpConfig, SkillMeta, SkillPackage};
+use crate::robot::task::TaskSpec;
+use crate::robot::{ACTION_LEN, OBS_LEN};
+use crate::world::Buttons;
+use crate::world::eval::evaluate_vector;
 use anyhow::{Context, Result};
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
@@ -40,56 +42,15 @@ pub fn action_spec() -> ActionSpec {
     ActionSpec::continuous(vec![-1.0; ACTION_LEN], vec![1.0; ACTION_LEN])
 }
 
-/// Plays `episodes` episodes of `spec` (episode `i` from seed `seed + i`), 64 at a time, with
-/// `policy` mapping observation rows to action rows.
+/// Plays `episodes` episodes of `spec` (episode `i` from seed `seed + i`) with `policy`
+/// mapping observation rows to action rows.
 pub fn evaluate(
     policy: &mut dyn FnMut(&[f32], usize) -> Vec<f32>,
     spec: &TaskSpec,
     episodes: usize,
     seed: u64,
 ) -> GreedyEval {
-    const BATCH: usize = 64;
-    let (mut ret, mut len, mut successes) = (0.0f64, 0usize, 0usize);
-    let (mut wrong, mut timeouts) = (0usize, 0usize);
-    let mut next = 0;
-    let mut obs = vec![0f32; BATCH * OBS_LEN];
-    while next < episodes {
-        let n = BATCH.min(episodes - next);
-        let mut live: Vec<(Episode, f32)> = (0..n)
-            .map(|k| (spec.generate(seed.wrapping_add((next + k) as u64)), 0.0))
-            .collect();
-        loop {
-            let running: Vec<usize> = (0..n).filter(|&k| !live[k].0.is_done()).collect();
-            if running.is_empty() {
-                break;
-            }
-            for (row, &k) in obs.chunks_exact_mut(OBS_LEN).zip(&running) {
-                live[k].0.observe_into(row);
-            }
-            let actions = policy(&obs[..running.len() * OBS_LEN], running.len());
-            for (a, &k) in actions.chunks_exact(ACTION_LEN).zip(&running) {
-                live[k].1 += live[k].0.step(a).reward;
-            }
-        }
-        for (ep, r) in &live {
-            ret += *r as f64;
-            len += ep.steps();
-            successes += ep.is_success() as usize;
-            wrong += ep.wrong_press() as usize;
-            timeouts += (!ep.is_success() && !ep.wrong_press()) as usize;
-        }
-        next += n;
-    }
-    let e = episodes.max(1) as f64;
-    GreedyEval {
-        episodes,
-        seed,
-        success_rate: successes as f64 / e,
-        mean_return: ret / e,
-        mean_length: len as f64 / e,
-        timeouts,
-        wrong_ends: wrong,
-    }
+    evaluate_vector(policy, |s| spec.generate(s), episodes, seed)
 }
 
 /// Greedy evaluation of a mean network (its output clipped).
@@ -271,7 +232,7 @@ impl Default for BcConfig {
 
 /// Behaviour cloning: an MLP regressing the demonstrations' actions (clipped to [−1, 1]) from
 /// the full observation (mean squared error, Adam); returns the network.
-pub fn fit_bc(demos: &DemoFile, cfg: &BcConfig) -> (Mlp, MlpConfig) {
+pub fn fit_bc(demos: &DemoFile<Buttons>, cfg: &BcConfig) -> (Mlp, MlpConfig) {
     let device = Device::flex().autodiff();
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let config = MlpConfig::new([vec![OBS_LEN], cfg.hidden.clone(), vec![ACTION_LEN]].concat())
@@ -310,7 +271,11 @@ pub fn fit_bc(demos: &DemoFile, cfg: &BcConfig) -> (Mlp, MlpConfig) {
 
 /// [`fit_bc`] on `demos`, evaluated greedily on `eval_episodes` held-out episodes of the
 /// demonstrations' task from `EVAL_SEED`.
-pub fn behaviour_cloning(demos: &DemoFile, cfg: &BcConfig, eval_episodes: usize) -> BaselineResult {
+pub fn behaviour_cloning(
+    demos: &DemoFile<Buttons>,
+    cfg: &BcConfig,
+    eval_episodes: usize,
+) -> BaselineResult {
     let started = std::time::Instant::now();
     let (net, _) = fit_bc(demos, cfg);
     let wall_seconds = started.elapsed().as_secs_f64();
@@ -341,7 +306,7 @@ fn float_action(step: &DemoStep) -> &[f32] {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::robot::demo::record;
+    use crate::demo::record;
     use crate::robot::instructor::Instructor;
 
     #[test]
@@ -401,7 +366,7 @@ mod tests {
     #[test]
     fn behaviour_cloning_fits_the_demonstrations() {
         let spec = TaskSpec::press_one(Color::Green);
-        let demos = record(&spec, 5, 100);
+        let demos = record::<Buttons>(&spec, 5, 100).unwrap();
         let cfg = BcConfig {
             epochs: 30,
             ..BcConfig::default()

@@ -11,12 +11,13 @@
 //! committed bytes is `valves::committed_valve_skills_are_reproduced_bit_identically`).
 //! Greedy success of each on its single-valve task: 100.0% of 1000 held-out episodes.
 
-use super::world::{Episode, Layout, Outcome, TaskSpec, observation, valve_index};
-use super::{ACTION_HIGH, ACTION_LEN, ACTION_LOW, DT, OBS_LEN, SIDE, VALVES};
 use crate::env::Color;
 use crate::policy::init::orthogonal_mlp;
 use crate::policy::skill::{ActionSpec, ObservationSpec, SKILL_FORMAT, SKILL_VERSION};
 use crate::policy::{Activation, MlpConfig, Skill, SkillAction, SkillMeta, SkillPackage};
+use crate::valves::world::{Layout, TaskSpec, observation, valve_index};
+use crate::valves::{ACTION_HIGH, ACTION_LEN, ACTION_LOW, DT, OBS_LEN, SIDE, VALVES};
+use crate::world::eval::{GreedyEval, evaluate_vector};
 use anyhow::{Context, Result};
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
@@ -117,55 +118,32 @@ pub struct SkillRecord {
     pub eval: Eval,
 }
 
-/// Plays `episodes` episodes of `spec` (episode `i` from seed `seed + i`), 64 at a time,
-/// with `policy` mapping observation rows to action rows.
+/// Plays `episodes` episodes of `spec` (episode `i` from seed `seed + i`) with `policy`
+/// mapping observation rows to action rows.
 pub fn evaluate(
     policy: &mut dyn FnMut(&[f32], usize) -> Vec<f32>,
     spec: &TaskSpec,
     episodes: usize,
     seed: u64,
 ) -> Eval {
-    const BATCH: usize = 64;
-    let (mut len, mut successes, mut timeouts, mut wrong) = (0usize, 0usize, 0usize, 0usize);
-    let mut next = 0;
-    let mut obs = vec![0f32; BATCH * OBS_LEN];
-    while next < episodes {
-        let n = BATCH.min(episodes - next);
-        let mut live: Vec<Episode> = (0..n)
-            .map(|k| spec.generate(seed.wrapping_add((next + k) as u64)))
-            .collect();
-        loop {
-            let running: Vec<usize> = (0..n).filter(|&k| !live[k].is_done()).collect();
-            if running.is_empty() {
-                break;
-            }
-            for (row, &k) in obs.chunks_exact_mut(OBS_LEN).zip(&running) {
-                live[k].observe_into(row);
-            }
-            let actions = policy(&obs[..running.len() * OBS_LEN], running.len());
-            for (a, &k) in actions.chunks_exact(ACTION_LEN).zip(&running) {
-                live[k].step(a);
-            }
-        }
-        for ep in &live {
-            len += ep.steps();
-            match ep.outcome() {
-                Outcome::Success => successes += 1,
-                Outcome::Timeout => timeouts += 1,
-                Outcome::WrongValve => wrong += 1,
-                Outcome::Running => unreachable!("every episode ran to its end"),
-            }
-        }
-        next += n;
-    }
-    let e = episodes.max(1) as f64;
-    Eval {
+    Eval::from(&evaluate_vector(
+        policy,
+        |s| spec.generate(s),
         episodes,
         seed,
-        success_rate: successes as f64 / e,
-        mean_length: len as f64 / e,
-        timeouts,
-        wrong_valves: wrong,
+    ))
+}
+
+impl From<&GreedyEval> for Eval {
+    fn from(e: &GreedyEval) -> Eval {
+        Eval {
+            episodes: e.episodes,
+            seed: e.seed,
+            success_rate: e.success_rate,
+            mean_length: e.mean_length,
+            timeouts: e.timeouts,
+            wrong_valves: e.wrong_ends,
+        }
     }
 }
 
