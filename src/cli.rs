@@ -2,7 +2,7 @@
 
 use crate::demo::{self, DemoFile};
 use crate::env::render::{Charset, legend, render};
-use crate::env::{Action, Color, Episode, Layout, TaskKind, TaskSpec};
+use crate::env::{Action, Color, Episode, Layout, TaskSpec};
 use crate::learn::ppo::{CurvePoint, PpoConfig};
 use crate::policy::{Skill, SkillPackage};
 use anyhow::{Context, Result, bail};
@@ -10,17 +10,21 @@ use clap::{Args, Parser, Subcommand};
 use std::path::PathBuf;
 
 pub mod access;
+pub use task_args::TaskArgs;
 pub mod act;
 pub mod buttons;
 pub mod demos;
 pub mod fit;
 pub mod output;
 pub mod remote;
+pub mod render;
 pub mod report;
 pub mod rollout;
 pub mod skill;
 pub mod task;
+pub mod task_args;
 pub mod task_spec;
+pub mod teach;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -78,11 +82,11 @@ pub enum Command {
     Fit(FitCommand),
     /// Draw a layout or an episode (the instructor, a skill, a server task's fitted agent, or
     /// given actions) of either world as PNG frames and an animated GIF, MiniGrid's style.
-    Render(crate::render::cli::RenderArgs),
+    Render(crate::cli::render::RenderArgs),
     /// A terminal app (80×24 is enough) in which a person plays door episodes with the keyboard,
     /// keeps or discards each, saves them as demonstrations, uploads them to a server task, fits
     /// it, watches the fit and replays the fitted agent on a fresh episode.
-    Teach(crate::teach::TeachArgs),
+    Teach(teach::TeachArgs),
     /// Regenerate the paper's tables (Table 2, ablation, automatic minimization, harder tasks)
     /// into a results folder (Markdown, CSV, PNG).
     Reproduce(ReproduceArgs),
@@ -97,7 +101,7 @@ pub enum Command {
         seed: u64,
         /// Evaluate on OpenDoors with this order instead of the skill's own task.
         #[arg(long, value_delimiter = ',')]
-        task: Option<Vec<Color>>,
+        order: Option<Vec<Color>>,
     },
     /// Check a skill pool for a task before fitting: play each episode with the skill of the
     /// next door in order (what a perfectly fitted controller does) and explain the failures
@@ -478,8 +482,12 @@ pub enum EnvCommand {
 
 #[derive(Subcommand, Debug)]
 pub enum DemoCommand {
-    /// Record optimal demonstrations with the instructor (unsolvable layouts are skipped and counted).
+    /// Record demonstrations with a world's instructor (the grid world's optimal planner, the
+    /// buttons world's A* pursuit); episodes it does not solve are skipped and counted.
     Record {
+        /// Which world.
+        #[arg(long, value_enum, default_value = "opendoors")]
+        world: World,
         #[command(flatten)]
         task: TaskArgs,
         #[arg(long, default_value_t = 1)]
@@ -492,51 +500,6 @@ pub enum DemoCommand {
     },
     #[command(flatten)]
     Server(demos::DemoServerCommand),
-}
-
-/// Which door task: an ordered list (`--task red,blue,yellow`, OpenDoors) or one colour
-/// (`--one-door red`, OpenOneDoor).
-#[derive(Args, Debug, Clone)]
-pub struct TaskArgs {
-    /// Door colours to open in order (OpenDoors).
-    #[arg(
-        long,
-        value_delimiter = ',',
-        default_value = "red,blue,yellow",
-        conflicts_with = "one_door"
-    )]
-    pub task: Vec<Color>,
-    /// A single target colour (OpenOneDoor) among 2–5 doors of other colours.
-    #[arg(long)]
-    pub one_door: Option<Color>,
-    /// Grid side including walls (9 = a 7×7 room).
-    #[arg(long, default_value_t = 9)]
-    pub size: usize,
-    /// Extra closed doors of other colours (OpenDoors); opening one fails the episode.
-    #[arg(long, default_value_t = 0)]
-    pub distractors: usize,
-    /// MiniGrid's see_through_walls (default false: closed doors and walls occlude the view).
-    #[arg(long)]
-    pub see_through_walls: bool,
-}
-
-impl TaskArgs {
-    pub fn spec(&self) -> Result<TaskSpec> {
-        let mut spec = match self.one_door {
-            Some(color) => TaskSpec::open_one_door(color),
-            None => {
-                let mut spec = TaskSpec::open_doors(self.task.clone());
-                if let TaskKind::OpenDoors { distractors, .. } = &mut spec.kind {
-                    *distractors = self.distractors;
-                }
-                spec
-            }
-        };
-        spec.size = self.size;
-        spec.see_through_walls = self.see_through_walls;
-        spec.validate().map_err(anyhow::Error::msg)?;
-        Ok(spec)
-    }
 }
 
 pub(crate) fn parse_actions(items: &[String]) -> Result<Vec<Action>> {
@@ -588,8 +551,8 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Admin(cmd) => crate::admin::run(cmd),
         Command::TrainSkill(args) => run_train_skill(args),
         Command::Reproduce(args) => run_reproduce(args),
-        Command::Render(args) => crate::render::cli::run(args),
-        Command::Teach(args) => crate::teach::run(args),
+        Command::Render(args) => crate::cli::render::run(args),
+        Command::Teach(args) => teach::run(args),
         Command::Skill(cmd) => skill::run(cmd),
         Command::Task(cmd) => task::run(cmd),
         Command::Act(args) => act::run(args),
@@ -622,13 +585,13 @@ pub fn run(cli: Cli) -> Result<()> {
             skill,
             episodes,
             seed,
-            task,
+            order,
         } => {
             let package = SkillPackage::load(&skill)?;
-            let spec = match task {
+            let spec = match order {
                 Some(order) => TaskSpec::open_doors(order),
                 None => package.meta.eval.as_ref().map(|e| e.task.clone()).context(
-                    "the skill has no evaluation task in its metadata; pass --task to choose one",
+                    "the skill has no evaluation task in its metadata; pass --order to choose one",
                 )?,
             };
             let mut agent = Skill::new(package)?;
@@ -684,7 +647,7 @@ pub fn run(cli: Cli) -> Result<()> {
             reckoned,
         } => {
             use crate::learn::pool_check::{check_planners, check_pool, check_pool_reckoned};
-            let spec = task.spec()?;
+            let spec = task.grid()?;
             let c = if planners {
                 check_planners(&spec, episodes, seed)
             } else if reckoned {
@@ -761,7 +724,7 @@ fn run_env(cmd: EnvCommand) -> Result<()> {
         } => {
             let mut episode = match layout {
                 Some(path) => load_layout(&path)?,
-                None => task.spec()?.generate(seed),
+                None => task.grid()?.generate(seed),
             };
             let mut total = 0.0;
             for action in parse_actions(&actions)? {
@@ -798,7 +761,7 @@ fn run_env(cmd: EnvCommand) -> Result<()> {
             seed,
             json,
         } => {
-            let spec = task.spec()?;
+            let spec = task.grid()?;
             let stats = demo::optimum_stats(&spec, episodes, seed);
             if json {
                 println!("{}", serde_json::to_string_pretty(&stats)?);
@@ -845,27 +808,41 @@ fn run_demo(cmd: DemoCommand) -> Result<()> {
     match cmd {
         DemoCommand::Server(cmd) => demos::run(cmd),
         DemoCommand::Record {
+            world,
             task,
             episodes,
             seed,
             out,
-        } => {
-            let spec = task.spec()?;
-            let file: DemoFile = demo::record_with_instructor(&spec, episodes, seed);
-            file.save(&out)?;
-            let lengths: Vec<usize> = file.demonstrations.iter().map(|d| d.steps.len()).collect();
-            println!(
-                "recorded {} demonstrations to {} (attempted {}, skipped {} not solvable within {} steps); lengths {:?}",
-                file.demonstrations.len(),
-                out.display(),
-                file.attempted,
-                file.skipped,
-                spec.max_steps(),
-                lengths
-            );
-            Ok(())
-        }
+        } => match world {
+            World::Opendoors => {
+                record_demos::<crate::world::Grid>(task.grid()?, episodes, seed, &out)
+            }
+            World::Buttons => {
+                record_demos::<crate::world::Buttons>(task.buttons()?, episodes, seed, &out)
+            }
+        },
     }
+}
+
+/// `firl demo record`: `episodes` instructor demonstrations of `task` in world `W`.
+fn record_demos<W: crate::world::World>(
+    task: W::Task,
+    episodes: usize,
+    seed: u64,
+    out: &std::path::Path,
+) -> Result<()> {
+    let file = demo::record::<W>(&task, episodes, seed)?;
+    file.save(out)?;
+    let lengths: Vec<usize> = file.demonstrations.iter().map(|d| d.steps.len()).collect();
+    println!(
+        "{task}: recorded {} demonstrations to {} (attempted {}, skipped {} the instructor did not solve); lengths {:?}",
+        file.demonstrations.len(),
+        out.display(),
+        file.attempted,
+        file.skipped,
+        lengths
+    );
+    Ok(())
 }
 
 /// The effective server configuration: defaults < file < environment < flags.

@@ -84,7 +84,7 @@ impl Client {
         for c in demo.steps.chunks(chunk.max(1)) {
             messages.push(pb::UploadDemonstrationRequest {
                 header: None,
-                steps: c.iter().map(crate::server::convert::pb_demo_step).collect(),
+                steps: c.iter().map(crate::api::wire::demo_step).collect(),
             });
         }
         Ok(self

@@ -6,6 +6,8 @@ pub mod v1 {
     tonic::include_proto!("firl.v1");
 }
 
+pub mod wire;
+
 pub const FILE_DESCRIPTOR_SET: &[u8] = tonic::include_file_descriptor_set!("firl_descriptor");
 
 /// A status code as the gRPC spec spells it (`NOT_FOUND`), as grpcurl, the proto comments,

@@ -1,6 +1,7 @@
 //! `firl robot …`: the buttons world's commands (train and evaluate skills, record
 //! demonstrations, show a layout, the flat-PPO and behaviour-cloning baselines).
 
+use crate::cli::TaskArgs;
 use crate::demo::{self, DemoFile};
 use crate::env::Color;
 use crate::learn::buttons::skills::{
@@ -9,7 +10,7 @@ use crate::learn::buttons::skills::{
 };
 use crate::learn::buttons::vec_env::Shaping;
 use crate::learn::gaussian_ppo::{CurvePoint, GreedyEval};
-use crate::robot::task::{TaskKind, TaskSpec};
+use crate::robot::task::TaskSpec;
 use crate::robot::{OBS_LEN, OBS_NAMES};
 use crate::world::Buttons;
 use anyhow::{Context, Result, bail};
@@ -29,20 +30,17 @@ pub enum RobotCommand {
         #[arg(long, default_value_t = EVAL_SEED)]
         seed: u64,
     },
-    /// Demonstrations recorded by the instructor.
-    #[command(subcommand)]
-    Demo(RobotDemoCommand),
     /// Print a seeded layout as text, with its observation.
     Show {
         #[command(flatten)]
-        task: RobotTaskArgs,
+        task: TaskArgs,
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
     /// Baseline: Gaussian PPO trained directly on the task; prints its held-out success.
     FlatPpo {
         #[command(flatten)]
-        task: RobotTaskArgs,
+        task: TaskArgs,
         #[arg(long, default_value_t = 1_000_000)]
         steps: u64,
         #[arg(long, default_value_t = 0)]
@@ -55,7 +53,7 @@ pub enum RobotCommand {
     /// each dimension's range; `*` marks a match within ε), the fit and its held-out success.
     Fit {
         #[command(flatten)]
-        task: RobotTaskArgs,
+        task: TaskArgs,
         /// Folder with the six press skills (`<dir>/<colour>/`).
         #[arg(long, default_value = "skills/robot")]
         skills: std::path::PathBuf,
@@ -81,7 +79,7 @@ pub enum RobotCommand {
     /// full observation); prints its held-out success.
     Bc {
         #[command(flatten)]
-        task: RobotTaskArgs,
+        task: TaskArgs,
         /// Demonstrations to learn from (seeds `seed`, `seed + 1`, …).
         #[arg(long, default_value_t = 1)]
         demos: usize,
@@ -92,63 +90,6 @@ pub enum RobotCommand {
         #[arg(long, default_value_t = 1000)]
         episodes: usize,
     },
-}
-
-#[derive(Subcommand, Debug)]
-pub enum RobotDemoCommand {
-    /// Record instructor demonstrations (failed episodes are skipped and counted).
-    Record {
-        #[command(flatten)]
-        task: RobotTaskArgs,
-        #[arg(long, default_value_t = 1)]
-        episodes: usize,
-        /// Base seed; episode i uses seed + i.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        #[arg(long)]
-        out: PathBuf,
-    },
-}
-
-/// Which button task: an ordered list (`--order red,green,blue`, PressButtons) or one colour
-/// (`--color red`, PressOne among 2–4 others).
-#[derive(Args, Debug, Clone)]
-pub struct RobotTaskArgs {
-    #[arg(
-        long,
-        value_delimiter = ',',
-        default_value = "red,green,blue",
-        conflicts_with = "color"
-    )]
-    pub order: Vec<Color>,
-    #[arg(long)]
-    pub color: Option<Color>,
-    /// Extra unpressed buttons of other colours (PressButtons); pressing one fails.
-    #[arg(long, default_value_t = 1)]
-    pub distractors: usize,
-    #[arg(long, default_value_t = 0)]
-    pub min_walls: usize,
-    #[arg(long, default_value_t = 2)]
-    pub max_walls: usize,
-}
-
-impl RobotTaskArgs {
-    pub fn spec(&self) -> Result<TaskSpec> {
-        let mut spec = match self.color {
-            Some(c) => TaskSpec::press_one(c),
-            None => TaskSpec {
-                kind: TaskKind::PressButtons {
-                    order: self.order.clone(),
-                    distractors: self.distractors,
-                },
-                ..TaskSpec::press_buttons(self.order.clone())
-            },
-        };
-        spec.min_walls = self.min_walls;
-        spec.max_walls = self.max_walls;
-        spec.validate().map_err(anyhow::Error::msg)?;
-        Ok(spec)
-    }
 }
 
 #[derive(Args, Debug)]
@@ -226,27 +167,8 @@ pub fn run(cmd: RobotCommand) -> Result<()> {
             println!("{}: {spec}: {}", package.meta.name, eval_line(&e));
             Ok(())
         }
-        RobotCommand::Demo(RobotDemoCommand::Record {
-            task,
-            episodes,
-            seed,
-            out,
-        }) => {
-            let spec = task.spec()?;
-            let file = demo::record::<Buttons>(&spec, episodes, seed)?;
-            let steps: usize = file.demonstrations.iter().map(|d| d.steps.len()).sum();
-            file.save(&out)?;
-            println!(
-                "{spec}: recorded {} of {} episodes ({} skipped), {steps} steps, to {}",
-                file.demonstrations.len(),
-                file.attempted,
-                file.skipped,
-                out.display()
-            );
-            Ok(())
-        }
         RobotCommand::Show { task, seed } => {
-            let spec = task.spec()?;
+            let spec = task.buttons()?;
             let ep = spec.generate(seed);
             println!("{spec}, seed {seed} (# wall, letter button, capital pressed, @ agent)");
             print!("{}", ep.world.render_text(60));
@@ -262,7 +184,7 @@ pub fn run(cmd: RobotCommand) -> Result<()> {
             seed,
             episodes,
         } => {
-            let spec = task.spec()?;
+            let spec = task.buttons()?;
             let r = flat_ppo(&spec, steps, seed, episodes);
             println!(
                 "flat PPO on {spec}: {} env steps in {:.0} s; {}",
@@ -282,7 +204,7 @@ pub fn run(cmd: RobotCommand) -> Result<()> {
             loss,
             episodes,
         } => {
-            let spec = task.spec()?;
+            let spec = task.buttons()?;
             let matching = crate::learn::buttons::firl::Matching {
                 epsilon,
                 kernel: indicator
@@ -301,7 +223,7 @@ pub fn run(cmd: RobotCommand) -> Result<()> {
             epochs,
             episodes,
         } => {
-            let spec = task.spec()?;
+            let spec = task.buttons()?;
             let file: DemoFile<Buttons> = demo::record(&spec, demos, seed)?;
             if file.demonstrations.is_empty() {
                 bail!("the instructor solved none of the {demos} episodes");

@@ -163,11 +163,7 @@ fn world_uploads<W: World>(
             description: format!("{} demonstration, episode seed {}", file.recorder, d.seed),
             feature_names: file.feature_names.clone(),
             grid_size: W::grid_size(&file.task) as u32,
-            steps: d
-                .steps
-                .iter()
-                .map(crate::server::convert::pb_demo_step)
-                .collect(),
+            steps: d.steps.iter().map(crate::api::wire::demo_step).collect(),
         })
         .collect())
 }

@@ -3,7 +3,7 @@
 
 use super::Client;
 use crate::api::v1 as pb;
-use crate::policy::{ActionSpec, Activation, SkillPackage};
+use crate::policy::{Activation, SkillPackage};
 use tokio_stream::StreamExt;
 
 /// Called with the units (weight bytes or steps) of each chunk as the transport takes it.
@@ -26,7 +26,7 @@ pub fn package_manifest(package: &SkillPackage, weights: &[u8]) -> pb::SkillMani
             scale: meta.observation.scale.clone(),
             offset: meta.observation.offset.clone(),
         }),
-        action: Some(pb_action_spec(&meta.action)),
+        action: Some(crate::api::wire::action_spec(&meta.action)),
         network: Some(pb::NetworkConfig {
             sizes: package.network.sizes.iter().map(|&s| s as u32).collect(),
             activation: match package.network.activation {
@@ -37,24 +37,6 @@ pub fn package_manifest(package: &SkillPackage, weights: &[u8]) -> pb::SkillMani
         weights_format: pb::WeightsFormat::FirlSafetensors as i32,
         weights_sha256: crate::policy::skill::sha256_hex(weights),
         breaking_change: false,
-    }
-}
-
-fn pb_action_spec(a: &ActionSpec) -> pb::ActionSpec {
-    use pb::action_spec::Kind;
-    pb::ActionSpec {
-        kind: Some(match a {
-            ActionSpec::Discrete { n } => Kind::Discrete(pb::DiscreteActions { n: *n as u32 }),
-            ActionSpec::Continuous {
-                low,
-                high,
-                tanh_squash,
-            } => Kind::Continuous(pb::ContinuousActions {
-                low: low.clone(),
-                high: high.clone(),
-                tanh_squash: *tanh_squash,
-            }),
-        }),
     }
 }
 

@@ -3,7 +3,6 @@
 //! written under the picture. Encoding is the `image` crate's (PNG, and GIF through `gif`).
 
 pub mod buttons;
-pub mod cli;
 pub mod draw;
 pub mod grid;
 pub mod play;

@@ -8,72 +8,35 @@ pub mod app;
 pub mod remote;
 pub mod view;
 
-use crate::cli::access::ConnectArgs;
-use crate::env::{Color, TaskKind, TaskSpec};
+use crate::client::Connect;
+use crate::env::TaskSpec;
 use anyhow::{Context, Result};
 use app::{App, Command, Replay, command_of};
-use clap::Args;
 use ratatui::crossterm::event::{self, Event, KeyEventKind};
 use remote::{Remote, Report};
 use std::path::PathBuf;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-#[derive(Args, Debug)]
-pub struct TeachArgs {
-    /// Door colours to open in order (OpenDoors).
-    #[arg(
-        long,
-        value_delimiter = ',',
-        default_value = "red,blue,yellow",
-        conflicts_with = "one_door"
-    )]
-    pub order: Vec<Color>,
-    /// A single target colour among doors of other colours (OpenOneDoor).
-    #[arg(long)]
-    pub one_door: Option<Color>,
-    /// Grid side including walls.
-    #[arg(long, default_value_t = 9)]
-    pub size: usize,
-    /// Extra closed doors of other colours (OpenDoors); opening one fails the episode.
-    #[arg(long, default_value_t = 0)]
-    pub distractors: usize,
+/// What a teaching session needs (`firl teach`'s flags, `crate::cli::teach`).
+#[derive(Clone, Debug)]
+pub struct Settings {
+    /// The door task of the episodes.
+    pub spec: TaskSpec,
     /// Seed of the first episode; each next episode takes the next seed.
-    #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Where `s` saves the kept episodes (firl-demos JSON).
-    #[arg(long, default_value = "teach-demos.json")]
+    /// Where `s` saves the kept episodes.
     pub out: PathBuf,
-    /// The server task the demonstrations teach (uploads, fits and replays use it).
-    #[arg(long, default_value = "taught")]
+    /// The server task the demonstrations teach.
     pub task: String,
     /// Create the task over the built-in pool on the first upload if the server lacks it.
-    #[arg(long)]
     pub create_task: bool,
-    /// Milliseconds per step when the fitted agent replays.
-    #[arg(long, default_value_t = 300)]
+    /// Milliseconds per step when the fitted agent replays (10..=5000).
     pub replay_delay_ms: u64,
-    #[command(flatten)]
-    pub connect: ConnectArgs,
+    pub connect: Connect,
 }
 
-impl TeachArgs {
-    fn spec(&self) -> Result<TaskSpec> {
-        let mut spec = match self.one_door {
-            Some(c) => TaskSpec::open_one_door(c),
-            None => TaskSpec::open_doors(self.order.clone()),
-        };
-        if let TaskKind::OpenDoors { distractors, .. } = &mut spec.kind {
-            *distractors = self.distractors;
-        }
-        spec.size = self.size;
-        spec.validate().map_err(anyhow::Error::msg)?;
-        Ok(spec)
-    }
-}
-
-pub fn run(args: TeachArgs) -> Result<()> {
-    let spec = args.spec()?;
+pub fn run(args: Settings) -> Result<()> {
     if !(10..=5000).contains(&args.replay_delay_ms) {
         anyhow::bail!(
             "--replay-delay-ms: {} is outside 10..=5000",
@@ -85,11 +48,11 @@ pub fn run(args: TeachArgs) -> Result<()> {
         .enable_all()
         .build()?;
     let remote = Remote {
-        connect: args.connect.connect(),
+        connect: args.connect.clone(),
         task: args.task.clone(),
         create_task: args.create_task,
     };
-    let mut app = App::new(spec, args.seed);
+    let mut app = App::new(args.spec.clone(), args.seed);
     let mut terminal = ratatui::try_init().context("setting up the terminal")?;
     let result = event_loop(&mut terminal, &mut app, &args, &remote, &rt);
     ratatui::restore();
@@ -108,7 +71,7 @@ pub fn run(args: TeachArgs) -> Result<()> {
 fn event_loop(
     terminal: &mut ratatui::DefaultTerminal,
     app: &mut App,
-    args: &TeachArgs,
+    args: &Settings,
     remote: &Remote,
     rt: &tokio::runtime::Runtime,
 ) -> Result<()> {
@@ -148,7 +111,7 @@ fn event_loop(
 fn handle(
     app: &mut App,
     cmd: Command,
-    args: &TeachArgs,
+    args: &Settings,
     remote: &Remote,
     rt: &tokio::runtime::Runtime,
     tx: &mpsc::Sender<Report>,

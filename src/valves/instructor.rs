@@ -6,8 +6,6 @@
 
 use super::world::{Episode, TaskSpec};
 use super::{ACTION_HIGH, ACTION_LEN, REACH};
-use crate::demo::DemoStep;
-use crate::policy::{Observation, SkillAction};
 
 /// An axis whose offset to the next valve is within this (units) gets no velocity.
 pub const TOLERANCE: f32 = 0.1;
@@ -38,23 +36,16 @@ pub fn act(episode: &Episode) -> [f32; ACTION_LEN] {
     ]
 }
 
-/// Plays the instructor to the end of `episode`; returns the finished episode and its steps
-/// as FIRL demonstration steps (full observation, `s^m`, continuous action, reward).
-pub fn demonstrate(mut episode: Episode) -> (Episode, Vec<DemoStep>) {
-    let mut steps = Vec::new();
+/// Plays the instructor to the end of `episode`; returns the finished episode and the
+/// actions it took.
+pub fn demonstrate(mut episode: Episode) -> (Episode, Vec<[f32; ACTION_LEN]>) {
+    let mut actions = Vec::new();
     while !episode.is_done() {
-        let (obs, minimal_obs) = (episode.observe(), episode.minimal_obs());
         let action = act(&episode);
-        let reward = episode.step(&action);
-        steps.push(DemoStep {
-            observation: Observation::Vector(obs),
-            minimal_obs,
-            features: Vec::new(),
-            action: SkillAction::Continuous(action.to_vec()),
-            reward,
-        });
+        episode.step(&action);
+        actions.push(action);
     }
-    (episode, steps)
+    (episode, actions)
 }
 
 /// The instructor's success on episodes `seed .. seed + episodes` of `spec`.
@@ -77,11 +68,12 @@ mod tests {
     #[test]
     fn the_instructor_is_bang_bang_and_solves_its_tasks() {
         let spec = TaskSpec::turn_valves(vec![Color::Red, Color::Green, Color::Blue]);
-        let (end, steps) = demonstrate(spec.generate(11));
+        let (end, actions) = demonstrate(spec.generate(11));
         assert!(end.is_success(), "{:?}", end.outcome());
-        assert_eq!(steps.iter().filter(|s| s.reward > 0.0).count(), 3);
-        for s in &steps {
-            let a = s.action.continuous().unwrap();
+        let mut ep = spec.generate(11);
+        let rewards: Vec<f32> = actions.iter().map(|a| ep.step(a)).collect();
+        assert_eq!(rewards.iter().filter(|&&r| r > 0.0).count(), 3);
+        for a in &actions {
             assert!(a[..2].iter().all(|v| [-2.0, 0.0, 2.0].contains(v)), "{a:?}");
             assert!(a[2] == 1.0 || a[2] == -1.0);
         }

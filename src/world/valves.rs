@@ -124,14 +124,9 @@ impl World for Valves {
         }
     }
     fn demonstrate(episode: &valves::Episode, _seed: u64) -> Option<Vec<Vec<f32>>> {
-        let mut ep = episode.clone();
-        let mut actions = Vec::new();
-        while !ep.is_done() {
-            let a = valves::instructor::act(&ep);
-            ep.step(&a);
-            actions.push(a.to_vec());
-        }
-        ep.is_success().then_some(actions)
+        let (end, actions) = valves::instructor::demonstrate(episode.clone());
+        end.is_success()
+            .then(|| actions.iter().map(|a| a.to_vec()).collect())
     }
     fn observation_names() -> Vec<String> {
         owned(&OBS_NAMES)

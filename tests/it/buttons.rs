@@ -135,6 +135,81 @@ async fn buttons_world_is_taught_from_one_demo_and_played_through_act_stream() {
     let fit = task.spec.unwrap().fit.unwrap();
     assert_eq!(fit.action_match, pb::ActionMatch::Unspecified as i32);
     assert_eq!(fit.action_epsilon, 0.0);
+    // The one recorder and the one upload: `firl demo record --world buttons` writes the
+    // buttons world's file (with the grid world's task flags), `firl demo upload` takes it.
+    let file = dir.path().join("buttons-demos.json");
+    let cli = |args: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_firl"))
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let out = cli(&[
+        "demo",
+        "record",
+        "--world",
+        "buttons",
+        "--order",
+        "red,green,blue",
+        "--episodes",
+        "2",
+        "--seed",
+        "1000",
+        "--out",
+        file.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let recorded = firl::demo::DemoFile::<firl::world::Buttons>::load(&file).unwrap();
+    assert_eq!(recorded.demonstrations.len(), 2);
+    let addr = server.addr.to_string();
+    let out = tokio::task::spawn_blocking({
+        let file = file.clone();
+        move || {
+            std::process::Command::new(env!("CARGO_BIN_EXE_firl"))
+                .args([
+                    "demo",
+                    "upload",
+                    "rgb",
+                    file.to_str().unwrap(),
+                    "--index",
+                    "1",
+                ])
+                .args(["--server", &addr, "--json"])
+                .output()
+                .unwrap()
+        }
+    })
+    .await
+    .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let uploaded: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(
+        uploaded[0]["steps"].as_u64(),
+        Some(recorded.demonstrations[1].steps.len() as u64)
+    );
+    // A grid flag is refused for the buttons world, naming it.
+    let out = cli(&[
+        "demo", "record", "--world", "buttons", "--size", "7", "--out", "x.json",
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--size"));
+    client
+        .demos
+        .delete_demonstration(pb::DeleteDemonstrationRequest {
+            task: "rgb".into(),
+            id: uploaded[0]["id"].as_u64().unwrap(),
+        })
+        .await
+        .unwrap();
+
     let spec = TaskSpec::press_buttons(vec![Color::Red, Color::Green, Color::Blue]);
     let demo = firl::demo::record::<firl::world::Buttons>(&spec, 1, 1_000)
         .unwrap()

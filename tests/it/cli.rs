@@ -93,7 +93,7 @@ fn demo_record_writes_loadable_successful_demos() {
     let stdout = firl(&[
         "demo",
         "record",
-        "--task",
+        "--order",
         "red,blue,yellow",
         "--episodes",
         "5",
@@ -121,7 +121,7 @@ fn stats_report_the_instructor_optimum() {
     let stdout = firl(&[
         "env",
         "stats",
-        "--task",
+        "--order",
         "red,blue,yellow",
         "--episodes",
         "2000",

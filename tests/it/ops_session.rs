@@ -20,7 +20,7 @@ fn commands_that_read_skills_default_to_builtin_pools_outside_the_repository() {
     assert!(text(&out.stdout).contains("fit: "), "{}", text(&out.stdout));
     let out = firl_in(
         Some(tmp.path()),
-        &["eval-pool", "--task", "red,blue", "--episodes", "20"],
+        &["eval-pool", "--order", "red,blue", "--episodes", "20"],
     );
     assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
     assert!(

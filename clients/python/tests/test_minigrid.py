@@ -75,7 +75,7 @@ def test_episodes_step_exactly_as_firls(tmp_path, doors):
 
 def test_episode_distribution_matches_firls():
     out = run_firl(
-        "env", "stats", "--task", "red,blue,yellow", "--episodes", "10000", "--seed", "0"
+        "env", "stats", "--order", "red,blue,yellow", "--episodes", "10000", "--seed", "0"
     )
     firl_share = float(re.search(r"optimum success: ([\d.]+)%", out).group(1)) / 100
     firl_mean = float(re.search(r"optimal length: mean ([\d.]+)", out).group(1))

@@ -27,13 +27,15 @@ pub fn options() -> FirlOptions {
 
 /// One instructor demonstration of `spec` on the layout of `seed` (it must succeed).
 pub fn demonstration(spec: &TaskSpec, seed: u64) -> Result<Vec<DemoStep>> {
-    let (end, steps) = instructor::demonstrate(spec.generate(seed));
+    let start = spec.generate(seed);
+    let (end, actions) = instructor::demonstrate(start.clone());
     ensure!(
         end.is_success(),
         "the instructor did not solve seed {seed}: {:?}",
         end.outcome()
     );
-    Ok(steps)
+    let actions: Vec<Vec<f32>> = actions.iter().map(|a| a.to_vec()).collect();
+    Ok(crate::demo::record_episode::<crate::world::Valves>(start, seed, &actions).steps)
 }
 
 /// Fits with [`options`] from one demonstration and judges the fit report with the default

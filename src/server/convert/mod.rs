@@ -2,7 +2,6 @@
 //! names the offending field.
 
 use crate::api::v1 as pb;
-use crate::demo::DemoStep;
 use crate::env::OBS_MAX;
 use crate::learn::firl::quality::{self, FitQuality};
 use crate::learn::firl::{FirlOptions, InputChoice, MatchKernel, StepWeighting};
@@ -51,23 +50,7 @@ pub fn skill_version(r: &SkillVersionRecord) -> pb::SkillVersion {
     }
 }
 
-fn action_spec(a: &ActionSpec) -> pb::ActionSpec {
-    use pb::action_spec::Kind;
-    pb::ActionSpec {
-        kind: Some(match a {
-            ActionSpec::Discrete { n } => Kind::Discrete(pb::DiscreteActions { n: *n as u32 }),
-            ActionSpec::Continuous {
-                low,
-                high,
-                tanh_squash,
-            } => Kind::Continuous(pb::ContinuousActions {
-                low: low.clone(),
-                high: high.clone(),
-                tanh_squash: *tanh_squash,
-            }),
-        }),
-    }
-}
+use crate::api::wire::action_spec;
 
 /// A manifest's observation spec, checked on its own (`ObservationSpec::validate`).
 pub fn observation_spec(o: Option<&pb::ObservationSpec>) -> ServiceResult<ObservationSpec> {
@@ -449,17 +432,7 @@ pub fn raw_step(s: &pb::DemoStep) -> RawStep {
     }
 }
 
-pub fn pb_demo_step(s: &DemoStep) -> pb::DemoStep {
-    let (action, continuous_action) = s.action.clone().into_wire();
-    pb::DemoStep {
-        observation: s.observation.to_values(),
-        minimal: s.minimal_obs.clone(),
-        features: s.features.clone(),
-        action,
-        continuous_action,
-        reward: s.reward,
-    }
-}
+pub use crate::api::wire::demo_step as pb_demo_step;
 
 pub fn demo(d: &DemoRecord) -> pb::Demonstration {
     pb::Demonstration {

@@ -1,11 +1,11 @@
 //! `firl render`'s flags and what it runs: choose the world and the episode, let the chosen
 //! player play it, draw every frame, write the PNGs and the GIF.
 
-use super::play::{self, Frame};
-use crate::cli::World;
 use crate::cli::access::ConnectArgs;
-use crate::env::{Color, TaskKind};
+use crate::cli::{TaskArgs, World};
+use crate::env::Color;
 use crate::policy::{Skill, SkillPackage};
+use crate::render::play::{self, Frame};
 use anyhow::{Context, Result, bail};
 use clap::{ArgGroup, Args};
 use std::path::{Path, PathBuf};
@@ -20,23 +20,11 @@ pub struct RenderArgs {
     /// world JSON as in its demonstration files) instead of a seeded episode.
     #[arg(long)]
     pub layout: Option<PathBuf>,
-    /// Door (button) colours to open (press) in order, for a seeded episode; with a buttons
-    /// --layout, the order to press its buttons in [default: red,blue,yellow; with --task
-    /// required, since a server task does not record which doors it opens].
-    #[arg(long, value_delimiter = ',', conflicts_with = "one_door")]
-    pub order: Option<Vec<Color>>,
-    /// One target colour among others (OpenOneDoor / PressOne), the task a single skill solves.
-    #[arg(long)]
-    pub one_door: Option<Color>,
-    /// Grid side including walls (grid world).
-    #[arg(long, default_value_t = 9)]
-    pub size: usize,
-    /// Extra doors (buttons) of other colours that fail the episode [default: 0 doors, 1 button].
-    #[arg(long)]
-    pub distractors: Option<usize>,
-    /// MiniGrid's see_through_walls (grid world).
-    #[arg(long)]
-    pub see_through_walls: bool,
+    /// The task of a seeded episode (with a buttons --layout, the order to press its buttons
+    /// in); --order is required with --task, since a server task does not record which doors
+    /// it opens.
+    #[command(flatten)]
+    pub stages: TaskArgs,
     /// Episode seed (also the buttons instructor's noise).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -79,9 +67,9 @@ pub fn run(args: RenderArgs) -> Result<()> {
     };
     let images: Vec<_> = frames
         .iter()
-        .map(|f| super::draw_frame(f, args.cell_size))
+        .map(|f| crate::render::draw_frame(f, args.cell_size))
         .collect();
-    let written = super::write(&images, &args.out, args.delay_ms)?;
+    let written = crate::render::write(&images, &args.out, args.delay_ms)?;
     let last = frames.last().expect("a first frame");
     let outcome = match last.outcome {
         Some(o) => o.describe(args.world == World::Buttons).to_string(),
@@ -132,7 +120,7 @@ impl RenderArgs {
     /// The order to play: `--order`, or red,blue,yellow unless a server task plays (its
     /// episode must be the one it was taught on, and only the user knows it).
     fn order(&self) -> Result<Vec<Color>> {
-        match (&self.order, &self.task) {
+        match (&self.stages.order, &self.task) {
             (Some(order), _) => Ok(order.clone()),
             (None, Some(task)) => Err(crate::cli::output::Failure::Usage(format!(
                 "--task {task}: a server task does not record which doors (buttons) it opens; pass --order as it was taught (e.g. --order red,blue,yellow) or --one-door"
@@ -141,20 +129,20 @@ impl RenderArgs {
             (None, None) => Ok(vec![Color::Red, Color::Blue, Color::Yellow]),
         }
     }
+
+    /// The task flags with the order settled (render's default is red,blue,yellow in both
+    /// worlds).
+    fn settled(&self) -> Result<TaskArgs> {
+        let mut stages = self.stages.clone();
+        if stages.one_door.is_none() {
+            stages.order = Some(self.order()?);
+        }
+        Ok(stages)
+    }
 }
 
 fn grid_spec(args: &RenderArgs) -> Result<crate::env::TaskSpec> {
-    let mut spec = match args.one_door {
-        Some(c) => crate::env::TaskSpec::open_one_door(c),
-        None => crate::env::TaskSpec::open_doors(args.order()?),
-    };
-    if let (TaskKind::OpenDoors { distractors, .. }, Some(d)) = (&mut spec.kind, args.distractors) {
-        *distractors = d;
-    }
-    spec.size = args.size;
-    spec.see_through_walls = args.see_through_walls;
-    spec.validate().map_err(anyhow::Error::msg)?;
-    Ok(spec)
+    args.settled()?.grid()
 }
 
 /// A grid skill: a package folder, else a colour or skill name of the embedded pool.
@@ -182,7 +170,6 @@ fn grid_skill(name: &str) -> Result<Skill> {
 }
 
 fn buttons_frames(args: &RenderArgs) -> Result<Vec<Frame>> {
-    use crate::robot::TaskSpec;
     if args.actions.is_some() {
         bail!(
             "--actions: the buttons world's actions are continuous; play it with --instructor, --skill or --task"
@@ -194,7 +181,7 @@ fn buttons_frames(args: &RenderArgs) -> Result<Vec<Frame>> {
                 .with_context(|| format!("reading --layout {}", path.display()))?;
             let world: crate::robot::World = serde_json::from_str(&text)
                 .with_context(|| format!("--layout {}: not a buttons world", path.display()))?;
-            let order = match args.one_door {
+            let order = match args.stages.one_door {
                 Some(c) => vec![c],
                 None => args.order()?,
             };
@@ -205,16 +192,7 @@ fn buttons_frames(args: &RenderArgs) -> Result<Vec<Frame>> {
             crate::robot::Episode::new(world, order, max_steps)
         }
         None => {
-            let mut spec = match args.one_door {
-                Some(c) => TaskSpec::press_one(c),
-                None => TaskSpec::press_buttons(args.order()?),
-            };
-            if let (crate::robot::TaskKind::PressButtons { distractors, .. }, Some(d)) =
-                (&mut spec.kind, args.distractors)
-            {
-                *distractors = d;
-            }
-            spec.validate().map_err(anyhow::Error::msg)?;
+            let spec = args.settled()?.buttons()?;
             spec.generate(args.seed)
         }
     };
