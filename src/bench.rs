@@ -399,7 +399,7 @@ fn tempfile_dir() -> anyhow::Result<std::path::PathBuf> {
     let dir = std::env::temp_dir().join(format!(
         "firl-bench-{}-{}",
         std::process::id(),
-        crate::service::records::now_ms()
+        crate::records::now_ms()
     ));
     std::fs::create_dir_all(&dir)?;
     Ok(dir)

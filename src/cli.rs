@@ -24,6 +24,7 @@ pub mod skill;
 pub mod task;
 pub mod task_args;
 pub mod task_spec;
+pub mod task_view;
 pub mod teach;
 
 #[derive(Parser, Debug)]

@@ -12,6 +12,7 @@ pub mod demo;
 pub mod env;
 pub mod learn;
 pub mod policy;
+pub mod records;
 pub mod render;
 pub mod reproduce;
 pub mod robot;

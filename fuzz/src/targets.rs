@@ -83,7 +83,7 @@ pub fn skill_package(data: &[u8]) {
 /// then that version's frozen type, then the service's record): the first byte picks the
 /// record kind, the rest is the stored value. Kind 6 is a blob of demonstration steps.
 pub fn records(data: &[u8]) {
-    use firl::service::records::*;
+    use firl::records::*;
     use firl::store::records::{decode, decode_demo_steps};
     let Some((&kind, json)) = data.split_first() else {
         return;

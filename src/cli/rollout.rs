@@ -1,9 +1,10 @@
 //! `firl task stats|promote|rollback|rollout|report-episode`: outcomes and safe promotion
 //! over gRPC (docs/service.md "Outcomes and rollout").
 
-use super::output::{call, fields_table, rows_table, time};
+use super::output::{call, fields_table, rows_table};
 use super::remote::{RemoteArgs, usage};
 use super::task_spec::{RolloutJson, RolloutModeJson};
+pub use super::task_view::{DecisionView, StatsView};
 use crate::api::v1 as pb;
 use anyhow::Result;
 use clap::{Args, Subcommand};
@@ -97,83 +98,6 @@ pub enum RolloutCommand {
         #[command(flatten)]
         remote: RemoteArgs,
     },
-}
-
-/// `--json` form of a version's outcomes.
-#[derive(Serialize, Debug, Clone, PartialEq)]
-pub struct StatsView {
-    pub episodes: u64,
-    pub successes: u64,
-    pub success_rate: f64,
-    /// The 95% Wilson interval on the success rate.
-    pub success_interval: [f64; 2],
-    pub mean_return: f64,
-    pub mean_steps: f64,
-    pub shadow_steps: u64,
-    pub shadow_agreed: u64,
-}
-
-impl From<pb::EpisodeStats> for StatsView {
-    fn from(s: pb::EpisodeStats) -> StatsView {
-        StatsView {
-            episodes: s.episodes,
-            successes: s.successes,
-            success_rate: s.success_rate,
-            success_interval: [s.success_low, s.success_high],
-            mean_return: s.mean_return,
-            mean_steps: s.mean_steps,
-            shadow_steps: s.shadow_steps,
-            shadow_agreed: s.shadow_agreed,
-        }
-    }
-}
-
-impl StatsView {
-    /// One line: "7/10 successes (70.0%, 95% 39.7–89.2%), mean return 0.61, 23.4 steps".
-    pub fn text(&self) -> String {
-        if self.episodes == 0 {
-            return "no episodes reported".into();
-        }
-        let mut s = format!(
-            "{}/{} successes ({:.1}%, 95% {:.1}–{:.1}%), mean return {:.3}, {:.1} steps",
-            self.successes,
-            self.episodes,
-            100.0 * self.success_rate,
-            100.0 * self.success_interval[0],
-            100.0 * self.success_interval[1],
-            self.mean_return,
-            self.mean_steps
-        );
-        if self.shadow_steps > 0 {
-            s += &format!(
-                "; shadow agreement {}/{} steps",
-                self.shadow_agreed, self.shadow_steps
-            );
-        }
-        s
-    }
-}
-
-/// `--json` form of one rollout decision.
-#[derive(Serialize, Debug, Clone, PartialEq)]
-pub struct DecisionView {
-    pub at: Option<String>,
-    pub kind: String,
-    pub version: u32,
-    pub by: String,
-    pub reason: String,
-}
-
-impl From<pb::RolloutDecision> for DecisionView {
-    fn from(d: pb::RolloutDecision) -> DecisionView {
-        DecisionView {
-            at: time(d.at.as_ref()),
-            kind: d.kind,
-            version: d.version,
-            by: d.by,
-            reason: d.reason,
-        }
-    }
 }
 
 #[derive(Serialize, Debug)]
@@ -273,7 +197,7 @@ pub async fn run(cmd: RolloutCommand) -> Result<()> {
                     .promote_controller(pb::PromoteControllerRequest { task, version }),
             )
             .await?;
-            super::task::show_task(&remote, t)
+            super::task_view::show_task(&remote, t)
         }
         RolloutCommand::Rollback {
             task,
@@ -288,7 +212,7 @@ pub async fn run(cmd: RolloutCommand) -> Result<()> {
                     .rollback_controller(pb::RollbackControllerRequest { task, to_version }),
             )
             .await?;
-            super::task::show_task(&remote, t)
+            super::task_view::show_task(&remote, t)
         }
         RolloutCommand::Rollout {
             task,
@@ -307,7 +231,7 @@ pub async fn run(cmd: RolloutCommand) -> Result<()> {
                 }),
             )
             .await?;
-            super::task::show_task(&remote, t)
+            super::task_view::show_task(&remote, t)
         }
         RolloutCommand::ReportEpisode {
             task,

@@ -17,7 +17,6 @@
 //! image it observes.
 
 use super::grid::{Cell, Color, DIR_TO_VEC, DoorState, VIEW, VisibleCells, World};
-use super::task::Episode;
 
 /// Values per colour: known, open, ahead, right.
 pub const MEMORY_PER_COLOR: usize = 4;
@@ -283,18 +282,6 @@ impl MemoryInputs {
         self.len() == 0
     }
 
-    /// The raw values for `episode`'s current state, as a client computes them.
-    pub fn raw(self, episode: &Episode) -> Vec<i32> {
-        let mut out = Vec::with_capacity(self.len());
-        if self != MemoryInputs::None {
-            out.extend(episode.door_memory().raw(&episode.world));
-        }
-        if self == MemoryInputs::DoorsAndUnseen {
-            out.extend(episode.explored().unseen_sectors(&episode.world));
-        }
-        out
-    }
-
     /// Scales raw values (`len()` of them) as networks read them.
     pub fn scale(self, raw: &[i32], out: &mut [f32]) {
         assert_eq!(raw.len(), self.len(), "one raw value per memory input");
@@ -302,23 +289,12 @@ impl MemoryInputs {
         scale_memory(&raw[..doors], &mut out[..doors]);
         scale_unseen(&raw[doors..], &mut out[doors..]);
     }
-
-    /// The scaled values for `episode`'s current state (`out` holds `len()`).
-    pub fn write_scaled(self, episode: &Episode, out: &mut [f32]) {
-        if self == MemoryInputs::None {
-            return;
-        }
-        episode.door_memory_into(&mut out[..MEMORY_LEN]);
-        if self == MemoryInputs::DoorsAndUnseen {
-            episode.unseen_into(&mut out[MEMORY_LEN..MEMORY_LEN + UNSEEN_LEN]);
-        }
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::{Action, Cell};
+    use crate::env::{Action, Cell, Episode};
 
     fn door(color: Color, state: DoorState) -> Cell {
         Cell::Door { color, state }

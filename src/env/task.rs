@@ -3,7 +3,7 @@
 
 use super::grid::{Action, Cell, Color, DoorState, OBS_LEN, World};
 use super::layout::Layout;
-use super::memory::{DoorMemory, ExploredCells, MemoryInputs};
+use super::memory::{DoorMemory, ExploredCells, MEMORY_LEN, MemoryInputs, UNSEEN_LEN};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -508,6 +508,33 @@ impl Episode {
 /// A random policy's action, for baselines and tests.
 pub fn random_action(rng: &mut impl Rng) -> Action {
     Action::ALL[rng.random_range(0..Action::COUNT)]
+}
+
+/// A memory's values read off an episode (beside the episode, which the memory types do not
+/// know).
+impl MemoryInputs {
+    /// The raw values for `episode`'s current state, as a client computes them.
+    pub fn raw(self, episode: &Episode) -> Vec<i32> {
+        let mut out = Vec::with_capacity(self.len());
+        if self != MemoryInputs::None {
+            out.extend(episode.door_memory().raw(&episode.world));
+        }
+        if self == MemoryInputs::DoorsAndUnseen {
+            out.extend(episode.explored().unseen_sectors(&episode.world));
+        }
+        out
+    }
+
+    /// The scaled values for `episode`'s current state (`out` holds `len()`).
+    pub fn write_scaled(self, episode: &Episode, out: &mut [f32]) {
+        if self == MemoryInputs::None {
+            return;
+        }
+        episode.door_memory_into(&mut out[..MEMORY_LEN]);
+        if self == MemoryInputs::DoorsAndUnseen {
+            episode.unseen_into(&mut out[MEMORY_LEN..MEMORY_LEN + UNSEEN_LEN]);
+        }
+    }
 }
 
 #[cfg(test)]

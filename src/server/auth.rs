@@ -9,6 +9,7 @@
 //! from the other). A method missing from the table is refused to everyone, and a unit test
 //! keeps the table equal to the proto's methods, so a new RPC cannot ship unprotected.
 
+pub use super::tokens::Role;
 use super::tokens::{TokenEntry, Tokens};
 use std::future::Future;
 use std::net::SocketAddr;
@@ -17,39 +18,6 @@ use std::sync::Arc;
 use std::task::{Context, Poll};
 use tonic::Status;
 use tonic::codegen::http;
-
-/// What a token may do; each role may do everything the roles below it may.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
-pub enum Role {
-    /// Reads (Get/List/Watch), acting (Act, ActBatch, ActStream, ReportEpisode) and Ping.
-    Reader,
-    /// A reader that also teaches: tasks, demonstrations, fits.
-    Instructor,
-    /// An instructor that also manages the library: skill uploads, deprecations, admin.
-    Operator,
-}
-
-impl Role {
-    pub const ALL: [Role; 3] = [Role::Reader, Role::Instructor, Role::Operator];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Role::Reader => "reader",
-            Role::Instructor => "instructor",
-            Role::Operator => "operator",
-        }
-    }
-
-    pub fn parse(s: &str) -> Option<Role> {
-        Role::ALL.into_iter().find(|r| r.name() == s)
-    }
-}
-
-impl std::fmt::Display for Role {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
 
 /// Every firl.v1 RPC by its full path, with the least role that may call it.
 pub const METHOD_ROLES: [(&str, Role); 29] = {

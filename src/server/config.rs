@@ -1,7 +1,7 @@
 //! `firl serve` configuration: embedded defaults, then a TOML file, then `FIRL_*`
 //! environment variables, then command-line flags (each overrides the one before).
 
-use super::tls::{AuthConfig, TlsConfig};
+use super::tls::{AuthConfig, TlsConfig, parse_bool};
 use crate::service::Limits;
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
@@ -199,14 +199,6 @@ impl ServeConfig {
 
     pub fn http2_keepalive_timeout(&self) -> Option<Duration> {
         seconds(self.http2_keepalive_timeout_seconds)
-    }
-}
-
-pub(crate) fn parse_bool(v: &str) -> Result<bool, String> {
-    match v.to_ascii_lowercase().as_str() {
-        "1" | "true" | "yes" | "on" => Ok(true),
-        "0" | "false" | "no" | "off" => Ok(false),
-        _ => Err("expected true or false".into()),
     }
 }
 

@@ -3,8 +3,8 @@
 //! written durably. Jobs found queued or running at start-up (a crash or restart) run again.
 
 use super::metrics::Metrics;
+use crate::records::{JobRecord, JobStateRecord, TaskRecord, now_ms};
 use crate::service::error::{ServiceResult, not_found, precondition};
-use crate::service::records::{JobRecord, JobStateRecord, TaskRecord, now_ms};
 use crate::service::{FitOutcome, Library, ServiceError};
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, Ordering};

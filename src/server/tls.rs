@@ -51,8 +51,8 @@ pub fn apply_env(
         match key {
             "auth.tokens_file" => auth.tokens_file = path,
             "auth.insecure" => {
-                auth.insecure = super::config::parse_bool(&value)
-                    .map_err(|e| anyhow::anyhow!("{var}={value:?}: {e}"))?
+                auth.insecure =
+                    parse_bool(&value).map_err(|e| anyhow::anyhow!("{var}={value:?}: {e}"))?
             }
             "tls.cert_file" => tls.cert_file = path,
             "tls.key_file" => tls.key_file = path,
@@ -100,6 +100,15 @@ impl TlsConfig {
 
 fn read(path: &Path, key: &str) -> Result<Vec<u8>> {
     std::fs::read(path).with_context(|| format!("{key}: reading {}", path.display()))
+}
+
+/// A boolean setting from the environment or a file: 1/true/yes/on or 0/false/no/off.
+pub(crate) fn parse_bool(v: &str) -> Result<bool, String> {
+    match v.to_ascii_lowercase().as_str() {
+        "1" | "true" | "yes" | "on" => Ok(true),
+        "0" | "false" | "no" | "off" => Ok(false),
+        _ => Err("expected true or false".into()),
+    }
 }
 
 #[cfg(test)]

@@ -8,11 +8,43 @@
 //! microsecond. The presented token's hash is compared with every entry in constant time
 //! (`subtle`), so the time taken tells nothing about how much of a stored hash matched.
 
-use super::auth::Role;
 use anyhow::{Context, Result, bail};
 use sha2::{Digest, Sha256};
 use std::path::Path;
 use subtle::ConstantTimeEq;
+
+/// What a token may do; each role may do everything the roles below it may.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Role {
+    /// Reads (Get/List/Watch), acting (Act, ActBatch, ActStream, ReportEpisode) and Ping.
+    Reader,
+    /// A reader that also teaches: tasks, demonstrations, fits.
+    Instructor,
+    /// An instructor that also manages the library: skill uploads, deprecations, admin.
+    Operator,
+}
+
+impl Role {
+    pub const ALL: [Role; 3] = [Role::Reader, Role::Instructor, Role::Operator];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Reader => "reader",
+            Role::Instructor => "instructor",
+            Role::Operator => "operator",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<Role> {
+        Role::ALL.into_iter().find(|r| r.name() == s)
+    }
+}
+
+impl std::fmt::Display for Role {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
 
 /// What every token starts with (lets secret scanners and people recognise one).
 pub const TOKEN_PREFIX: &str = "firl_";

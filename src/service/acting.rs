@@ -1,12 +1,12 @@
 //! Acting: a loaded controller with its pool decides for a batch of steps.
 
 use super::error::{ServiceResult, invalid};
-use super::records::ControllerRecord;
 use super::session::EpisodeRecord;
 use crate::env::OBS_LEN;
 use crate::env::memory::MemoryInputs;
 use crate::learn::firl::{ControllerInput, FirlModel};
 use crate::policy::{InputLayout, Observation, Skill, SkillAction};
+use crate::records::ControllerRecord;
 use std::sync::Arc;
 
 /// A fitted controller ready to act, with its pool loaded.
@@ -141,4 +141,15 @@ impl LiveController {
             })
             .collect())
     }
+}
+
+/// A task's versions as acting sees them.
+pub struct TaskRouting {
+    pub live: std::sync::Arc<LiveController>,
+    /// The candidate, with the mode it is rolled out in and the canary share.
+    pub candidate: Option<(
+        std::sync::Arc<LiveController>,
+        crate::records::rollout::RolloutMode,
+        f64,
+    )>,
 }

@@ -4,10 +4,10 @@
 use super::acting::LiveController;
 use super::error::{ServiceError, ServiceResult, not_found, precondition, shown};
 use super::library::Library;
-use super::records::*;
 use crate::demo::DemoStep;
 use crate::learn::firl::{self, ControllerConfig, FirlModel, FitError, FitQuality};
 use crate::policy::{InputLayout, Skill};
+use crate::records::*;
 use std::sync::Arc;
 
 /// What a fit that ran produced.

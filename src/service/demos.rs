@@ -3,7 +3,6 @@
 
 use super::error::{ServiceError, ServiceResult, invalid, not_found, shown};
 use super::library::Library;
-use super::records::*;
 use super::tasks::PoolSpec;
 use crate::demo::DemoStep;
 use crate::env::OBS_LEN;
@@ -12,6 +11,7 @@ use crate::learn::firl::InputChoice;
 use crate::policy::{
     InputLayout, MAX_ABS_REWARD, MAX_ABS_VALUE, SkillAction, first_out_of_range, within,
 };
+use crate::records::*;
 
 /// The most `s^m` or feature values one step may send (docs/operations.md "Limits and guarantees"): the controller's
 /// input, far more than any minimal observation needs.

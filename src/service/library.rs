@@ -53,7 +53,7 @@ impl Default for Limits {
 /// (checked under the write lock), so a controller replaced meanwhile is never cached.
 #[derive(Default)]
 pub(super) struct CurrentControllers {
-    pub(super) by_task: HashMap<String, Arc<super::routing::TaskRouting>>,
+    pub(super) by_task: HashMap<String, Arc<super::acting::TaskRouting>>,
     pub(super) generation: u64,
 }
 

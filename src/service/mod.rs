@@ -9,7 +9,6 @@ pub mod error;
 pub mod library;
 pub mod names;
 pub mod outcomes;
-pub mod records;
 pub mod rollout;
 pub mod routing;
 pub mod session;

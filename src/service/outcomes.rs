@@ -6,26 +6,14 @@
 use super::error::{ServiceResult, invalid, not_found, shown};
 use super::library::Library;
 use super::names::check_name;
+pub use crate::records::outcomes::{EpisodeReport, OutcomeCounts, REMEMBERED_EPISODES};
 
 /// Returns beyond this magnitude are refused: every stored sum stays finite.
 pub const MAX_ABS_RETURN: f64 = 1e12;
 /// The longest episode a report may claim, in steps.
 pub const MAX_EPISODE_STEPS: u32 = 1_000_000_000;
-/// How many of a controller version's latest episode ids the server remembers, so that a
-/// retried report is recognised and not counted again (older ids are forgotten).
-pub const REMEMBERED_EPISODES: u64 = 65_536;
 /// The two-sided 95% normal quantile.
 pub const Z95: f64 = 1.959_963_984_540_054;
-
-/// How one episode ended, as its client reports it.
-#[derive(Clone, Debug, PartialEq)]
-pub struct EpisodeReport {
-    /// The client's id for the episode (the name rule); a retry sends the same one.
-    pub episode_id: String,
-    pub success: bool,
-    pub total_return: f64,
-    pub steps: u32,
-}
 
 impl EpisodeReport {
     /// Checks every field; errors name `{prefix}{field}`.
@@ -45,20 +33,6 @@ impl EpisodeReport {
         }
         Ok(())
     }
-}
-
-/// A controller version's outcome counts, and how often a shadow candidate agreed with it
-/// on live steps (counted on the candidate).
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct OutcomeCounts {
-    pub episodes: u64,
-    pub successes: u64,
-    pub return_sum: f64,
-    pub steps_sum: u64,
-    /// Live steps this version computed beside the live one as a shadow candidate.
-    pub shadow_steps: u64,
-    /// Of those, steps where it chose the same action.
-    pub shadow_agreed: u64,
 }
 
 impl OutcomeCounts {

@@ -2,19 +2,12 @@
 //! canary or shadow rollout, its candidate), resolved from memory per request, and the
 //! shadow candidate's agreement with the live version on live steps.
 
-use super::acting::{ActInput, Decision, LiveController};
+use super::acting::{ActInput, Decision, LiveController, TaskRouting};
 use super::error::ServiceResult;
 use super::library::Library;
 use super::rollout::{RolloutMode, routes_to_candidate};
 use crate::policy::{ActionSpec, SkillAction};
 use std::sync::Arc;
-
-/// A task's versions as acting sees them.
-pub struct TaskRouting {
-    pub live: Arc<LiveController>,
-    /// The candidate, with the mode it is rolled out in and the canary share.
-    pub candidate: Option<(Arc<LiveController>, RolloutMode, f64)>,
-}
 
 /// Continuous actions agree when every dimension is within this share of its range.
 const AGREEMENT_TOLERANCE: f32 = 0.01;

@@ -3,11 +3,11 @@
 
 use super::error::{ServiceError, ServiceResult, invalid, not_found, precondition, shown};
 use super::library::Library;
-use super::records::*;
 use crate::policy::skill::{weights_from_safetensors, weights_to_safetensors};
 use crate::policy::{
     ActionSpec, LayerWeights, MlpConfig, ObservationSpec, Skill, SkillMeta, SkillPackage,
 };
+use crate::records::*;
 use std::collections::BTreeMap;
 use std::sync::Arc;
 

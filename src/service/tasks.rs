@@ -3,9 +3,9 @@
 
 use super::error::{ServiceError, ServiceResult, invalid, not_found, precondition, shown};
 use super::library::Library;
-use super::records::*;
 use crate::learn::firl::FirlOptions;
 use crate::policy::{ActionSpec, InputLayout};
+use crate::records::*;
 
 /// A pool's skill versions and what they share: the values clients send and the actions.
 pub struct PoolSpec {

@@ -1,7 +1,7 @@
 //! `firl admin verify`: every blob hashes to its name, every record decodes, and every blob
 //! or skill version a record points to is there and intact.
 
-use super::records::*;
+use crate::records::*;
 use crate::store::blobs::BlobState;
 use crate::store::{Record, Store};
 use anyhow::Result;

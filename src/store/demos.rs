@@ -3,7 +3,7 @@
 use super::records;
 use super::{INLINE_LIMIT, Store, keys};
 use crate::demo::DemoStep;
-use crate::service::records::DemoRecord;
+use crate::records::DemoRecord;
 use anyhow::{Context, Result, bail};
 
 impl Store {

@@ -2,7 +2,7 @@
 
 use super::records::Record;
 use super::{Store, keys};
-use crate::service::records::{ControllerRecord, JobRecord};
+use crate::records::{ControllerRecord, JobRecord};
 use anyhow::Result;
 
 impl Store {

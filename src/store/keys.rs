@@ -1,7 +1,45 @@
 //! Record keys. Names are UTF-8 bytes; numbers are big-endian so key order is number order;
 //! a name and a number are joined by a 0 byte (names never hold one: `service::names`).
 
-use super::records::Kind;
+/// The kinds of stored record, one sled tree each.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kind {
+    SkillHead,
+    SkillVersion,
+    Task,
+    Demo,
+    Controller,
+    Job,
+    Outcome,
+}
+
+impl Kind {
+    /// How messages and `firl admin verify` name a record of this kind.
+    pub fn name(self) -> &'static str {
+        match self {
+            Kind::SkillHead => "skill",
+            Kind::SkillVersion => "skill version",
+            Kind::Task => "task",
+            Kind::Demo => "demonstration",
+            Kind::Controller => "controller",
+            Kind::Job => "job",
+            Kind::Outcome => "outcome",
+        }
+    }
+
+    /// The sled tree holding this kind (created by migration 1).
+    pub fn tree(self) -> &'static str {
+        match self {
+            Kind::SkillHead => "skills",
+            Kind::SkillVersion => "versions",
+            Kind::Task => "tasks",
+            Kind::Demo => "demos",
+            Kind::Controller => "controllers",
+            Kind::Job => "jobs",
+            Kind::Outcome => "outcomes",
+        }
+    }
+}
 
 /// `name` (skill heads, tasks).
 pub fn name(name: &str) -> Vec<u8> {

@@ -5,8 +5,8 @@
 
 use super::records::Record;
 use super::{Store, keys};
-use crate::service::outcomes::{EpisodeReport, OutcomeCounts, REMEMBERED_EPISODES};
-use crate::service::records::OutcomeRecord;
+use crate::records::OutcomeRecord;
+use crate::records::outcomes::{EpisodeReport, OutcomeCounts, REMEMBERED_EPISODES};
 use anyhow::{Result, anyhow};
 use sled::transaction::{ConflictableTransactionError, TransactionError};
 

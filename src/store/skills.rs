@@ -2,7 +2,7 @@
 
 use super::records::{self, Record};
 use super::{Store, keys};
-use crate::service::records::{SkillHead, SkillVersionRecord, TaskRecord};
+use crate::records::{SkillHead, SkillVersionRecord, TaskRecord};
 use anyhow::{Result, anyhow};
 use sled::Transactional;
 use sled::transaction::{ConflictableTransactionError, TransactionError};

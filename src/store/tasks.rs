@@ -2,7 +2,7 @@
 
 use super::records::{Record, encode_checked};
 use super::{Store, keys};
-use crate::service::records::TaskRecord;
+use crate::records::TaskRecord;
 use anyhow::Result;
 
 impl Store {

@@ -7,8 +7,8 @@ use super::shutdown::slow_task;
 use firl::api::v1 as pb;
 use firl::client::Client;
 use firl::env::{Color, TaskSpec};
+use firl::records::DemoRecord;
 use firl::server::start;
-use firl::service::records::DemoRecord;
 use firl::store::Store;
 use std::time::Duration;
 

@@ -10,8 +10,8 @@ use firl::policy::skill::{sha256_hex, weights_to_safetensors};
 use firl::policy::{
     ActionSpec, Activation, LayerWeights, MlpConfig, ObservationKind, ObservationSpec,
 };
+use firl::records::{SkillRefRecord, TaskRecord, now_ms};
 use firl::service::library::{NewSkill, RawStep};
-use firl::service::records::{SkillRefRecord, TaskRecord, now_ms};
 use firl::service::{Library, Limits, ServiceError};
 use firl::store::Store;
 use proptest::prelude::*;
@@ -205,7 +205,7 @@ fn open(dir: &Path) -> Library {
     Library::new(Store::open(dir).unwrap(), Limits::default())
 }
 
-fn seen(r: &firl::service::records::SkillVersionRecord) -> SeenVersion {
+fn seen(r: &firl::records::SkillVersionRecord) -> SeenVersion {
     (r.version, r.weights_sha256.clone(), r.deprecated)
 }
 

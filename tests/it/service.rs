@@ -735,7 +735,7 @@ async fn reflection_lists_every_service_in_v1_and_v1alpha() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_job_left_running_by_a_crash_runs_again_at_start() {
-    use firl::service::records::{JobRecord, JobStateRecord, now_ms};
+    use firl::records::{JobRecord, JobStateRecord, now_ms};
     let dir = tempfile::tempdir().unwrap();
     let spec = TaskSpec::open_doors(vec![Color::Red]);
     {

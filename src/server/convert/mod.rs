@@ -9,9 +9,9 @@ use crate::policy::sb3::Sb3Policy;
 use crate::policy::{
     ActionSpec, Activation, LayerWeights, MlpConfig, ObservationKind, ObservationSpec,
 };
+use crate::records::*;
 use crate::service::error::{ServiceError, ServiceResult, invalid, shown};
 use crate::service::library::RawStep;
-use crate::service::records::*;
 
 mod rollout;
 pub use rollout::{episode_report, episode_stats, pb_rollout_policy, rollout_policy};

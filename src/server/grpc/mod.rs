@@ -18,11 +18,11 @@ use crate::api::v1::{
 use crate::policy::Activation;
 use crate::policy::sb3::{Sb3Policy, weights_from_sb3};
 use crate::policy::skill::{weights_from_safetensors, weights_from_torch_sequential};
+use crate::records::SkillRefRecord;
 use crate::service::Library;
 use crate::service::error::{ServiceError, invalid, shown};
 use crate::service::library::{ActInput, Decision, LiveController, NewSkill};
 use crate::service::names::{check_name, check_optional_name};
-use crate::service::records::SkillRefRecord;
 use std::pin::Pin;
 use std::sync::Arc;
 use std::time::Instant;

@@ -10,8 +10,8 @@
 pub mod http;
 pub mod layer;
 
+use crate::records::JobStateRecord;
 use crate::service::Library;
-use crate::service::records::JobStateRecord;
 use anyhow::Result;
 use prometheus::{
     Encoder, HistogramOpts, HistogramVec, IntCounterVec, IntGauge, IntGaugeVec, Opts, Registry,

@@ -1,6 +1,6 @@
 //! The stored records: one JSON value per key, each with a `v` format marker, decoded through
 //! frozen types owned by the store ([`v1`]) and converted to and from the service's records
-//! (`crate::service::records`) with exhaustive `From`/`TryFrom`. A field renamed or added in
+//! (`crate::records`) with exhaustive `From`/`TryFrom`. A field renamed or added in
 //! `learn/`, `policy/` or the service changes nothing stored: the conversion stops compiling
 //! until the stored form decides what to do with it (a new `v2` next to `v1`, decoded by `v`).
 //!
@@ -10,54 +10,15 @@
 pub mod v1;
 
 use super::keys;
+pub use super::keys::Kind;
 use crate::demo::DemoStep;
-use crate::service::records::{
+use crate::records::{
     ControllerRecord, DemoRecord, JobRecord, OutcomeRecord, SkillHead, SkillVersionRecord,
     TaskRecord,
 };
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 use std::fmt;
-
-/// The kinds of stored record, one sled tree each.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Kind {
-    SkillHead,
-    SkillVersion,
-    Task,
-    Demo,
-    Controller,
-    Job,
-    Outcome,
-}
-
-impl Kind {
-    /// How messages and `firl admin verify` name a record of this kind.
-    pub fn name(self) -> &'static str {
-        match self {
-            Kind::SkillHead => "skill",
-            Kind::SkillVersion => "skill version",
-            Kind::Task => "task",
-            Kind::Demo => "demonstration",
-            Kind::Controller => "controller",
-            Kind::Job => "job",
-            Kind::Outcome => "outcome",
-        }
-    }
-
-    /// The sled tree holding this kind (created by migration 1).
-    pub fn tree(self) -> &'static str {
-        match self {
-            Kind::SkillHead => "skills",
-            Kind::SkillVersion => "versions",
-            Kind::Task => "tasks",
-            Kind::Demo => "demos",
-            Kind::Controller => "controllers",
-            Kind::Job => "jobs",
-            Kind::Outcome => "outcomes",
-        }
-    }
-}
 
 impl fmt::Display for Kind {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {

@@ -64,7 +64,7 @@ fn first_line(file: &str) -> String {
 #[test]
 fn an_unknown_format_version_is_refused_naming_the_kind_the_key_and_the_version() {
     let task = first_line("tasks.jsonl").replacen("{\"v\":1,", "{\"v\":7,", 1);
-    let err = decode::<firl::service::records::TaskRecord>(b"minimal", task.as_bytes())
+    let err = decode::<firl::records::TaskRecord>(b"minimal", task.as_bytes())
         .unwrap_err()
         .to_string();
     assert_eq!(
@@ -73,7 +73,7 @@ fn an_unknown_format_version_is_refused_naming_the_kind_the_key_and_the_version(
     );
     let version = first_line("skill_versions.jsonl").replacen("{\"v\":1,", "{\"v\":3,", 1);
     let key = firl::store::keys::numbered("open-red", 1);
-    let err = decode::<firl::service::records::SkillVersionRecord>(&key, version.as_bytes())
+    let err = decode::<firl::records::SkillVersionRecord>(&key, version.as_bytes())
         .unwrap_err()
         .to_string();
     assert_eq!(
@@ -82,14 +82,12 @@ fn an_unknown_format_version_is_refused_naming_the_kind_the_key_and_the_version(
     );
     // Migration 2's marker on the versions it rewrote reads as the same shape.
     let migrated = first_line("skill_versions.jsonl").replacen("{\"v\":1,", "{\"v\":2,", 1);
-    let record: firl::service::records::SkillVersionRecord =
-        decode(&key, migrated.as_bytes()).unwrap();
+    let record: firl::records::SkillVersionRecord = decode(&key, migrated.as_bytes()).unwrap();
     assert_eq!(record, samples::versions()[0]);
     let job = first_line("jobs.jsonl").replacen("\"v\":1,", "", 1);
-    let err =
-        decode::<firl::service::records::JobRecord>(&firl::store::keys::job(1), job.as_bytes())
-            .unwrap_err()
-            .to_string();
+    let err = decode::<firl::records::JobRecord>(&firl::store::keys::job(1), job.as_bytes())
+        .unwrap_err()
+        .to_string();
     assert!(
         err.starts_with("job 1: does not decode: missing field `v`"),
         "{err}"
@@ -100,7 +98,7 @@ fn an_unknown_format_version_is_refused_naming_the_kind_the_key_and_the_version(
 fn a_bad_inline_step_is_named_by_its_index() {
     let demo = first_line("demos.jsonl").replacen("\"obs\":[0,3,", "\"obs\":[3,", 1);
     let key = firl::store::keys::demo("minimal", 1);
-    let err = decode::<firl::service::records::DemoRecord>(&key, demo.as_bytes())
+    let err = decode::<firl::records::DemoRecord>(&key, demo.as_bytes())
         .unwrap_err()
         .to_string();
     assert_eq!(

@@ -10,7 +10,7 @@ use firl::policy::{
     ActionSpec, Activation, LayerWeights, MlpConfig, Observation, ObservationKind, ObservationSpec,
     SkillAction,
 };
-use firl::service::records::*;
+use firl::records::*;
 use std::collections::BTreeMap;
 
 /// The grid specs as f07b41b wrote them, spelled out (not from today's constructors): the

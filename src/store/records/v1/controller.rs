@@ -3,7 +3,7 @@
 use super::{Report, SkillRef, V, refs_from_stored, refs_to_stored};
 use crate::learn::firl as domain_firl;
 use crate::policy::LayerWeights;
-use crate::service::records as domain;
+use crate::records as domain;
 use serde::{Deserialize, Serialize};
 
 /// `controllers` tree: one immutable controller version of a task.

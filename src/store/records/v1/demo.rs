@@ -5,7 +5,7 @@ use crate::demo::DemoStep;
 use crate::env::OBS_LEN;
 use crate::env::memory::{MEMORY_LEN, UNSEEN_LEN};
 use crate::policy::{Observation, SkillAction};
-use crate::service::records as domain;
+use crate::records as domain;
 use serde::{Deserialize, Serialize};
 
 /// `demos` tree: one demonstration of a task.

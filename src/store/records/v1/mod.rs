@@ -18,7 +18,7 @@ pub use rollout::Outcome;
 pub use skill::{ActionSpec, Activation, Network, ObservationKind, ObservationSpec, SkillVersion};
 pub use task::{FirlOptions, FitConfig, InputChoice, MatchKernel, StepWeighting, Task};
 
-use crate::service::records as domain;
+use crate::records as domain;
 use serde::{Deserialize, Serialize};
 
 /// The format marker these types write.

@@ -3,9 +3,9 @@
 //! and the `outcomes` tree's per-version episode counts.
 
 use super::V;
-use crate::service::outcomes as domain_outcomes;
-use crate::service::records as domain;
-use crate::service::rollout as domain_rollout;
+use crate::records as domain;
+use crate::records::outcomes as domain_outcomes;
+use crate::records::rollout as domain_rollout;
 use serde::{Deserialize, Serialize};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]

@@ -3,7 +3,7 @@
 
 use super::V;
 use crate::policy::{self, MlpConfig};
-use crate::service::records as domain;
+use crate::records as domain;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 

@@ -3,7 +3,7 @@
 use super::rollout::{Rollout, RolloutState};
 use super::{SkillRef, V, refs_from_stored, refs_to_stored};
 use crate::learn::firl as domain_firl;
-use crate::service::records as domain;
+use crate::records as domain;
 use serde::{Deserialize, Serialize};
 
 /// `tasks` tree: a task's pool, options and current controller.

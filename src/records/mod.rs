@@ -1,14 +1,19 @@
-//! The service's records: what skills, tasks, demonstrations, controllers and jobs are, as the
-//! domain logic works with them. They are not the stored format: the store keeps its own
-//! frozen, versioned types (`crate::store::records`) and converts them to and from these, so a
-//! change here is a compile error there until the stored form decides what to do with it.
+//! The library's records: what skills, tasks, demonstrations, controllers, jobs, outcomes and
+//! rollouts are, as the service's logic (`crate::service`) works with them and the store
+//! (`crate::store`) keeps them; both stand on this module, neither on the other's types. They
+//! are not the stored format: the store keeps its own frozen, versioned types
+//! (`crate::store::records`) and converts them to and from these, so a change here is a
+//! compile error there until the stored form decides what to do with it.
 
-pub use super::outcomes::OutcomeCounts;
-pub use super::rollout::{RolloutPolicy, RolloutState};
+pub mod outcomes;
+pub mod rollout;
+
 use crate::demo::DemoStep;
 use crate::learn::firl::{ControllerInput, FirlOptions, FitQuality, InputChoice};
 use crate::policy::skill::{ActionSpec, ObservationSpec};
 use crate::policy::{LayerWeights, MlpConfig};
+pub use outcomes::OutcomeCounts;
+pub use rollout::{RolloutPolicy, RolloutState};
 use std::collections::BTreeMap;
 
 pub fn now_ms() -> u64 {
