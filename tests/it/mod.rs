@@ -1,6 +1,5 @@
 mod access;
 mod act_skill;
-mod benches;
 mod buttons;
 mod cli;
 mod cli_defects;
@@ -9,6 +8,7 @@ mod corruption;
 mod crash;
 mod decoders;
 mod deploy;
+mod docs_commands;
 mod float_fields;
 mod gate;
 mod golden;

@@ -31,6 +31,11 @@ impl Live {
         }
     }
 
+    /// The server's address, a bare host:port.
+    pub(super) fn addr(&self) -> &str {
+        &self.addr
+    }
+
     /// Runs `firl ARGS --server ADDR` (a bare host:port).
     pub(super) fn run(&self, args: &[&str]) -> Output {
         let mut all = args.to_vec();
