@@ -55,6 +55,23 @@ per-model numpy Generator for the observation sets), so a rerun with the same
 package set on the same CPU type gives byte-identical files (compare the
 printed sha256 column). The whole run takes ~30-40 s on 2 CPU cores.
 
+VecNormalize fixture
+--------------------
+``ppo_cartpole_vecnorm`` is PPO trained on CartPole inside SB3's ``VecNormalize``
+(norm_obs and norm_reward, clip_obs 10, epsilon 1e-8, so the running statistics are
+those of 4096 real steps). Its JSON also holds ``vec_normalize`` {mean, var (float64, as
+``repr`` writes them), epsilon, clip_obs, norm_obs, norm_reward, count} and
+``normalized_observations``: ``venv.normalize_obs(raw)`` (SB3's float64 numpy, then
+float32), the inputs ``actions`` were predicted on:
+``model.predict(venv.normalize_obs(raw), deterministic=True)``. ``observations`` stay the
+raw ones a client sends. Some of them lie beyond the clip (``clipped_observations`` counts
+those with at least one clamped value). ``service_normalisation`` reports how far the
+service's float32 formula ``clamp((raw - f32(mean)) / f32(sqrt(var + epsilon)), +-clip)``
+is from SB3's inputs (values bit-identical, largest difference in float32 ulps and
+absolute) and asserts that the numpy actor takes SB3's action on EVERY fixture
+observation from the service's inputs too. It is made only when named
+(``--only ppo_cartpole_vecnorm``), and ``--only`` leaves the other files untouched.
+
 One deliberate deviation from plain training: ppo_pendulum's action_net is
 multiplied by 12 after training (see MODELS), because SB3-default PPO keeps
 the Gaussian mean far inside [-2, 2] after a few thousand steps and predict's
@@ -83,6 +100,7 @@ import torch  # noqa: E402
 from gymnasium import spaces  # noqa: E402
 from stable_baselines3 import A2C, DQN, PPO, SAC, TD3  # noqa: E402
 from stable_baselines3.common.utils import set_random_seed  # noqa: E402
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize  # noqa: E402
 
 torch.set_num_threads(1)
 torch.use_deterministic_algorithms(True)
@@ -179,6 +197,11 @@ MODELS = [
          net_arch=[64, 64], activation="tanh"),
 ]
 ALGOS = {"PPO": PPO, "A2C": A2C, "SAC": SAC, "TD3": TD3, "DQN": DQN}
+# Trained inside VecNormalize; built only when named with --only (see the module doc).
+VECNORM_MODELS = [
+    dict(name="ppo_cartpole_vecnorm", algo="PPO", env="CartPole-v1", steps=4096, kwargs={},
+         net_arch=[64, 64], activation="tanh", clip_obs=10.0, epsilon=1e-8),
+]
 
 
 def make_env(env_id: str) -> gym.Env:
@@ -509,16 +532,197 @@ def build_fixture(spec: dict, out_dir: str) -> dict:
                 distinct=len({json.dumps(a) for a in actions}))
 
 
+def service_normalise(raw: np.ndarray, offset: np.ndarray, scale: np.ndarray,
+                      clip: np.float32) -> np.ndarray:
+    """What the service computes (src/policy/observation.rs), op for op in float32."""
+    x = (raw.astype(np.float32) - offset) / scale
+    return np.clip(x, -clip, clip).astype(np.float32)
+
+
+def ulps(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance in float32 steps (both finite, same sign or zero)."""
+    def key(v):
+        i = v.astype(np.float32).view(np.int32).astype(np.int64)
+        return np.where(i < 0, -(i & 0x7FFFFFFF), i)
+    return np.abs(key(a) - key(b))
+
+
+def build_vecnorm_fixture(spec: dict, out_dir: str) -> dict:
+    t0 = time.time()
+    name, algo = spec["name"], spec["algo"]
+    set_random_seed(SEED)
+    torch.manual_seed(SEED)
+    venv = DummyVecEnv([lambda: make_env(spec["env"])])
+    venv = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=spec["clip_obs"],
+                        epsilon=spec["epsilon"])
+    venv.seed(SEED)
+    venv.action_space.seed(SEED)
+    model = ALGOS[algo]("MlpPolicy", venv, seed=SEED, device="cpu", verbose=0, **spec["kwargs"])
+    init = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
+    model.learn(total_timesteps=spec["steps"])
+    venv.training = False  # the statistics are frozen from here on
+    pol = model.policy
+    pol.set_training_mode(False)
+    sd = {k: v.detach().cpu().contiguous().float().clone() for k, v in pol.state_dict().items()}
+    sd64 = {k: v.numpy().astype(np.float64) for k, v in sd.items()}
+    a_space, o_space = model.action_space, model.observation_space
+    assert isinstance(a_space, spaces.Discrete), "the exactness check below is for argmax"
+    aspec = actor_spec(algo, sd, a_space)
+    for p in aspec["layers"]:
+        assert not torch.equal(init[p + ".weight"].float(), sd[p + ".weight"]), p
+    widths = [int(sd[p + ".weight"].shape[0]) for p in aspec["layers"][:-1]]
+    assert widths == spec["net_arch"], (widths, spec["net_arch"])
+
+    rms = venv.obs_rms
+    mean, var = np.asarray(rms.mean, np.float64), np.asarray(rms.var, np.float64)
+    assert mean.dtype == np.float64 and var.dtype == np.float64
+    clip_obs, eps = float(venv.clip_obs), float(venv.epsilon)
+    # What put_sb3_skill declares (clients/python/src/firl/skills.py, vec_normalize_spec).
+    offset = mean.astype(np.float32)
+    scale = np.sqrt(var + eps).astype(np.float32)
+    clip32 = np.float32(clip_obs)
+
+    # Candidate raw observations: states the policy visits (through the frozen VecNormalize),
+    # the dynamics-relevant box, the whole observation box, and far beyond it (clipped).
+    rng = np.random.default_rng(SEED + sum(map(ord, name)))
+    cands: list[np.ndarray] = []
+    env = make_env(spec["env"])
+    ep = 0
+    while len(cands) < 120:
+        obs, _ = env.reset(seed=SEED + 3000 + ep)
+        ep += 1
+        for t in range(400):
+            if t % 3 == 0:
+                cands.append(np.asarray(obs, dtype=np.float32))
+            a, _ = model.predict(venv.normalize_obs(np.asarray(obs, np.float32)),
+                                 deterministic=True)
+            obs, _, term, trunc, _ = env.step(int(a))
+            if term or trunc or len(cands) >= 120:
+                break
+    env.close()
+    cands += list(rng.uniform([-2.4, -3, -0.21, -3], [2.4, 3, 0.21, 3], size=(80, 4)))
+    cands += list(rng.uniform([-4.8, -10, -0.42, -10], [4.8, 10, 0.42, 10], size=(40, 4)))
+    # mean +- up to 30 standard deviations per value: many beyond clip_obs
+    cands += list(mean + np.sqrt(var) * rng.uniform(-30, 30, size=(40, 4)))
+
+    observations, normalized, actions, raws = [], [], [], []
+    dropped = clipped = 0
+    min_margin = float("inf")
+    exact_values = total_values = 0
+    max_ulps = 0
+    max_abs = 0.0
+    for o in cands:
+        o = np.asarray([np.float32(f32(v)) for v in o], dtype=np.float32)
+        n = venv.normalize_obs(o)
+        assert n.dtype == np.float32
+        # SB3's own formula, to be sure of what normalize_obs did
+        ref = np.clip((o - mean) / np.sqrt(var + eps), -clip_obs, clip_obs).astype(np.float32)
+        assert np.array_equal(n, ref), (o, n, ref)
+        a = int(np.asarray(model.predict(n, deterministic=True)[0]).reshape(()))
+        raw = torch_raw(model, algo, n)
+        ref_raw, ref_a = numpy_actor(sd64, aspec, spec["activation"], n)
+        srt = np.sort(ref_raw)
+        margin = float(srt[-1] - srt[-2])
+        if margin < MIN_MARGIN:
+            dropped += 1
+            continue
+        assert a == ref_a == int(np.argmax(raw)), (name, o, a, ref_a, raw)
+        served = service_normalise(o, offset, scale, clip32)
+        assert numpy_actor(sd64, aspec, spec["activation"], served)[1] == a, (o, n, served)
+        exact_values += int(np.sum(served == n))
+        total_values += n.size
+        max_ulps = max(max_ulps, int(np.max(ulps(served, n))))
+        max_abs = max(max_abs, float(np.max(np.abs(served.astype(np.float64) - n))))
+        clipped += int(np.any(np.abs(n) >= clip32))
+        min_margin = min(min_margin, margin)
+        observations.append([f32(v) for v in o])
+        normalized.append([f32(v) for v in n])
+        actions.append(a)
+        raws.append([f32(v) for v in raw])
+    assert len(observations) >= 200, (name, len(observations))
+    assert clipped >= 10, f"{name}: only {clipped} observations exercise clipping"
+
+    os.makedirs(out_dir, exist_ok=True)
+    st_path = os.path.join(out_dir, f"{name}.safetensors")
+    safetensors.torch.save_file(sd, st_path)
+    os.chmod(st_path, 0o644)
+    with open(st_path, "rb") as fh:
+        sha = hashlib.sha256(fh.read()).hexdigest()
+    back = safetensors.torch.load_file(st_path)
+    for k in sd:
+        assert torch.equal(back[k], sd[k]), k
+
+    notes = [
+        "Trained inside VecNormalize(norm_obs=True, norm_reward=True): actions are "
+        "model.predict(venv.normalize_obs(raw), deterministic=True) with venv.training False. "
+        "norm_reward only scales the training rewards; acting never reads it.",
+        "normalize_obs computes np.clip((raw - mean) / np.sqrt(var + epsilon), -clip_obs, "
+        "clip_obs) in float64 (mean and var are float64) and casts to float32.",
+        f"The service's float32 inputs (offset = float32(mean), scale = "
+        f"float32(sqrt(var + epsilon)), clip = clip_obs) equal SB3's on {exact_values} of "
+        f"{total_values} values, the others differ by at most {max_ulps} float32 ulps "
+        f"({max_abs:.3g} absolute); the numpy actor takes SB3's action on all "
+        f"{len(observations)} observations from them.",
+        "value_net / mlp_extractor.value_net are the critic; not used by predict.",
+    ]
+    doc = {
+        "name": name,
+        "algorithm": algo,
+        "sb3_version": sb3.__version__,
+        "torch_version": torch.__version__,
+        "gymnasium_version": gym.__version__,
+        "env": env_description(spec["env"]),
+        "train_timesteps": spec["steps"],
+        "action_net_scale": None,
+        "seed": SEED,
+        "observation_space": {"shape": list(o_space.shape),
+                              "low": [bound(v) for v in o_space.low],
+                              "high": [bound(v) for v in o_space.high]},
+        "action_space": {"kind": "discrete", "n": int(a_space.n)},
+        "net_arch": spec["net_arch"],
+        "activation": spec["activation"],
+        "squash": False,
+        "actor": {"layers": aspec["layers"], "hidden_activation": spec["activation"],
+                  "output": aspec["output"]},
+        "keys": [{"name": k, "shape": list(v.shape), "dtype": "F32"} for k, v in sd.items()],
+        "vec_normalize": {"mean": [float(v) for v in mean], "var": [float(v) for v in var],
+                          "epsilon": eps, "clip_obs": clip_obs, "norm_obs": bool(venv.norm_obs),
+                          "norm_reward": bool(venv.norm_reward), "count": float(rms.count)},
+        "service_normalisation": {"values": total_values, "bit_identical": exact_values,
+                                  "max_ulps": max_ulps, "max_abs": max_abs},
+        "clipped_observations": clipped,
+        "notes": notes,
+        "sha256": sha,
+        "observations": observations,
+        "normalized_observations": normalized,
+        "actions": actions,
+        "raw_outputs": raws,
+        "min_margin": f32(min_margin),
+    }
+    with open(os.path.join(out_dir, f"{name}.json"), "w") as fh:
+        json.dump(doc, fh, separators=(",", ":"))
+        fh.write("\n")
+    return dict(name=name, algo=algo, n=len(observations), dropped=dropped, max_diff=None,
+                clipped=clipped, margin=min_margin, target=0, norm=None,
+                st_bytes=os.path.getsize(st_path),
+                js_bytes=os.path.getsize(os.path.join(out_dir, f"{name}.json")),
+                sha=sha, secs=time.time() - t0, distinct=len(set(actions)),
+                exact=(exact_values, total_values, max_ulps, max_abs))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", default="tests/fixtures/sb3")
     ap.add_argument("--only", nargs="*", help="subset of model names")
     args = ap.parse_args()
     rows = []
-    for spec in MODELS:
+    for spec in MODELS + VECNORM_MODELS:
         if args.only and spec["name"] not in args.only:
             continue
-        r = build_fixture(spec, args.out)
+        if spec in VECNORM_MODELS and not args.only:
+            continue  # made only when named, so a plain run rewrites what it always did
+        build = build_vecnorm_fixture if spec in VECNORM_MODELS else build_fixture
+        r = build(spec, args.out)
         print(f"  built {r['name']} in {r['secs']:.1f}s", file=sys.stderr)
         rows.append(r)
     print(f"sb3 {sb3.__version__}  torch {torch.__version__}  gymnasium {gym.__version__}  "
@@ -532,6 +736,12 @@ def main() -> int:
         print(f"{r['name']:<18} {r['algo']:<4} {r['n']:>4} {r['dropped']:>4} {r['distinct']:>8} "
               f"{md:>9} {r['clipped']:>7} {mg:>9} {r['target']:>5} {r['st_bytes']:>7} "
               f"{r['js_bytes']:>7} {r['secs']:>5.1f}  {r['sha']}")
+    for r in rows:
+        if r.get("exact"):
+            same, total, most, absolute = r["exact"]
+            print(f"{r['name']}: service inputs bit-identical to normalize_obs on {same}/{total} "
+                  f"values, max {most} ulps ({absolute:.3g} absolute); actions equal on all "
+                  f"{r['n']}")
     for r in rows:
         if r["norm"]:
             print(f"{r['name']}: actions that change if obs were divided by 10 / 255: "

@@ -148,6 +148,8 @@ pub struct ObservationView {
     pub shape: Vec<u32>,
     pub scale: Vec<f32>,
     pub offset: Vec<f32>,
+    /// The clamp bound after normalising (0: none).
+    pub clip: f32,
 }
 
 #[derive(Serialize, Debug)]
@@ -195,6 +197,7 @@ impl From<pb::SkillVersion> for SkillView {
                 shape: o.shape,
                 scale: o.scale,
                 offset: o.offset,
+                clip: o.clip,
             }),
             action: action.and_then(|a| a.kind).map(|k| match k {
                 Kind::Discrete(d) => ActionView::Discrete { n: d.n },
@@ -230,8 +233,20 @@ impl SkillView {
     }
 
     /// What `firl skill show` prints of the normalisation: `(x - offset) / scale`, each
-    /// list cycled over the values as the proto says.
+    /// list cycled over the values as the proto says, and its clamp bound.
     fn normalisation_text(&self) -> String {
+        let text = self.unclamped_normalisation_text();
+        let c = self.observation.clip;
+        if c == 0.0 {
+            text
+        } else if text == "none" {
+            format!("x clamped to ±{c}")
+        } else {
+            format!("{text} clamped to ±{c}")
+        }
+    }
+
+    fn unclamped_normalisation_text(&self) -> String {
         let list = |v: &[f32]| {
             let items: Vec<String> = v.iter().map(f32::to_string).collect();
             format!("[{}]", items.join(", "))

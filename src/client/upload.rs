@@ -25,6 +25,7 @@ pub fn package_manifest(package: &SkillPackage, weights: &[u8]) -> pb::SkillMani
             shape: meta.observation.shape.iter().map(|&s| s as u32).collect(),
             scale: meta.observation.scale.clone(),
             offset: meta.observation.offset.clone(),
+            clip: meta.observation.clip.unwrap_or(0.0),
         }),
         action: Some(pb_action_spec(&meta.action)),
         network: Some(pb::NetworkConfig {

@@ -4,7 +4,8 @@
 //!
 //! The path from the wire to the network is: `values: &[f32]` → [`InputLayout::decode`]
 //! (validated once, against what the pool's skills read) → [`ObservationSpec::encode`] per
-//! skill (its normalisation `(x − offset) / scale`) → the network.
+//! skill (its normalisation `(x − offset) / scale`, clamped to `±clip` when it declares a
+//! bound) → the network.
 
 use crate::env::memory::{MEMORY_LEN, MEMORY_PER_COLOR, MemoryInputs, UNSEEN_LEN};
 use crate::env::{Episode, OBS_LEN, OBS_MAX};
@@ -98,6 +99,10 @@ pub struct ObservationSpec {
     /// Value `k` has `offset[k % offset.len()]` subtracted first; empty: no offset.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub offset: Vec<f32>,
+    /// Each normalised value is clamped to `[-clip, clip]` (Stable-Baselines3's
+    /// `VecNormalize` `clip_obs`); `None`: not clamped.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clip: Option<f32>,
 }
 
 impl ObservationSpec {
@@ -109,6 +114,7 @@ impl ObservationSpec {
             shape: vec![7, 7, 3],
             scale: OBS_MAX.to_vec(),
             offset: Vec::new(),
+            clip: None,
         }
     }
 
@@ -140,6 +146,7 @@ impl ObservationSpec {
             shape: vec![OBS_LEN + memory.len()],
             scale: image.chain(doors).chain(unseen).copied().collect(),
             offset: Vec::new(),
+            clip: None,
         }
     }
 
@@ -150,6 +157,7 @@ impl ObservationSpec {
             shape: vec![len],
             scale: vec![1.0],
             offset: Vec::new(),
+            clip: None,
         }
     }
 
@@ -228,6 +236,13 @@ impl ObservationSpec {
                 self.offset[k]
             ));
         }
+        if let Some(c) = self.clip
+            && !(c > 0.0 && super::within(c, super::MAX_ABS_VALUE))
+        {
+            return Err(format!(
+                "clip: {c} must be finite, positive and at most 1e9 (0: not clamped)"
+            ));
+        }
         match self.kind.memory() {
             None => Ok(()),
             Some(MemoryInputs::None) if self.len() != OBS_LEN => Err(format!(
@@ -237,10 +252,13 @@ impl ObservationSpec {
             Some(MemoryInputs::None) => Ok(()),
             Some(memory) => {
                 let fixed = ObservationSpec::with_memory(memory);
-                if self.len() != fixed.len() || self.scale != fixed.scale || !self.offset.is_empty()
+                if self.len() != fixed.len()
+                    || self.scale != fixed.scale
+                    || !self.offset.is_empty()
+                    || self.clip.is_some()
                 {
                     return Err(format!(
-                        "kind {} fixes its shape [{}] and scale (leave scale and offset empty)",
+                        "kind {} fixes its shape [{}] and scale (leave scale, offset and clip empty)",
                         self.kind,
                         fixed.len()
                     ));
@@ -251,7 +269,9 @@ impl ObservationSpec {
     }
 
     /// Writes the network input for `obs` (decoded by a layout this spec fits, see
-    /// [`InputLayout::fits`]): each raw value `x_k` becomes `(x_k − offset_k) / scale_k`.
+    /// [`InputLayout::fits`]): each raw value `x_k` becomes `(x_k − offset_k) / scale_k`,
+    /// then clamped to `[−clip, clip]` when the spec declares a bound. All in f32, as the
+    /// network reads it.
     pub fn encode(&self, obs: &Observation, out: &mut [f32]) {
         assert_eq!(out.len(), self.len(), "one input per value the spec reads");
         match obs {
@@ -282,7 +302,12 @@ impl ObservationSpec {
             } else {
                 x - self.offset[k % self.offset.len()]
             };
-            *o = shifted / self.scale[k % self.scale.len()];
+            let scaled = shifted / self.scale[k % self.scale.len()];
+            // max/min rather than clamp, which panics on a bound `validate` would refuse.
+            *o = match self.clip {
+                Some(c) => scaled.max(-c).min(c),
+                None => scaled,
+            };
             written += 1;
         }
         assert_eq!(
@@ -298,7 +323,9 @@ impl ObservationSpec {
         episode.observe_into(&mut raw);
         // Firl's own specs (the memory kinds fix theirs) take the training path's scaling.
         let firl_scaling = match self.kind {
-            ObservationKind::Minigrid => self.scale == OBS_MAX && self.offset.is_empty(),
+            ObservationKind::Minigrid => {
+                self.scale == OBS_MAX && self.offset.is_empty() && self.clip.is_none()
+            }
             ObservationKind::MinigridDoorMemory | ObservationKind::MinigridUnseenCells => true,
             ObservationKind::Box => panic!("a box observation has no grid episode"),
         };
@@ -585,6 +612,7 @@ mod tests {
             shape: vec![4],
             scale: vec![2.0, 4.0],
             offset: vec![1.0],
+            clip: None,
         };
         spec.validate().unwrap();
         let obs = InputLayout::Vector(4)
@@ -597,6 +625,15 @@ mod tests {
         let identity = ObservationSpec::float_box(4);
         identity.encode(&obs, &mut out);
         assert_eq!(out, [3.0, 5.0, -1.0, 1.0]);
+        // A bound clamps after normalising: (3-1)/0.5 = 4 and (-1-1)/0.5 = -4 reach ±1.5.
+        let clipped = ObservationSpec {
+            scale: vec![0.5, 4.0],
+            clip: Some(1.5),
+            ..spec
+        };
+        clipped.validate().unwrap();
+        clipped.encode(&obs, &mut out);
+        assert_eq!(out, [1.5, 1.0, -1.5, 0.0]);
     }
 
     #[test]
@@ -646,6 +683,18 @@ mod tests {
         assert!(spec.validate().unwrap_err().contains("scale[0]"));
         spec.scale = vec![1.0; 4];
         assert!(spec.validate().unwrap_err().contains("scale"));
+        spec.scale = vec![1.0];
+        for bad in [-1.0, 0.0, f32::NAN, f32::INFINITY, 2e9] {
+            spec.clip = Some(bad);
+            assert!(spec.validate().unwrap_err().starts_with("clip: "), "{bad}");
+        }
+        spec.clip = Some(10.0);
+        spec.validate().unwrap();
+        let clipped_memory = ObservationSpec {
+            clip: Some(10.0),
+            ..ObservationSpec::minigrid_with_unseen_cells()
+        };
+        assert!(clipped_memory.validate().unwrap_err().contains("fixes"));
         let wrong = ObservationSpec {
             shape: vec![100],
             ..ObservationSpec::minigrid()

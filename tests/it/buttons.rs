@@ -32,6 +32,7 @@ pub(super) async fn put(client: &mut Client, skill: &Skill) -> pb::SkillVersion 
             shape: vec![firl::robot::OBS_LEN as u32],
             scale: Vec::new(),
             offset: Vec::new(),
+            clip: 0.0,
         }),
         action: Some(pb::ActionSpec {
             kind: Some(pb::action_spec::Kind::Continuous(pb::ContinuousActions {

@@ -78,6 +78,7 @@ async fn act_names_only_minigrid_actions_and_errors_have_one_form() {
     let (mut manifest, bytes) = super::trust::tiny_skill("arm", 3);
     let observation = manifest.observation.as_mut().unwrap();
     (observation.scale, observation.offset) = (vec![2.0], vec![0.5, -0.5]);
+    observation.clip = 5.0;
     manifest.action = Some(firl::api::v1::ActionSpec {
         kind: Some(firl::api::v1::action_spec::Kind::Continuous(
             firl::api::v1::ContinuousActions {
@@ -92,7 +93,10 @@ async fn act_names_only_minigrid_actions_and_errors_have_one_form() {
         .unwrap();
     let out = firl(args(&["skill", "show", "arm"], &addr)).await;
     let table = text(&out.stdout);
-    assert!(table.contains("(x - [0.5, -0.5]) / [2]"), "{table}");
+    assert!(
+        table.contains("(x - [0.5, -0.5]) / [2] clamped to ±5"),
+        "{table}"
+    );
     assert!(
         table.contains("box 2: [-1, 1] [0, 2.5] (clipped)"),
         "{table}"

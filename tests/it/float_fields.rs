@@ -152,9 +152,14 @@ async fn every_float_field_at_inf_nan_and_3e38_is_refused_by_name() {
             println!("{field} = {v}: {msg}");
         }
     };
+    // A clamp bound below zero is refused too (0 declares none).
+    for v in [-1.0f32, -1e-30] {
+        let r = put(&mut client, &|m| m.observation.as_mut().unwrap().clip = v).await;
+        check(r, "observation.clip", format!("{v:e}"));
+    }
     for v in BAD_F32 {
         let shown = format!("{v:e}");
-        // PutSkill: the observation's scale and offset, a continuous action's bounds.
+        // PutSkill: the observation's scale, offset and clip, a continuous action's bounds.
         let r = put(&mut client, &|m| {
             m.observation.as_mut().unwrap().scale = vec![1.0, v, 1.0, 1.0]
         })
@@ -165,6 +170,8 @@ async fn every_float_field_at_inf_nan_and_3e38_is_refused_by_name() {
         })
         .await;
         check(r, "observation.offset[0]", shown.clone());
+        let r = put(&mut client, &|m| m.observation.as_mut().unwrap().clip = v).await;
+        check(r, "observation.clip", shown.clone());
         let r = put(&mut client, &|m| m.action = continuous(vec![v], vec![1.0])).await;
         check(r, "low[0]", shown.clone());
         let r = put(&mut client, &|m| m.action = continuous(vec![-1.0], vec![v])).await;

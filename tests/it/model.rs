@@ -97,6 +97,7 @@ fn new_skill(skill: usize, content: u8) -> NewSkill {
             shape: vec![4],
             scale: vec![1.0],
             offset: Vec::new(),
+            clip: None,
         },
         action: ActionSpec::Discrete { n: 2 },
         network: MlpConfig {

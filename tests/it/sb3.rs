@@ -107,6 +107,7 @@ impl Fixture {
                 shape: vec![7, 7, 3],
                 scale: vec![1.0],
                 offset: Vec::new(),
+                clip: None,
             }
         } else {
             ObservationSpec::float_box(len)
@@ -241,6 +242,7 @@ async fn put(
                 spec.scale.clone()
             },
             offset: Vec::new(),
+            clip: 0.0,
         }),
         action: Some(pb::ActionSpec { kind: Some(action) }),
         // Sizes and activation left to the server: read from the tensors, SB3's defaults.
@@ -408,4 +410,185 @@ async fn sb3_skills_serve_sb3_actions_through_the_server() {
         err.message().contains("observation.observation: 4 values"),
         "{err:?}"
     );
+}
+
+/// `ppo_cartpole_vecnorm`'s VecNormalize statistics as `put_sb3_skill` declares them
+/// (`clients/python/src/firl/skills.py`, `vec_normalize_spec`): offset f32(mean), scale
+/// f32(sqrt(var + epsilon)) computed in f64, clip f32(clip_obs).
+fn vec_normalize_spec(f: &Fixture) -> ObservationSpec {
+    let vn = &f.meta["vec_normalize"];
+    let f64s = |v: &Value| -> Vec<f64> {
+        v.as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect()
+    };
+    let eps = vn["epsilon"].as_f64().unwrap();
+    ObservationSpec {
+        kind: ObservationKind::Box,
+        shape: vec![f.observations[0].len()],
+        scale: f64s(&vn["var"])
+            .iter()
+            .map(|v| (v + eps).sqrt() as f32)
+            .collect(),
+        offset: f64s(&vn["mean"]).iter().map(|&m| m as f32).collect(),
+        clip: Some(vn["clip_obs"].as_f64().unwrap() as f32),
+    }
+}
+
+/// The distance of two finite f32 in representable steps.
+fn ulps(a: f32, b: f32) -> u32 {
+    let key = |v: f32| {
+        let i = v.to_bits() as i32;
+        if i < 0 { -(i & i32::MAX) } else { i }
+    };
+    key(a).abs_diff(key(b))
+}
+
+/// A model trained under VecNormalize: the declared normalisation (offset, scale, clip)
+/// gives the network SB3's inputs up to the last float bits the fixture measured, and the
+/// actions of `model.predict(venv.normalize_obs(raw))` on every raw observation, in the
+/// library and through the server (ActSkill), where the clip is stored and survives a
+/// restart. Without the normalisation the same weights act otherwise.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn vec_normalize_statistics_make_the_actions_of_predict_on_normalised_inputs() {
+    let f = fixture("ppo_cartpole_vecnorm");
+    let spec = vec_normalize_spec(&f);
+    spec.validate().unwrap();
+    let normalised: Vec<Vec<f32>> = f.meta["normalized_observations"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|o| {
+            o.as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_f64().unwrap() as f32)
+                .collect()
+        })
+        .collect();
+    let layout = spec.layout();
+    let (mut same, mut total, mut most, mut clamped) = (0, 0, 0, 0);
+    for (raw, want) in f.observations.iter().zip(&normalised) {
+        let mut got = vec![0.0; spec.len()];
+        spec.encode(&layout.decode("o", raw).unwrap(), &mut got);
+        for (&g, &w) in got.iter().zip(want) {
+            same += usize::from(g.to_bits() == w.to_bits());
+            total += 1;
+            most = most.max(ulps(g, w));
+            clamped += usize::from(w.abs() == 10.0);
+        }
+    }
+    let measured = &f.meta["service_normalisation"];
+    println!(
+        "VecNormalize inputs: {same} of {total} values bit-identical to SB3's, at most {most} ulps apart; {clamped} values clamped"
+    );
+    // The Rust normalisation is the float32 formula the fixture script measured, op for op.
+    assert_eq!(same as u64, measured["bit_identical"].as_u64().unwrap());
+    assert_eq!(total as u64, measured["values"].as_u64().unwrap());
+    assert_eq!(u64::from(most), measured["max_ulps"].as_u64().unwrap());
+    assert!(clamped >= 10, "the clip is exercised: {clamped} values");
+
+    let dir = tempfile::tempdir().unwrap();
+    let config = ServeConfig {
+        listen: "127.0.0.1:0".parse().unwrap(),
+        data_dir: dir.path().to_path_buf(),
+        seed_builtin_skills: false,
+        ..ServeConfig::default()
+    };
+    let server = start(&config).await.unwrap();
+    let mut client = Client::connect(&format!("http://{}", server.addr))
+        .await
+        .unwrap();
+    let manifest = |name: &str, spec: &ObservationSpec| pb::SkillManifest {
+        name: name.into(),
+        description: "SB3 PPO under VecNormalize".into(),
+        labels: Default::default(),
+        observation: Some(pb::ObservationSpec {
+            kind: "box".into(),
+            shape: spec.shape.iter().map(|&s| s as u32).collect(),
+            scale: spec.scale.clone(),
+            offset: spec.offset.clone(),
+            clip: spec.clip.unwrap_or(0.0),
+        }),
+        action: Some(pb::ActionSpec {
+            kind: Some(pb::action_spec::Kind::Discrete(pb::DiscreteActions {
+                n: 2,
+            })),
+        }),
+        network: Some(pb::NetworkConfig::default()),
+        weights_format: pb::WeightsFormat::Sb3PolicySafetensors as i32,
+        weights_sha256: firl::policy::skill::sha256_hex(&f.bytes),
+        breaking_change: false,
+    };
+    let stored = super::service::put_skill(&mut client, manifest("vecnorm", &spec), &f.bytes)
+        .await
+        .unwrap();
+    let observation = stored.observation.unwrap();
+    assert_eq!(
+        (observation.offset, observation.scale, observation.clip),
+        (spec.offset.clone(), spec.scale.clone(), 10.0)
+    );
+    let raw = ObservationSpec::float_box(spec.len());
+    super::service::put_skill(&mut client, manifest("raw", &raw), &f.bytes)
+        .await
+        .unwrap();
+    async fn act(client: &mut Client, skill: &str, f: &Fixture) -> Vec<SkillAction> {
+        let request = pb::ActSkillRequest {
+            skill: skill.into(),
+            version: 0,
+            observations: f
+                .observations
+                .iter()
+                .map(|o| pb::Observation {
+                    observation: o.clone(),
+                    ..Default::default()
+                })
+                .collect(),
+        };
+        let reply = client.acting.act_skill(request).await.unwrap().into_inner();
+        reply
+            .actions
+            .iter()
+            .map(|a| SkillAction::Discrete(a.action as usize))
+            .collect()
+    }
+    f.assert_same(&act(&mut client, "vecnorm", &f).await, "through the server");
+    let unnormalised = act(&mut client, "raw", &f).await;
+    let differ = unnormalised
+        .iter()
+        .zip(&f.actions)
+        .filter(|(a, b)| a != b)
+        .count();
+    println!(
+        "without the normalisation {differ} of {} actions differ",
+        f.actions.len()
+    );
+    assert!(differ > 0);
+
+    server.stop().await.unwrap();
+    let server = start(&config).await.unwrap();
+    let mut client = Client::connect(&format!("http://{}", server.addr))
+        .await
+        .unwrap();
+    let got = client
+        .skills
+        .get_skill(pb::GetSkillRequest {
+            name: "vecnorm".into(),
+            version: 0,
+            include_weights: false,
+        })
+        .await
+        .unwrap()
+        .into_inner()
+        .skill
+        .unwrap();
+    assert_eq!(
+        got.observation.unwrap().clip,
+        10.0,
+        "stored with the version"
+    );
+    f.assert_same(&act(&mut client, "vecnorm", &f).await, "after a restart");
+    server.stop().await.unwrap();
 }

@@ -122,6 +122,7 @@ fn manifest(name: &str, bytes: &[u8], sizes: Vec<u32>) -> pb::SkillManifest {
             shape: vec![7, 7, 3],
             scale: vec![10.0, 5.0, 2.0],
             offset: Vec::new(),
+            clip: 0.0,
         }),
         action: Some(pb::ActionSpec {
             kind: Some(pb::action_spec::Kind::Discrete(pb::DiscreteActions {
@@ -885,6 +886,7 @@ pub(super) fn memory_skill(kind: MemoryInputs, color: &str) -> (pb::SkillManifes
             shape: vec![spec.len() as u32],
             scale: Vec::new(),
             offset: Vec::new(),
+            clip: 0.0,
         }),
         action: Some(pb::ActionSpec {
             kind: Some(pb::action_spec::Kind::Discrete(pb::DiscreteActions {

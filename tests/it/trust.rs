@@ -40,6 +40,7 @@ pub(super) fn tiny_skill(name: &str, seed: u64) -> (pb::SkillManifest, Vec<u8>) 
             shape: vec![4],
             scale: Vec::new(),
             offset: Vec::new(),
+            clip: 0.0,
         }),
         action: Some(pb::ActionSpec {
             kind: Some(pb::action_spec::Kind::Discrete(pb::DiscreteActions {

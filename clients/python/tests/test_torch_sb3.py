@@ -49,3 +49,42 @@ def test_an_sb3_model_acts_as_its_predict(client):
     demo_and_fit(client, "sb3-task", "sb3-ppo-cartpole", obs[:8], expected[:8])
     got = [d.action for d in client.act_batch("sb3-task", list(obs), [[0.0]] * len(obs))]
     assert got == expected
+
+
+def test_a_model_trained_under_vec_normalize_acts_as_predict_on_normalised_inputs(client):
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    venv = VecNormalize(DummyVecEnv([lambda: gym.make("CartPole-v1")]), clip_obs=10.0)
+    venv.seed(0)
+    model = sb3.PPO("MlpPolicy", venv, seed=0, device="cpu", n_steps=256, batch_size=64)
+    model.learn(total_timesteps=512)
+    venv.training = False
+    # Found among model.get_env()'s wrappers, or passed explicitly: the same spec.
+    stored = client.put_sb3_skill("sb3-vecnorm", model)
+    explicit = skills.sb3_specs(model, venv)[0]
+    assert stored.observation.clip == 10.0
+    assert list(stored.observation.offset) == list(explicit.offset)
+    assert list(stored.observation.scale) == list(explicit.scale)
+    raw = client.put_sb3_skill("sb3-vecnorm-raw", model, vec_normalize=False)
+    assert raw.observation.clip == 0.0 and list(raw.observation.offset) == []
+
+    rng = np.random.default_rng(0)
+    obs = rng.uniform(-3, 3, (200, 4)).astype(np.float32)
+    obs[:20] *= 20  # beyond the clip
+    normalised = venv.normalize_obs(obs)
+    assert np.any(np.abs(normalised) == 10.0)
+    with torch.no_grad():
+        t = torch.from_numpy(normalised)
+        logits = model.policy.action_net(model.policy.mlp_extractor.forward_actor(t)).numpy()
+    top = np.sort(logits, axis=1)
+    decisive = top[:, -1] - top[:, -2] > 1e-4  # the service computes in float32
+    expected = [int(model.predict(n, deterministic=True)[0]) for n in normalised]
+    got = client.act_skill_batch("sb3-vecnorm", list(obs))
+    same = sum(g == e for g, e in zip(got, expected, strict=True))
+    print(
+        f"VecNormalize PPO: {same} of {len(obs)} actions equal predict's, {decisive.sum()} decisive"
+    )
+    assert decisive.sum() > 150
+    assert [g for g, d in zip(got, decisive, strict=True) if d] == [
+        e for e, d in zip(expected, decisive, strict=True) if d
+    ]

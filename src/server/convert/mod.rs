@@ -35,6 +35,7 @@ pub fn skill_version(r: &SkillVersionRecord) -> pb::SkillVersion {
             shape: r.observation.shape.iter().map(|&s| s as u32).collect(),
             scale: r.observation.scale.clone(),
             offset: r.observation.offset.clone(),
+            clip: r.observation.clip.unwrap_or(0.0),
         }),
         action: Some(action_spec(&r.action)),
         network: Some(pb::NetworkConfig {
@@ -76,7 +77,10 @@ pub fn observation_spec(o: Option<&pb::ObservationSpec>) -> ServiceResult<Observ
         shape,
         scale,
         offset,
+        clip,
     } = o.ok_or_else(|| invalid("manifest.observation: required"))?;
+    // 0 (the proto's default) declares no bound; anything else is checked by `validate`.
+    let clip = (*clip != 0.0).then_some(*clip);
     let kind = ObservationKind::parse(kind).ok_or_else(|| {
         invalid(format!(
             "manifest.observation.kind: {} is not one of {:?}",
@@ -90,6 +94,7 @@ pub fn observation_spec(o: Option<&pb::ObservationSpec>) -> ServiceResult<Observ
         Some(memory) if !memory.is_empty() && scale.is_empty() && offset.is_empty() => {
             ObservationSpec {
                 shape,
+                clip,
                 ..ObservationSpec::with_memory(memory)
             }
         }
@@ -101,6 +106,7 @@ pub fn observation_spec(o: Option<&pb::ObservationSpec>) -> ServiceResult<Observ
                 (false, _) => scale.clone(),
             },
             offset: offset.clone(),
+            clip,
             shape,
         },
     };

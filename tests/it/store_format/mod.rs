@@ -216,3 +216,35 @@ fn a_database_of_f07b41b_records_opens_and_reads_back_through_the_typed_operatio
         assert!(stored == lines, "{file}: the stored bytes changed");
     }
 }
+
+/// A clamp bound, added to v1 skill versions after they shipped: a version without one (every
+/// fixture line) is stored as before, byte for byte (above); one with a bound writes it last
+/// in its observation and reads it back.
+#[test]
+fn a_skill_versions_clip_is_stored_only_when_it_has_one() {
+    let mut record = samples::versions()
+        .into_iter()
+        .find(|v| v.observation.kind == firl::policy::ObservationKind::Box)
+        .expect("a box version among the samples");
+    assert_eq!(record.observation.clip, None);
+    let plain = String::from_utf8(encode(&record)).unwrap();
+    assert!(!plain.contains("clip"), "{plain}");
+    record.observation.clip = Some(10.0);
+    let clipped = String::from_utf8(encode(&record)).unwrap();
+    let offset = record
+        .observation
+        .offset
+        .iter()
+        .map(|v| format!("{v:?}"))
+        .collect::<Vec<_>>()
+        .join(",");
+    assert!(
+        clipped.contains(&format!("\"offset\":[{offset}],\"clip\":10.0}}")),
+        "{clipped}"
+    );
+    assert_eq!(
+        decode::<firl::service::records::SkillVersionRecord>(&record.key(), clipped.as_bytes())
+            .unwrap(),
+        record
+    );
+}

@@ -33,6 +33,7 @@ fn grid_spec(kind: ObservationKind, memory: usize, unseen: usize) -> Observation
             image.chain(doors).chain(counts).collect()
         },
         offset: Vec::new(),
+        clip: None,
     }
 }
 
@@ -129,6 +130,7 @@ pub fn versions() -> Vec<SkillVersionRecord> {
             shape: vec![2, 3],
             scale: vec![0.1, 2.5, 1e-7],
             offset: vec![-0.5, 0.0, 3.25],
+            clip: None,
         },
         ActionSpec::Continuous {
             low: vec![-1.0, -0.25],
@@ -145,6 +147,7 @@ pub fn versions() -> Vec<SkillVersionRecord> {
             shape: vec![4],
             scale: vec![1.0],
             offset: Vec::new(),
+            clip: None,
         },
         ActionSpec::Continuous {
             low: vec![-2.0],

@@ -340,6 +340,7 @@ class Client:
         name: str,
         model: Any,
         *,
+        vec_normalize: Any | None | Literal[False] = None,
         observation: pb.ObservationSpec | None = None,
         action: pb.ActionSpec | None = None,
         description: str = "",
@@ -352,9 +353,25 @@ class Client:
         an MlpPolicy). Observation and action specs default to the model's spaces (a raw
         `box`); pass `observation=firl.skills.minigrid(scale=[1])` e.g. for a policy trained
         on MiniGrid's raw image. The other arguments are `put_skill`'s. Needs torch and
-        stable-baselines3."""
+        stable-baselines3.
+
+        A model trained under `VecNormalize`: its observation statistics and clip become the
+        skill's normalisation (`firl.skills.vec_normalize_spec`), so clients send raw
+        observations and the skill acts as `model.predict(venv.normalize_obs(raw))`. Pass the
+        VecNormalize as `vec_normalize=` (e.g. `VecNormalize.load(path, venv)` next to
+        `PPO.load`); left out, the one among `model.get_env()`'s wrappers is used when there
+        is one; `vec_normalize=False` uploads a raw box even then. Not with `observation=`."""
+        if vec_normalize is not None and vec_normalize is not False and observation is not None:
+            raise InvalidArgument(
+                "vec_normalize: pass either vec_normalize= or observation=, not both"
+            )
+        if vec_normalize is None and observation is None:
+            get_env = getattr(model, "get_env", None)
+            vec_normalize = specs.find_vec_normalize(get_env() if callable(get_env) else None)
+        if vec_normalize is False:
+            vec_normalize = None
         if observation is None or action is None:
-            model_observation, model_action = specs.sb3_specs(model)
+            model_observation, model_action = specs.sb3_specs(model, vec_normalize)
             observation = model_observation if observation is None else observation
             action = model_action if action is None else action
         return self.put_skill(

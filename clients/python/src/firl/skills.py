@@ -23,14 +23,94 @@ MINIGRID_KINDS = {
 
 
 def box(
-    shape: Sequence[int], scale: Sequence[float] = (), offset: Sequence[float] = ()
+    shape: Sequence[int],
+    scale: Sequence[float] = (),
+    offset: Sequence[float] = (),
+    clip: float = 0.0,
 ) -> pb.ObservationSpec:
     """A `box` observation: any finite float vector of `shape`, each value k normalised by
-    the skill as (x_k - offset[k % len]) / scale[k % len] (empty: no normalisation)."""
+    the skill as (x_k - offset[k % len]) / scale[k % len] (empty: no normalisation), then
+    clamped to [-clip, clip] (0: not clamped), in float32."""
     if not shape or any(int(d) <= 0 for d in shape):
         raise InvalidArgument(f"shape: every dimension must be positive, got {list(shape)}")
     return pb.ObservationSpec(
-        kind="box", shape=[int(d) for d in shape], scale=list(scale), offset=list(offset)
+        kind="box",
+        shape=[int(d) for d in shape],
+        scale=list(scale),
+        offset=list(offset),
+        clip=float(clip),
+    )
+
+
+# The largest clamp bound the service takes; VecNormalize's clip_obs beyond it (or infinite)
+# clamps nothing a float32 network could tell apart, so it is sent as no bound.
+MAX_CLIP = 1e9
+
+
+def find_vec_normalize(env: Any) -> Any | None:
+    """The VecNormalize in a chain of SB3 VecEnv wrappers (`env`, `env.venv`, ...), found by
+    its attributes (obs_rms, clip_obs, norm_obs, epsilon; SB3 need not be importable), or
+    None."""
+    seen = 0
+    while env is not None and seen < 64:
+        if all(hasattr(env, a) for a in ("obs_rms", "clip_obs", "norm_obs", "epsilon")):
+            return env
+        env = getattr(env, "venv", None)
+        seen += 1
+    return None
+
+
+def vec_normalize_spec(vec_normalize: Any) -> pb.ObservationSpec:
+    """The `box` spec of a Stable-Baselines3 `VecNormalize`'s observation statistics, so the
+    service feeds a skill what `vec_normalize.normalize_obs(raw)` feeds the model: offset
+    float32(obs_rms.mean), scale float32(sqrt(obs_rms.var + epsilon)), clip clip_obs (0 when
+    infinite or beyond 1e9), each flattened in C order; with `norm_obs` False a raw box.
+
+    Reads only numpy attributes (duck-typed: obs_rms.mean, obs_rms.var, epsilon, clip_obs,
+    norm_obs, observation_space.shape). SB3 computes in float64 and rounds once to float32;
+    the service computes in float32 from the rounded statistics, so a normalised value may
+    differ in its last bits (tests/fixtures/sb3/ppo_cartpole_vecnorm.json measures it).
+    Dict observation spaces (`norm_obs_keys`, obs_rms a dict) are refused: a skill reads
+    one flat vector. `norm_reward` does not matter for acting (it scales training rewards
+    only) and is ignored. Freeze the statistics (`training = False`) before uploading."""
+    rms = getattr(vec_normalize, "obs_rms", None)
+    if rms is None:
+        raise InvalidArgumentType(
+            f"vec_normalize: {type(vec_normalize).__name__} has no obs_rms; need a "
+            "stable_baselines3 VecNormalize (or an object with its attributes)"
+        )
+    if isinstance(rms, Mapping):
+        raise InvalidArgument(
+            f"vec_normalize: statistics per key {sorted(rms)} (a Dict observation space, "
+            f"norm_obs_keys={getattr(vec_normalize, 'norm_obs_keys', None)!r}); a skill reads "
+            "one flat Box observation"
+        )
+    mean = np.asarray(rms.mean, dtype=np.float64)
+    var = np.asarray(rms.var, dtype=np.float64)
+    space = getattr(vec_normalize, "observation_space", None)
+    shape = tuple(getattr(space, "shape", None) or mean.shape)
+    if mean.shape != shape or var.shape != shape:
+        raise InvalidArgument(
+            f"vec_normalize: obs_rms mean {mean.shape} and var {var.shape} do not match the "
+            f"observation shape {shape}"
+        )
+    if not bool(vec_normalize.norm_obs):
+        return box(shape)
+    epsilon = float(vec_normalize.epsilon)
+    clip = float(vec_normalize.clip_obs)
+    if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(var)) and np.all(var >= 0)):
+        raise InvalidArgument("vec_normalize: obs_rms mean and var must be finite, var >= 0")
+    if not (np.isfinite(epsilon) and epsilon >= 0):
+        raise InvalidArgument(f"vec_normalize.epsilon: {epsilon} must be finite and >= 0")
+    if np.isnan(clip) or clip <= 0:
+        raise InvalidArgument(f"vec_normalize.clip_obs: {clip} must be positive")
+    scale = np.sqrt(var + epsilon).astype(np.float32).reshape(-1)
+    offset = mean.astype(np.float32).reshape(-1)
+    return box(
+        shape,
+        scale=[float(v) for v in scale],
+        offset=[float(v) for v in offset],
+        clip=float(np.float32(clip)) if clip <= MAX_CLIP else 0.0,
     )
 
 
@@ -147,9 +227,12 @@ def sb3_policy_weights(model: Any) -> Weights:
     return Weights(save(tensors), pb.WEIGHTS_FORMAT_SB3_POLICY_SAFETENSORS, pb.NetworkConfig())
 
 
-def sb3_specs(model: Any) -> tuple[pb.ObservationSpec, pb.ActionSpec]:
+def sb3_specs(
+    model: Any, vec_normalize: Any | None = None
+) -> tuple[pb.ObservationSpec, pb.ActionSpec]:
     """(ObservationSpec, ActionSpec) of an SB3 model with a flat Box observation space: a raw
-    `box` of its shape, and its Discrete or Box actions (SAC and TD3 squash with tanh)."""
+    `box` of its shape (with `vec_normalize`, its statistics as `vec_normalize_spec` maps
+    them), and its Discrete or Box actions (SAC and TD3 squash with tanh)."""
     from gymnasium import spaces
 
     obs_space, act_space = model.observation_space, model.action_space
@@ -158,7 +241,15 @@ def sb3_specs(model: Any) -> tuple[pb.ObservationSpec, pb.ActionSpec]:
             f"observation: SB3 model reads {type(obs_space).__name__}; only Box spaces map to "
             "a skill (pass observation= for another kind)"
         )
-    observation = box(obs_space.shape)
+    if vec_normalize is None:
+        observation = box(obs_space.shape)
+    else:
+        observation = vec_normalize_spec(vec_normalize)
+        if list(observation.shape) != list(obs_space.shape):
+            raise InvalidArgument(
+                f"vec_normalize: statistics of shape {list(observation.shape)}, the model "
+                f"reads {list(obs_space.shape)}"
+            )
     if isinstance(act_space, spaces.Discrete):
         action = discrete(int(act_space.n))
     elif isinstance(act_space, spaces.Box):

@@ -35,6 +35,10 @@ pub struct ObservationSpec {
     pub scale: Vec<f32>,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub offset: Vec<f32>,
+    /// Added after v1 shipped: absent in versions stored before observation specs had a
+    /// clamp bound (and in every version without one), so their bytes are unchanged.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clip: Option<f32>,
 }
 
 /// Stored by name. Versions written before the kind was an enum may hold any name ("custom",
@@ -112,12 +116,14 @@ impl From<ObservationSpec> for policy::ObservationSpec {
             shape,
             scale,
             offset,
+            clip,
         } = o;
         policy::ObservationSpec {
             kind: kind.into(),
             shape,
             scale,
             offset,
+            clip,
         }
     }
 }
@@ -129,12 +135,14 @@ impl From<&policy::ObservationSpec> for ObservationSpec {
             shape,
             scale,
             offset,
+            clip,
         } = o;
         ObservationSpec {
             kind: (*kind).into(),
             shape: shape.clone(),
             scale: scale.clone(),
             offset: offset.clone(),
+            clip: *clip,
         }
     }
 }
