@@ -6,7 +6,9 @@
 
 `Client` has typed helpers for every firl.v1 service; `Agent` and `play` run gymnasium
 environments through ActStream (`ActSession`) or unary Act calls chaining the server's
-session state (`UnarySession`); `Recorder` turns episodes into demonstrations;
+session state (`UnarySession`), `AgentWrapper` makes an environment play itself with an
+Agent, and `VectorAgent` / `VectorAgentWrapper` drive a `gymnasium.vector` environment with
+one ActBatch call per step; `Recorder` turns episodes into demonstrations;
 `firl.skills` builds skill specs and weights; `firl.minigrid` is firl's OpenDoors task on
 Farama Minigrid with a scripted demonstrator.
 
@@ -31,7 +33,15 @@ from .errors import (
     InvalidArgument,
     InvalidArgumentType,
 )
-from .gym import Agent, EpisodeResult, grid_size_of, play
+from .gym import (
+    Agent,
+    AgentWrapper,
+    EpisodeResult,
+    VectorAgent,
+    VectorAgentWrapper,
+    grid_size_of,
+    play,
+)
 from .jobs import Job, JobState
 from .recorder import Recorder, prompt_policy
 from .records import Decision, Recording, Step
@@ -50,6 +60,7 @@ __all__ = [
     "ROLLOUT_MODES",
     "ActSession",
     "Agent",
+    "AgentWrapper",
     "Client",
     "DeadlineExceeded",
     "Decision",
@@ -65,6 +76,8 @@ __all__ = [
     "Recording",
     "Step",
     "UnarySession",
+    "VectorAgent",
+    "VectorAgentWrapper",
     "__version__",
     "fit_config",
     "grid_size_of",

@@ -903,16 +903,24 @@ class Client:
         observations: Sequence[Values],
         minimal: Sequence[Values] = (),
         *,
+        features: Sequence[Values] = (),
         controller_version: int = 0,
         timeout: Timeout = DEFAULT_TIMEOUT,
     ) -> list[Decision]:
-        """Decisions for many observations at once; `minimal[k]` goes with `observations[k]`."""
+        """Decisions for many observations at once; `minimal[k]` and `features[k]` go with
+        `observations[k]`."""
         if len(minimal) and len(minimal) != len(observations):
             raise InvalidArgument(
                 f"minimal: {len(minimal)} minimal observations for {len(observations)} observations"
             )
+        if len(features) and len(features) != len(observations):
+            raise InvalidArgument(
+                f"features: {len(features)} feature lists for {len(observations)} observations"
+            )
         messages = [
-            observation_message(o, minimal[k] if len(minimal) else ())
+            observation_message(
+                o, minimal[k] if len(minimal) else (), features[k] if len(features) else ()
+            )
             for k, o in enumerate(observations)
         ]
         request = pb.ActBatchRequest(
