@@ -12,7 +12,7 @@ import hashlib
 import os
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from types import TracebackType
-from typing import Any, Literal, TypeAlias, TypeVar, overload
+from typing import Any, Literal, Protocol, TypeAlias, TypeVar, overload
 
 import grpc
 import numpy as np
@@ -57,6 +57,15 @@ FitChoice: TypeAlias = pb.FitConfig | Mapping[str, Any] | None
 RolloutChoice: TypeAlias = pb.RolloutPolicy | str | Mapping[str, Any] | None
 
 M = TypeVar("M", bound=Message)
+Req = TypeVar("Req", contravariant=True)
+Resp = TypeVar("Resp", covariant=True)
+
+
+class _Rpc(Protocol[Req, Resp]):
+    """A stub's method: grpc's unary-unary or stream-unary multi-callable."""
+
+    def __call__(self, request: Req, /, *, timeout: float | None = None) -> Resp: ...
+
 
 # The names each enum field of a task spec takes, as the firl CLI's flags and task-spec files
 # spell them (`firl task create --loss plain`, src/cli/task_spec.rs), then the proto's own
@@ -253,6 +262,15 @@ class Client:
             return self.timeout
         return check_timeout(timeout)
 
+    def _call(self, method: str, rpc: _Rpc[Req, Resp], request: Req, timeout: Timeout) -> Resp:
+        """One call of `rpc` (the stub's `method`) with `request` (for client streams, the
+        iterator of its messages) under `timeout` (its own, or the client's default; see
+        `_deadline`), grpc.RpcError raised as FirlError naming `method` and the deadline.
+        Every RPC of the typed helpers goes through here."""
+        t = self._deadline(timeout)
+        with translated(method, t):
+            return rpc(request, timeout=t)
+
     # ------------------------------------------------------------------ connection
 
     def close(self) -> None:
@@ -289,9 +307,7 @@ class Client:
 
     def ping(self, *, timeout: Timeout = DEFAULT_TIMEOUT) -> None:
         """A round trip to the server (Ping)."""
-        t = self._deadline(timeout)
-        with translated("Ping", t):
-            self.acting.Ping(pb.PingRequest(), timeout=t)
+        self._call("Ping", self.acting.Ping, pb.PingRequest(), timeout)
 
     # ------------------------------------------------------------------ skills
 
@@ -331,9 +347,7 @@ class Client:
             for at in range(0, len(weights.data), WEIGHTS_CHUNK_BYTES):
                 yield pb.PutSkillRequest(weights_chunk=weights.data[at : at + WEIGHTS_CHUNK_BYTES])
 
-        t = self._deadline(timeout)
-        with translated("PutSkill", t):
-            return self.skills.PutSkill(messages(), timeout=t)
+        return self._call("PutSkill", self.skills.PutSkill, messages(), timeout)
 
     def put_sb3_skill(
         self,
@@ -466,9 +480,7 @@ class Client:
         request = pb.GetSkillRequest(
             name=name, version=count(version, "version"), include_weights=include_weights
         )
-        t = self._deadline(timeout)
-        with translated("GetSkill", t):
-            r = self.skills.GetSkill(request, timeout=t)
+        r = self._call("GetSkill", self.skills.GetSkill, request, timeout)
         return (r.skill, r.weights) if include_weights else r.skill
 
     def list_skills(
@@ -478,11 +490,9 @@ class Client:
         those with all of `labels`."""
         out: list[pb.SkillVersion] = []
         token = ""
-        t = self._deadline(timeout)
         while True:
             request = pb.ListSkillsRequest(page_token=token, label_filter=dict(labels or {}))
-            with translated("ListSkills", t):
-                r = self.skills.ListSkills(request, timeout=t)
+            r = self._call("ListSkills", self.skills.ListSkills, request, timeout)
             out.extend(r.skills)
             token = r.next_page_token
             if not token:
@@ -492,9 +502,12 @@ class Client:
         self, name: str, *, timeout: Timeout = DEFAULT_TIMEOUT
     ) -> list[pb.SkillVersion]:
         """Every version of skill `name`, oldest first."""
-        t = self._deadline(timeout)
-        with translated("ListSkillVersions", t):
-            r = self.skills.ListSkillVersions(pb.ListSkillVersionsRequest(name=name), timeout=t)
+        r = self._call(
+            "ListSkillVersions",
+            self.skills.ListSkillVersions,
+            pb.ListSkillVersionsRequest(name=name),
+            timeout,
+        )
         return list(r.versions)
 
     def deprecate_skill(
@@ -502,9 +515,9 @@ class Client:
     ) -> pb.SkillVersion:
         """Deprecates a version: `get_skill(name)` and new pools no longer follow it."""
         request = pb.DeprecateSkillVersionRequest(name=name, version=count(version, "version"))
-        t = self._deadline(timeout)
-        with translated("DeprecateSkillVersion", t):
-            return self.skills.DeprecateSkillVersion(request, timeout=t)
+        return self._call(
+            "DeprecateSkillVersion", self.skills.DeprecateSkillVersion, request, timeout
+        )
 
     # ------------------------------------------------------------------ tasks
 
@@ -539,24 +552,22 @@ class Client:
             rollout=rollout_policy(rollout),
             learn_from_corrections=bool(learn_from_corrections),
         )
-        t = self._deadline(timeout)
-        with translated("CreateTask", t):
-            return self.tasks.CreateTask(pb.CreateTaskRequest(spec=spec), timeout=t)
+        return self._call(
+            "CreateTask", self.tasks.CreateTask, pb.CreateTaskRequest(spec=spec), timeout
+        )
 
     def get_task(self, name: str, *, timeout: Timeout = DEFAULT_TIMEOUT) -> pb.Task:
         """The task: its spec, live and candidate controller versions, rollout decisions."""
-        t = self._deadline(timeout)
-        with translated("GetTask", t):
-            return self.tasks.GetTask(pb.GetTaskRequest(name=name), timeout=t)
+        return self._call("GetTask", self.tasks.GetTask, pb.GetTaskRequest(name=name), timeout)
 
     def list_tasks(self, *, timeout: Timeout = DEFAULT_TIMEOUT) -> list[pb.Task]:
         """Every task (all pages, `timeout` each)."""
         out: list[pb.Task] = []
         token = ""
-        t = self._deadline(timeout)
         while True:
-            with translated("ListTasks", t):
-                r = self.tasks.ListTasks(pb.ListTasksRequest(page_token=token), timeout=t)
+            r = self._call(
+                "ListTasks", self.tasks.ListTasks, pb.ListTasksRequest(page_token=token), timeout
+            )
             out.extend(r.tasks)
             token = r.next_page_token
             if not token:
@@ -569,27 +580,21 @@ class Client:
         request = pb.UpdatePoolRequest(
             task=task, pool=[_skill_ref(e, k) for k, e in enumerate(pool)]
         )
-        t = self._deadline(timeout)
-        with translated("UpdatePool", t):
-            return self.tasks.UpdatePool(request, timeout=t)
+        return self._call("UpdatePool", self.tasks.UpdatePool, request, timeout)
 
     def get_controller(
         self, task: str, version: int = 0, *, timeout: Timeout = DEFAULT_TIMEOUT
     ) -> pb.Controller:
         """A fitted controller of `task` (0: the live one), with its fit report."""
         request = pb.GetControllerRequest(task=task, version=count(version, "version"))
-        t = self._deadline(timeout)
-        with translated("GetController", t):
-            return self.tasks.GetController(request, timeout=t)
+        return self._call("GetController", self.tasks.GetController, request, timeout)
 
     def promote(
         self, task: str, version: int = 0, *, timeout: Timeout = DEFAULT_TIMEOUT
     ) -> pb.Task:
         """Makes `version` (0: the candidate) live."""
         request = pb.PromoteControllerRequest(task=task, version=count(version, "version"))
-        t = self._deadline(timeout)
-        with translated("PromoteController", t):
-            return self.tasks.PromoteController(request, timeout=t)
+        return self._call("PromoteController", self.tasks.PromoteController, request, timeout)
 
     def rollback(
         self, task: str, to_version: int = 0, *, timeout: Timeout = DEFAULT_TIMEOUT
@@ -599,18 +604,14 @@ class Client:
         request = pb.RollbackControllerRequest(
             task=task, to_version=count(to_version, "to_version")
         )
-        t = self._deadline(timeout)
-        with translated("RollbackController", t):
-            return self.tasks.RollbackController(request, timeout=t)
+        return self._call("RollbackController", self.tasks.RollbackController, request, timeout)
 
     def set_rollout(
         self, task: str, rollout: RolloutChoice, *, timeout: Timeout = DEFAULT_TIMEOUT
     ) -> pb.Task:
         """Replaces the task's rollout policy (see `rollout_policy`)."""
         request = pb.SetRolloutRequest(task=task, rollout=rollout_policy(rollout))
-        t = self._deadline(timeout)
-        with translated("SetRollout", t):
-            return self.tasks.SetRollout(request, timeout=t)
+        return self._call("SetRollout", self.tasks.SetRollout, request, timeout)
 
     def set_fit(self, task: str, fit: FitChoice, *, timeout: Timeout = DEFAULT_TIMEOUT) -> pb.Task:
         """Replaces the task's fit settings (a dict as `fit_config` takes it, or a FitConfig;
@@ -618,16 +619,14 @@ class Client:
         them, and a task with auto_refit and demonstrations is refitted by the server."""
         config = fit_config(fit)
         request = pb.SetFitRequest(task=task, fit=config if config is not None else pb.FitConfig())
-        t = self._deadline(timeout)
-        with translated("SetFit", t):
-            return self.tasks.SetFit(request, timeout=t)
+        return self._call("SetFit", self.tasks.SetFit, request, timeout)
 
     def task_stats(self, task: str, *, timeout: Timeout = DEFAULT_TIMEOUT) -> list[pb.VersionStats]:
         """Every controller version of `task`, oldest first: its role ("live", "candidate",
         "rejected", "retired") and how its episodes ended (`stats`)."""
-        t = self._deadline(timeout)
-        with translated("GetTaskStats", t):
-            r = self.tasks.GetTaskStats(pb.GetTaskStatsRequest(task=task), timeout=t)
+        r = self._call(
+            "GetTaskStats", self.tasks.GetTaskStats, pb.GetTaskStatsRequest(task=task), timeout
+        )
         return list(r.versions)
 
     # ------------------------------------------------------------------ demonstrations
@@ -665,17 +664,20 @@ class Client:
             for at in range(0, len(messages), chunk):
                 yield pb.UploadDemonstrationRequest(steps=messages[at : at + chunk])
 
-        t = self._deadline(timeout)
-        with translated("UploadDemonstration", t):
-            return self.demos.UploadDemonstration(requests(), timeout=t)
+        return self._call(
+            "UploadDemonstration", self.demos.UploadDemonstration, requests(), timeout
+        )
 
     def list_demonstrations(
         self, task: str, *, timeout: Timeout = DEFAULT_TIMEOUT
     ) -> list[pb.Demonstration]:
         """The demonstrations of `task` (uploaded and corrections), oldest first."""
-        t = self._deadline(timeout)
-        with translated("ListDemonstrations", t):
-            r = self.demos.ListDemonstrations(pb.ListDemonstrationsRequest(task=task), timeout=t)
+        r = self._call(
+            "ListDemonstrations",
+            self.demos.ListDemonstrations,
+            pb.ListDemonstrationsRequest(task=task),
+            timeout,
+        )
         return list(r.demonstrations)
 
     def delete_demonstration(
@@ -683,9 +685,7 @@ class Client:
     ) -> None:
         """Deletes demonstration `demo_id` of `task`."""
         request = pb.DeleteDemonstrationRequest(task=task, id=count(demo_id, "demo_id"))
-        t = self._deadline(timeout)
-        with translated("DeleteDemonstration", t):
-            self.demos.DeleteDemonstration(request, timeout=t)
+        self._call("DeleteDemonstration", self.demos.DeleteDemonstration, request, timeout)
 
     # ------------------------------------------------------------------ fits
 
@@ -697,30 +697,31 @@ class Client:
         controller explain the demonstrations; a fit the task's quality gate refuses ends
         FAILED naming the worst stage and the nearest skill, and the live controller stays,
         unless `force` (then the report's `gate.forced` is set)."""
-        t = self._deadline(timeout)
-        with translated("StartFit", t):
-            job = self.fits.StartFit(pb.StartFitRequest(task=task, force=bool(force)), timeout=t)
+        job = self._call(
+            "StartFit",
+            self.fits.StartFit,
+            pb.StartFitRequest(task=task, force=bool(force)),
+            timeout,
+        )
         return Job.from_message(job)
 
     def get_job(self, job_id: str, *, timeout: Timeout = DEFAULT_TIMEOUT) -> Job:
         """The job's current state."""
-        t = self._deadline(timeout)
-        with translated("GetJob", t):
-            return Job.from_message(self.fits.GetJob(pb.GetJobRequest(id=job_id), timeout=t))
+        return Job.from_message(
+            self._call("GetJob", self.fits.GetJob, pb.GetJobRequest(id=job_id), timeout)
+        )
 
     def list_jobs(self, task: str = "", *, timeout: Timeout = DEFAULT_TIMEOUT) -> list[Job]:
         """The fit jobs of `task` (empty: of every task)."""
-        t = self._deadline(timeout)
-        with translated("ListJobs", t):
-            r = self.fits.ListJobs(pb.ListJobsRequest(task=task), timeout=t)
+        r = self._call("ListJobs", self.fits.ListJobs, pb.ListJobsRequest(task=task), timeout)
         return [Job.from_message(j) for j in r.jobs]
 
     def cancel_job(self, job_id: str, *, timeout: Timeout = DEFAULT_TIMEOUT) -> Job:
         """Cancels a job: a queued one at once, a running one at its next epoch (the reply
         waits up to 5 s for its final state); a finished one is returned unchanged."""
-        t = self._deadline(timeout)
-        with translated("CancelJob", t):
-            return Job.from_message(self.fits.CancelJob(pb.CancelJobRequest(id=job_id), timeout=t))
+        return Job.from_message(
+            self._call("CancelJob", self.fits.CancelJob, pb.CancelJobRequest(id=job_id), timeout)
+        )
 
     def watch(
         self,
@@ -829,9 +830,7 @@ class Client:
         )
         if executed_action is not None:
             request.executed_action = count(executed_action, "executed_action")
-        t = self._deadline(timeout)
-        with translated("Act", t):
-            return Decision.from_message(self.acting.Act(request, timeout=t))
+        return Decision.from_message(self._call("Act", self.acting.Act, request, timeout))
 
     def act_skill(
         self,
@@ -861,9 +860,7 @@ class Client:
             version=count(version, "version"),
             observations=[observation_message(o, (), ()) for o in observations],
         )
-        t = self._deadline(timeout)
-        with translated("ActSkill", t):
-            reply = self.acting.ActSkill(request, timeout=t)
+        reply = self._call("ActSkill", self.acting.ActSkill, request, timeout)
         return [
             list(a.continuous_action) if len(a.continuous_action) else int(a.action)
             for a in reply.actions
@@ -893,9 +890,7 @@ class Client:
                 steps=count(steps, "steps"),
             ),
         )
-        t = self._deadline(timeout)
-        with translated("ReportEpisode", t):
-            return self.acting.ReportEpisode(request, timeout=t)
+        return self._call("ReportEpisode", self.acting.ReportEpisode, request, timeout)
 
     def act_batch(
         self,
@@ -928,9 +923,7 @@ class Client:
             controller_version=count(controller_version, "controller_version"),
             observations=messages,
         )
-        t = self._deadline(timeout)
-        with translated("ActBatch", t):
-            r = self.acting.ActBatch(request, timeout=t)
+        r = self._call("ActBatch", self.acting.ActBatch, request, timeout)
         return [Decision.from_message(a) for a in r.actions]
 
     def session(self, task: str, *, timeout: float | None = None) -> ActSession:
