@@ -274,22 +274,24 @@ pub const SERVICE_NAMES: [&str; 5] = [
 
 /// `firl serve`: runs until SIGINT or SIGTERM.
 pub async fn serve(cfg: ServeConfig) -> Result<()> {
-    let shutdown = async {
-        let ctrl_c = tokio::signal::ctrl_c();
-        #[cfg(unix)]
-        {
-            let mut term =
-                tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
-                    .expect("installing the SIGTERM handler");
+    // The handlers are installed here, before the server reports SERVING: made inside the
+    // shutdown future they waited for its first poll, and a SIGTERM right after readiness
+    // killed the process instead of shutting it down in order.
+    #[cfg(unix)]
+    let shutdown = {
+        use tokio::signal::unix::{SignalKind, signal};
+        let mut term = signal(SignalKind::terminate()).context("installing the SIGTERM handler")?;
+        let mut int = signal(SignalKind::interrupt()).context("installing the SIGINT handler")?;
+        async move {
             tokio::select! {
-                _ = ctrl_c => {}
                 _ = term.recv() => {}
+                _ = int.recv() => {}
             }
         }
-        #[cfg(not(unix))]
-        {
-            let _ = ctrl_c.await;
-        }
+    };
+    #[cfg(not(unix))]
+    let shutdown = async {
+        let _ = tokio::signal::ctrl_c().await;
     };
     let running = start_with_shutdown(&cfg, shutdown).await?;
     running.handle.await.context("server task")?

@@ -43,14 +43,6 @@
 //! `layout.json`, the layout docs/worlds.md shows, which its `firl render --layout layout.json`
 //! reads.
 //!
-//! Known defect of the binary (src/ is not edited here): `firl serve` logs `firl serving` and
-//! reports SERVING before its SIGTERM handler is installed (the handler is made when the
-//! server task first polls its shutdown future), so a SIGTERM in that window ends the process
-//! by the signal, skipping the ordered shutdown docs/operations.md describes. `Session::stop`
-//! therefore asks a plain server for its health before SIGTERM (an answer means the task has
-//! run); without it, docs/render-and-teach.md's `firl serve --data-dir /tmp/firl-teach &`,
-//! which nothing here uses, died of the signal.
-//!
 //! Each command must exit 0 (or with the status a `Plan::Refused` gives, where the doc shows
 //! the refusal), and print each of its `expect` strings, which must appear in the output the doc
 //! shows for it (a `$ ` command's following lines) or elsewhere in its file; `stdout:X` means
@@ -1337,8 +1329,6 @@ struct Served {
     addr: String,
     metrics: Option<String>,
     log: Arc<Mutex<String>>,
-    /// Plain HTTP/2 (no `--tls-cert`): `firl health` needs no certificates.
-    plain: bool,
 }
 
 /// One doc file's commands, run in order in one directory.
@@ -1461,23 +1451,10 @@ impl Session {
 
     fn stop(&mut self) {
         if let Some(mut s) = self.served.take() {
-            // A health answer first: the server runs its SIGTERM handler only from its first
-            // poll, after it logs `firl serving` (a SIGTERM before it kills the process: a
-            // defect, see the module doc); a server that answered has polled it.
-            if s.plain {
-                let health = self
-                    .bash(&format!("firl health --server {}", s.addr))
-                    .output()
-                    .unwrap();
-                assert_eq!(
-                    String::from_utf8_lossy(&health.stdout).trim(),
-                    "SERVING",
-                    "{}: firl health --server {}: {}",
-                    self.file,
-                    s.addr,
-                    String::from_utf8_lossy(&health.stderr)
-                );
-            }
+            // SIGTERM the moment the log says it serves: the server installs its handlers
+            // before it reports SERVING, so this is an ordered shutdown (exit 0). Before, the
+            // handler waited for the shutdown future's first poll and docs/render-and-teach.md's
+            // `firl serve --data-dir /tmp/firl-teach &` died of the signal here.
             let pid = s.child.id() as i32;
             assert_eq!(unsafe { libc::kill(pid, libc::SIGTERM) }, 0);
             let t0 = Instant::now();
@@ -1569,7 +1546,6 @@ impl Session {
             addr: addr.unwrap(),
             metrics,
             log,
-            plain: !cmd.contains("--tls-cert"),
         });
     }
 

@@ -241,8 +241,7 @@ fn a_skill_versions_clip_is_stored_only_when_it_has_one() {
         "{clipped}"
     );
     assert_eq!(
-        decode::<firl::records::SkillVersionRecord>(&record.key(), clipped.as_bytes())
-            .unwrap(),
+        decode::<firl::records::SkillVersionRecord>(&record.key(), clipped.as_bytes()).unwrap(),
         record
     );
 }
