@@ -9,6 +9,7 @@
 //! policy is the mean, clipped.
 
 use super::grad::clip_grad_norm;
+use crate::learn::gae::gae;
 use crate::policy::init::orthogonal_mlp;
 use crate::policy::{Activation, Mlp, MlpConfig};
 use burn::module::Param;
@@ -334,7 +335,15 @@ pub fn train(
             envs, &model, &infer_dev, &mut rng, &mut buf, &mut stats, t_len,
         );
         env_steps += batch as u64;
-        let (adv, returns) = advantages(&buf, cfg, n, t_len);
+        let (adv, returns) = gae(
+            &buf.rewards,
+            &buf.values,
+            &buf.dones,
+            n,
+            t_len,
+            cfg.gamma,
+            cfg.gae_lambda,
+        );
         let (updated, (pl, vl, en)) = update_epochs(
             model,
             &mut optim,
@@ -465,30 +474,6 @@ fn rollout(
     }
     let v = critic.forward_rows(&buf.obs[last..], n, device);
     buf.values[t_len * n..].copy_from_slice(&v);
-}
-
-/// Generalised advantage estimation and the value targets; a step limit is treated as a
-/// termination (the observations carry no clock).
-fn advantages(
-    buf: &Rollout,
-    cfg: &GaussianPpoConfig,
-    n: usize,
-    t_len: usize,
-) -> (Vec<f32>, Vec<f32>) {
-    let mut adv = vec![0f32; n * t_len];
-    for k in 0..n {
-        let mut gae = 0.0;
-        for t in (0..t_len).rev() {
-            let i = t * n + k;
-            let nonterminal = if buf.dones[i] { 0.0 } else { 1.0 };
-            let delta =
-                buf.rewards[i] + cfg.gamma * buf.values[i + n] * nonterminal - buf.values[i];
-            gae = delta + cfg.gamma * cfg.gae_lambda * nonterminal * gae;
-            adv[i] = gae;
-        }
-    }
-    let returns = adv.iter().zip(&buf.values).map(|(a, v)| a + v).collect();
-    (adv, returns)
 }
 
 /// The PPO epochs over one rollout; returns the updated model and the last minibatch's policy

@@ -5,6 +5,7 @@ pub mod bc;
 pub mod buttons;
 pub mod eval;
 pub mod firl;
+pub mod gae;
 pub mod gaussian_ppo;
 pub mod grad;
 pub mod pool_check;

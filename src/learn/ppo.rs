@@ -9,6 +9,7 @@ use crate::env::grid::VIEW;
 use crate::env::memory::MemoryInputs;
 use crate::env::vec_env::{VecEnv, VecStep};
 use crate::env::{Action, Episode, TaskSpec};
+use crate::learn::gae::gae;
 use crate::policy::skill::{ObservationSpec, greedy_on_episodes};
 use crate::policy::{Activation, CellMlp, CellMlpConfig, CellMlpWeights, Mlp, MlpConfig};
 use burn::optim::{AdamConfig, GradientsParams};
@@ -341,18 +342,15 @@ pub fn train_from(
 
         // Generalised advantage estimation; truncation is treated as termination (the
         // observation carries no clock).
-        let mut adv = vec![0f32; batch];
-        for k in 0..n {
-            let mut gae = 0.0;
-            for t in (0..t_len).rev() {
-                let i = t * n + k;
-                let nonterminal = if ended[i] { 0.0 } else { 1.0 };
-                let delta = rewards[i] + cfg.gamma * values[i + n] * nonterminal - values[i];
-                gae = delta + cfg.gamma * cfg.gae_lambda * nonterminal * gae;
-                adv[i] = gae;
-            }
-        }
-        let returns: Vec<f32> = adv.iter().zip(&values).map(|(a, v)| a + v).collect();
+        let (adv, returns) = gae(
+            &rewards,
+            &values,
+            &ended,
+            n,
+            t_len,
+            cfg.gamma,
+            cfg.gae_lambda,
+        );
 
         // During the critic warm-up the actor's loss terms weigh nothing.
         let actor_weight = if update < cfg.critic_warmup_updates as u64 {
