@@ -15,6 +15,7 @@ mod golden;
 mod hostile;
 mod hostile_load;
 mod jobs;
+mod layers;
 mod learning;
 mod library;
 mod limits;
