@@ -183,6 +183,31 @@ impl From<DemoStep> for StoredStep {
 }
 
 impl<W: World> DemoFile<W> {
+    /// A file of `demonstrations` of `task` by `recorder`, `skipped` being `attempted` minus
+    /// the demonstrations; the names are the world's.
+    pub fn new(
+        task: &W::Task,
+        recorder: &str,
+        seed: u64,
+        attempted: usize,
+        demonstrations: Vec<Demonstration<W>>,
+    ) -> DemoFile<W> {
+        DemoFile {
+            format: W::DEMO_FORMAT.into(),
+            version: DEMO_VERSION,
+            task: task.clone(),
+            observation_names: W::observation_names(),
+            feature_names: W::feature_names(),
+            minimal_obs_names: W::minimal_obs_names(task),
+            action_names: W::action_names(),
+            recorder: recorder.into(),
+            seed,
+            attempted,
+            skipped: attempted - demonstrations.len(),
+            demonstrations,
+        }
+    }
+
     pub fn load(path: &std::path::Path) -> anyhow::Result<DemoFile<W>> {
         load_versioned(path, W::DEMO_FORMAT, DEMO_VERSION)
     }
@@ -304,20 +329,13 @@ pub fn record<W: World>(task: &W::Task, count: usize, seed: u64) -> anyhow::Resu
             demonstrations.push(demo);
         }
     }
-    Ok(DemoFile {
-        format: W::DEMO_FORMAT.into(),
-        version: DEMO_VERSION,
-        task: task.clone(),
-        observation_names: W::observation_names(),
-        feature_names: W::feature_names(),
-        minimal_obs_names: W::minimal_obs_names(task),
-        action_names: W::action_names(),
-        recorder: W::RECORDER.into(),
+    Ok(DemoFile::new(
+        task,
+        W::RECORDER,
         seed,
         attempted,
-        skipped: attempted - demonstrations.len(),
         demonstrations,
-    })
+    ))
 }
 
 /// The grid world's [`record`] (the instructor solves every generated door task).

@@ -1,8 +1,8 @@
 //! The state of `firl teach` and what each key does to it; no terminal here, so the rules
 //! are unit-tested on their own.
 
-use crate::demo::{DEMO_FORMAT, DEMO_VERSION, DemoFile, Demonstration, record_episode};
-use crate::env::{Action, Episode, FEATURE_NAMES, TaskSpec};
+use crate::demo::{DemoFile, Demonstration, record_episode};
+use crate::env::{Action, Episode, TaskSpec};
 use crate::render::play::Frame;
 
 /// What a key asks for.
@@ -276,25 +276,13 @@ impl App {
 
     /// The kept demonstrations as a `firl-demos` file.
     pub fn demo_file(&self) -> DemoFile {
-        DemoFile {
-            format: DEMO_FORMAT.into(),
-            version: DEMO_VERSION,
-            task: self.spec.clone(),
-            observation_names: Vec::new(),
-            feature_names: FEATURE_NAMES.iter().map(|s| s.to_string()).collect(),
-            minimal_obs_names: self
-                .spec
-                .order()
-                .iter()
-                .map(|c| format!("door_open.{c}"))
-                .collect(),
-            action_names: Action::ALL.iter().map(|a| a.name().to_string()).collect(),
-            recorder: "person-teach".into(),
-            seed: self.kept.first().map_or(self.seed, |d| d.seed),
-            attempted: self.kept.len() + self.discarded,
-            skipped: self.discarded,
-            demonstrations: self.kept.clone(),
-        }
+        DemoFile::new(
+            &self.spec,
+            "person-teach",
+            self.kept.first().map_or(self.seed, |d| d.seed),
+            self.kept.len() + self.discarded,
+            self.kept.clone(),
+        )
     }
 
     /// Advances a replay by one frame; true while there is more to show.

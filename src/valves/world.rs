@@ -200,11 +200,7 @@ impl Episode {
     pub fn step(&mut self, action: &[f32]) -> f32 {
         assert_eq!(action.len(), ACTION_LEN);
         assert!(!self.is_done(), "stepping a finished episode");
-        let a: Vec<f32> = action
-            .iter()
-            .zip(ACTION_LOW.iter().zip(&ACTION_HIGH))
-            .map(|(&x, (&l, &h))| if x.is_nan() { 0.0 } else { x.clamp(l, h) })
-            .collect();
+        let a = clip_action(action);
         let mut reward = 0.0;
         if a[2] > 0.0
             && let Some(v) = self.valve_in_reach()
@@ -231,6 +227,15 @@ impl Episode {
         }
         reward
     }
+}
+
+/// An action as the world executes it: each value within the box, NaN as 0.
+pub fn clip_action(action: &[f32]) -> Vec<f32> {
+    action
+        .iter()
+        .zip(ACTION_LOW.iter().zip(&ACTION_HIGH))
+        .map(|(&x, (&l, &h))| if x.is_nan() { 0.0 } else { x.clamp(l, h) })
+        .collect()
 }
 
 impl std::fmt::Display for TaskSpec {

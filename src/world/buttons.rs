@@ -3,12 +3,9 @@
 
 use super::eval::VectorEpisode;
 use super::{Episode, World, owned};
-use crate::env::Color;
 use crate::policy::{Observation, SkillAction};
 use crate::robot::instructor::demonstrate;
-use crate::robot::{
-    self, ACTION_LEN, ACTION_NAMES, FEATURE_NAMES, OBS_LEN, OBS_NAMES, TaskKind, TaskSpec,
-};
+use crate::robot::{self, ACTION_LEN, ACTION_NAMES, FEATURE_NAMES, OBS_LEN, OBS_NAMES, TaskSpec};
 use serde::{Deserialize, Serialize};
 
 /// The buttons world: press coloured buttons in order (`PressButtons`).
@@ -60,22 +57,12 @@ impl VectorEpisode for robot::Episode {
     fn step_values(&mut self, action: &[f32]) -> f32 {
         self.step(action).reward
     }
-    fn is_done(&self) -> bool {
-        robot::Episode::is_done(self)
-    }
-    fn is_success(&self) -> bool {
-        robot::Episode::is_success(self)
-    }
     fn wrong_end(&self) -> bool {
         self.wrong_press()
-    }
-    fn steps(&self) -> usize {
-        robot::Episode::steps(self)
     }
 }
 
 impl World for Buttons {
-    const NAME: &'static str = "buttons";
     const DEMO_FORMAT: &'static str = "firl-robot-demos";
     const RECORDER: &'static str = "instructor-astar-pursuit";
 
@@ -83,20 +70,6 @@ impl World for Buttons {
     type Episode = robot::Episode;
     type Start = Start;
 
-    fn ordered_task(order: Vec<Color>, distractors: usize) -> Result<TaskSpec, String> {
-        let spec = TaskSpec {
-            kind: TaskKind::PressButtons {
-                order: order.clone(),
-                distractors,
-            },
-            ..TaskSpec::press_buttons(order)
-        };
-        spec.validate()?;
-        Ok(spec)
-    }
-    fn order(task: &TaskSpec) -> Vec<Color> {
-        task.order()
-    }
     fn generate(task: &TaskSpec, seed: u64) -> robot::Episode {
         task.generate(seed)
     }

@@ -8,18 +8,15 @@ use serde::{Deserialize, Serialize};
 pub const BATCH: usize = 64;
 
 /// An episode whose observation and action are float vectors of fixed lengths.
-pub trait VectorEpisode {
+pub trait VectorEpisode: super::Episode {
     const OBS_LEN: usize;
     const ACTION_LEN: usize;
     /// Writes the observation (`OBS_LEN` values) into `row`.
     fn observe_into(&self, row: &mut [f32]);
     /// One step with `ACTION_LEN` values; returns the reward.
     fn step_values(&mut self, action: &[f32]) -> f32;
-    fn is_done(&self) -> bool;
-    fn is_success(&self) -> bool;
     /// Ended by the task's own failure (a wrong button or valve), not by running out of steps.
     fn wrong_end(&self) -> bool;
-    fn steps(&self) -> usize;
 }
 
 /// A greedy evaluation's summary.

@@ -4,7 +4,7 @@
 
 use super::{Episode, World, owned};
 use crate::env::instructor::plan_within_limit;
-use crate::env::{self, Action, Color, FEATURE_NAMES, Layout, TaskKind, TaskSpec};
+use crate::env::{self, Action, FEATURE_NAMES, Layout, TaskSpec};
 use crate::policy::{Observation, SkillAction};
 use serde::{Deserialize, Serialize};
 
@@ -48,7 +48,6 @@ impl Episode for env::Episode {
 }
 
 impl World for Grid {
-    const NAME: &'static str = "opendoors";
     const DEMO_FORMAT: &'static str = "firl-demos";
     const RECORDER: &'static str = "instructor-bfs";
 
@@ -56,17 +55,6 @@ impl World for Grid {
     type Episode = env::Episode;
     type Start = Start;
 
-    fn ordered_task(order: Vec<Color>, distractors: usize) -> Result<TaskSpec, String> {
-        let spec = TaskSpec {
-            kind: TaskKind::OpenDoors { order, distractors },
-            ..TaskSpec::open_doors(Vec::new())
-        };
-        spec.validate()?;
-        Ok(spec)
-    }
-    fn order(task: &TaskSpec) -> Vec<Color> {
-        task.order()
-    }
     fn generate(task: &TaskSpec, seed: u64) -> env::Episode {
         task.generate(seed)
     }

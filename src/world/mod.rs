@@ -18,7 +18,6 @@ pub use eval::{GreedyEval, evaluate_vector};
 pub use grid::Grid;
 pub use valves::Valves;
 
-use crate::env::Color;
 use crate::policy::{Observation, SkillAction};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
@@ -46,8 +45,6 @@ pub trait Episode: Clone {
 
 /// A world: its tasks, episodes, instructor and the names of what it shows an agent.
 pub trait World: 'static {
-    /// The name `--world` takes.
-    const NAME: &'static str;
     /// `format` of its demonstrations file (`crate::demo::DemoFile`).
     const DEMO_FORMAT: &'static str;
     /// Who records its demonstrations.
@@ -58,11 +55,6 @@ pub trait World: 'static {
     /// What replays an episode exactly (stored with each demonstration).
     type Start: Clone + Debug + PartialEq + Serialize + DeserializeOwned;
 
-    /// The task `order` (stage colours in sequence) with `distractors` extra stages of other
-    /// colours, checked against the world's colours and limits.
-    fn ordered_task(order: Vec<Color>, distractors: usize) -> Result<Self::Task, String>;
-    /// The stage colours of `task`, in order.
-    fn order(task: &Self::Task) -> Vec<Color>;
     /// Episode `seed` of `task`.
     fn generate(task: &Self::Task, seed: u64) -> Self::Episode;
     /// The state an episode starts from.
@@ -87,9 +79,6 @@ pub trait World: 'static {
         0
     }
 }
-
-/// The world names `--world` takes.
-pub const NAMES: [&str; 3] = [Grid::NAME, Buttons::NAME, Valves::NAME];
 
 /// Names as owned strings.
 pub(crate) fn owned(names: &[&str]) -> Vec<String> {

@@ -3,12 +3,8 @@
 
 use super::eval::VectorEpisode;
 use super::{Episode, World, owned};
-use crate::env::Color;
 use crate::policy::{Observation, SkillAction};
-use crate::valves::{
-    self, ACTION_HIGH, ACTION_LEN, ACTION_LOW, ACTION_NAMES, OBS_LEN, OBS_NAMES, Outcome, TaskSpec,
-    VALVES,
-};
+use crate::valves::{self, ACTION_LEN, ACTION_NAMES, OBS_LEN, OBS_NAMES, Outcome, TaskSpec};
 use serde::{Deserialize, Serialize};
 
 /// The valves world: turn coloured valves in order (`TurnValves`).
@@ -39,13 +35,7 @@ impl Episode for valves::Episode {
     }
     /// The action within the box, NaN as 0, as `valves::Episode::step` executes it.
     fn executed(action: &Vec<f32>) -> SkillAction {
-        SkillAction::Continuous(
-            action
-                .iter()
-                .zip(ACTION_LOW.iter().zip(&ACTION_HIGH))
-                .map(|(&x, (&l, &h))| if x.is_nan() { 0.0 } else { x.clamp(l, h) })
-                .collect(),
-        )
+        SkillAction::Continuous(valves::world::clip_action(action))
     }
     fn is_done(&self) -> bool {
         valves::Episode::is_done(self)
@@ -67,22 +57,12 @@ impl VectorEpisode for valves::Episode {
     fn step_values(&mut self, action: &[f32]) -> f32 {
         self.step(action)
     }
-    fn is_done(&self) -> bool {
-        valves::Episode::is_done(self)
-    }
-    fn is_success(&self) -> bool {
-        valves::Episode::is_success(self)
-    }
     fn wrong_end(&self) -> bool {
         self.outcome() == Outcome::WrongValve
-    }
-    fn steps(&self) -> usize {
-        valves::Episode::steps(self)
     }
 }
 
 impl World for Valves {
-    const NAME: &'static str = "valves";
     const DEMO_FORMAT: &'static str = "firl-valves-demos";
     const RECORDER: &'static str = "instructor-bang-bang";
 
@@ -90,31 +70,6 @@ impl World for Valves {
     type Episode = valves::Episode;
     type Start = Start;
 
-    /// Every valve is always in the square (the ones not in `order` are the distractors), so
-    /// `distractors` must be 0.
-    fn ordered_task(order: Vec<Color>, distractors: usize) -> Result<TaskSpec, String> {
-        if distractors != 0 {
-            return Err(format!(
-                "distractors: the valves world always has all {} valves (got {distractors})",
-                VALVES.len()
-            ));
-        }
-        if order.is_empty() {
-            return Err("order: name at least one valve".into());
-        }
-        for (k, c) in order.iter().enumerate() {
-            if !VALVES.contains(c) {
-                return Err(format!("order: the valves world has no {c} valve"));
-            }
-            if order[..k].contains(c) {
-                return Err(format!("order: {c} appears twice"));
-            }
-        }
-        Ok(TaskSpec::turn_valves(order))
-    }
-    fn order(task: &TaskSpec) -> Vec<Color> {
-        task.order.clone()
-    }
     fn generate(task: &TaskSpec, seed: u64) -> valves::Episode {
         task.generate(seed)
     }
