@@ -281,7 +281,9 @@ pub fn train_from(
     let (mut ep_returns, mut ep_successes) = (Vec::new(), 0usize);
     let mut next_eval = cfg.eval_every;
     let mut best: Option<(f64, Mlp, u64)> = None;
-    envs.observe(&mut obs[..n * obs_len]);
+    // Each rollout starts from the last row of the previous one.
+    let last_row = t_len * n * obs_len;
+    envs.observe(&mut obs[last_row..]);
 
     for update in 0..updates {
         while stage + 1 < curriculum.len() && env_steps >= curriculum[stage + 1].0 {
@@ -296,6 +298,7 @@ pub fn train_from(
         // Rollout with a frozen copy on the inference device.
         let actor_inf = model.actor.valid();
         let critic_inf = model.critic.valid();
+        obs.copy_within(last_row..last_row + n * obs_len, 0);
         for t in 0..t_len {
             let rows = &obs[t * n * obs_len..(t + 1) * n * obs_len];
             let logits = actor_inf.forward_rows(rows, n, &infer_dev);
