@@ -9,7 +9,7 @@ use crate::learn::buttons::skills::{
     skill_config, skill_net, skill_package, train_on,
 };
 use crate::learn::buttons::vec_env::Shaping;
-use crate::learn::gaussian_ppo::{CurvePoint, GreedyEval};
+use crate::learn::ppo::gaussian::{CurvePoint, GreedyEval};
 use crate::robot::task::TaskSpec;
 use crate::robot::{OBS_LEN, OBS_NAMES};
 use crate::world::Buttons;
@@ -247,7 +247,7 @@ pub fn run(cmd: RobotCommand) -> Result<()> {
 
 fn train_skill(args: TrainSkillArgs) -> Result<()> {
     let spec = TaskSpec::press_one(args.color);
-    let cfg = crate::learn::gaussian_ppo::GaussianPpoConfig {
+    let cfg = crate::learn::ppo::gaussian::GaussianPpoConfig {
         n_envs: args.envs,
         learning_rate: args.lr,
         init_log_std: args.init_log_std,

@@ -6,7 +6,6 @@ pub mod buttons;
 pub mod eval;
 pub mod firl;
 pub mod gae;
-pub mod gaussian_ppo;
 pub mod grad;
 pub mod pool_check;
 pub mod ppo;

@@ -157,6 +157,18 @@ impl Mlp {
     }
 
     /// Parameters in PyTorch layout, at full precision.
+    /// The config this network was made from.
+    pub fn config(&self) -> MlpConfig {
+        let outputs = self.layers.iter().map(|l| l.weight.dims()[1]);
+        let inputs = self.layers.first().map(|l| l.weight.dims()[0]);
+        let activation = if self.tanh {
+            Activation::Tanh
+        } else {
+            Activation::Relu
+        };
+        MlpConfig::new(inputs.into_iter().chain(outputs).collect()).with_activation(activation)
+    }
+
     pub fn export(&self) -> Vec<LayerWeights> {
         self.layers
             .iter()

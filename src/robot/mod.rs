@@ -1,7 +1,7 @@
 //! The "buttons" world: a second built-in world that looks like a robot task. A disc-shaped
 //! agent moves with continuous velocity commands in a walled planar arena and presses
 //! coloured buttons in a given order; the sub-skills ("reach and press the red button") are
-//! trained with Gaussian-policy PPO (`learn::gaussian_ppo`), and a scripted instructor records
+//! trained with Gaussian-policy PPO (`learn::ppo::gaussian`), and a scripted instructor records
 //! demonstrations for FIRL.
 //!
 //! # The arena

@@ -10,7 +10,7 @@ use crate::demo::{self, DemoFile};
 use crate::env::Color;
 use crate::learn::firl::play::evaluate_controller;
 use crate::learn::firl::{FirlModel, FirlOptions, MatchKernel, StepWeighting, fit_model};
-use crate::learn::gaussian_ppo::GreedyEval;
+use crate::learn::ppo::gaussian::GreedyEval;
 use crate::policy::Skill;
 use crate::robot::instructor::demonstrate;
 use crate::robot::task::TaskSpec;

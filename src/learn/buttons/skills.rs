@@ -6,7 +6,7 @@
 use super::vec_env::{RobotEnvs, Shaping};
 use crate::demo::{DemoFile, DemoStep};
 use crate::env::Color;
-use crate::learn::gaussian_ppo::{
+use crate::learn::ppo::gaussian::{
     self, CurvePoint, GaussianPpoConfig, GaussianPpoOutcome, GreedyEval, greedy_actions,
 };
 use crate::policy::init::orthogonal_mlp;
@@ -107,7 +107,7 @@ pub fn train_on(
 ) -> (GaussianPpoOutcome, RobotRecord) {
     let mut envs = RobotEnvs::new(spec.clone(), cfg.n_envs, cfg.seed, shaping.clone());
     let mut eval = |net: &Mlp| evaluate_net(net, spec, eval_episodes, PERIODIC_EVAL_SEED);
-    let out = gaussian_ppo::train(&mut envs, cfg, Some(&mut eval), on_point);
+    let out = gaussian::train(&mut envs, cfg, Some(&mut eval), on_point);
     let record = RobotRecord {
         algorithm: "ppo-gaussian".into(),
         task: spec.clone(),

@@ -1,7 +1,7 @@
 //! A batch of independent button episodes stepped together, with automatic resets and the
-//! training-only reward shaping, for Gaussian PPO (`learn::gaussian_ppo::ContinuousEnvs`).
+//! training-only reward shaping, for Gaussian PPO (`learn::ppo::gaussian::ContinuousEnvs`).
 
-use crate::learn::gaussian_ppo::{ContinuousEnvs, EnvStep, EpisodeEnd};
+use crate::learn::ppo::gaussian::{ContinuousEnvs, EnvStep, EpisodeEnd};
 use crate::robot::instructor::{Occupancy, field_at};
 use crate::robot::task::{Episode, TaskSpec};
 use crate::robot::world::{AGENT_RADIUS, BUTTON_RADIUS, REACH};

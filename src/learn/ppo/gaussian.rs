@@ -1,21 +1,17 @@
-//! PPO with a diagonal Gaussian policy for continuous actions, on burn's flex backend: an actor
-//! MLP that outputs the mean, a state-independent learnable `log_std`, a separate critic MLP,
-//! vectorised seeded environments behind [`ContinuousEnvs`], GAE, clipped surrogate, value
-//! loss, entropy bonus, minibatch epochs, advantage normalisation, global gradient-norm
-//! clipping (`learn::grad`) and an optionally annealed learning rate.
+//! PPO with a diagonal Gaussian policy for continuous actions: an actor MLP that outputs the
+//! mean, a state-independent learnable `log_std`, a separate critic MLP, over vectorised
+//! seeded environments behind [`ContinuousEnvs`]; the loop itself is [`super::run`].
 //!
 //! Actions are sampled from the Gaussian and clipped to [−1, 1] for the environment; the
 //! unclipped sample is kept for the log-probability (as Stable-Baselines3 does). The greedy
 //! policy is the mean, clipped.
 
-use super::grad::clip_grad_norm;
-use crate::learn::gae::gae;
+pub use super::{EnvStep, EpisodeEnd};
+use super::{LoopSettings, UpdateReport, VectorEnvs};
 use crate::policy::init::orthogonal_mlp;
 use crate::policy::{Activation, Mlp, MlpConfig};
 use burn::module::Param;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
-use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -23,26 +19,6 @@ use serde::{Deserialize, Serialize};
 
 /// `ln(2π) / 2`.
 const HALF_LN_TAU: f32 = 0.918_938_5;
-
-/// Outcome of one batched step for one environment.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct EnvStep {
-    /// The reward to learn from (the task's plus any training-only shaping).
-    pub reward: f32,
-    /// The episode ended on this step (success, failure or step limit); the environment has
-    /// already started the next one.
-    pub done: bool,
-    /// Set when the episode ended on this step.
-    pub finished: Option<EpisodeEnd>,
-}
-
-/// A finished episode, as the task scores it (without shaping).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct EpisodeEnd {
-    pub task_return: f32,
-    pub length: usize,
-    pub success: bool,
-}
 
 /// A batch of independent continuous-action environments stepped together, each starting a
 /// fresh seeded episode when one ends.
@@ -236,49 +212,25 @@ fn clip_action(a: f32) -> f32 {
     if a.is_nan() { 0.0 } else { a.clamp(-1.0, 1.0) }
 }
 
-fn scalar(t: Tensor<1>) -> f32 {
-    t.into_scalar::<f32>()
-}
-
 fn to_vec(t: Tensor<1>) -> Vec<f32> {
     t.into_data().try_into_vec::<f32>().expect("f32 values")
 }
 
 /// A periodic greedy evaluation of a mean network.
-pub type Evaluator<'a> = dyn FnMut(&Mlp) -> GreedyEval + 'a;
-
-/// The rollout buffer of one update.
-struct Rollout {
-    obs: Vec<f32>,
-    /// Unclipped samples, `batch × action_len`.
-    actions: Vec<f32>,
-    logps: Vec<f32>,
-    /// `(n_steps + 1) × n_envs`: the last row bootstraps.
-    values: Vec<f32>,
-    rewards: Vec<f32>,
-    dones: Vec<bool>,
-}
-
-/// Statistics of finished training episodes since the last curve point.
-#[derive(Default)]
-struct EpisodeStats {
-    returns: Vec<f64>,
-    successes: usize,
-}
+pub type Evaluator<'a> = super::Evaluator<'a, GreedyEval>;
 
 /// Trains a Gaussian policy on `envs`; `evaluate` (when given) runs the periodic greedy
 /// evaluations, and `on_point` sees every curve point as it is produced.
 pub fn train(
     envs: &mut dyn ContinuousEnvs,
     cfg: &GaussianPpoConfig,
-    mut evaluate: Option<&mut Evaluator<'_>>,
+    evaluate: Option<&mut Evaluator<'_>>,
     on_point: &mut dyn FnMut(&CurvePoint),
 ) -> GaussianPpoOutcome {
     let started = std::time::Instant::now();
     let train_dev = Device::flex().autodiff();
     let infer_dev = Device::flex();
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-    let (n, t_len) = (envs.len(), cfg.n_steps);
     let (obs_len, act_len) = (envs.obs_len(), envs.action_len());
     let sizes = |out: usize| [vec![obs_len], cfg.hidden.clone(), vec![out]].concat();
     let actor_config = MlpConfig::new(sizes(act_len)).with_activation(Activation::Tanh);
@@ -299,112 +251,45 @@ pub fn train(
         TensorData::new(vec![cfg.init_log_std; act_len], [act_len]),
         &train_dev,
     ));
-    let mut model = GaussianActorCritic {
+    let model = GaussianActorCritic {
         actor,
         critic,
         log_std,
     };
-    let mut optim = AdamConfig::new().with_epsilon(1e-5).init();
 
-    let batch = n * t_len;
-    let minibatch = (batch / cfg.minibatches.max(1)).max(1);
-    let updates = cfg.total_steps.div_ceil(batch as u64).max(1);
-    let mut buf = Rollout {
-        obs: vec![0.0; (t_len + 1) * n * obs_len],
-        actions: vec![0.0; batch * act_len],
-        logps: vec![0.0; batch],
-        values: vec![0.0; (t_len + 1) * n],
-        rewards: vec![0.0; batch],
-        dones: vec![false; batch],
-    };
-    let mut stats = EpisodeStats::default();
-    let (mut env_steps, mut next_eval) = (0u64, cfg.eval_every);
     let mut curve = Vec::new();
-    let mut best: Option<(GreedyEval, Mlp, u64)> = None;
-    let mut last_eval = None;
-    // Each rollout starts from the last row of the previous one.
-    envs.observe(&mut buf.obs[t_len * n * obs_len..]);
-
-    for update in 0..updates {
-        let lr = if cfg.anneal_lr {
-            cfg.learning_rate * (1.0 - update as f64 / updates as f64)
-        } else {
-            cfg.learning_rate
-        };
-        rollout(
-            envs, &model, &infer_dev, &mut rng, &mut buf, &mut stats, t_len,
-        );
-        env_steps += batch as u64;
-        let (adv, returns) = gae(
-            &buf.rewards,
-            &buf.values,
-            &buf.dones,
-            n,
-            t_len,
-            cfg.gamma,
-            cfg.gae_lambda,
-        );
-        let (updated, (pl, vl, en)) = update_epochs(
-            model,
-            &mut optim,
-            &buf,
-            &adv,
-            &returns,
-            (cfg, lr, minibatch, obs_len, act_len),
-            &mut rng,
-            &train_dev,
-        );
-        model = updated;
-
-        let mut greedy = None;
-        if let Some(eval) = evaluate.as_deref_mut()
-            && cfg.eval_every > 0
-            && env_steps >= next_eval
-        {
-            next_eval += cfg.eval_every;
-            let net = inference_copy(&model.actor, &actor_config, &infer_dev);
-            let r = eval(&net);
-            if cfg.keep_best
-                && best
-                    .as_ref()
-                    .is_none_or(|(b, _, _)| r.success_rate >= b.success_rate)
-            {
-                best = Some((r.clone(), net, env_steps));
-            }
-            last_eval = Some(r.clone());
-            greedy = Some(r);
-        }
+    let mut on_update = |model: &GaussianActorCritic, r: UpdateReport<GreedyEval>| {
         let std_now = to_vec(model.log_std.val().exp());
         let point = CurvePoint {
-            env_steps,
-            wall_seconds: started.elapsed().as_secs_f64(),
-            mean_return: stats.returns.iter().sum::<f64>() / stats.returns.len().max(1) as f64,
-            success_rate: stats.successes as f64 / stats.returns.len().max(1) as f64,
-            episodes: stats.returns.len(),
-            policy_loss: pl,
-            value_loss: vl,
-            entropy: en,
+            env_steps: r.env_steps,
+            wall_seconds: r.wall_seconds,
+            mean_return: r.mean_return,
+            success_rate: r.success_rate,
+            episodes: r.episodes,
+            policy_loss: r.policy_loss,
+            value_loss: r.value_loss,
+            entropy: r.entropy,
             std: std_now.iter().sum::<f32>() / act_len as f32,
-            greedy,
+            greedy: r.greedy,
         };
-        stats = EpisodeStats::default();
         on_point(&point);
-        let reached = point
-            .greedy
-            .as_ref()
-            .is_some_and(|g| cfg.stop_at_success.is_some_and(|s| g.success_rate >= s));
         curve.push(point);
-        if reached {
-            break;
-        }
-    }
-    let log_std = to_vec(model.log_std.val());
-    let (actor, selected_at, selected_eval) = match best {
+    };
+    let trained = super::run(
+        model,
+        &mut Continuous(envs),
+        &cfg.loop_settings(),
+        &mut rng,
+        evaluate,
+        &mut on_update,
+    );
+    let log_std = to_vec(trained.model.log_std.val());
+    let (actor, selected_at, selected_eval) = match trained.best {
         Some((eval, net, at)) => (net, at, Some(eval)),
         None => (
-            inference_copy(&model.actor, &actor_config, &infer_dev),
-            env_steps,
-            last_eval,
+            super::ActorCritic::greedy_actor(&trained.model, &infer_dev),
+            trained.env_steps,
+            trained.last_eval,
         ),
     };
     GaussianPpoOutcome {
@@ -413,133 +298,129 @@ pub fn train(
         log_std,
         selected_at,
         selected_eval,
-        env_steps,
+        env_steps: trained.env_steps,
         wall_seconds: started.elapsed().as_secs_f64(),
         curve,
     }
 }
 
-/// The actor's weights on the inference device.
-fn inference_copy(actor: &Mlp, config: &MlpConfig, device: &Device) -> Mlp {
-    config
-        .init_with(&actor.valid().export(), device)
-        .expect("exported shapes")
+impl GaussianPpoConfig {
+    /// The settings of PPO's loop.
+    fn loop_settings(&self) -> LoopSettings {
+        LoopSettings {
+            total_steps: self.total_steps,
+            n_steps: self.n_steps,
+            epochs: self.epochs,
+            minibatches: self.minibatches,
+            learning_rate: self.learning_rate,
+            anneal_lr: self.anneal_lr,
+            gamma: self.gamma,
+            gae_lambda: self.gae_lambda,
+            clip: self.clip,
+            entropy_coef: self.entropy_coef,
+            value_coef: self.value_coef,
+            max_grad_norm: self.max_grad_norm,
+            critic_warmup_updates: 0,
+            eval_every: self.eval_every,
+            stop_at_success: self.stop_at_success,
+            keep_best: self.keep_best,
+        }
+    }
 }
 
-/// Fills `buf` with `t_len` steps of every environment, sampling from the current policy.
-fn rollout(
-    envs: &mut dyn ContinuousEnvs,
-    model: &GaussianActorCritic,
-    device: &Device,
-    rng: &mut ChaCha8Rng,
-    buf: &mut Rollout,
-    stats: &mut EpisodeStats,
-    t_len: usize,
-) {
-    let (n, obs_len, act_len) = (envs.len(), envs.obs_len(), envs.action_len());
-    let actor = model.actor.valid();
-    let critic = model.critic.valid();
-    let log_std = to_vec(model.log_std.val());
-    let std: Vec<f32> = log_std.iter().map(|s| s.exp()).collect();
-    let mut clipped = vec![0f32; n * act_len];
-    let mut out = Vec::with_capacity(n);
-    // The first row is already observed (the last row of the previous rollout).
-    let last = t_len * n * obs_len;
-    buf.obs.copy_within(last..last + n * obs_len, 0);
-    for t in 0..t_len {
-        let rows = &buf.obs[t * n * obs_len..(t + 1) * n * obs_len];
+/// [`ContinuousEnvs`] as the loop steps them.
+pub(super) struct Continuous<'a>(pub(super) &'a mut dyn ContinuousEnvs);
+
+impl VectorEnvs<f32> for Continuous<'_> {
+    fn len(&self) -> usize {
+        self.0.len()
+    }
+
+    fn obs_len(&self) -> usize {
+        self.0.obs_len()
+    }
+
+    fn observe(&mut self, out: &mut [f32]) {
+        self.0.observe(out);
+    }
+
+    /// `actions` holds each environment's row in turn.
+    fn step(&mut self, actions: &[f32], out: &mut Vec<EnvStep>) {
+        self.0.step(actions, out);
+    }
+}
+
+impl super::ActorCritic for GaussianActorCritic {
+    /// Each action dimension clipped to [−1, 1].
+    type EnvAction = f32;
+    /// Each dimension of the unclipped sample.
+    type Stored = f32;
+    /// The actor and critic, and `log_std` and `std`.
+    type Sampler = (Mlp, Mlp, Vec<f32>, Vec<f32>);
+
+    fn action_width(&self) -> usize {
+        self.log_std.dims()[0]
+    }
+
+    fn sampler(&self) -> Self::Sampler {
+        let log_std = to_vec(self.log_std.val());
+        let std = log_std.iter().map(|s| s.exp()).collect();
+        (self.actor.valid(), self.critic.valid(), log_std, std)
+    }
+
+    fn values(sampler: &Self::Sampler, rows: &[f32], n: usize, device: &Device) -> Vec<f32> {
+        sampler.1.forward_rows(rows, n, device)
+    }
+
+    fn sample(
+        (actor, _, log_std, std): &Self::Sampler,
+        rows: &[f32],
+        n: usize,
+        device: &Device,
+        rng: &mut ChaCha8Rng,
+        stored: &mut [f32],
+        env: &mut Vec<f32>,
+        logps: &mut [f32],
+    ) {
+        let act_len = log_std.len();
         let mean = actor.forward_rows(rows, n, device);
-        let v = critic.forward_rows(rows, n, device);
-        buf.values[t * n..(t + 1) * n].copy_from_slice(&v);
+        env.clear();
         for k in 0..n {
-            let i = t * n + k;
             let m = &mean[k * act_len..(k + 1) * act_len];
-            let a = &mut buf.actions[i * act_len..(i + 1) * act_len];
+            let a = &mut stored[k * act_len..(k + 1) * act_len];
             for j in 0..act_len {
                 a[j] = m[j] + std[j] * rng.sample::<f32, _>(StandardNormal);
-                clipped[k * act_len + j] = clip_action(a[j]);
+                env.push(clip_action(a[j]));
             }
-            buf.logps[i] = log_prob(a, m, &log_std);
-        }
-        envs.step(&clipped, &mut out);
-        for (k, s) in out.iter().enumerate() {
-            buf.rewards[t * n + k] = s.reward;
-            buf.dones[t * n + k] = s.done;
-            if let Some(end) = s.finished {
-                stats.returns.push(end.task_return as f64);
-                stats.successes += end.success as usize;
-            }
-        }
-        envs.observe(&mut buf.obs[(t + 1) * n * obs_len..(t + 2) * n * obs_len]);
-    }
-    let v = critic.forward_rows(&buf.obs[last..], n, device);
-    buf.values[t_len * n..].copy_from_slice(&v);
-}
-
-/// The PPO epochs over one rollout; returns the updated model and the last minibatch's policy
-/// loss, value loss and entropy.
-#[allow(clippy::too_many_arguments)]
-fn update_epochs(
-    mut model: GaussianActorCritic,
-    optim: &mut ModuleOptimizer,
-    buf: &Rollout,
-    adv: &[f32],
-    returns: &[f32],
-    (cfg, lr, minibatch, obs_len, act_len): (&GaussianPpoConfig, f64, usize, usize, usize),
-    rng: &mut ChaCha8Rng,
-    device: &Device,
-) -> (GaussianActorCritic, (f32, f32, f32)) {
-    let batch = adv.len();
-    let mut order: Vec<usize> = (0..batch).collect();
-    let (mut pl, mut vl, mut en) = (0.0, 0.0, 0.0);
-    for _ in 0..cfg.epochs {
-        order.shuffle(rng);
-        for mb in order.chunks(minibatch) {
-            let m = mb.len();
-            let gather = |src: &[f32], w: usize| {
-                let mut v = Vec::with_capacity(m * w);
-                for &i in mb {
-                    v.extend_from_slice(&src[i * w..(i + 1) * w]);
-                }
-                v
-            };
-            let mut mb_adv: Vec<f32> = mb.iter().map(|&i| adv[i]).collect();
-            let mean = mb_adv.iter().sum::<f32>() / m as f32;
-            let std = (mb_adv.iter().map(|a| (a - mean).powi(2)).sum::<f32>()
-                / (m as f32 - 1.0).max(1.0))
-            .sqrt();
-            mb_adv
-                .iter_mut()
-                .for_each(|a| *a = (*a - mean) / (std + 1e-8));
-            let t2 =
-                |v: Vec<f32>, w: usize| Tensor::<2>::from_data(TensorData::new(v, [m, w]), device);
-            let t1 = |v: Vec<f32>| Tensor::<1>::from_data(TensorData::new(v, [m]), device);
-            let x = t2(gather(&buf.obs, obs_len), obs_len);
-            let actions = t2(gather(&buf.actions, act_len), act_len);
-            let old_logp = t1(mb.iter().map(|&i| buf.logps[i]).collect());
-            let ret = t1(mb.iter().map(|&i| returns[i]).collect());
-            let adv_t = t1(mb_adv);
-
-            let mu = model.actor.forward(x.clone());
-            let logp = log_prob_rows(actions, mu, model.log_std.val());
-            let ratio = (logp - old_logp).exp();
-            let surr1 = ratio.clone() * adv_t.clone();
-            let surr2 = ratio.clamp(1.0 - cfg.clip, 1.0 + cfg.clip) * adv_t;
-            let policy_loss = surr1.min_pair(surr2).mean().neg();
-            let entropy = entropy_tensor(model.log_std.val());
-            let value = model.critic.forward(x).reshape([m]);
-            let value_loss = (value - ret).square().mean().mul_scalar(0.5);
-            let loss = policy_loss.clone() - entropy.clone().mul_scalar(cfg.entropy_coef)
-                + value_loss.clone().mul_scalar(cfg.value_coef);
-            let mut grads = GradientsParams::from_grads(loss.backward(), &model);
-            clip_grad_norm(&model, &mut grads, cfg.max_grad_norm);
-            model = optim.step(lr, model, grads);
-            pl = scalar(policy_loss);
-            vl = scalar(value_loss);
-            en = scalar(entropy);
+            logps[k] = log_prob(a, m, log_std);
         }
     }
-    (model, (pl, vl, en))
+
+    fn log_prob_and_entropy(
+        &self,
+        x: Tensor<2>,
+        stored: &[f32],
+        device: &Device,
+    ) -> (Tensor<1>, Tensor<1>) {
+        let d = self.action_width();
+        let m = stored.len() / d;
+        let actions = Tensor::<2>::from_data(TensorData::new(stored.to_vec(), [m, d]), device);
+        let mu = self.actor.forward(x);
+        let logp = log_prob_rows(actions, mu, self.log_std.val());
+        (logp, entropy_tensor(self.log_std.val()))
+    }
+
+    fn value(&self, x: Tensor<2>) -> Tensor<1> {
+        let m = x.dims()[0];
+        self.critic.forward(x).reshape([m])
+    }
+
+    fn greedy_actor(&self, device: &Device) -> Mlp {
+        self.actor
+            .config()
+            .init_with(&self.actor.valid().export(), device)
+            .expect("exported shapes")
+    }
 }
 
 #[cfg(test)]
@@ -573,7 +454,7 @@ mod tests {
             (rows[1] - (1.0 - 2.0 * 0.918_938_5)).abs() < 1e-5,
             "{rows:?}"
         );
-        assert!((scalar(entropy_tensor(log_std)) - h).abs() < 1e-5);
+        assert!((entropy_tensor(log_std).into_scalar::<f32>() - h).abs() < 1e-5);
     }
 
     /// A trivial task: the observation is a target in [−0.8, 0.8], the reward for an action is
