@@ -15,8 +15,8 @@ steps="${FIRL_ROBOT_STEPS:-2000000}"
 mkdir -p "$out"
 train() {
   local color=$1 seed=$2
-  "$firl" robot train-skill --color "$color" --seed "$seed" --steps "$steps" \
-    --init-log-std=-1.0 --eval-every 200000 --eval-episodes 200 --final-episodes 1000 \
+  "$firl" train-skill --world buttons --color "$color" --seed "$seed" --steps "$steps" \
+    --init-log-std=-1.0 --eval-every 200000 --val-episodes 200 --eval-episodes 1000 \
     --out "$out/$color" > "$out/$color.log" 2>&1
   tail -n 1 "$out/$color.log"
 }

@@ -2,9 +2,8 @@
 
 use crate::demo::{self, DemoFile};
 use crate::env::render::{Charset, legend, render};
-use crate::env::{Action, Color, Episode, Layout, TaskSpec};
-use crate::learn::ppo::{CurvePoint, PpoConfig};
-use crate::policy::{Skill, SkillPackage};
+use crate::env::{Action, Color, Episode, Layout};
+use crate::policy::Skill;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use std::path::PathBuf;
@@ -26,6 +25,7 @@ pub mod task_args;
 pub mod task_spec;
 pub mod task_view;
 pub mod teach;
+pub mod train;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -72,11 +72,13 @@ pub enum Command {
     /// Benchmarks (printed figures; compare numbers from one run only).
     #[command(subcommand)]
     Bench(BenchCommand),
-    /// The buttons world (continuous robot-like task): skills, demonstrations, baselines.
+    /// The buttons world's own commands: show a layout, FIRL from instructor demonstrations
+    /// with its match table, the flat-PPO and behaviour-cloning baselines.
     #[command(subcommand)]
-    Robot(crate::cli::buttons::RobotCommand),
-    /// Train an OpenOneDoor(colour) skill with PPO and write a skill package.
-    TrainSkill(TrainSkillArgs),
+    Buttons(crate::cli::buttons::ButtonsCommand),
+    /// Train a skill with PPO and write a skill package: open the --color door (grid world,
+    /// categorical policy) or press the --color button (--world buttons, Gaussian policy).
+    TrainSkill(train::TrainSkillArgs),
     /// Fit a FIRL controller here over the six colour skills from a demonstration file
     /// (--demos) and print the match table, the chosen features and the fit; or manage fits
     /// on a server (start, watch, cancel, list).
@@ -91,19 +93,8 @@ pub enum Command {
     /// Regenerate the paper's tables (Table 2, ablation, automatic minimization, harder tasks)
     /// into a results folder (Markdown, CSV, PNG).
     Reproduce(ReproduceArgs),
-    /// Evaluate a skill package greedily on fresh seeded OpenOneDoor episodes.
-    EvalSkill {
-        /// The skill package folder.
-        skill: PathBuf,
-        #[arg(long, default_value_t = 1000)]
-        episodes: usize,
-        /// Seed of the first episode (default: the evaluation seeds used at training time).
-        #[arg(long, default_value_t = crate::learn::skills::EVAL_SEED)]
-        seed: u64,
-        /// Evaluate on OpenDoors with this order instead of the skill's own task.
-        #[arg(long, value_delimiter = ',')]
-        order: Option<Vec<Color>>,
-    },
+    /// Evaluate a skill package of either world greedily on held-out episodes of its task.
+    EvalSkill(train::EvalSkillArgs),
     /// Check a skill pool for a task before fitting: play each episode with the skill of the
     /// next door in order (what a perfectly fitted controller does) and explain the failures
     /// (loops, running out of steps, wrong doors) and the steps lost per stage.
@@ -338,105 +329,6 @@ pub enum BenchCommand {
     },
 }
 
-#[derive(Args, Debug)]
-pub struct TrainSkillArgs {
-    /// The door colour the skill opens.
-    #[arg(long)]
-    pub color: Color,
-    /// Output folder of the skill package.
-    #[arg(long)]
-    pub out: PathBuf,
-    /// Environment steps to train for (the run stops earlier with --stop-at).
-    #[arg(long, default_value_t = 3_000_000)]
-    pub steps: u64,
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// Stop once a periodic greedy evaluation (--val-episodes episodes) reaches this success rate.
-    #[arg(long)]
-    pub stop_at: Option<f64>,
-    /// Episodes of each periodic greedy evaluation (used to keep the best checkpoint).
-    #[arg(long, default_value_t = 500)]
-    pub val_episodes: usize,
-    /// Env steps between periodic greedy evaluations.
-    #[arg(long, default_value_t = 50_000)]
-    pub eval_every: u64,
-    /// Final greedy evaluation episodes (fresh seeds).
-    #[arg(long, default_value_t = 1000)]
-    pub eval_episodes: usize,
-    /// Parallel environments per rollout.
-    #[arg(long, default_value_t = 32)]
-    pub envs: usize,
-    /// Adam learning rate (annealed linearly to 0).
-    #[arg(long, default_value_t = 1e-3)]
-    pub lr: f64,
-    /// Entropy bonus coefficient.
-    #[arg(long, default_value_t = 0.01)]
-    pub entropy_coef: f32,
-    /// Discount factor. The only reward is +1 for the door, so the discount alone makes a
-    /// detour cost: a step loses 1 − gamma of the return (1% at 0.99, 5% at 0.95).
-    #[arg(long, default_value_t = 0.99)]
-    pub gamma: f32,
-    /// Hidden layer widths.
-    #[arg(long, value_delimiter = ',', default_value = "64,64")]
-    pub hidden: Vec<usize>,
-    /// Features per view cell of the shared first layer (0: plain MLP).
-    #[arg(long, default_value_t = 20)]
-    pub cell_embed: usize,
-    /// Start the shared layer with random units only, not the 17 value-threshold detectors.
-    #[arg(long)]
-    pub no_cell_detectors: bool,
-    /// Grid side including walls.
-    #[arg(long, default_value_t = 9)]
-    pub size: usize,
-    /// Shaping for training only: subtracted from each step's reward when it returns to a state
-    /// already visited in the episode (a greedy memoryless policy that does so loops forever).
-    #[arg(long, default_value_t = 0.0)]
-    pub revisit_penalty: f32,
-    /// Share of training episodes redrawn until the target door starts out of the agent's view
-    /// (0 to 1), to train the search for a door it cannot see; evaluation is unchanged.
-    #[arg(long, default_value_t = 0.0)]
-    pub hidden_starts: f64,
-    /// The skill also reads the episode's door memory (where each door colour was last seen,
-    /// relative to the agent; see docs/worlds.md "Door memory"). With --init from a skill without
-    /// memory, it starts as that skill exactly (the memory's weights start at zero).
-    #[arg(long)]
-    pub door_memory: bool,
-    /// With --door-memory, training only: each door of a training episode counts as seen
-    /// before the start with this probability (0 to 1), as on a later stage of a multi-door task.
-    #[arg(long, default_value_t = 0.0, requires = "door_memory")]
-    pub prior_sightings: f64,
-    /// With --door-memory: the skill also reads the unseen-cell counts (never-seen cells of the
-    /// room ahead, right, behind and left of the agent; see docs/worlds.md "Unseen cells"). With
-    /// --init from a skill without them, it starts as that skill exactly.
-    #[arg(long, requires = "door_memory")]
-    pub unseen_cells: bool,
-    /// With --door-memory, training only: a training episode starts after the views from 1 to
-    /// 4 random poses (their cells explored, their doors remembered) with this probability,
-    /// as a later stage of a multi-door task starts after the earlier stages' views.
-    #[arg(long, default_value_t = 0.0, requires = "door_memory")]
-    pub prior_views: f64,
-    /// Store the final weights rather than those of the best periodic greedy evaluation (whose
-    /// episodes start without prior sightings, so they do not measure the use of the memory).
-    #[arg(long)]
-    pub keep_last: bool,
-    /// Continue training from this skill package's weights on the last curriculum stage only;
-    /// the critic starts fresh. Same --cell-embed and depth; --hidden may be wider and
-    /// --door-memory/--unseen-cells may add inputs: the new units and inputs start with zero
-    /// weights out of them, so the skill acts as before until training uses them.
-    #[arg(long)]
-    pub init: Option<PathBuf>,
-    /// Updates at the start that train only the critic (useful with --init).
-    #[arg(long, default_value_t = 0)]
-    pub critic_warmup: usize,
-    /// Most doors of other colours in the last curriculum stage (stages: 0 from the start,
-    /// up to 2 from 150k steps, up to this from 400k; evaluation uses the standard 2..=5).
-    #[arg(long, default_value_t = 5)]
-    pub max_others: usize,
-    /// Do not print the learning curve.
-    #[arg(long)]
-    pub quiet: bool,
-}
-
 #[derive(Subcommand, Debug)]
 pub enum EnvCommand {
     /// Replay actions on a layout; prints one JSON object per line (step, obs, door_memory, unseen_cells, reward,
@@ -548,9 +440,9 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Health(args) => access::run_health(&args),
         Command::Env(cmd) => run_env(cmd),
         Command::Demo(cmd) => run_demo(cmd),
-        Command::Robot(cmd) => crate::cli::buttons::run(cmd),
+        Command::Buttons(cmd) => crate::cli::buttons::run(cmd),
         Command::Admin(cmd) => crate::admin::run(cmd),
-        Command::TrainSkill(args) => run_train_skill(args),
+        Command::TrainSkill(args) => train::train_skill(args),
         Command::Reproduce(args) => run_reproduce(args),
         Command::Render(args) => crate::cli::render::run(args),
         Command::Teach(args) => teach::run(args),
@@ -582,34 +474,7 @@ pub fn run(cli: Cli) -> Result<()> {
             crate::bench::print_env_bench(iters);
             Ok(())
         }
-        Command::EvalSkill {
-            skill,
-            episodes,
-            seed,
-            order,
-        } => {
-            let package = SkillPackage::load(&skill)?;
-            let spec = match order {
-                Some(order) => TaskSpec::open_doors(order),
-                None => package.meta.eval.as_ref().map(|e| e.task.clone()).context(
-                    "the skill has no evaluation task in its metadata; pass --order to choose one",
-                )?,
-            };
-            let mut agent = Skill::new(package)?;
-            let r = crate::learn::eval::evaluate(&mut agent, &spec, episodes, seed);
-            println!(
-                "{}: success {:.1}% over {} episodes (seeds {}..{}), mean return {:.3} ± {:.3}, mean length {:.2}",
-                agent.name(),
-                100.0 * r.success_rate,
-                r.episodes,
-                seed,
-                seed + episodes as u64,
-                r.mean_return,
-                r.std_return,
-                r.mean_length
-            );
-            Ok(())
-        }
+        Command::EvalSkill(args) => train::eval_skill(args),
         Command::GateCheck {
             skills,
             doors,
@@ -982,7 +847,7 @@ fn run_fit(args: FitArgs) -> Result<()> {
 }
 
 /// The buttons world's Table 2 and ε sweep (`reproduce::buttons`).
-fn run_reproduce_buttons(args: ReproduceArgs) -> Result<()> {
+fn reproduce_buttons(args: ReproduceArgs) -> Result<crate::reproduce::Reproduction> {
     let mut cfg = crate::reproduce::buttons::ReproduceConfig::new(args.quick);
     if let Some(skills) = args.skills {
         cfg.skills = skills;
@@ -994,17 +859,31 @@ fn run_reproduce_buttons(args: ReproduceArgs) -> Result<()> {
     if cfg.seeds == 0 || cfg.episodes == 0 {
         bail!("--seeds and --episodes must be at least 1");
     }
-    println!("{}", crate::reproduce::buttons::reproduce(&cfg)?);
-    println!("wrote {}", cfg.out.join("results.md").display());
-    Ok(())
+    crate::reproduce::buttons::reproduce(&cfg, &mut |table| println!("{}", table.markdown()))
 }
 
 fn run_reproduce(args: ReproduceArgs) -> Result<()> {
+    let out = match args.world {
+        World::Buttons => args.out.join("buttons"),
+        World::Opendoors => args.out.clone(),
+    };
+    let result = match args.world {
+        World::Buttons => reproduce_buttons(args)?,
+        World::Opendoors => reproduce_grid(args)?,
+    };
+    println!(
+        "wrote {} ({} tables) in {:.0} s",
+        out.join("results.md").display(),
+        result.tables.len(),
+        result.wall_seconds
+    );
+    Ok(())
+}
+
+/// The grid world's tables (`reproduce::run`).
+fn reproduce_grid(args: ReproduceArgs) -> Result<crate::reproduce::Reproduction> {
     use crate::policy::builtin::BuiltinPool;
     use crate::reproduce::{ReproduceConfig, run};
-    if args.world == World::Buttons {
-        return run_reproduce_buttons(args);
-    }
     let skills = crate::learn::skill_pool::SkillPool::from(
         args.skills
             .clone()
@@ -1030,147 +909,5 @@ fn run_reproduce(args: ReproduceArgs) -> Result<()> {
     if cfg.seeds == 0 || cfg.episodes == 0 || cfg.max_demos == 0 {
         bail!("--seeds, --episodes and --max-demos must be at least 1");
     }
-    let result = run(&cfg, &mut |table| println!("{}", table.markdown()))?;
-    println!(
-        "wrote {} ({} tables) in {:.0} s",
-        cfg.out.join("results.md").display(),
-        result.tables.len(),
-        result.wall_seconds
-    );
-    Ok(())
-}
-
-fn run_train_skill(args: TrainSkillArgs) -> Result<()> {
-    let mut eval_spec = TaskSpec::open_one_door(args.color);
-    eval_spec.size = args.size;
-    eval_spec.validate().map_err(anyhow::Error::msg)?;
-    let mut curriculum = crate::learn::skills::default_curriculum(&eval_spec, args.max_others);
-    let init = args
-        .init
-        .as_deref()
-        .map(crate::policy::SkillPackage::load)
-        .transpose()?;
-    if init.is_some() {
-        // A trained skill needs no easy stages.
-        let (_, last) = curriculum.pop().expect("curriculum has stages");
-        curriculum = vec![(0, last)];
-    }
-    for (_, spec) in &curriculum {
-        spec.validate()
-            .map_err(anyhow::Error::msg)
-            .context("--max-others")?;
-    }
-    let cfg = PpoConfig {
-        total_steps: args.steps,
-        n_envs: args.envs,
-        learning_rate: args.lr,
-        entropy_coef: args.entropy_coef,
-        gamma: args.gamma,
-        hidden: args.hidden.clone(),
-        cell_embed: args.cell_embed,
-        cell_detectors: !args.no_cell_detectors,
-        revisit_penalty: args.revisit_penalty,
-        hidden_start_share: args.hidden_starts,
-        critic_warmup_updates: args.critic_warmup,
-        door_memory: args.door_memory,
-        prior_sighting_share: args.prior_sightings,
-        unseen_cells: args.unseen_cells,
-        prior_view_share: args.prior_views,
-        keep_best: !args.keep_last,
-        seed: args.seed,
-        stop_at_success: args.stop_at,
-        eval_every: args.eval_every,
-        eval_episodes: args.val_episodes,
-        ..PpoConfig::default()
-    };
-    let bar = if args.quiet {
-        indicatif::ProgressBar::hidden()
-    } else {
-        indicatif::ProgressBar::new(args.steps)
-    };
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} steps {per_sec} eta {eta}")
-            .expect("static template"),
-    );
-    if !args.quiet {
-        bar.suspend(|| {
-            println!(
-                "{:>9} {:>8} {:>8} {:>8} {:>8}  greedy",
-                "steps", "secs", "return", "success", "entropy"
-            )
-        });
-    }
-    let quiet = args.quiet;
-    let mut last_print = 0u64;
-    let mut on_point = |p: &CurvePoint| {
-        bar.set_position(p.env_steps);
-        if quiet || (p.greedy.is_none() && p.env_steps < last_print + 20_000) {
-            return;
-        }
-        last_print = p.env_steps;
-        let greedy = p.greedy.as_ref().map_or(String::new(), |g| {
-            format!("{:.1}% (len {:.1})", 100.0 * g.success_rate, g.mean_length)
-        });
-        bar.suspend(|| {
-            println!(
-                "{:>9} {:>8.1} {:>8.3} {:>7.1}% {:>8.3}  {greedy}",
-                p.env_steps,
-                p.wall_seconds,
-                p.mean_return,
-                100.0 * p.success_rate,
-                p.entropy
-            )
-        });
-    };
-    let trained = crate::learn::skills::train_color_skill(
-        &curriculum,
-        &eval_spec,
-        &cfg,
-        init.as_ref(),
-        args.eval_episodes,
-        &mut on_point,
-    )?;
-    bar.finish_and_clear();
-    trained.package.save(&args.out)?;
-    let mut csv = String::from(
-        "env_steps,wall_seconds,mean_return,success_rate,episodes,policy_loss,value_loss,entropy,greedy_success\n",
-    );
-    for p in &trained.curve {
-        csv += &format!(
-            "{},{:.3},{:.4},{:.4},{},{:.5},{:.5},{:.4},{}\n",
-            p.env_steps,
-            p.wall_seconds,
-            p.mean_return,
-            p.success_rate,
-            p.episodes,
-            p.policy_loss,
-            p.value_loss,
-            p.entropy,
-            p.greedy
-                .as_ref()
-                .map_or(String::new(), |g| format!("{:.4}", g.success_rate))
-        );
-    }
-    std::fs::write(args.out.join("curve.csv"), csv)?;
-    let meta = &trained.package.meta;
-    let (train, eval) = (
-        meta.training.as_ref().expect("set"),
-        meta.eval.as_ref().expect("set"),
-    );
-    if let Some((steps, secs)) = trained.steps_to_target {
-        println!("reached the --stop-at target at {steps} env steps after {secs:.1} s");
-    }
-    println!(
-        "{}: {} env steps in {:.1} s ({:.0} steps/s); greedy success {:.1}% over {} fresh episodes, mean return {:.3}, mean length {:.2}; wrote {}",
-        meta.name,
-        train.env_steps,
-        train.wall_seconds,
-        train.env_steps as f64 / train.wall_seconds,
-        100.0 * eval.success_rate,
-        eval.episodes,
-        eval.mean_return,
-        eval.mean_length,
-        args.out.display()
-    );
-    Ok(())
+    run(&cfg, &mut |table| println!("{}", table.markdown()))
 }

@@ -1,35 +1,18 @@
-//! `firl robot …`: the buttons world's commands (train and evaluate skills, record
-//! demonstrations, show a layout, the flat-PPO and behaviour-cloning baselines).
+//! `firl buttons …`: the buttons world's own commands (show a layout, FIRL with its match
+//! table, the flat-PPO and behaviour-cloning baselines). Its skills are trained and evaluated
+//! by `firl train-skill --world buttons` and `firl eval-skill` (`cli::train`).
 
 use crate::cli::TaskArgs;
 use crate::demo::{self, DemoFile};
-use crate::env::Color;
-use crate::learn::buttons::skills::{
-    self, BcConfig, EVAL_SEED, behaviour_cloning, evaluate_net, flat_ppo, load_skill, save_skill,
-    skill_config, skill_net, skill_package, train_on,
-};
-use crate::learn::buttons::vec_env::Shaping;
-use crate::learn::ppo::gaussian::{CurvePoint, GreedyEval};
-use crate::robot::task::TaskSpec;
+use crate::learn::buttons::skills::{BcConfig, behaviour_cloning, flat_ppo};
+use crate::learn::ppo::gaussian::GreedyEval;
 use crate::robot::{OBS_LEN, OBS_NAMES};
 use crate::world::Buttons;
-use anyhow::{Context, Result, bail};
-use clap::{Args, Subcommand};
-use std::path::PathBuf;
+use anyhow::{Result, bail};
+use clap::Subcommand;
 
 #[derive(Subcommand, Debug)]
-pub enum RobotCommand {
-    /// Train a "press the <colour> button" skill (PressOne) with Gaussian PPO and write a skill
-    /// package (plus robot.json with its training record and held-out evaluation).
-    TrainSkill(TrainSkillArgs),
-    /// Evaluate a buttons-world skill greedily on held-out PressOne episodes of its colour.
-    EvalSkill {
-        skill: PathBuf,
-        #[arg(long, default_value_t = 1000)]
-        episodes: usize,
-        #[arg(long, default_value_t = EVAL_SEED)]
-        seed: u64,
-    },
+pub enum ButtonsCommand {
     /// Print a seeded layout as text, with its observation.
     Show {
         #[command(flatten)]
@@ -92,44 +75,8 @@ pub enum RobotCommand {
     },
 }
 
-#[derive(Args, Debug)]
-pub struct TrainSkillArgs {
-    #[arg(long)]
-    pub color: Color,
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
-    #[arg(long, default_value_t = 1_000_000)]
-    pub steps: u64,
-    #[arg(long, default_value_t = 16)]
-    pub envs: usize,
-    #[arg(long, default_value_t = 1e-3)]
-    pub lr: f64,
-    /// Starting log standard deviation of the Gaussian policy.
-    #[arg(long, default_value_t = -0.5)]
-    pub init_log_std: f32,
-    #[arg(long, default_value_t = 0.0)]
-    pub entropy_coef: f32,
-    #[arg(long, value_delimiter = ',', default_value = "64,64")]
-    pub hidden: Vec<usize>,
-    #[arg(long, default_value_t = 100_000)]
-    pub eval_every: u64,
-    /// Episodes of each periodic greedy evaluation (their own seeds).
-    #[arg(long, default_value_t = 200)]
-    pub eval_episodes: usize,
-    /// Held-out episodes of the final evaluation (from the evaluation seed).
-    #[arg(long, default_value_t = 1000)]
-    pub final_episodes: usize,
-    /// Training-only shaping: reward per metre of progress toward the button.
-    #[arg(long, default_value_t = 1.0)]
-    pub progress: f32,
-    /// Stop once a periodic evaluation reaches this success rate (e.g. 0.99).
-    #[arg(long)]
-    pub stop_at: Option<f64>,
-    #[arg(long)]
-    pub out: PathBuf,
-}
-
-fn eval_line(e: &GreedyEval) -> String {
+/// A greedy evaluation as one line.
+pub(crate) fn eval_line(e: &GreedyEval) -> String {
     format!(
         "greedy success {:.1}% over {} held-out episodes (seeds {}..), mean return {:.3}, mean length {:.1}, {} timeouts, {} wrong buttons",
         100.0 * e.success_rate,
@@ -142,32 +89,9 @@ fn eval_line(e: &GreedyEval) -> String {
     )
 }
 
-pub fn run(cmd: RobotCommand) -> Result<()> {
+pub fn run(cmd: ButtonsCommand) -> Result<()> {
     match cmd {
-        RobotCommand::TrainSkill(args) => train_skill(args),
-        RobotCommand::EvalSkill {
-            skill,
-            episodes,
-            seed,
-        } => {
-            let (package, record) = load_skill(&skill)?;
-            let spec = match record {
-                Some(r) => r.task,
-                None => {
-                    let color = package
-                        .meta
-                        .name
-                        .strip_prefix("press-")
-                        .and_then(|c| c.parse::<Color>().ok())
-                        .context("no robot.json and the name is not press-<colour>")?;
-                    TaskSpec::press_one(color)
-                }
-            };
-            let e = evaluate_net(&skill_net(&package)?, &spec, episodes, seed);
-            println!("{}: {spec}: {}", package.meta.name, eval_line(&e));
-            Ok(())
-        }
-        RobotCommand::Show { task, seed } => {
+        ButtonsCommand::Show { task, seed } => {
             let spec = task.buttons()?;
             let ep = spec.generate(seed);
             println!("{spec}, seed {seed} (# wall, letter button, capital pressed, @ agent)");
@@ -178,7 +102,7 @@ pub fn run(cmd: RobotCommand) -> Result<()> {
             }
             Ok(())
         }
-        RobotCommand::FlatPpo {
+        ButtonsCommand::FlatPpo {
             task,
             steps,
             seed,
@@ -194,7 +118,7 @@ pub fn run(cmd: RobotCommand) -> Result<()> {
             );
             Ok(())
         }
-        RobotCommand::Fit {
+        ButtonsCommand::Fit {
             task,
             skills,
             demos,
@@ -216,7 +140,7 @@ pub fn run(cmd: RobotCommand) -> Result<()> {
                 &spec, &skills, demos, seed, matching, &loss, episodes,
             )
         }
-        RobotCommand::Bc {
+        ButtonsCommand::Bc {
             task,
             demos,
             seed,
@@ -243,47 +167,4 @@ pub fn run(cmd: RobotCommand) -> Result<()> {
             Ok(())
         }
     }
-}
-
-fn train_skill(args: TrainSkillArgs) -> Result<()> {
-    let spec = TaskSpec::press_one(args.color);
-    let cfg = crate::learn::ppo::gaussian::GaussianPpoConfig {
-        n_envs: args.envs,
-        learning_rate: args.lr,
-        init_log_std: args.init_log_std,
-        entropy_coef: args.entropy_coef,
-        hidden: args.hidden.clone(),
-        eval_every: args.eval_every,
-        stop_at_success: args.stop_at,
-        ..skill_config(args.seed, args.steps)
-    };
-    let shaping = Shaping {
-        progress: args.progress,
-        ..Shaping::default()
-    };
-    println!("{spec}: {} env steps, seed {}", args.steps, args.seed);
-    println!("{}", CurvePoint::HEADER);
-    // One line per ~20k env steps and at every periodic evaluation.
-    let mut printed = 0;
-    let (out, mut record) = train_on(&spec, &cfg, &shaping, args.eval_episodes, &mut |p| {
-        if p.greedy.is_some() || p.env_steps >= printed + 20_000 {
-            printed = p.env_steps;
-            println!("{}", p.line());
-        }
-    });
-    let eval = evaluate_net(&out.actor, &spec, args.final_episodes, skills::EVAL_SEED);
-    record.eval = Some((spec.clone(), eval.clone()));
-    let package = skill_package(args.color, out.actor_config.clone(), &out.actor);
-    save_skill(&args.out, &package, &record)?;
-    println!(
-        "press-{}: {} env steps in {:.1} s ({:.0} steps/s), taken at {}; {}; wrote {}",
-        args.color,
-        out.env_steps,
-        out.wall_seconds,
-        out.env_steps as f64 / out.wall_seconds.max(1e-9),
-        out.selected_at,
-        eval_line(&eval),
-        args.out.display()
-    );
-    Ok(())
 }

@@ -38,7 +38,7 @@ const UNSEEN_CELLS: Files = pool!("skills/unseen");
 const BUTTONS: Files = pool!("skills/robot");
 
 /// Where the buttons world's press skills were compiled from; `firl reproduce --world
-/// buttons` and `firl robot` read this path as the embedded copy when it is not a folder.
+/// buttons` and `firl buttons` read this path as the embedded copy when it is not a folder.
 pub const BUTTONS_DIR: &str = "skills/robot";
 
 /// The buttons world's six press skills (red … grey), checksums verified.

@@ -4,6 +4,7 @@
 //! the table is the one the sweep found best, so the table never chooses on the episodes it
 //! reports.
 
+use super::report::{self, Reproduction, Table, mean_std, pct};
 use crate::demo;
 use crate::env::Color;
 use crate::learn::buttons::firl::{
@@ -15,11 +16,12 @@ use crate::policy::Skill;
 use crate::robot::task::TaskSpec;
 use crate::world::Buttons;
 use anyhow::Result;
+use serde::Serialize;
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
 /// Settings of the buttons world's reproduction.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize)]
 pub struct ReproduceConfig {
     pub skills: PathBuf,
     pub out: PathBuf,
@@ -61,18 +63,6 @@ fn selection_seeds_of(s: usize) -> (u64, u64) {
         5_000 + 97 * s as u64,
         EVAL_SEED + 50_000_000 + 100_000 * s as u64,
     )
-}
-
-fn mean_std(v: &[f64]) -> (f64, f64) {
-    let n = v.len().max(1) as f64;
-    let mean = v.iter().sum::<f64>() / n;
-    let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n;
-    (mean, var.sqrt())
-}
-
-fn pct(v: &[f64]) -> String {
-    let (m, sd) = mean_std(v);
-    format!("{:.1} ± {:.1}", 100.0 * m, 100.0 * sd)
 }
 
 /// One FIRL run: demonstration of seed `demo_seed`, fit, held-out evaluation.
@@ -119,19 +109,21 @@ struct Cells {
     coverage: Vec<f64>,
 }
 
-/// The ε sweep on selection episodes: Markdown rows, CSV, and each indicator's best ε for
-/// the return-to-go loss (the first of equals).
-fn sweep(cfg: &ReproduceConfig, runner: &Runner) -> Result<(String, String, [Matching; 2])> {
-    let mut md = String::new();
-    writeln!(
-        md,
-        "## ε sweep (FIRL, one demonstration; selection episodes apart from Table 2's)\n"
-    )?;
-    writeln!(
-        md,
-        "| ε | threshold: success % | threshold: matched steps % | graded: success % | graded: matched steps % | steps some skill matches % | L' (threshold) success % |"
-    )?;
-    writeln!(md, "|---|---|---|---|---|---|---|")?;
+/// The ε sweep on selection episodes: its table, its per-seed CSV, and each indicator's best
+/// ε for the return-to-go loss (the first of equals).
+fn sweep(cfg: &ReproduceConfig, runner: &Runner) -> Result<(Table, String, [Matching; 2])> {
+    let mut table = Table::new(
+        "ε sweep (FIRL, one demonstration; selection episodes apart from Table 2's)",
+        &[
+            "ε",
+            "threshold: success %",
+            "threshold: matched steps %",
+            "graded: success %",
+            "graded: matched steps %",
+            "steps some skill matches %",
+            "L' (threshold) success %",
+        ],
+    );
     let mut csv = String::from("epsilon,indicator,loss,seed,success,matched,coverage\n");
     let mut best = KERNELS.map(|kernel| (f64::NEG_INFINITY, Matching::explicit(0.0, kernel)));
     // The service's default first: ε chosen from the demonstration and the pool.
@@ -155,13 +147,15 @@ fn sweep(cfg: &ReproduceConfig, runner: &Runner) -> Result<(String, String, [Mat
             )?;
         }
     }
-    writeln!(
-        md,
-        "| automatic (the service's default) | | | {} | {} | {} | |",
+    table.row(vec![
+        "automatic (the service's default)".into(),
+        String::new(),
+        String::new(),
         pct(&automatic[0].success),
         pct(&automatic[0].matched),
         pct(&automatic[0].coverage),
-    )?;
+        String::new(),
+    ]);
     for &epsilon in &cfg.epsilons {
         let runs = [
             (MatchKernel::Threshold, BUTTONS_WEIGHTING),
@@ -206,35 +200,56 @@ fn sweep(cfg: &ReproduceConfig, runner: &Runner) -> Result<(String, String, [Mat
                 );
             }
         }
-        writeln!(
-            md,
-            "| {epsilon} | {} | {} | {} | {} | {} | {} |",
+        table.row(vec![
+            epsilon.to_string(),
             pct(&cells[0].success),
             pct(&cells[0].matched),
             pct(&cells[1].success),
             pct(&cells[1].matched),
             pct(&cells[0].coverage),
-            pct(&cells[2].success)
-        )?;
+            pct(&cells[2].success),
+        ]);
     }
-    Ok((md, csv, best.map(|(_, m)| m)))
+    Ok((table, csv, best.map(|(_, m)| m)))
 }
 
-/// Table 2 of the buttons world and the ε sweep, as Markdown (`results.md`) and CSV; returns
-/// the Markdown.
-pub fn reproduce(cfg: &ReproduceConfig) -> Result<String> {
+/// Table 2 of the buttons world and the ε sweep, through the driver of `firl reproduce`:
+/// `results.md`, `table2.csv` and `epsilon_sweep.csv` (the tables), `table2_seeds.csv` and
+/// `epsilon_sweep_seeds.csv` (every run's figures).
+pub fn reproduce(cfg: &ReproduceConfig, on_table: &mut dyn FnMut(&Table)) -> Result<Reproduction> {
     let skills = load_pool(&cfg.skills)?;
-    let pool: Vec<&Skill> = skills.iter().collect();
-    let spec = TaskSpec::press_buttons(vec![Color::Red, Color::Green, Color::Blue]);
-    let runner = Runner {
-        pool: &pool,
-        spec: &spec,
-        episodes: cfg.episodes,
-    };
-    let started = std::time::Instant::now();
-    let (sweep_md, sweep_csv, [threshold, graded]) = sweep(cfg, &runner)?;
-    eprintln!("sweep: threshold {threshold}, graded {graded}");
+    let configuration = serde_json::to_string(cfg)?;
+    report::reproduce(
+        &cfg.out,
+        "firl reproduce results: the buttons world",
+        &configuration,
+        on_table,
+        |results| {
+            let pool: Vec<&Skill> = skills.iter().collect();
+            let spec = TaskSpec::press_buttons(vec![Color::Red, Color::Green, Color::Blue]);
+            let runner = Runner {
+                pool: &pool,
+                spec: &spec,
+                episodes: cfg.episodes,
+            };
+            let (sweep_table, sweep_csv, best) = sweep(cfg, &runner)?;
+            eprintln!("sweep: threshold {}, graded {}", best[0], best[1]);
+            let (table, seeds_csv) = table2(cfg, &runner, best)?;
+            results.table("table2", table)?;
+            results.data("table2_seeds.csv", &seeds_csv)?;
+            results.table("epsilon_sweep", sweep_table)?;
+            results.data("epsilon_sweep_seeds.csv", &sweep_csv)
+        },
+    )
+}
 
+/// Table 2 with each indicator's ε from the sweep, and its per-seed CSV.
+fn table2(
+    cfg: &ReproduceConfig,
+    runner: &Runner,
+    [threshold, graded]: [Matching; 2],
+) -> Result<(Table, String)> {
+    let spec = runner.spec;
     let variants = [
         (
             "FIRL (O + return-to-go, γ 0.9)",
@@ -277,7 +292,7 @@ pub fn reproduce(cfg: &ReproduceConfig) -> Result<String> {
             firl[v].push(run.success);
             matched[v].push(run.matched);
         }
-        instructor.push(evaluate_instructor(&spec, cfg.episodes, seeds_of(s).1));
+        instructor.push(evaluate_instructor(spec, cfg.episodes, seeds_of(s).1));
         eprintln!(
             "seed {s}: FIRL {:.1}%, instructor {:.1}%",
             100.0 * firl[0][s],
@@ -289,13 +304,13 @@ pub fn reproduce(cfg: &ReproduceConfig) -> Result<String> {
     let mut bc5 = Vec::new();
     for s in 0..cfg.seeds {
         ppo.push(
-            flat_ppo(&spec, cfg.ppo_steps, s as u64, cfg.episodes)
+            flat_ppo(spec, cfg.ppo_steps, s as u64, cfg.episodes)
                 .eval
                 .success_rate,
         );
         let (demo_seed, _) = seeds_of(s);
         let bc = |n: usize| {
-            let demos = demo::record::<Buttons>(&spec, n, demo_seed)
+            let demos = demo::record::<Buttons>(spec, n, demo_seed)
                 .expect("the instructor solves the demonstration episodes");
             let cfg_bc = BcConfig {
                 seed: s as u64,
@@ -309,57 +324,64 @@ pub fn reproduce(cfg: &ReproduceConfig) -> Result<String> {
         bc5.push(bc(5));
     }
 
-    let mut md = String::new();
-    writeln!(
-        md,
-        "# Buttons world: {spec}\n\n{} seeds × {} held-out episodes (seeds {}+100000·s); one instructor demonstration per seed (episode seed 1000+97·s). Pool: the six press skills in {}. Each indicator's ε is the best of the sweep below (selection episodes, never the table's).\n",
+    let mut table = Table::new(
+        &format!("Table 2, the buttons world: {spec}"),
+        &[
+            "method",
+            "indicator",
+            "demonstrations",
+            "env steps (controller)",
+            "success %",
+            "matched steps %",
+        ],
+    );
+    for (v, (name, demos, _, matching)) in variants.iter().enumerate() {
+        table.row(vec![
+            name.to_string(),
+            matching.to_string(),
+            demos.to_string(),
+            "0".into(),
+            pct(&firl[v]),
+            pct(&matched[v]),
+        ]);
+    }
+    let baseline = |name: &str, demos: &str, steps: String, success: String| {
+        vec![
+            name.to_string(),
+            String::new(),
+            demos.to_string(),
+            steps,
+            success,
+            String::new(),
+        ]
+    };
+    table.row(baseline(
+        "flat PPO (Gaussian)",
+        "0",
+        cfg.ppo_steps.to_string(),
+        pct(&ppo),
+    ));
+    table.row(baseline("BC", "1", "0".into(), pct(&bc1)));
+    table.row(baseline("BC", "5", "0".into(), pct(&bc5)));
+    table.row(baseline(
+        "instructor (scripted, noisy)",
+        "–",
+        "–".into(),
+        pct(&instructor),
+    ));
+    let (firl_mean, _) = mean_std(&firl[0]);
+    let (instr_mean, _) = mean_std(&instructor);
+    table.notes.push(format!(
+        "{} seeds × {} held-out episodes (seeds {}+100000·s); one instructor demonstration per seed (episode seed 1000+97·s). Pool: the six press skills in {}. Each indicator's ε is the best of the ε sweep (selection episodes, never the table's).",
         cfg.seeds,
         cfg.episodes,
         EVAL_SEED,
         cfg.skills.display()
-    )?;
-    writeln!(md, "## Table 2\n")?;
-    writeln!(
-        md,
-        "| method | indicator | demonstrations | env steps (controller) | success % | matched steps % |"
-    )?;
-    writeln!(md, "|---|---|---|---|---|---|")?;
-    for (v, (name, demos, _, matching)) in variants.iter().enumerate() {
-        writeln!(
-            md,
-            "| {name} | {matching} | {demos} | 0 | {} | {} |",
-            pct(&firl[v]),
-            pct(&matched[v])
-        )?;
-    }
-    writeln!(
-        md,
-        "| flat PPO (Gaussian) | | 0 | {} | {} | |",
-        cfg.ppo_steps,
-        pct(&ppo)
-    )?;
-    writeln!(md, "| BC | | 1 | 0 | {} | |", pct(&bc1))?;
-    writeln!(md, "| BC | | 5 | 0 | {} | |", pct(&bc5))?;
-    writeln!(
-        md,
-        "| instructor (scripted, noisy) | | – | – | {} | |",
-        pct(&instructor)
-    )?;
-    let (firl_mean, _) = mean_std(&firl[0]);
-    let (instr_mean, _) = mean_std(&instructor);
-    writeln!(
-        md,
-        "\nFIRL (O + return-to-go) from one demonstration with the service's default (automatic ε) reaches {:.1}% of the instructor's success (bar 90%).\n",
+    ));
+    table.notes.push(format!(
+        "FIRL (O + return-to-go) from one demonstration with the service's default (automatic ε) reaches {:.1}% of the instructor's success (bar 90%).",
         100.0 * firl_mean / instr_mean.max(1e-9),
-    )?;
-    md.push_str(&sweep_md);
-    writeln!(
-        md,
-        "\n{:.0} s on this machine; command: `firl reproduce --world buttons{}`.",
-        started.elapsed().as_secs_f64(),
-        if cfg.seeds == 2 { " --quick" } else { "" }
-    )?;
-
+    ));
     let mut csv = String::from("method,seed,success\n");
     for (name, v) in [
         ("firl_return_to_go_automatic", &firl[0]),
@@ -377,9 +399,5 @@ pub fn reproduce(cfg: &ReproduceConfig) -> Result<String> {
             writeln!(csv, "{name},{s},{x}")?;
         }
     }
-    std::fs::create_dir_all(&cfg.out)?;
-    std::fs::write(cfg.out.join("results.md"), &md)?;
-    std::fs::write(cfg.out.join("table2.csv"), csv)?;
-    std::fs::write(cfg.out.join("epsilon_sweep.csv"), sweep_csv)?;
-    Ok(md)
+    Ok((table, csv))
 }

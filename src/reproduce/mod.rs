@@ -25,6 +25,7 @@ use crate::learn::ppo::{self, GreedyActor, PpoConfig};
 use crate::learn::skill_pool::SkillPool;
 use crate::policy::Skill;
 use anyhow::{Context, Result};
+pub use report::Reproduction;
 use report::{Table, mean_std, pct, pm};
 use serde::Serialize;
 use std::path::PathBuf;
@@ -172,12 +173,6 @@ pub fn optimum(spec: &TaskSpec, episodes: usize, seed: u64) -> f64 {
         .filter(|k| plan_within_limit(&spec.generate(start + k)).is_some())
         .count();
     solved as f64 / episodes.max(1) as f64
-}
-
-/// Everything a reproduction produced, for the caller to print.
-pub struct Reproduction {
-    pub tables: Vec<Table>,
-    pub wall_seconds: f64,
 }
 
 /// FIRL(O+R) from one demonstration on `spec`, over all seeds: (success, reward, optimum).
@@ -388,43 +383,25 @@ pub fn harder(cfg: &ReproduceConfig, pool: &[Skill]) -> Result<Table> {
 
 /// Runs everything `cfg` asks for and writes the results folder.
 pub fn run(cfg: &ReproduceConfig, on_table: &mut dyn FnMut(&Table)) -> Result<Reproduction> {
-    let started = std::time::Instant::now();
-    std::fs::create_dir_all(&cfg.out).with_context(|| format!("creating {}", cfg.out.display()))?;
     let pool = cfg.skills.load()?;
     let compare = cfg
         .compare_skills
         .iter()
         .map(SkillPool::load)
         .collect::<Result<Vec<_>>>()?;
-    let mut tables = Vec::new();
-    let mut emit = |t: Table, stem: &str, tables: &mut Vec<Table>| -> Result<()> {
-        t.save_csv(&cfg.out, stem)?;
-        on_table(&t);
-        tables.push(t);
-        Ok(())
-    };
-    emit(table2(cfg, &pool, &compare)?, "table2", &mut tables)?;
-    emit(ablation(cfg, &pool)?, "ablation", &mut tables)?;
-    emit(
-        auto_minimization(cfg, &pool)?,
-        "auto_minimization",
-        &mut tables,
-    )?;
-    emit(harder(cfg, &pool)?, "harder", &mut tables)?;
-    let wall_seconds = started.elapsed().as_secs_f64();
-    let mut md = format!(
-        "# firl reproduce results\n\nConfiguration: `{}`\n\nWall time: {wall_seconds:.0} s\n\n",
-        serde_json::to_string(cfg)?
-    );
-    for t in &tables {
-        md.push_str(&t.markdown());
-        md.push('\n');
-    }
-    std::fs::write(cfg.out.join("results.md"), md)?;
-    Ok(Reproduction {
-        tables,
-        wall_seconds,
-    })
+    let configuration = serde_json::to_string(cfg)?;
+    report::reproduce(
+        &cfg.out,
+        "firl reproduce results",
+        &configuration,
+        on_table,
+        |results| {
+            results.table("table2", table2(cfg, &pool, &compare)?)?;
+            results.table("ablation", ablation(cfg, &pool)?)?;
+            results.table("auto_minimization", auto_minimization(cfg, &pool)?)?;
+            results.table("harder", harder(cfg, &pool)?)
+        },
+    )
 }
 
 /// Per-seed results of one method in Table 2.

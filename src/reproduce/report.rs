@@ -1,7 +1,10 @@
-//! Result tables: printed and saved as Markdown and CSV.
+//! Result tables, and the one driver every world's reproduction runs through: each table is
+//! printed as it is done and saved as CSV, per-seed data beside it, and `results.md` gathers
+//! them with the configuration and the wall time.
 
+use anyhow::{Context, Result};
 use std::fmt::Write as _;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 #[derive(Clone, Debug)]
 pub struct Table {
@@ -61,6 +64,74 @@ impl Table {
     pub fn save_csv(&self, dir: &Path, stem: &str) -> std::io::Result<()> {
         std::fs::write(dir.join(format!("{stem}.csv")), self.csv())
     }
+}
+
+/// Everything a reproduction produced, for the caller to print.
+pub struct Reproduction {
+    pub tables: Vec<Table>,
+    pub wall_seconds: f64,
+}
+
+/// Where a reproduction's experiments hand their results.
+pub struct Results<'a> {
+    out: PathBuf,
+    tables: Vec<Table>,
+    on_table: &'a mut dyn FnMut(&Table),
+}
+
+impl Results<'_> {
+    /// The folder results are written to (for an experiment's own files, e.g. plots).
+    pub fn out(&self) -> &Path {
+        &self.out
+    }
+
+    /// A finished table: saved as `<stem>.csv`, shown, and kept for `results.md`.
+    pub fn table(&mut self, stem: &str, table: Table) -> Result<()> {
+        table
+            .save_csv(&self.out, stem)
+            .with_context(|| format!("writing {stem}.csv"))?;
+        (self.on_table)(&table);
+        self.tables.push(table);
+        Ok(())
+    }
+
+    /// Raw data behind a table (one row per seed, say), saved as `file`.
+    pub fn data(&mut self, file: &str, csv: &str) -> Result<()> {
+        std::fs::write(self.out.join(file), csv).with_context(|| format!("writing {file}"))
+    }
+}
+
+/// Runs `experiments` into `out`: each table they hand over is saved and passed to `on_table`
+/// at once; then `results.md` holds `title`, the `configuration`, the wall time and every
+/// table in order.
+pub fn reproduce(
+    out: &Path,
+    title: &str,
+    configuration: &str,
+    on_table: &mut dyn FnMut(&Table),
+    experiments: impl FnOnce(&mut Results) -> Result<()>,
+) -> Result<Reproduction> {
+    let started = std::time::Instant::now();
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let mut results = Results {
+        out: out.to_path_buf(),
+        tables: Vec::new(),
+        on_table,
+    };
+    experiments(&mut results)?;
+    let wall_seconds = started.elapsed().as_secs_f64();
+    let mut md = format!(
+        "# {title}\n\nConfiguration: `{configuration}`\n\nWall time: {wall_seconds:.0} s\n\n"
+    );
+    for t in &results.tables {
+        md.push_str(&t.markdown());
+        md.push('\n');
+    }
+    std::fs::write(out.join("results.md"), md).context("writing results.md")?;
+    Ok(Reproduction {
+        tables: results.tables,
+        wall_seconds,
+    })
 }
 
 /// `mean ± std` (population std) of some values.

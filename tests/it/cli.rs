@@ -170,3 +170,80 @@ fn gate_check_separates_complete_pools_from_pools_with_a_gap() {
     assert_eq!(bad.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("--doors: 9 is not 1..=6"));
 }
+
+/// Runs the `firl` binary, requires it to fail and returns its stderr.
+fn firl_fails(args: &[&str]) -> String {
+    let out = Command::new(env!("CARGO_BIN_EXE_firl"))
+        .args(args)
+        .output()
+        .expect("runs firl");
+    assert!(!out.status.success(), "firl {args:?} succeeded");
+    String::from_utf8(out.stderr).expect("utf-8")
+}
+
+/// One `train-skill` and one `eval-skill` for both worlds: a buttons skill trained through the
+/// common command is evaluated by the common command (which tells its world from the package),
+/// and each world refuses the other's flags by name.
+#[test]
+fn train_and_eval_skill_serve_both_worlds() {
+    let dir = tempfile::tempdir().unwrap();
+    let skill = dir.path().join("red");
+    let skill = skill.to_str().expect("utf-8 temp path");
+    let trained = firl(&[
+        "train-skill",
+        "--world",
+        "buttons",
+        "--color",
+        "red",
+        "--steps",
+        "2048",
+        "--envs",
+        "4",
+        "--eval-every",
+        "0",
+        "--eval-episodes",
+        "5",
+        "--quiet",
+        "--out",
+        skill,
+    ]);
+    assert!(
+        trained.starts_with("press-red: 2048 env steps"),
+        "{trained}"
+    );
+    assert!(dir.path().join("red/robot.json").is_file());
+    let eval = firl(&["eval-skill", skill, "--episodes", "5"]);
+    assert!(
+        eval.starts_with("press-red: PressOne(red") && eval.contains("over 5 held-out episodes"),
+        "{eval}"
+    );
+    let grid_flags = firl_fails(&[
+        "train-skill",
+        "--world",
+        "buttons",
+        "--color",
+        "red",
+        "--door-memory",
+        "--out",
+        skill,
+    ]);
+    assert!(
+        grid_flags.contains("--door-memory: the grid world's"),
+        "{grid_flags}"
+    );
+    let buttons_flags = firl_fails(&[
+        "train-skill",
+        "--color",
+        "red",
+        "--progress",
+        "2",
+        "--out",
+        skill,
+    ]);
+    assert!(
+        buttons_flags.contains("--progress: the buttons world's"),
+        "{buttons_flags}"
+    );
+    let order = firl_fails(&["eval-skill", skill, "--order", "red,blue"]);
+    assert!(order.contains("--order: the grid world's"), "{order}");
+}

@@ -263,7 +263,7 @@ static PLANS: &[Planned] = &[
     ),
     p(
         FIRL,
-        "firl robot fit --seed 1291 --indicator threshold",
+        "firl buttons fit --seed 1291 --indicator threshold",
         AsWritten,
     ),
     p(

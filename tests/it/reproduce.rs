@@ -46,5 +46,19 @@ fn buttons_reproduction_runs_outside_the_repository() {
         .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{stderr}");
-    assert!(dir.path().join("r/buttons").is_dir(), "{stderr}");
+    // The same driver as the grid world's: one CSV per table, per-seed data beside them.
+    let results = dir.path().join("r/buttons");
+    for f in [
+        "results.md",
+        "table2.csv",
+        "table2_seeds.csv",
+        "epsilon_sweep.csv",
+        "epsilon_sweep_seeds.csv",
+    ] {
+        assert!(results.join(f).is_file(), "{f} missing; {stderr}");
+    }
+    let md = std::fs::read_to_string(results.join("results.md")).unwrap();
+    assert!(md.contains("### Table 2, the buttons world") && md.contains("### ε sweep"));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("(2 tables)"), "{stdout}");
 }

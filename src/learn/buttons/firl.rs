@@ -25,7 +25,7 @@ use std::path::Path;
 pub const BUTTONS_EPSILON: f32 = 0.7;
 /// The loss of the buttons world's headline FIRL row.
 pub const BUTTONS_WEIGHTING: StepWeighting = StepWeighting::ReturnToGo { gamma: 0.9 };
-/// The match rule `firl robot fit` uses by default (the headline row's).
+/// The match rule `firl buttons fit` uses by default (the headline row's).
 pub const BUTTONS_MATCHING: Matching = Matching {
     epsilon: Some(BUTTONS_EPSILON),
     kernel: Some(MatchKernel::Graded),
@@ -144,7 +144,7 @@ pub fn evaluate_instructor(spec: &TaskSpec, episodes: usize, seed: u64) -> f64 {
     solved as f64 / episodes.max(1) as f64
 }
 
-/// `firl robot fit`: the match table with its distances, the fit and its held-out success.
+/// `firl buttons fit`: the match table with its distances, the fit and its held-out success.
 pub fn print_fit(
     spec: &TaskSpec,
     skills: &Path,
