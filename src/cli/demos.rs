@@ -1,10 +1,12 @@
-//! `firl demo upload|list|delete`: a task's demonstrations over gRPC. Uploads read a
+//! `firl demo record`: demonstrations by a world's instructor; `firl demo upload|list|delete`:
+//! a task's demonstrations over gRPC. Uploads read a
 //! `firl-demos` file (`firl demo record`) or a JSON steps file of wire steps.
 
 use super::output::{call, or_dash, progress_bar, rows_table, time};
 use super::remote::{RemoteArgs, block_on, read_input, usage};
+use super::{TaskArgs, World as WorldName};
 use crate::api::v1 as pb;
-use crate::demo::DemoFile;
+use crate::demo::{self, DemoFile};
 use crate::world::{Buttons, Grid, Valves, World};
 use anyhow::Result;
 use clap::Subcommand;
@@ -345,4 +347,67 @@ pub fn run(cmd: DemoServerCommand) -> Result<()> {
             }
         }
     })
+}
+
+#[derive(Subcommand, Debug)]
+pub enum DemoCommand {
+    /// Record demonstrations with a world's instructor (the grid world's optimal planner, the
+    /// buttons world's A* pursuit); episodes it does not solve are skipped and counted.
+    Record {
+        /// Which world.
+        #[arg(long, value_enum, default_value = "opendoors")]
+        world: WorldName,
+        #[command(flatten)]
+        task: TaskArgs,
+        #[arg(long, default_value_t = 1)]
+        episodes: usize,
+        /// Base seed; episode i uses seed + i.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    #[command(flatten)]
+    Server(DemoServerCommand),
+}
+
+pub fn run_command(cmd: DemoCommand) -> Result<()> {
+    match cmd {
+        DemoCommand::Server(cmd) => run(cmd),
+        DemoCommand::Record {
+            world,
+            task,
+            episodes,
+            seed,
+            out,
+        } => match world {
+            WorldName::Opendoors => {
+                record_demos::<crate::world::Grid>(task.grid()?, episodes, seed, &out)
+            }
+            WorldName::Buttons => {
+                record_demos::<crate::world::Buttons>(task.buttons()?, episodes, seed, &out)
+            }
+        },
+    }
+}
+
+/// `firl demo record`: `episodes` instructor demonstrations of `task` in world `W`.
+fn record_demos<W: crate::world::World>(
+    task: W::Task,
+    episodes: usize,
+    seed: u64,
+    out: &std::path::Path,
+) -> Result<()> {
+    let file = demo::record::<W>(&task, episodes, seed)?;
+    file.save(out)?;
+    let lengths: Vec<usize> = file.demonstrations.iter().map(|d| d.steps.len()).collect();
+    println!(
+        "{task}: recorded {} demonstrations to {} (attempted {}, skipped {} the instructor did not solve); lengths {:?}",
+        file.demonstrations.len(),
+        out.display(),
+        file.attempted,
+        file.skipped,
+        lengths
+    );
+    Ok(())
 }

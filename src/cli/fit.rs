@@ -1,4 +1,5 @@
-//! `firl fit start|watch|cancel|list`: fit jobs on a server, watched with a progress bar.
+//! `firl fit`: a local fit from a demonstrations file (`--demos`), or fit jobs on a server
+//! (`start|watch|cancel|list`, watched with a progress bar).
 
 use super::output::{
     Failure, Printer, call, fields_table, or_dash, progress_bar, rows_table, time,
@@ -7,10 +8,14 @@ use super::remote::{RemoteArgs, block_on};
 use super::report::report_fields;
 use crate::api::v1 as pb;
 use crate::client::Client;
+use crate::demo::{self, DemoFile};
+use crate::env::Action;
 use crate::learn::firl::FitQuality;
+use crate::policy::Skill;
 use anyhow::Result;
-use clap::Subcommand;
+use clap::{Args, Subcommand};
 use serde::Serialize;
+use std::path::PathBuf;
 
 #[derive(Subcommand, Debug)]
 pub enum FitServerCommand {
@@ -283,4 +288,155 @@ pub fn run(cmd: FitServerCommand) -> Result<()> {
             }
         }
     })
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum FitInput {
+    /// The task's minimal observation s^m (target doors' open flags).
+    Minimal,
+    /// The full 147-value observation.
+    Full,
+    /// Features chosen automatically from the named feature vector.
+    Auto,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum FitLoss {
+    /// L: every step weighs 1.
+    Plain,
+    /// L': each step weighs its reward (the paper's reward-augmented loss).
+    Reward,
+    /// max(r, 0) per step.
+    PositiveReward,
+    /// Discounted return to go (gamma 0.9) per step.
+    ReturnToGo,
+}
+
+/// `firl fit`: a local fit (`--demos …`) or a server's fit jobs (`fit start|watch|cancel|list`).
+#[derive(Args, Debug)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+pub struct FitCommand {
+    #[command(subcommand)]
+    pub server: Option<FitServerCommand>,
+    #[command(flatten)]
+    pub local: Option<FitArgs>,
+}
+
+#[derive(Args, Debug)]
+pub struct FitArgs {
+    /// Demonstrations (firl-demos JSON, e.g. from `firl demo record`).
+    #[arg(long)]
+    pub demos: PathBuf,
+    /// The six colour skills: a pool built into firl (memoryless, door-memory,
+    /// unseen-cells) or a folder of packages.
+    #[arg(long, default_value = crate::learn::skill_pool::SkillPool::MEMORYLESS)]
+    pub skills: crate::learn::skill_pool::SkillPool,
+    #[arg(long, value_enum, default_value = "minimal")]
+    pub input: FitInput,
+    #[arg(long, value_enum, default_value = "reward")]
+    pub loss: FitLoss,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Then play this many episodes of the demos' task (held-out seeds) and print success.
+    #[arg(long, default_value_t = 0)]
+    pub eval_episodes: usize,
+}
+
+fn run_local(args: FitArgs) -> Result<()> {
+    use crate::learn::firl::{self, FirlOptions, InputChoice, StepWeighting};
+    let file: DemoFile = DemoFile::load(&args.demos)?;
+    let pool = args.skills.load()?;
+    let refs: Vec<&Skill> = pool.iter().collect();
+    let mut opts = FirlOptions {
+        input: match args.input {
+            FitInput::Minimal => InputChoice::Minimal,
+            FitInput::Full => InputChoice::Full,
+            FitInput::Auto => InputChoice::Automatic { max_features: 4 },
+        },
+        weighting: match args.loss {
+            FitLoss::Plain => StepWeighting::Uniform,
+            FitLoss::Reward => StepWeighting::Reward,
+            FitLoss::PositiveReward => StepWeighting::PositiveReward,
+            FitLoss::ReturnToGo => StepWeighting::ReturnToGo { gamma: 0.9 },
+        },
+        ..FirlOptions::default()
+    };
+    opts.fit.seed = args.seed;
+    let steps: Vec<&[demo::DemoStep]> = file
+        .demonstrations
+        .iter()
+        .map(|d| d.steps.as_slice())
+        .collect();
+    let table = firl::match_table(&refs, &steps, &opts.fit)?;
+    println!("step  action   reward  matching skills");
+    let mut t = 0;
+    for (d, demo) in file.demonstrations.iter().enumerate() {
+        for (k, step) in demo.steps.iter().enumerate() {
+            let names: Vec<&str> = (0..table.skills)
+                .filter(|&i| table.is_match(t, i))
+                .map(|i| pool[i].name())
+                .collect();
+            let action = step
+                .action
+                .discrete()
+                .and_then(Action::from_index)
+                .map_or("?", |a| a.name());
+            println!(
+                "{d}:{k:<3} {action:<8} {:>6.1}  {}",
+                step.reward,
+                names.join(" ")
+            );
+            t += 1;
+        }
+    }
+    let model = firl::fit_model(&refs, &steps, &opts)?;
+    if let Some(sel) = &model.selection {
+        println!(
+            "selected features: {:?} (conflicts {}, groups {})",
+            sel.names, sel.conflicts, sel.groups
+        );
+    }
+    let r = &model.report;
+    println!(
+        "fit: {} epochs, final loss {:.3e} ({}), matched {:.1}% of steps, decisive {:.1}%, skill coverage {:.1}%, {:.1} ms",
+        r.epochs,
+        r.final_loss,
+        r.stop_reason,
+        100.0 * r.matched_fraction,
+        100.0 * r.decisive_accuracy,
+        100.0 * model.coverage,
+        r.wall_ms
+    );
+    if args.eval_episodes > 0 {
+        let mut agent = firl::FirlAgent::new(refs, &model, firl::Selection::Greedy, args.seed);
+        let res = crate::learn::eval::evaluate(
+            &mut agent,
+            &file.task,
+            args.eval_episodes,
+            crate::reproduce::held_out_seed(args.seed),
+        );
+        println!(
+            "eval: success {:.1}% over {} held-out episodes, mean return {:.3}, mean length {:.2}; failures: {} timeouts, {} wrong doors",
+            100.0 * res.success_rate,
+            res.episodes,
+            res.mean_return,
+            res.mean_length,
+            res.timeouts,
+            res.wrong_doors
+        );
+    }
+    Ok(())
+}
+
+/// `firl fit`: the local fit, or the server command.
+pub fn run_command(cmd: FitCommand) -> Result<()> {
+    match cmd {
+        FitCommand {
+            server: Some(cmd), ..
+        } => run(cmd),
+        FitCommand {
+            local: Some(args), ..
+        } => run_local(args),
+        FitCommand { .. } => unreachable!("clap requires --demos or a subcommand"),
+    }
 }

@@ -1,0 +1,62 @@
+//! `firl bench fit|service|env|ppo`: the benchmarks' flags.
+
+use anyhow::Result;
+use clap::Subcommand;
+
+#[derive(Subcommand, Debug)]
+pub enum BenchCommand {
+    /// FIRL fit latency from one demonstration (k = 3 and k = 6), skill queries included.
+    Fit {
+        /// The six colour skills: a pool built into firl (memoryless, door-memory,
+        /// unseen-cells) or a folder of packages.
+        #[arg(long, default_value = crate::learn::skill_pool::SkillPool::MEMORYLESS)]
+        skills: crate::learn::skill_pool::SkillPool,
+        #[arg(long, default_value_t = 21)]
+        repeats: usize,
+    },
+    /// gRPC Act/ActStream latency next to an empty RPC, Act throughput with 1/8/64 clients,
+    /// and fit latency, against an in-process server on loopback.
+    Service {
+        #[arg(long, default_value_t = 2000)]
+        requests: usize,
+        /// Seconds per throughput measurement.
+        #[arg(long, default_value_t = 2.0)]
+        seconds: f64,
+        /// Require bearer tokens (the client sends an operator's): the figures then include
+        /// the token check.
+        #[arg(long)]
+        auth: bool,
+    },
+    /// Environment steps per second (step, step + observation, reset, vectorised).
+    Env {
+        #[arg(long, default_value_t = 2_000_000)]
+        iters: usize,
+    },
+    /// PPO training speed in env steps/s at Stable-Baselines3's rl-zoo MiniGrid configuration
+    /// (MLP 147→64→64 tanh, 8 envs, n_steps 128, batch 64, 10 epochs) beside firl's own
+    /// skill-training configuration, one run after the other.
+    Ppo {
+        /// Env steps per run.
+        #[arg(long, default_value_t = 32_768)]
+        steps: u64,
+    },
+}
+
+pub fn run(cmd: BenchCommand) -> Result<()> {
+    match cmd {
+        BenchCommand::Fit { skills, repeats } => crate::bench::fit_bench(skills.load()?, repeats),
+        BenchCommand::Service {
+            requests,
+            seconds,
+            auth,
+        } => crate::bench::service_bench(requests, seconds, auth),
+        BenchCommand::Ppo { steps } => {
+            crate::bench::ppo_bench(steps);
+            Ok(())
+        }
+        BenchCommand::Env { iters } => {
+            crate::bench::print_env_bench(iters);
+            Ok(())
+        }
+    }
+}
