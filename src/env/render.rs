@@ -8,7 +8,8 @@ pub enum Charset {
     Unicode,
 }
 
-fn color_letter(c: Color) -> char {
+/// The letter of a colour on a text grid (`firl env show`; `firl teach` writes it in capitals).
+pub fn color_letter(c: Color) -> char {
     match c {
         Color::Red => 'r',
         Color::Green => 'g',

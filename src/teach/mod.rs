@@ -2,7 +2,8 @@
 //! Each finished episode is kept or discarded; kept ones are saved as a `firl-demos` file
 //! and uploaded to a server as demonstrations of a task, a fit is started and watched, and
 //! the fitted agent replays a fresh episode through `ActStream`. The terminal is restored on
-//! exit, on error and on panic (ratatui's hook).
+//! exit, on error and on panic (ratatui's hook). With NO_COLOR set the screen is drawn without
+//! colour; the grid's letters and glyphs say what the colours say (`view`).
 
 pub mod app;
 pub mod remote;
@@ -79,8 +80,15 @@ fn event_loop(
     let delay = Duration::from_millis(args.replay_delay_ms);
     let mut next_tick = Instant::now() + delay;
     let server = remote.connect.url.clone();
+    // https://no-color.org: set and not empty.
+    let no_colour = std::env::var_os("NO_COLOR").is_some_and(|v| !v.is_empty());
     while !app.quit {
-        terminal.draw(|f| view::draw(f, app, &server, &remote.task))?;
+        terminal.draw(|f| {
+            view::draw(f, app, &server, &remote.task);
+            if no_colour {
+                view::without_colour(f.buffer_mut());
+            }
+        })?;
         while let Ok(report) = rx.try_recv() {
             apply_report(app, report);
         }

@@ -1,5 +1,6 @@
 //! `firl teach` driven as a person drives it: the real binary in an 80×24 tmux pane, keys sent
-//! with send-keys, the screen read with capture-pane, against a real in-process server.
+//! with send-keys, the screen read with capture-pane, against a real in-process server; and
+//! its screen at 60×18 with NO_COLOR set.
 
 use super::service::{config, connect};
 use firl::api::v1 as pb;
@@ -15,13 +16,19 @@ struct Pane {
 
 impl Pane {
     fn start(command: &str) -> Pane {
+        Pane::start_sized(command, "main", (80, 24))
+    }
+
+    /// A pane of `size` (columns, rows); `tag` tells this test's sessions apart.
+    fn start_sized(command: &str, tag: &str, size: (u16, u16)) -> Pane {
         let found = Command::new("sh").args(["-c", "command -v tmux"]).output();
         assert!(
             found.is_ok_and(|o| o.status.success()),
             "tmux is not installed: the firl teach test drives the app in tmux \
              (apt-get install tmux; .ci/run installs it)"
         );
-        let name = format!("firl-teach-{}", std::process::id());
+        let name = format!("firl-teach-{}-{tag}", std::process::id());
+        let (w, h) = (size.0.to_string(), size.1.to_string());
         let ok = Command::new("tmux")
             .args([
                 "new-session",
@@ -29,9 +36,9 @@ impl Pane {
                 "-s",
                 &name,
                 "-x",
-                "80",
+                &w,
                 "-y",
-                "24",
+                &h,
                 command,
             ])
             .status()
@@ -51,8 +58,14 @@ impl Pane {
     }
 
     fn screen(&self) -> String {
+        self.capture(false)
+    }
+
+    /// The screen's text; with `escapes`, with the attributes and colours it was drawn with.
+    fn capture(&self, escapes: bool) -> String {
+        let flags = if escapes { "-pe" } else { "-p" };
         let out = Command::new("tmux")
-            .args(["capture-pane", "-p", "-t", &self.name])
+            .args(["capture-pane", flags, "-t", &self.name])
             .output()
             .unwrap();
         String::from_utf8_lossy(&out.stdout).into_owned()
@@ -207,4 +220,51 @@ async fn a_person_teaches_a_door_in_tmux_and_the_fitted_agent_replays() {
     );
     drop(pane);
     server.stop().await.unwrap();
+}
+
+/// At 60×18 with NO_COLOR: the whole grid with its column and row numbers, each door by its
+/// colour letter, every key of the legend, and not one colour sequence on the screen.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn at_60x18_without_colour_the_grid_the_door_letters_and_all_keys_show() {
+    let dir = tempfile::tempdir().unwrap();
+    let command = format!(
+        "NO_COLOR=1 {} teach --order red,blue,yellow --seed 3 --out {}; sleep 120",
+        env!("CARGO_BIN_EXE_firl"),
+        dir.path().join("kept.json").display()
+    );
+    let pane = Pane::start_sized(&command, "no-colour", (60, 18));
+    let screen = pane.wait_for("step 0/28", 30).await;
+    let keys = [
+        "←/→ turn",
+        "↑ forward",
+        "space toggle",
+        "PgUp/p pick up",
+        "PgDn/d drop",
+        "Enter done",
+        "k keep",
+        "x discard",
+        "n restart",
+        "s save",
+        "u upload",
+        "f fit",
+        "r replay agent",
+        "o take over",
+        "q quit",
+    ];
+    for key in keys {
+        assert!(screen.contains(key), "the legend lacks {key:?}:\n{screen}");
+    }
+    // Seed 3's three doors, on row 6: red in column 1, blue and yellow side by side in 5 and 6.
+    let lines: Vec<&str> = screen.lines().collect();
+    assert!(lines[1].contains("0 1 2 3 4 5 6 7 8"), "{screen}");
+    let row6 = lines.iter().find(|l| l.starts_with("│6 ")).expect("row 6");
+    assert!(row6.contains("░░▮R· · · ▮B▮Y· ░░"), "{screen}");
+    assert!(lines.iter().any(|l| l.starts_with("│8 ░░")), "{screen}");
+    let styled = pane.capture(true);
+    assert!(
+        !styled.contains("[38;") && !styled.contains("[48;"),
+        "NO_COLOR: colour sequences on the screen:\n{styled:?}"
+    );
+    pane.keys(&["q"]);
+    pane.wait_for("firl teach: 0 kept", 10).await;
 }
