@@ -63,6 +63,8 @@ def public_callables():
                 for attr, member in vars(obj).items():
                     if attr.startswith("_") and attr != "__init__":
                         continue
+                    if attr == "__init__" and getattr(obj, "_is_protocol", False):
+                        continue  # typing.Protocol's own __init__, not the package's code
                     if isinstance(member, property):
                         member = member.fget
                     elif isinstance(member, (classmethod, staticmethod)):
@@ -462,3 +464,55 @@ def test_what_the_client_hands_back_shows_briefly(client, box_task, nets):
         "Recording(steps=3, seed=4, total_reward=1, terminated=False, truncated=False, grid_size=0)"
     )
     assert isinstance(firl.__version__, str) and firl.__version__
+
+
+# ---------------------------------------------------------------------------- layout
+
+
+def _package_imports() -> dict[str, set[str]]:
+    """Each module of the package and the package modules it imports (imports made only for
+    type checking included: they tie two modules together all the same)."""
+    root = Path(firl.__file__).parent
+    modules: dict[str, tuple[Path, bool]] = {}
+    for path in root.rglob("*.py"):
+        parts = path.relative_to(root).with_suffix("").parts
+        is_package = parts[-1] == "__init__"
+        modules[".".join(("firl", *(parts[:-1] if is_package else parts)))] = (path, is_package)
+    edges: dict[str, set[str]] = {}
+    for name, (path, is_package) in modules.items():
+        package = name if is_package else name.rsplit(".", 1)[0]
+        deps: set[str] = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.level > 0:
+                parts = package.split(".")
+                base = ".".join(parts[: len(parts) - node.level + 1] + [node.module or ""])
+                base = base.rstrip(".")
+                if node.module:
+                    deps.add(base)
+                else:
+                    for alias in node.names:
+                        sub = f"{base}.{alias.name}"
+                        deps.add(sub if sub in modules else base)
+        edges[name] = (deps & modules.keys()) - {name}
+    return edges
+
+
+def test_no_module_of_the_package_imports_one_that_imports_it_back() -> None:
+    edges = _package_imports()
+    assert "firl.acting" in edges["firl.client"], "the graph reads `from .acting import ...`"
+
+    def reaches(start: str, goal: str) -> bool:
+        seen, stack = {start}, [start]
+        while stack:
+            for nxt in edges[stack.pop()]:
+                if nxt == goal:
+                    return True
+                if nxt not in seen:
+                    seen.add(nxt)
+                    stack.append(nxt)
+        return False
+
+    # The package's __init__ imports every module to re-export it; a module importing the
+    # package back would be a circle too, and is reported as one.
+    circles = sorted((a, b) for a, deps in edges.items() for b in deps if reaches(b, a))
+    assert not circles, f"modules that import each other (directly or through others): {circles}"

@@ -17,7 +17,7 @@ import queue
 import uuid
 from collections.abc import Iterator
 from types import TracebackType
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import grpc
 
@@ -27,8 +27,37 @@ from .timeouts import DEFAULT_TIMEOUT, Timeout
 from .v1_stubs import pb
 from .v1_stubs import rpc as stubs
 
-if TYPE_CHECKING:
-    from .client import Client
+
+class UnaryActing(Protocol):
+    """What a `UnarySession` calls: `Client`'s Act and ReportEpisode (a protocol, so this
+    module does not import the client that imports it)."""
+
+    def act(
+        self,
+        task: str,
+        observation: Values,
+        minimal: Values = (),
+        features: Values = (),
+        *,
+        controller_version: int = 0,
+        session_state: bytes = b"",
+        grid_size: int = 0,
+        executed_action: int | None = None,
+        episode_id: str = "",
+        timeout: Timeout = DEFAULT_TIMEOUT,
+    ) -> Decision: ...
+
+    def report_episode(
+        self,
+        task: str,
+        controller_version: int,
+        episode_id: str,
+        *,
+        success: bool,
+        total_return: float,
+        steps: int,
+        timeout: Timeout = DEFAULT_TIMEOUT,
+    ) -> pb.ReportEpisodeResponse: ...
 
 
 def _executed(executed_action: int | None) -> int | None:
@@ -235,7 +264,7 @@ class UnarySession:
 
     def __init__(
         self,
-        client: Client,
+        client: UnaryActing,
         task: str,
         controller_version: int = 0,
         *,
