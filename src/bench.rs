@@ -23,6 +23,8 @@ fn best_ns(rounds: usize, iters: usize, mut f: impl FnMut()) -> f64 {
 }
 
 /// Single-core environment throughput on the 3-door 9×9 task with random actions.
+// Long (~110 lines): one timing loop per printed row, side by side so every row is measured
+// the same way in one run.
 pub fn env_bench(iters: usize) -> Vec<(String, f64)> {
     let spec = TaskSpec::open_doors(vec![Color::Red, Color::Blue, Color::Yellow]);
     let actions: Vec<Action> = {

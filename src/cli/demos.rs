@@ -247,6 +247,8 @@ fn read_uploads(path: &Path, index: Option<usize>) -> Result<Vec<Upload>> {
     }])
 }
 
+// Long (~100 lines): one arm per `firl demo` server subcommand, each a call and its
+// printing; kept as one table of the subcommands.
 pub fn run(cmd: DemoServerCommand) -> Result<()> {
     block_on(async move {
         match cmd {

@@ -55,110 +55,125 @@ pub enum EnvCommand {
 
 pub fn run(cmd: EnvCommand) -> Result<()> {
     match cmd {
-        EnvCommand::Replay { layout, actions } => {
-            let mut episode = load_layout(&layout)?;
-            let actions = parse_actions(&actions)?;
-            let line = |t: usize, ep: &Episode, reward: f32, done: bool| serde_json::json!({"step": t, "obs": ep.observe().to_vec(), "door_memory": ep.door_memory().raw(&ep.world).to_vec(), "unseen_cells": ep.explored().unseen_sectors(&ep.world).to_vec(), "reward": reward, "done": done});
-            println!("{}", line(0, &episode, 0.0, false));
-            for (k, &action) in actions.iter().enumerate() {
-                if episode.is_done() {
-                    bail!(
-                        "episode ended at step {k}; {} actions left unplayed",
-                        actions.len() - k
-                    );
-                }
-                let t = episode.step(action);
-                println!("{}", line(k + 1, &episode, t.reward, t.done()));
-            }
-            Ok(())
-        }
+        EnvCommand::Replay { layout, actions } => replay(&layout, &actions),
         EnvCommand::Show {
             layout,
             task,
             seed,
             actions,
             charset,
-        } => {
-            let mut episode = match layout {
-                Some(path) => load_layout(&path)?,
-                None => task.grid()?.generate(seed),
-            };
-            let mut total = 0.0;
-            for action in parse_actions(&actions)? {
-                if episode.is_done() {
-                    break;
-                }
-                total += episode.step(action).reward;
-            }
-            print!("{}", render(&episode.world, charset));
-            let order: Vec<String> = episode.order().iter().map(|c| c.to_string()).collect();
-            println!(
-                "task: [{}]  progress {}/{}  step {}/{}  return {total}{}",
-                order.join(", "),
-                episode.progress(),
-                order.len(),
-                episode.steps(),
-                episode
-                    .max_steps()
-                    .map_or("∞".to_string(), |m| m.to_string()),
-                if episode.is_success() {
-                    "  SUCCESS"
-                } else if episode.is_done() {
-                    "  DONE"
-                } else {
-                    ""
-                }
-            );
-            println!("{}", legend(charset));
-            Ok(())
-        }
+        } => show(layout, &task, seed, &actions, charset),
         EnvCommand::Stats {
             task,
             episodes,
             seed,
             json,
-        } => {
-            let spec = task.grid()?;
-            let stats = demo::optimum_stats(&spec, episodes, seed);
-            if json {
-                println!("{}", serde_json::to_string_pretty(&stats)?);
-                return Ok(());
-            }
-            println!(
-                "task {:?}, size {}, max_steps {}",
-                spec.kind, spec.size, stats.max_steps
-            );
-            println!(
-                "optimum success: {:.2}% ({} of {} episodes solvable within {} steps; {} need more; {} unsolvable)",
-                100.0 * stats.success_rate(),
-                stats.solvable,
-                stats.episodes,
-                stats.max_steps,
-                stats.too_long,
-                stats.unsolvable
-            );
-            println!(
-                "optimal length: mean {:.2}, median {}, p90 {}, p99 {}, max {}",
-                stats.mean_length(),
-                stats.quantile(0.5),
-                stats.quantile(0.9),
-                stats.quantile(0.99),
-                stats.histogram.len().saturating_sub(1)
-            );
-            println!("length  episodes");
-            let peak = stats.histogram.iter().copied().max().unwrap_or(1).max(1);
-            for (len, &n) in stats.histogram.iter().enumerate().filter(|(_, n)| **n > 0) {
-                let bar = "#".repeat((n * 50).div_ceil(peak));
-                let mark = if len > stats.max_steps {
-                    " (over max_steps)"
-                } else {
-                    ""
-                };
-                println!("{len:>6}  {n:>8} {bar}{mark}");
-            }
-            Ok(())
-        }
+        } => stats(&task, episodes, seed, json),
     }
+}
+
+/// `env replay`: one JSON line per state.
+fn replay(layout: &PathBuf, actions: &[String]) -> Result<()> {
+    let mut episode = load_layout(layout)?;
+    let actions = parse_actions(actions)?;
+    let line = |t: usize, ep: &Episode, reward: f32, done: bool| serde_json::json!({"step": t, "obs": ep.observe().to_vec(), "door_memory": ep.door_memory().raw(&ep.world).to_vec(), "unseen_cells": ep.explored().unseen_sectors(&ep.world).to_vec(), "reward": reward, "done": done});
+    println!("{}", line(0, &episode, 0.0, false));
+    for (k, &action) in actions.iter().enumerate() {
+        if episode.is_done() {
+            bail!(
+                "episode ended at step {k}; {} actions left unplayed",
+                actions.len() - k
+            );
+        }
+        let t = episode.step(action);
+        println!("{}", line(k + 1, &episode, t.reward, t.done()));
+    }
+    Ok(())
+}
+
+/// `env show`: a layout or a seeded episode as text.
+fn show(
+    layout: Option<PathBuf>,
+    task: &TaskArgs,
+    seed: u64,
+    actions: &[String],
+    charset: Charset,
+) -> Result<()> {
+    let mut episode = match layout {
+        Some(path) => load_layout(&path)?,
+        None => task.grid()?.generate(seed),
+    };
+    let mut total = 0.0;
+    for action in parse_actions(actions)? {
+        if episode.is_done() {
+            break;
+        }
+        total += episode.step(action).reward;
+    }
+    print!("{}", render(&episode.world, charset));
+    let order: Vec<String> = episode.order().iter().map(|c| c.to_string()).collect();
+    println!(
+        "task: [{}]  progress {}/{}  step {}/{}  return {total}{}",
+        order.join(", "),
+        episode.progress(),
+        order.len(),
+        episode.steps(),
+        episode
+            .max_steps()
+            .map_or("∞".to_string(), |m| m.to_string()),
+        if episode.is_success() {
+            "  SUCCESS"
+        } else if episode.is_done() {
+            "  DONE"
+        } else {
+            ""
+        }
+    );
+    println!("{}", legend(charset));
+    Ok(())
+}
+
+/// `env stats`: the instructor's optimum over seeded episodes.
+fn stats(task: &TaskArgs, episodes: usize, seed: u64, json: bool) -> Result<()> {
+    let spec = task.grid()?;
+    let stats = demo::optimum_stats(&spec, episodes, seed);
+    if json {
+        println!("{}", serde_json::to_string_pretty(&stats)?);
+        return Ok(());
+    }
+    println!(
+        "task {:?}, size {}, max_steps {}",
+        spec.kind, spec.size, stats.max_steps
+    );
+    println!(
+        "optimum success: {:.2}% ({} of {} episodes solvable within {} steps; {} need more; {} unsolvable)",
+        100.0 * stats.success_rate(),
+        stats.solvable,
+        stats.episodes,
+        stats.max_steps,
+        stats.too_long,
+        stats.unsolvable
+    );
+    println!(
+        "optimal length: mean {:.2}, median {}, p90 {}, p99 {}, max {}",
+        stats.mean_length(),
+        stats.quantile(0.5),
+        stats.quantile(0.9),
+        stats.quantile(0.99),
+        stats.histogram.len().saturating_sub(1)
+    );
+    println!("length  episodes");
+    let peak = stats.histogram.iter().copied().max().unwrap_or(1).max(1);
+    for (len, &n) in stats.histogram.iter().enumerate().filter(|(_, n)| **n > 0) {
+        let bar = "#".repeat((n * 50).div_ceil(peak));
+        let mark = if len > stats.max_steps {
+            " (over max_steps)"
+        } else {
+            ""
+        };
+        println!("{len:>6}  {n:>8} {bar}{mark}");
+    }
+    Ok(())
 }
 
 pub fn parse_actions(items: &[String]) -> Result<Vec<Action>> {

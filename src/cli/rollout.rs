@@ -162,6 +162,8 @@ fn stats_table(versions: &[VersionView]) -> comfy_table::Table {
     )
 }
 
+// Long (~115 lines): one arm per rollout subcommand, each a call and its printing; kept as
+// one table of the subcommands.
 pub async fn run(cmd: RolloutCommand) -> Result<()> {
     match cmd {
         RolloutCommand::Stats { task, remote } => {

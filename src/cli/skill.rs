@@ -349,6 +349,8 @@ fn skill_table(s: &SkillView) -> comfy_table::Table {
     ])
 }
 
+// Long (~170 lines): one arm per `firl skill` subcommand, each a call and its printing; kept
+// as one table of the subcommands.
 pub fn run(cmd: SkillCommand) -> Result<()> {
     block_on(async move {
         match cmd {

@@ -215,30 +215,7 @@ fn train_grid_skill(args: TrainSkillArgs) -> Result<()> {
             .context("--max-others")?;
     }
     let steps = args.steps.unwrap_or(3_000_000);
-    let defaults = PpoConfig::default();
-    let cfg = PpoConfig {
-        total_steps: steps,
-        n_envs: args.envs.unwrap_or(32),
-        learning_rate: args.lr,
-        entropy_coef: args.entropy_coef.unwrap_or(0.01),
-        gamma: args.gamma,
-        hidden: args.hidden.clone(),
-        cell_embed: g.cell_embed.unwrap_or(20),
-        cell_detectors: !g.no_cell_detectors,
-        revisit_penalty: g.revisit_penalty.unwrap_or(0.0),
-        hidden_start_share: g.hidden_starts.unwrap_or(0.0),
-        critic_warmup_updates: g.critic_warmup.unwrap_or(0),
-        door_memory: g.door_memory,
-        prior_sighting_share: g.prior_sightings.unwrap_or(0.0),
-        unseen_cells: g.unseen_cells,
-        prior_view_share: g.prior_views.unwrap_or(0.0),
-        keep_best: !g.keep_last,
-        seed: args.seed.unwrap_or(0),
-        stop_at_success: args.stop_at,
-        eval_every: args.eval_every.unwrap_or(50_000),
-        eval_episodes: args.val_episodes.unwrap_or(500),
-        ..defaults
-    };
+    let cfg = grid_ppo_config(&args, steps);
     let bar = if args.quiet {
         indicatif::ProgressBar::hidden()
     } else {
@@ -310,6 +287,34 @@ fn train_grid_skill(args: TrainSkillArgs) -> Result<()> {
         args.out.display()
     );
     Ok(())
+}
+
+/// The grid world's PPO settings from the flags (each world's defaults where none is given).
+fn grid_ppo_config(args: &TrainSkillArgs, steps: u64) -> PpoConfig {
+    let g = &args.grid;
+    PpoConfig {
+        total_steps: steps,
+        n_envs: args.envs.unwrap_or(32),
+        learning_rate: args.lr,
+        entropy_coef: args.entropy_coef.unwrap_or(0.01),
+        gamma: args.gamma,
+        hidden: args.hidden.clone(),
+        cell_embed: g.cell_embed.unwrap_or(20),
+        cell_detectors: !g.no_cell_detectors,
+        revisit_penalty: g.revisit_penalty.unwrap_or(0.0),
+        hidden_start_share: g.hidden_starts.unwrap_or(0.0),
+        critic_warmup_updates: g.critic_warmup.unwrap_or(0),
+        door_memory: g.door_memory,
+        prior_sighting_share: g.prior_sightings.unwrap_or(0.0),
+        unseen_cells: g.unseen_cells,
+        prior_view_share: g.prior_views.unwrap_or(0.0),
+        keep_best: !g.keep_last,
+        seed: args.seed.unwrap_or(0),
+        stop_at_success: args.stop_at,
+        eval_every: args.eval_every.unwrap_or(50_000),
+        eval_episodes: args.val_episodes.unwrap_or(500),
+        ..PpoConfig::default()
+    }
 }
 
 /// A grid skill's learning curve as `curve.csv`.

@@ -45,6 +45,8 @@ pub fn plan_with_ties(episode: &Episode, seed: u64) -> Option<Vec<Action>> {
 
 /// The breadth-first search behind both planners; `order` gives, for each expanded state,
 /// the order in which [`PLAN_ACTIONS`] are tried (the first path found to a state is kept).
+// Long (~110 lines): one breadth-first search, its state encoding and path rebuild kept
+// together so the visited-state rule reads in one place.
 fn plan_ordered(
     episode: &Episode,
     order: &mut dyn FnMut(usize) -> [usize; 4],

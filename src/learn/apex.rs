@@ -431,6 +431,8 @@ impl ApexOutcome {
 }
 
 /// Trains on `spec`; periodic greedy evaluations use seeds from `eval_seed`.
+// Long (~110 lines): APEX-DQN's actor/learner loop in the order of the algorithm (act,
+// store, sample, learn, sync, evaluate), sharing its buffers and counters.
 pub fn train(
     spec: &TaskSpec,
     cfg: &ApexConfig,

@@ -111,6 +111,8 @@ struct Cells {
 
 /// The ε sweep on selection episodes: its table, its per-seed CSV, and each indicator's best
 /// ε for the return-to-go loss (the first of equals).
+// Long (~100 lines): the automatic row, then one row per ε, each cell accumulated as it
+// runs so the table and the per-seed CSV stay in step.
 fn sweep(cfg: &ReproduceConfig, runner: &Runner) -> Result<(Table, String, [Matching; 2])> {
     let mut table = Table::new(
         "ε sweep (FIRL, one demonstration; selection episodes apart from Table 2's)",
@@ -243,6 +245,9 @@ pub fn reproduce(cfg: &ReproduceConfig, on_table: &mut dyn FnMut(&Table)) -> Res
     )
 }
 
+/// Table 2's methods: name, demonstrations, loss and match rule.
+type Variant = (&'static str, usize, StepWeighting, Matching);
+
 /// Table 2 with each indicator's ε from the sweep, and its per-seed CSV.
 fn table2(
     cfg: &ReproduceConfig,
@@ -250,7 +255,7 @@ fn table2(
     [threshold, graded]: [Matching; 2],
 ) -> Result<(Table, String)> {
     let spec = runner.spec;
-    let variants = [
+    let variants: [Variant; 6] = [
         (
             "FIRL (O + return-to-go, γ 0.9)",
             1,
@@ -283,6 +288,25 @@ fn table2(
             graded,
         ),
     ];
+    let mut runs = firl_runs(cfg, runner, &variants)?;
+    baselines(cfg, spec, &mut runs);
+    Ok((table2_table(cfg, spec, &variants, &runs), seeds_csv(&runs)?))
+}
+
+/// Every method's success per seed (and the FIRL variants' matched steps).
+#[derive(Default)]
+struct Table2Runs {
+    firl: Vec<Vec<f64>>,
+    matched: Vec<Vec<f64>>,
+    instructor: Vec<f64>,
+    ppo: Vec<f64>,
+    bc1: Vec<f64>,
+    bc5: Vec<f64>,
+}
+
+/// The FIRL variants and the instructor over every seed.
+fn firl_runs(cfg: &ReproduceConfig, runner: &Runner, variants: &[Variant]) -> Result<Table2Runs> {
+    let spec = runner.spec;
     let mut firl: Vec<Vec<f64>> = vec![Vec::new(); variants.len()];
     let mut matched: Vec<Vec<f64>> = vec![Vec::new(); variants.len()];
     let mut instructor = Vec::new();
@@ -299,11 +323,18 @@ fn table2(
             100.0 * instructor[s]
         );
     }
-    let mut ppo = Vec::new();
-    let mut bc1 = Vec::new();
-    let mut bc5 = Vec::new();
+    Ok(Table2Runs {
+        firl,
+        matched,
+        instructor,
+        ..Table2Runs::default()
+    })
+}
+
+/// Flat Gaussian PPO and behaviour cloning from 1 and 5 demonstrations over every seed.
+fn baselines(cfg: &ReproduceConfig, spec: &TaskSpec, runs: &mut Table2Runs) {
     for s in 0..cfg.seeds {
-        ppo.push(
+        runs.ppo.push(
             flat_ppo(spec, cfg.ppo_steps, s as u64, cfg.episodes)
                 .eval
                 .success_rate,
@@ -320,10 +351,17 @@ fn table2(
                 .eval
                 .success_rate
         };
-        bc1.push(bc(1));
-        bc5.push(bc(5));
+        runs.bc1.push(bc(1));
+        runs.bc5.push(bc(5));
     }
+}
 
+fn table2_table(
+    cfg: &ReproduceConfig,
+    spec: &TaskSpec,
+    variants: &[Variant],
+    runs: &Table2Runs,
+) -> Table {
     let mut table = Table::new(
         &format!("Table 2, the buttons world: {spec}"),
         &[
@@ -341,8 +379,8 @@ fn table2(
             matching.to_string(),
             demos.to_string(),
             "0".into(),
-            pct(&firl[v]),
-            pct(&matched[v]),
+            pct(&runs.firl[v]),
+            pct(&runs.matched[v]),
         ]);
     }
     let baseline = |name: &str, demos: &str, steps: String, success: String| {
@@ -359,18 +397,18 @@ fn table2(
         "flat PPO (Gaussian)",
         "0",
         cfg.ppo_steps.to_string(),
-        pct(&ppo),
+        pct(&runs.ppo),
     ));
-    table.row(baseline("BC", "1", "0".into(), pct(&bc1)));
-    table.row(baseline("BC", "5", "0".into(), pct(&bc5)));
+    table.row(baseline("BC", "1", "0".into(), pct(&runs.bc1)));
+    table.row(baseline("BC", "5", "0".into(), pct(&runs.bc5)));
     table.row(baseline(
         "instructor (scripted, noisy)",
         "–",
         "–".into(),
-        pct(&instructor),
+        pct(&runs.instructor),
     ));
-    let (firl_mean, _) = mean_std(&firl[0]);
-    let (instr_mean, _) = mean_std(&instructor);
+    let (firl_mean, _) = mean_std(&runs.firl[0]);
+    let (instr_mean, _) = mean_std(&runs.instructor);
     table.notes.push(format!(
         "{} seeds × {} held-out episodes (seeds {}+100000·s); one instructor demonstration per seed (episode seed 1000+97·s). Pool: the six press skills in {}. Each indicator's ε is the best of the ε sweep (selection episodes, never the table's).",
         cfg.seeds,
@@ -382,22 +420,27 @@ fn table2(
         "FIRL (O + return-to-go) from one demonstration with the service's default (automatic ε) reaches {:.1}% of the instructor's success (bar 90%).",
         100.0 * firl_mean / instr_mean.max(1e-9),
     ));
+    table
+}
+
+/// Every run's success, one row per method and seed.
+fn seeds_csv(runs: &Table2Runs) -> Result<String> {
     let mut csv = String::from("method,seed,success\n");
     for (name, v) in [
-        ("firl_return_to_go_automatic", &firl[0]),
-        ("firl_return_to_go_graded", &firl[1]),
-        ("firl_return_to_go_threshold", &firl[2]),
-        ("firl_plain_graded", &firl[3]),
-        ("firl_reward_threshold", &firl[4]),
-        ("firl_return_to_go_graded_2_demos", &firl[5]),
-        ("flat_ppo", &ppo),
-        ("bc1", &bc1),
-        ("bc5", &bc5),
-        ("instructor", &instructor),
+        ("firl_return_to_go_automatic", &runs.firl[0]),
+        ("firl_return_to_go_graded", &runs.firl[1]),
+        ("firl_return_to_go_threshold", &runs.firl[2]),
+        ("firl_plain_graded", &runs.firl[3]),
+        ("firl_reward_threshold", &runs.firl[4]),
+        ("firl_return_to_go_graded_2_demos", &runs.firl[5]),
+        ("flat_ppo", &runs.ppo),
+        ("bc1", &runs.bc1),
+        ("bc5", &runs.bc5),
+        ("instructor", &runs.instructor),
     ] {
         for (s, x) in v.iter().enumerate() {
             writeln!(csv, "{name},{s},{x}")?;
         }
     }
-    Ok((table, csv))
+    Ok(csv)
 }

@@ -253,6 +253,8 @@ fn order_line(order: &[crate::env::Color], progress: usize) -> Line<'static> {
     Line::from(spans)
 }
 
+// Long (~130 lines): the screen laid out top to bottom in one place, so the sizes that
+// decide the layout (cells, panel, legend) are read together.
 pub fn draw(screen: &mut Screen<'_>, app: &App, server: &str, task: &str) {
     let area = screen.area();
     let keys = legend(area.width);

@@ -298,11 +298,6 @@ static PLANS: &[Planned] = &[
         "cargo run --release -- reproduce --world buttons",
         Covered(BUTTONS_REPRODUCE),
     ),
-    p(
-        FIRL,
-        "firl reproduce --world buttons --ppo-steps 20000",
-        Covered(BUTTONS_REPRODUCE),
-    ),
     // docs/operations.md
     p(
         OPS,

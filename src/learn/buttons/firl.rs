@@ -145,6 +145,8 @@ pub fn evaluate_instructor(spec: &TaskSpec, episodes: usize, seed: u64) -> f64 {
 }
 
 /// `firl buttons fit`: the match table with its distances, the fit and its held-out success.
+// Long (~110 lines): the command's output in the order it prints (match table, choices,
+// fit, evaluation); each part is a few lines of formatting over the same fit.
 pub fn print_fit(
     spec: &TaskSpec,
     skills: &Path,

@@ -93,6 +93,8 @@ impl PoolEvidence {
     /// Queries every skill once on every step and chooses the match rule: `epsilon` and
     /// `kernel` when given, else the automatic rule, which reads the `stages` and the loss's
     /// per-step weights.
+    // Long (~100 lines): one query of every skill on every step, then the match rule read
+    // from those same distances; split, the distances would be passed around or recomputed.
     pub fn build(
         pool: &[&Skill],
         observations: &[&crate::policy::Observation],

@@ -124,6 +124,8 @@ fn accuracies(weights: &[f32], data: &FitData) -> (f64, f64) {
 }
 
 /// Fits a fresh controller. `on_epoch` sees every epoch's loss and returns `false` to cancel.
+// Long (~100 lines): the fit's epoch loop with its early stop, cancel and progress in one
+// place, as the loss is defined in the paper.
 pub fn fit_controller(
     data: &FitData,
     cfg: &FitConfig,

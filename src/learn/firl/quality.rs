@@ -240,6 +240,8 @@ fn fraction(a: u32, b: u32) -> f64 {
 
 /// The report (without leave-one-out figures and the gate's verdict, which need refits and
 /// thresholds: [`FitQuality::judge`]).
+// Long (~140 lines): one pass over the demonstrated steps fills every field of the report;
+// split, each part would walk the steps again or pass the same dozen tallies around.
 pub fn report(inputs: &ReportInputs) -> FitQuality {
     let ReportInputs {
         evidence,

@@ -225,9 +225,11 @@ pub fn run<M: ActorCritic, E: Scored>(
         dones: vec![false; batch],
     };
     let mut env_steps = 0u64;
-    let mut next_eval = cfg.eval_every;
-    let mut best: Option<(E, Mlp, u64)> = None;
-    let mut last_eval = None;
+    let mut selection = Selection {
+        next_eval: cfg.eval_every,
+        best: None,
+        last_eval: None,
+    };
     envs.observe(&mut buf.obs[t_len * n * obs_len..]);
 
     for update in 0..updates {
@@ -266,24 +268,10 @@ pub fn run<M: ActorCritic, E: Scored>(
         let (updated, (pl, vl, en)) = step.epochs(model, &mut optim, &buf, &adv, &returns, rng);
         model = updated;
 
-        let mut greedy = None;
-        if let Some(eval) = evaluate.as_deref_mut()
-            && cfg.eval_every > 0
-            && env_steps >= next_eval
-        {
-            next_eval += cfg.eval_every;
-            let net = model.greedy_actor(&infer_dev);
-            let r = eval(&net);
-            if cfg.keep_best
-                && best
-                    .as_ref()
-                    .is_none_or(|(b, _, _)| r.success_rate() >= b.success_rate())
-            {
-                best = Some((r.clone(), net, env_steps));
-            }
-            last_eval = Some(r.clone());
-            greedy = Some(r);
-        }
+        let greedy = match evaluate.as_deref_mut() {
+            Some(eval) => selection.evaluate(&model, env_steps, cfg, eval, &infer_dev),
+            None => None,
+        };
         let reached = greedy
             .as_ref()
             .is_some_and(|g| cfg.stop_at_success.is_some_and(|s| g.success_rate() >= s));
@@ -306,9 +294,46 @@ pub fn run<M: ActorCritic, E: Scored>(
     }
     Trained {
         model,
-        best,
-        last_eval,
+        best: selection.best,
+        last_eval: selection.last_eval,
         env_steps,
+    }
+}
+
+/// The periodic greedy evaluations and the actor they select.
+struct Selection<E> {
+    next_eval: u64,
+    best: Option<(E, Mlp, u64)>,
+    last_eval: Option<E>,
+}
+
+impl<E: Scored> Selection<E> {
+    /// Evaluates the actor when the next evaluation is due, keeping it if it is the best so
+    /// far (the later of equals); returns the evaluation, if one ran.
+    fn evaluate<M: ActorCritic>(
+        &mut self,
+        model: &M,
+        env_steps: u64,
+        cfg: &LoopSettings,
+        eval: &mut Evaluator<'_, E>,
+        device: &Device,
+    ) -> Option<E> {
+        if cfg.eval_every == 0 || env_steps < self.next_eval {
+            return None;
+        }
+        self.next_eval += cfg.eval_every;
+        let net = model.greedy_actor(device);
+        let r = eval(&net);
+        if cfg.keep_best
+            && self
+                .best
+                .as_ref()
+                .is_none_or(|(b, _, _)| r.success_rate() >= b.success_rate())
+        {
+            self.best = Some((r.clone(), net, env_steps));
+        }
+        self.last_eval = Some(r.clone());
+        Some(r)
     }
 }
 
