@@ -1,6 +1,7 @@
 //! The skill-library service: domain logic ([`library`] and one module per concept) over
 //! the store, and its records.
 
+pub mod act_stream;
 pub mod acting;
 pub mod controllers;
 pub mod corrections;

@@ -11,7 +11,7 @@ impl Api {
         let r = request.into_inner();
         name("skill", &r.skill)?;
         note_ids("", &r.skill);
-        self.check_batch(r.observations.len())?;
+        self.lib.check_batch(r.observations.len()).map_err(err)?;
         let _slot = self.act_slots.acquire().await?;
         // A few observations cost less than the hand-off to the blocking pool (as in Act).
         let inline = r.observations.len() <= super::acting::INLINE_ACT_BATCH;
