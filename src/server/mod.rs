@@ -7,7 +7,6 @@ pub mod config;
 pub mod connections;
 pub mod convert;
 pub mod grpc;
-pub mod jobs;
 pub mod load;
 pub mod metrics;
 pub mod shutdown;
@@ -18,13 +17,13 @@ pub mod transport;
 use crate::api::v1::{
     acting_server, demonstrations_server, fits_server, skills_server, tasks_server,
 };
+use crate::service::jobs::Jobs;
 use crate::service::session_keys::SessionKeys;
 use crate::service::{Library, ServiceError};
 use crate::store::Store;
 use anyhow::{Context, Result};
 pub use config::ServeConfig;
 use grpc::Api;
-use jobs::Jobs;
 use std::net::SocketAddr;
 use std::sync::Arc;
 use tokio::net::TcpListener;
@@ -128,7 +127,8 @@ pub async fn start_with_shutdown(
             );
         }
     }
-    let jobs = Jobs::new(lib.clone(), cfg.fit_workers, metrics.clone());
+    let jobs = Jobs::new(lib.clone(), cfg.fit_workers, metrics.clone())
+        .map_err(|e| anyhow::anyhow!("starting the fit runner: {e}"))?;
     let resumed = jobs
         .resume()
         .await

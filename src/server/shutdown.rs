@@ -6,8 +6,8 @@
 //! UNAVAILABLE "server shutting down"; the store is flushed and the server returns, at most
 //! [`CLOSE_WAIT`] after the deadline whatever a connection or a fit thread still does.
 
-use super::jobs::Jobs;
 use crate::service::Library;
+use crate::service::jobs::Jobs;
 use anyhow::Result;
 use std::future::Future;
 use std::sync::Arc;

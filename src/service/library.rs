@@ -7,7 +7,7 @@
 use crate::policy::Skill;
 use crate::store::Store;
 use std::collections::HashMap;
-use std::sync::{Arc, Mutex, RwLock};
+use std::sync::{Arc, Mutex, OnceLock, RwLock, Weak};
 
 pub use super::acting::{ActInput, Decision, LiveController};
 pub use super::demos::RawStep;
@@ -70,6 +70,10 @@ pub struct Library {
     /// steps compared, steps agreed). Stored with the task's next episode report, rollout
     /// decision or at shutdown.
     pub(super) shadow: Mutex<HashMap<(String, u32), (u64, u64)>>,
+    /// The fit runner that installed itself ([`super::jobs::Jobs::new`]): with one, the
+    /// library's mutations queue lifelong learning's refits; without (offline use), they
+    /// only store.
+    pub(super) jobs: OnceLock<Weak<super::jobs::Jobs>>,
 }
 
 impl Library {
@@ -82,6 +86,12 @@ impl Library {
             current: RwLock::default(),
             task_lock: Mutex::new(()),
             shadow: Mutex::default(),
+            jobs: OnceLock::new(),
         }
+    }
+
+    /// The fit runner installed, if one is and still runs.
+    pub(super) fn job_runner(&self) -> Option<Arc<super::jobs::Jobs>> {
+        self.jobs.get().and_then(Weak::upgrade)
     }
 }

@@ -7,6 +7,7 @@ pub mod controllers;
 pub mod corrections;
 pub mod demos;
 pub mod error;
+pub mod jobs;
 pub mod library;
 pub mod names;
 pub mod outcomes;

@@ -70,8 +70,18 @@ fn reply_bytes(new: &NewSkill, weights: usize) -> u64 {
 }
 
 impl Library {
-    /// Stores a new immutable version; returns it (durable when this returns).
+    /// Stores a new immutable version (or answers the identical one already stored); returns
+    /// it (durable when this returns). With a job runner installed, the tasks lifelong
+    /// learning names for the skill are queued for a refit.
     pub async fn put_skill(&self, new: NewSkill) -> ServiceResult<SkillVersionRecord> {
+        let record = self.store_skill(new).await?;
+        if let Some(jobs) = self.job_runner() {
+            jobs.skill_changed(&record.name).await?;
+        }
+        Ok(record)
+    }
+
+    async fn store_skill(&self, new: NewSkill) -> ServiceResult<SkillVersionRecord> {
         super::names::check_name("manifest.name", &new.name)?;
         super::text::check_description("manifest.description", &new.description)?;
         super::text::check_labels("manifest.labels", &new.labels)?;

@@ -115,13 +115,26 @@ impl Library {
         pool: Vec<SkillRefRecord>,
     ) -> ServiceResult<TaskRecord> {
         self.check_pool(&pool)?;
-        self.edit_task(name, |t| t.pool = pool).await
+        let task = self.edit_task(name, |t| t.pool = pool).await?;
+        self.settings_changed(&task).await?;
+        Ok(task)
     }
 
     /// Replaces a task's fit settings (checked by the caller against their ranges). The live
     /// controller stays; the next fit uses them.
     pub async fn set_fit(&self, name: &str, options: FirlOptions) -> ServiceResult<TaskRecord> {
-        self.edit_task(name, |t| t.options = options).await
+        let task = self.edit_task(name, |t| t.options = options).await?;
+        self.settings_changed(&task).await?;
+        Ok(task)
+    }
+
+    /// With a job runner installed, a task whose pool or fit settings were just edited is
+    /// refitted when lifelong learning's rule says so.
+    async fn settings_changed(&self, task: &TaskRecord) -> ServiceResult<()> {
+        if let Some(jobs) = self.job_runner() {
+            jobs.settings_changed(task).await?;
+        }
+        Ok(())
     }
 
     /// One change to a stored task under the task lock, durable when this returns.

@@ -9,7 +9,6 @@ mod skills;
 mod tasks;
 
 use super::convert;
-use super::jobs::Jobs;
 use super::metrics::ActRpc;
 use crate::api::v1 as pb;
 use crate::api::v1::{
@@ -21,6 +20,7 @@ use crate::policy::skill::{weights_from_safetensors, weights_from_torch_sequenti
 use crate::records::SkillRefRecord;
 use crate::service::Library;
 use crate::service::error::{ServiceError, invalid, shown};
+use crate::service::jobs::Jobs;
 use crate::service::library::{ActInput, Decision, LiveController, NewSkill};
 use crate::service::names::{check_name, check_optional_name};
 use std::pin::Pin;

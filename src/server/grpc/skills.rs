@@ -83,7 +83,6 @@ impl skills_server::Skills for Api {
             breaking_change: m.breaking_change,
         };
         let record = self.lib.put_skill(new).await.map_err(err)?;
-        self.jobs.skill_changed(&record.name).await.map_err(err)?;
         Ok(Response::new(convert::skill_version(&record)))
     }
 

@@ -57,7 +57,6 @@ impl tasks_server::Tasks for Api {
         note_ids(&r.task, "");
         let pool: Vec<SkillRefRecord> = r.pool.iter().map(convert::skill_ref).collect();
         let task = self.lib.update_pool(&r.task, pool).await.map_err(err)?;
-        self.jobs.settings_changed(&task).await.map_err(err)?;
         Ok(Response::new(convert::task(&task)))
     }
 
@@ -130,7 +129,6 @@ impl tasks_server::Tasks for Api {
             .ok_or_else(|| err(invalid("fit: required")))?;
         let options = convert::fit_options(Some(fit)).map_err(|e| err(e.under("fit")))?;
         let task = self.lib.set_fit(&r.task, options).await.map_err(err)?;
-        self.jobs.settings_changed(&task).await.map_err(err)?;
         Ok(Response::new(convert::task(&task)))
     }
 

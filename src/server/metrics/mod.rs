@@ -12,6 +12,7 @@ pub mod layer;
 
 use crate::records::JobStateRecord;
 use crate::service::Library;
+use crate::service::jobs::FitObserver;
 use anyhow::Result;
 use prometheus::{
     Encoder, HistogramOpts, HistogramVec, IntCounterVec, IntGauge, IntGaugeVec, Opts, Registry,
@@ -148,18 +149,6 @@ impl Metrics {
             .observe(started.elapsed().as_secs_f64());
     }
 
-    /// A fit job reached `state` (counted once per job, when its final state is stored).
-    pub fn fit_ended(&self, state: JobStateRecord) {
-        self.fits.with_label_values(&[state_label(state)]).inc();
-    }
-
-    /// A fit that ran for `seconds` ended in `state`.
-    pub fn fit_ran(&self, state: JobStateRecord, seconds: f64) {
-        self.fit_seconds
-            .with_label_values(&[state_label(state)])
-            .observe(seconds);
-    }
-
     fn grpc_call(&self, service: &str, method: &str, code: tonic::Code, seconds: f64) {
         self.grpc_handled
             .with_label_values(&[service, method, crate::api::code_name(code)])
@@ -208,6 +197,21 @@ impl Metrics {
         let mut out = Vec::new();
         TextEncoder::new().encode(&self.registry.gather(), &mut out)?;
         Ok(out)
+    }
+}
+
+/// The fit runner's counts (`service::jobs` tells them; the domain knows no metrics).
+impl FitObserver for Metrics {
+    /// A fit job reached `state` (counted once per job, when its final state is stored).
+    fn fit_ended(&self, state: JobStateRecord) {
+        self.fits.with_label_values(&[state_label(state)]).inc();
+    }
+
+    /// A fit that ran for `seconds` ended in `state`.
+    fn fit_ran(&self, state: JobStateRecord, seconds: f64) {
+        self.fit_seconds
+            .with_label_values(&[state_label(state)])
+            .observe(seconds);
     }
 }
 

@@ -1,11 +1,13 @@
-//! Background fits. A job is persisted before it is acknowledged, runs on the blocking pool
-//! (never on the async threads), reports progress on a watch channel, and its final state is
-//! written durably. Jobs found queued or running at start-up (a crash or restart) run again.
+//! Background fits, beside the domain. A job is persisted before it is acknowledged, runs on
+//! the blocking pool (never on the async threads), reports progress on a watch channel, and
+//! its final state is written durably. Jobs found queued or running at start-up (a crash or
+//! restart) run again. The runner installs itself in its [`Library`], whose mutations
+//! (a new skill version, a pool or fit settings edited) queue lifelong learning's refits;
+//! whoever counts fits (the server's metrics) watches through a [`FitObserver`].
 
-use super::metrics::Metrics;
+use super::error::{ServiceResult, not_found, precondition};
+use super::{FitOutcome, Library, ServiceError};
 use crate::records::{JobRecord, JobStateRecord, TaskRecord, now_ms};
-use crate::service::error::{ServiceResult, not_found, precondition};
-use crate::service::{FitOutcome, Library, ServiceError};
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -20,7 +22,15 @@ pub struct Jobs {
     running: Arc<tokio::sync::RwLock<()>>,
     /// Set by [`Jobs::shutdown`]: interrupted fits go back to queued and resume at next start.
     stopping: AtomicBool,
-    metrics: Arc<Metrics>,
+    observer: Arc<dyn FitObserver>,
+}
+
+/// What the runner tells an observer (the server's metrics) about fits.
+pub trait FitObserver: Send + Sync {
+    /// A job reached the final `state` (told before anyone can read the state stored).
+    fn fit_ended(&self, state: JobStateRecord);
+    /// A fit that ran for `seconds` ended in the final `state`.
+    fn fit_ran(&self, state: JobStateRecord, seconds: f64);
 }
 
 /// How long CancelJob waits for a running fit to stop (it checks between epochs, which take
@@ -28,16 +38,26 @@ pub struct Jobs {
 pub const CANCEL_WAIT: std::time::Duration = std::time::Duration::from_secs(5);
 
 impl Jobs {
-    pub fn new(lib: Arc<Library>, workers: usize, metrics: Arc<Metrics>) -> Arc<Jobs> {
-        Arc::new(Jobs {
-            lib,
+    /// The runner of `lib`'s fits, with `workers` fit slots, installed in `lib` (so its
+    /// mutations queue refits from now on); a library has at most one.
+    pub fn new(
+        lib: Arc<Library>,
+        workers: usize,
+        observer: Arc<dyn FitObserver>,
+    ) -> ServiceResult<Arc<Jobs>> {
+        let jobs = Arc::new(Jobs {
+            lib: lib.clone(),
             watchers: Mutex::default(),
             cancels: Mutex::default(),
             slots: Arc::new(Semaphore::new(workers.max(1))),
             running: Arc::default(),
             stopping: AtomicBool::new(false),
-            metrics,
-        })
+            observer,
+        });
+        lib.jobs.set(Arc::downgrade(&jobs)).map_err(|_| {
+            ServiceError::Internal(anyhow::anyhow!("the library has a job runner already"))
+        })?;
+        Ok(jobs)
     }
 
     /// A job as stored, with a running fit's latest epoch and loss (progress is streamed to
@@ -73,7 +93,7 @@ impl Jobs {
     async fn save(&self, job: &JobRecord) -> ServiceResult<()> {
         // Counted before anyone can read the final state.
         if job.state.is_final() {
-            self.metrics.fit_ended(job.state);
+            self.observer.fit_ended(job.state);
         }
         self.lib.store.put_job(job)?;
         self.lib.store.durable().await?;
@@ -317,15 +337,18 @@ impl Jobs {
             }
         }
         if job.state.is_final() {
-            self.metrics
+            self.observer
                 .fit_ran(job.state, started.elapsed().as_secs_f64());
         }
         self.save(&job).await
     }
 
     /// Lifelong learning: refits the tasks the domain's rule names for a new version of
-    /// `skill` (`Library::tasks_to_refit_for_skill`).
-    pub async fn skill_changed(self: &Arc<Self>, skill: &str) -> ServiceResult<Vec<JobRecord>> {
+    /// `skill` (`Library::tasks_to_refit_for_skill`); [`Library::put_skill`] calls it.
+    pub(super) async fn skill_changed(
+        self: &Arc<Self>,
+        skill: &str,
+    ) -> ServiceResult<Vec<JobRecord>> {
         let mut jobs = Vec::new();
         for task in self.lib.tasks_to_refit_for_skill(skill)? {
             jobs.push(self.start(&task, "auto-refit", false).await?);
@@ -334,8 +357,9 @@ impl Jobs {
     }
 
     /// Lifelong learning: refits a task whose pool or fit settings were just edited, if the
-    /// domain's rule says so (`Library::refits_after_pool_edit`).
-    pub async fn settings_changed(
+    /// domain's rule says so (`Library::refits_after_pool_edit`); [`Library::update_pool`]
+    /// and [`Library::set_fit`] call it.
+    pub(super) async fn settings_changed(
         self: &Arc<Self>,
         task: &TaskRecord,
     ) -> ServiceResult<Option<JobRecord>> {
