@@ -1,7 +1,7 @@
 //! Demonstrations: steps checked against the task's pool at upload, stored inline or as a
 //! blob.
 
-use super::error::{ServiceError, ServiceResult, invalid, not_found, shown};
+use super::error::{ServiceResult, invalid, not_found, shown};
 use super::library::Library;
 use super::tasks::PoolSpec;
 use crate::demo::DemoStep;
@@ -175,13 +175,7 @@ impl Library {
         if steps.is_empty() {
             return Err(invalid("steps: a demonstration needs at least one step"));
         }
-        if steps.len() > self.limits.max_demo_steps {
-            return Err(ServiceError::ResourceExhausted(format!(
-                "steps: {} steps exceed the limit of {}",
-                steps.len(),
-                self.limits.max_demo_steps
-            )));
-        }
+        self.limits.check_demo_steps(steps.len())?;
         let pool = self.check_pool(&t.pool)?;
         let mut steps: Vec<DemoStep> = steps
             .into_iter()

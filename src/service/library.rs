@@ -4,6 +4,7 @@
 //! serve: [`super::skills`], [`super::tasks`], [`super::demos`], [`super::controllers`] and
 //! [`super::acting`].
 
+use super::error::{ServiceError, ServiceResult};
 use crate::policy::Skill;
 use crate::store::Store;
 use std::collections::HashMap;
@@ -45,6 +46,55 @@ impl Default for Limits {
             max_reply_bytes: 16 * 1024 * 1024,
             max_fit_seconds: 600,
         }
+    }
+}
+
+/// The limits on what a client sends, checked here and nowhere else: while an upload
+/// streams in (so an oversized one is refused before it is all in memory) and on what the
+/// library is asked to store.
+impl Limits {
+    /// PutSkill: `received` bytes of weights so far.
+    pub fn check_weights_received(&self, received: usize) -> ServiceResult<()> {
+        if received as u64 > self.max_weights_bytes {
+            return Err(ServiceError::ResourceExhausted(format!(
+                "weights_chunk: more than {} bytes of weights",
+                self.max_weights_bytes
+            )));
+        }
+        Ok(())
+    }
+
+    /// The weights as stored (safetensors of `stored` bytes).
+    pub(super) fn check_weights_stored(&self, stored: usize) -> ServiceResult<()> {
+        if stored as u64 > self.max_weights_bytes {
+            return Err(ServiceError::ResourceExhausted(format!(
+                "weights: {stored} bytes exceed the limit of {}",
+                self.max_weights_bytes
+            )));
+        }
+        Ok(())
+    }
+
+    /// UploadDemonstration: `received` steps so far.
+    pub fn check_steps_received(&self, received: usize) -> ServiceResult<()> {
+        if received > self.max_demo_steps {
+            return Err(ServiceError::ResourceExhausted(format!(
+                "steps: more than {} steps",
+                self.max_demo_steps
+            )));
+        }
+        Ok(())
+    }
+
+    /// A demonstration of `steps` steps to store.
+    pub(super) fn check_demo_steps(&self, steps: usize) -> ServiceResult<()> {
+        if steps > self.max_demo_steps {
+            return Err(ServiceError::ResourceExhausted(format!(
+                "steps: {steps} steps exceed the limit of {}",
+                self.max_demo_steps
+            )));
+        }
+        Ok(())
     }
 }
 

@@ -11,6 +11,7 @@ pub mod jobs;
 pub mod library;
 pub mod names;
 pub mod outcomes;
+pub mod paging;
 pub mod rollout;
 pub mod routing;
 pub mod session;

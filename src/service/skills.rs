@@ -3,6 +3,7 @@
 
 use super::error::{ServiceError, ServiceResult, invalid, not_found, precondition, shown};
 use super::library::Library;
+use super::paging::Page;
 use crate::policy::skill::{weights_from_safetensors, weights_to_safetensors};
 use crate::policy::{
     ActionSpec, LayerWeights, MlpConfig, ObservationSpec, Skill, SkillMeta, SkillPackage,
@@ -106,13 +107,7 @@ impl Library {
             .validate()
             .map_err(|e| invalid(format!("manifest/weights: {e:#}")))?;
         let bytes = weights_to_safetensors(&package.weights);
-        if bytes.len() as u64 > self.limits.max_weights_bytes {
-            return Err(ServiceError::ResourceExhausted(format!(
-                "weights: {} bytes exceed the limit of {}",
-                bytes.len(),
-                self.limits.max_weights_bytes
-            )));
-        }
+        self.limits.check_weights_stored(bytes.len())?;
         let reply = reply_beside_weights + bytes.len() as u64;
         if reply > self.limits.max_reply_bytes {
             return Err(ServiceError::ResourceExhausted(format!(
@@ -321,24 +316,19 @@ impl Library {
     pub fn list_skills(
         &self,
         labels: &BTreeMap<String, String>,
-        after: &str,
-        limit: usize,
+        page: Page,
     ) -> ServiceResult<(Vec<SkillVersionRecord>, Option<String>)> {
-        let mut out = Vec::new();
-        for head in self.store.skill_heads_after(after) {
-            let head = head?;
-            let latest = self
-                .skill_version(&head.name, 0)
-                .or_else(|_| self.skill_version(&head.name, head.latest))?;
-            if labels.iter().all(|(k, v)| latest.labels.get(k) == Some(v)) {
-                if out.len() == limit {
-                    let next = out.last().map(|r: &SkillVersionRecord| r.name.clone());
-                    return Ok((out, next));
-                }
-                out.push(latest);
+        let current = self.store.skill_heads_after(page.after).filter_map(|head| {
+            let latest = head.map_err(ServiceError::from).and_then(|head| {
+                self.skill_version(&head.name, 0)
+                    .or_else(|_| self.skill_version(&head.name, head.latest))
+            });
+            match latest {
+                Ok(l) if !labels.iter().all(|(k, v)| l.labels.get(k) == Some(v)) => None,
+                other => Some(other),
             }
-        }
-        Ok((out, None))
+        });
+        page.take(current, |r| &r.name)
     }
 
     pub async fn deprecate(&self, name: &str, version: u32) -> ServiceResult<SkillVersionRecord> {

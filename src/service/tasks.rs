@@ -3,6 +3,7 @@
 
 use super::error::{ServiceError, ServiceResult, invalid, not_found, precondition, shown};
 use super::library::Library;
+use super::paging::Page;
 use crate::learn::firl::FirlOptions;
 use crate::policy::{ActionSpec, InputLayout};
 use crate::records::*;
@@ -107,6 +108,16 @@ impl Library {
 
     pub fn list_tasks(&self) -> ServiceResult<Vec<TaskRecord>> {
         Ok(self.store.tasks()?)
+    }
+
+    /// One page of the tasks, by name.
+    pub fn list_tasks_page(&self, page: Page) -> ServiceResult<(Vec<TaskRecord>, Option<String>)> {
+        let after = self
+            .list_tasks()?
+            .into_iter()
+            .filter(|t| page.after.is_empty() || t.name.as_str() > page.after)
+            .map(Ok);
+        page.take(after, |t| &t.name)
     }
 
     pub async fn update_pool(

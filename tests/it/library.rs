@@ -187,7 +187,8 @@ fn skills_tasks_demos_fit_act_and_restart() {
             .len()
     );
     lib.live_controller("red-door", 0).unwrap();
-    let (skills, next) = lib.list_skills(&Default::default(), "", 1).unwrap();
+    let first = firl::service::paging::Page::new(1, "").unwrap();
+    let (skills, next) = lib.list_skills(&Default::default(), first).unwrap();
     assert_eq!((skills.len(), skills[0].name.as_str()), (1, "open-blue"));
     assert_eq!(next.as_deref(), Some("open-blue"));
 }

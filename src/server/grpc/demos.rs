@@ -24,12 +24,10 @@ impl demonstrations_server::Demonstrations for Api {
                 )));
             }
             for s in &msg.steps {
-                if steps.len() >= self.lib.limits.max_demo_steps {
-                    return Err(err(ServiceError::ResourceExhausted(format!(
-                        "steps: more than {} steps",
-                        self.lib.limits.max_demo_steps
-                    ))));
-                }
+                self.lib
+                    .limits
+                    .check_steps_received(steps.len() + 1)
+                    .map_err(err)?;
                 steps.push(convert::raw_step(s));
             }
         }

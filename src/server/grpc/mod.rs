@@ -23,6 +23,7 @@ use crate::service::error::{ServiceError, invalid, shown};
 use crate::service::jobs::Jobs;
 use crate::service::library::{ActInput, Decision, LiveController, NewSkill};
 use crate::service::names::{check_name, check_optional_name};
+use crate::service::paging::Page;
 use std::pin::Pin;
 use std::sync::Arc;
 use std::time::Instant;

@@ -26,12 +26,10 @@ impl skills_server::Skills for Api {
                 )));
             }
             weights.extend_from_slice(&msg.weights_chunk);
-            if weights.len() as u64 > self.lib.limits.max_weights_bytes {
-                return Err(err(ServiceError::ResourceExhausted(format!(
-                    "weights_chunk: more than {} bytes of weights",
-                    self.lib.limits.max_weights_bytes
-                ))));
-            }
+            self.lib
+                .limits
+                .check_weights_received(weights.len())
+                .map_err(err)?;
         }
         let m = manifest.ok_or_else(|| err(invalid("manifest: the stream was empty")))?;
         name("manifest.name", &m.name)?;
@@ -112,17 +110,9 @@ impl skills_server::Skills for Api {
         request: Request<pb::ListSkillsRequest>,
     ) -> Rpc<pb::ListSkillsResponse> {
         let r = request.into_inner();
-        let limit = if r.page_size == 0 {
-            100
-        } else {
-            r.page_size.min(1000) as usize
-        };
-        check_optional_name("page_token", &r.page_token).map_err(err)?;
+        let page = Page::new(r.page_size, &r.page_token).map_err(err)?;
         let labels = r.label_filter.into_iter().collect();
-        let (skills, next) = self
-            .lib
-            .list_skills(&labels, &r.page_token, limit)
-            .map_err(err)?;
+        let (skills, next) = self.lib.list_skills(&labels, page).map_err(err)?;
         Ok(Response::new(pb::ListSkillsResponse {
             skills: skills.iter().map(convert::skill_version).collect(),
             next_page_token: next.unwrap_or_default(),

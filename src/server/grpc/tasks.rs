@@ -29,25 +29,11 @@ impl tasks_server::Tasks for Api {
         request: Request<pb::ListTasksRequest>,
     ) -> Rpc<pb::ListTasksResponse> {
         let r = request.into_inner();
-        check_optional_name("page_token", &r.page_token).map_err(err)?;
-        let limit = if r.page_size == 0 {
-            100
-        } else {
-            r.page_size.min(1000) as usize
-        };
-        let all = self.lib.list_tasks().map_err(err)?;
-        let rest: Vec<_> = all
-            .into_iter()
-            .filter(|t| r.page_token.is_empty() || t.name > r.page_token)
-            .collect();
-        let next = if rest.len() > limit {
-            rest[limit - 1].name.clone()
-        } else {
-            String::new()
-        };
+        let page = Page::new(r.page_size, &r.page_token).map_err(err)?;
+        let (tasks, next) = self.lib.list_tasks_page(page).map_err(err)?;
         Ok(Response::new(pb::ListTasksResponse {
-            tasks: rest.iter().take(limit).map(convert::task).collect(),
-            next_page_token: next,
+            tasks: tasks.iter().map(convert::task).collect(),
+            next_page_token: next.unwrap_or_default(),
         }))
     }
 
