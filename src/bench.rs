@@ -23,6 +23,8 @@ fn best_ns(rounds: usize, iters: usize, mut f: impl FnMut()) -> f64 {
 }
 
 /// Single-core environment throughput on the 3-door 9×9 task with random actions.
+// Over 100 lines: the rows are measured side by side in one run on shared state (the
+// episode, the action list), which is the point of the comparison.
 pub fn env_bench(iters: usize) -> Vec<(String, f64)> {
     let spec = TaskSpec::open_doors(vec![Color::Red, Color::Blue, Color::Yellow]);
     let actions: Vec<Action> = {

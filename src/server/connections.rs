@@ -16,6 +16,9 @@
 //! DATA sent by the server in between, is a strike; after [`MAX_PING_STRIKES`] the connection
 //! gets GOAWAY ENHANCE_YOUR_CALM "too_many_pings" and is closed. An idle close sends GOAWAY
 //! NO_ERROR first. Both are written at a frame boundary of what the server writes.
+//!
+//! (About 700 lines in one file: the frame cursor, the idle close, the ping policing and the
+//! stream count all read and write `Conn`'s private state on its read and write paths.)
 
 use std::future::Future;
 use std::io;

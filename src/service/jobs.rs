@@ -289,6 +289,24 @@ impl Jobs {
         .await
         .unwrap_or_else(|e| Err(panicked(e)));
         job.finished_ms = now_ms();
+        self.settle(&mut job, result, over_budget.load(Ordering::SeqCst))
+            .await?;
+        if job.state.is_final() {
+            self.observer
+                .fit_ran(job.state, started.elapsed().as_secs_f64());
+        }
+        self.save(&job).await
+    }
+
+    /// The job's state from how its fit ended: a stored controller goes live (its
+    /// succeeded job names it), a refusal by the quality gate keeps its report, a cancel
+    /// is the user's, the time limit's (`over_budget`) or a shutdown's (queued again).
+    async fn settle(
+        &self,
+        job: &mut JobRecord,
+        result: ServiceResult<FitOutcome>,
+        over_budget: bool,
+    ) -> ServiceResult<()> {
         match result {
             Ok(FitOutcome::Stored(controller)) => {
                 self.lib
@@ -313,7 +331,7 @@ impl Jobs {
                 job.error = reason;
                 job.report = Some(*report);
             }
-            Err(ServiceError::Cancelled) if over_budget.load(Ordering::SeqCst) => {
+            Err(ServiceError::Cancelled) if over_budget => {
                 job.state = JobStateRecord::Failed;
                 job.error = format!(
                     "fit ran past max_fit_seconds ({} s); use narrower spec.fit.hidden layers, fewer max_epochs or fewer demonstration steps, or raise the limit",
@@ -336,11 +354,7 @@ impl Jobs {
                 tracing::warn!(error = %job.error, "fit failed");
             }
         }
-        if job.state.is_final() {
-            self.observer
-                .fit_ran(job.state, started.elapsed().as_secs_f64());
-        }
-        self.save(&job).await
+        Ok(())
     }
 
     /// Lifelong learning: refits the tasks the domain's rule names for a new version of

@@ -82,6 +82,9 @@ impl Library {
         Ok(record)
     }
 
+    // About 100 lines: the checks of a new version in the order they are answered
+    // (metadata, weights, reply size, the identical-upload rule, breaking changes), under
+    // one read of the skill's head.
     async fn store_skill(&self, new: NewSkill) -> ServiceResult<SkillVersionRecord> {
         super::names::check_name("manifest.name", &new.name)?;
         super::text::check_description("manifest.description", &new.description)?;
