@@ -4,10 +4,11 @@
 //! serve: [`super::skills`], [`super::tasks`], [`super::demos`], [`super::controllers`] and
 //! [`super::acting`].
 
+use super::error::{ServiceError, ServiceResult};
 use crate::policy::Skill;
 use crate::store::Store;
 use std::collections::HashMap;
-use std::sync::{Arc, Mutex, RwLock};
+use std::sync::{Arc, Mutex, OnceLock, RwLock, Weak};
 
 pub use super::acting::{ActInput, Decision, LiveController};
 pub use super::demos::RawStep;
@@ -48,6 +49,55 @@ impl Default for Limits {
     }
 }
 
+/// The limits on what a client sends, checked here and nowhere else: while an upload
+/// streams in (so an oversized one is refused before it is all in memory) and on what the
+/// library is asked to store.
+impl Limits {
+    /// PutSkill: `received` bytes of weights so far.
+    pub fn check_weights_received(&self, received: usize) -> ServiceResult<()> {
+        if received as u64 > self.max_weights_bytes {
+            return Err(ServiceError::ResourceExhausted(format!(
+                "weights_chunk: more than {} bytes of weights",
+                self.max_weights_bytes
+            )));
+        }
+        Ok(())
+    }
+
+    /// The weights as stored (safetensors of `stored` bytes).
+    pub(super) fn check_weights_stored(&self, stored: usize) -> ServiceResult<()> {
+        if stored as u64 > self.max_weights_bytes {
+            return Err(ServiceError::ResourceExhausted(format!(
+                "weights: {stored} bytes exceed the limit of {}",
+                self.max_weights_bytes
+            )));
+        }
+        Ok(())
+    }
+
+    /// UploadDemonstration: `received` steps so far.
+    pub fn check_steps_received(&self, received: usize) -> ServiceResult<()> {
+        if received > self.max_demo_steps {
+            return Err(ServiceError::ResourceExhausted(format!(
+                "steps: more than {} steps",
+                self.max_demo_steps
+            )));
+        }
+        Ok(())
+    }
+
+    /// A demonstration of `steps` steps to store.
+    pub(super) fn check_demo_steps(&self, steps: usize) -> ServiceResult<()> {
+        if steps > self.max_demo_steps {
+            return Err(ServiceError::ResourceExhausted(format!(
+                "steps: {steps} steps exceed the limit of {}",
+                self.max_demo_steps
+            )));
+        }
+        Ok(())
+    }
+}
+
 /// The current-controller cache. `generation` counts invalidations: a reader that resolved
 /// a controller from the database inserts it only if no invalidation happened since it began
 /// (checked under the write lock), so a controller replaced meanwhile is never cached.
@@ -70,6 +120,10 @@ pub struct Library {
     /// steps compared, steps agreed). Stored with the task's next episode report, rollout
     /// decision or at shutdown.
     pub(super) shadow: Mutex<HashMap<(String, u32), (u64, u64)>>,
+    /// The fit runner that installed itself ([`super::jobs::Jobs::new`]): with one, the
+    /// library's mutations queue lifelong learning's refits; without (offline use), they
+    /// only store.
+    pub(super) jobs: OnceLock<Weak<super::jobs::Jobs>>,
 }
 
 impl Library {
@@ -82,6 +136,12 @@ impl Library {
             current: RwLock::default(),
             task_lock: Mutex::new(()),
             shadow: Mutex::default(),
+            jobs: OnceLock::new(),
         }
+    }
+
+    /// The fit runner installed, if one is and still runs.
+    pub(super) fn job_runner(&self) -> Option<Arc<super::jobs::Jobs>> {
+        self.jobs.get().and_then(Weak::upgrade)
     }
 }

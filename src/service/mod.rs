@@ -1,14 +1,17 @@
 //! The skill-library service: domain logic ([`library`] and one module per concept) over
 //! the store, and its records.
 
+pub mod act_stream;
 pub mod acting;
 pub mod controllers;
 pub mod corrections;
 pub mod demos;
 pub mod error;
+pub mod jobs;
 pub mod library;
 pub mod names;
 pub mod outcomes;
+pub mod paging;
 pub mod rollout;
 pub mod routing;
 pub mod session;

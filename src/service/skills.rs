@@ -3,6 +3,7 @@
 
 use super::error::{ServiceError, ServiceResult, invalid, not_found, precondition, shown};
 use super::library::Library;
+use super::paging::Page;
 use crate::policy::skill::{weights_from_safetensors, weights_to_safetensors};
 use crate::policy::{
     ActionSpec, LayerWeights, MlpConfig, ObservationSpec, Skill, SkillMeta, SkillPackage,
@@ -70,8 +71,21 @@ fn reply_bytes(new: &NewSkill, weights: usize) -> u64 {
 }
 
 impl Library {
-    /// Stores a new immutable version; returns it (durable when this returns).
+    /// Stores a new immutable version (or answers the identical one already stored); returns
+    /// it (durable when this returns). With a job runner installed, the tasks lifelong
+    /// learning names for the skill are queued for a refit.
     pub async fn put_skill(&self, new: NewSkill) -> ServiceResult<SkillVersionRecord> {
+        let record = self.store_skill(new).await?;
+        if let Some(jobs) = self.job_runner() {
+            jobs.skill_changed(&record.name).await?;
+        }
+        Ok(record)
+    }
+
+    // About 100 lines: the checks of a new version in the order they are answered
+    // (metadata, weights, reply size, the identical-upload rule, breaking changes), under
+    // one read of the skill's head.
+    async fn store_skill(&self, new: NewSkill) -> ServiceResult<SkillVersionRecord> {
         super::names::check_name("manifest.name", &new.name)?;
         super::text::check_description("manifest.description", &new.description)?;
         super::text::check_labels("manifest.labels", &new.labels)?;
@@ -96,13 +110,7 @@ impl Library {
             .validate()
             .map_err(|e| invalid(format!("manifest/weights: {e:#}")))?;
         let bytes = weights_to_safetensors(&package.weights);
-        if bytes.len() as u64 > self.limits.max_weights_bytes {
-            return Err(ServiceError::ResourceExhausted(format!(
-                "weights: {} bytes exceed the limit of {}",
-                bytes.len(),
-                self.limits.max_weights_bytes
-            )));
-        }
+        self.limits.check_weights_stored(bytes.len())?;
         let reply = reply_beside_weights + bytes.len() as u64;
         if reply > self.limits.max_reply_bytes {
             return Err(ServiceError::ResourceExhausted(format!(
@@ -311,24 +319,19 @@ impl Library {
     pub fn list_skills(
         &self,
         labels: &BTreeMap<String, String>,
-        after: &str,
-        limit: usize,
+        page: Page,
     ) -> ServiceResult<(Vec<SkillVersionRecord>, Option<String>)> {
-        let mut out = Vec::new();
-        for head in self.store.skill_heads_after(after) {
-            let head = head?;
-            let latest = self
-                .skill_version(&head.name, 0)
-                .or_else(|_| self.skill_version(&head.name, head.latest))?;
-            if labels.iter().all(|(k, v)| latest.labels.get(k) == Some(v)) {
-                if out.len() == limit {
-                    let next = out.last().map(|r: &SkillVersionRecord| r.name.clone());
-                    return Ok((out, next));
-                }
-                out.push(latest);
+        let current = self.store.skill_heads_after(page.after).filter_map(|head| {
+            let latest = head.map_err(ServiceError::from).and_then(|head| {
+                self.skill_version(&head.name, 0)
+                    .or_else(|_| self.skill_version(&head.name, head.latest))
+            });
+            match latest {
+                Ok(l) if !labels.iter().all(|(k, v)| l.labels.get(k) == Some(v)) => None,
+                other => Some(other),
             }
-        }
-        Ok((out, None))
+        });
+        page.take(current, |r| &r.name)
     }
 
     pub async fn deprecate(&self, name: &str, version: u32) -> ServiceResult<SkillVersionRecord> {

@@ -29,25 +29,11 @@ impl tasks_server::Tasks for Api {
         request: Request<pb::ListTasksRequest>,
     ) -> Rpc<pb::ListTasksResponse> {
         let r = request.into_inner();
-        check_optional_name("page_token", &r.page_token).map_err(err)?;
-        let limit = if r.page_size == 0 {
-            100
-        } else {
-            r.page_size.min(1000) as usize
-        };
-        let all = self.lib.list_tasks().map_err(err)?;
-        let rest: Vec<_> = all
-            .into_iter()
-            .filter(|t| r.page_token.is_empty() || t.name > r.page_token)
-            .collect();
-        let next = if rest.len() > limit {
-            rest[limit - 1].name.clone()
-        } else {
-            String::new()
-        };
+        let page = Page::new(r.page_size, &r.page_token).map_err(err)?;
+        let (tasks, next) = self.lib.list_tasks_page(page).map_err(err)?;
         Ok(Response::new(pb::ListTasksResponse {
-            tasks: rest.iter().take(limit).map(convert::task).collect(),
-            next_page_token: next,
+            tasks: tasks.iter().map(convert::task).collect(),
+            next_page_token: next.unwrap_or_default(),
         }))
     }
 
@@ -57,7 +43,6 @@ impl tasks_server::Tasks for Api {
         note_ids(&r.task, "");
         let pool: Vec<SkillRefRecord> = r.pool.iter().map(convert::skill_ref).collect();
         let task = self.lib.update_pool(&r.task, pool).await.map_err(err)?;
-        self.jobs.settings_changed(&task).await.map_err(err)?;
         Ok(Response::new(convert::task(&task)))
     }
 
@@ -130,7 +115,6 @@ impl tasks_server::Tasks for Api {
             .ok_or_else(|| err(invalid("fit: required")))?;
         let options = convert::fit_options(Some(fit)).map_err(|e| err(e.under("fit")))?;
         let task = self.lib.set_fit(&r.task, options).await.map_err(err)?;
-        self.jobs.settings_changed(&task).await.map_err(err)?;
         Ok(Response::new(convert::task(&task)))
     }
 
