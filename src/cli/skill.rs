@@ -1,4 +1,6 @@
 //! `firl skill put|list|show|versions|deprecate`: the skill library over gRPC.
+//!
+//! One file (~530 lines): the `firl skill` subcommands' flags and their handlers, one table.
 
 use super::output::{Printer, call, fields_table, or_dash, progress_bar, rows_table, time};
 use super::remote::{RemoteArgs, block_on, usage};

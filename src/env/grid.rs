@@ -3,6 +3,9 @@
 //! Indices, door states, action effects and the 7×7×3 view (rotation, out-of-grid walls,
 //! `process_vis` occlusion, the carried object at the agent's cell) follow Farama Minigrid
 //! exactly; `tests/golden.rs` replays observations recorded from the real package.
+//!
+//! One file (~500 lines): MiniGrid's semantics in one place, to compare line by line with the
+//! real package.
 
 use serde::{Deserialize, Serialize};
 use std::fmt;

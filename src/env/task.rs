@@ -1,5 +1,8 @@
 //! Door-opening tasks over the grid world: `OpenDoors` (an ordered list of colours) and
 //! `OpenOneDoor` (one colour among doors of other colours), as in the authors' environment.
+//!
+//! One file (~540 lines): the tasks, their layouts' generation and their episode rules, which
+//! follow the authors' environment together.
 
 use super::grid::{Action, Cell, Color, DoorState, OBS_LEN, World};
 use super::layout::Layout;

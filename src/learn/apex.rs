@@ -9,6 +9,9 @@
 //! replay as it was at the start; at the barrier the actors' transitions join the replay in
 //! actor order and the learner publishes its parameters. Staleness is one round, as bounded
 //! as Ape-X's periodic parameter pulls.
+//!
+//! One file (~600 lines) for one algorithm: actors, prioritised replay and learner share
+//! their buffers and the order of their steps, which is the point of reading it here.
 
 use super::eval::{Agent, EvalResult, evaluate};
 use super::grad::clip_grad_norm;

@@ -6,6 +6,9 @@
 //! (validated once, against what the pool's skills read) → [`ObservationSpec::encode`] per
 //! skill (its normalisation `(x − offset) / scale`, clamped to `±clip` when it declares a
 //! bound) → the network.
+//!
+//! One file (~590 lines): the observation spec, its validation against every field, and the
+//! decoding it validates for, so a rule and the check of it stay side by side.
 
 use crate::env::memory::{MEMORY_LEN, MEMORY_PER_COLOR, MemoryInputs, UNSEEN_LEN};
 use crate::env::{Episode, OBS_LEN, OBS_MAX};

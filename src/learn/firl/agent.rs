@@ -1,5 +1,8 @@
 //! A fitted FIRL model (controller + how it reads the world) and the agent that runs it over
 //! a pool of frozen skills.
+//!
+//! One file (~580 lines): the model's stored form, its checks on load and the agent that runs
+//! it, which all read the same fields.
 
 use super::controller::{Controller, ControllerConfig, FrozenController, Selection};
 use super::evidence::{PoolEvidence, StageSpan};
