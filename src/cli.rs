@@ -15,7 +15,7 @@ pub use env::{EnvCommand, load_layout, parse_actions};
 pub use fit::FitCommand;
 pub use reproduce::ReproduceArgs;
 pub use serve::{QuickstartArgs, ServeArgs, serve_config};
-pub use task_args::TaskArgs;
+pub use task_args::{TaskArgs, World};
 pub mod act;
 pub mod buttons;
 pub mod demos;
@@ -111,13 +111,6 @@ pub enum Command {
     /// played on held-out episodes. Prints a Markdown table and a summary; exits 1 when the
     /// gate refuses a complete-pool fit or passes one with a gap.
     GateCheck(pools::GateCheckArgs),
-}
-
-/// The built-in worlds.
-#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum World {
-    Opendoors,
-    Buttons,
 }
 
 pub fn run(cli: Cli) -> Result<()> {

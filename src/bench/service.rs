@@ -143,7 +143,7 @@ fn acting_in_process(
     for _ in 0..requests {
         let t = Instant::now();
         let live = lib.live_controller("bench", 0)?;
-        let input = crate::service::library::ActInput {
+        let input = crate::service::ActInput {
             observation: live.decode("observation", &values)?,
             minimal: obs.minimal.clone(),
             features: Vec::new(),

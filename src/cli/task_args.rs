@@ -153,3 +153,10 @@ mod tests {
         assert!(err.starts_with("--distractors"), "{err}");
     }
 }
+
+/// Which world a command works in: the grid world's door tasks or the buttons world's.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum World {
+    Opendoors,
+    Buttons,
+}

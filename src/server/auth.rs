@@ -138,29 +138,6 @@ pub fn check_exposure(listen: SocketAddr, auth_on: bool, insecure: bool) -> anyh
     Ok(())
 }
 
-/// Says in the log who may call the server and how the traffic travels.
-pub fn log_access(cfg: &super::ServeConfig, addr: SocketAddr, tokens: Option<usize>) {
-    let remote = !addr.ip().is_loopback();
-    match (tokens, &cfg.auth.tokens_file) {
-        (Some(n), Some(file)) => {
-            tracing::info!(tokens = n, file = %file.display(), "bearer tokens required (health and reflection open)")
-        }
-        _ if remote => tracing::warn!(
-            %addr,
-            "--insecure: no authentication on a non-loopback address; any client that reaches it may change the library"
-        ),
-        _ => tracing::info!("no authentication (loopback only)"),
-    }
-    if cfg.tls.enabled() {
-        let client_certs = cfg.tls.client_ca_file.is_some();
-        tracing::info!(client_certificates_required = client_certs, "TLS on");
-    } else if remote && tokens.is_some() {
-        tracing::warn!(
-            "TLS off on a non-loopback address: tokens travel in clear text (set tls.cert_file and tls.key_file, or terminate TLS in front)"
-        );
-    }
-}
-
 /// The tower layer that checks every request against the tokens (all pass when `None`:
 /// auth off, allowed by [`check_exposure`]).
 #[derive(Clone)]

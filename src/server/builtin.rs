@@ -3,8 +3,8 @@
 
 pub use crate::policy::builtin::{BuiltinPool, packages};
 use crate::service::Library;
+use crate::service::NewSkill;
 use crate::service::error::ServiceResult;
-use crate::service::library::NewSkill;
 
 /// Adds the built-in pool `pool` when the database has no skills at all; returns how many.
 pub async fn seed(lib: &Library, pool: BuiltinPool) -> ServiceResult<usize> {

@@ -202,6 +202,29 @@ impl ServeConfig {
     }
 }
 
+/// Says in the log who may call the server and how the traffic travels.
+pub fn log_access(cfg: &ServeConfig, addr: SocketAddr, tokens: Option<usize>) {
+    let remote = !addr.ip().is_loopback();
+    match (tokens, &cfg.auth.tokens_file) {
+        (Some(n), Some(file)) => {
+            tracing::info!(tokens = n, file = %file.display(), "bearer tokens required (health and reflection open)")
+        }
+        _ if remote => tracing::warn!(
+            %addr,
+            "--insecure: no authentication on a non-loopback address; any client that reaches it may change the library"
+        ),
+        _ => tracing::info!("no authentication (loopback only)"),
+    }
+    if cfg.tls.enabled() {
+        let client_certs = cfg.tls.client_ca_file.is_some();
+        tracing::info!(client_certificates_required = client_certs, "TLS on");
+    } else if remote && tokens.is_some() {
+        tracing::warn!(
+            "TLS off on a non-loopback address: tokens travel in clear text (set tls.cert_file and tls.key_file, or terminate TLS in front)"
+        );
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -118,7 +118,7 @@ pub async fn start_with_shutdown(
     set_health(&reporter, tonic_health::ServingStatus::Serving).await;
     let addr = bound.addr;
     tracing::info!(%addr, data_dir = %cfg.data_dir.display(), "firl serving");
-    auth::log_access(cfg, addr, bound.token_count);
+    config::log_access(cfg, addr, bound.token_count);
     if let Some(m) = bound.metrics_addr {
         tracing::info!(addr = %m, "metrics at http://{m}/metrics");
     }

@@ -3,18 +3,14 @@
 //! Act's step (its `session_state` opened, the step decided, the record sealed again) runs
 //! here behind the handler. ActStream's sessions are in [`super::act_stream`].
 
-use super::demos::check_step_values;
-use super::error::{ServiceError, ServiceResult, invalid};
-use super::library::Library;
-use super::names::check_optional_name;
+use super::error::{ServiceResult, invalid};
 use super::session::EpisodeRecord;
-use super::session_keys::SessionKeys;
+use super::values::check_step_values;
 use crate::env::OBS_LEN;
 use crate::env::memory::MemoryInputs;
 use crate::learn::firl::{ControllerInput, FirlModel};
 use crate::policy::{InputLayout, Observation, Skill, SkillAction};
 use crate::records::ControllerRecord;
-use std::future::Future;
 use std::sync::Arc;
 
 /// A fitted controller ready to act, with its pool loaded.
@@ -52,7 +48,7 @@ pub struct StepValues<'a> {
 
 /// Whether a client sent MiniGrid's image alone, leaving the agent's record to the server:
 /// the one test of it.
-fn image_only(values: &[f32]) -> bool {
+pub(super) fn image_only(values: &[f32]) -> bool {
     values.len() == OBS_LEN
 }
 
@@ -208,126 +204,4 @@ pub struct TaskRouting {
         crate::records::rollout::RolloutMode,
         f64,
     )>,
-}
-
-/// A unary Act request as the domain reads it.
-#[derive(Clone, Copy, Debug)]
-pub struct ActStep<'a> {
-    pub task: &'a str,
-    /// 0: the episode's route, else the live version.
-    pub controller_version: u32,
-    pub episode_id: &'a str,
-    /// The sealed record of the episode so far (empty: none).
-    pub session_state: &'a [u8],
-    pub grid_size: u32,
-    pub executed_action: Option<u32>,
-    pub observation: Option<StepValues<'a>>,
-}
-
-/// What a step decided, by which controller, and (unary Act) the episode's record sealed
-/// for the next step (empty when the skills read no record).
-pub struct Acted {
-    pub live: Arc<LiveController>,
-    pub decision: Decision,
-    pub session_state: Vec<u8>,
-}
-
-impl Library {
-    /// A batch of `n` observations (ActBatch, ActSkill): at least one, at most `max_batch`.
-    pub fn check_batch(&self, n: usize) -> ServiceResult<()> {
-        if n == 0 {
-            return Err(invalid("observations: at least one is needed"));
-        }
-        if n > self.limits.max_batch {
-            return Err(ServiceError::ResourceExhausted(format!(
-                "observations: {n} exceed the batch limit of {}",
-                self.limits.max_batch
-            )));
-        }
-        Ok(())
-    }
-
-    /// Unary Act: opens the step's `session_state`, picks its controller, decodes the step
-    /// once (continuing the episode's record), has `decide` decide it (the server's slots and
-    /// threads; its errors are the caller's `E`), and seals the record again.
-    pub async fn act<E, F, Fut>(
-        &self,
-        keys: &SessionKeys,
-        step: ActStep<'_>,
-        decide: F,
-    ) -> Result<Acted, E>
-    where
-        E: From<ServiceError>,
-        F: FnOnce(Arc<LiveController>, Vec<ActInput>) -> Fut,
-        Fut: Future<Output = Result<Vec<Decision>, E>>,
-    {
-        let sealed = if step.session_state.is_empty() {
-            None
-        } else {
-            Some(keys.open(step.task, step.session_state)?)
-        };
-        let live = self.act_controller(&step, sealed.as_ref().map(|(v, _)| *v))?;
-        let mut record = act_record(&live, &step, sealed.map(|(_, record)| record))?;
-        let continued = record.as_mut().map(|rec| (rec, step.executed_action));
-        let input = live.input("observation", step.observation, continued)?;
-        let decision = decide(live.clone(), vec![input]).await?.remove(0);
-        let session_state = match record {
-            Some(mut record) => {
-                record.returned(&decision.action);
-                keys.seal(step.task, live.record.version, &record)
-            }
-            None => Vec::new(),
-        };
-        Ok(Acted {
-            live,
-            decision,
-            session_state,
-        })
-    }
-
-    /// The controller a unary Act step uses: the version its `session_state` was sealed for
-    /// (an episode keeps its version, as in ActStream), else the one asked for, else the
-    /// episode's route or the live one.
-    fn act_controller(
-        &self,
-        step: &ActStep,
-        sealed_for: Option<u32>,
-    ) -> ServiceResult<Arc<LiveController>> {
-        check_optional_name("episode_id", step.episode_id)?;
-        if let Some(version) = sealed_for {
-            if step.controller_version != 0 && step.controller_version != version {
-                return Err(invalid(format!(
-                    "session_state: sealed for controller version {version}, but controller_version asks for {}; an episode keeps its version (send none to start a new one)",
-                    step.controller_version
-                )));
-            }
-            return self.live_controller(step.task, version);
-        }
-        if step.controller_version == 0 && !step.episode_id.is_empty() {
-            return self.episode_controller(step.task, step.episode_id.as_bytes());
-        }
-        self.live_controller(step.task, step.controller_version)
-    }
-}
-
-/// The record a unary Act step continues: none when the skills read none or the client sends
-/// the record itself; else the one opened from `session_state`, or a new episode's.
-fn act_record(
-    live: &LiveController,
-    step: &ActStep,
-    sealed: Option<EpisodeRecord>,
-) -> ServiceResult<Option<EpisodeRecord>> {
-    if !live.reads_record() {
-        if sealed.is_some() {
-            return Err(invalid(
-                "session_state: the task's skills read no door memory or unseen cells, so Act keeps no session state; send none",
-            ));
-        }
-        return Ok(None);
-    }
-    match sealed {
-        Some(record) => Ok(Some(record)),
-        None if !step.observation.is_some_and(|o| image_only(o.observation)) => Ok(None),
-        None => EpisodeRecord::start(step.grid_size).map(Some),
-    }
 }

@@ -4,36 +4,13 @@
 use super::error::{ServiceResult, invalid, not_found, shown};
 use super::library::Library;
 use super::tasks::PoolSpec;
+use super::values::{MAX_STEP_VALUES, check_step_values};
 use crate::demo::DemoStep;
 use crate::env::OBS_LEN;
 use crate::env::memory::MemoryInputs;
 use crate::learn::firl::InputChoice;
-use crate::policy::{
-    InputLayout, MAX_ABS_REWARD, MAX_ABS_VALUE, SkillAction, first_out_of_range, within,
-};
+use crate::policy::{InputLayout, MAX_ABS_REWARD, SkillAction, within};
 use crate::records::*;
-
-/// The most `s^m` or feature values one step may send (docs/operations.md "Limits and guarantees"): the controller's
-/// input, far more than any minimal observation needs.
-pub const MAX_STEP_VALUES: usize = 1024;
-
-/// A step's `s^m` or feature values, in a demonstration or an action query: at most
-/// [`MAX_STEP_VALUES`], each finite within ±`MAX_ABS_VALUE`. Errors name `field`.
-pub fn check_step_values(field: &str, values: &[f32]) -> ServiceResult<()> {
-    if values.len() > MAX_STEP_VALUES {
-        return Err(invalid(format!(
-            "{field}: {} values; at most {MAX_STEP_VALUES}",
-            values.len()
-        )));
-    }
-    if let Some(i) = first_out_of_range(values, MAX_ABS_VALUE) {
-        return Err(invalid(format!(
-            "{field}[{i}]: {} is not finite or beyond ±{MAX_ABS_VALUE:e}",
-            values[i]
-        )));
-    }
-    Ok(())
-}
 
 /// A header's feature names: at most one per feature value a step may send, each 1 to
 /// [`MAX_NAME_LEN`](super::names::MAX_NAME_LEN) bytes without control characters.

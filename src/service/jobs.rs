@@ -6,11 +6,12 @@
 //! whoever counts fits (the server's metrics) watches through a [`FitObserver`].
 
 use super::error::{ServiceResult, not_found, precondition};
+use super::library::{Queued, Refits};
 use super::{FitOutcome, Library, ServiceError};
 use crate::records::{JobRecord, JobStateRecord, TaskRecord, now_ms};
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, Weak};
 use tokio::sync::{Semaphore, watch};
 
 pub struct Jobs {
@@ -54,7 +55,8 @@ impl Jobs {
             stopping: AtomicBool::new(false),
             observer,
         });
-        lib.jobs.set(Arc::downgrade(&jobs)).map_err(|_| {
+        let refits: Weak<dyn Refits> = Arc::downgrade(&jobs) as Weak<Jobs>;
+        lib.jobs.set(refits).map_err(|_| {
             ServiceError::Internal(anyhow::anyhow!("the library has a job runner already"))
         })?;
         Ok(jobs)
@@ -396,6 +398,16 @@ fn panicked(e: tokio::task::JoinError) -> ServiceError {
         Err(e) => e.to_string(),
     };
     ServiceError::Internal(anyhow::anyhow!("the fit panicked: {reason}"))
+}
+
+impl Refits for Jobs {
+    fn skill_changed<'a>(self: Arc<Self>, skill: &'a str) -> Queued<'a> {
+        Box::pin(async move { Jobs::skill_changed(&self, skill).await.map(drop) })
+    }
+
+    fn settings_changed<'a>(self: Arc<Self>, task: &'a TaskRecord) -> Queued<'a> {
+        Box::pin(async move { Jobs::settings_changed(&self, task).await.map(drop) })
+    }
 }
 
 #[cfg(test)]

@@ -6,14 +6,26 @@
 
 use super::error::{ServiceError, ServiceResult};
 use crate::policy::Skill;
+use crate::records::TaskRecord;
 use crate::store::Store;
 use std::collections::HashMap;
+use std::future::Future;
+use std::pin::Pin;
 use std::sync::{Arc, Mutex, OnceLock, RwLock, Weak};
 
+/// A refit queued or refused, as the library waits for it.
+pub type Queued<'a> = Pin<Box<dyn Future<Output = ServiceResult<()>> + Send + 'a>>;
+
+/// What the library's own mutations tell the fit runner that installed itself: lifelong
+/// learning's refits. (A trait, so the library does not import the runner that holds it.)
+pub trait Refits: Send + Sync {
+    /// A new version of `skill` is stored: queue the refits of the tasks that follow it.
+    fn skill_changed<'a>(self: Arc<Self>, skill: &'a str) -> Queued<'a>;
+    /// `task`'s pool or fit settings were edited: refit it when the rule says so.
+    fn settings_changed<'a>(self: Arc<Self>, task: &'a TaskRecord) -> Queued<'a>;
+}
+
 pub use super::acting::{ActInput, Decision, LiveController};
-pub use super::demos::RawStep;
-pub use super::skills::NewSkill;
-pub use super::tasks::PoolSpec;
 
 /// Limits on what clients may send (configurable in `firl serve`).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -120,10 +132,9 @@ pub struct Library {
     /// steps compared, steps agreed). Stored with the task's next episode report, rollout
     /// decision or at shutdown.
     pub(super) shadow: Mutex<HashMap<(String, u32), (u64, u64)>>,
-    /// The fit runner that installed itself ([`super::jobs::Jobs::new`]): with one, the
-    /// library's mutations queue lifelong learning's refits; without (offline use), they
-    /// only store.
-    pub(super) jobs: OnceLock<Weak<super::jobs::Jobs>>,
+    /// The fit runner that installed itself (`jobs::Jobs::new`): with one, the library's
+    /// mutations queue lifelong learning's refits; without (offline use), they only store.
+    pub(super) jobs: OnceLock<Weak<dyn Refits>>,
 }
 
 impl Library {
@@ -141,7 +152,7 @@ impl Library {
     }
 
     /// The fit runner installed, if one is and still runs.
-    pub(super) fn job_runner(&self) -> Option<Arc<super::jobs::Jobs>> {
+    pub(super) fn job_runner(&self) -> Option<Arc<dyn Refits>> {
         self.jobs.get().and_then(Weak::upgrade)
     }
 }

@@ -19,8 +19,14 @@ pub mod session_keys;
 pub mod skills;
 pub mod tasks;
 pub mod text;
+pub mod unary;
+pub mod values;
 pub mod verify;
 
+pub use acting::{ActInput, Decision, LiveController};
 pub use controllers::FitOutcome;
+pub use demos::RawStep;
 pub use error::{ServiceError, ServiceResult};
 pub use library::{Library, Limits};
+pub use skills::NewSkill;
+pub use tasks::PoolSpec;

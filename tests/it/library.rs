@@ -6,7 +6,7 @@ use firl::env::{Color, TaskSpec};
 use firl::learn::firl::{FirlOptions, InputChoice};
 use firl::policy::{Observation, SkillPackage};
 use firl::records::{SkillRefRecord, TaskRecord, now_ms};
-use firl::service::library::{ActInput, NewSkill, RawStep};
+use firl::service::{ActInput, NewSkill, RawStep};
 use firl::service::{FitOutcome, Library, Limits, ServiceError};
 use firl::store::raw::RawDb;
 use firl::store::{Kind, Store, keys, migrate};

@@ -11,8 +11,8 @@ use firl::policy::{
     ActionSpec, Activation, LayerWeights, MlpConfig, ObservationKind, ObservationSpec,
 };
 use firl::records::{SkillRefRecord, TaskRecord, now_ms};
-use firl::service::library::{NewSkill, RawStep};
 use firl::service::{Library, Limits, ServiceError};
+use firl::service::{NewSkill, RawStep};
 use firl::store::Store;
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngAlgorithm, RngSeed, TestCaseError, TestRunner};

@@ -4,8 +4,8 @@ use super::{episode_stats, pb_skill_ref, timestamp};
 use crate::api::v1 as pb;
 use crate::learn::firl::quality::{self, FitQuality};
 use crate::records::*;
+use crate::service::RawStep;
 use crate::service::error::{ServiceResult, invalid, shown};
-use crate::service::library::RawStep;
 
 /// A demonstration step as sent; it is checked against the task's pool by the library.
 pub fn raw_step(s: &pb::DemoStep) -> RawStep {

@@ -4,7 +4,8 @@
 
 use super::*;
 use crate::service::act_stream::{ActStream, EpisodeEnd, StreamMessage, StreamReply};
-use crate::service::acting::{ActStep, StepValues};
+use crate::service::acting::StepValues;
+use crate::service::unary::ActStep;
 
 /// Batches up to this many observations are decided on the async worker itself: a few tens
 /// of microseconds of CPU, less than the hand-off to the blocking pool costs. Larger batches
