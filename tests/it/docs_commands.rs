@@ -604,6 +604,14 @@ static PLANS: &[Planned] = &[
     ),
     p(
         PROOFS,
+        "cargo test --test firl store_layout::",
+        Covered(&[(
+            "tests/it/store_layout.rs",
+            "fn every_trees_keys_stay_where_they_are",
+        )]),
+    ),
+    p(
+        PROOFS,
         "firl quickstart --episodes 3",
         Short("firl quickstart --episodes 3 --server {server}"),
     ),

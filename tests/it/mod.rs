@@ -38,6 +38,7 @@ mod service;
 mod sessions;
 mod shutdown;
 mod store_format;
+mod store_layout;
 mod teach;
 mod tls;
 mod trust;
