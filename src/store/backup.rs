@@ -147,11 +147,11 @@ pub fn backup(store: &Store, out: &Path) -> Result<Summary> {
         .as_secs();
     let mut dumps = Vec::new();
     let mut trees = Vec::new();
-    let mut names: Vec<_> = store.db.tree_names().into_iter().collect();
+    let mut names: Vec<_> = store.sled_db().tree_names().into_iter().collect();
     names.sort();
     for name in names {
         let path = tree_path(&name)?;
-        let (bytes, n) = encode_tree(&store.db.open_tree(&name)?)?;
+        let (bytes, n) = encode_tree(&store.sled_db().open_tree(&name)?)?;
         trees.push((path["db/".len()..].to_string(), n));
         dumps.push((path, bytes));
     }
@@ -177,7 +177,7 @@ pub fn backup(store: &Store, out: &Path) -> Result<Summary> {
     let manifest = Manifest {
         v: FORMAT,
         firl_version: env!("CARGO_PKG_VERSION").into(),
-        schema_version: migrate::schema_version(&store.db)?,
+        schema_version: migrate::schema_version(store.sled_db())?,
         created_unix_s,
         sha256: whole_digest(&entries),
         entries,

@@ -1,5 +1,6 @@
 //! Typed operations on demonstrations and their steps.
 
+use super::backend::Tree;
 use super::records;
 use super::{INLINE_LIMIT, Store, keys};
 use crate::demo::DemoStep;
@@ -38,7 +39,7 @@ impl Store {
 
     /// Removes a demonstration; `false` when there was none.
     pub fn remove_demo(&self, task: &str, id: u64) -> Result<bool> {
-        Ok(self.trees.demos.remove(keys::demo(task, id))?.is_some())
+        self.backend.remove(Tree::Demos, &keys::demo(task, id))
     }
 
     /// A demonstration's steps, inline or read from its blob (digest checked).

@@ -1,5 +1,6 @@
 //! Typed operations on what fits produce: controller versions and jobs.
 
+use super::backend::Tree;
 use super::records::Record;
 use super::{Store, keys};
 use crate::records::{ControllerRecord, JobRecord};
@@ -9,15 +10,10 @@ impl Store {
     /// The highest controller version of `task` (0: none yet).
     pub fn latest_controller_version(&self, task: &str) -> Result<u32> {
         match self
-            .trees
-            .controllers
-            .scan_prefix(keys::prefix(task))
-            .next_back()
+            .backend
+            .last_with_prefix(Tree::Controllers, &keys::prefix(task))?
         {
-            Some(kv) => {
-                let (k, v) = kv?;
-                Ok(ControllerRecord::decode(&k, &v)?.version)
-            }
+            Some((k, v)) => Ok(ControllerRecord::decode(&k, &v)?.version),
             None => Ok(0),
         }
     }
@@ -28,10 +24,8 @@ impl Store {
 
     /// Whether `task` has controller `version`, without decoding it (its layers).
     pub fn has_controller(&self, task: &str, version: u32) -> Result<bool> {
-        Ok(self
-            .trees
-            .controllers
-            .contains_key(keys::numbered(task, version))?)
+        self.backend
+            .contains(Tree::Controllers, &keys::numbered(task, version))
     }
 
     pub fn put_controller(&self, controller: &ControllerRecord) -> Result<()> {

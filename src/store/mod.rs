@@ -1,6 +1,6 @@
-//! The service's storage: sled 0.34 behind this one module (nothing else names it), plus a
-//! content-addressed blob directory for anything large (sled amplifies values above ~128 KiB
-//! badly).
+//! The service's storage: typed operations over a key-value backend ([`backend`]: sled 0.34
+//! today, named nowhere outside this module), plus a content-addressed blob directory for
+//! anything large (sled amplifies values above ~128 KiB badly).
 //!
 //! Callers use typed operations (`skill_version`, `put_task`, `demos`, `job`, ...) that take
 //! and return the service's records; the trees stay private. Trees: `skills` (name → head),
@@ -15,6 +15,7 @@
 //! [`Store::durable`] (`flush_async`, then the witness) completed, so an acknowledged write
 //! survives a crash, and a database that loses one anyway is refused at open ([`witness`]).
 
+pub mod backend;
 pub mod backup;
 pub mod blobs;
 mod demos;
@@ -32,6 +33,7 @@ pub use blobs::BlobStore;
 pub use records::{DecodeError, Kind, Record};
 
 use anyhow::{Context, Result, bail};
+use backend::{Backend, SledBackend, Tree};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
@@ -45,29 +47,13 @@ static FLUSHES: tokio::sync::Semaphore = tokio::sync::Semaphore::const_new(FLUSH
 
 #[derive(Clone)]
 pub struct Store {
-    db: sled::Db,
+    backend: Backend,
     pub blobs: BlobStore,
-    trees: Trees,
     dir: PathBuf,
     /// `None` for a store opened to be checked (`open_existing`), which writes nothing.
     witness: Option<Arc<witness::Witness>>,
     /// Labels of what was written since the last `durable` call, for the witness.
     written: Arc<Mutex<Vec<String>>>,
-}
-
-/// One sled tree per record kind (`Kind::tree`), and `meta` (schema version, id counters).
-#[derive(Clone)]
-struct Trees {
-    skills: sled::Tree,
-    versions: sled::Tree,
-    tasks: sled::Tree,
-    demos: sled::Tree,
-    controllers: sled::Tree,
-    jobs: sled::Tree,
-    outcomes: sled::Tree,
-    episode_ids: sled::Tree,
-    episode_log: sled::Tree,
-    meta: sled::Tree,
 }
 
 /// A stored record read back for a check (`firl admin verify`): its key and what it decodes to.
@@ -166,25 +152,9 @@ impl Store {
     }
 
     fn with_trees(db: sled::Db, blobs: BlobStore, dir: &Path) -> Result<Store> {
-        let tree = |name: &str| {
-            db.open_tree(name)
-                .with_context(|| format!("opening tree {name}"))
-        };
         Ok(Store {
-            trees: Trees {
-                skills: tree(Kind::SkillHead.tree())?,
-                versions: tree(Kind::SkillVersion.tree())?,
-                tasks: tree(Kind::Task.tree())?,
-                demos: tree(Kind::Demo.tree())?,
-                controllers: tree(Kind::Controller.tree())?,
-                jobs: tree(Kind::Job.tree())?,
-                outcomes: tree(Kind::Outcome.tree())?,
-                episode_ids: tree("episode_ids")?,
-                episode_log: tree("episode_log")?,
-                meta: tree("meta")?,
-            },
+            backend: Backend::Sled(SledBackend::new(db)?),
             blobs,
-            db,
             dir: dir.to_path_buf(),
             witness: None,
             written: Arc::default(),
@@ -205,9 +175,9 @@ impl Store {
         let _turn = FLUSHES.acquire().await.context("flushing the database")?;
         let labels = std::mem::take(&mut *self.written.lock().expect("written lock"));
         // Counted after the writes it acknowledges, flushed with them, then witnessed.
-        let count = bump_count(&self.trees.meta)?;
-        self.db
-            .flush_async()
+        let count = self.backend.increment(Tree::Meta, witness::COUNT_KEY)?;
+        self.backend
+            .flush()
             .await
             .context("flushing the database")?;
         if let Some(witness) = &self.witness {
@@ -221,20 +191,10 @@ impl Store {
     }
 
     pub fn flush_blocking(&self) -> Result<()> {
-        self.db.flush().context("flushing the database")?;
+        self.backend
+            .flush_blocking()
+            .context("flushing the database")?;
         Ok(())
-    }
-
-    fn tree(&self, kind: Kind) -> &sled::Tree {
-        match kind {
-            Kind::SkillHead => &self.trees.skills,
-            Kind::SkillVersion => &self.trees.versions,
-            Kind::Task => &self.trees.tasks,
-            Kind::Demo => &self.trees.demos,
-            Kind::Controller => &self.trees.controllers,
-            Kind::Job => &self.trees.jobs,
-            Kind::Outcome => &self.trees.outcomes,
-        }
     }
 
     /// Notes what was written, for the witness line of the next [`Store::durable`].
@@ -248,13 +208,15 @@ impl Store {
     /// Writes `record` under its key (durable after [`Store::durable`]).
     fn put<T: Record>(&self, record: &T) -> Result<()> {
         self.note(T::KIND, &record.key());
-        self.tree(T::KIND)
-            .insert(record.key(), records::encode_checked(record)?)?;
-        Ok(())
+        self.backend.insert(
+            Tree::of(T::KIND),
+            &record.key(),
+            records::encode_checked(record)?,
+        )
     }
 
     fn get<T: Record>(&self, key: &[u8]) -> Result<Option<T>> {
-        match self.tree(T::KIND).get(key)? {
+        match self.backend.get(Tree::of(T::KIND), key)? {
             Some(bytes) => Ok(Some(T::decode(key, &bytes)?)),
             None => Ok(None),
         }
@@ -262,8 +224,8 @@ impl Store {
 
     /// Every record of `T`'s kind under `prefix`, in key order.
     fn scan<T: Record>(&self, prefix: &[u8]) -> Result<Vec<T>> {
-        self.tree(T::KIND)
-            .scan_prefix(prefix)
+        self.backend
+            .scan_prefix(Tree::of(T::KIND), prefix)
             .map(|kv| {
                 let (k, v) = kv?;
                 Ok(T::decode(&k, &v)?)
@@ -274,14 +236,14 @@ impl Store {
     /// Every stored record of `T`'s kind in key order, each decoded on its own, so one that
     /// does not decode is reported beside the others (`firl admin verify`).
     pub fn audit<T: Record>(&self) -> Result<Vec<Audited<T>>> {
-        self.tree(T::KIND)
-            .iter()
+        self.backend
+            .iter(Tree::of(T::KIND))
             .map(|kv| {
                 let (k, v) = kv?;
                 Ok(Audited {
                     label: keys::label(T::KIND, &k),
                     record: T::decode(&k, &v),
-                    key: k.to_vec(),
+                    key: k,
                 })
             })
             .collect()
@@ -289,26 +251,22 @@ impl Store {
 
     /// A monotonically increasing counter in `meta` (job ids, demonstration ids).
     fn next_id(&self, name: &str) -> Result<u64> {
-        let key = format!("counter.{name}");
-        let next = self.trees.meta.update_and_fetch(key.as_bytes(), |old| {
-            let n = old.map_or(0, |b| u64::from_be_bytes(b.try_into().unwrap_or([0; 8])));
-            Some((n + 1).to_be_bytes().to_vec())
-        })?;
-        match next {
-            Some(b) => Ok(u64::from_be_bytes(
-                b.as_ref().try_into().context("counter width")?,
-            )),
-            None => bail!("counter {name} vanished"),
-        }
+        self.backend
+            .increment(Tree::Meta, format!("counter.{name}").as_bytes())
     }
 
     /// What sled's files take on disk (the `db/` directory; blobs not included).
     pub fn db_bytes_on_disk(&self) -> Result<u64> {
-        Ok(self.db.size_on_disk()?)
+        self.backend.bytes_on_disk()
     }
 
     pub fn schema_version(&self) -> Result<u32> {
-        migrate::schema_version(&self.db)
+        migrate::schema_version(self.backend.sled_db())
+    }
+
+    /// The sled database under the backend (backups read every tree of it).
+    fn sled_db(&self) -> &sled::Db {
+        self.backend.sled_db()
     }
 }
 
@@ -319,18 +277,4 @@ fn acknowledged_count(db: &sled::Db) -> Result<u64> {
         Some(b) => u64::from_be_bytes(b.as_ref().try_into().context("acknowledged_writes width")?),
         None => 0,
     })
-}
-
-fn bump_count(meta: &sled::Tree) -> Result<u64> {
-    let next = meta.update_and_fetch(witness::COUNT_KEY, |old| {
-        let n = old.map_or(0, |b| u64::from_be_bytes(b.try_into().unwrap_or([0; 8])));
-        Some((n + 1).to_be_bytes().to_vec())
-    })?;
-    let bytes = next.context("acknowledged_writes vanished")?;
-    Ok(u64::from_be_bytes(
-        bytes
-            .as_ref()
-            .try_into()
-            .context("acknowledged_writes width")?,
-    ))
 }

@@ -3,12 +3,12 @@
 //! index in one sled transaction, so a crash never leaves an episode counted but not
 //! remembered (or the reverse).
 
+use super::backend::{Tree, TxError, TxView};
 use super::records::Record;
 use super::{Store, keys};
 use crate::records::OutcomeRecord;
 use crate::records::outcomes::{EpisodeReport, OutcomeCounts, REMEMBERED_EPISODES};
 use anyhow::{Result, anyhow};
-use sled::transaction::{ConflictableTransactionError, TransactionError};
 
 /// `task 0x00 version seq`: a version's `seq`-th reported episode in `episode_log`.
 fn log_key(task: &str, version: u32, seq: u64) -> Vec<u8> {
@@ -19,18 +19,18 @@ fn id_key(task: &str, episode_id: &str) -> Vec<u8> {
     [keys::prefix(task).as_slice(), episode_id.as_bytes()].concat()
 }
 
-fn aborted(e: impl std::fmt::Display) -> ConflictableTransactionError<anyhow::Error> {
-    ConflictableTransactionError::Abort(anyhow!("{e}"))
+fn aborted(e: impl std::fmt::Display) -> TxError {
+    TxError::Abort(anyhow!("{e}"))
 }
 
 /// A version's stored outcome record inside a transaction, or a new empty one.
 fn stored_or_new(
-    outcomes: &sled::transaction::TransactionalTree,
+    tx: &TxView,
     key: &[u8],
     task: &str,
     version: u32,
-) -> Result<OutcomeRecord, ConflictableTransactionError<anyhow::Error>> {
-    Ok(match outcomes.get(key)? {
+) -> Result<OutcomeRecord, TxError> {
+    Ok(match tx.get(Tree::Outcomes, key)? {
         Some(bytes) => OutcomeRecord::decode(key, &bytes).map_err(aborted)?,
         None => OutcomeRecord {
             task: task.into(),
@@ -53,39 +53,39 @@ impl Store {
     ) -> Result<(bool, OutcomeCounts)> {
         let key = keys::numbered(task, version);
         let id = id_key(task, &report.episode_id);
-        let trees = (
-            &self.trees.outcomes,
-            &self.trees.episode_ids,
-            &self.trees.episode_log,
-        );
-        let result = sled::Transactional::transaction(&trees, |(outcomes, ids, log)| {
-            let mut record = stored_or_new(outcomes, &key, task, version)?;
+        let trees = [Tree::Outcomes, Tree::EpisodeIds, Tree::EpisodeLog];
+        self.backend.transact(&trees, |tx| {
+            let mut record = stored_or_new(tx, &key, task, version)?;
             record.counts.shadow_steps += shadow.0;
             record.counts.shadow_agreed += shadow.1;
-            let fresh = ids.get(&id)?.is_none();
+            let fresh = tx.get(Tree::EpisodeIds, &id)?.is_none();
             if fresh {
                 record.counts.add(report);
                 let seq = record.counts.episodes;
-                ids.insert(
-                    id.as_slice(),
-                    [version.to_be_bytes().as_slice(), &seq.to_be_bytes()].concat(),
+                tx.insert(
+                    Tree::EpisodeIds,
+                    &id,
+                    &[version.to_be_bytes().as_slice(), &seq.to_be_bytes()].concat(),
                 )?;
-                log.insert(log_key(task, version, seq), report.episode_id.as_bytes())?;
+                tx.insert(
+                    Tree::EpisodeLog,
+                    &log_key(task, version, seq),
+                    report.episode_id.as_bytes(),
+                )?;
                 if seq > REMEMBERED_EPISODES {
                     let old = log_key(task, version, seq - REMEMBERED_EPISODES);
-                    if let Some(old_id) = log.remove(old)? {
-                        ids.remove([keys::prefix(task).as_slice(), &old_id].concat())?;
+                    if let Some(old_id) = tx.remove(Tree::EpisodeLog, &old)? {
+                        tx.remove(
+                            Tree::EpisodeIds,
+                            &[keys::prefix(task).as_slice(), &old_id].concat(),
+                        )?;
                     }
                 }
             }
             if fresh || shadow != (0, 0) {
-                outcomes.insert(key.as_slice(), record.encode())?;
+                tx.insert(Tree::Outcomes, &key, &record.encode())?;
             }
             Ok((fresh, record.counts))
-        });
-        result.map_err(|e| match e {
-            TransactionError::Abort(e) => e,
-            TransactionError::Storage(e) => e.into(),
         })
     }
 
@@ -93,16 +93,12 @@ impl Store {
     /// overwrite an episode counted at the same moment).
     pub fn add_shadow(&self, task: &str, version: u32, steps: u64, agreed: u64) -> Result<()> {
         let key = keys::numbered(task, version);
-        let result = self.trees.outcomes.transaction(|outcomes| {
-            let mut record = stored_or_new(outcomes, &key, task, version)?;
+        self.backend.transact(&[Tree::Outcomes], |tx| {
+            let mut record = stored_or_new(tx, &key, task, version)?;
             record.counts.shadow_steps += steps;
             record.counts.shadow_agreed += agreed;
-            outcomes.insert(key.as_slice(), record.encode())?;
+            tx.insert(Tree::Outcomes, &key, &record.encode())?;
             Ok(())
-        });
-        result.map_err(|e| match e {
-            TransactionError::Abort(e) => e,
-            TransactionError::Storage(e) => e.into(),
         })
     }
 

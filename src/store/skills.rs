@@ -1,11 +1,10 @@
 //! Typed operations on skills: heads (a skill's latest version number) and versions.
 
+use super::backend::Tree;
 use super::records::{self, Record};
 use super::{Store, keys};
 use crate::records::{SkillHead, SkillVersionRecord, TaskRecord};
-use anyhow::{Result, anyhow};
-use sled::Transactional;
-use sled::transaction::{ConflictableTransactionError, TransactionError};
+use anyhow::{Context, Result};
 
 impl Store {
     pub fn skill_head(&self, name: &str) -> Result<Option<SkillHead>> {
@@ -19,7 +18,7 @@ impl Store {
         } else {
             keys::prefix(after)
         };
-        self.trees.skills.range(start..).map(|kv| {
+        self.backend.range_from(Tree::Skills, start).map(|kv| {
             let (k, v) = kv?;
             Ok(SkillHead::decode(&k, &v)?)
         })
@@ -27,18 +26,16 @@ impl Store {
 
     /// Whether any skill is stored.
     pub fn has_skills(&self) -> bool {
-        !self.trees.skills.is_empty()
+        !self.backend.is_empty(Tree::Skills)
     }
 
     pub fn has_skill(&self, name: &str) -> Result<bool> {
-        Ok(self.trees.skills.contains_key(keys::name(name))?)
+        self.backend.contains(Tree::Skills, &keys::name(name))
     }
 
     pub fn has_skill_version(&self, name: &str, version: u32) -> Result<bool> {
-        Ok(self
-            .trees
-            .versions
-            .contains_key(keys::numbered(name, version))?)
+        self.backend
+            .contains(Tree::Versions, &keys::numbered(name, version))
     }
 
     /// Every version of `name`, oldest first.
@@ -70,20 +67,16 @@ impl Store {
             .iter()
             .map(|t| Ok((t.key(), records::encode_checked(t)?)))
             .collect::<Result<Vec<_>>>()?;
-        let written = (&self.trees.versions, &self.trees.skills, &self.trees.tasks).transaction(
-            |(versions, skills, task_tree)| {
-                versions.insert(version_key.as_slice(), version_bytes.as_slice())?;
-                skills.insert(head_key.as_slice(), head_bytes.as_slice())?;
+        self.backend
+            .transact(&[Tree::Versions, Tree::Skills, Tree::Tasks], |tx| {
+                tx.insert(Tree::Versions, &version_key, &version_bytes)?;
+                tx.insert(Tree::Skills, &head_key, &head_bytes)?;
                 for (k, v) in &tasks {
-                    task_tree.insert(k.as_slice(), v.as_slice())?;
+                    tx.insert(Tree::Tasks, k, v)?;
                 }
-                Ok::<_, ConflictableTransactionError<()>>(())
-            },
-        );
-        written.map_err(|e| match e {
-            TransactionError::Storage(e) => anyhow!(e).context("storing a skill version"),
-            TransactionError::Abort(()) => anyhow!("storing a skill version: aborted"),
-        })
+                Ok(())
+            })
+            .context("storing a skill version")
     }
 
     /// Marks a version deprecated; returns it, or `None` when there is no such version. The
@@ -96,17 +89,15 @@ impl Store {
     ) -> Result<Option<SkillVersionRecord>> {
         let key = keys::numbered(name, version);
         loop {
-            let Some(old) = self.trees.versions.get(&key)? else {
+            let Some(old) = self.backend.get(Tree::Versions, &key)? else {
                 return Ok(None);
             };
             let mut stored = records::stored_skill_version(&key, &old)?;
             stored.deprecated = true;
             let new = records::encode_stored(&stored);
             if self
-                .trees
-                .versions
-                .compare_and_swap(&key, Some(&old), Some(new))?
-                .is_ok()
+                .backend
+                .compare_and_swap(Tree::Versions, &key, Some(&old), Some(new))?
             {
                 return Ok(Some(stored.into()));
             }
@@ -130,16 +121,15 @@ mod tests {
         let migrated = line.replacen("{\"v\":1,", "{\"v\":2,", 1);
         let key = keys::numbered("open-red", 1);
         store
-            .trees
-            .versions
-            .insert(&key, migrated.as_bytes())
+            .backend
+            .insert(Tree::Versions, &key, migrated.as_bytes().to_vec())
             .unwrap();
         let record = store
             .deprecate_skill_version("open-red", 1)
             .unwrap()
             .unwrap();
         assert!(record.deprecated);
-        let stored = store.trees.versions.get(&key).unwrap().unwrap();
+        let stored = store.backend.get(Tree::Versions, &key).unwrap().unwrap();
         let expected = migrated.replace("\"deprecated\":false", "\"deprecated\":true");
         assert_eq!(std::str::from_utf8(&stored).unwrap(), expected);
         assert_eq!(store.deprecate_skill_version("open-red", 2).unwrap(), None);

@@ -1,5 +1,6 @@
 //! Typed operations on tasks.
 
+use super::backend::Tree;
 use super::records::{Record, encode_checked};
 use super::{Store, keys};
 use crate::records::TaskRecord;
@@ -19,12 +20,8 @@ impl Store {
     /// insert-if-absent by compare-and-swap, so two creators never both succeed.
     pub fn insert_task(&self, task: &TaskRecord) -> Result<bool> {
         self.note(TaskRecord::KIND, &task.key());
-        let swapped = self.trees.tasks.compare_and_swap(
-            task.key(),
-            None::<&[u8]>,
-            Some(encode_checked(task)?),
-        )?;
-        Ok(swapped.is_ok())
+        self.backend
+            .compare_and_swap(Tree::Tasks, &task.key(), None, Some(encode_checked(task)?))
     }
 
     /// Writes `task` over the stored one (callers serialise read-modify-write).
