@@ -11,7 +11,7 @@ use crate::learn::ppo::{CurvePoint, PpoConfig};
 use crate::policy::{Skill, SkillPackage};
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 #[derive(Args, Debug)]
 pub struct TrainSkillArgs {
@@ -392,8 +392,8 @@ fn train_buttons_skill(args: TrainSkillArgs) -> Result<()> {
 pub struct EvalSkillArgs {
     /// The skill package folder.
     pub skill: PathBuf,
-    /// The skill's world [default: the package's: buttons when it has a buttons-world record
-    /// (robot.json) or a press-<colour> name, else opendoors].
+    /// The skill's world [default: the one its observation and action specs belong to; a
+    /// skill of the other world is refused].
     #[arg(long, value_enum)]
     pub world: Option<World>,
     #[arg(long, default_value_t = 1000)]
@@ -407,21 +407,56 @@ pub struct EvalSkillArgs {
     pub order: Option<Vec<Color>>,
 }
 
-/// A package's world, as `firl eval-skill` guesses it.
-fn package_world(dir: &Path, package: &SkillPackage) -> World {
-    if dir.join(buttons::RECORD_FILE).is_file() || package.meta.name.starts_with("press-") {
-        World::Buttons
-    } else {
-        World::Opendoors
+/// The built-in world a package's skill acts in, told from what it reads and does: the
+/// grid world's image (with or without memory) and one of its actions, or the buttons world's
+/// observation vector and continuous action. `None`: a skill of neither (an environment
+/// firl does not simulate).
+fn package_world(package: &SkillPackage) -> Option<World> {
+    use crate::policy::{ActionSpec, ObservationKind};
+    let meta = &package.meta;
+    match (&meta.observation.kind, &meta.action) {
+        (ObservationKind::Box, _)
+            if meta.observation == buttons::observation_spec()
+                && meta.action == buttons::action_spec() =>
+        {
+            Some(World::Buttons)
+        }
+        (ObservationKind::Box, _) => None,
+        (_, ActionSpec::Discrete { n }) if *n <= crate::env::Action::COUNT => {
+            Some(World::Opendoors)
+        }
+        _ => None,
+    }
+}
+
+fn world_name(world: World) -> &'static str {
+    match world {
+        World::Opendoors => "opendoors",
+        World::Buttons => "buttons",
     }
 }
 
 pub fn eval_skill(args: EvalSkillArgs) -> Result<()> {
     let package = SkillPackage::load(&args.skill)?;
-    match args
-        .world
-        .unwrap_or_else(|| package_world(&args.skill, &package))
-    {
+    let world = match (package_world(&package), args.world) {
+        (Some(own), Some(asked)) if own != asked => bail!(
+            "--world {}: {} is a skill of the {} world (it reads {:?} observations and acts {:?})",
+            world_name(asked),
+            package.meta.name,
+            world_name(own),
+            package.meta.observation.kind,
+            package.meta.action
+        ),
+        (Some(own), _) => own,
+        (None, _) => bail!(
+            "{} acts in neither built-in world (it reads a {:?} observation of shape {:?} and acts {:?}): firl eval-skill plays the grid and buttons worlds only; serve it and evaluate it in its own environment",
+            package.meta.name,
+            package.meta.observation.kind,
+            package.meta.observation.shape,
+            package.meta.action
+        ),
+    };
+    match world {
         World::Opendoors => eval_grid_skill(package, &args),
         World::Buttons => {
             if args.order.is_some() {

@@ -246,4 +246,32 @@ fn train_and_eval_skill_serve_both_worlds() {
     );
     let order = firl_fails(&["eval-skill", skill, "--order", "red,blue"]);
     assert!(order.contains("--order: the grid world's"), "{order}");
+
+    // The world is what the skill reads and does, not its name: a door skill called
+    // press-blue is played in the grid world (a name-based guess panicked on it), and asking
+    // for the other world is refused by name.
+    let renamed = dir.path().join("press-blue");
+    std::fs::create_dir(&renamed).unwrap();
+    let blue = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("skills/blue");
+    for entry in std::fs::read_dir(&blue).unwrap() {
+        let path = entry.unwrap().path();
+        let text = std::fs::read(&path).unwrap();
+        let text = if path.ends_with("skill.json") {
+            String::from_utf8(text)
+                .unwrap()
+                .replace("\"open-blue\"", "\"press-blue\"")
+                .into_bytes()
+        } else {
+            text
+        };
+        std::fs::write(renamed.join(path.file_name().unwrap()), text).unwrap();
+    }
+    let renamed = renamed.to_str().expect("utf-8 temp path");
+    let eval = firl(&["eval-skill", renamed, "--episodes", "3"]);
+    assert!(eval.starts_with("press-blue: success"), "{eval}");
+    let wrong = firl_fails(&["eval-skill", renamed, "--world", "buttons"]);
+    assert!(
+        wrong.contains("--world buttons: press-blue is a skill of the opendoors world"),
+        "{wrong}"
+    );
 }
