@@ -10,6 +10,7 @@ use sled::Transactional;
 use sled::transaction::{
     ConflictableTransactionError, TransactionError, TransactionalTree, UnabortableTransactionError,
 };
+use std::path::Path;
 
 /// The store's trees: one per record kind, two episode indexes (`outcomes.rs`) and `meta`
 /// (schema version, id counters, the acknowledged-writes count).
@@ -143,6 +144,49 @@ pub struct SledBackend {
 }
 
 impl SledBackend {
+    /// Opens (creating if needed) the sled database in `dir/db`, naming the likely cause of a
+    /// failure: another process holding it, or damage.
+    pub fn open_db(dir: &Path) -> Result<sled::Db> {
+        let held = |e: &sled::Error| matches!(e, sled::Error::Io(io) if io.to_string().contains("could not acquire lock"));
+        // sled may panic on a damaged log instead of returning an error.
+        let open = || {
+            std::panic::catch_unwind(|| sled::Config::new().path(dir.join("db")).open())
+                .unwrap_or_else(|_| Err(sled::Error::Corruption { at: None, bt: () }))
+        };
+        // A database this process just closed can stay locked for a moment while sled's
+        // background threads wind down (seen under load when a store is reopened in-process),
+        // so a held lock is retried briefly before it is reported.
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(2);
+        let mut attempt = open();
+        while attempt.as_ref().is_err_and(held) && std::time::Instant::now() < deadline {
+            std::thread::sleep(std::time::Duration::from_millis(20));
+            attempt = open();
+        }
+        let db = attempt
+            .map_err(|e| {
+                // sled locks the database to one process: name the likely cause.
+                let held = held(&e);
+                let e = anyhow::Error::from(e);
+                if held {
+                    e.context(format!(
+                        "opening database in {}: another process (a running `firl serve`?) holds it; stop it first",
+                        dir.display()
+                    ))
+                } else if matches!(
+                    e.downcast_ref::<sled::Error>(),
+                    Some(sled::Error::Corruption { .. })
+                ) {
+                    anyhow::anyhow!(
+                        "opening database in {}: it is damaged (sled found data that fails its checksum); restore the last backup (`firl admin restore`)",
+                        dir.display()
+                    )
+                } else {
+                    e.context(format!("opening database in {}", dir.display()))
+                }
+            })?;
+        Ok(db)
+    }
+
     pub fn new(db: sled::Db) -> Result<SledBackend> {
         let trees = Tree::ALL
             .iter()
@@ -301,6 +345,34 @@ impl Backend {
     pub fn bytes_on_disk(&self) -> Result<u64> {
         match self {
             Backend::Sled(s) => Ok(s.db.size_on_disk()?),
+        }
+    }
+
+    /// The names of every tree the database holds (sled's own default tree included), in
+    /// byte order: what a backup archives.
+    pub fn tree_names(&self) -> Vec<Vec<u8>> {
+        match self {
+            Backend::Sled(s) => {
+                let mut names: Vec<Vec<u8>> =
+                    s.db.tree_names().iter().map(|n| n.to_vec()).collect();
+                names.sort();
+                names
+            }
+        }
+    }
+
+    /// Every entry of the tree called `name` (any tree the database holds), in key order.
+    pub fn entries_of(&self, name: &[u8]) -> Result<Vec<Entry>> {
+        match self {
+            Backend::Sled(s) => {
+                s.db.open_tree(name)?
+                    .iter()
+                    .map(|kv| {
+                        let (k, v) = kv?;
+                        Ok((k.to_vec(), v.to_vec()))
+                    })
+                    .collect()
+            }
         }
     }
 

@@ -94,11 +94,10 @@ fn tree_path(name: &[u8]) -> Result<String> {
     Ok(format!("db/{}", String::from_utf8_lossy(name)))
 }
 
-fn encode_tree(tree: &sled::Tree) -> Result<(Vec<u8>, usize)> {
+fn encode_tree(entries: Vec<(Vec<u8>, Vec<u8>)>) -> Result<(Vec<u8>, usize)> {
     let mut out = Vec::new();
     let mut n = 0;
-    for kv in tree.iter() {
-        let (k, v) = kv?;
+    for (k, v) in entries {
         for part in [&k[..], &v[..]] {
             out.extend_from_slice(&u32::try_from(part.len())?.to_be_bytes());
             out.extend_from_slice(part);
@@ -147,11 +146,9 @@ pub fn backup(store: &Store, out: &Path) -> Result<Summary> {
         .as_secs();
     let mut dumps = Vec::new();
     let mut trees = Vec::new();
-    let mut names: Vec<_> = store.sled_db().tree_names().into_iter().collect();
-    names.sort();
-    for name in names {
+    for name in store.backend.tree_names() {
         let path = tree_path(&name)?;
-        let (bytes, n) = encode_tree(&store.sled_db().open_tree(&name)?)?;
+        let (bytes, n) = encode_tree(store.backend.entries_of(&name)?)?;
         trees.push((path["db/".len()..].to_string(), n));
         dumps.push((path, bytes));
     }
@@ -177,7 +174,7 @@ pub fn backup(store: &Store, out: &Path) -> Result<Summary> {
     let manifest = Manifest {
         v: FORMAT,
         firl_version: env!("CARGO_PKG_VERSION").into(),
-        schema_version: migrate::schema_version(store.sled_db())?,
+        schema_version: store.schema_version()?,
         created_unix_s,
         sha256: whole_digest(&entries),
         entries,
@@ -429,7 +426,14 @@ mod tests {
         let t = db.open_tree("skills").unwrap();
         t.insert(b"a\x00b", vec![0u8; 70_000]).unwrap();
         t.insert(b"", b"empty key").unwrap();
-        let (bytes, n) = encode_tree(&t).unwrap();
+        let entries = t
+            .iter()
+            .map(|kv| {
+                let (k, v) = kv.unwrap();
+                (k.to_vec(), v.to_vec())
+            })
+            .collect();
+        let (bytes, n) = encode_tree(entries).unwrap();
         assert_eq!(n, 2);
         let back = decode_tree("db/skills", &bytes).unwrap();
         assert_eq!(back[0], (Vec::new(), b"empty key".to_vec()));

@@ -111,43 +111,7 @@ impl Store {
     }
 
     fn open_parts(dir: &Path) -> Result<(sled::Db, BlobStore)> {
-        let held = |e: &sled::Error| matches!(e, sled::Error::Io(io) if io.to_string().contains("could not acquire lock"));
-        // sled may panic on a damaged log instead of returning an error.
-        let open = || {
-            std::panic::catch_unwind(|| sled::Config::new().path(dir.join("db")).open())
-                .unwrap_or_else(|_| Err(sled::Error::Corruption { at: None, bt: () }))
-        };
-        // A database this process just closed can stay locked for a moment while sled's
-        // background threads wind down (seen under load when a store is reopened in-process),
-        // so a held lock is retried briefly before it is reported.
-        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(2);
-        let mut attempt = open();
-        while attempt.as_ref().is_err_and(held) && std::time::Instant::now() < deadline {
-            std::thread::sleep(std::time::Duration::from_millis(20));
-            attempt = open();
-        }
-        let db = attempt
-            .map_err(|e| {
-                // sled locks the database to one process: name the likely cause.
-                let held = held(&e);
-                let e = anyhow::Error::from(e);
-                if held {
-                    e.context(format!(
-                        "opening database in {}: another process (a running `firl serve`?) holds it; stop it first",
-                        dir.display()
-                    ))
-                } else if matches!(
-                    e.downcast_ref::<sled::Error>(),
-                    Some(sled::Error::Corruption { .. })
-                ) {
-                    anyhow::anyhow!(
-                        "opening database in {}: it is damaged (sled found data that fails its checksum); restore the last backup (`firl admin restore`)",
-                        dir.display()
-                    )
-                } else {
-                    e.context(format!("opening database in {}", dir.display()))
-                }
-            })?;
+        let db = SledBackend::open_db(dir)?;
         Ok((db, BlobStore::open(&dir.join("blobs"))?))
     }
 
@@ -262,11 +226,6 @@ impl Store {
 
     pub fn schema_version(&self) -> Result<u32> {
         migrate::schema_version(self.backend.sled_db())
-    }
-
-    /// The sled database under the backend (backups read every tree of it).
-    fn sled_db(&self) -> &sled::Db {
-        self.backend.sled_db()
     }
 }
 
