@@ -126,8 +126,6 @@ pub struct Library {
     pub(super) controllers: RwLock<HashMap<(String, u32), Arc<LiveController>>>,
     /// Each task's current controller, so acting reads no record per request.
     pub(super) current: RwLock<CurrentControllers>,
-    /// Serialises read-modify-write of task records.
-    pub(super) task_lock: Mutex<()>,
     /// Shadow candidates' agreement not yet stored, by (task, candidate version): (live
     /// steps compared, steps agreed). Stored with the task's next episode report, rollout
     /// decision or at shutdown.
@@ -145,7 +143,6 @@ impl Library {
             skills: RwLock::default(),
             controllers: RwLock::default(),
             current: RwLock::default(),
-            task_lock: Mutex::new(()),
             shadow: Mutex::default(),
             jobs: OnceLock::new(),
         }

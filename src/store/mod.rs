@@ -54,6 +54,8 @@ pub struct Store {
     witness: Option<Arc<witness::Witness>>,
     /// Labels of what was written since the last `durable` call, for the witness.
     written: Arc<Mutex<Vec<String>>>,
+    /// See [`Store::lock_tasks`].
+    task_lock: Arc<Mutex<()>>,
 }
 
 /// A stored record read back for a check (`firl admin verify`): its key and what it decodes to.
@@ -122,7 +124,16 @@ impl Store {
             dir: dir.to_path_buf(),
             witness: None,
             written: Arc::default(),
+            task_lock: Arc::default(),
         })
+    }
+
+    /// The lock that serialises the library's read-modify-writes of task records, skill heads
+    /// and controller-version allocation: held while one reads, decides and writes. Within one
+    /// process today (sled's database belongs to one process); a backend shared by replicas
+    /// holds it for all of them.
+    pub fn lock_tasks(&self) -> std::sync::MutexGuard<'_, ()> {
+        self.task_lock.lock().expect("task lock")
     }
 
     pub fn dir(&self) -> &Path {
