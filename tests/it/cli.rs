@@ -4,19 +4,7 @@ use firl::demo::DemoFile;
 use firl::env::{Action, Episode, Layout};
 use std::process::Command;
 
-/// Runs the `firl` binary, requires it to succeed and returns its stdout.
-pub(super) fn firl(args: &[&str]) -> String {
-    let out = Command::new(env!("CARGO_BIN_EXE_firl"))
-        .args(args)
-        .output()
-        .expect("runs firl");
-    assert!(
-        out.status.success(),
-        "firl {args:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout).expect("utf-8")
-}
+pub(super) use super::bin::{fails as firl_fails, succeeds as firl};
 
 pub(super) const LAYOUT: &str = r#"{"size": 9, "see_through_walls": false, "agent": {"pos": [2, 3], "dir": 0},
   "doors": [{"pos": [4, 3], "color": "red", "state": "closed"}, {"pos": [6, 6], "color": "blue", "state": "closed"}],
@@ -169,16 +157,6 @@ fn gate_check_separates_complete_pools_from_pools_with_a_gap() {
         .unwrap();
     assert_eq!(bad.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("--doors: 9 is not 1..=6"));
-}
-
-/// Runs the `firl` binary, requires it to fail and returns its stderr.
-fn firl_fails(args: &[&str]) -> String {
-    let out = Command::new(env!("CARGO_BIN_EXE_firl"))
-        .args(args)
-        .output()
-        .expect("runs firl");
-    assert!(!out.status.success(), "firl {args:?} succeeded");
-    String::from_utf8(out.stderr).expect("utf-8")
 }
 
 /// One `train-skill` and one `eval-skill` for both worlds: a buttons skill trained through the

@@ -4,18 +4,8 @@
 
 use super::float_fields::fitted_task;
 use super::ops_cli::text;
-use std::process::Output;
 
-async fn firl(args: Vec<String>) -> Output {
-    tokio::task::spawn_blocking(move || {
-        std::process::Command::new(env!("CARGO_BIN_EXE_firl"))
-            .args(&args)
-            .output()
-            .unwrap()
-    })
-    .await
-    .unwrap()
-}
+use super::bin::output_async as firl;
 
 fn args(list: &[&str], addr: &str) -> Vec<String> {
     let mut v: Vec<String> = list.iter().map(|s| s.to_string()).collect();

@@ -1,5 +1,6 @@
 mod access;
 mod act_skill;
+mod bin;
 mod buttons;
 mod cli;
 mod cli_defects;

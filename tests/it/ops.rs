@@ -10,7 +10,6 @@ use firl::env::{Color, TaskSpec};
 use firl::server::start;
 use std::collections::HashMap;
 use std::path::Path;
-use std::process::Command;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
 fn minimal_task(name: &str) -> pb::TaskSpec {
@@ -218,10 +217,7 @@ fn walk(dir: &Path) -> u64 {
 }
 
 fn firl(args: &[&str]) -> (bool, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_firl"))
-        .args(args)
-        .output()
-        .expect("runs firl");
+    let out = super::bin::output_in(None, args);
     let text = format!(
         "{}{}",
         String::from_utf8_lossy(&out.stdout),

@@ -8,7 +8,7 @@ use firl::env::{Color, TaskSpec};
 use firl::server::{Running, start};
 use serde_json::Value;
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Output;
 
 /// A server on its own runtime (the test thread runs the binary and waits for it).
 pub(super) struct Live {
@@ -89,13 +89,7 @@ impl Drop for Live {
     }
 }
 
-pub(super) fn firl_in(dir: Option<&Path>, args: &[&str]) -> Output {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_firl"));
-    if let Some(d) = dir {
-        cmd.current_dir(d);
-    }
-    cmd.args(args).output().expect("runs firl")
-}
+pub(super) use super::bin::output_in as firl_in;
 
 pub(super) fn text(bytes: &[u8]) -> String {
     String::from_utf8_lossy(bytes).into_owned()
