@@ -429,11 +429,14 @@ fn package_world(package: &SkillPackage) -> Option<World> {
     }
 }
 
-fn world_name(world: World) -> &'static str {
-    match world {
-        World::Opendoors => "opendoors",
-        World::Buttons => "buttons",
-    }
+/// A world as its `--world` value spells it.
+fn world_name(world: World) -> String {
+    use clap::ValueEnum;
+    world
+        .to_possible_value()
+        .expect("every world is a --world value")
+        .get_name()
+        .to_string()
 }
 
 pub fn eval_skill(args: EvalSkillArgs) -> Result<()> {
@@ -462,7 +465,7 @@ pub fn eval_skill(args: EvalSkillArgs) -> Result<()> {
             if args.order.is_some() {
                 bail!("--order: the grid world's (this is a buttons-world skill)");
             }
-            eval_buttons_skill(&args)
+            eval_buttons_skill(package, &args)
         }
     }
 }
@@ -491,9 +494,8 @@ fn eval_grid_skill(package: SkillPackage, args: &EvalSkillArgs) -> Result<()> {
     Ok(())
 }
 
-fn eval_buttons_skill(args: &EvalSkillArgs) -> Result<()> {
-    let (package, record) = buttons::load_skill(&args.skill)?;
-    let spec = match record {
+fn eval_buttons_skill(package: SkillPackage, args: &EvalSkillArgs) -> Result<()> {
+    let spec = match buttons::load_record(&args.skill)? {
         Some(r) => r.task,
         None => {
             let color = package

@@ -71,16 +71,20 @@ impl Tree {
         }
     }
 
+    /// Its place in [`Tree::ALL`] (the declaration order).
     fn index(self) -> usize {
-        Tree::ALL
-            .iter()
-            .position(|t| *t == self)
-            .expect("every tree")
+        self as usize
     }
 }
 
 /// A key and its value.
 pub type Entry = (Vec<u8>, Vec<u8>);
+
+/// A sled entry as owned bytes.
+fn owned(kv: sled::Result<(sled::IVec, sled::IVec)>) -> Result<Entry> {
+    let (k, v) = kv?;
+    Ok((k.to_vec(), v.to_vec()))
+}
 
 /// Why a transaction's body stopped: a conflict (the backend runs it again) or an error that
 /// ends the transaction with nothing written.
@@ -234,37 +238,26 @@ impl Backend {
 
     /// Every entry whose key starts with `prefix`, in key order.
     pub fn scan_prefix(&self, tree: Tree, prefix: &[u8]) -> impl Iterator<Item = Result<Entry>> {
-        self.sled(tree).scan_prefix(prefix).map(|kv| {
-            kv.map(|(k, v)| (k.to_vec(), v.to_vec()))
-                .map_err(Into::into)
-        })
+        self.sled(tree).scan_prefix(prefix).map(owned)
     }
 
     /// The entry with the greatest key starting with `prefix`.
     pub fn last_with_prefix(&self, tree: Tree, prefix: &[u8]) -> Result<Option<Entry>> {
-        Ok(match self.sled(tree).scan_prefix(prefix).next_back() {
-            Some(kv) => {
-                let (k, v) = kv?;
-                Some((k.to_vec(), v.to_vec()))
-            }
-            None => None,
-        })
+        self.sled(tree)
+            .scan_prefix(prefix)
+            .next_back()
+            .map(owned)
+            .transpose()
     }
 
     /// Every entry from `start` on, in key order.
     pub fn range_from(&self, tree: Tree, start: Vec<u8>) -> impl Iterator<Item = Result<Entry>> {
-        self.sled(tree).range(start..).map(|kv| {
-            kv.map(|(k, v)| (k.to_vec(), v.to_vec()))
-                .map_err(Into::into)
-        })
+        self.sled(tree).range(start..).map(owned)
     }
 
     /// Every entry of the tree, in key order.
     pub fn iter(&self, tree: Tree) -> impl Iterator<Item = Result<Entry>> {
-        self.sled(tree).iter().map(|kv| {
-            kv.map(|(k, v)| (k.to_vec(), v.to_vec()))
-                .map_err(Into::into)
-        })
+        self.sled(tree).iter().map(owned)
     }
 
     /// Writes `new` under `key` (or removes it, `None`) if the key now holds `old` (`None`:
@@ -364,15 +357,7 @@ impl Backend {
     /// Every entry of the tree called `name` (any tree the database holds), in key order.
     pub fn entries_of(&self, name: &[u8]) -> Result<Vec<Entry>> {
         match self {
-            Backend::Sled(s) => {
-                s.db.open_tree(name)?
-                    .iter()
-                    .map(|kv| {
-                        let (k, v) = kv?;
-                        Ok((k.to_vec(), v.to_vec()))
-                    })
-                    .collect()
-            }
+            Backend::Sled(s) => s.db.open_tree(name)?.iter().map(owned).collect(),
         }
     }
 
@@ -381,6 +366,18 @@ impl Backend {
     pub fn sled_db(&self) -> &sled::Db {
         match self {
             Backend::Sled(s) => &s.db,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Tree;
+
+    #[test]
+    fn a_trees_index_is_its_place_in_all() {
+        for (i, tree) in Tree::ALL.iter().enumerate() {
+            assert_eq!(tree.index(), i, "{}", tree.name());
         }
     }
 }

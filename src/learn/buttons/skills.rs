@@ -158,15 +158,18 @@ pub fn save_skill(dir: &Path, package: &SkillPackage, record: &RobotRecord) -> R
 
 /// A package and its record (if it has one).
 pub fn load_skill(dir: &Path) -> Result<(SkillPackage, Option<RobotRecord>)> {
-    let package = SkillPackage::load(dir)?;
+    Ok((SkillPackage::load(dir)?, load_record(dir)?))
+}
+
+/// The buttons-world record beside a package (`robot.json`), if it has one.
+pub fn load_record(dir: &Path) -> Result<Option<RobotRecord>> {
     let path = dir.join(RECORD_FILE);
-    let record = match std::fs::read_to_string(&path) {
-        Ok(text) => Some(
+    match std::fs::read_to_string(&path) {
+        Ok(text) => Ok(Some(
             serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?,
-        ),
-        Err(_) => None,
-    };
-    Ok((package, record))
+        )),
+        Err(_) => Ok(None),
+    }
 }
 
 /// A package's mean network on the CPU.

@@ -1,6 +1,7 @@
 //! A batch of independent button episodes stepped together, with automatic resets and the
 //! training-only reward shaping, for Gaussian PPO (`learn::ppo::gaussian::ContinuousEnvs`).
 
+use crate::learn::ppo::VectorEnvs;
 use crate::learn::ppo::gaussian::{ContinuousEnvs, EnvStep, EpisodeEnd};
 use crate::robot::instructor::{Occupancy, field_at};
 use crate::robot::task::{Episode, TaskSpec};
@@ -117,17 +118,13 @@ impl Field {
     }
 }
 
-impl ContinuousEnvs for RobotEnvs {
+impl VectorEnvs<f32> for RobotEnvs {
     fn len(&self) -> usize {
         self.episodes.len()
     }
 
     fn obs_len(&self) -> usize {
         OBS_LEN
-    }
-
-    fn action_len(&self) -> usize {
-        ACTION_LEN
     }
 
     fn observe(&mut self, out: &mut [f32]) {
@@ -182,6 +179,12 @@ impl ContinuousEnvs for RobotEnvs {
             }
             out.push(s);
         }
+    }
+}
+
+impl ContinuousEnvs for RobotEnvs {
+    fn action_len(&self) -> usize {
+        ACTION_LEN
     }
 }
 

@@ -21,19 +21,10 @@ use serde::{Deserialize, Serialize};
 const HALF_LN_TAU: f32 = 0.918_938_5;
 
 /// A batch of independent continuous-action environments stepped together, each starting a
-/// fresh seeded episode when one ends.
-pub trait ContinuousEnvs {
-    fn len(&self) -> usize;
-    fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-    fn obs_len(&self) -> usize;
+/// fresh seeded episode when one ends: stepped with each environment's row of `actions`
+/// (`len() × action_len()`, each value in [−1, 1]).
+pub trait ContinuousEnvs: VectorEnvs<f32> {
     fn action_len(&self) -> usize;
-    /// Writes every environment's observation (`len() × obs_len()`, row-major).
-    fn observe(&mut self, out: &mut [f32]);
-    /// Steps every environment with its row of `actions` (`len() × action_len()`, each value in
-    /// [−1, 1]).
-    fn step(&mut self, actions: &[f32], out: &mut Vec<EnvStep>);
 }
 
 /// A greedy evaluation's summary (every vector world's).
@@ -277,7 +268,7 @@ pub fn train(
     };
     let trained = super::run(
         model,
-        &mut Continuous(envs),
+        envs,
         &cfg.loop_settings(),
         &mut rng,
         evaluate,
@@ -325,28 +316,6 @@ impl GaussianPpoConfig {
             stop_at_success: self.stop_at_success,
             keep_best: self.keep_best,
         }
-    }
-}
-
-/// [`ContinuousEnvs`] as the loop steps them.
-pub(super) struct Continuous<'a>(pub(super) &'a mut dyn ContinuousEnvs);
-
-impl VectorEnvs<f32> for Continuous<'_> {
-    fn len(&self) -> usize {
-        self.0.len()
-    }
-
-    fn obs_len(&self) -> usize {
-        self.0.obs_len()
-    }
-
-    fn observe(&mut self, out: &mut [f32]) {
-        self.0.observe(out);
-    }
-
-    /// `actions` holds each environment's row in turn.
-    fn step(&mut self, actions: &[f32], out: &mut Vec<EnvStep>) {
-        self.0.step(actions, out);
     }
 }
 
@@ -464,14 +433,11 @@ mod tests {
         rng: ChaCha8Rng,
     }
 
-    impl ContinuousEnvs for Target {
+    impl VectorEnvs<f32> for Target {
         fn len(&self) -> usize {
             self.targets.len()
         }
         fn obs_len(&self) -> usize {
-            1
-        }
-        fn action_len(&self) -> usize {
             1
         }
         fn observe(&mut self, out: &mut [f32]) {
@@ -492,6 +458,12 @@ mod tests {
                 });
                 *t = self.rng.random_range(-0.8..0.8);
             }
+        }
+    }
+
+    impl ContinuousEnvs for Target {
+        fn action_len(&self) -> usize {
+            1
         }
     }
 

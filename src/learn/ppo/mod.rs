@@ -460,7 +460,7 @@ fn normalised(mut adv: Vec<f32>) -> Vec<f32> {
 
 #[cfg(test)]
 mod tests {
-    use super::gaussian::{ContinuousEnvs, GaussianActorCritic};
+    use super::gaussian::GaussianActorCritic;
     use super::*;
     use crate::policy::{Activation, MlpConfig};
     use burn::module::Param;
@@ -469,14 +469,11 @@ mod tests {
     /// Each environment observes how many steps it has taken.
     struct Counter(Vec<f32>);
 
-    impl ContinuousEnvs for Counter {
+    impl VectorEnvs<f32> for Counter {
         fn len(&self) -> usize {
             self.0.len()
         }
         fn obs_len(&self) -> usize {
-            1
-        }
-        fn action_len(&self) -> usize {
             1
         }
         fn observe(&mut self, out: &mut [f32]) {
@@ -506,7 +503,6 @@ mod tests {
         };
         let (n, t_len) = (2, 3);
         let mut counter = Counter(vec![0.0; n]);
-        let mut envs = gaussian::Continuous(&mut counter);
         let mut buf = Rollout {
             obs: vec![f32::NAN; (t_len + 1) * n],
             stored: vec![0.0; t_len * n],
@@ -516,9 +512,9 @@ mod tests {
             dones: vec![false; t_len * n],
         };
         let mut rng = ChaCha8Rng::seed_from_u64(0);
-        envs.observe(&mut buf.obs[t_len * n..]);
+        counter.observe(&mut buf.obs[t_len * n..]);
         for first in [0.0, 3.0] {
-            rollout(&mut envs, &model, &device, &mut rng, &mut buf, t_len);
+            rollout(&mut counter, &model, &device, &mut rng, &mut buf, t_len);
             let rows: Vec<f32> = (0..=t_len).map(|t| first + t as f32).collect();
             let expected: Vec<f32> = rows.iter().flat_map(|&r| [r, r]).collect();
             assert_eq!(buf.obs, expected, "rollout from step {first}");
