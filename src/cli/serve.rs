@@ -19,6 +19,10 @@ pub struct ServeArgs {
     /// Data directory for the database and blobs [default: ./firl-data].
     #[arg(long)]
     pub data_dir: Option<PathBuf>,
+    /// Where the library lives: `sled` (embedded, in the data directory) or
+    /// `etcd://host:port[,host:port…][/prefix]`, shared by every replica [default: sled].
+    #[arg(long, value_name = "STORE")]
+    pub store: Option<String>,
     /// Do not seed the built-in skills into an empty database.
     #[arg(long)]
     pub no_seed: bool,
@@ -75,6 +79,9 @@ pub fn serve_config(
     }
     if let Some(d) = &args.data_dir {
         cfg.data_dir = d.clone();
+    }
+    if let Some(store) = &args.store {
+        cfg.set_store(store).context("--store")?;
     }
     if args.no_seed {
         cfg.seed_builtin_skills = false;

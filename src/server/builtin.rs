@@ -8,7 +8,7 @@ use crate::service::error::ServiceResult;
 
 /// Adds the built-in pool `pool` when the database has no skills at all; returns how many.
 pub async fn seed(lib: &Library, pool: BuiltinPool) -> ServiceResult<usize> {
-    if lib.store.has_skills() {
+    if lib.store.has_skills()? {
         return Ok(0);
     }
     let packages = pool.packages()?;

@@ -14,8 +14,12 @@ use std::time::Duration;
 pub struct ServeConfig {
     /// Address to listen on.
     pub listen: SocketAddr,
-    /// Where the database and blobs live.
+    /// Where the database and blobs live (with `[etcd]`: only what stays per replica, the
+    /// session keys).
     pub data_dir: PathBuf,
+    /// The library in etcd, shared by replicas (`--store etcd://…`); `None`: sled in
+    /// `data_dir`, the embedded default.
+    pub etcd: Option<crate::store::etcd::EtcdOptions>,
     /// Seed the six built-in OpenDoors colour skills into an empty database.
     pub seed_builtin_skills: bool,
     /// Which built-in pool is seeded: "unseen-cells" (the best), "door-memory" or
@@ -64,6 +68,7 @@ impl Default for ServeConfig {
         ServeConfig {
             listen: "127.0.0.1:50051".parse().expect("valid default address"),
             data_dir: PathBuf::from("./firl-data"),
+            etcd: None,
             seed_builtin_skills: true,
             builtin_pool: super::builtin::BuiltinPool::default(),
             fit_workers: 1,
@@ -88,9 +93,10 @@ impl Default for ServeConfig {
 }
 
 /// The environment variables `firl serve` reads (each maps to one config key).
-pub const ENV_VARS: [(&str, &str); 13] = [
+pub const ENV_VARS: [(&str, &str); 14] = [
     ("FIRL_LISTEN", "listen"),
     ("FIRL_DATA_DIR", "data_dir"),
+    ("FIRL_STORE", "store"),
     ("FIRL_SEED_BUILTIN_SKILLS", "seed_builtin_skills"),
     ("FIRL_BUILTIN_POOL", "builtin_pool"),
     ("FIRL_FIT_WORKERS", "fit_workers"),
@@ -123,6 +129,7 @@ impl ServeConfig {
             match key {
                 "listen" => self.listen = value.parse().map_err(|e| bad(&e))?,
                 "data_dir" => self.data_dir = PathBuf::from(&value),
+                "store" => self.set_store(&value).map_err(|e| bad(&format!("{e:#}")))?,
                 "seed_builtin_skills" => {
                     self.seed_builtin_skills = parse_bool(&value).map_err(|e| bad(&e))?
                 }
@@ -153,6 +160,25 @@ impl ServeConfig {
             }
         }
         super::tls::apply_env(&mut self.auth, &mut self.tls, &lookup)
+    }
+
+    /// `--store`/`FIRL_STORE`: `sled` (the default, in `data_dir`) or
+    /// `etcd://host:port[,host:port…][/prefix]`, which keeps the `[etcd]` table's other keys
+    /// (TLS, user, blobs_dir, limits).
+    pub fn set_store(&mut self, store: &str) -> Result<()> {
+        if store == "sled" {
+            self.etcd = None;
+            return Ok(());
+        }
+        let url = crate::store::etcd::EtcdOptions::from_url(store)?;
+        match &mut self.etcd {
+            Some(etcd) => {
+                etcd.endpoints = url.endpoints;
+                etcd.prefix = url.prefix;
+            }
+            None => self.etcd = Some(url),
+        }
+        Ok(())
     }
 
     pub fn validate(&self) -> Result<()> {

@@ -9,6 +9,7 @@ pub mod convert;
 pub mod grpc;
 pub mod load;
 pub mod metrics;
+mod replica;
 pub mod shutdown;
 pub mod tls;
 pub mod tokens;
@@ -82,6 +83,7 @@ pub async fn start_with_shutdown(
     let lib = open_library(cfg).await?;
     let jobs = start_jobs(cfg, &lib, &metrics).await?;
     let (tree, closing) = shutdown::Shutdown::new();
+    replica::follow(&lib, &jobs, reporter.clone(), tree.draining());
     let api = api(cfg, &lib, jobs.clone(), closing, metrics.clone()).await?;
     let transport = Transport {
         listener: bound.listener,
@@ -189,8 +191,12 @@ async fn bind(cfg: &ServeConfig) -> Result<Bound> {
 /// if asked.
 async fn open_library(cfg: &ServeConfig) -> Result<Arc<Library>> {
     let store = {
-        let dir = cfg.data_dir.clone();
-        tokio::task::spawn_blocking(move || Store::open(&dir)).await??
+        let (dir, etcd) = (cfg.data_dir.clone(), cfg.etcd.clone());
+        tokio::task::spawn_blocking(move || match etcd {
+            Some(etcd) => Store::open_etcd(&dir, &etcd),
+            None => Store::open(&dir),
+        })
+        .await??
     };
     let limits = crate::service::library::Limits {
         max_reply_bytes: cfg.max_message_bytes as u64,

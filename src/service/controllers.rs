@@ -113,7 +113,7 @@ impl Library {
             });
         }
         // Version allocation and insert under one lock: concurrent fits get distinct versions.
-        let _guard = self.store.lock_tasks();
+        let _guard = self.store.lock_tasks()?;
         let version = self.store.latest_controller_version(task_name)? + 1;
         let record = ControllerRecord {
             task: task_name.into(),

@@ -84,10 +84,26 @@ pub fn precondition(msg: impl Into<String>) -> ServiceError {
 
 /// firl's own fault, as a client sees it: logged in full with an id, answered with the id and
 /// no detail (details name server paths). A full volume is the operator's to fix and the
-/// client's to retry, so it is RESOURCE_EXHAUSTED, still without the path.
+/// client's to retry, so it is RESOURCE_EXHAUSTED, still without the path; so is a store
+/// backend that is full or refused a request as too large, and one that cannot be reached
+/// is UNAVAILABLE (retry later). Their messages name no paths, so they are passed on.
 fn internal_status(err: &anyhow::Error) -> tonic::Status {
     static NEXT_ID: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
     let id = NEXT_ID.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    if let Some(store) = err
+        .chain()
+        .find_map(|c| c.downcast_ref::<crate::store::StoreError>())
+    {
+        tracing::warn!(error = %format!("{err:#}"), error_id = id, "the store refused");
+        return match store {
+            crate::store::StoreError::Exhausted(m) => {
+                tonic::Status::resource_exhausted(bounded(format!("{m} (error {id})")))
+            }
+            crate::store::StoreError::Unavailable(m) => tonic::Status::unavailable(bounded(
+                format!("{m} (error {id}); retry once the store is back"),
+            )),
+        };
+    }
     let full = err.chain().any(|cause| {
         cause
             .downcast_ref::<std::io::Error>()

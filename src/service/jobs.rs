@@ -9,6 +9,7 @@ use super::error::{ServiceResult, not_found, precondition};
 use super::library::{Queued, Refits};
 use super::{FitOutcome, Library, ServiceError};
 use crate::records::{JobRecord, JobStateRecord, TaskRecord, now_ms};
+use crate::store::JobClaim;
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, Weak};
@@ -37,6 +38,9 @@ pub trait FitObserver: Send + Sync {
 /// How long CancelJob waits for a running fit to stop (it checks between epochs, which take
 /// milliseconds).
 pub const CANCEL_WAIT: std::time::Duration = std::time::Duration::from_secs(5);
+
+/// How often a fit on a shared library stores its progress for other replicas' watchers.
+const SHARED_PROGRESS_EVERY: std::time::Duration = std::time::Duration::from_millis(500);
 
 impl Jobs {
     /// The runner of `lib`'s fits, with `workers` fit slots, installed in `lib` (so its
@@ -136,13 +140,17 @@ impl Jobs {
         Ok(job)
     }
 
-    /// Runs again every job a previous process left queued or running.
+    /// Runs again every job a previous process left queued or running. On a shared library
+    /// only those no live replica holds (each is claimed before it runs).
     pub async fn resume(self: &Arc<Self>) -> ServiceResult<usize> {
         let pending: Vec<JobRecord> = self
             .list("")?
             .into_iter()
             .filter(|j| !j.state.is_final())
             .collect();
+        if self.lib.store.is_shared() {
+            return Ok(self.adopt(pending));
+        }
         for mut job in pending.iter().cloned() {
             tracing::info!(job = job.id, task = %job.task, "resuming an unfinished fit");
             job.state = JobStateRecord::Queued;
@@ -150,6 +158,73 @@ impl Jobs {
             self.spawn(job);
         }
         Ok(pending.len())
+    }
+
+    /// Spawns each of `pending` that this process does not run already (its claim decides
+    /// whether it runs here); returns how many were spawned.
+    fn adopt(self: &Arc<Self>, pending: Vec<JobRecord>) -> usize {
+        let mut spawned = 0;
+        for job in pending {
+            if self.cancels.lock().expect("lock").contains_key(&job.id) {
+                continue;
+            }
+            self.spawn(job);
+            spawned += 1;
+        }
+        spawned
+    }
+
+    /// On a shared library: every `period`, takes over the unfinished jobs no live replica
+    /// holds (one whose replica died is free once its lease expires), until the runner is
+    /// gone or stopping.
+    pub fn adopt_orphans(self: &Arc<Self>, period: std::time::Duration) {
+        if !self.lib.store.is_shared() {
+            return;
+        }
+        let weak = Arc::downgrade(self);
+        tokio::spawn(async move {
+            loop {
+                tokio::time::sleep(period).await;
+                let Some(this) = weak.upgrade() else { return };
+                if this.stopping.load(Ordering::SeqCst) {
+                    return;
+                }
+                let lib = this.lib.clone();
+                let pending = tokio::task::spawn_blocking(move || lib.store.jobs()).await;
+                if let Ok(Ok(jobs)) = pending {
+                    let pending = jobs.into_iter().filter(|j| !j.state.is_final()).collect();
+                    this.adopt(pending);
+                }
+            }
+        });
+    }
+
+    /// A job's record changed in the shared library (another replica's progress, end or
+    /// cancel): this replica's watchers of a job it does not run see it, and a fit it runs
+    /// stops when another replica cancelled it.
+    pub fn stored_job_changed(&self, id: u64) {
+        let Ok(Some(job)) = self.lib.store.job(id) else {
+            return;
+        };
+        let runs_here = self.cancels.lock().expect("lock").get(&id).cloned();
+        match runs_here {
+            Some(flag) => {
+                if job.state == JobStateRecord::Cancelled {
+                    flag.store(true, Ordering::SeqCst);
+                }
+            }
+            None => {
+                let mut w = self.watchers.lock().expect("lock");
+                if job.state.is_final() {
+                    // Dropping the sender ends the watchers with this final state.
+                    if let Some(tx) = w.remove(&id) {
+                        tx.send_replace(job);
+                    }
+                } else if let Some(tx) = w.get(&id) {
+                    tx.send_replace(job);
+                }
+            }
+        }
     }
 
     pub fn watch(&self, id: u64) -> ServiceResult<watch::Receiver<JobRecord>> {
@@ -234,8 +309,20 @@ impl Jobs {
             };
             let _running = this.running.clone().read_owned().await;
             let id = job.id;
-            if let Err(e) = this.run(job, cancel).await {
-                tracing::error!(job = id, error = %e, "fit job could not record its result");
+            let lib = this.lib.clone();
+            match tokio::task::spawn_blocking(move || lib.store.claim_job(id)).await {
+                Ok(Ok(Some(claim))) => {
+                    if let Err(e) = this.run(job, cancel, Arc::new(claim)).await {
+                        tracing::error!(job = id, error = %e, "fit job could not record its result");
+                    }
+                }
+                Ok(Ok(None)) => {
+                    tracing::debug!(job = id, "another replica runs this fit");
+                }
+                Ok(Err(e)) => {
+                    tracing::warn!(job = id, error = %format!("{e:#}"), "could not claim the fit; it stays queued for a later try");
+                }
+                Err(e) => tracing::error!(job = id, error = %e, "claiming the fit panicked"),
             }
             this.cancels.lock().expect("lock").remove(&id);
             // Dropping the sender ends every watcher; they report the stored final state.
@@ -247,12 +334,16 @@ impl Jobs {
         self: &Arc<Self>,
         mut job: JobRecord,
         cancel: Arc<AtomicBool>,
+        claim: Arc<JobClaim>,
     ) -> ServiceResult<()> {
-        if cancel.load(Ordering::SeqCst) || self.get(job.id)?.state == JobStateRecord::Cancelled {
+        // Cancelled, or ended by another replica, before it could start here.
+        if cancel.load(Ordering::SeqCst) || self.get(job.id)?.state.is_final() {
             return Ok(());
         }
         job.state = JobStateRecord::Running;
-        self.save(&job).await?;
+        if !self.save_claimed(&job, &claim).await? {
+            return Ok(());
+        }
         let span = tracing::info_span!("fit", job = job.id, task = %job.task);
         let (lib, task, id, force) = (self.lib.clone(), job.task.clone(), job.id, job.force);
         let progress = self.watchers.lock().expect("lock").get(&id).cloned();
@@ -265,9 +356,11 @@ impl Jobs {
         };
         let over_budget = Arc::new(AtomicBool::new(false));
         let over = over_budget.clone();
+        let held = claim.clone();
         let result = tokio::task::spawn_blocking(move || {
             let _e = span.enter();
             let mut last = std::time::Instant::now();
+            let mut last_shared = std::time::Instant::now();
             lib.fit_blocking(&task, id, force, &mut |epoch, loss| {
                 if let Some(tx) = &progress
                     && last.elapsed().as_millis() >= 20
@@ -276,6 +369,15 @@ impl Jobs {
                     let mut p = base.clone();
                     (p.epoch, p.loss) = (epoch, loss);
                     tx.send_replace(p);
+                }
+                // Other replicas' watchers read progress from the shared library.
+                if lib.store.is_shared() && last_shared.elapsed() >= SHARED_PROGRESS_EVERY {
+                    last_shared = std::time::Instant::now();
+                    let mut p = base.clone();
+                    (p.epoch, p.loss) = (epoch, loss);
+                    if let Err(e) = lib.store.put_claimed_job(&p, &held) {
+                        tracing::debug!(error = %format!("{e:#}"), "sharing fit progress");
+                    }
                 }
                 // A user's cancel wins over the time limit when both came during one epoch.
                 if flag.load(Ordering::SeqCst) {
@@ -297,7 +399,29 @@ impl Jobs {
             self.observer
                 .fit_ran(job.state, started.elapsed().as_secs_f64());
         }
-        self.save(&job).await
+        if !self.save_claimed(&job, &claim).await? {
+            tracing::warn!(
+                job = job.id,
+                "the job had ended elsewhere (cancelled, or taken over); this run's end is not stored"
+            );
+        }
+        Ok(())
+    }
+
+    /// [`Jobs::save`] for the process that runs the job: stored only while its claim holds
+    /// and the stored job has not ended (see `Store::put_claimed_job`); `false` otherwise.
+    async fn save_claimed(&self, job: &JobRecord, claim: &JobClaim) -> ServiceResult<bool> {
+        if job.state.is_final() {
+            self.observer.fit_ended(job.state);
+        }
+        if !self.lib.store.put_claimed_job(job, claim)? {
+            return Ok(false);
+        }
+        self.lib.store.durable().await?;
+        if let Some(tx) = self.watchers.lock().expect("lock").get(&job.id) {
+            tx.send_replace(job.clone());
+        }
+        Ok(true)
     }
 
     /// The job's state from how its fit ended: a stored controller goes live (its

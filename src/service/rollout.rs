@@ -452,7 +452,7 @@ impl Library {
     ) -> ServiceResult<TaskRecord> {
         super::names::check_name("task", task)?;
         let t = {
-            let _g = self.store.lock_tasks();
+            let _g = self.store.lock_tasks()?;
             let mut t = self.task(task)?;
             let before = t.clone();
             edit(&mut t, self)?;

@@ -13,6 +13,38 @@ use std::sync::Arc;
 const AGREEMENT_TOLERANCE: f32 = 0.01;
 
 impl Library {
+    /// Brings the cached routing up to a change of the shared library (another replica's, or
+    /// this one's coming back through the watch): a task record (its live version, its
+    /// rollout) or a controller changed. Skills and controllers are cached by exact version,
+    /// which never changes, so only routing is dropped, and loaded again at once, so this
+    /// replica keeps acting from memory if the store becomes unreachable. Blocks on the
+    /// store (call it off the async threads).
+    pub fn follow(&self, change: &crate::store::Change) {
+        use crate::store::Change;
+        use crate::store::backend::Tree;
+        let task = match change {
+            Change::Key {
+                tree: Tree::Tasks,
+                key,
+            } => String::from_utf8_lossy(key).into_owned(),
+            Change::Key {
+                tree: Tree::Controllers,
+                key,
+            } => {
+                let task = key.split(|b| *b == 0).next().unwrap_or_default();
+                String::from_utf8_lossy(task).into_owned()
+            }
+            Change::Key { .. } => return,
+            Change::Resync => {
+                self.forget_current(None);
+                return;
+            }
+        };
+        self.forget_current(Some(&task));
+        // A task removed, or not yet fitted: nothing to load, and the next request says so.
+        let _ = self.routing(&task);
+    }
+
     /// A task's routing, from memory when cached (no record is read per request).
     pub fn routing(&self, task: &str) -> ServiceResult<Arc<TaskRouting>> {
         let generation = {

@@ -121,7 +121,7 @@ impl Library {
         }
         let digest = self.store.blobs.put(&bytes)?;
         let record = {
-            let _g = self.store.lock_tasks();
+            let _g = self.store.lock_tasks()?;
             let head = self.store.skill_head(&new.name)?;
             let version = head.as_ref().map_or(1, |h| h.latest + 1);
             // What tasks following the skill use now: the latest non-deprecated version

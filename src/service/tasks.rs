@@ -88,7 +88,7 @@ impl Library {
         self.check_pool(&task.pool).map_err(|e| e.under("spec"))?;
         task.rollout.check("spec.rollout.")?;
         {
-            let _g = self.store.lock_tasks();
+            let _g = self.store.lock_tasks()?;
             if !self.store.insert_task(&task)? {
                 return Err(ServiceError::AlreadyExists(format!(
                     "spec.name: task {} exists",
@@ -155,7 +155,7 @@ impl Library {
         change: impl FnOnce(&mut TaskRecord),
     ) -> ServiceResult<TaskRecord> {
         let task = {
-            let _g = self.store.lock_tasks();
+            let _g = self.store.lock_tasks()?;
             let mut task = self.task(name)?;
             change(&mut task);
             task.updated_ms = now_ms();

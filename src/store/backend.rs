@@ -1,84 +1,15 @@
 //! The key-value backend under the store's typed operations: named trees of ordered byte keys,
 //! single-key reads and writes, compare-and-swap, counters, transactions over several trees
-//! and durability. sled is the one backend today (the embedded default); the typed
-//! operations in this module's siblings name only [`Backend`] and [`Tree`], so another
-//! backend (etcd, for replicas sharing one library) slots in here with the same meaning.
+//! and durability. sled is the embedded default; etcd ([`super::etcd`]) is the one replicas
+//! share. The typed operations in this module's siblings name only [`Backend`] and [`Tree`],
+//! and both backends give each operation the same meaning.
 
-use super::Kind;
+use super::etcd::{EtcdBackend, EtcdTx};
+pub use super::kv::{Entry, Tree, TxError};
 use anyhow::{Context, Result, anyhow, bail};
 use sled::Transactional;
-use sled::transaction::{
-    ConflictableTransactionError, TransactionError, TransactionalTree, UnabortableTransactionError,
-};
+use sled::transaction::{ConflictableTransactionError, TransactionError, TransactionalTree};
 use std::path::Path;
-
-/// The store's trees: one per record kind, two episode indexes (`outcomes.rs`) and `meta`
-/// (schema version, id counters, the acknowledged-writes count).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Tree {
-    Skills,
-    Versions,
-    Tasks,
-    Demos,
-    Controllers,
-    Jobs,
-    Outcomes,
-    EpisodeIds,
-    EpisodeLog,
-    Meta,
-}
-
-impl Tree {
-    const ALL: [Tree; 10] = [
-        Tree::Skills,
-        Tree::Versions,
-        Tree::Tasks,
-        Tree::Demos,
-        Tree::Controllers,
-        Tree::Jobs,
-        Tree::Outcomes,
-        Tree::EpisodeIds,
-        Tree::EpisodeLog,
-        Tree::Meta,
-    ];
-
-    /// The tree's name in the database (the record kinds' as [`Kind::tree`] gives them).
-    pub fn name(self) -> &'static str {
-        match self {
-            Tree::Skills => Kind::SkillHead.tree(),
-            Tree::Versions => Kind::SkillVersion.tree(),
-            Tree::Tasks => Kind::Task.tree(),
-            Tree::Demos => Kind::Demo.tree(),
-            Tree::Controllers => Kind::Controller.tree(),
-            Tree::Jobs => Kind::Job.tree(),
-            Tree::Outcomes => Kind::Outcome.tree(),
-            Tree::EpisodeIds => "episode_ids",
-            Tree::EpisodeLog => "episode_log",
-            Tree::Meta => "meta",
-        }
-    }
-
-    /// The tree that holds records of `kind`.
-    pub fn of(kind: Kind) -> Tree {
-        match kind {
-            Kind::SkillHead => Tree::Skills,
-            Kind::SkillVersion => Tree::Versions,
-            Kind::Task => Tree::Tasks,
-            Kind::Demo => Tree::Demos,
-            Kind::Controller => Tree::Controllers,
-            Kind::Job => Tree::Jobs,
-            Kind::Outcome => Tree::Outcomes,
-        }
-    }
-
-    /// Its place in [`Tree::ALL`] (the declaration order).
-    fn index(self) -> usize {
-        self as usize
-    }
-}
-
-/// A key and its value.
-pub type Entry = (Vec<u8>, Vec<u8>);
 
 /// A sled entry as owned bytes.
 fn owned(kv: sled::Result<(sled::IVec, sled::IVec)>) -> Result<Entry> {
@@ -86,58 +17,62 @@ fn owned(kv: sled::Result<(sled::IVec, sled::IVec)>) -> Result<Entry> {
     Ok((k.to_vec(), v.to_vec()))
 }
 
-/// Why a transaction's body stopped: a conflict (the backend runs it again) or an error that
-/// ends the transaction with nothing written.
-pub enum TxError {
-    Conflict,
-    Abort(anyhow::Error),
-}
-
-impl From<UnabortableTransactionError> for TxError {
-    fn from(e: UnabortableTransactionError) -> TxError {
-        match e {
-            UnabortableTransactionError::Conflict => TxError::Conflict,
-            UnabortableTransactionError::Storage(e) => TxError::Abort(e.into()),
-        }
-    }
-}
-
 /// The trees a transaction reads and writes, as its body sees them.
 pub struct TxView<'a> {
     trees: &'a [Tree],
-    sled: &'a [TransactionalTree],
+    inner: TxInner<'a>,
+}
+
+enum TxInner<'a> {
+    Sled(&'a [TransactionalTree]),
+    Etcd(&'a EtcdTx<'a>),
 }
 
 impl TxView<'_> {
-    fn tree(&self, tree: Tree) -> Result<&TransactionalTree, TxError> {
-        self.trees
-            .iter()
-            .position(|t| *t == tree)
-            .map(|i| &self.sled[i])
-            .ok_or_else(|| {
-                TxError::Abort(anyhow!("tree {} is not in the transaction", tree.name()))
-            })
+    /// Refuses a tree the transaction did not name (sled needs them named up front).
+    fn check(&self, tree: Tree) -> Result<usize, TxError> {
+        self.trees.iter().position(|t| *t == tree).ok_or_else(|| {
+            TxError::Abort(anyhow!("tree {} is not in the transaction", tree.name()))
+        })
     }
 
     pub fn get(&self, tree: Tree, key: &[u8]) -> Result<Option<Vec<u8>>, TxError> {
-        Ok(self.tree(tree)?.get(key)?.map(|v| v.to_vec()))
+        let i = self.check(tree)?;
+        match &self.inner {
+            TxInner::Sled(views) => Ok(views[i].get(key)?.map(|v| v.to_vec())),
+            TxInner::Etcd(tx) => tx.get(tree, key),
+        }
     }
 
     pub fn insert(&self, tree: Tree, key: &[u8], value: &[u8]) -> Result<(), TxError> {
-        self.tree(tree)?.insert(key, value)?;
-        Ok(())
+        let i = self.check(tree)?;
+        match &self.inner {
+            TxInner::Sled(views) => {
+                views[i].insert(key, value)?;
+                Ok(())
+            }
+            TxInner::Etcd(tx) => tx.insert(tree, key, value),
+        }
     }
 
     /// Removes `key`; returns the value it had.
     pub fn remove(&self, tree: Tree, key: &[u8]) -> Result<Option<Vec<u8>>, TxError> {
-        Ok(self.tree(tree)?.remove(key)?.map(|v| v.to_vec()))
+        let i = self.check(tree)?;
+        match &self.inner {
+            TxInner::Sled(views) => Ok(views[i].remove(key)?.map(|v| v.to_vec())),
+            TxInner::Etcd(tx) => tx.remove(tree, key),
+        }
     }
 }
+
+/// An ordered run of entries.
+pub type Entries<'a> = Box<dyn Iterator<Item = Result<Entry>> + 'a>;
 
 /// The store's backend.
 #[derive(Clone)]
 pub enum Backend {
     Sled(SledBackend),
+    Etcd(EtcdBackend),
 }
 
 /// sled 0.34: one database, one sled tree per [`Tree`].
@@ -208,56 +143,80 @@ impl SledBackend {
 }
 
 impl Backend {
-    fn sled(&self, tree: Tree) -> &sled::Tree {
+    pub fn get(&self, tree: Tree, key: &[u8]) -> Result<Option<Vec<u8>>> {
         match self {
-            Backend::Sled(s) => s.tree(tree),
+            Backend::Sled(s) => Ok(s.tree(tree).get(key)?.map(|v| v.to_vec())),
+            Backend::Etcd(e) => e.get(tree, key),
         }
     }
 
-    pub fn get(&self, tree: Tree, key: &[u8]) -> Result<Option<Vec<u8>>> {
-        Ok(self.sled(tree).get(key)?.map(|v| v.to_vec()))
-    }
-
     pub fn contains(&self, tree: Tree, key: &[u8]) -> Result<bool> {
-        Ok(self.sled(tree).contains_key(key)?)
+        match self {
+            Backend::Sled(s) => Ok(s.tree(tree).contains_key(key)?),
+            Backend::Etcd(e) => e.contains(tree, key),
+        }
     }
 
-    pub fn is_empty(&self, tree: Tree) -> bool {
-        self.sled(tree).is_empty()
+    pub fn is_empty(&self, tree: Tree) -> Result<bool> {
+        match self {
+            Backend::Sled(s) => Ok(s.tree(tree).is_empty()),
+            Backend::Etcd(e) => e.is_empty(tree),
+        }
     }
 
     pub fn insert(&self, tree: Tree, key: &[u8], value: Vec<u8>) -> Result<()> {
-        self.sled(tree).insert(key, value)?;
-        Ok(())
+        match self {
+            Backend::Sled(s) => {
+                s.tree(tree).insert(key, value)?;
+                Ok(())
+            }
+            Backend::Etcd(e) => e.insert(tree, key, value),
+        }
     }
 
     /// Removes `key`; returns whether it was there.
     pub fn remove(&self, tree: Tree, key: &[u8]) -> Result<bool> {
-        Ok(self.sled(tree).remove(key)?.is_some())
+        match self {
+            Backend::Sled(s) => Ok(s.tree(tree).remove(key)?.is_some()),
+            Backend::Etcd(e) => e.remove(tree, key),
+        }
     }
 
     /// Every entry whose key starts with `prefix`, in key order.
-    pub fn scan_prefix(&self, tree: Tree, prefix: &[u8]) -> impl Iterator<Item = Result<Entry>> {
-        self.sled(tree).scan_prefix(prefix).map(owned)
+    pub fn scan_prefix(&self, tree: Tree, prefix: &[u8]) -> Entries<'_> {
+        match self {
+            Backend::Sled(s) => Box::new(s.tree(tree).scan_prefix(prefix).map(owned)),
+            Backend::Etcd(e) => Box::new(e.scan_prefix(tree, prefix)),
+        }
     }
 
     /// The entry with the greatest key starting with `prefix`.
     pub fn last_with_prefix(&self, tree: Tree, prefix: &[u8]) -> Result<Option<Entry>> {
-        self.sled(tree)
-            .scan_prefix(prefix)
-            .next_back()
-            .map(owned)
-            .transpose()
+        match self {
+            Backend::Sled(s) => s
+                .tree(tree)
+                .scan_prefix(prefix)
+                .next_back()
+                .map(owned)
+                .transpose(),
+            Backend::Etcd(e) => e.last_with_prefix(tree, prefix),
+        }
     }
 
     /// Every entry from `start` on, in key order.
-    pub fn range_from(&self, tree: Tree, start: Vec<u8>) -> impl Iterator<Item = Result<Entry>> {
-        self.sled(tree).range(start..).map(owned)
+    pub fn range_from(&self, tree: Tree, start: Vec<u8>) -> Entries<'_> {
+        match self {
+            Backend::Sled(s) => Box::new(s.tree(tree).range(start..).map(owned)),
+            Backend::Etcd(e) => Box::new(e.scan(tree, &start, None)),
+        }
     }
 
     /// Every entry of the tree, in key order.
-    pub fn iter(&self, tree: Tree) -> impl Iterator<Item = Result<Entry>> {
-        self.sled(tree).iter().map(owned)
+    pub fn iter(&self, tree: Tree) -> Entries<'_> {
+        match self {
+            Backend::Sled(s) => Box::new(s.tree(tree).iter().map(owned)),
+            Backend::Etcd(e) => Box::new(e.scan(tree, &[], None)),
+        }
     }
 
     /// Writes `new` under `key` (or removes it, `None`) if the key now holds `old` (`None`:
@@ -269,12 +228,19 @@ impl Backend {
         old: Option<&[u8]>,
         new: Option<Vec<u8>>,
     ) -> Result<bool> {
-        Ok(self.sled(tree).compare_and_swap(key, old, new)?.is_ok())
+        match self {
+            Backend::Sled(s) => Ok(s.tree(tree).compare_and_swap(key, old, new)?.is_ok()),
+            Backend::Etcd(e) => e.compare_and_swap(tree, key, old, new),
+        }
     }
 
     /// Adds one to the big-endian `u64` under `key` (absent: 0); returns the new value.
     pub fn increment(&self, tree: Tree, key: &[u8]) -> Result<u64> {
-        let next = self.sled(tree).update_and_fetch(key, |old| {
+        let sled = match self {
+            Backend::Sled(s) => s.tree(tree),
+            Backend::Etcd(e) => return e.increment(tree, key),
+        };
+        let next = sled.update_and_fetch(key, |old| {
             let n = old.map_or(0, |b| u64::from_be_bytes(b.try_into().unwrap_or([0; 8])));
             Some((n + 1).to_be_bytes().to_vec())
         })?;
@@ -300,7 +266,7 @@ impl Backend {
                 let result = sled_trees.as_slice().transaction(|views| {
                     let view = TxView {
                         trees,
-                        sled: views.as_slice(),
+                        inner: TxInner::Sled(views.as_slice()),
                     };
                     body(&view).map_err(|e| match e {
                         TxError::Conflict => ConflictableTransactionError::Conflict,
@@ -312,60 +278,66 @@ impl Backend {
                     TransactionError::Storage(e) => e.into(),
                 })
             }
+            Backend::Etcd(e) => e.transact(|tx| {
+                body(&TxView {
+                    trees,
+                    inner: TxInner::Etcd(tx),
+                })
+            }),
         }
     }
 
-    /// Waits until every write made so far is on disk.
+    /// Waits until every write made so far is on disk (etcd: already, when it answered).
     pub async fn flush(&self) -> Result<()> {
-        match self {
-            Backend::Sled(s) => {
-                s.db.flush_async().await?;
-            }
+        if let Backend::Sled(s) = self {
+            s.db.flush_async().await?;
         }
         Ok(())
     }
 
     pub fn flush_blocking(&self) -> Result<()> {
-        match self {
-            Backend::Sled(s) => {
-                s.db.flush()?;
-            }
+        if let Backend::Sled(s) = self {
+            s.db.flush()?;
         }
         Ok(())
     }
 
-    /// What the database takes on disk (blobs not included).
+    /// What the database takes on disk (blobs not included; etcd: its whole database).
     pub fn bytes_on_disk(&self) -> Result<u64> {
         match self {
             Backend::Sled(s) => Ok(s.db.size_on_disk()?),
+            Backend::Etcd(e) => e.bytes_on_disk(),
         }
     }
 
     /// The names of every tree the database holds (sled's own default tree included), in
     /// byte order: what a backup archives.
     pub fn tree_names(&self) -> Vec<Vec<u8>> {
-        match self {
-            Backend::Sled(s) => {
-                let mut names: Vec<Vec<u8>> =
-                    s.db.tree_names().iter().map(|n| n.to_vec()).collect();
-                names.sort();
-                names
-            }
-        }
+        let mut names: Vec<Vec<u8>> = match self {
+            Backend::Sled(s) => s.db.tree_names().iter().map(|n| n.to_vec()).collect(),
+            Backend::Etcd(_) => Tree::ALL.iter().map(|t| t.name().into()).collect(),
+        };
+        names.sort();
+        names
     }
 
     /// Every entry of the tree called `name` (any tree the database holds), in key order.
     pub fn entries_of(&self, name: &[u8]) -> Result<Vec<Entry>> {
         match self {
             Backend::Sled(s) => s.db.open_tree(name)?.iter().map(owned).collect(),
+            Backend::Etcd(e) => match Tree::ALL.iter().find(|t| t.name().as_bytes() == name) {
+                Some(tree) => e.scan(*tree, &[], None).collect(),
+                None => Ok(Vec::new()),
+            },
         }
     }
 
-    /// The sled database, for what still reads it directly: schema migrations (whose steps
-    /// are frozen against sled) and the backup of every tree.
-    pub fn sled_db(&self) -> &sled::Db {
+    /// The sled database, for what reads it directly: schema migrations (whose steps are
+    /// frozen against sled). `None` on etcd.
+    pub fn sled_db(&self) -> Option<&sled::Db> {
         match self {
-            Backend::Sled(s) => &s.db,
+            Backend::Sled(s) => Some(&s.db),
+            Backend::Etcd(_) => None,
         }
     }
 }

@@ -162,9 +162,10 @@ pub fn backup(store: &Store, out: &Path) -> Result<Summary> {
         })
         .collect();
     for digest in &blobs {
-        let bytes = std::fs::metadata(store.blobs.path(digest))
-            .with_context(|| format!("reading blob {digest}"))?
-            .len();
+        let bytes = store
+            .blobs
+            .len(digest)?
+            .with_context(|| format!("reading blob {digest}: it vanished"))?;
         entries.push(Entry {
             path: format!("blobs/{digest}"),
             bytes,

@@ -1,44 +1,64 @@
-//! Content-addressed files: `blobs/<first two hex>/<sha256>`. A blob is written to a temporary
-//! file, fsynced, then renamed into place (and the directory fsynced), so a reader never sees
-//! a partial blob and an acknowledged one survives a crash. An existing file is trusted only
+//! Content-addressed blobs (weights, long demonstrations), named by their SHA-256 and checked
+//! against it on every read: files in a directory (sled's default, or a directory every
+//! replica shares), or chunks in etcd ([`super::etcd::blobs`]).
+//!
+//! As files: `blobs/<first two hex>/<sha256>`. A blob is written to a temporary file,
+//! fsynced, then renamed into place (and the directory fsynced), so a reader never sees a
+//! partial blob and an acknowledged one survives a crash. An existing file is trusted only
 //! after its content hashes to its name.
 
+use super::etcd::{self, EtcdBackend};
+pub use super::kv::BlobState;
 use anyhow::{Context, Result, bail};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-#[derive(Clone, Debug)]
+#[derive(Clone)]
 pub struct BlobStore {
-    root: PathBuf,
+    place: Place,
 }
 
-/// What a blob's file holds.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub enum BlobState {
-    Good,
-    Missing,
-    /// The file's content hashes to `actual`, not to its name.
-    Corrupt {
-        actual: String,
-    },
+#[derive(Clone)]
+enum Place {
+    Dir(PathBuf),
+    Etcd(EtcdBackend),
 }
 
 impl BlobStore {
+    /// Blobs as files under `root` (created if missing).
     pub fn open(root: &Path) -> Result<BlobStore> {
         std::fs::create_dir_all(root).with_context(|| format!("creating {}", root.display()))?;
         Ok(BlobStore {
-            root: root.to_path_buf(),
+            place: Place::Dir(root.to_path_buf()),
         })
     }
 
-    pub(super) fn path(&self, digest: &str) -> PathBuf {
-        self.root.join(&digest[..2]).join(digest)
+    /// Blobs as chunks in etcd.
+    pub fn in_etcd(backend: EtcdBackend) -> BlobStore {
+        BlobStore {
+            place: Place::Etcd(backend),
+        }
+    }
+
+    /// The file of blob `digest` (files only: `None` in etcd).
+    pub fn file(&self, digest: &str) -> Option<PathBuf> {
+        match &self.place {
+            Place::Dir(root) => Some(root.join(&digest[..2]).join(digest)),
+            Place::Etcd(_) => None,
+        }
+    }
+
+    fn path(&self, digest: &str) -> PathBuf {
+        self.file(digest).expect("a file blob store")
     }
 
     /// Stores `bytes`, returning their SHA-256 (hex). Idempotent, also when calls with the
     /// same content run at once: each writes its own temp file and the renames are atomic.
     /// An existing file whose content does not hash to its name is replaced.
     pub fn put(&self, bytes: &[u8]) -> Result<String> {
+        if let Place::Etcd(b) = &self.place {
+            return etcd::blobs::put(b, bytes);
+        }
         let digest = crate::policy::skill::sha256_hex(bytes);
         match self.check(&digest)? {
             BlobState::Good => return Ok(digest),
@@ -67,6 +87,9 @@ impl BlobStore {
     /// Reads a blob and verifies its digest.
     pub fn get(&self, digest: &str) -> Result<Vec<u8>> {
         check_digest(digest)?;
+        if let Place::Etcd(b) = &self.place {
+            return etcd::blobs::get(b, digest);
+        }
         let bytes =
             std::fs::read(self.path(digest)).with_context(|| format!("reading blob {digest}"))?;
         let actual = crate::policy::skill::sha256_hex(&bytes);
@@ -79,6 +102,9 @@ impl BlobStore {
     /// Whether the blob `digest` is present and intact.
     pub fn check(&self, digest: &str) -> Result<BlobState> {
         check_digest(digest)?;
+        if let Place::Etcd(b) = &self.place {
+            return etcd::blobs::check(b, digest);
+        }
         let bytes = match std::fs::read(self.path(digest)) {
             Ok(b) => b,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(BlobState::Missing),
@@ -92,8 +118,25 @@ impl BlobStore {
         })
     }
 
-    /// How many blob files there are and their total size in bytes.
+    /// The blob's length in bytes (`None`: no such blob).
+    pub fn len(&self, digest: &str) -> Result<Option<u64>> {
+        check_digest(digest)?;
+        match &self.place {
+            Place::Etcd(b) => etcd::blobs::len(b, digest),
+            Place::Dir(_) => match std::fs::metadata(self.path(digest)) {
+                Ok(m) => Ok(Some(m.len())),
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+                Err(e) => Err(e).with_context(|| format!("reading blob {digest}")),
+            },
+        }
+    }
+
+    /// How many blobs there are and their total size in bytes.
     pub fn usage(&self) -> Result<(usize, u64)> {
+        if let Place::Etcd(b) = &self.place {
+            let all = etcd::blobs::list(b)?;
+            return Ok((all.len(), all.iter().map(|(_, n)| n).sum()));
+        }
         let names = self.list()?;
         let mut bytes = 0;
         for name in &names {
@@ -106,10 +149,16 @@ impl BlobStore {
         Ok((names.len(), bytes))
     }
 
-    /// The names of every blob file (temp files left by a crash are not blobs), sorted.
+    /// The names of every blob (temp files left by a crash are not blobs), sorted.
     pub fn list(&self) -> Result<Vec<String>> {
+        let root = match &self.place {
+            Place::Etcd(b) => {
+                return Ok(etcd::blobs::list(b)?.into_iter().map(|(d, _)| d).collect());
+            }
+            Place::Dir(root) => root,
+        };
         let mut out = Vec::new();
-        for shard in std::fs::read_dir(&self.root)? {
+        for shard in std::fs::read_dir(root)? {
             let shard = shard?;
             if !shard.file_type()?.is_dir() {
                 continue;

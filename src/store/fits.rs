@@ -1,10 +1,13 @@
 //! Typed operations on what fits produce: controller versions and jobs.
 
-use super::backend::Tree;
-use super::records::Record;
-use super::{Store, keys};
+use super::backend::{Backend, Tree};
+use super::records::{self, Record};
+use super::{Store, etcd, keys};
 use crate::records::{ControllerRecord, JobRecord};
 use anyhow::Result;
+
+/// A fit job this process may run (see [`Store::claim_job`]); released when dropped.
+pub struct JobClaim(Option<etcd::JobClaim>);
 
 impl Store {
     /// The highest controller version of `task` (0: none yet).
@@ -48,5 +51,35 @@ impl Store {
 
     pub fn put_job(&self, job: &JobRecord) -> Result<()> {
         self.put(job)
+    }
+
+    /// Claims job `id` for this process to run: always on sled (one process owns the
+    /// library); on etcd unless another live replica holds it (`None`).
+    pub fn claim_job(&self, id: u64) -> Result<Option<JobClaim>> {
+        match &self.backend {
+            Backend::Sled(_) => Ok(Some(JobClaim(None))),
+            Backend::Etcd(e) => Ok(e.claim_job(id)?.map(|c| JobClaim(Some(c)))),
+        }
+    }
+
+    /// Stores `job` as its claim's holder sees it; `false`, and nothing written, when the
+    /// stored job has ended already (cancelled meanwhile, or ended by a replica that took
+    /// it over) or the claim was lost: a job ends once.
+    pub fn put_claimed_job(&self, job: &JobRecord, claim: &JobClaim) -> Result<bool> {
+        if self
+            .job(job.id)?
+            .is_some_and(|stored| stored.state.is_final())
+        {
+            return Ok(false);
+        }
+        self.note(JobRecord::KIND, &job.key());
+        let bytes = records::encode_checked(job)?;
+        match (&self.backend, &claim.0) {
+            (Backend::Etcd(e), Some(c)) => e.put_claimed(Tree::Jobs, &job.key(), bytes, c),
+            _ => {
+                self.backend.insert(Tree::Jobs, &job.key(), bytes)?;
+                Ok(true)
+            }
+        }
     }
 }

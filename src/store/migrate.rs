@@ -50,18 +50,19 @@ const _: () = {
     }
 };
 
-const KEY: &[u8] = b"schema_version";
+pub(super) const VERSION_KEY: &[u8] = b"schema_version";
 
 pub(super) fn schema_version(db: &sled::Db) -> Result<u32> {
     let meta = db.open_tree("meta")?;
-    Ok(match meta.get(KEY)? {
+    Ok(match meta.get(VERSION_KEY)? {
         Some(b) => u32::from_be_bytes(b.as_ref().try_into().context("schema_version width")?),
         None => 0,
     })
 }
 
 pub(super) fn set_version(db: &sled::Db, v: u32) -> Result<()> {
-    db.open_tree("meta")?.insert(KEY, &v.to_be_bytes())?;
+    db.open_tree("meta")?
+        .insert(VERSION_KEY, &v.to_be_bytes())?;
     db.flush()?;
     Ok(())
 }

@@ -1,6 +1,6 @@
 //! The service's storage: typed operations over a key-value backend ([`backend`]: sled 0.34
-//! today, named nowhere outside this module), plus a content-addressed blob directory for
-//! anything large (sled amplifies values above ~128 KiB badly).
+//! embedded, or etcd shared by replicas; named nowhere outside this module), plus
+//! content-addressed blobs for anything large (sled amplifies values above ~128 KiB badly).
 //!
 //! Callers use typed operations (`skill_version`, `put_task`, `demos`, `job`, ...) that take
 //! and return the service's records; the trees stay private. Trees: `skills` (name → head),
@@ -14,13 +14,16 @@
 //! Durability: the mutating operations write; callers acknowledge a mutation only after
 //! [`Store::durable`] (`flush_async`, then the witness) completed, so an acknowledged write
 //! survives a crash, and a database that loses one anyway is refused at open ([`witness`]).
+//! On etcd a write is durable once etcd answers it (a quorum has it on disk).
 
 pub mod backend;
 pub mod backup;
 pub mod blobs;
 mod demos;
+pub mod etcd;
 mod fits;
 pub mod keys;
+mod kv;
 pub mod migrate;
 mod outcomes;
 pub mod raw;
@@ -30,6 +33,9 @@ mod tasks;
 pub mod witness;
 
 pub use blobs::BlobStore;
+pub use etcd::Change;
+pub use fits::JobClaim;
+pub use kv::StoreError;
 pub use records::{DecodeError, Kind, Record};
 
 use anyhow::{Context, Result, bail};
@@ -56,6 +62,13 @@ pub struct Store {
     written: Arc<Mutex<Vec<String>>>,
     /// See [`Store::lock_tasks`].
     task_lock: Arc<Mutex<()>>,
+}
+
+/// The task lock (see [`Store::lock_tasks`]); released when dropped.
+pub struct TaskLock<'a> {
+    // Dropped in order: the replicas' lock first, then this process's.
+    _shared: Option<etcd::TaskLock>,
+    _local: std::sync::MutexGuard<'a, ()>,
 }
 
 /// A stored record read back for a check (`firl admin verify`): its key and what it decodes to.
@@ -112,6 +125,77 @@ impl Store {
         Self::with_trees(db, blobs, dir)
     }
 
+    /// Connects to the library in etcd (creating it at this binary's schema version when its
+    /// prefix holds nothing). `dir` keeps what stays per replica (the session keys).
+    pub fn open_etcd(dir: &Path, options: &etcd::EtcdOptions) -> Result<Store> {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("creating data directory {}", dir.display()))?;
+        let backend = etcd::EtcdBackend::connect(options)?;
+        let blobs = match &options.blobs_dir {
+            Some(shared) => BlobStore::open(shared)?,
+            None => BlobStore::in_etcd(backend.clone()),
+        };
+        let store = Store {
+            backend: Backend::Etcd(backend.clone()),
+            blobs,
+            dir: dir.to_path_buf(),
+            witness: None,
+            written: Arc::default(),
+            task_lock: Arc::default(),
+        };
+        let version = store.schema_version()?;
+        if version == 0 {
+            if !backend.is_library_empty()? {
+                bail!(
+                    "etcd prefix {:?} holds keys but no firl schema version: it is not a firl library (choose another prefix)",
+                    options.prefix
+                );
+            }
+            let created = store.backend.compare_and_swap(
+                Tree::Meta,
+                migrate::VERSION_KEY,
+                None,
+                Some(migrate::SCHEMA_VERSION.to_be_bytes().to_vec()),
+            )?;
+            if created {
+                tracing::info!(prefix = %options.prefix, version = migrate::SCHEMA_VERSION, "created a new library in etcd");
+            }
+        } else if version != migrate::SCHEMA_VERSION {
+            bail!(
+                "the library in etcd has schema version {version}, this firl binary serves version {}: {}",
+                migrate::SCHEMA_VERSION,
+                if version > migrate::SCHEMA_VERSION {
+                    "upgrade firl"
+                } else {
+                    "an older library migrates on sled (`firl serve` on a backup restored to a directory), then `firl admin migrate` copies it over"
+                }
+            );
+        }
+        Ok(store)
+    }
+
+    /// Whether this store lives in etcd (shared by replicas) rather than in this process.
+    pub fn is_shared(&self) -> bool {
+        matches!(self.backend, Backend::Etcd(_))
+    }
+
+    /// Every change to the library made from now on, by any replica, when the library is
+    /// shared (etcd); `None` on sled, where this process makes every change itself.
+    pub fn watch(&self) -> Option<tokio::sync::mpsc::UnboundedReceiver<Change>> {
+        match &self.backend {
+            Backend::Sled(_) => None,
+            Backend::Etcd(e) => Some(e.watch()),
+        }
+    }
+
+    /// Whether the backend answers (health): sled always does; etcd when its leader does.
+    pub fn reachable(&self) -> bool {
+        match &self.backend {
+            Backend::Sled(_) => true,
+            Backend::Etcd(e) => e.reachable(),
+        }
+    }
+
     fn open_parts(dir: &Path) -> Result<(sled::Db, BlobStore)> {
         let db = SledBackend::open_db(dir)?;
         Ok((db, BlobStore::open(&dir.join("blobs"))?))
@@ -129,11 +213,19 @@ impl Store {
     }
 
     /// The lock that serialises the library's read-modify-writes of task records, skill heads
-    /// and controller-version allocation: held while one reads, decides and writes. Within one
-    /// process today (sled's database belongs to one process); a backend shared by replicas
-    /// holds it for all of them.
-    pub fn lock_tasks(&self) -> std::sync::MutexGuard<'_, ()> {
-        self.task_lock.lock().expect("task lock")
+    /// and controller-version allocation: held while one reads, decides and writes. Within
+    /// this process always; on etcd also across every replica (etcd's lock service, bound to
+    /// this process's lease, so a dead replica's lock expires).
+    pub fn lock_tasks(&self) -> Result<TaskLock<'_>> {
+        let local = self.task_lock.lock().expect("task lock");
+        let shared = match &self.backend {
+            Backend::Sled(_) => None,
+            Backend::Etcd(e) => Some(e.lock_tasks()?),
+        };
+        Ok(TaskLock {
+            _shared: shared,
+            _local: local,
+        })
     }
 
     pub fn dir(&self) -> &Path {
@@ -149,6 +241,10 @@ impl Store {
         // At most FLUSHES_AT_ONCE flushes wait at a time, so a worker is always free.
         let _turn = FLUSHES.acquire().await.context("flushing the database")?;
         let labels = std::mem::take(&mut *self.written.lock().expect("written lock"));
+        if self.is_shared() {
+            // etcd answered each write once a quorum had it on disk.
+            return Ok(());
+        }
         // Counted after the writes it acknowledges, flushed with them, then witnessed.
         let count = self.backend.increment(Tree::Meta, witness::COUNT_KEY)?;
         self.backend
@@ -224,6 +320,22 @@ impl Store {
             .collect()
     }
 
+    /// The names of the trees as the backend holds them, sorted (sled's own default tree
+    /// included): what a check or a test lists.
+    pub fn tree_names(&self) -> Vec<String> {
+        self.backend
+            .tree_names()
+            .iter()
+            .map(|n| String::from_utf8_lossy(n).into_owned())
+            .collect()
+    }
+
+    /// Every entry of the tree called `name` as stored, in key order (values resolved: an
+    /// etcd value kept as a blob reads back as its bytes).
+    pub fn tree_entries(&self, name: &str) -> Result<Vec<backend::Entry>> {
+        self.backend.entries_of(name.as_bytes())
+    }
+
     /// A monotonically increasing counter in `meta` (job ids, demonstration ids).
     fn next_id(&self, name: &str) -> Result<u64> {
         self.backend
@@ -236,7 +348,12 @@ impl Store {
     }
 
     pub fn schema_version(&self) -> Result<u32> {
-        migrate::schema_version(self.backend.sled_db())
+        match self.backend.get(Tree::Meta, migrate::VERSION_KEY)? {
+            Some(b) => Ok(u32::from_be_bytes(
+                b.as_slice().try_into().context("schema_version width")?,
+            )),
+            None => Ok(0),
+        }
     }
 }
 

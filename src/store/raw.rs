@@ -63,28 +63,6 @@ impl RawDb {
             .collect()
     }
 
-    /// The names of the database's trees (sled's own default tree included), sorted.
-    pub fn tree_names(&self) -> Vec<String> {
-        let mut names: Vec<String> = self
-            .db
-            .tree_names()
-            .iter()
-            .map(|n| String::from_utf8_lossy(n).into_owned())
-            .collect();
-        names.sort();
-        names
-    }
-
-    /// The keys of the tree called `name`, in key order.
-    pub fn tree_keys(&self, name: &str) -> Result<Vec<Vec<u8>>> {
-        self.db
-            .open_tree(name)?
-            .iter()
-            .keys()
-            .map(|k| Ok(k?.to_vec()))
-            .collect()
-    }
-
     pub fn flush(&self) -> Result<()> {
         self.db.flush()?;
         Ok(())

@@ -25,8 +25,8 @@ impl Store {
     }
 
     /// Whether any skill is stored.
-    pub fn has_skills(&self) -> bool {
-        !self.backend.is_empty(Tree::Skills)
+    pub fn has_skills(&self) -> Result<bool> {
+        Ok(!self.backend.is_empty(Tree::Skills)?)
     }
 
     pub fn has_skill(&self, name: &str) -> Result<bool> {

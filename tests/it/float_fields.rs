@@ -112,7 +112,11 @@ async fn library_state(client: &mut Client) -> String {
 /// A server with skill `s`, task `t` over it and a live controller fitted from one
 /// demonstration.
 pub(super) async fn fitted_task(dir: &std::path::Path) -> (Running, Client) {
-    let mut cfg = config(dir);
+    fitted_task_on(config(dir)).await
+}
+
+/// [`fitted_task`] on the library `cfg` names (sled or etcd).
+pub(super) async fn fitted_task_on(mut cfg: firl::server::ServeConfig) -> (Running, Client) {
     cfg.seed_builtin_skills = false;
     let server = start(&cfg).await.unwrap();
     let mut client = connect(server.addr).await;

@@ -1,6 +1,8 @@
-//! The service's domain layer on a real sled database in a temp dir: migrations, skills,
-//! tasks, demonstrations, a fit, acting, and a restart that finds everything again.
+//! The service's domain layer on a real database (sled in a temp dir, and etcd on loopback):
+//! migrations, skills, tasks, demonstrations, a fit, acting, and a restart that finds
+//! everything again.
 
+use super::etcd::{Backend, Place};
 use firl::demo::record_with_instructor;
 use firl::env::{Color, TaskSpec};
 use firl::learn::firl::{FirlOptions, InputChoice};
@@ -75,11 +77,62 @@ fn refuses_a_database_newer_than_the_binary() {
 }
 
 #[test]
-fn skills_tasks_demos_fit_act_and_restart() {
-    let dir = tempfile::tempdir().unwrap();
+fn an_etcd_prefix_with_foreign_keys_or_a_newer_schema_is_refused() {
+    let place = Place::new(Backend::Etcd);
+    let options = place.etcd.clone().unwrap();
+    {
+        let store = place.open().unwrap();
+        assert_eq!(store.schema_version().unwrap(), migrate::SCHEMA_VERSION);
+        assert!(store.is_shared());
+    }
+    // The same prefix opened again is the same library.
+    assert_eq!(
+        place.open().unwrap().schema_version().unwrap(),
+        migrate::SCHEMA_VERSION
+    );
+    let mut foreign = options.clone();
+    foreign.prefix = format!("{}-foreign", options.prefix);
+    let raw = firl::store::etcd::EtcdBackend::connect(&foreign).unwrap();
+    raw.insert(
+        firl::store::backend::Tree::Tasks,
+        b"x",
+        b"not firl".to_vec(),
+    )
+    .unwrap();
+    let err = Store::open_etcd(place.dir.path(), &foreign)
+        .err()
+        .expect("refused");
+    assert!(format!("{err:#}").contains("not a firl library"), "{err:#}");
+    let mut newer = options.clone();
+    newer.prefix = format!("{}-newer", options.prefix);
+    let raw = firl::store::etcd::EtcdBackend::connect(&newer).unwrap();
+    raw.insert(
+        firl::store::backend::Tree::Meta,
+        b"schema_version",
+        99u32.to_be_bytes().to_vec(),
+    )
+    .unwrap();
+    let err = Store::open_etcd(place.dir.path(), &newer)
+        .err()
+        .expect("refused");
+    assert!(format!("{err:#}").contains("schema version 99"), "{err:#}");
+}
+
+#[test]
+fn skills_tasks_demos_fit_act_and_restart_on_sled() {
+    skills_tasks_demos_fit_act_and_restart(Backend::Sled);
+}
+
+#[test]
+fn skills_tasks_demos_fit_act_and_restart_on_etcd() {
+    skills_tasks_demos_fit_act_and_restart(Backend::Etcd);
+}
+
+fn skills_tasks_demos_fit_act_and_restart(backend: Backend) {
+    let place = Place::new(backend);
     let spec = TaskSpec::open_doors(vec![Color::Red]);
     let controller_version = {
-        let lib = Library::new(Store::open(dir.path()).unwrap(), Limits::default());
+        let lib = Library::new(place.open().unwrap(), Limits::default());
         let v1 = block(lib.put_skill(new_skill(Color::Red))).unwrap();
         let same = block(lib.put_skill(new_skill(Color::Red))).unwrap();
         let retouched = NewSkill {
@@ -173,8 +226,8 @@ fn skills_tasks_demos_fit_act_and_restart() {
         assert!(successes >= 30, "{successes}/40");
         record.version
     };
-    // Restart on the same directory: everything acknowledged is there.
-    let lib = Library::new(Store::open(dir.path()).unwrap(), Limits::default());
+    // Restart on the same library: everything acknowledged is there.
+    let lib = Library::new(place.open().unwrap(), Limits::default());
     assert_eq!(lib.skill_versions("open-red").unwrap().len(), 2);
     assert_eq!(
         lib.task("red-door").unwrap().controller_version,

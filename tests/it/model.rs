@@ -5,6 +5,7 @@
 //! which calls fail and how, must agree. Seeded: the same cases run every time
 //! (`FIRL_MODEL_CASES` sets how many, 48 by default).
 
+use super::etcd::{Backend, Place};
 use firl::learn::firl::{FirlOptions, InputChoice};
 use firl::policy::skill::{sha256_hex, weights_to_safetensors};
 use firl::policy::{
@@ -13,12 +14,10 @@ use firl::policy::{
 use firl::records::{SkillRefRecord, TaskRecord, now_ms};
 use firl::service::{Library, Limits, ServiceError};
 use firl::service::{NewSkill, RawStep};
-use firl::store::Store;
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngAlgorithm, RngSeed, TestCaseError, TestRunner};
 use std::cell::Cell;
 use std::collections::BTreeMap;
-use std::path::Path;
 
 const SKILLS: usize = 3;
 const TASKS: usize = 3;
@@ -202,8 +201,8 @@ fn block<F: std::future::Future>(f: F) -> F::Output {
         .block_on(f)
 }
 
-fn open(dir: &Path) -> Library {
-    Library::new(Store::open(dir).unwrap(), Limits::default())
+fn open(place: &Place) -> Library {
+    Library::new(place.open().unwrap(), Limits::default())
 }
 
 fn seen(r: &firl::records::SkillVersionRecord) -> SeenVersion {
@@ -211,9 +210,9 @@ fn seen(r: &firl::records::SkillVersionRecord) -> SeenVersion {
 }
 
 /// Runs `ops` on a fresh store and on the model; the first disagreement fails the case.
-fn run(ops: &[Op]) -> Result<(), TestCaseError> {
-    let dir = tempfile::tempdir().unwrap();
-    let mut lib = open(dir.path());
+fn run(backend: Backend, ops: &[Op]) -> Result<(), TestCaseError> {
+    let place = Place::new(backend);
+    let mut lib = open(&place);
     let mut model = Model::default();
     for (i, op) in ops.iter().enumerate() {
         let at = |what: &str| format!("op {i} {op:?}: {what}");
@@ -383,7 +382,7 @@ fn run(ops: &[Op]) -> Result<(), TestCaseError> {
             }
             Op::Restart => {
                 drop(lib);
-                lib = open(dir.path());
+                lib = open(&place);
             }
         }
     }
@@ -391,7 +390,16 @@ fn run(ops: &[Op]) -> Result<(), TestCaseError> {
 }
 
 #[test]
-fn the_store_agrees_with_a_model_across_restarts() {
+fn the_sled_store_agrees_with_a_model_across_restarts() {
+    agrees_with_the_model(Backend::Sled);
+}
+
+#[test]
+fn the_etcd_store_agrees_with_a_model_across_restarts() {
+    agrees_with_the_model(Backend::Etcd);
+}
+
+fn agrees_with_the_model(backend: Backend) {
     let cases = std::env::var("FIRL_MODEL_CASES")
         .ok()
         .map_or(48, |v| v.parse().expect("FIRL_MODEL_CASES"));
@@ -407,11 +415,11 @@ fn the_store_agrees_with_a_model_across_restarts() {
     let result = runner.run(&proptest::collection::vec(op(), 1..60), |ops| {
         ops_run.set(ops_run.get() + ops.len());
         restarts.set(restarts.get() + ops.iter().filter(|o| matches!(o, Op::Restart)).count());
-        run(&ops)
+        run(backend, &ops)
     });
     let (ops_run, restarts) = (ops_run.get(), restarts.get());
     println!(
-        "store vs model: {cases} cases, {ops_run} operations ({restarts} restarts), every observation agreed: {}",
+        "{backend:?} store vs model: {cases} cases, {ops_run} operations ({restarts} restarts), every observation agreed: {}",
         result.is_ok()
     );
     if let Err(e) = result {

@@ -3,6 +3,7 @@
 //! concurrent), both reporting paths (ReportEpisode and ActStream's episode_end) and a
 //! restart; bad reports are refused naming the field and change nothing.
 
+use super::etcd::{Backend, Place};
 use super::ops::{http_get, samples, teach};
 use super::service::{config, connect};
 use firl::api::v1 as pb;
@@ -104,9 +105,18 @@ fn assert_counts_equal(s: &pb::EpisodeStats, truth: &BTreeMap<String, Truth>) {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn counts_equal_the_clients_own_over_1200_episodes_with_retries_and_a_restart() {
-    let dir = tempfile::tempdir().unwrap();
-    let mut cfg = config(dir.path());
+async fn counts_equal_the_clients_own_over_1200_episodes_with_retries_and_a_restart_on_sled() {
+    counts_equal_the_clients_own(Backend::Sled).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn counts_equal_the_clients_own_over_1200_episodes_with_retries_and_a_restart_on_etcd() {
+    counts_equal_the_clients_own(Backend::Etcd).await;
+}
+
+async fn counts_equal_the_clients_own(backend: Backend) {
+    let place = Place::new(backend);
+    let mut cfg = place.serve_config();
     cfg.metrics_listen = Some("127.0.0.1:0".parse().unwrap());
     let mut server = start(&cfg).await.unwrap();
     let mut client = connect(server.addr).await;

@@ -5,11 +5,12 @@
 //! the file (only for a deliberate change of layout, said in the commit) with
 //! `FIRL_WRITE_KEY_LAYOUT=1 cargo test --test firl store_layout`.
 
-use super::float_fields::fitted_task;
+use super::etcd::{Backend, Place};
+use super::float_fields::fitted_task_on;
 use super::service::put_skill;
 use super::trust::tiny_skill;
 use firl::api::v1 as pb;
-use firl::store::raw::RawDb;
+use firl::store::Store;
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -26,17 +27,16 @@ fn shown(key: &[u8]) -> String {
         .collect()
 }
 
-fn layout(dir: &Path) -> String {
-    let raw = RawDb::open(dir).unwrap();
+fn layout(store: &Store) -> String {
     let mut out = String::new();
-    for tree in raw.tree_names() {
-        let keys = raw.tree_keys(&tree).unwrap();
-        writeln!(out, "[{tree}] {} keys", keys.len()).unwrap();
-        for key in keys {
+    for tree in store.tree_names() {
+        let entries = store.tree_entries(&tree).unwrap();
+        writeln!(out, "[{tree}] {} keys", entries.len()).unwrap();
+        for (key, _) in entries {
             writeln!(out, "  {}", shown(&key)).unwrap();
         }
     }
-    let mut blobs = raw.blobs.list().unwrap();
+    let mut blobs = store.blobs.list().unwrap();
     blobs.sort();
     writeln!(out, "[blobs] {}", blobs.len()).unwrap();
     for b in blobs {
@@ -45,11 +45,37 @@ fn layout(dir: &Path) -> String {
     out
 }
 
+/// The layout etcd holds for the fixture's sled layout: the same trees and keys but for what
+/// only sled has, its default tree and the acknowledged-writes count the witness checks.
+fn on_etcd(sled: &str) -> String {
+    let mut out = String::new();
+    for line in sled.lines() {
+        match line {
+            "[__sled__default] 0 keys" | "  acknowledged_writes" => {}
+            "[meta] 4 keys" => out.push_str("[meta] 3 keys\n"),
+            l => {
+                out.push_str(l);
+                out.push('\n');
+            }
+        }
+    }
+    out
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn every_trees_keys_stay_where_they_are() {
-    let dir = tempfile::tempdir().unwrap();
+async fn every_trees_keys_stay_where_they_are_on_sled() {
+    keys_stay_where_they_are(Backend::Sled).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_trees_keys_stay_where_they_are_on_etcd() {
+    keys_stay_where_they_are(Backend::Etcd).await;
+}
+
+async fn keys_stay_where_they_are(backend: Backend) {
+    let place = Place::new(backend);
     // Skill `s` v1, task `t`, one demonstration, fit job 1 → controller 1.
-    let (server, mut client) = fitted_task(dir.path()).await;
+    let (server, mut client) = fitted_task_on(place.serve_config()).await;
     // A second version of `s`, deprecated; a second skill.
     let (manifest, bytes) = tiny_skill("s", 2);
     put_skill(&mut client, manifest, &bytes).await.unwrap();
@@ -83,12 +109,16 @@ async fn every_trees_keys_stay_where_they_are() {
     }
     server.stop().await.unwrap();
 
-    let got = layout(dir.path());
+    let got = layout(&place.open().unwrap());
     let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/store/key_layout.txt");
-    if std::env::var_os("FIRL_WRITE_KEY_LAYOUT").is_some() {
+    if std::env::var_os("FIRL_WRITE_KEY_LAYOUT").is_some() && matches!(backend, Backend::Sled) {
         std::fs::write(&fixture, &got).unwrap();
     }
     let expected = std::fs::read_to_string(&fixture).unwrap();
+    let expected = match backend {
+        Backend::Sled => expected,
+        Backend::Etcd => on_etcd(&expected),
+    };
     assert!(
         got == expected,
         "the key layout moved:\n--- tests/fixtures/store/key_layout.txt\n{expected}\n--- now\n{got}"

@@ -6,9 +6,11 @@
 
 mod samples;
 
+use super::etcd::{Backend, Place};
+use firl::store::backend::Tree;
 use firl::store::raw::RawDb;
 use firl::store::records::{decode, decode_demo_steps, encode, encode_demo_steps};
-use firl::store::{Kind, Record, Store, migrate};
+use firl::store::{Kind, Record, migrate};
 use std::fmt::Debug;
 use std::path::Path;
 
@@ -107,27 +109,48 @@ fn a_bad_inline_step_is_named_by_its_index() {
     );
 }
 
-/// Writes every line of `file` into a raw database under its record's key.
-fn insert_lines<T: Record>(db: &RawDb, file: &str, records: &[T]) {
+/// Stores a value under a key of a kind's tree, as bytes, past the typed operations.
+type RawInsert<'a> = &'a dyn Fn(Kind, &[u8], &[u8]);
+
+/// Writes every line of `file` under its record's key.
+fn insert_lines<T: Record>(insert: RawInsert, file: &str, records: &[T]) {
     for (line, record) in fixture_lines(file).iter().zip(records) {
-        db.insert(T::KIND, &record.key(), line).unwrap();
+        insert(T::KIND, &record.key(), line);
     }
 }
 
+/// Every fixture record stored as its bytes.
+fn insert_fixtures(insert: RawInsert) {
+    insert_lines(insert, "skill_heads.jsonl", &samples::heads());
+    insert_lines(insert, "skill_versions.jsonl", &samples::versions());
+    insert_lines(insert, "tasks.jsonl", &samples::tasks());
+    insert_lines(insert, "demos.jsonl", &samples::demos());
+    insert_lines(insert, "controllers.jsonl", &samples::controllers());
+    insert_lines(insert, "jobs.jsonl", &samples::jobs());
+}
+
 #[test]
-fn a_database_of_f07b41b_records_opens_and_reads_back_through_the_typed_operations() {
-    let dir = tempfile::tempdir().unwrap();
+fn a_sled_database_of_f07b41b_records_opens_and_reads_back_through_the_typed_operations() {
+    let place = Place::new(Backend::Sled);
     {
-        let db = RawDb::create_at_version(dir.path(), migrate::SCHEMA_VERSION).unwrap();
-        insert_lines(&db, "skill_heads.jsonl", &samples::heads());
-        insert_lines(&db, "skill_versions.jsonl", &samples::versions());
-        insert_lines(&db, "tasks.jsonl", &samples::tasks());
-        insert_lines(&db, "demos.jsonl", &samples::demos());
-        insert_lines(&db, "controllers.jsonl", &samples::controllers());
-        insert_lines(&db, "jobs.jsonl", &samples::jobs());
+        let db = RawDb::create_at_version(place.dir.path(), migrate::SCHEMA_VERSION).unwrap();
+        insert_fixtures(&|kind, key, value| db.insert(kind, key, value).unwrap());
         db.flush().unwrap();
     }
-    let store = Store::open(dir.path()).unwrap();
+    reads_back_through_the_typed_operations(&place);
+}
+
+#[test]
+fn an_etcd_library_of_f07b41b_records_opens_and_reads_back_through_the_typed_operations() {
+    let place = Place::new(Backend::Etcd);
+    drop(place.open().unwrap());
+    let raw = firl::store::etcd::EtcdBackend::connect(place.etcd.as_ref().unwrap()).unwrap();
+    insert_fixtures(&|kind, key, value| raw.insert(Tree::of(kind), key, value.to_vec()).unwrap());
+    reads_back_through_the_typed_operations(&place);
+}
+
+fn reads_back_through_the_typed_operations(place: &Place) {
+    let store = place.open().unwrap();
     assert_eq!(
         store.skill_head("open-red").unwrap(),
         Some(samples::heads()[0].clone())
@@ -193,7 +216,7 @@ fn a_database_of_f07b41b_records_opens_and_reads_back_through_the_typed_operatio
     // Already deprecated: deprecating again rewrites it unchanged.
     store.deprecate_skill_version("open-blue", 2).unwrap();
     drop(store);
-    let db = RawDb::open(dir.path()).unwrap();
+    let store = place.open().unwrap();
     for (kind, file) in [
         (Kind::SkillHead, "skill_heads.jsonl"),
         (Kind::SkillVersion, "skill_versions.jsonl"),
@@ -202,8 +225,8 @@ fn a_database_of_f07b41b_records_opens_and_reads_back_through_the_typed_operatio
         (Kind::Controller, "controllers.jsonl"),
         (Kind::Job, "jobs.jsonl"),
     ] {
-        let mut stored: Vec<Vec<u8>> = db
-            .entries(kind)
+        let mut stored: Vec<Vec<u8>> = store
+            .tree_entries(kind.tree())
             .unwrap()
             .into_iter()
             .map(|(_, v)| v)

@@ -1,0 +1,92 @@
+//! What a replica of a shared (etcd) library does beside serving: it follows the changes
+//! every replica makes (so a new controller or rollout step acts here at the next episode),
+//! and it reports NOT_SERVING while the store cannot be reached, SERVING again when it can
+//! (a load balancer then sends writes elsewhere; acting from cached controllers goes on).
+//! On sled (one process owns the library) there is nothing to do.
+
+use crate::service::Library;
+use crate::service::jobs::Jobs;
+use crate::store::Change;
+use crate::store::backend::Tree;
+use std::sync::{Arc, Weak};
+use std::time::Duration;
+
+/// How often the store's reachability is checked.
+const HEALTH_PERIOD: Duration = Duration::from_secs(1);
+
+/// How often a replica looks for fits no live replica holds (a dead one's are free once its
+/// lease expires, 10 s after it died).
+pub const ADOPT_PERIOD: Duration = Duration::from_secs(3);
+
+/// Starts following the shared library until `stopping` resolves (or the library is gone).
+pub fn follow(
+    lib: &Arc<Library>,
+    jobs: &Arc<Jobs>,
+    health: tonic_health::server::HealthReporter,
+    stopping: impl std::future::Future<Output = ()> + Send + 'static,
+) {
+    let Some(mut changes) = lib.store.watch() else {
+        return;
+    };
+    let weak: Weak<Library> = Arc::downgrade(lib);
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    tokio::spawn(async move {
+        stopping.await;
+        let _ = stop_tx.send(true);
+    });
+    jobs.adopt_orphans(ADOPT_PERIOD);
+    let follower = weak.clone();
+    let runner = Arc::downgrade(jobs);
+    let mut stop = stop_rx.clone();
+    tokio::spawn(async move {
+        loop {
+            let change = tokio::select! {
+                c = changes.recv() => c,
+                _ = stop.wait_for(|s| *s) => return,
+            };
+            let (Some(change), Some(lib)) = (change, follower.upgrade()) else {
+                return;
+            };
+            let followed = change.clone();
+            // One change at a time, in order; each reads the store.
+            let _ = tokio::task::spawn_blocking(move || lib.follow(&followed)).await;
+            if let Change::Key {
+                tree: Tree::Jobs,
+                key,
+            } = &change
+                && let (Ok(id), Some(jobs)) =
+                    (<[u8; 8]>::try_from(key.as_slice()), runner.upgrade())
+            {
+                jobs.stored_job_changed(u64::from_be_bytes(id));
+            }
+        }
+    });
+    let mut stop = stop_rx;
+    tokio::spawn(async move {
+        let mut serving = true;
+        loop {
+            tokio::select! {
+                _ = tokio::time::sleep(HEALTH_PERIOD) => {}
+                _ = stop.wait_for(|s| *s) => return,
+            }
+            let Some(lib) = weak.upgrade() else { return };
+            let reachable = tokio::task::spawn_blocking(move || lib.store.reachable())
+                .await
+                .unwrap_or(false);
+            if *stop.borrow() {
+                return;
+            }
+            if reachable != serving {
+                serving = reachable;
+                let status = if reachable {
+                    tracing::info!("the shared store answers again: SERVING");
+                    tonic_health::ServingStatus::Serving
+                } else {
+                    tracing::warn!("the shared store is unreachable: NOT_SERVING until it answers");
+                    tonic_health::ServingStatus::NotServing
+                };
+                super::set_health(&health, status).await;
+            }
+        }
+    });
+}

@@ -1,0 +1,194 @@
+//! Replicas sharing one library through etcd: two real servers on one etcd member (its own,
+//! so it can be stopped), a client of each. A fit on one is watched and acted with on the
+//! other; while etcd is down the replicas report NOT_SERVING, refuse writes with
+//! UNAVAILABLE and go on acting from their caches; when it is back nothing acknowledged is
+//! lost.
+
+use super::etcd::cluster;
+use super::ops::teach;
+use super::service::{config, connect};
+use firl::api::v1 as pb;
+use firl::client::{Client, observation};
+use firl::env::{Color, TaskSpec};
+use firl::server::{ServeConfig, start};
+use firl::store::etcd::EtcdOptions;
+use std::time::{Duration, Instant};
+use tonic_health::pb::health_check_response::ServingStatus;
+
+fn replica(dir: &std::path::Path, etcd: &EtcdOptions) -> ServeConfig {
+    ServeConfig {
+        etcd: Some(etcd.clone()),
+        ..config(dir)
+    }
+}
+
+fn act(task: &str, seed: u64) -> pb::ActRequest {
+    pb::ActRequest {
+        task: task.into(),
+        controller_version: 0,
+        observation: Some(observation(
+            &TaskSpec::open_doors(vec![Color::Red, Color::Blue]).generate(seed),
+        )),
+        ..Default::default()
+    }
+}
+
+async fn health(addr: std::net::SocketAddr) -> i32 {
+    let channel = tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
+    tonic_health::pb::health_client::HealthClient::new(channel)
+        .check(tonic_health::pb::HealthCheckRequest {
+            service: String::new(),
+        })
+        .await
+        .unwrap()
+        .into_inner()
+        .status
+}
+
+/// Waits (at most `within`) until the replica's health is `want`.
+async fn health_becomes(addr: std::net::SocketAddr, want: ServingStatus, within: Duration) {
+    let deadline = Instant::now() + within;
+    loop {
+        if health(addr).await == want as i32 {
+            return;
+        }
+        assert!(Instant::now() < deadline, "health never became {want:?}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+async fn refit(client: &mut Client, task: &str) -> pb::Job {
+    client
+        .fits
+        .start_fit(pb::StartFitRequest {
+            task: task.into(),
+            force: true,
+        })
+        .await
+        .unwrap()
+        .into_inner()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_replicas_share_fits_acting_and_survive_an_etcd_restart() {
+    let mut members = cluster(1);
+    let mut etcd = EtcdOptions::new(vec![members[0].client_url.clone()]);
+    etcd.prefix = "replicas".into();
+    let (dir_a, dir_b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let a = start(&replica(dir_a.path(), &etcd)).await.unwrap();
+    let b = start(&replica(dir_b.path(), &etcd)).await.unwrap();
+    let (mut ca, mut cb) = (connect(a.addr).await, connect(b.addr).await);
+
+    // Both seeded the built-in pool into the one library: each skill once.
+    let skills = cb
+        .skills
+        .list_skills(pb::ListSkillsRequest::default())
+        .await
+        .unwrap()
+        .into_inner()
+        .skills;
+    assert_eq!(skills.len(), 6, "{skills:?}");
+    assert!(skills.iter().all(|s| s.version == 1), "{skills:?}");
+
+    // Taught on A; B acts with A's controller.
+    teach(&mut ca, "doors").await;
+    let reply = cb.acting.act(act("doors", 1)).await.unwrap().into_inner();
+    assert_eq!(reply.controller_version, 1);
+
+    // A refit started on A, watched on B to its end; B's next episode acts with it.
+    let job = refit(&mut ca, "doors").await;
+    let mut watch = cb
+        .fits
+        .watch_job(pb::GetJobRequest { id: job.id })
+        .await
+        .unwrap()
+        .into_inner();
+    let mut seen = Vec::new();
+    while let Some(j) = watch.message().await.unwrap() {
+        seen.push(j.state);
+    }
+    assert_eq!(
+        seen.last().copied(),
+        Some(pb::JobState::Succeeded as i32),
+        "{seen:?}"
+    );
+    let ended = Instant::now();
+    let mut polls = 0;
+    loop {
+        let r = cb.acting.act(act("doors", 2)).await.unwrap().into_inner();
+        polls += 1;
+        if r.controller_version == 2 {
+            break;
+        }
+        assert!(
+            ended.elapsed() < Duration::from_secs(10),
+            "B never acted with controller 2"
+        );
+    }
+    println!(
+        "replica B acted with A's new controller {:.1} ms after B's watcher saw the job end ({polls} acts)",
+        ended.elapsed().as_secs_f64() * 1e3
+    );
+    // A acts with it too (its cache follows its own writes through the watch as well).
+    loop {
+        let r = ca.acting.act(act("doors", 2)).await.unwrap().into_inner();
+        if r.controller_version == 2 {
+            break;
+        }
+        assert!(
+            ended.elapsed() < Duration::from_secs(10),
+            "A never acted with controller 2"
+        );
+    }
+    // Each fit ran once: two jobs, two controllers.
+    let jobs = cb
+        .fits
+        .list_jobs(pb::ListJobsRequest {
+            task: "doors".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner()
+        .jobs;
+    assert_eq!(jobs.len(), 2, "{jobs:?}");
+
+    // etcd stops: NOT_SERVING, writes UNAVAILABLE, acting from the caches goes on.
+    members[0].kill();
+    health_becomes(b.addr, ServingStatus::NotServing, Duration::from_secs(20)).await;
+    let err = cb
+        .tasks
+        .create_task(pb::CreateTaskRequest {
+            spec: Some(super::service::paper_task_spec("while-down")),
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(err.code(), tonic::Code::Unavailable, "{err:?}");
+    let reply = ca.acting.act(act("doors", 3)).await.unwrap().into_inner();
+    assert_eq!(reply.controller_version, 2);
+
+    // Back: SERVING, writes work, and everything acknowledged is there.
+    members[0].restart();
+    health_becomes(b.addr, ServingStatus::Serving, Duration::from_secs(30)).await;
+    health_becomes(a.addr, ServingStatus::Serving, Duration::from_secs(30)).await;
+    cb.tasks
+        .create_task(pb::CreateTaskRequest {
+            spec: Some(super::service::paper_task_spec("after")),
+        })
+        .await
+        .unwrap();
+    let task = ca
+        .tasks
+        .get_task(pb::GetTaskRequest {
+            name: "doors".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(task.controller_version, 2);
+    a.stop().await.unwrap();
+    b.stop().await.unwrap();
+}
