@@ -252,8 +252,12 @@ async fn api(
         cfg.act_workers
     };
     let session_keys = {
-        let dir = cfg.data_dir.clone();
-        tokio::task::spawn_blocking(move || SessionKeys::load_or_create(&dir)).await??
+        let (dir, lib) = (cfg.data_dir.clone(), lib.clone());
+        tokio::task::spawn_blocking(move || match lib.store.is_shared() {
+            true => SessionKeys::load_or_create_shared(&lib.store),
+            false => SessionKeys::load_or_create(&dir),
+        })
+        .await??
     };
     Ok(Api {
         session_keys: Arc::new(session_keys),

@@ -310,21 +310,31 @@ impl Jobs {
             let _running = this.running.clone().read_owned().await;
             let id = job.id;
             let lib = this.lib.clone();
-            match tokio::task::spawn_blocking(move || lib.store.claim_job(id)).await {
+            let ran = match tokio::task::spawn_blocking(move || lib.store.claim_job(id)).await {
                 Ok(Ok(Some(claim))) => {
                     if let Err(e) = this.run(job, cancel, Arc::new(claim)).await {
                         tracing::error!(job = id, error = %e, "fit job could not record its result");
                     }
+                    true
                 }
                 Ok(Ok(None)) => {
                     tracing::debug!(job = id, "another replica runs this fit");
+                    false
                 }
                 Ok(Err(e)) => {
                     tracing::warn!(job = id, error = %format!("{e:#}"), "could not claim the fit; it stays queued for a later try");
+                    false
                 }
-                Err(e) => tracing::error!(job = id, error = %e, "claiming the fit panicked"),
-            }
+                Err(e) => {
+                    tracing::error!(job = id, error = %e, "claiming the fit panicked");
+                    false
+                }
+            };
             this.cancels.lock().expect("lock").remove(&id);
+            if !ran {
+                // Watchers here follow the replica that runs it (`stored_job_changed`).
+                return;
+            }
             // Dropping the sender ends every watcher; they report the stored final state.
             this.watchers.lock().expect("lock").remove(&id);
         });

@@ -61,9 +61,7 @@ fn write_keys(dir: &Path, keys: &[(u32, [u8; 32])]) -> Result<()> {
     let mut out = options
         .open(&tmp)
         .with_context(|| format!("writing {}", tmp.display()))?;
-    for (id, key) in keys {
-        writeln!(out, "{id} {}", hex::encode(key))?;
-    }
+    out.write_all(keys_text(keys).as_bytes())?;
     out.sync_all()?;
     std::fs::rename(&tmp, &path).with_context(|| format!("writing {}", path.display()))?;
     std::fs::File::open(dir)?.sync_all()?;
@@ -77,19 +75,24 @@ fn read_keys(dir: &Path) -> Result<Option<Keys>> {
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
         Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
     };
+    parse_keys(&text, &path.display().to_string()).map(Some)
+}
+
+/// The keys file's text: `<id> <64 hex digits>` a line, the current key first.
+fn keys_text(keys: &[(u32, [u8; 32])]) -> String {
+    keys.iter()
+        .map(|(id, key)| format!("{id} {}\n", hex::encode(key)))
+        .collect()
+}
+
+fn parse_keys(text: &str, source: &str) -> Result<Keys> {
     let mut keys = Vec::new();
     for (n, line) in text
         .lines()
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty())
     {
-        let bad = || {
-            format!(
-                "{} line {}: expected `<id> <64 hex digits>`",
-                path.display(),
-                n + 1
-            )
-        };
+        let bad = || format!("{source} line {}: expected `<id> <64 hex digits>`", n + 1);
         let (id, key) = line.trim().split_once(' ').with_context(bad)?;
         let id: u32 = id.parse().ok().with_context(bad)?;
         let key: [u8; 32] = hex::decode(key)
@@ -99,9 +102,9 @@ fn read_keys(dir: &Path) -> Result<Option<Keys>> {
         keys.push((id, key));
     }
     if keys.is_empty() {
-        bail!("{} holds no key", path.display());
+        bail!("{source} holds no key");
     }
-    Ok(Some(keys))
+    Ok(keys)
 }
 
 impl SessionKeys {
@@ -112,6 +115,24 @@ impl SessionKeys {
         }
         let keys = vec![(1, fresh_key()?)];
         write_keys(dir, &keys)?;
+        Ok(SessionKeys { keys })
+    }
+
+    /// The keys every replica of a shared library seals with (so any replica opens what
+    /// another sealed), kept in the library itself; the first replica creates them.
+    pub fn load_or_create_shared(store: &crate::store::Store) -> Result<SessionKeys> {
+        if store.shared_session_keys()?.is_none() {
+            let text = keys_text(&[(1, fresh_key()?)]);
+            // Another replica may create them first; theirs are the keys then.
+            store.create_shared_session_keys(text.into_bytes())?;
+        }
+        let text = store
+            .shared_session_keys()?
+            .context("the library's session keys vanished")?;
+        let keys = parse_keys(
+            &String::from_utf8_lossy(&text),
+            "the library's session keys",
+        )?;
         Ok(SessionKeys { keys })
     }
 

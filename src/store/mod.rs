@@ -43,6 +43,9 @@ use backend::{Backend, SledBackend, Tree};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
+/// Where a shared library keeps its session keys.
+const SESSION_KEYS: &[u8] = b"session_keys";
+
 /// Values above this size go to the blob store.
 pub const INLINE_LIMIT: usize = 64 * 1024;
 
@@ -334,6 +337,19 @@ impl Store {
     /// etcd value kept as a blob reads back as its bytes).
     pub fn tree_entries(&self, name: &str) -> Result<Vec<backend::Entry>> {
         self.backend.entries_of(name.as_bytes())
+    }
+
+    /// The session keys of a shared library (`meta/session_keys`; etcd only: on sled they
+    /// are a file of the data directory).
+    pub fn shared_session_keys(&self) -> Result<Option<Vec<u8>>> {
+        self.backend.get(Tree::Meta, SESSION_KEYS)
+    }
+
+    /// Stores the shared library's session keys unless some are stored; returns whether
+    /// these were.
+    pub fn create_shared_session_keys(&self, text: Vec<u8>) -> Result<bool> {
+        self.backend
+            .compare_and_swap(Tree::Meta, SESSION_KEYS, None, Some(text))
     }
 
     /// A monotonically increasing counter in `meta` (job ids, demonstration ids).

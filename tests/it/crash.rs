@@ -8,6 +8,7 @@
 //! The suite runs a few cycles; `scripts/crash_loop.sh` runs the ignored long version
 //! (`FIRL_CRASH_CYCLES`, default 100).
 
+use super::bin::ServerProcess;
 use super::service::put_skill;
 use super::trust::tiny_skill;
 use firl::api::v1 as pb;
@@ -15,82 +16,14 @@ use firl::client::Client;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::collections::{BTreeMap, BTreeSet};
-use std::io::BufRead;
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 const CLIENTS: usize = 4;
 const SKILLS_PER_CLIENT: usize = 3;
-
-/// A `firl serve` child process on 127.0.0.1 (port chosen by the OS, read from its log).
-struct ServerProcess {
-    child: Child,
-    addr: String,
-}
-
-impl ServerProcess {
-    fn start(dir: &Path) -> ServerProcess {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_firl"))
-            .args([
-                "serve",
-                "--listen",
-                "127.0.0.1:0",
-                "--no-seed",
-                "--data-dir",
-            ])
-            .arg(dir)
-            .env("RUST_LOG", "info")
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("starts firl serve");
-        let stderr = child.stderr.take().expect("piped stderr");
-        let (tx, rx) = std::sync::mpsc::channel();
-        // Reads the log until the server says where it listens, then keeps draining it so
-        // the server never blocks on a full pipe.
-        std::thread::spawn(move || {
-            let mut waiting = Some(tx);
-            let mut log = Vec::new();
-            for line in std::io::BufReader::new(stderr).lines() {
-                let Ok(line) = line else { break };
-                if waiting.is_some() {
-                    log.push(line.clone());
-                    if line.contains("firl serving")
-                        && let Some(addr) = line
-                            .split_whitespace()
-                            .find_map(|w| w.strip_prefix("addr="))
-                        && let Some(tx) = waiting.take()
-                    {
-                        let _ = tx.send(Ok(addr.to_string()));
-                    }
-                }
-            }
-            if let Some(tx) = waiting {
-                let _ = tx.send(Err(log.join("\n")));
-            }
-        });
-        let addr = match rx.recv_timeout(Duration::from_secs(60)) {
-            Ok(Ok(addr)) => addr,
-            Ok(Err(log)) => panic!("firl serve ended before serving:\n{log}"),
-            Err(e) => panic!("firl serve did not say where it listens: {e}"),
-        };
-        ServerProcess { child, addr }
-    }
-
-    fn sigkill(mut self) {
-        let pid = self.child.id() as libc::pid_t;
-        // SAFETY: `pid` is our own child, not yet reaped (we wait for it just below).
-        let rc = unsafe { libc::kill(pid, libc::SIGKILL) };
-        assert_eq!(rc, 0, "kill: {}", std::io::Error::last_os_error());
-        let status = self.child.wait().expect("waits for the killed server");
-        use std::os::unix::process::ExitStatusExt;
-        assert_eq!(status.signal(), Some(libc::SIGKILL), "{status:?}");
-    }
-}
 
 #[derive(Clone, Debug)]
 struct AckedVersion {

@@ -4,6 +4,7 @@
 //! UNAVAILABLE and go on acting from their caches; when it is back nothing acknowledged is
 //! lost.
 
+use super::bin::ServerProcess;
 use super::etcd::cluster;
 use super::ops::teach;
 use super::service::{config, connect};
@@ -98,12 +99,21 @@ async fn two_replicas_share_fits_acting_and_survive_an_etcd_restart() {
     teach(&mut ca, "doors").await;
     let reply = cb.acting.act(act("doors", 1)).await.unwrap().into_inner();
     assert_eq!(reply.controller_version, 1);
+    // An episode's unary steps may land on either replica: what B sealed, A opens.
+    assert!(
+        !reply.session_state.is_empty(),
+        "the pool reads door memory"
+    );
+    let mut next = act("doors", 1);
+    next.session_state = reply.session_state;
+    next.executed_action = Some(reply.action);
+    ca.acting.act(next).await.unwrap();
 
     // A refit started on A, watched on B to its end; B's next episode acts with it.
     let job = refit(&mut ca, "doors").await;
     let mut watch = cb
         .fits
-        .watch_job(pb::GetJobRequest { id: job.id })
+        .watch_job(pb::GetJobRequest { id: job.id.clone() })
         .await
         .unwrap()
         .into_inner();
@@ -191,4 +201,89 @@ async fn two_replicas_share_fits_acting_and_survive_an_etcd_restart() {
     assert_eq!(task.controller_version, 2);
     a.stop().await.unwrap();
     b.stop().await.unwrap();
+}
+
+/// Two `firl serve` processes on one etcd; the one running a fit is killed with SIGKILL
+/// mid-fit. Its lease expires, the other takes the job over, and the job ends once.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_fit_whose_replica_is_killed_ends_once_on_another() {
+    let members = cluster(1);
+    let store = format!(
+        "etcd://{}/killed",
+        members[0].client_url.trim_start_matches("http://")
+    );
+    let (dir_a, dir_b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let a = ServerProcess::start_with(dir_a.path(), &["--store", &store]);
+    let b = ServerProcess::start_with(dir_b.path(), &["--store", &store]);
+    let mut ca = connect(a.addr.parse().unwrap()).await;
+    let mut cb = connect(b.addr.parse().unwrap()).await;
+    ca.tasks
+        .create_task(pb::CreateTaskRequest {
+            spec: Some(pb::TaskSpec {
+                auto_refit: false,
+                ..super::service::paper_task_spec("doors")
+            }),
+        })
+        .await
+        .unwrap();
+    let spec = TaskSpec::open_doors(vec![Color::Red, Color::Blue]);
+    let demo = firl::demo::record_with_instructor(&spec, 1, 77)
+        .demonstrations
+        .remove(0);
+    ca.upload_demo("doors", &demo, 16).await.unwrap();
+    let job = refit(&mut ca, "doors").await;
+    // Killed as soon as it runs on A.
+    let mut watch = ca
+        .fits
+        .watch_job(pb::GetJobRequest { id: job.id.clone() })
+        .await
+        .unwrap()
+        .into_inner();
+    let mut state = job.state;
+    while state != pb::JobState::Running as i32 {
+        state = watch.message().await.unwrap().expect("the job runs").state;
+    }
+    a.sigkill();
+    let killed = Instant::now();
+
+    // B sees the job end, taken over once A's lease expired.
+    let mut watch = cb
+        .fits
+        .watch_job(pb::GetJobRequest { id: job.id.clone() })
+        .await
+        .unwrap()
+        .into_inner();
+    let mut last = None;
+    while let Some(j) = watch.message().await.unwrap() {
+        last = Some(j);
+    }
+    let last = last.unwrap();
+    assert_eq!(last.state, pb::JobState::Succeeded as i32, "{last:?}");
+    println!(
+        "job {} ended on the surviving replica {:.1} s after its replica was killed",
+        job.id,
+        killed.elapsed().as_secs_f64()
+    );
+    let jobs = cb
+        .fits
+        .list_jobs(pb::ListJobsRequest {
+            task: "doors".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner()
+        .jobs;
+    assert_eq!(jobs.len(), 1, "{jobs:?}");
+    let task = cb
+        .tasks
+        .get_task(pb::GetTaskRequest {
+            name: "doors".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(task.controller_version, last.controller_version);
+    let reply = cb.acting.act(act("doors", 5)).await.unwrap().into_inner();
+    assert_eq!(reply.controller_version, last.controller_version);
+    drop(b);
 }

@@ -46,13 +46,15 @@ fn layout(store: &Store) -> String {
 }
 
 /// The layout etcd holds for the fixture's sled layout: the same trees and keys but for what
-/// only sled has, its default tree and the acknowledged-writes count the witness checks.
+/// only sled has (its default tree, the acknowledged-writes count the witness checks) and
+/// the session keys, a file beside sled's database.
 fn on_etcd(sled: &str) -> String {
     let mut out = String::new();
     for line in sled.lines() {
         match line {
             "[__sled__default] 0 keys" | "  acknowledged_writes" => {}
-            "[meta] 4 keys" => out.push_str("[meta] 3 keys\n"),
+            // Replicas share their session keys through the library.
+            "  schema_version" => out.push_str("  schema_version\n  session_keys\n"),
             l => {
                 out.push_str(l);
                 out.push('\n');
