@@ -65,6 +65,8 @@ pub struct Member {
     peer_url: String,
     /// `name=peer_url,…` of the whole cluster.
     cluster: String,
+    /// Flags beyond the harness's own (a quota, request limits).
+    extra: Vec<String>,
     data: PathBuf,
     _dir: tempfile::TempDir,
 }
@@ -93,6 +95,7 @@ impl Member {
             .args(["--logger", "zap", "--log-level", "error"])
             .args(["--auto-compaction-mode", "revision"])
             .args(["--auto-compaction-retention", "1000"])
+            .args(&self.extra)
             .stdout(Stdio::null())
             .stderr(Stdio::null());
         self.child = Some(cmd.spawn().expect("starting etcd"));
@@ -123,6 +126,11 @@ impl Drop for Member {
 
 /// A cluster of `n` members on loopback, answering before this returns.
 pub fn cluster(n: usize) -> Vec<Member> {
+    cluster_with(n, &[])
+}
+
+/// [`cluster`] with `extra` flags for every member.
+pub fn cluster_with(n: usize, extra: &[&str]) -> Vec<Member> {
     for _attempt in 0..3 {
         let ports: Vec<(u16, u16)> = (0..n).map(|_| (free_port(), free_port())).collect();
         let cluster = ports
@@ -142,6 +150,7 @@ pub fn cluster(n: usize) -> Vec<Member> {
                     client_url: format!("http://127.0.0.1:{c}"),
                     peer_url: format!("http://127.0.0.1:{p}"),
                     cluster: cluster.clone(),
+                    extra: extra.iter().map(|a| a.to_string()).collect(),
                     data: dir.path().join("etcd"),
                     _dir: dir,
                 }
@@ -231,6 +240,14 @@ impl Place {
         match &self.etcd {
             Some(o) => Store::open_etcd(self.dir.path(), o),
             None => Store::open(self.dir.path()),
+        }
+    }
+
+    /// [`Place::serve_config`] without the built-in pool.
+    pub fn serve_config_no_seed(&self) -> firl::server::ServeConfig {
+        firl::server::ServeConfig {
+            seed_builtin_skills: false,
+            ..self.serve_config()
         }
     }
 

@@ -11,6 +11,7 @@ mod decoders;
 mod deploy;
 mod docs_commands;
 mod etcd;
+mod etcd_limits;
 mod float_fields;
 mod gate;
 mod golden;

@@ -1,0 +1,162 @@
+//! The etcd store at its limits: a blob past `max_blob_bytes` and a write past etcd's quota
+//! are refused with RESOURCE_EXHAUSTED and leave nothing behind; a value past etcd's request
+//! size is kept as a blob and reads back as it was written.
+
+use super::etcd::{Backend, Place, cluster_with};
+use super::service::{config, connect, safetensors_of};
+use firl::api::v1 as pb;
+use firl::records::{TaskRecord, now_ms};
+use firl::server::{ServeConfig, start};
+use firl::store::etcd::EtcdOptions;
+
+/// A box skill of two hidden layers, `wide` then `narrow` wide (its weights about
+/// 4·wide·narrow bytes).
+fn wide_skill(name: &str, wide: usize, narrow: usize) -> (pb::SkillManifest, Vec<u8>) {
+    let w =
+        |n: usize, m: usize| -> Vec<f32> { (0..n * m).map(|i| (i % 7) as f32 * 0.01).collect() };
+    let (w0, w1, w2) = (w(wide, 4), w(narrow, wide), w(2, narrow));
+    let (b0, b1, b2) = (vec![0.0f32; wide], vec![0.0f32; narrow], vec![0.0f32; 2]);
+    let bytes = safetensors_of(vec![
+        ("0.weight".into(), vec![wide, 4], &w0),
+        ("0.bias".into(), vec![wide], &b0),
+        ("2.weight".into(), vec![narrow, wide], &w1),
+        ("2.bias".into(), vec![narrow], &b1),
+        ("4.weight".into(), vec![2, narrow], &w2),
+        ("4.bias".into(), vec![2], &b2),
+    ]);
+    let (mut manifest, _) = super::trust::tiny_skill(name, 1);
+    manifest.network = Some(pb::NetworkConfig {
+        sizes: vec![4, wide as u32, narrow as u32, 2],
+        activation: "tanh".into(),
+    });
+    manifest.weights_sha256 = firl::policy::skill::sha256_hex(&bytes);
+    (manifest, bytes)
+}
+
+async fn names(client: &mut firl::client::Client) -> Vec<String> {
+    client
+        .skills
+        .list_skills(pb::ListSkillsRequest::default())
+        .await
+        .unwrap()
+        .into_inner()
+        .skills
+        .into_iter()
+        .map(|s| s.name)
+        .collect()
+}
+
+fn on(etcd: EtcdOptions, dir: &std::path::Path) -> ServeConfig {
+    ServeConfig {
+        etcd: Some(etcd),
+        seed_builtin_skills: false,
+        ..config(dir)
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_blob_past_max_blob_bytes_is_refused_and_nothing_is_stored() {
+    let mut place = Place::new(Backend::Etcd);
+    place.etcd.as_mut().unwrap().limits.max_blob_bytes = 1024 * 1024;
+    let server = start(&place.serve_config_no_seed()).await.unwrap();
+    let mut client = connect(server.addr).await;
+    // 2.4 MiB of weights, 0.24 MiB: one refused, one stored in chunks.
+    let (manifest, bytes) = wide_skill("big", 1000, 600);
+    let err = super::service::put_skill(&mut client, manifest, &bytes)
+        .await
+        .unwrap_err();
+    assert_eq!(err.code(), tonic::Code::ResourceExhausted, "{err:?}");
+    assert!(
+        err.message().contains("max_blob_bytes"),
+        "{}",
+        err.message()
+    );
+    let (manifest, bytes) = wide_skill("fits", 500, 100);
+    super::service::put_skill(&mut client, manifest, &bytes)
+        .await
+        .unwrap();
+    assert_eq!(names(&mut client).await, ["fits"]);
+    server.stop().await.unwrap();
+    let store = place.open().unwrap();
+    assert_eq!(store.blobs.list().unwrap().len(), 1);
+    let report = firl::service::verify::verify(&store).unwrap();
+    assert!(report.problems.is_empty(), "{report}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn past_etcds_quota_writes_are_refused_reads_go_on_and_nothing_is_half_written() {
+    // etcd's smallest useful quota: a few MiB of uploads fill it.
+    let members = cluster_with(1, &["--quota-backend-bytes", "16777216"]);
+    let mut etcd = EtcdOptions::new(vec![members[0].client_url.clone()]);
+    etcd.prefix = "quota".into();
+    let dir = tempfile::tempdir().unwrap();
+    let server = start(&on(etcd, dir.path())).await.unwrap();
+    let mut client = connect(server.addr).await;
+    let mut stored = Vec::new();
+    let mut refused = None;
+    for i in 0..40 {
+        // 2.4 MiB each, distinct content.
+        let (manifest, mut bytes) = wide_skill(&format!("s{i}"), 1000, 600);
+        // The last bias differs (little-endian f32: its high byte), so each is its own blob.
+        let n = bytes.len();
+        bytes[n - 1] = 0x3c;
+        bytes[n - 2] = i as u8;
+        let mut manifest = manifest;
+        manifest.weights_sha256 = firl::policy::skill::sha256_hex(&bytes);
+        match super::service::put_skill(&mut client, manifest, &bytes).await {
+            Ok(_) => stored.push(format!("s{i}")),
+            Err(e) => {
+                refused = Some(e);
+                break;
+            }
+        }
+    }
+    let err = refused.expect("the quota refused a write");
+    assert_eq!(err.code(), tonic::Code::ResourceExhausted, "{err:?}");
+    assert!(
+        err.message().contains("etcd's database is full"),
+        "{}",
+        err.message()
+    );
+    println!(
+        "quota 16 MiB: {} skills of 2.4 MiB stored, the next refused: {}",
+        stored.len(),
+        err.message()
+    );
+    // Reads go on, and the refused skill left no record.
+    stored.sort();
+    let mut listed = names(&mut client).await;
+    listed.sort();
+    assert_eq!(listed, stored);
+    server.stop().await.unwrap();
+}
+
+#[test]
+fn a_value_past_etcds_request_size_is_kept_as_a_blob_and_reads_back() {
+    let place = Place::new(Backend::Etcd);
+    let store = place.open().unwrap();
+    let task = TaskRecord {
+        name: "long".into(),
+        description: "x".repeat(700_000),
+        pool: Vec::new(),
+        input: firl::learn::firl::InputChoice::Minimal,
+        options: Default::default(),
+        auto_refit: false,
+        controller_version: 0,
+        created_ms: now_ms(),
+        updated_ms: now_ms(),
+        notices: Vec::new(),
+        rollout: Default::default(),
+        rollout_state: Default::default(),
+        learn_from_corrections: false,
+    };
+    assert!(store.insert_task(&task).unwrap());
+    store.put_task(&task).unwrap();
+    assert_eq!(store.task("long").unwrap().unwrap(), task);
+    assert_eq!(store.tasks().unwrap(), vec![task.clone()]);
+    // Kept as one blob, the record's own bytes.
+    let blobs = store.blobs.list().unwrap();
+    assert_eq!(blobs.len(), 1);
+    let (_, bytes) = store.tree_entries("tasks").unwrap().remove(0);
+    assert_eq!(firl::policy::skill::sha256_hex(&bytes), blobs[0]);
+}
