@@ -1,6 +1,6 @@
 //! `firl admin …`: operator commands on a data directory (the server must not be running:
 //! the database allows one process at a time, and a command that opens it refuses to run
-//! beside a server).
+//! beside a server) or, for verify and backup, on an etcd store (replicas may keep serving).
 
 use anyhow::{Result, bail};
 use clap::Subcommand;
@@ -12,17 +12,15 @@ pub enum AdminCommand {
     /// blob or skill version a record points to is present and intact. Prints a summary and a
     /// table of the problems; exits non-zero when there is any. Changes nothing.
     Verify {
-        /// The data directory (`firl serve --data-dir`).
-        #[arg(long)]
-        data_dir: PathBuf,
+        #[command(flatten)]
+        library: Library,
     },
     /// Write a data directory (every database tree and every blob) to one gzip'd tar file with
     /// a manifest of SHA-256 checksums. Stop the server first. The directory is verified first
     /// (as `verify` does); a directory with problems is not backed up.
     Backup {
-        /// The data directory (`firl serve --data-dir`).
-        #[arg(long)]
-        data_dir: PathBuf,
+        #[command(flatten)]
+        library: Library,
         /// The backup file to write (must not exist).
         #[arg(long)]
         out: PathBuf,
@@ -44,6 +42,18 @@ pub enum AdminCommand {
         #[arg(long)]
         data_dir: PathBuf,
     },
+    /// Copy a sled library (a stopped server's data directory, checked first) into a new,
+    /// empty etcd prefix, where replicas share it: every blob, every record as its bytes and
+    /// the session keys, then the schema version last, so a copy cut short is refused at
+    /// open; the copy is read back and compared entry by entry, then verified.
+    Migrate {
+        /// The data directory to copy from.
+        #[arg(long)]
+        from: PathBuf,
+        /// The etcd store to copy to: etcd://host:port[,host:port…][/prefix] (an empty prefix).
+        #[arg(long)]
+        to: String,
+    },
     /// Restore a backup into a new data directory (absent or empty). Every entry is checked
     /// against the manifest before anything is written; the restored directory is verified.
     Restore {
@@ -56,31 +66,83 @@ pub enum AdminCommand {
     },
 }
 
+/// Which library a command reads: a data directory (sled) or an etcd store.
+#[derive(clap::Args, Debug)]
+#[group(required = true, multiple = false)]
+pub struct Library {
+    /// The data directory (`firl serve --data-dir`).
+    #[arg(long)]
+    data_dir: Option<PathBuf>,
+    /// The etcd store (`firl serve --store etcd://host:port[,host:port…][/prefix]`); replicas
+    /// may keep serving meanwhile.
+    #[arg(long)]
+    store: Option<String>,
+}
+
+impl Library {
+    fn name(&self) -> String {
+        match (&self.data_dir, &self.store) {
+            (Some(d), _) => d.display().to_string(),
+            (None, Some(s)) => s.clone(),
+            (None, None) => unreachable!("clap requires one"),
+        }
+    }
+
+    /// Opens it to be checked: an existing library at this binary's schema version.
+    fn open(&self) -> Result<crate::store::Store> {
+        match (&self.data_dir, &self.store) {
+            (Some(d), _) => crate::store::Store::open_existing(d),
+            (None, Some(url)) => {
+                let options = crate::store::etcd::EtcdOptions::from_url(url)?;
+                // What stays per process (nothing, for these commands) goes to a temp dir.
+                let scratch = tempfile::tempdir()?;
+                crate::store::Store::open_etcd_existing(scratch.path(), &options)
+            }
+            (None, None) => unreachable!("clap requires one"),
+        }
+    }
+}
+
 pub fn run(cmd: AdminCommand) -> Result<()> {
     match cmd {
-        AdminCommand::Verify { data_dir } => {
-            println!("firl admin verify {}", data_dir.display());
-            verify(&data_dir)
+        AdminCommand::Verify { library } => {
+            println!("firl admin verify {}", library.name());
+            verify_store(&library.open()?, &library.name())
         }
-        AdminCommand::Backup { data_dir, out } => {
-            let store = crate::store::Store::open_existing(&data_dir)?;
+        AdminCommand::Backup { library, out } => {
+            let store = library.open()?;
             let report = crate::service::verify::verify(&store)?;
             if !report.problems.is_empty() {
                 print!("{report}");
                 bail!(
                     "{} problem(s) in {}; not backed up (`firl admin verify` lists them)",
                     report.problems.len(),
-                    data_dir.display()
+                    library.name()
                 );
             }
             let summary = crate::store::backup::backup(&store, &out)?;
-            println!(
-                "firl admin backup {} → {}",
-                data_dir.display(),
-                out.display()
-            );
+            println!("firl admin backup {} → {}", library.name(), out.display());
             print!("{summary}");
             Ok(())
+        }
+        AdminCommand::Migrate { from, to } => {
+            let options = crate::store::etcd::EtcdOptions::from_url(&to)?;
+            let source = crate::store::Store::open_existing(&from)?;
+            let report = crate::service::verify::verify(&source)?;
+            if !report.problems.is_empty() {
+                print!("{report}");
+                bail!(
+                    "{} problem(s) in {}; not migrated (`firl admin verify` lists them)",
+                    report.problems.len(),
+                    from.display()
+                );
+            }
+            let copied = crate::store::transfer::sled_to_etcd(&source, &options)?;
+            println!("firl admin migrate {} → {to}", from.display());
+            print!("{copied}");
+            let scratch = tempfile::tempdir()?;
+            let target = crate::store::Store::open_etcd_existing(scratch.path(), &options)?;
+            verify_store(&target, &to)
         }
         AdminCommand::AcceptDatabase { data_dir } => {
             let count = crate::store::Store::accept(&data_dir)?;
@@ -117,14 +179,14 @@ pub fn run(cmd: AdminCommand) -> Result<()> {
 
 fn verify(data_dir: &Path) -> Result<()> {
     let store = crate::store::Store::open_existing(data_dir)?;
-    let report = crate::service::verify::verify(&store)?;
+    verify_store(&store, &data_dir.display().to_string())
+}
+
+fn verify_store(store: &crate::store::Store, name: &str) -> Result<()> {
+    let report = crate::service::verify::verify(store)?;
     print!("{report}");
     if !report.problems.is_empty() {
-        bail!(
-            "{} problem(s) in {}",
-            report.problems.len(),
-            data_dir.display()
-        );
+        bail!("{} problem(s) in {name}", report.problems.len());
     }
     Ok(())
 }

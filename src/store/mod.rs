@@ -30,6 +30,7 @@ pub mod raw;
 pub mod records;
 mod skills;
 mod tasks;
+pub mod transfer;
 pub mod witness;
 
 pub use blobs::BlobStore;
@@ -44,7 +45,7 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
 /// Where a shared library keeps its session keys.
-const SESSION_KEYS: &[u8] = b"session_keys";
+pub(super) const SESSION_KEYS: &[u8] = b"session_keys";
 
 /// Values above this size go to the blob store.
 pub const INLINE_LIMIT: usize = 64 * 1024;
@@ -131,6 +132,16 @@ impl Store {
     /// Connects to the library in etcd (creating it at this binary's schema version when its
     /// prefix holds nothing). `dir` keeps what stays per replica (the session keys).
     pub fn open_etcd(dir: &Path, options: &etcd::EtcdOptions) -> Result<Store> {
+        Self::open_etcd_at(dir, options, true)
+    }
+
+    /// Connects to an existing library in etcd to check or copy it (`firl admin verify`,
+    /// `backup`): refuses a prefix that holds none instead of creating one.
+    pub fn open_etcd_existing(dir: &Path, options: &etcd::EtcdOptions) -> Result<Store> {
+        Self::open_etcd_at(dir, options, false)
+    }
+
+    fn open_etcd_at(dir: &Path, options: &etcd::EtcdOptions, create: bool) -> Result<Store> {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("creating data directory {}", dir.display()))?;
         let backend = etcd::EtcdBackend::connect(options)?;
@@ -147,6 +158,17 @@ impl Store {
             task_lock: Arc::default(),
         };
         let version = store.schema_version()?;
+        if version == 0 && !create {
+            bail!(
+                "etcd prefix {:?} holds no firl library{}",
+                options.prefix,
+                if backend.is_library_empty()? {
+                    ""
+                } else {
+                    " (its keys have no schema version: a migration cut short, or not firl's)"
+                }
+            );
+        }
         if version == 0 {
             if !backend.is_library_empty()? {
                 bail!(

@@ -287,3 +287,79 @@ async fn a_fit_whose_replica_is_killed_ends_once_on_another() {
     assert_eq!(reply.controller_version, last.controller_version);
     drop(b);
 }
+
+/// A sled library migrated to etcd answers Act as it did, opens the session states it
+/// sealed, verifies and backs up from etcd, and restores from that backup to sled.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_library_migrated_from_sled_serves_the_same_act_answers() {
+    let sled_dir = tempfile::tempdir().unwrap();
+    let server = start(&config(sled_dir.path())).await.unwrap();
+    let mut client = connect(server.addr).await;
+    teach(&mut client, "doors").await;
+    let mut before = Vec::new();
+    for seed in 0..20 {
+        before.push(
+            client
+                .acting
+                .act(act("doors", seed))
+                .await
+                .unwrap()
+                .into_inner(),
+        );
+    }
+    server.stop().await.unwrap();
+
+    let url = format!(
+        "etcd://{}/migrated",
+        super::etcd::fresh_library().endpoints[0].trim_start_matches("http://")
+    );
+    let dir = sled_dir.path().to_str().unwrap().to_string();
+    let out = super::bin::succeeds(&["admin", "migrate", "--from", &dir, "--to", &url]);
+    assert!(
+        out.contains("session keys") && out.contains("copied"),
+        "{out}"
+    );
+    println!("{out}");
+    let again = super::bin::fails(&["admin", "migrate", "--from", &dir, "--to", &url]);
+    assert!(again.contains("not empty"), "{again}");
+
+    let etcd = EtcdOptions::from_url(&url).unwrap();
+    let replica_dir = tempfile::tempdir().unwrap();
+    let server = start(&replica(replica_dir.path(), &etcd)).await.unwrap();
+    let mut client = connect(server.addr).await;
+    for (seed, old) in before.iter().enumerate() {
+        let now = client
+            .acting
+            .act(act("doors", seed as u64))
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(
+            (now.action, &now.weights, now.controller_version),
+            (old.action, &old.weights, old.controller_version),
+            "seed {seed}"
+        );
+    }
+    // A state sealed by the sled server opens here (its session keys came along).
+    let mut next = act("doors", 0);
+    next.session_state = before[0].session_state.clone();
+    next.executed_action = Some(before[0].action);
+    client.acting.act(next).await.unwrap();
+    server.stop().await.unwrap();
+
+    let verified = super::bin::succeeds(&["admin", "verify", "--store", &url]);
+    assert!(verified.contains("firl admin verify"), "{verified}");
+    let backups = tempfile::tempdir().unwrap();
+    let archive = backups.path().join("library.tar.gz");
+    let archive = archive.to_str().unwrap();
+    super::bin::succeeds(&["admin", "backup", "--store", &url, "--out", archive]);
+    let restored = backups.path().join("restored");
+    super::bin::succeeds(&[
+        "admin",
+        "restore",
+        "--from",
+        archive,
+        "--data-dir",
+        restored.to_str().unwrap(),
+    ]);
+}
