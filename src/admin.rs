@@ -137,7 +137,19 @@ pub fn run(cmd: AdminCommand) -> Result<()> {
                     from.display()
                 );
             }
-            let copied = crate::store::transfer::sled_to_etcd(&source, &options)?;
+            // The shared library keeps the directory's session keys as they are, so unary
+            // episodes in flight go on across the move.
+            let keys_file = from.join(crate::service::session_keys::FILE);
+            let session_keys = match std::fs::read(&keys_file) {
+                Ok(b) => Some(b),
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+                Err(e) => {
+                    return Err(
+                        anyhow::Error::from(e).context(format!("reading {}", keys_file.display()))
+                    );
+                }
+            };
+            let copied = crate::store::transfer::sled_to_etcd(&source, session_keys, &options)?;
             println!("firl admin migrate {} → {to}", from.display());
             print!("{copied}");
             let scratch = tempfile::tempdir()?;

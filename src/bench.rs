@@ -9,6 +9,8 @@ use rand_chacha::ChaCha8Rng;
 use std::hint::black_box;
 use std::time::Instant;
 
+pub mod cluster;
+pub mod local_cluster;
 mod service;
 pub use service::service_bench;
 

@@ -1,4 +1,4 @@
-//! `firl bench fit|service|env|ppo`: the benchmarks' flags.
+//! `firl bench fit|service|env|ppo|cluster`: the benchmarks' flags.
 
 use anyhow::Result;
 use clap::Subcommand;
@@ -27,6 +27,31 @@ pub enum BenchCommand {
         #[arg(long)]
         auth: bool,
     },
+    /// Replicas sharing one library through etcd, all on loopback as child processes:
+    /// propagation of a new controller from one replica to another's next Act (p50, p99), a
+    /// replica killed mid-fit (the job ends once elsewhere), an etcd member and then the whole
+    /// etcd killed and restarted under writes (UNAVAILABLE while down, acting from cache,
+    /// nothing acknowledged lost), and Act throughput with 1, 2, … replicas. Needs an etcd
+    /// 3.4+ binary (--etcd, FIRL_ETCD, or etcd on PATH).
+    Cluster {
+        #[arg(long, default_value_t = 3)]
+        replicas: usize,
+        /// etcd members.
+        #[arg(long, default_value_t = 3)]
+        members: usize,
+        /// Refits whose propagation is timed.
+        #[arg(long, default_value_t = 20)]
+        updates: usize,
+        /// Whole-etcd kill/restart cycles under writes.
+        #[arg(long, default_value_t = 3)]
+        cycles: usize,
+        /// Seconds per throughput measurement.
+        #[arg(long, default_value_t = 2.0)]
+        seconds: f64,
+        /// The etcd binary [default: FIRL_ETCD, else etcd on PATH].
+        #[arg(long)]
+        etcd: Option<std::path::PathBuf>,
+    },
     /// Environment steps per second (step, step + observation, reset, vectorised).
     Env {
         #[arg(long, default_value_t = 2_000_000)]
@@ -54,6 +79,21 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             crate::bench::ppo_bench(steps);
             Ok(())
         }
+        BenchCommand::Cluster {
+            replicas,
+            members,
+            updates,
+            cycles,
+            seconds,
+            etcd,
+        } => crate::bench::cluster::cluster_bench(&crate::bench::cluster::ClusterBench {
+            replicas,
+            members,
+            updates,
+            cycles,
+            seconds,
+            etcd,
+        }),
         BenchCommand::Env { iters } => {
             crate::bench::print_env_bench(iters);
             Ok(())

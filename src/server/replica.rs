@@ -14,6 +14,9 @@ use std::time::Duration;
 /// How often the store's reachability is checked.
 const HEALTH_PERIOD: Duration = Duration::from_secs(1);
 
+/// Every this many health checks, routing not cached is loaded.
+const WARM_EVERY_TICKS: u64 = 2;
+
 /// How often a replica looks for fits no live replica holds (a dead one's are free once its
 /// lease expires, 10 s after it died).
 pub const ADOPT_PERIOD: Duration = Duration::from_secs(3);
@@ -35,6 +38,10 @@ pub fn follow(
         let _ = stop_tx.send(true);
     });
     jobs.adopt_orphans(ADOPT_PERIOD);
+    // Every task's routing loaded now, not at its first Act: a replica that started while
+    // the store answers acts from memory when it stops answering.
+    let warm = lib.clone();
+    tokio::task::spawn_blocking(move || warm.load_every_routing());
     let follower = weak.clone();
     let runner = Arc::downgrade(jobs);
     let mut stop = stop_rx.clone();
@@ -64,15 +71,25 @@ pub fn follow(
     let mut stop = stop_rx;
     tokio::spawn(async move {
         let mut serving = true;
+        let mut ticks = 0u64;
         loop {
             tokio::select! {
                 _ = tokio::time::sleep(HEALTH_PERIOD) => {}
                 _ = stop.wait_for(|s| *s) => return,
             }
             let Some(lib) = weak.upgrade() else { return };
-            let reachable = tokio::task::spawn_blocking(move || lib.store.reachable())
-                .await
-                .unwrap_or(false);
+            ticks += 1;
+            let (was_serving, every) = (serving, ticks.is_multiple_of(WARM_EVERY_TICKS));
+            let reachable = tokio::task::spawn_blocking(move || {
+                let reachable = lib.store.reachable();
+                // Back, or now and then: load what a failed load (or a restart) left cold.
+                if reachable && (!was_serving || every) {
+                    lib.load_every_routing();
+                }
+                reachable
+            })
+            .await
+            .unwrap_or(false);
             if *stop.borrow() {
                 return;
             }

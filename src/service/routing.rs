@@ -16,9 +16,8 @@ impl Library {
     /// Brings the cached routing up to a change of the shared library (another replica's, or
     /// this one's coming back through the watch): a task record (its live version, its
     /// rollout) or a controller changed. Skills and controllers are cached by exact version,
-    /// which never changes, so only routing is dropped, and loaded again at once, so this
-    /// replica keeps acting from memory if the store becomes unreachable. Blocks on the
-    /// store (call it off the async threads).
+    /// which never changes, so only routing is dropped (and loaded again: see
+    /// `forget_current`). Blocks on the store (call it off the async threads).
     pub fn follow(&self, change: &crate::store::Change) {
         use crate::store::Change;
         use crate::store::backend::Tree;
@@ -41,8 +40,25 @@ impl Library {
             }
         };
         self.forget_current(Some(&task));
-        // A task removed, or not yet fitted: nothing to load, and the next request says so.
-        let _ = self.routing(&task);
+    }
+
+    /// Loads the routing of every task that has a controller and none cached (a replica at
+    /// start, and again now and then in case a load failed); returns how many are cached.
+    pub fn load_every_routing(&self) -> usize {
+        let Ok(tasks) = self.store.tasks() else {
+            return 0;
+        };
+        tasks
+            .iter()
+            .filter(|t| t.controller_version > 0)
+            .filter(|t| match self.routing(&t.name) {
+                Ok(_) => true,
+                Err(e) => {
+                    tracing::warn!(task = %t.name, error = %e, "loading a task's routing; its next request tries again");
+                    false
+                }
+            })
+            .count()
     }
 
     /// A task's routing, from memory when cached (no record is read per request).

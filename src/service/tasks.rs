@@ -167,14 +167,25 @@ impl Library {
     }
 
     /// Drops cached current controllers (one task's, or all), after the change is stored.
+    /// A replica of a shared library loads them again at once, so that it keeps acting from
+    /// memory while the store is unreachable.
     pub(super) fn forget_current(&self, task: Option<&str>) {
-        let mut current = self.current.write().expect("lock");
-        current.generation += 1;
-        match task {
-            Some(t) => {
-                current.by_task.remove(t);
+        {
+            let mut current = self.current.write().expect("lock");
+            current.generation += 1;
+            match task {
+                Some(t) => {
+                    current.by_task.remove(t);
+                }
+                None => current.by_task.clear(),
             }
-            None => current.by_task.clear(),
+        }
+        if self.store.is_shared() {
+            match task {
+                // A task removed, or not yet fitted: nothing to load; its next request says so.
+                Some(t) => drop(self.routing(t)),
+                None => drop(self.load_every_routing()),
+            }
         }
     }
 

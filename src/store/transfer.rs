@@ -7,7 +7,6 @@ use super::backend::{Backend, Tree};
 use super::etcd::{EtcdBackend, EtcdOptions};
 use super::{BlobStore, SESSION_KEYS, Store, migrate, witness};
 use anyhow::{Context, Result, bail};
-use std::path::Path;
 
 /// What a migration copied.
 #[derive(Debug, Default)]
@@ -41,9 +40,14 @@ fn copied(tree: Tree, key: &[u8]) -> bool {
     !(tree == Tree::Meta && (key == witness::COUNT_KEY || key == migrate::VERSION_KEY))
 }
 
-/// Copies the sled library in `source` (checked, at this binary's schema version) into an
-/// empty etcd prefix, then compares the two.
-pub fn sled_to_etcd(source: &Store, target: &EtcdOptions) -> Result<Copied> {
+/// Copies the sled library in `source` (checked, at this binary's schema version) and its
+/// session keys (the data directory's file, as it is) into an empty etcd prefix, then
+/// compares the two.
+pub fn sled_to_etcd(
+    source: &Store,
+    session_keys: Option<Vec<u8>>,
+    target: &EtcdOptions,
+) -> Result<Copied> {
     if source.is_shared() {
         bail!("the source is already in etcd");
     }
@@ -78,7 +82,7 @@ pub fn sled_to_etcd(source: &Store, target: &EtcdOptions) -> Result<Copied> {
         }
         copied_out.trees.push((tree.name().to_string(), n));
     }
-    if let Some(keys) = read_session_keys(source.dir())? {
+    if let Some(keys) = session_keys {
         backend.insert(Tree::Meta, SESSION_KEYS, keys)?;
         copied_out.session_keys = true;
     }
@@ -89,16 +93,6 @@ pub fn sled_to_etcd(source: &Store, target: &EtcdOptions) -> Result<Copied> {
         migrate::SCHEMA_VERSION.to_be_bytes().to_vec(),
     )?;
     Ok(copied_out)
-}
-
-/// The data directory's session-keys file, whose text the shared library keeps as is.
-fn read_session_keys(dir: &Path) -> Result<Option<Vec<u8>>> {
-    let path = dir.join(crate::service::session_keys::FILE);
-    match std::fs::read(&path) {
-        Ok(b) => Ok(Some(b)),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
-        Err(e) => Err(e).with_context(|| format!("reading {}", path.display())),
-    }
 }
 
 /// Every copied entry and blob reads back from etcd as it is in sled.

@@ -1,10 +1,8 @@
 //! Running the `firl` binary under test, for every test that drives the command line: one
 //! place for how it is started and how its output is read.
 
-use std::io::BufRead;
 use std::path::Path;
-use std::process::{Child, Command, Output, Stdio};
-use std::time::Duration;
+use std::process::{Command, Output};
 
 /// The binary as a command to add arguments, environment and a directory to.
 pub(super) fn command() -> Command {
@@ -48,9 +46,10 @@ pub(super) async fn output_async(args: Vec<String>) -> Output {
     .expect("the firl process ran")
 }
 
-/// A `firl serve` child process on 127.0.0.1 (port chosen by the OS, read from its log).
+/// A `firl serve` child process on 127.0.0.1 (port chosen by the OS, read from its log),
+/// killed when dropped.
 pub(super) struct ServerProcess {
-    child: Child,
+    replica: firl::bench::local_cluster::Replica,
     pub(super) addr: String,
 }
 
@@ -62,65 +61,20 @@ impl ServerProcess {
 
     /// `firl serve` on `dir` with `extra` flags.
     pub(super) fn start_with(dir: &Path, extra: &[&str]) -> ServerProcess {
-        let mut child = command()
-            .args(["serve", "--listen", "127.0.0.1:0"])
-            .args(extra)
-            .arg("--data-dir")
-            .arg(dir)
-            .env("RUST_LOG", "info")
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("starts firl serve");
-        let stderr = child.stderr.take().expect("piped stderr");
-        let (tx, rx) = std::sync::mpsc::channel();
-        // Reads the log until the server says where it listens, then keeps draining it so
-        // the server never blocks on a full pipe.
-        std::thread::spawn(move || {
-            let mut waiting = Some(tx);
-            let mut log = Vec::new();
-            for line in std::io::BufReader::new(stderr).lines() {
-                let Ok(line) = line else { break };
-                if waiting.is_some() {
-                    log.push(line.clone());
-                    if line.contains("firl serving")
-                        && let Some(addr) = line
-                            .split_whitespace()
-                            .find_map(|w| w.strip_prefix("addr="))
-                        && let Some(tx) = waiting.take()
-                    {
-                        let _ = tx.send(Ok(addr.to_string()));
-                    }
-                }
-            }
-            if let Some(tx) = waiting {
-                let _ = tx.send(Err(log.join("\n")));
-            }
-        });
-        let addr = match rx.recv_timeout(Duration::from_secs(60)) {
-            Ok(Ok(addr)) => addr,
-            Ok(Err(log)) => panic!("firl serve ended before serving:\n{log}"),
-            Err(e) => panic!("firl serve did not say where it listens: {e}"),
-        };
-        ServerProcess { child, addr }
+        let replica = firl::bench::local_cluster::Replica::start(
+            Path::new(env!("CARGO_BIN_EXE_firl")),
+            dir,
+            extra,
+        )
+        .expect("firl serve starts");
+        let addr = replica.addr.clone();
+        ServerProcess { replica, addr }
     }
 
+    /// SIGKILL, checked to have been what ended it.
     pub(super) fn sigkill(mut self) {
-        let pid = self.child.id() as libc::pid_t;
-        // SAFETY: `pid` is our own child, not yet reaped (we wait for it just below).
-        let rc = unsafe { libc::kill(pid, libc::SIGKILL) };
-        assert_eq!(rc, 0, "kill: {}", std::io::Error::last_os_error());
-        let status = self.child.wait().expect("waits for the killed server");
+        let status = self.replica.kill().expect("waits for the killed server");
         use std::os::unix::process::ExitStatusExt;
         assert_eq!(status.signal(), Some(libc::SIGKILL), "{status:?}");
-    }
-}
-
-impl Drop for ServerProcess {
-    fn drop(&mut self) {
-        // A test that failed midway leaves no server behind (a reaped child ignores this).
-        let _ = self.child.kill();
-        let _ = self.child.wait();
     }
 }

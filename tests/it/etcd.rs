@@ -9,12 +9,11 @@
 use firl::store::Store;
 use firl::store::etcd::EtcdOptions;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::sync::OnceLock;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::time::{Duration, Instant};
 
-fn etcd_binary() -> PathBuf {
+pub fn etcd_binary() -> PathBuf {
     static FOUND: OnceLock<PathBuf> = OnceLock::new();
     FOUND.get_or_init(find_or_fetch).clone()
 }
@@ -48,81 +47,7 @@ fn find_or_fetch() -> PathBuf {
     binary
 }
 
-/// A free loopback port (bound and released; etcd binds it a moment later).
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-/// One etcd member of a cluster of its own, killed when dropped.
-pub struct Member {
-    child: Option<Child>,
-    pub name: String,
-    pub client_url: String,
-    peer_url: String,
-    /// `name=peer_url,…` of the whole cluster.
-    cluster: String,
-    /// Flags beyond the harness's own (a quota, request limits).
-    extra: Vec<String>,
-    data: PathBuf,
-    _dir: tempfile::TempDir,
-}
-
-fn scratch() -> tempfile::TempDir {
-    // etcd fsyncs every write: tmpfs keeps the tests' 2 cores from waiting on a disk.
-    match Path::new("/dev/shm").is_dir() {
-        true => tempfile::tempdir_in("/dev/shm").unwrap(),
-        false => tempfile::tempdir().unwrap(),
-    }
-}
-
-impl Member {
-    fn spawn(&mut self, state: &str) {
-        let mut cmd = Command::new(etcd_binary());
-        cmd.args(["--name", &self.name])
-            .arg("--data-dir")
-            .arg(&self.data)
-            .args(["--listen-client-urls", &self.client_url])
-            .args(["--advertise-client-urls", &self.client_url])
-            .args(["--listen-peer-urls", &self.peer_url])
-            .args(["--initial-advertise-peer-urls", &self.peer_url])
-            .args(["--initial-cluster", &self.cluster])
-            .args(["--initial-cluster-state", state])
-            .args(["--initial-cluster-token", "firl-test"])
-            .args(["--logger", "zap", "--log-level", "error"])
-            .args(["--auto-compaction-mode", "revision"])
-            .args(["--auto-compaction-retention", "1000"])
-            .args(&self.extra)
-            .stdout(Stdio::null())
-            .stderr(Stdio::null());
-        self.child = Some(cmd.spawn().expect("starting etcd"));
-    }
-
-    /// SIGKILL (a crash).
-    pub fn kill(&mut self) {
-        if let Some(mut c) = self.child.take() {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-}
-
-impl Member {
-    /// Starts the member again on its data (after [`Member::kill`]).
-    pub fn restart(&mut self) {
-        self.kill();
-        self.spawn("existing");
-    }
-}
-
-impl Drop for Member {
-    fn drop(&mut self) {
-        self.kill();
-    }
-}
+pub use firl::bench::local_cluster::EtcdMember as Member;
 
 /// A cluster of `n` members on loopback, answering before this returns.
 pub fn cluster(n: usize) -> Vec<Member> {
@@ -131,54 +56,7 @@ pub fn cluster(n: usize) -> Vec<Member> {
 
 /// [`cluster`] with `extra` flags for every member.
 pub fn cluster_with(n: usize, extra: &[&str]) -> Vec<Member> {
-    for _attempt in 0..3 {
-        let ports: Vec<(u16, u16)> = (0..n).map(|_| (free_port(), free_port())).collect();
-        let cluster = ports
-            .iter()
-            .enumerate()
-            .map(|(i, (_, p))| format!("m{i}=http://127.0.0.1:{p}"))
-            .collect::<Vec<_>>()
-            .join(",");
-        let mut members: Vec<Member> = ports
-            .iter()
-            .enumerate()
-            .map(|(i, (c, p))| {
-                let dir = scratch();
-                Member {
-                    child: None,
-                    name: format!("m{i}"),
-                    client_url: format!("http://127.0.0.1:{c}"),
-                    peer_url: format!("http://127.0.0.1:{p}"),
-                    cluster: cluster.clone(),
-                    extra: extra.iter().map(|a| a.to_string()).collect(),
-                    data: dir.path().join("etcd"),
-                    _dir: dir,
-                }
-            })
-            .collect();
-        for m in &mut members {
-            m.spawn("new");
-        }
-        let endpoints: Vec<String> = members.iter().map(|m| m.client_url.clone()).collect();
-        if answers(&endpoints, Duration::from_secs(30)) {
-            return members;
-        }
-        // A port taken between choosing and binding: try others.
-    }
-    panic!("etcd did not start on loopback");
-}
-
-/// Whether the cluster answers a request through its leader within `within`.
-pub fn answers(endpoints: &[String], within: Duration) -> bool {
-    let deadline = Instant::now() + within;
-    let options = EtcdOptions::new(endpoints.to_vec());
-    while Instant::now() < deadline {
-        if firl::store::etcd::EtcdBackend::connect(&options).is_ok() {
-            return true;
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    false
+    firl::bench::local_cluster::etcd_cluster(&etcd_binary(), n, extra).expect("etcd starts")
 }
 
 /// The test binary's shared member. Started from a thread that lives as long as the process

@@ -2,12 +2,12 @@
 //! are refused with RESOURCE_EXHAUSTED and leave nothing behind; a value past etcd's request
 //! size is kept as a blob and reads back as it was written.
 
+use super::bin::ServerProcess;
 use super::etcd::{Backend, Place, cluster_with};
-use super::service::{config, connect, safetensors_of};
+use super::service::{connect, safetensors_of};
 use firl::api::v1 as pb;
 use firl::records::{TaskRecord, now_ms};
-use firl::server::{ServeConfig, start};
-use firl::store::etcd::EtcdOptions;
+use firl::server::start;
 
 /// A box skill of two hidden layers, `wide` then `narrow` wide (its weights about
 /// 4·wide·narrow bytes).
@@ -46,14 +46,6 @@ async fn names(client: &mut firl::client::Client) -> Vec<String> {
         .collect()
 }
 
-fn on(etcd: EtcdOptions, dir: &std::path::Path) -> ServeConfig {
-    ServeConfig {
-        etcd: Some(etcd),
-        seed_builtin_skills: false,
-        ..config(dir)
-    }
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_blob_past_max_blob_bytes_is_refused_and_nothing_is_stored() {
     let mut place = Place::new(Backend::Etcd);
@@ -83,25 +75,25 @@ async fn a_blob_past_max_blob_bytes_is_refused_and_nothing_is_stored() {
     assert!(report.problems.is_empty(), "{report}");
 }
 
+/// The server is a child process: the test binary's memory (other tests measure it) stays
+/// out of these uploads.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn past_etcds_quota_writes_are_refused_reads_go_on_and_nothing_is_half_written() {
     // etcd's smallest useful quota: a few MiB of uploads fill it.
     let members = cluster_with(1, &["--quota-backend-bytes", "16777216"]);
-    let mut etcd = EtcdOptions::new(vec![members[0].client_url.clone()]);
-    etcd.prefix = "quota".into();
+    let url = firl::bench::local_cluster::store_url(&members, "quota");
     let dir = tempfile::tempdir().unwrap();
-    let server = start(&on(etcd, dir.path())).await.unwrap();
-    let mut client = connect(server.addr).await;
+    let server = ServerProcess::start_with(dir.path(), &["--store", &url, "--no-seed"]);
+    let mut client = connect(server.addr.parse().unwrap()).await;
     let mut stored = Vec::new();
     let mut refused = None;
     for i in 0..40 {
         // 2.4 MiB each, distinct content.
-        let (manifest, mut bytes) = wide_skill(&format!("s{i}"), 1000, 600);
+        let (mut manifest, mut bytes) = wide_skill(&format!("s{i}"), 1000, 600);
         // The last bias differs (little-endian f32: its high byte), so each is its own blob.
         let n = bytes.len();
         bytes[n - 1] = 0x3c;
         bytes[n - 2] = i as u8;
-        let mut manifest = manifest;
         manifest.weights_sha256 = firl::policy::skill::sha256_hex(&bytes);
         match super::service::put_skill(&mut client, manifest, &bytes).await {
             Ok(_) => stored.push(format!("s{i}")),
@@ -128,7 +120,6 @@ async fn past_etcds_quota_writes_are_refused_reads_go_on_and_nothing_is_half_wri
     let mut listed = names(&mut client).await;
     listed.sort();
     assert_eq!(listed, stored);
-    server.stop().await.unwrap();
 }
 
 #[test]

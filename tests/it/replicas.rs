@@ -181,7 +181,7 @@ async fn two_replicas_share_fits_acting_and_survive_an_etcd_restart() {
     assert_eq!(reply.controller_version, 2);
 
     // Back: SERVING, writes work, and everything acknowledged is there.
-    members[0].restart();
+    members[0].restart().unwrap();
     health_becomes(b.addr, ServingStatus::Serving, Duration::from_secs(30)).await;
     health_becomes(a.addr, ServingStatus::Serving, Duration::from_secs(30)).await;
     cb.tasks
@@ -362,4 +362,30 @@ async fn a_library_migrated_from_sled_serves_the_same_act_answers() {
         "--data-dir",
         restored.to_str().unwrap(),
     ]);
+}
+
+/// `firl bench cluster` in a short form (docs/benchmarks.md shows the full one): every phase
+/// runs and passes its own checks (a fit ends once, no acknowledged write lost).
+#[test]
+fn firl_bench_cluster_runs_in_a_short_form() {
+    let mut cmd = super::bin::command();
+    cmd.args(["bench", "cluster", "--replicas", "2", "--members", "3"])
+        .args(["--updates", "3", "--cycles", "1", "--seconds", "0.2"])
+        .env("FIRL_ETCD", super::etcd::etcd_binary());
+    let out = cmd.output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    println!("{stdout}");
+    for line in [
+        "propagation, a new controller on replica 0",
+        "ended once: true",
+        "0 lost",
+        "Act throughput by replicas",
+    ] {
+        assert!(stdout.contains(line), "{line}: {stdout}");
+    }
 }

@@ -35,7 +35,10 @@ fn chunk_bytes(b: &EtcdBackend) -> usize {
 
 fn manifest(b: &EtcdBackend, digest: &str) -> Result<Option<Manifest>> {
     let key = manifest_key(b, digest);
-    let kvs = b.call(|mut c| async move { Ok(c.get(key, None).await?.take_kvs()) })?;
+    let kvs = b.call(|mut c| {
+        let key = key.clone();
+        async move { Ok(c.get(key, None).await?.take_kvs()) }
+    })?;
     match kvs.first() {
         Some(kv) => Ok(Some(serde_json::from_slice(kv.value()).with_context(
             || format!("blob {digest}: its manifest does not decode"),
@@ -62,9 +65,12 @@ pub fn put(b: &EtcdBackend, bytes: &[u8]) -> Result<String> {
     let mut chunks = 0u32;
     for (i, chunk) in bytes.chunks(size).enumerate() {
         let (key, value) = (chunk_key(b, &digest, i as u32), chunk.to_vec());
-        b.call(|mut c| async move {
-            c.put(key, value, None).await?;
-            Ok(())
+        b.call(|mut c| {
+            let (key, value) = (key.clone(), value.clone());
+            async move {
+                c.put(key, value, None).await?;
+                Ok(())
+            }
         })
         .with_context(|| format!("storing chunk {i} of blob {digest}"))?;
         chunks += 1;
@@ -74,13 +80,16 @@ pub fn put(b: &EtcdBackend, bytes: &[u8]) -> Result<String> {
         chunks,
     })?;
     let key = manifest_key(b, &digest);
-    b.call(|mut c| async move {
-        // A manifest another writer stored first names the same bytes.
-        let txn = Txn::new()
-            .when([Compare::version(key.clone(), CompareOp::Equal, 0)])
-            .and_then([TxnOp::put(key, record, None)]);
-        c.txn(txn).await?;
-        Ok(())
+    b.call(|mut c| {
+        let (key, record) = (key.clone(), record.clone());
+        async move {
+            // A manifest another writer stored first names the same bytes.
+            let txn = Txn::new()
+                .when([Compare::version(key.clone(), CompareOp::Equal, 0)])
+                .and_then([TxnOp::put(key, record, None)]);
+            c.txn(txn).await?;
+            Ok(())
+        }
     })
     .with_context(|| format!("storing the manifest of blob {digest}"))?;
     Ok(digest)
@@ -94,7 +103,10 @@ fn read(b: &EtcdBackend, digest: &str) -> Result<Option<Vec<u8>>> {
     let mut bytes = Vec::with_capacity(m.len.min(1 << 30) as usize);
     for i in 0..m.chunks {
         let key = chunk_key(b, digest, i);
-        let kvs = b.call(|mut c| async move { Ok(c.get(key, None).await?.take_kvs()) })?;
+        let kvs = b.call(|mut c| {
+            let key = key.clone();
+            async move { Ok(c.get(key, None).await?.take_kvs()) }
+        })?;
         match kvs.first() {
             Some(kv) => bytes.extend_from_slice(kv.value()),
             // A lost chunk: the bytes read so far cannot hash to the name.
@@ -143,9 +155,12 @@ pub fn list(b: &EtcdBackend) -> Result<Vec<(String, u64)>> {
     let end = prefix_end(&root);
     loop {
         let (from, to) = (start.clone(), end.clone());
-        let mut r = b.call(|mut c| async move {
-            let options = GetOptions::new().with_range(to).with_limit(512);
-            c.get(from, Some(options)).await
+        let mut r = b.call(|mut c| {
+            let (to, from) = (to.clone(), from.clone());
+            async move {
+                let options = GetOptions::new().with_range(to).with_limit(512);
+                c.get(from, Some(options)).await
+            }
         })?;
         let more = r.more();
         let kvs = r.take_kvs();

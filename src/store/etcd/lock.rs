@@ -65,11 +65,14 @@ impl EtcdBackend {
     pub fn lock_tasks(&self) -> Result<TaskLock> {
         let name = self.under("locks/tasks");
         let lease = self.inner.lease.load(Ordering::SeqCst);
-        let key = self.call(|mut c| async move {
-            let held = c
-                .lock(name, Some(LockOptions::new().with_lease(lease)))
-                .await?;
-            Ok(held.key().to_vec())
+        let key = self.call(|mut c| {
+            let name = name.clone();
+            async move {
+                let held = c
+                    .lock(name, Some(LockOptions::new().with_lease(lease)))
+                    .await?;
+                Ok(held.key().to_vec())
+            }
         })?;
         Ok(TaskLock {
             backend: self.clone(),
@@ -82,9 +85,12 @@ impl Drop for TaskLock {
     fn drop(&mut self) {
         let key = std::mem::take(&mut self.key);
         // If this fails (etcd unreachable), the lease's expiry releases the lock.
-        if let Err(e) = self.backend.call(|mut c| async move {
-            c.unlock(key).await?;
-            Ok(())
+        if let Err(e) = self.backend.call(|mut c| {
+            let key = key.clone();
+            async move {
+                c.unlock(key).await?;
+                Ok(())
+            }
         }) {
             tracing::warn!(error = %format!("{e:#}"), "releasing the task lock in etcd");
         }
@@ -110,19 +116,22 @@ impl EtcdBackend {
         let key = self.claim_key(job);
         let lease = self.inner.lease.load(Ordering::SeqCst);
         let (k, holder) = (key.clone(), format!("pid {}", std::process::id()));
-        let claimed = self.call(|mut c| async move {
-            let txn = etcd_client::Txn::new()
-                .when([etcd_client::Compare::version(
-                    k.clone(),
-                    etcd_client::CompareOp::Equal,
-                    0,
-                )])
-                .and_then([etcd_client::TxnOp::put(
-                    k,
-                    holder,
-                    Some(etcd_client::PutOptions::new().with_lease(lease)),
-                )]);
-            Ok(c.txn(txn).await?.succeeded())
+        let claimed = self.call(|mut c| {
+            let (k, holder) = (k.clone(), holder.clone());
+            async move {
+                let txn = etcd_client::Txn::new()
+                    .when([etcd_client::Compare::version(
+                        k.clone(),
+                        etcd_client::CompareOp::Equal,
+                        0,
+                    )])
+                    .and_then([etcd_client::TxnOp::put(
+                        k,
+                        holder,
+                        Some(etcd_client::PutOptions::new().with_lease(lease)),
+                    )]);
+                Ok(c.txn(txn).await?.succeeded())
+            }
         })?;
         Ok(claimed.then(|| JobClaim {
             backend: self.clone(),
@@ -143,15 +152,18 @@ impl EtcdBackend {
     ) -> Result<bool> {
         let (full, fence, lease) = (self.key(tree, key), claim.key.clone(), claim.lease);
         let value = self.stored(value)?;
-        self.call(|mut c| async move {
-            let txn = etcd_client::Txn::new()
-                .when([etcd_client::Compare::lease(
-                    fence,
-                    etcd_client::CompareOp::Equal,
-                    lease,
-                )])
-                .and_then([etcd_client::TxnOp::put(full, value, None)]);
-            Ok(c.txn(txn).await?.succeeded())
+        self.call(|mut c| {
+            let (fence, full, value) = (fence.clone(), full.clone(), value.clone());
+            async move {
+                let txn = etcd_client::Txn::new()
+                    .when([etcd_client::Compare::lease(
+                        fence,
+                        etcd_client::CompareOp::Equal,
+                        lease,
+                    )])
+                    .and_then([etcd_client::TxnOp::put(full, value, None)]);
+                Ok(c.txn(txn).await?.succeeded())
+            }
         })
     }
 }
@@ -160,16 +172,19 @@ impl Drop for JobClaim {
     fn drop(&mut self) {
         let (key, lease) = (std::mem::take(&mut self.key), self.lease);
         // Only our own claim is removed; an expired one is already gone.
-        let _ = self.backend.call(|mut c| async move {
-            let txn = etcd_client::Txn::new()
-                .when([etcd_client::Compare::lease(
-                    key.clone(),
-                    etcd_client::CompareOp::Equal,
-                    lease,
-                )])
-                .and_then([etcd_client::TxnOp::delete(key, None)]);
-            c.txn(txn).await?;
-            Ok(())
+        let _ = self.backend.call(|mut c| {
+            let key = key.clone();
+            async move {
+                let txn = etcd_client::Txn::new()
+                    .when([etcd_client::Compare::lease(
+                        key.clone(),
+                        etcd_client::CompareOp::Equal,
+                        lease,
+                    )])
+                    .and_then([etcd_client::TxnOp::delete(key, None)]);
+                c.txn(txn).await?;
+                Ok(())
+            }
         });
     }
 }

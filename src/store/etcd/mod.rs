@@ -183,12 +183,26 @@ impl EtcdBackend {
     }
 
     /// Runs `request` on the backend's runtime and waits for its answer.
-    fn call<T, F>(&self, request: impl FnOnce(Client) -> F) -> Result<T>
+    ///
+    /// The client balances over every endpoint and may pick a member that is down; a request
+    /// that could not even connect never reached etcd, so it is sent again (the balancer
+    /// picks anew), a few times, before etcd counts as unreachable.
+    fn call<T, F>(&self, request: impl Fn(Client) -> F) -> Result<T>
     where
         T: Send + 'static,
         F: Future<Output = Result<T, etcd_client::Error>> + Send + 'static,
     {
-        wait_on(self.runtime(), request(self.client()))
+        let started = std::time::Instant::now();
+        let mut pause = Duration::from_millis(10);
+        loop {
+            match wait_raw(self.runtime(), request(self.client())) {
+                Ok(Err(e)) if never_sent(&e) && started.elapsed() < CONNECT_RETRY_FOR => {
+                    std::thread::sleep(pause);
+                    pause = (pause * 2).min(Duration::from_millis(200));
+                }
+                answer => return settle(answer),
+            }
+        }
     }
 
     /// The full etcd key of `key` in `tree`.
@@ -229,7 +243,10 @@ impl EtcdBackend {
 
     pub fn get(&self, tree: Tree, key: &[u8]) -> Result<Option<Vec<u8>>> {
         let full = self.key(tree, key);
-        let mut kvs = self.call(|mut c| async move { Ok(c.get(full, None).await?.take_kvs()) })?;
+        let mut kvs = self.call(|mut c| {
+            let full = full.clone();
+            async move { Ok(c.get(full, None).await?.take_kvs()) }
+        })?;
         match kvs.pop() {
             Some(kv) => Ok(Some(self.resolve(kv.value().to_vec())?)),
             None => Ok(None),
@@ -238,36 +255,48 @@ impl EtcdBackend {
 
     pub fn contains(&self, tree: Tree, key: &[u8]) -> Result<bool> {
         let full = self.key(tree, key);
-        self.call(|mut c| async move {
-            Ok(c.get(full, Some(GetOptions::new().with_count_only()))
-                .await?
-                .count()
-                > 0)
+        self.call(|mut c| {
+            let full = full.clone();
+            async move {
+                Ok(c.get(full, Some(GetOptions::new().with_count_only()))
+                    .await?
+                    .count()
+                    > 0)
+            }
         })
     }
 
     pub fn is_empty(&self, tree: Tree) -> Result<bool> {
         let root = self.tree_root(tree);
-        self.call(|mut c| async move {
-            let options = GetOptions::new()
-                .with_range(prefix_end(&root))
-                .with_count_only();
-            Ok(c.get(root, Some(options)).await?.count() == 0)
+        self.call(|mut c| {
+            let root = root.clone();
+            async move {
+                let options = GetOptions::new()
+                    .with_range(prefix_end(&root))
+                    .with_count_only();
+                Ok(c.get(root, Some(options)).await?.count() == 0)
+            }
         })
     }
 
     pub fn insert(&self, tree: Tree, key: &[u8], value: Vec<u8>) -> Result<()> {
         let full = self.key(tree, key);
         let value = self.stored(value)?;
-        self.call(|mut c| async move {
-            c.put(full, value, None).await?;
-            Ok(())
+        self.call(|mut c| {
+            let (full, value) = (full.clone(), value.clone());
+            async move {
+                c.put(full, value, None).await?;
+                Ok(())
+            }
         })
     }
 
     pub fn remove(&self, tree: Tree, key: &[u8]) -> Result<bool> {
         let full = self.key(tree, key);
-        self.call(|mut c| async move { Ok(c.delete(full, None).await?.deleted() > 0) })
+        self.call(|mut c| {
+            let full = full.clone();
+            async move { Ok(c.delete(full, None).await?.deleted() > 0) }
+        })
     }
 
     /// Every entry of `tree` from `start` (a key within the tree) up to `end` (exclusive;
@@ -294,12 +323,15 @@ impl EtcdBackend {
     pub fn last_with_prefix(&self, tree: Tree, prefix: &[u8]) -> Result<Option<Entry>> {
         let start = self.key(tree, prefix);
         let root_len = self.tree_root(tree).len();
-        let mut kvs = self.call(|mut c| async move {
-            let options = GetOptions::new()
-                .with_range(prefix_end(&start))
-                .with_sort(SortTarget::Key, SortOrder::Descend)
-                .with_limit(1);
-            Ok(c.get(start, Some(options)).await?.take_kvs())
+        let mut kvs = self.call(|mut c| {
+            let start = start.clone();
+            async move {
+                let options = GetOptions::new()
+                    .with_range(prefix_end(&start))
+                    .with_sort(SortTarget::Key, SortOrder::Descend)
+                    .with_limit(1);
+                Ok(c.get(start, Some(options)).await?.take_kvs())
+            }
         })?;
         match kvs.pop() {
             Some(kv) => Ok(Some((
@@ -328,9 +360,12 @@ impl EtcdBackend {
             Some(v) => TxnOp::put(full, self.stored(v)?, None),
             None => TxnOp::delete(full, None),
         };
-        self.call(|mut c| async move {
-            let txn = Txn::new().when([compare]).and_then([op]);
-            Ok(c.txn(txn).await?.succeeded())
+        self.call(|mut c| {
+            let (compare, op) = (compare.clone(), op.clone());
+            async move {
+                let txn = Txn::new().when([compare]).and_then([op]);
+                Ok(c.txn(txn).await?.succeeded())
+            }
         })
     }
 
@@ -341,7 +376,10 @@ impl EtcdBackend {
         let full = self.key(tree, key);
         loop {
             let read = full.clone();
-            let kvs = self.call(|mut c| async move { Ok(c.get(read, None).await?.take_kvs()) })?;
+            let kvs = self.call(|mut c| {
+                let read = read.clone();
+                async move { Ok(c.get(read, None).await?.take_kvs()) }
+            })?;
             let (seen, n) = match kvs.first() {
                 Some(kv) => (
                     kv.mod_revision(),
@@ -351,11 +389,14 @@ impl EtcdBackend {
             };
             let next = n + 1;
             let write = full.clone();
-            let done = self.call(|mut c| async move {
-                let txn = Txn::new()
-                    .when([Compare::mod_revision(write.clone(), CompareOp::Equal, seen)])
-                    .and_then([TxnOp::put(write, next.to_be_bytes().to_vec(), None)]);
-                Ok(c.txn(txn).await?.succeeded())
+            let done = self.call(|mut c| {
+                let write = write.clone();
+                async move {
+                    let txn = Txn::new()
+                        .when([Compare::mod_revision(write.clone(), CompareOp::Equal, seen)])
+                        .and_then([TxnOp::put(write, next.to_be_bytes().to_vec(), None)]);
+                    Ok(c.txn(txn).await?.succeeded())
+                }
             })?;
             if done {
                 return Ok(next);
@@ -381,12 +422,32 @@ impl EtcdBackend {
     /// target `firl admin migrate` may write into).
     pub fn is_library_empty(&self) -> Result<bool> {
         let root = self.inner.root.clone();
-        self.call(|mut c| async move {
-            let options = GetOptions::new()
-                .with_range(prefix_end(&root))
-                .with_count_only();
-            Ok(c.get(root, Some(options)).await?.count() == 0)
+        self.call(|mut c| {
+            let root = root.clone();
+            async move {
+                let options = GetOptions::new()
+                    .with_range(prefix_end(&root))
+                    .with_count_only();
+                Ok(c.get(root, Some(options)).await?.count() == 0)
+            }
         })
+    }
+}
+
+/// How long a request that could not connect is sent again (the balancer reconnecting,
+/// a member restarting) before etcd counts as unreachable.
+const CONNECT_RETRY_FOR: Duration = Duration::from_secs(2);
+
+/// Whether an error says the request never reached a member (its connection failed).
+fn never_sent(e: &etcd_client::Error) -> bool {
+    match e {
+        etcd_client::Error::TransportError(_) => true,
+        etcd_client::Error::GRpcStatus(s) => {
+            s.code() == tonic::Code::Unavailable
+                && (s.message().contains("connect error")
+                    || s.message().contains("Connection refused"))
+        }
+        _ => false,
     }
 }
 
@@ -396,19 +457,42 @@ fn wait_on<T: Send + 'static>(
     runtime: &tokio::runtime::Runtime,
     fut: impl Future<Output = Result<T, etcd_client::Error>> + Send + 'static,
 ) -> Result<T> {
+    settle(wait_raw(runtime, fut))
+}
+
+/// Why [`wait_raw`] has no answer.
+enum NoAnswer {
+    TimedOut,
+    Stopped,
+}
+
+fn wait_raw<T: Send + 'static>(
+    runtime: &tokio::runtime::Runtime,
+    fut: impl Future<Output = Result<T, etcd_client::Error>> + Send + 'static,
+) -> Result<Result<T, etcd_client::Error>, NoAnswer> {
     let (tx, rx) = std::sync::mpsc::sync_channel(1);
     runtime.spawn(async move {
         let answer = tokio::time::timeout(REQUEST_TIMEOUT, fut).await;
         let _ = tx.send(answer);
     });
     match rx.recv() {
-        Ok(Ok(answer)) => answer.map_err(store_error),
-        Ok(Err(_elapsed)) => Err(StoreError::Unavailable(format!(
+        Ok(Ok(answer)) => Ok(answer),
+        Ok(Err(_elapsed)) => Err(NoAnswer::TimedOut),
+        Err(_) => Err(NoAnswer::Stopped),
+    }
+}
+
+fn settle<T>(answer: Result<Result<T, etcd_client::Error>, NoAnswer>) -> Result<T> {
+    match answer {
+        Ok(answer) => answer.map_err(store_error),
+        Err(NoAnswer::TimedOut) => Err(StoreError::Unavailable(format!(
             "etcd did not answer within {} s",
             REQUEST_TIMEOUT.as_secs()
         ))
         .into()),
-        Err(_) => Err(StoreError::Unavailable("the etcd client stopped".into()).into()),
+        Err(NoAnswer::Stopped) => {
+            Err(StoreError::Unavailable("the etcd client stopped".into()).into())
+        }
     }
 }
 

@@ -39,20 +39,23 @@ impl Scan {
 
     fn fetch(&mut self) -> Result<()> {
         let (start, end, revision) = (self.next.clone(), self.end.clone(), self.revision);
-        let (kvs, more, at) = self.backend.call(|mut c| async move {
-            let mut options = GetOptions::new().with_range(end).with_limit(PAGE);
-            if revision > 0 {
-                options = options.with_revision(revision);
+        let (kvs, more, at) = self.backend.call(|mut c| {
+            let (end, start) = (end.clone(), start.clone());
+            async move {
+                let mut options = GetOptions::new().with_range(end).with_limit(PAGE);
+                if revision > 0 {
+                    options = options.with_revision(revision);
+                }
+                let mut r = c.get(start, Some(options)).await?;
+                let at = r.header().map_or(0, |h| h.revision());
+                let more = r.more();
+                let kvs: Vec<(Vec<u8>, Vec<u8>)> = r
+                    .take_kvs()
+                    .into_iter()
+                    .map(|kv| (kv.key().to_vec(), kv.value().to_vec()))
+                    .collect();
+                Ok((kvs, more, at))
             }
-            let mut r = c.get(start, Some(options)).await?;
-            let at = r.header().map_or(0, |h| h.revision());
-            let more = r.more();
-            let kvs: Vec<(Vec<u8>, Vec<u8>)> = r
-                .take_kvs()
-                .into_iter()
-                .map(|kv| (kv.key().to_vec(), kv.value().to_vec()))
-                .collect();
-            Ok((kvs, more, at))
         })?;
         if self.revision == 0 {
             self.revision = at;

@@ -32,7 +32,10 @@ impl EtcdTx<'_> {
         let read = full.clone();
         let kvs = self
             .backend
-            .call(|mut c| async move { Ok(c.get(read, None).await?.take_kvs()) })
+            .call(|mut c| {
+                let read = read.clone();
+                async move { Ok(c.get(read, None).await?.take_kvs()) }
+            })
             .map_err(TxError::Abort)?;
         let (revision, value) = match kvs.into_iter().next() {
             Some(kv) => (kv.mod_revision(), Some(kv.value().to_vec())),
@@ -105,9 +108,12 @@ impl EtcdTx<'_> {
             ))
             .into());
         }
-        self.backend.call(|mut c| async move {
-            let txn = Txn::new().when(compares).and_then(ops);
-            Ok(c.txn(txn).await?.succeeded())
+        self.backend.call(|mut c| {
+            let (compares, ops) = (compares.clone(), ops.clone());
+            async move {
+                let txn = Txn::new().when(compares).and_then(ops);
+                Ok(c.txn(txn).await?.succeeded())
+            }
         })
     }
 }
