@@ -109,7 +109,10 @@ fn the_cluster_manifests_agree_with_the_server_and_with_etcd() {
     let etcd = include_str!("../../deploy/k8s-cluster/etcd.yaml");
     let cfg = ServeConfig::from_toml(&block_scalar(configmap, "firl.toml", 4)).unwrap();
     cfg.validate().unwrap();
-    let store = cfg.etcd.clone().expect("the replicas share a library in etcd");
+    let store = cfg
+        .etcd
+        .clone()
+        .expect("the replicas share a library in etcd");
     // Every member of the StatefulSet, by the name its headless Service gives it, and nothing
     // else; the members' own initial cluster names the same pods.
     let members: usize = scalar(etcd, "replicas").parse().unwrap();
@@ -121,7 +124,10 @@ fn the_cluster_manifests_agree_with_the_server_and_with_etcd() {
         .map(|i| format!("etcd-{i}=http://etcd-{i}.etcd:2380"))
         .collect::<Vec<_>>()
         .join(",");
-    assert!(etcd.contains(&format!("--initial-cluster={initial}")), "{initial}");
+    assert!(
+        etcd.contains(&format!("--initial-cluster={initial}")),
+        "{initial}"
+    );
     assert!(etcd.contains("--auto-compaction-retention="));
     // The Deployment runs several replicas on that config, its environment agreeing with it.
     let replicas: usize = scalar(deployment, "replicas").parse().unwrap();

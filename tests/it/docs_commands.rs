@@ -301,6 +301,48 @@ static PLANS: &[Planned] = &[
     // docs/operations.md
     p(
         OPS,
+        "firl serve --store etcd://10.0.0.1:2379,10.0.0.2:2379,10.0.0.3:2379/firl",
+        Covered(&[(
+            "tests/it/replicas.rs",
+            "fn a_fit_whose_replica_is_killed_ends_once_on_another",
+        )]),
+    ),
+    p(
+        OPS,
+        "firl admin migrate --from firl-data --to etcd://10.0.0.1:2379/firl",
+        Covered(&[(
+            "tests/it/replicas.rs",
+            "fn a_library_migrated_from_sled_serves_the_same_act_answers",
+        )]),
+    ),
+    p(
+        OPS,
+        "firl admin verify --store etcd://10.0.0.1:2379/firl",
+        Covered(&[("tests/it/replicas.rs", "\"verify\", \"--store\"")]),
+    ),
+    p(
+        OPS,
+        "firl admin backup --store etcd://10.0.0.1:2379/firl --out library.tar.gz",
+        Covered(&[("tests/it/replicas.rs", "\"backup\", \"--store\"")]),
+    ),
+    p(
+        OPS,
+        "kubectl apply -k deploy/k8s-cluster",
+        NotRunnable(
+            "needs a Kubernetes cluster; .ci/run validates the manifests offline against \
+             Kubernetes' schemas and tests/it/deploy.rs checks them against firl serve and etcd",
+        ),
+    ),
+    p(
+        BENCH,
+        "cargo run --release -- bench cluster",
+        Covered(&[(
+            "tests/it/replicas.rs",
+            "fn firl_bench_cluster_runs_in_a_short_form",
+        )]),
+    ),
+    p(
+        OPS,
         "kubectl apply -k deploy/k8s",
         NotRunnable(
             "needs a Kubernetes cluster; .ci/run validates the manifests offline against \

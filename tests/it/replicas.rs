@@ -154,6 +154,24 @@ async fn two_replicas_share_fits_acting_and_survive_an_etcd_restart() {
             "A never acted with controller 2"
         );
     }
+    // One episode reported to both replicas at once is counted once.
+    let report = pb::ReportEpisodeRequest {
+        task: "doors".into(),
+        controller_version: 2,
+        episode: Some(pb::EpisodeEnd {
+            episode_id: "sent-to-both".into(),
+            success: true,
+            total_return: 1.0,
+            steps: 12,
+            ..Default::default()
+        }),
+    };
+    let (ra, rb) = tokio::join!(
+        ca.acting.report_episode(report.clone()),
+        cb.acting.report_episode(report)
+    );
+    let (ra, rb) = (ra.unwrap().into_inner(), rb.unwrap().into_inner());
+    assert!(ra.recorded ^ rb.recorded, "counted once: {ra:?} {rb:?}");
     // Each fit ran once: two jobs, two controllers.
     let jobs = cb
         .fits
