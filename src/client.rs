@@ -224,6 +224,23 @@ pub fn builtin_pool() -> Vec<pb::SkillRef> {
         .collect()
 }
 
+/// A task named `name` over the built-in pool, choosing from the minimal observation, with
+/// the default fit settings and rollout.
+pub fn builtin_task(name: &str, description: &str, auto_refit: bool) -> pb::TaskSpec {
+    pb::TaskSpec {
+        name: name.into(),
+        description: description.into(),
+        pool: builtin_pool(),
+        observation: Some(pb::ObservationSelection {
+            kind: Some(pb::observation_selection::Kind::Minimal(true)),
+        }),
+        fit: None,
+        auto_refit,
+        rollout: None,
+        learn_from_corrections: false,
+    }
+}
+
 /// `firl quickstart`: demo → task → fit → episodes, against a running server.
 pub async fn quickstart(
     server: &Connect,
@@ -244,18 +261,7 @@ pub async fn quickstart(
         demo.total_reward
     );
     let description = format!("open the doors in the order {:?}", spec.order());
-    let spec_msg = pb::TaskSpec {
-        name: task_name.into(),
-        description: description.clone(),
-        pool: builtin_pool(),
-        observation: Some(pb::ObservationSelection {
-            kind: Some(pb::observation_selection::Kind::Minimal(true)),
-        }),
-        fit: None,
-        auto_refit: true,
-        rollout: None,
-        learn_from_corrections: false,
-    };
+    let spec_msg = builtin_task(task_name, &description, true);
     match client
         .tasks
         .create_task(pb::CreateTaskRequest {

@@ -12,7 +12,7 @@
 
 use super::local_cluster::{EtcdMember, Replica, etcd_cluster, store_url};
 use crate::api::v1 as pb;
-use crate::client::{Client, builtin_pool, observation};
+use crate::client::{Client, builtin_task, observation};
 use crate::env::{Color, TaskSpec};
 use anyhow::{Context, Result, bail};
 use std::path::{Path, PathBuf};
@@ -128,18 +128,7 @@ async fn start(options: &ClusterBench, etcd: &Path, firl: &Path) -> Result<Clust
 
 /// Creates the task over the built-in pool on replica 0, uploads one demonstration, fits.
 async fn teach(client: &mut Client) -> Result<()> {
-    let spec_msg = pb::TaskSpec {
-        name: TASK.into(),
-        description: "open the red door, then the blue one".into(),
-        pool: builtin_pool(),
-        observation: Some(pb::ObservationSelection {
-            kind: Some(pb::observation_selection::Kind::Minimal(true)),
-        }),
-        fit: None,
-        auto_refit: false,
-        rollout: None,
-        learn_from_corrections: false,
-    };
+    let spec_msg = builtin_task(TASK, "open the red door, then the blue one", false);
     client
         .tasks
         .create_task(pb::CreateTaskRequest {
@@ -274,18 +263,7 @@ async fn list_jobs(client: &mut Client) -> Result<Vec<pb::Job>> {
 /// Creates task `name` on `client`'s replica: `Ok(true)` acknowledged, `Ok(false)` refused
 /// UNAVAILABLE (etcd down), anything else an error.
 async fn write(client: &mut Client, name: &str) -> Result<bool> {
-    let spec = pb::TaskSpec {
-        name: name.into(),
-        description: String::new(),
-        pool: builtin_pool(),
-        observation: Some(pb::ObservationSelection {
-            kind: Some(pb::observation_selection::Kind::Minimal(true)),
-        }),
-        fit: None,
-        auto_refit: false,
-        rollout: None,
-        learn_from_corrections: false,
-    };
+    let spec = builtin_task(name, "", false);
     match client
         .tasks
         .create_task(pb::CreateTaskRequest { spec: Some(spec) })

@@ -62,6 +62,16 @@ async fn health_becomes(addr: std::net::SocketAddr, want: ServingStatus, within:
     }
 }
 
+async fn jobs_of(client: &mut Client, task: &str) -> Vec<pb::Job> {
+    client
+        .fits
+        .list_jobs(pb::ListJobsRequest { task: task.into() })
+        .await
+        .unwrap()
+        .into_inner()
+        .jobs
+}
+
 async fn refit(client: &mut Client, task: &str) -> pb::Job {
     client
         .fits
@@ -173,15 +183,7 @@ async fn two_replicas_share_fits_acting_and_survive_an_etcd_restart() {
     let (ra, rb) = (ra.unwrap().into_inner(), rb.unwrap().into_inner());
     assert!(ra.recorded ^ rb.recorded, "counted once: {ra:?} {rb:?}");
     // Each fit ran once: two jobs, two controllers.
-    let jobs = cb
-        .fits
-        .list_jobs(pb::ListJobsRequest {
-            task: "doors".into(),
-        })
-        .await
-        .unwrap()
-        .into_inner()
-        .jobs;
+    let jobs = jobs_of(&mut cb, "doors").await;
     assert_eq!(jobs.len(), 2, "{jobs:?}");
 
     // etcd stops: NOT_SERVING, writes UNAVAILABLE, acting from the caches goes on.
@@ -265,32 +267,14 @@ async fn a_fit_whose_replica_is_killed_ends_once_on_another() {
     let killed = Instant::now();
 
     // B sees the job end, taken over once A's lease expired.
-    let mut watch = cb
-        .fits
-        .watch_job(pb::GetJobRequest { id: job.id.clone() })
-        .await
-        .unwrap()
-        .into_inner();
-    let mut last = None;
-    while let Some(j) = watch.message().await.unwrap() {
-        last = Some(j);
-    }
-    let last = last.unwrap();
+    let last = cb.wait(&job.id).await.unwrap();
     assert_eq!(last.state, pb::JobState::Succeeded as i32, "{last:?}");
     println!(
         "job {} ended on the surviving replica {:.1} s after its replica was killed",
         job.id,
         killed.elapsed().as_secs_f64()
     );
-    let jobs = cb
-        .fits
-        .list_jobs(pb::ListJobsRequest {
-            task: "doors".into(),
-        })
-        .await
-        .unwrap()
-        .into_inner()
-        .jobs;
+    let jobs = jobs_of(&mut cb, "doors").await;
     assert_eq!(jobs.len(), 1, "{jobs:?}");
     let task = cb
         .tasks

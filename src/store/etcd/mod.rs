@@ -267,14 +267,18 @@ impl EtcdBackend {
     }
 
     pub fn is_empty(&self, tree: Tree) -> Result<bool> {
-        let root = self.tree_root(tree);
+        Ok(self.count_under(self.tree_root(tree))? == 0)
+    }
+
+    /// How many keys start with `prefix` (a full key).
+    fn count_under(&self, prefix: Vec<u8>) -> Result<i64> {
         self.call(|mut c| {
-            let root = root.clone();
+            let prefix = prefix.clone();
             async move {
                 let options = GetOptions::new()
-                    .with_range(prefix_end(&root))
+                    .with_range(prefix_end(&prefix))
                     .with_count_only();
-                Ok(c.get(root, Some(options)).await?.count() == 0)
+                Ok(c.get(prefix, Some(options)).await?.count())
             }
         })
     }
@@ -421,16 +425,7 @@ impl EtcdBackend {
     /// Whether no key at all lives under this library's prefix (a new library, or the
     /// target `firl admin migrate` may write into).
     pub fn is_library_empty(&self) -> Result<bool> {
-        let root = self.inner.root.clone();
-        self.call(|mut c| {
-            let root = root.clone();
-            async move {
-                let options = GetOptions::new()
-                    .with_range(prefix_end(&root))
-                    .with_count_only();
-                Ok(c.get(root, Some(options)).await?.count() == 0)
-            }
-        })
+        Ok(self.count_under(self.inner.root.clone())? == 0)
     }
 }
 
