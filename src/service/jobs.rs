@@ -39,6 +39,9 @@ pub trait FitObserver: Send + Sync {
 /// milliseconds).
 pub const CANCEL_WAIT: std::time::Duration = std::time::Duration::from_secs(5);
 
+/// The trigger of lifelong learning's refits.
+const AUTO_REFIT: &str = "auto-refit";
+
 /// How often a fit on a shared library stores its progress for other replicas' watchers.
 const SHARED_PROGRESS_EVERY: std::time::Duration = std::time::Duration::from_millis(500);
 
@@ -135,7 +138,17 @@ impl Jobs {
             force,
             report: None,
         };
-        self.save(&job).await?;
+        // Replicas of a shared library may queue the same task's refit at once: the first
+        // queued one stands for both (it fits what the library holds when it starts).
+        if trigger == AUTO_REFIT && self.lib.store.is_shared() {
+            if let Some(queued) = self.lib.store.queue_refit(&job)? {
+                tracing::info!(job = %queued.id, task = %queued.task, "a refit of this task is queued already");
+                return Ok(queued);
+            }
+            self.lib.store.durable().await?;
+        } else {
+            self.save(&job).await?;
+        }
         self.spawn(job.clone());
         Ok(job)
     }
@@ -354,6 +367,9 @@ impl Jobs {
         if !self.save_claimed(&job, &claim).await? {
             return Ok(());
         }
+        if job.trigger == AUTO_REFIT && self.lib.store.is_shared() {
+            self.lib.store.refit_started(&job.task, job.id)?;
+        }
         let span = tracing::info_span!("fit", job = job.id, task = %job.task);
         let (lib, task, id, force) = (self.lib.clone(), job.task.clone(), job.id, job.force);
         let progress = self.watchers.lock().expect("lock").get(&id).cloned();
@@ -501,7 +517,7 @@ impl Jobs {
     ) -> ServiceResult<Vec<JobRecord>> {
         let mut jobs = Vec::new();
         for task in self.lib.tasks_to_refit_for_skill(skill)? {
-            jobs.push(self.start(&task, "auto-refit", false).await?);
+            jobs.push(self.start(&task, AUTO_REFIT, false).await?);
         }
         Ok(jobs)
     }
@@ -516,7 +532,7 @@ impl Jobs {
         if !self.lib.refits_after_pool_edit(task)? {
             return Ok(None);
         }
-        Ok(Some(self.start(&task.name, "auto-refit", false).await?))
+        Ok(Some(self.start(&task.name, AUTO_REFIT, false).await?))
     }
 }
 

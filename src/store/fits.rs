@@ -1,10 +1,14 @@
 //! Typed operations on what fits produce: controller versions and jobs.
 
-use super::backend::{Backend, Tree};
+use super::backend::{Backend, Tree, TxError};
 use super::records::{self, Record};
 use super::{Store, etcd, keys};
-use crate::records::{ControllerRecord, JobRecord};
-use anyhow::Result;
+use crate::records::{ControllerRecord, JobRecord, JobStateRecord};
+use anyhow::{Context, Result};
+
+fn refit_marker(task: &str) -> Vec<u8> {
+    format!("refit.{task}").into_bytes()
+}
 
 /// A fit job this process may run (see [`Store::claim_job`]); released when dropped.
 pub struct JobClaim(Option<etcd::JobClaim>);
@@ -51,6 +55,45 @@ impl Store {
 
     pub fn put_job(&self, job: &JobRecord) -> Result<()> {
         self.put(job)
+    }
+
+    /// Queues `job`, an automatic refit, unless one for its task is queued already (in a
+    /// shared library another replica may have queued it a moment ago): returns that one
+    /// then, and stores nothing. One transaction over the job and the task's marker
+    /// (`meta/refit.<task>`, the queued refit's id), so two refits queued at once on two
+    /// replicas become one; the marker goes when the refit starts ([`Store::refit_started`]).
+    pub fn queue_refit(&self, job: &JobRecord) -> Result<Option<JobRecord>> {
+        let marker = refit_marker(&job.task);
+        let (key, bytes) = (job.key(), records::encode_checked(job)?);
+        self.note(JobRecord::KIND, &key);
+        self.backend
+            .transact(&[Tree::Jobs, Tree::Meta], |tx| {
+                if let Some(id) = tx.get(Tree::Meta, &marker)?
+                    && let Ok(id) = <[u8; 8]>::try_from(id.as_slice())
+                    && let Some(stored) = tx.get(Tree::Jobs, &keys::job(u64::from_be_bytes(id)))?
+                {
+                    let queued = JobRecord::decode(&keys::job(u64::from_be_bytes(id)), &stored)
+                        .map_err(|e| TxError::Abort(e.into()))?;
+                    if queued.state == JobStateRecord::Queued {
+                        return Ok(Some(queued));
+                    }
+                }
+                tx.insert(Tree::Jobs, &key, &bytes)?;
+                tx.insert(Tree::Meta, &marker, &job.id.to_be_bytes())?;
+                Ok(None)
+            })
+            .context("queueing a refit")
+    }
+
+    /// The refit `id` of `task` started: a change from now on needs a refit of its own.
+    pub fn refit_started(&self, task: &str, id: u64) -> Result<()> {
+        self.backend.compare_and_swap(
+            Tree::Meta,
+            &refit_marker(task),
+            Some(&id.to_be_bytes()),
+            None,
+        )?;
+        Ok(())
     }
 
     /// Claims job `id` for this process to run: always on sled (one process owns the

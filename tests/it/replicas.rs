@@ -164,6 +164,42 @@ async fn two_replicas_share_fits_acting_and_survive_an_etcd_restart() {
             "A never acted with controller 2"
         );
     }
+    // An automatic refit queued on one replica (a pool edit on B) runs and ends.
+    ca.tasks
+        .create_task(pb::CreateTaskRequest {
+            spec: Some(super::service::paper_task_spec("auto")),
+        })
+        .await
+        .unwrap();
+    let demo = firl::demo::record_with_instructor(
+        &TaskSpec::open_doors(vec![Color::Red, Color::Blue]),
+        1,
+        77,
+    )
+    .demonstrations
+    .remove(0);
+    ca.upload_demo("auto", &demo, 16).await.unwrap();
+    assert_eq!(
+        ca.fit("auto").await.unwrap().state,
+        pb::JobState::Succeeded as i32
+    );
+    let mut pool = super::service::paper_task_spec("x").pool;
+    pool.reverse();
+    cb.tasks
+        .update_pool(pb::UpdatePoolRequest {
+            task: "auto".into(),
+            pool,
+        })
+        .await
+        .unwrap();
+    let refit_job = jobs_of(&mut cb, "auto")
+        .await
+        .into_iter()
+        .find(|j| j.trigger == "auto-refit")
+        .expect("the pool edit queued a refit");
+    let ended = ca.wait(&refit_job.id).await.unwrap();
+    assert_eq!(ended.state, pb::JobState::Succeeded as i32, "{ended:?}");
+
     // One episode reported to both replicas at once is counted once.
     let report = pb::ReportEpisodeRequest {
         task: "doors".into(),
@@ -389,5 +425,68 @@ fn firl_bench_cluster_runs_in_a_short_form() {
         "Act throughput by replicas",
     ] {
         assert!(stdout.contains(line), "{line}: {stdout}");
+    }
+}
+
+/// Two replicas queue the same task's automatic refit at the same moment, many times over:
+/// each time exactly one job is stored and both get it; once it has started, the next
+/// change queues a refit of its own.
+#[test]
+fn refits_queued_on_two_replicas_at_once_are_one_job() {
+    use firl::records::{JobRecord, JobStateRecord};
+    let place = super::etcd::Place::new(super::etcd::Backend::Etcd);
+    let (a, b) = (place.open().unwrap(), place.open().unwrap());
+    let refit = |store: &firl::store::Store| JobRecord {
+        id: store.next_job_id().unwrap(),
+        task: "doors".into(),
+        state: JobStateRecord::Queued,
+        epoch: 0,
+        loss: 0.0,
+        controller_version: 0,
+        error: String::new(),
+        trigger: "auto-refit".into(),
+        created_ms: 0,
+        finished_ms: 0,
+        force: false,
+        report: None,
+    };
+    for round in 0..20 {
+        let (ja, jb) = (refit(&a), refit(&b));
+        let (ra, rb) = std::thread::scope(|s| {
+            let ta = s.spawn(|| a.queue_refit(&ja).unwrap());
+            let tb = s.spawn(|| b.queue_refit(&jb).unwrap());
+            (ta.join().unwrap(), tb.join().unwrap())
+        });
+        // One of the two was stored; the other got it back.
+        let stored = match (&ra, &rb) {
+            (None, Some(j)) => {
+                assert_eq!(j.id, ja.id, "round {round}");
+                ja.clone()
+            }
+            (Some(j), None) => {
+                assert_eq!(j.id, jb.id, "round {round}");
+                jb.clone()
+            }
+            other => panic!("round {round}: {other:?}"),
+        };
+        let queued: Vec<_> = a
+            .jobs()
+            .unwrap()
+            .into_iter()
+            .filter(|j| j.state == JobStateRecord::Queued)
+            .collect();
+        assert_eq!(queued, vec![stored.clone()], "round {round}");
+        // It starts: later changes need a refit of their own.
+        let mut running = stored.clone();
+        running.state = JobStateRecord::Running;
+        a.put_job(&running).unwrap();
+        a.refit_started("doors", running.id).unwrap();
+        let next = refit(&b);
+        assert!(b.queue_refit(&next).unwrap().is_none(), "round {round}");
+        let mut done = next.clone();
+        done.state = JobStateRecord::Succeeded;
+        b.put_job(&done).unwrap();
+        running.state = JobStateRecord::Succeeded;
+        a.put_job(&running).unwrap();
     }
 }
