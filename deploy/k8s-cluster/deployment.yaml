@@ -47,8 +47,10 @@ spec:
             - name: grpc
               containerPort: 50051
               protocol: TCP
-          # grpc.health.v1: NOT_SERVING while starting, shutting down, or cut off from etcd
-          # (the Service then sends calls to the other replicas).
+          # grpc.health.v1: NOT_SERVING while starting or shutting down. Cut off from etcd,
+          # the server as a whole ("") and the writing services report NOT_SERVING while
+          # firl.v1.Acting stays SERVING (it acts from memory), so readiness checks Acting:
+          # a whole-etcd outage does not take every replica out of the Service.
           startupProbe:
             grpc:
               port: 50051
@@ -57,6 +59,7 @@ spec:
           readinessProbe:
             grpc:
               port: 50051
+              service: firl.v1.Acting
             periodSeconds: 5
           resources:
             requests:

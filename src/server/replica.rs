@@ -1,7 +1,8 @@
 //! What a replica of a shared (etcd) library does beside serving: it follows the changes
 //! every replica makes (so a new controller or rollout step acts here at the next episode),
 //! and it reports NOT_SERVING while the store cannot be reached, SERVING again when it can
-//! (a load balancer then sends writes elsewhere; acting from cached controllers goes on).
+//! (a load balancer then sends writes elsewhere; firl.v1.Acting stays SERVING, acting from
+//! the controllers this replica holds).
 //! On sled (one process owns the library) there is nothing to do.
 
 use crate::service::Library;
@@ -13,6 +14,9 @@ use std::time::Duration;
 
 /// How often the store's reachability is checked.
 const HEALTH_PERIOD: Duration = Duration::from_secs(1);
+
+/// The service that answers from memory while the store is away.
+const ACTING: &str = "firl.v1.Acting";
 
 /// Every this many health checks, routing not cached is loaded.
 const WARM_EVERY_TICKS: u64 = 2;
@@ -99,10 +103,21 @@ pub fn follow(
                     tracing::info!("the shared store answers again: SERVING");
                     tonic_health::ServingStatus::Serving
                 } else {
-                    tracing::warn!("the shared store is unreachable: NOT_SERVING until it answers");
+                    tracing::warn!(
+                        "the shared store is unreachable: NOT_SERVING until it answers (firl.v1.Acting stays SERVING: it acts from memory)"
+                    );
                     tonic_health::ServingStatus::NotServing
                 };
-                super::set_health(&health, status).await;
+                // The server as a whole and every service that writes follow the store;
+                // acting goes on from the controllers this replica holds, so a load balancer
+                // or readiness probe that checks firl.v1.Acting keeps sending it episodes.
+                for name in super::SERVICE_NAMES
+                    .into_iter()
+                    .filter(|n| *n != ACTING)
+                    .chain([""])
+                {
+                    health.set_service_status(name, status).await;
+                }
             }
         }
     });

@@ -146,6 +146,8 @@ fn the_cluster_manifests_agree_with_the_server_and_with_etcd() {
         .parse()
         .unwrap();
     assert!(kill_after > cfg.shutdown_grace_seconds + 1, "{kill_after}");
+    // Readiness follows the service that acts from memory while etcd is away.
+    assert!(deployment.contains("service: firl.v1.Acting"));
 }
 
 #[test]

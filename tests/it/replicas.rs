@@ -35,6 +35,10 @@ fn act(task: &str, seed: u64) -> pb::ActRequest {
 }
 
 async fn health(addr: std::net::SocketAddr) -> i32 {
+    health_of(addr, "").await
+}
+
+async fn health_of(addr: std::net::SocketAddr, service: &str) -> i32 {
     let channel = tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
         .unwrap()
         .connect()
@@ -42,7 +46,7 @@ async fn health(addr: std::net::SocketAddr) -> i32 {
         .unwrap();
     tonic_health::pb::health_client::HealthClient::new(channel)
         .check(tonic_health::pb::HealthCheckRequest {
-            service: String::new(),
+            service: service.into(),
         })
         .await
         .unwrap()
@@ -225,6 +229,15 @@ async fn two_replicas_share_fits_acting_and_survive_an_etcd_restart() {
     // etcd stops: NOT_SERVING, writes UNAVAILABLE, acting from the caches goes on.
     members[0].kill();
     health_becomes(b.addr, ServingStatus::NotServing, Duration::from_secs(20)).await;
+    // Acting answers from memory, and says so.
+    assert_eq!(
+        health_of(b.addr, "firl.v1.Acting").await,
+        ServingStatus::Serving as i32
+    );
+    assert_eq!(
+        health_of(b.addr, "firl.v1.Tasks").await,
+        ServingStatus::NotServing as i32
+    );
     let err = cb
         .tasks
         .create_task(pb::CreateTaskRequest {
