@@ -19,13 +19,9 @@ pub fn etcd_binary() -> PathBuf {
 }
 
 fn find_or_fetch() -> PathBuf {
-    if let Ok(p) = std::env::var("FIRL_ETCD") {
-        return PathBuf::from(p);
-    }
-    if let Ok(out) = Command::new("sh").args(["-c", "command -v etcd"]).output()
-        && out.status.success()
-    {
-        return PathBuf::from(String::from_utf8_lossy(&out.stdout).trim());
+    // FIRL_ETCD, else etcd on PATH: what `firl bench cluster` finds too.
+    if let Ok(found) = firl::bench::local_cluster::etcd_binary() {
+        return found;
     }
     let cache = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/etcd-server");
     let binary = cache.join("usr/bin/etcd");

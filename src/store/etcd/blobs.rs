@@ -8,7 +8,7 @@ use super::{EtcdBackend, prefix_end};
 use crate::store::kv::BlobState;
 use crate::store::kv::StoreError;
 use anyhow::{Context, Result, bail};
-use etcd_client::{Compare, CompareOp, GetOptions, Txn, TxnOp};
+use etcd_client::{Compare, CompareOp, Txn, TxnOp};
 use serde::{Deserialize, Serialize};
 
 /// The largest chunk: 1 MiB, or less when etcd takes smaller requests.
@@ -150,32 +150,14 @@ pub fn len(b: &EtcdBackend, digest: &str) -> Result<Option<u64>> {
 /// Every blob's digest and recorded length, in digest order.
 pub fn list(b: &EtcdBackend) -> Result<Vec<(String, u64)>> {
     let root = b.under("blobs/");
-    let mut out = Vec::new();
-    let mut start = root.clone();
     let end = prefix_end(&root);
-    loop {
-        let (from, to) = (start.clone(), end.clone());
-        let mut r = b.call(|mut c| {
-            let (to, from) = (to.clone(), from.clone());
-            async move {
-                let options = GetOptions::new().with_range(to).with_limit(512);
-                c.get(from, Some(options)).await
-            }
-        })?;
-        let more = r.more();
-        let kvs = r.take_kvs();
-        for kv in &kvs {
-            let digest = String::from_utf8_lossy(&kv.key()[root.len()..]).into_owned();
-            let m: Manifest = serde_json::from_slice(kv.value())
+    super::Scan::new(b.clone(), root.clone(), root, end)
+        .map(|kv| {
+            let (key, value) = kv?;
+            let digest = String::from_utf8_lossy(&key).into_owned();
+            let m: Manifest = serde_json::from_slice(&value)
                 .with_context(|| format!("blob {digest}: its manifest does not decode"))?;
-            out.push((digest, m.len));
-        }
-        match kvs.last() {
-            Some(kv) if more => {
-                start = kv.key().to_vec();
-                start.push(0);
-            }
-            _ => return Ok(out),
-        }
-    }
+            Ok((digest, m.len))
+        })
+        .collect()
 }
