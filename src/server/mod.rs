@@ -83,7 +83,7 @@ pub async fn start_with_shutdown(
     let lib = open_library(cfg).await?;
     let jobs = start_jobs(cfg, &lib, &metrics).await?;
     let (tree, closing) = shutdown::Shutdown::new();
-    replica::follow(&lib, &jobs, reporter.clone(), tree.draining());
+    replica::follow(&lib, &jobs, reporter.clone(), tree.draining())?;
     let api = api(cfg, &lib, jobs.clone(), closing, metrics.clone()).await?;
     let transport = Transport {
         listener: bound.listener,

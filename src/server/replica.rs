@@ -31,9 +31,9 @@ pub fn follow(
     jobs: &Arc<Jobs>,
     health: tonic_health::server::HealthReporter,
     stopping: impl std::future::Future<Output = ()> + Send + 'static,
-) {
-    let Some(mut changes) = lib.store.watch() else {
-        return;
+) -> anyhow::Result<()> {
+    let Some(mut changes) = lib.store.watch()? else {
+        return Ok(());
     };
     let weak: Weak<Library> = Arc::downgrade(lib);
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
@@ -43,9 +43,10 @@ pub fn follow(
     });
     jobs.adopt_orphans(ADOPT_PERIOD);
     // Every task's routing loaded now, not at its first Act: a replica that started while
-    // the store answers acts from memory when it stops answering.
+    // the store answers acts from memory when it stops answering. What was cached before the
+    // watch began (while jobs resumed) may be stale, so it is all read again.
     let warm = lib.clone();
-    tokio::task::spawn_blocking(move || warm.load_every_routing());
+    tokio::task::spawn_blocking(move || warm.follow(&Change::Resync));
     let follower = weak.clone();
     let runner = Arc::downgrade(jobs);
     let mut stop = stop_rx.clone();
@@ -70,8 +71,35 @@ pub fn follow(
             {
                 jobs.stored_job_changed(u64::from_be_bytes(id));
             }
+            // Every replica counts outcomes; the elected leader decides on them.
+            if let Change::Key {
+                tree: Tree::Outcomes,
+                key,
+            } = &change
+                && let Some((task, version)) = counted(key)
+                && let Some(lib) = follower.upgrade()
+                && lib.store.leads_rollouts()
+                && let Err(e) = lib.outcome_counted(&task, version).await
+            {
+                tracing::warn!(%task, version, error = %e, "judging a canary on another replica's report");
+            }
         }
     });
+    if let Some(leadership) = lib.store.leadership() {
+        let (leader, mut stop) = (weak.clone(), stop_rx.clone());
+        tokio::spawn(async move {
+            loop {
+                tokio::select! {
+                    _ = leadership.won() => {}
+                    _ = stop.wait_for(|s| *s) => return,
+                }
+                let Some(lib) = leader.upgrade() else { return };
+                if let Err(e) = lib.judge_every_rollout().await {
+                    tracing::warn!(error = %e, "judging the canaries in flight as the new leader");
+                }
+            }
+        });
+    }
     let mut stop = stop_rx;
     tokio::spawn(async move {
         let mut serving = true;
@@ -121,4 +149,13 @@ pub fn follow(
             }
         }
     });
+    Ok(())
+}
+
+/// The task and version of an outcome record's key (`task 0x00 version`).
+fn counted(key: &[u8]) -> Option<(String, u32)> {
+    let zero = key.iter().position(|b| *b == 0)?;
+    let version = <[u8; 4]>::try_from(&key[zero + 1..]).ok()?;
+    let task = std::str::from_utf8(&key[..zero]).ok()?;
+    Some((task.to_string(), u32::from_be_bytes(version)))
 }

@@ -156,6 +156,9 @@ pub async fn serve_then_shut_down<E: std::error::Error + Send + Sync + 'static>(
         tracing::warn!(error = %e, "storing the pending shadow agreement failed");
     }
     parts.lib.store.durable().await?;
+    // On a shared library: what this replica held (the rollout leadership, fit claims, the
+    // task lock) is released now, not when its lease would lapse.
+    parts.lib.store.leave();
     tracing::info!(took = ?started.elapsed(), "stopped");
     Ok(())
 }

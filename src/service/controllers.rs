@@ -144,6 +144,23 @@ impl Library {
         Ok(FitOutcome::Stored(Box::new(record)))
     }
 
+    /// The controller job `job_id` stored for `task`, if an earlier run of the job got as
+    /// far as storing it (it is the task's newest: versions are allocated in order).
+    pub fn stored_controller_of(
+        &self,
+        task: &str,
+        job_id: u64,
+    ) -> ServiceResult<Option<ControllerRecord>> {
+        let latest = self.store.latest_controller_version(task)?;
+        if latest == 0 {
+            return Ok(None);
+        }
+        Ok(self
+            .store
+            .controller(task, latest)?
+            .filter(|c| c.job_id == job_id))
+    }
+
     pub fn controller_record(&self, task: &str, version: u32) -> ServiceResult<ControllerRecord> {
         let t = self.task(task)?;
         let version = if version == 0 {

@@ -45,6 +45,20 @@ const AUTO_REFIT: &str = "auto-refit";
 /// How often a fit on a shared library stores its progress for other replicas' watchers.
 const SHARED_PROGRESS_EVERY: std::time::Duration = std::time::Duration::from_millis(500);
 
+/// How long a run's end is tried again while the shared store is unreachable: past its
+/// session lease (10 s) the claim is gone and another replica takes the job over anyway.
+const END_RETRY_FOR: std::time::Duration = std::time::Duration::from_secs(12);
+
+/// Whether `e` is the shared store being unreachable (it may answer a moment later).
+fn store_unavailable(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        matches!(
+            c.downcast_ref::<crate::store::StoreError>(),
+            Some(crate::store::StoreError::Unavailable(_))
+        )
+    })
+}
+
 impl Jobs {
     /// The runner of `lib`'s fits, with `workers` fit slots, installed in `lib` (so its
     /// mutations queue refits from now on); a library has at most one.
@@ -383,7 +397,20 @@ impl Jobs {
         let over_budget = Arc::new(AtomicBool::new(false));
         let over = over_budget.clone();
         let held = claim.clone();
+        let lost_claim = Arc::new(AtomicBool::new(false));
+        let lost = lost_claim.clone();
+        // A run that stopped after storing its controller but before its end was (the store
+        // unreachable, the replica killed): the job's controller is there, so it is not fitted
+        // again; the run ends as that fit did.
+        let stored = self.lib.stored_controller_of(&job.task, job.id)?;
         let result = tokio::task::spawn_blocking(move || {
+            if let Some(controller) = stored {
+                tracing::info!(
+                    controller = controller.version,
+                    "this job's controller was stored by an earlier run; ending it as that run did"
+                );
+                return Ok(FitOutcome::Stored(Box::new(controller)));
+            }
             let _e = span.enter();
             let mut last = std::time::Instant::now();
             let mut last_shared = std::time::Instant::now();
@@ -401,8 +428,17 @@ impl Jobs {
                     last_shared = std::time::Instant::now();
                     let mut p = base.clone();
                     (p.epoch, p.loss) = (epoch, loss);
-                    if let Err(e) = lib.store.put_claimed_job(&p, &held) {
-                        tracing::debug!(error = %format!("{e:#}"), "sharing fit progress");
+                    match lib.store.put_claimed_job(&p, &held) {
+                        Ok(true) => {}
+                        // Cancelled or ended elsewhere, or the claim lapsed (another replica
+                        // may run the job now): this run stops and stores nothing.
+                        Ok(false) => {
+                            lost.store(true, Ordering::SeqCst);
+                            return false;
+                        }
+                        Err(e) => {
+                            tracing::debug!(error = %format!("{e:#}"), "sharing fit progress")
+                        }
                     }
                 }
                 // A user's cancel wins over the time limit when both came during one epoch.
@@ -418,6 +454,13 @@ impl Jobs {
         })
         .await
         .unwrap_or_else(|e| Err(panicked(e)));
+        if lost_claim.load(Ordering::SeqCst) {
+            tracing::warn!(
+                job = job.id,
+                "the job was ended elsewhere or its claim lapsed; this run stopped and stores nothing"
+            );
+            return Ok(());
+        }
         job.finished_ms = now_ms();
         self.settle(&mut job, result, over_budget.load(Ordering::SeqCst))
             .await?;
@@ -425,13 +468,30 @@ impl Jobs {
             self.observer
                 .fit_ran(job.state, started.elapsed().as_secs_f64());
         }
-        if !self.save_claimed(&job, &claim).await? {
+        if !self.save_end(&job, &claim).await? {
             tracing::warn!(
                 job = job.id,
                 "the job had ended elsewhere (cancelled, or taken over); this run's end is not stored"
             );
         }
         Ok(())
+    }
+
+    /// Stores a run's end, trying again while the shared store is unreachable (for as long
+    /// as the claim could outlive it): a job left RUNNING is taken over and run again.
+    async fn save_end(&self, job: &JobRecord, claim: &JobClaim) -> ServiceResult<bool> {
+        let started = std::time::Instant::now();
+        loop {
+            match self.save_claimed(job, claim).await {
+                Err(ServiceError::Internal(e))
+                    if store_unavailable(&e) && started.elapsed() < END_RETRY_FOR =>
+                {
+                    tracing::warn!(job = job.id, error = %format!("{e:#}"), "storing the fit's end; trying again");
+                    tokio::time::sleep(std::time::Duration::from_millis(500)).await;
+                }
+                answer => return answer,
+            }
+        }
     }
 
     /// [`Jobs::save`] for the process that runs the job: stored only while its claim holds

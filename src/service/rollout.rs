@@ -377,9 +377,32 @@ impl Library {
         .await
     }
 
+    /// Another replica counted an episode of `version` (its outcome record changed in the
+    /// shared library): the leader judges it as if reported here.
+    pub async fn outcome_counted(&self, task: &str, version: u32) -> ServiceResult<()> {
+        self.judge_rollout(task, version).await
+    }
+
+    /// Judges every canary in flight (a replica that just became the leader: reports counted
+    /// while no replica led, or while the leader was cut off, are judged now).
+    pub async fn judge_every_rollout(&self) -> ServiceResult<()> {
+        for t in self.store.tasks()? {
+            if t.rollout.mode == RolloutMode::Canary && t.rollout_state.candidate != 0 {
+                self.judge_rollout(&t.name, t.rollout_state.candidate)
+                    .await?;
+                self.judge_rollout(&t.name, t.controller_version).await?;
+            }
+        }
+        Ok(())
+    }
+
     /// After an episode of `version` was counted: applies the canary rule's verdict, if it
-    /// has one (see [`canary_verdict`] for when it looks).
+    /// has one (see [`canary_verdict`] for when it looks). On a shared library only the
+    /// elected leader decides; the others' counts reach it through its watch.
     pub(super) async fn judge_rollout(&self, task: &str, version: u32) -> ServiceResult<()> {
+        if !self.store.leads_rollouts() {
+            return Ok(());
+        }
         let t = self.task(task)?;
         if t.rollout.mode != RolloutMode::Canary || t.rollout_state.candidate == 0 {
             return Ok(());

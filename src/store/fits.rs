@@ -35,8 +35,33 @@ impl Store {
             .contains(Tree::Controllers, &keys::numbered(task, version))
     }
 
+    /// Stores a new controller version. Versions are never rewritten: a version that exists
+    /// already is refused (on etcd two replicas could otherwise both allocate it if the task
+    /// lock lapsed), and on etcd a fit job's controller is stored only while this replica
+    /// holds the job's claim (`controller.job_id`), so a replica cut off past its lease does
+    /// not store a result beside the replica that took the job over.
     pub fn put_controller(&self, controller: &ControllerRecord) -> Result<()> {
-        self.put(controller)
+        let key = controller.key();
+        self.note(ControllerRecord::KIND, &key);
+        let bytes = records::encode_checked(controller)?;
+        let stored = match &self.backend {
+            Backend::Etcd(e) => {
+                let job = (controller.job_id != 0).then_some(controller.job_id);
+                e.put_new(Tree::Controllers, &key, bytes, job)?
+            }
+            Backend::Sled(_) => {
+                self.backend
+                    .compare_and_swap(Tree::Controllers, &key, None, Some(bytes))?
+            }
+        };
+        if !stored {
+            anyhow::bail!(
+                "controller {} of task {} exists already: versions are never rewritten",
+                controller.version,
+                controller.task
+            );
+        }
+        Ok(())
     }
 
     /// A new job id (never reused).
@@ -109,20 +134,36 @@ impl Store {
     /// stored job has ended already (cancelled meanwhile, or ended by a replica that took
     /// it over) or the claim was lost: a job ends once.
     pub fn put_claimed_job(&self, job: &JobRecord, claim: &JobClaim) -> Result<bool> {
-        if self
-            .job(job.id)?
-            .is_some_and(|stored| stored.state.is_final())
-        {
-            return Ok(false);
-        }
-        self.note(JobRecord::KIND, &job.key());
+        let key = job.key();
+        self.note(JobRecord::KIND, &key);
         let bytes = records::encode_checked(job)?;
+        let ended = |stored: &[u8]| {
+            JobRecord::decode(&key, stored).is_ok_and(|stored| stored.state.is_final())
+        };
         match (&self.backend, &claim.0) {
-            (Backend::Etcd(e), Some(c)) => e.put_claimed(Tree::Jobs, &job.key(), bytes, c),
+            // The stored job is read and compared in the write's transaction.
+            (Backend::Etcd(e), Some(c)) => e.put_claimed(Tree::Jobs, &key, bytes, c, ended),
             _ => {
-                self.backend.insert(Tree::Jobs, &job.key(), bytes)?;
+                // One process owns a sled library; its job records change under the
+                // runner's own hand only (a cancel sets the runner's flag).
+                if self
+                    .backend
+                    .get(Tree::Jobs, &key)?
+                    .is_some_and(|s| ended(&s))
+                {
+                    return Ok(false);
+                }
+                self.backend.insert(Tree::Jobs, &key, bytes)?;
                 Ok(true)
             }
+        }
+    }
+
+    /// Whether `claim` still holds its job (always on sled).
+    pub fn claim_holds(&self, claim: &JobClaim) -> Result<bool> {
+        match &claim.0 {
+            Some(c) => c.holds(),
+            None => Ok(true),
         }
     }
 }

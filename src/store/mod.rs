@@ -157,7 +157,7 @@ impl Store {
             written: Arc::default(),
             task_lock: Arc::default(),
         };
-        let version = store.schema_version()?;
+        let mut version = store.schema_version()?;
         if version == 0 && !create {
             bail!(
                 "etcd prefix {:?} holds no firl library{}",
@@ -168,6 +168,10 @@ impl Store {
                     " (its keys have no schema version: a migration cut short, or not firl's)"
                 }
             );
+        }
+        if version == 0 && !backend.is_library_empty()? {
+            // Another replica starting at the same moment may have created it meanwhile.
+            version = store.schema_version()?;
         }
         if version == 0 {
             if !backend.is_library_empty()? {
@@ -196,6 +200,11 @@ impl Store {
                 }
             );
         }
+        if create {
+            // A library that serves campaigns at once: its first canary report may need a
+            // decision.
+            backend.wait_for_a_leader(std::time::Duration::from_secs(2));
+        }
         Ok(store)
     }
 
@@ -204,12 +213,37 @@ impl Store {
         matches!(self.backend, Backend::Etcd(_))
     }
 
-    /// Every change to the library made from now on, by any replica, when the library is
-    /// shared (etcd); `None` on sled, where this process makes every change itself.
-    pub fn watch(&self) -> Option<tokio::sync::mpsc::UnboundedReceiver<Change>> {
+    /// Every change to the library made after this returns, by any replica, when the
+    /// library is shared (etcd); `None` on sled, where this process makes every change itself.
+    pub fn watch(&self) -> Result<Option<tokio::sync::mpsc::UnboundedReceiver<Change>>> {
+        match &self.backend {
+            Backend::Sled(_) => Ok(None),
+            Backend::Etcd(e) => Ok(Some(e.watch().context("watching the shared library")?)),
+        }
+    }
+
+    /// Whether this process makes the library's rollout decisions (promotions and rollbacks
+    /// by the canary rule): always on sled; on etcd while it is the elected leader.
+    pub fn leads_rollouts(&self) -> bool {
+        match &self.backend {
+            Backend::Sled(_) => true,
+            Backend::Etcd(e) => e.leadership().leads(),
+        }
+    }
+
+    /// Leaves a shared library (a replica shutting down): its session lease is revoked, so
+    /// its leadership, claims and locks pass to other replicas at once. Nothing on sled.
+    pub fn leave(&self) {
+        if let Backend::Etcd(e) = &self.backend {
+            e.leave();
+        }
+    }
+
+    /// The rollout leadership of a shared library (`None` on sled: one process decides).
+    pub fn leadership(&self) -> Option<etcd::Leadership> {
         match &self.backend {
             Backend::Sled(_) => None,
-            Backend::Etcd(e) => Some(e.watch()),
+            Backend::Etcd(e) => Some(e.leadership()),
         }
     }
 
@@ -242,7 +276,7 @@ impl Store {
     /// this process always; on etcd also across every replica (etcd's lock service, bound to
     /// this process's lease, so a dead replica's lock expires).
     pub fn lock_tasks(&self) -> Result<TaskLock<'_>> {
-        let local = self.task_lock.lock().expect("task lock");
+        let local = etcd::off_the_workers(|| self.task_lock.lock()).expect("task lock");
         let shared = match &self.backend {
             Backend::Sled(_) => None,
             Backend::Etcd(e) => Some(e.lock_tasks()?),

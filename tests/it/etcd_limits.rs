@@ -151,3 +151,34 @@ fn a_value_past_etcds_request_size_is_kept_as_a_blob_and_reads_back() {
     let (_, bytes) = store.tree_entries("tasks").unwrap().remove(0);
     assert_eq!(firl::policy::skill::sha256_hex(&bytes), blobs[0]);
 }
+
+/// A page of a scan holds up to 64 inline values of up to 512 KiB: more than tonic's default
+/// 4 MiB reply limit, which the store raises (before, such a list failed to decode).
+#[test]
+fn a_scan_page_of_large_inline_values_reads_back() {
+    let place = Place::new(Backend::Etcd);
+    let store = place.open().unwrap();
+    let mut written = Vec::new();
+    for i in 0..12 {
+        let task = TaskRecord {
+            name: format!("long-{i:02}"),
+            description: "x".repeat(400_000),
+            pool: Vec::new(),
+            input: firl::learn::firl::InputChoice::Minimal,
+            options: Default::default(),
+            auto_refit: false,
+            controller_version: 0,
+            created_ms: now_ms(),
+            updated_ms: now_ms(),
+            notices: Vec::new(),
+            rollout: Default::default(),
+            rollout_state: Default::default(),
+            learn_from_corrections: false,
+        };
+        assert!(store.insert_task(&task).unwrap());
+        written.push(task);
+    }
+    // Inline (each under 512 KiB), so no blob holds them.
+    assert!(store.blobs.list().unwrap().is_empty());
+    assert_eq!(store.tasks().unwrap(), written);
+}

@@ -184,7 +184,8 @@ fn skills_tasks_demos_fit_act_and_restart(backend: Backend) {
         assert_eq!(lib.demos("red-door").unwrap().len(), 1);
 
         let record = match lib
-            .fit_blocking("red-door", 1, false, &mut |_, _| true)
+            // Job 0: a fit outside any job (a job's fit stores only while its claim holds).
+            .fit_blocking("red-door", 0, false, &mut |_, _| true)
             .unwrap()
         {
             FitOutcome::Stored(record) => *record,

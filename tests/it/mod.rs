@@ -12,6 +12,8 @@ mod deploy;
 mod docs_commands;
 mod etcd;
 mod etcd_limits;
+mod etcd_secure;
+mod fencing;
 mod float_fields;
 mod gate;
 mod golden;

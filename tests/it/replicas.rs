@@ -503,3 +503,95 @@ fn refits_queued_on_two_replicas_at_once_are_one_job() {
         a.put_job(&running).unwrap();
     }
 }
+
+/// Outcomes reported on a replica that does not lead reach the elected leader, which makes
+/// the canary's decision; when the leader goes, the other replica wins the election and
+/// decides what was reported meanwhile.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn canary_decisions_are_made_by_the_elected_leader_and_survive_its_loss() {
+    let members = cluster(1);
+    let mut etcd = EtcdOptions::new(vec![members[0].client_url.clone()]);
+    etcd.prefix = "canary".into();
+    let (dir_a, dir_b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    // A opens first and leads (a library opened to serve waits for a leader).
+    let mut a = Some(start(&replica(dir_a.path(), &etcd)).await.unwrap());
+    let b = start(&replica(dir_b.path(), &etcd)).await.unwrap();
+    let addr_a = a.as_ref().unwrap().addr;
+    let (mut ca, mut cb) = (connect(addr_a).await, connect(b.addr).await);
+    teach(&mut ca, "doors").await;
+    ca.tasks
+        .set_rollout(pb::SetRolloutRequest {
+            task: "doors".into(),
+            rollout: Some(pb::RolloutPolicy {
+                mode: pb::RolloutMode::Canary as i32,
+                canary_share: Some(0.5),
+                min_episodes: Some(10),
+                max_episodes: Some(60),
+                margin: Some(0.05),
+            }),
+        })
+        .await
+        .unwrap();
+    let mut live = 1;
+    for round in 0..2 {
+        let job = refit(&mut ca, "doors").await;
+        let ended = ca.wait(&job.id).await.unwrap();
+        assert_eq!(ended.state, pb::JobState::Succeeded as i32, "{ended:?}");
+        let candidate = ended.controller_version;
+        let t = get_task(&mut cb, "doors").await;
+        assert_eq!(
+            (t.controller_version, t.candidate_version),
+            (live, candidate)
+        );
+        if round == 1 {
+            // The leader goes; its lease lapses 10 s later and B's campaign wins.
+            a.take().unwrap().stop().await.unwrap();
+        }
+        // Every report to B: the candidate always succeeds, the live version never does.
+        for i in 0..12 {
+            for (version, success) in [(candidate, true), (live, false)] {
+                cb.acting
+                    .report_episode(pb::ReportEpisodeRequest {
+                        task: "doors".into(),
+                        controller_version: version,
+                        episode: Some(pb::EpisodeEnd {
+                            episode_id: format!("r{round}-v{version}-{i}"),
+                            success,
+                            total_return: f64::from(u8::from(success)),
+                            steps: 12,
+                            ..Default::default()
+                        }),
+                    })
+                    .await
+                    .unwrap();
+            }
+        }
+        let reported = Instant::now();
+        loop {
+            let t = get_task(&mut cb, "doors").await;
+            if t.controller_version == candidate {
+                println!(
+                    "round {round}: promoted {:.1} s after the last report on the follower",
+                    reported.elapsed().as_secs_f64()
+                );
+                break;
+            }
+            assert!(
+                reported.elapsed() < Duration::from_secs(30),
+                "round {round}: the candidate was never promoted: {t:?}"
+            );
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        live = candidate;
+    }
+    b.stop().await.unwrap();
+}
+
+async fn get_task(client: &mut Client, task: &str) -> pb::Task {
+    client
+        .tasks
+        .get_task(pb::GetTaskRequest { name: task.into() })
+        .await
+        .unwrap()
+        .into_inner()
+}

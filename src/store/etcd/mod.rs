@@ -13,12 +13,14 @@
 //! the key holds an envelope naming it; reads resolve it, so callers see the record's bytes.
 
 pub mod blobs;
+mod election;
 mod lock;
 mod options;
 mod scan;
 mod tx;
 mod watch;
 
+pub use election::Leadership;
 pub use lock::{JobClaim, TaskLock};
 pub use options::{EtcdLimits, EtcdOptions, EtcdTls};
 pub use scan::Scan;
@@ -60,6 +62,13 @@ struct Inner {
     /// The session lease this process holds locks and fit claims with (kept alive in the
     /// background; it ends when the process does, freeing what it held).
     lease: lock::LeaseId,
+    /// The jobs this process holds claims on, with the lease each was claimed under: what
+    /// a fitted controller's write is fenced by.
+    claims: std::sync::Mutex<std::collections::HashMap<u64, i64>>,
+    /// The rollout leadership campaign, once started ([`EtcdBackend::leadership`]).
+    leadership: std::sync::Mutex<Option<Leadership>>,
+    /// Set by [`EtcdBackend::leave`]: the lease is not renewed, nor campaigned with.
+    left: Arc<std::sync::atomic::AtomicBool>,
 }
 
 impl Drop for Inner {
@@ -101,6 +110,28 @@ fn store_error(e: etcd_client::Error) -> anyhow::Error {
                 Code::Unavailable | Code::DeadlineExceeded | Code::Cancelled | Code::Unknown => {
                     StoreError::Unavailable(format!("etcd is unreachable: {m}")).into()
                 }
+                // Load shedding, a lease that expired under a claim or lock, a scan's revision
+                // compacted away: each passes, so the caller may try again.
+                Code::ResourceExhausted if m.contains("too many requests") => {
+                    StoreError::Unavailable(format!("etcd is overloaded: {m}")).into()
+                }
+                Code::NotFound if m.contains("lease not found") => StoreError::Unavailable(
+                    format!("etcd lost this replica's session lease ({m}); it is granted again"),
+                )
+                .into(),
+                Code::OutOfRange if m.contains("compacted") => StoreError::Unavailable(format!(
+                    "etcd compacted the revision a long read was at ({m}); try again"
+                ))
+                .into(),
+                Code::InvalidArgument if m.contains("user name is empty") => anyhow!(
+                    "etcd asks for a user ({m}: its auth is enabled) and none is set: set the [etcd] user and its password (FIRL_ETCD_PASSWORD)"
+                ),
+                Code::InvalidArgument if m.contains("authentication failed") => anyhow!(
+                    "etcd refused firl's user or password ({m}): check the [etcd] user and password (FIRL_ETCD_PASSWORD)"
+                ),
+                Code::Unauthenticated | Code::PermissionDenied => anyhow!(
+                    "etcd refused firl's credentials ({m}): check the [etcd] user and password (FIRL_ETCD_PASSWORD) and that the user's role may read and write the library's prefix"
+                ),
                 _ => anyhow!(e),
             }
         }
@@ -109,6 +140,18 @@ fn store_error(e: etcd_client::Error) -> anyhow::Error {
         }
         _ => anyhow!(e),
     }
+}
+
+/// The largest reply firl decodes: a scan page of inline values (64 × 512 KiB) with room to
+/// spare; tonic's default of 4 MiB would refuse such a page (and, on a watch, refuse it again
+/// at every reconnect).
+pub(crate) const MAX_REPLY_BYTES: usize = 64 * 1024 * 1024;
+
+/// The KV service with [`MAX_REPLY_BYTES`] as its reply limit.
+fn kv(client: &Client) -> etcd_client::KvClient {
+    client
+        .kv_client()
+        .max_decoding_message_size(MAX_REPLY_BYTES)
 }
 
 /// The smallest key greater than every key starting with `prefix` (etcd's range end).
@@ -148,8 +191,14 @@ impl EtcdBackend {
             Err(e) => {
                 // Dropping a runtime may block, which an async caller's thread must not.
                 runtime.shutdown_background();
+                // etcd closes a TLS connection it refuses without saying why.
+                let hint = if options.tls.is_some() {
+                    " (with [etcd.tls]: check that ca signed the members' certificates and that cert and key are a client certificate they trust)"
+                } else {
+                    ""
+                };
                 return Err(e.context(format!(
-                    "connecting to etcd at {}",
+                    "connecting to etcd at {}{hint}",
                     options.endpoints.join(",")
                 )));
             }
@@ -161,6 +210,9 @@ impl EtcdBackend {
                 limits: options.limits.clone(),
                 runtime: Some(runtime),
                 lease: std::sync::Arc::new(std::sync::atomic::AtomicI64::new(lease)),
+                claims: std::sync::Mutex::default(),
+                leadership: std::sync::Mutex::default(),
+                left: Arc::default(),
             }),
         };
         lock::keep_lease_alive(&backend);
@@ -192,17 +244,19 @@ impl EtcdBackend {
         T: Send + 'static,
         F: Future<Output = Result<T, etcd_client::Error>> + Send + 'static,
     {
-        let started = std::time::Instant::now();
-        let mut pause = Duration::from_millis(10);
-        loop {
-            match wait_raw(self.runtime(), request(self.client())) {
-                Ok(Err(e)) if never_sent(&e) && started.elapsed() < CONNECT_RETRY_FOR => {
-                    std::thread::sleep(pause);
-                    pause = (pause * 2).min(Duration::from_millis(200));
+        off_the_workers(|| {
+            let started = std::time::Instant::now();
+            let mut pause = Duration::from_millis(10);
+            loop {
+                match wait_raw(self.runtime(), request(self.client())) {
+                    Ok(Err(e)) if never_sent(&e) && started.elapsed() < CONNECT_RETRY_FOR => {
+                        std::thread::sleep(pause);
+                        pause = (pause * 2).min(Duration::from_millis(200));
+                    }
+                    answer => return settle(answer),
                 }
-                answer => return settle(answer),
             }
-        }
+        })
     }
 
     /// The full etcd key of `key` in `tree`.
@@ -452,7 +506,21 @@ fn wait_on<T: Send + 'static>(
     runtime: &tokio::runtime::Runtime,
     fut: impl Future<Output = Result<T, etcd_client::Error>> + Send + 'static,
 ) -> Result<T> {
-    settle(wait_raw(runtime, fut))
+    off_the_workers(|| settle(wait_raw(runtime, fut)))
+}
+
+/// Runs `wait` (which blocks the thread until etcd answers, up to [`REQUEST_TIMEOUT`]). On a
+/// worker of a multi-threaded tokio runtime (a gRPC handler calling the store), the worker
+/// first hands its other tasks to a fresh thread (`block_in_place`), so a slow or partitioned
+/// etcd stalls only the requests that wait for it, never acting from memory beside them.
+pub(crate) fn off_the_workers<R>(wait: impl FnOnce() -> R) -> R {
+    use tokio::runtime::{Handle, RuntimeFlavor};
+    match Handle::try_current() {
+        Ok(h) if h.runtime_flavor() == RuntimeFlavor::MultiThread => {
+            tokio::task::block_in_place(wait)
+        }
+        _ => wait(),
+    }
 }
 
 /// Why [`wait_raw`] has no answer.

@@ -168,7 +168,13 @@ impl EtcdOptions {
                 None => std::env::var("FIRL_ETCD_PASSWORD")
                     .context("etcd user given without a password: set FIRL_ETCD_PASSWORD")?,
             };
-            options = options.with_user(user.clone(), password);
+            // etcd's tokens expire (simple ones after `--auth-token-ttl`, 5 min by default,
+            // of not being used; JWTs after their ttl) and a member's restart forgets simple
+            // ones: a request refused for its token authenticates again and is retried once,
+            // so a long-running replica keeps working.
+            options = options
+                .with_user(user.clone(), password)
+                .with_auto_token_refresh(true);
         }
         if let Some(tls) = &self.tls {
             let read = |p: &PathBuf| {

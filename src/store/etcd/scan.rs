@@ -39,14 +39,14 @@ impl Scan {
 
     fn fetch(&mut self) -> Result<()> {
         let (start, end, revision) = (self.next.clone(), self.end.clone(), self.revision);
-        let (kvs, more, at) = self.backend.call(|mut c| {
+        let (kvs, more, at) = self.backend.call(|c| {
             let (end, start) = (end.clone(), start.clone());
             async move {
                 let mut options = GetOptions::new().with_range(end).with_limit(PAGE);
                 if revision > 0 {
                     options = options.with_revision(revision);
                 }
-                let mut r = c.get(start, Some(options)).await?;
+                let mut r = super::kv(&c).get(start, Some(options)).await?;
                 let at = r.header().map_or(0, |h| h.revision());
                 let more = r.more();
                 let kvs: Vec<(Vec<u8>, Vec<u8>)> = r

@@ -122,6 +122,10 @@ impl EtcdBackend {
     /// Runs `body` until one attempt commits (see the module's comment); its error ends the
     /// transaction with nothing written.
     pub fn transact<R>(&self, body: impl Fn(&EtcdTx) -> Result<R, TxError>) -> Result<R> {
+        super::off_the_workers(|| self.transact_here(body))
+    }
+
+    fn transact_here<R>(&self, body: impl Fn(&EtcdTx) -> Result<R, TxError>) -> Result<R> {
         for attempt in 0..ATTEMPTS {
             let tx = EtcdTx {
                 backend: self,
@@ -139,9 +143,10 @@ impl EtcdBackend {
             }
             std::thread::sleep(std::time::Duration::from_millis(backoff_ms(attempt)));
         }
-        anyhow::bail!(
-            "an etcd transaction kept conflicting with other writers ({ATTEMPTS} attempts)"
-        )
+        Err(StoreError::Unavailable(format!(
+            "the library is busy: an etcd transaction kept conflicting with other writers ({ATTEMPTS} attempts); nothing was stored, try again"
+        ))
+        .into())
     }
 }
 

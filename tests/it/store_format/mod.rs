@@ -4,7 +4,7 @@
 //! was written from and encodes back to the same bytes; an unknown format version is refused
 //! by name; a database of such records opens and reads back through the typed operations.
 
-mod samples;
+pub mod samples;
 
 use super::etcd::{Backend, Place};
 use firl::store::backend::Tree;
@@ -207,8 +207,10 @@ fn reads_back_through_the_typed_operations(place: &Place) {
     for demo in samples::demos() {
         store.put_demo(&demo).unwrap();
     }
+    // Controller versions are never rewritten (their bytes are checked by the encoding test).
     for c in samples::controllers() {
-        store.put_controller(&c).unwrap();
+        let refused = store.put_controller(&c).unwrap_err();
+        assert!(refused.to_string().contains("exists already"), "{refused}");
     }
     for job in store.jobs().unwrap() {
         store.put_job(&job).unwrap();
