@@ -13,6 +13,7 @@
 //! the key holds an envelope naming it; reads resolve it, so callers see the record's bytes.
 
 pub mod blobs;
+mod call;
 mod election;
 mod lock;
 mod options;
@@ -25,15 +26,15 @@ pub use lock::{JobClaim, TaskLock};
 pub use options::{EtcdLimits, EtcdOptions, EtcdTls};
 pub use scan::Scan;
 pub use tx::EtcdTx;
+
+pub(crate) use call::off_the_workers;
+use call::wait_on;
 pub use watch::Change;
 
-use super::kv::StoreError;
 use super::kv::{Entry, Tree};
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Context, Result};
 use etcd_client::{Client, Compare, CompareOp, GetOptions, SortOrder, SortTarget, Txn, TxnOp};
-use std::future::Future;
 use std::sync::Arc;
-use std::time::Duration;
 
 /// Values larger than this go to a blob and the key holds an envelope (etcd refuses requests
 /// above `--max-request-bytes`, 1.5 MiB by default, and large values slow every range read).
@@ -42,9 +43,6 @@ pub const INLINE_VALUE_MAX: usize = 512 * 1024;
 /// The envelope's first bytes: no JSON record starts with NUL, and the meta values (counters,
 /// the schema version) are 4 or 8 bytes long, shorter than an envelope.
 const ENVELOPE_MAGIC: &[u8] = b"\0firl-value\0";
-
-/// How long one request may take before the store counts etcd as unreachable.
-const REQUEST_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// The store's etcd connection (cheap to clone: every clone shares it).
 #[derive(Clone)]
@@ -78,67 +76,6 @@ impl Drop for Inner {
         if let Some(rt) = self.runtime.take() {
             rt.shutdown_background();
         }
-    }
-}
-
-/// Maps an etcd client error to the store's kinds: a full quota or an oversized request is
-/// [`StoreError::Exhausted`], an unreachable cluster [`StoreError::Unavailable`].
-fn store_error(e: etcd_client::Error) -> anyhow::Error {
-    use tonic::Code;
-    match &e {
-        etcd_client::Error::GRpcStatus(s) => {
-            let m = s.message();
-            match s.code() {
-                Code::ResourceExhausted if m.contains("space exceeded") => StoreError::Exhausted(
-                    format!("etcd's database is full ({m}): nothing was stored; the operator must compact and defragment etcd and disarm its NOSPACE alarm, or raise --quota-backend-bytes"),
-                )
-                .into(),
-                Code::ResourceExhausted | Code::InvalidArgument
-                    if m.contains("too large") || m.contains("larger than max") =>
-                {
-                    StoreError::Exhausted(format!(
-                        "etcd refused a request as too large ({m}): nothing was stored; raise etcd's --max-request-bytes and firl's etcd max_request_bytes together"
-                    ))
-                    .into()
-                }
-                Code::InvalidArgument if m.contains("too many operations") => {
-                    StoreError::Exhausted(format!(
-                        "etcd refused a transaction with too many operations ({m}): nothing was stored; raise etcd's --max-txn-ops and firl's etcd max_txn_ops together"
-                    ))
-                    .into()
-                }
-                Code::Unavailable | Code::DeadlineExceeded | Code::Cancelled | Code::Unknown => {
-                    StoreError::Unavailable(format!("etcd is unreachable: {m}")).into()
-                }
-                // Load shedding, a lease that expired under a claim or lock, a scan's revision
-                // compacted away: each passes, so the caller may try again.
-                Code::ResourceExhausted if m.contains("too many requests") => {
-                    StoreError::Unavailable(format!("etcd is overloaded: {m}")).into()
-                }
-                Code::NotFound if m.contains("lease not found") => StoreError::Unavailable(
-                    format!("etcd lost this replica's session lease ({m}); it is granted again"),
-                )
-                .into(),
-                Code::OutOfRange if m.contains("compacted") => StoreError::Unavailable(format!(
-                    "etcd compacted the revision a long read was at ({m}); try again"
-                ))
-                .into(),
-                Code::InvalidArgument if m.contains("user name is empty") => anyhow!(
-                    "etcd asks for a user ({m}: its auth is enabled) and none is set: set the [etcd] user and its password (FIRL_ETCD_PASSWORD)"
-                ),
-                Code::InvalidArgument if m.contains("authentication failed") => anyhow!(
-                    "etcd refused firl's user or password ({m}): check the [etcd] user and password (FIRL_ETCD_PASSWORD)"
-                ),
-                Code::Unauthenticated | Code::PermissionDenied => anyhow!(
-                    "etcd refused firl's credentials ({m}): check the [etcd] user and password (FIRL_ETCD_PASSWORD) and that the user's role may read and write the library's prefix"
-                ),
-                _ => anyhow!(e),
-            }
-        }
-        etcd_client::Error::TransportError(t) => {
-            StoreError::Unavailable(format!("etcd is unreachable: {t}")).into()
-        }
-        _ => anyhow!(e),
     }
 }
 
@@ -232,31 +169,6 @@ impl EtcdBackend {
 
     fn client(&self) -> Client {
         self.inner.client.clone()
-    }
-
-    /// Runs `request` on the backend's runtime and waits for its answer.
-    ///
-    /// The client balances over every endpoint and may pick a member that is down; a request
-    /// that could not even connect never reached etcd, so it is sent again (the balancer
-    /// picks anew), a few times, before etcd counts as unreachable.
-    fn call<T, F>(&self, request: impl Fn(Client) -> F) -> Result<T>
-    where
-        T: Send + 'static,
-        F: Future<Output = Result<T, etcd_client::Error>> + Send + 'static,
-    {
-        off_the_workers(|| {
-            let started = std::time::Instant::now();
-            let mut pause = Duration::from_millis(10);
-            loop {
-                match wait_raw(self.runtime(), request(self.client())) {
-                    Ok(Err(e)) if never_sent(&e) && started.elapsed() < CONNECT_RETRY_FOR => {
-                        std::thread::sleep(pause);
-                        pause = (pause * 2).min(Duration::from_millis(200));
-                    }
-                    answer => return settle(answer),
-                }
-            }
-        })
     }
 
     /// The full etcd key of `key` in `tree`.
@@ -480,82 +392,6 @@ impl EtcdBackend {
     /// target `firl admin migrate` may write into).
     pub fn is_library_empty(&self) -> Result<bool> {
         Ok(self.count_under(self.inner.root.clone())? == 0)
-    }
-}
-
-/// How long a request that could not connect is sent again (the balancer reconnecting,
-/// a member restarting) before etcd counts as unreachable.
-const CONNECT_RETRY_FOR: Duration = Duration::from_secs(2);
-
-/// Whether an error says the request never reached a member (its connection failed).
-fn never_sent(e: &etcd_client::Error) -> bool {
-    match e {
-        etcd_client::Error::TransportError(_) => true,
-        etcd_client::Error::GRpcStatus(s) => {
-            s.code() == tonic::Code::Unavailable
-                && (s.message().contains("connect error")
-                    || s.message().contains("Connection refused"))
-        }
-        _ => false,
-    }
-}
-
-/// Waits on `runtime` for `fut`, from any thread (a caller's runtime is only blocked, never
-/// re-entered), mapping etcd's errors and a request that takes too long.
-fn wait_on<T: Send + 'static>(
-    runtime: &tokio::runtime::Runtime,
-    fut: impl Future<Output = Result<T, etcd_client::Error>> + Send + 'static,
-) -> Result<T> {
-    off_the_workers(|| settle(wait_raw(runtime, fut)))
-}
-
-/// Runs `wait` (which blocks the thread until etcd answers, up to [`REQUEST_TIMEOUT`]). On a
-/// worker of a multi-threaded tokio runtime (a gRPC handler calling the store), the worker
-/// first hands its other tasks to a fresh thread (`block_in_place`), so a slow or partitioned
-/// etcd stalls only the requests that wait for it, never acting from memory beside them.
-pub(crate) fn off_the_workers<R>(wait: impl FnOnce() -> R) -> R {
-    use tokio::runtime::{Handle, RuntimeFlavor};
-    match Handle::try_current() {
-        Ok(h) if h.runtime_flavor() == RuntimeFlavor::MultiThread => {
-            tokio::task::block_in_place(wait)
-        }
-        _ => wait(),
-    }
-}
-
-/// Why [`wait_raw`] has no answer.
-enum NoAnswer {
-    TimedOut,
-    Stopped,
-}
-
-fn wait_raw<T: Send + 'static>(
-    runtime: &tokio::runtime::Runtime,
-    fut: impl Future<Output = Result<T, etcd_client::Error>> + Send + 'static,
-) -> Result<Result<T, etcd_client::Error>, NoAnswer> {
-    let (tx, rx) = std::sync::mpsc::sync_channel(1);
-    runtime.spawn(async move {
-        let answer = tokio::time::timeout(REQUEST_TIMEOUT, fut).await;
-        let _ = tx.send(answer);
-    });
-    match rx.recv() {
-        Ok(Ok(answer)) => Ok(answer),
-        Ok(Err(_elapsed)) => Err(NoAnswer::TimedOut),
-        Err(_) => Err(NoAnswer::Stopped),
-    }
-}
-
-fn settle<T>(answer: Result<Result<T, etcd_client::Error>, NoAnswer>) -> Result<T> {
-    match answer {
-        Ok(answer) => answer.map_err(store_error),
-        Err(NoAnswer::TimedOut) => Err(StoreError::Unavailable(format!(
-            "etcd did not answer within {} s",
-            REQUEST_TIMEOUT.as_secs()
-        ))
-        .into()),
-        Err(NoAnswer::Stopped) => {
-            Err(StoreError::Unavailable("the etcd client stopped".into()).into())
-        }
     }
 }
 
