@@ -133,3 +133,28 @@ impl Place {
         }
     }
 }
+
+/// A task record as the store holds it, with `description` and `pool` and defaults for the
+/// rest (store-level tests that need a record, not a fitted task).
+pub fn task_record(
+    name: &str,
+    description: String,
+    pool: Vec<firl::records::SkillRefRecord>,
+) -> firl::records::TaskRecord {
+    let now = firl::records::now_ms();
+    firl::records::TaskRecord {
+        name: name.into(),
+        description,
+        pool,
+        input: firl::learn::firl::InputChoice::Minimal,
+        options: Default::default(),
+        auto_refit: false,
+        controller_version: 0,
+        created_ms: now,
+        updated_ms: now,
+        notices: Vec::new(),
+        rollout: Default::default(),
+        rollout_state: Default::default(),
+        learn_from_corrections: false,
+    }
+}

@@ -3,10 +3,9 @@
 //! size is kept as a blob and reads back as it was written.
 
 use super::bin::ServerProcess;
-use super::etcd::{Backend, Place, cluster_with};
+use super::etcd::{Backend, Place, cluster_with, task_record};
 use super::service::{connect, safetensors_of};
 use firl::api::v1 as pb;
-use firl::records::{TaskRecord, now_ms};
 use firl::server::start;
 
 /// A box skill of two hidden layers, `wide` then `narrow` wide (its weights about
@@ -126,21 +125,7 @@ async fn past_etcds_quota_writes_are_refused_reads_go_on_and_nothing_is_half_wri
 fn a_value_past_etcds_request_size_is_kept_as_a_blob_and_reads_back() {
     let place = Place::new(Backend::Etcd);
     let store = place.open().unwrap();
-    let task = TaskRecord {
-        name: "long".into(),
-        description: "x".repeat(700_000),
-        pool: Vec::new(),
-        input: firl::learn::firl::InputChoice::Minimal,
-        options: Default::default(),
-        auto_refit: false,
-        controller_version: 0,
-        created_ms: now_ms(),
-        updated_ms: now_ms(),
-        notices: Vec::new(),
-        rollout: Default::default(),
-        rollout_state: Default::default(),
-        learn_from_corrections: false,
-    };
+    let task = task_record("long", "x".repeat(700_000), Vec::new());
     assert!(store.insert_task(&task).unwrap());
     store.put_task(&task).unwrap();
     assert_eq!(store.task("long").unwrap().unwrap(), task);
@@ -160,21 +145,7 @@ fn a_scan_page_of_large_inline_values_reads_back() {
     let store = place.open().unwrap();
     let mut written = Vec::new();
     for i in 0..12 {
-        let task = TaskRecord {
-            name: format!("long-{i:02}"),
-            description: "x".repeat(400_000),
-            pool: Vec::new(),
-            input: firl::learn::firl::InputChoice::Minimal,
-            options: Default::default(),
-            auto_refit: false,
-            controller_version: 0,
-            created_ms: now_ms(),
-            updated_ms: now_ms(),
-            notices: Vec::new(),
-            rollout: Default::default(),
-            rollout_state: Default::default(),
-            learn_from_corrections: false,
-        };
+        let task = task_record(&format!("long-{i:02}"), "x".repeat(400_000), Vec::new());
         assert!(store.insert_task(&task).unwrap());
         written.push(task);
     }

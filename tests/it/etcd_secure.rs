@@ -5,8 +5,7 @@
 
 use super::bin::ServerProcess;
 use super::etcd::etcd_binary;
-use firl::learn::firl::{FirlOptions, InputChoice};
-use firl::records::{SkillRefRecord, TaskRecord, now_ms};
+use firl::records::{SkillRefRecord, TaskRecord};
 use firl::store::Store;
 use firl::store::etcd::{Change, EtcdOptions, EtcdTls};
 use rcgen::{BasicConstraints, CertificateParams, ExtendedKeyUsagePurpose, IsCa, Issuer, KeyPair};
@@ -328,24 +327,14 @@ fn block<T>(
 }
 
 fn task(name: &str) -> TaskRecord {
-    TaskRecord {
-        name: name.into(),
-        description: format!("{name}, stored through a secured etcd"),
-        pool: vec![SkillRefRecord {
+    super::etcd::task_record(
+        name,
+        format!("{name}, stored through a secured etcd"),
+        vec![SkillRefRecord {
             name: "open-red".into(),
             version: 1,
         }],
-        input: InputChoice::Minimal,
-        options: FirlOptions::default(),
-        auto_refit: false,
-        controller_version: 0,
-        created_ms: now_ms(),
-        updated_ms: now_ms(),
-        notices: Vec::new(),
-        rollout: Default::default(),
-        rollout_state: Default::default(),
-        learn_from_corrections: false,
-    }
+    )
 }
 
 /// Writes a task through `store` and reads it back, then again through a second store on the
