@@ -520,6 +520,21 @@ impl Jobs {
         over_budget: bool,
     ) -> ServiceResult<()> {
         match result {
+            Ok(FitOutcome::Stored(controller))
+                if self
+                    .lib
+                    .store
+                    .job(job.id)?
+                    .is_some_and(|stored| stored.state == JobStateRecord::Cancelled) =>
+            {
+                // Cancelled (on another replica) after the controller was stored: the cancel
+                // wins, and the version stays stored but does not go live.
+                tracing::info!(
+                    controller = controller.version,
+                    "the job was cancelled as its fit ended; its controller does not go live"
+                );
+                job.state = JobStateRecord::Cancelled;
+            }
             Ok(FitOutcome::Stored(controller)) => {
                 self.lib
                     .controller_fitted(&job.task, controller.version)
