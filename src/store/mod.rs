@@ -225,10 +225,7 @@ impl Store {
     /// Whether this process makes the library's rollout decisions (promotions and rollbacks
     /// by the canary rule): always on sled; on etcd while it is the elected leader.
     pub fn leads_rollouts(&self) -> bool {
-        match &self.backend {
-            Backend::Sled(_) => true,
-            Backend::Etcd(e) => e.leadership().leads(),
-        }
+        self.leadership().is_none_or(|l| l.leads())
     }
 
     /// Leaves a shared library (a replica shutting down): its session lease is revoked, so

@@ -33,6 +33,11 @@ impl Leadership {
 }
 
 impl EtcdBackend {
+    /// The election's name in etcd.
+    fn election_name(&self) -> Vec<u8> {
+        self.under("election/rollout")
+    }
+
     /// Campaigns for the rollout leadership until this backend is dropped; the first call
     /// starts the campaign, later ones share it.
     pub fn leadership(&self) -> Leadership {
@@ -45,7 +50,7 @@ impl EtcdBackend {
         let (client, lease, name) = (
             self.client(),
             self.inner.lease.clone(),
-            self.under("election/rollout"),
+            self.election_name(),
         );
         let held = leadership.clone();
         let left = self.inner.left.clone();
@@ -93,7 +98,7 @@ impl EtcdBackend {
     /// library opened to serve decides its first canary report without a gap.
     pub fn wait_for_a_leader(&self, limit: Duration) {
         let leadership = self.leadership();
-        let name = self.under("election/rollout");
+        let name = self.election_name();
         let started = std::time::Instant::now();
         while !leadership.leads() && started.elapsed() < limit {
             let led = self.call(|c| {

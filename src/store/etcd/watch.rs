@@ -60,13 +60,9 @@ impl EtcdBackend {
                     Followed::Lost(why) => {
                         // The revision to go on from is read before caches are dropped: what
                         // they load again is at or after it.
-                        let mut c = client.clone();
                         let now = loop {
-                            match c
-                                .get(root.clone(), Some(GetOptions::new().with_count_only()))
-                                .await
-                            {
-                                Ok(r) => break r.header().map_or(0, |h| h.revision()),
+                            match revision(&client, &root).await {
+                                Ok(r) => break r,
                                 Err(_) => tokio::time::sleep(Duration::from_millis(500)).await,
                             }
                         };
@@ -86,16 +82,20 @@ impl EtcdBackend {
     /// The library's revision now.
     fn current_revision(&self) -> anyhow::Result<i64> {
         let root = self.inner.root.clone();
-        self.call(|mut c| {
+        self.call(|c| {
             let root = root.clone();
-            async move {
-                let r = c
-                    .get(root, Some(GetOptions::new().with_count_only()))
-                    .await?;
-                Ok(r.header().map_or(0, |h| h.revision()))
-            }
+            async move { revision(&c, &root).await }
         })
     }
+}
+
+/// The revision of the library under `root` now (a count-only read's header).
+async fn revision(client: &etcd_client::Client, root: &[u8]) -> Result<i64, etcd_client::Error> {
+    let r = client
+        .kv_client()
+        .get(root, Some(GetOptions::new().with_count_only()))
+        .await?;
+    Ok(r.header().map_or(0, |h| h.revision()))
 }
 
 /// How one watch stream ended.
