@@ -4,6 +4,7 @@
 pub mod action;
 pub mod builtin;
 pub mod cell_mlp;
+pub mod exact_tanh;
 pub mod frozen;
 pub mod init;
 pub mod mlp;
