@@ -10,19 +10,18 @@
 
 pub mod categorical;
 pub mod gaussian;
+mod update;
 
 pub use categorical::{
     ActorCritic as CategoricalActorCritic, Curriculum, CurvePoint, GreedyActor, PERIODIC_EVAL_SEED,
     PpoConfig, PpoOutcome, net_config, observation_spec, train, train_from,
 };
 
-use super::grad::clip_grad_norm;
 use crate::learn::gae::gae;
 use crate::policy::Mlp;
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::AdamConfig;
 use burn::prelude::*;
-use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 
 /// Outcome of one batched step for one environment.
@@ -256,7 +255,7 @@ pub fn run<M: ActorCritic, E: Scored>(
         } else {
             1.0
         };
-        let step = Minibatches {
+        let step = update::Minibatches {
             cfg,
             lr,
             minibatch,
@@ -382,80 +381,6 @@ fn rollout<M: ActorCritic>(
     let v = M::values(&sampler, &buf.obs[last..], n, device);
     buf.values[t_len * n..].copy_from_slice(&v);
     stats
-}
-
-/// The PPO epochs over one rollout.
-struct Minibatches<'a> {
-    cfg: &'a LoopSettings,
-    lr: f64,
-    minibatch: usize,
-    obs_len: usize,
-    width: usize,
-    actor_weight: f32,
-    device: &'a Device,
-}
-
-impl Minibatches<'_> {
-    /// Runs the epochs; returns the updated model and the last minibatch's policy loss, value
-    /// loss and entropy.
-    fn epochs<M: ActorCritic>(
-        &self,
-        mut model: M,
-        optim: &mut ModuleOptimizer,
-        buf: &Rollout<M::Stored>,
-        adv: &[f32],
-        returns: &[f32],
-        rng: &mut ChaCha8Rng,
-    ) -> (M, (f32, f32, f32)) {
-        let (cfg, obs_len, width) = (self.cfg, self.obs_len, self.width);
-        let device = self.device;
-        let mut order: Vec<usize> = (0..adv.len()).collect();
-        let (mut pl, mut vl, mut en) = (0.0, 0.0, 0.0);
-        for _ in 0..cfg.epochs {
-            order.shuffle(rng);
-            for mb in order.chunks(self.minibatch) {
-                let m = mb.len();
-                let mut x = Vec::with_capacity(m * obs_len);
-                let mut stored = Vec::with_capacity(m * width);
-                for &i in mb {
-                    x.extend_from_slice(&buf.obs[i * obs_len..(i + 1) * obs_len]);
-                    stored.extend_from_slice(&buf.stored[i * width..(i + 1) * width]);
-                }
-                let t1 = |v: Vec<f32>| Tensor::<1>::from_data(TensorData::new(v, [m]), device);
-                let x = Tensor::<2>::from_data(TensorData::new(x, [m, obs_len]), device);
-                let old_logp = t1(mb.iter().map(|&i| buf.logps[i]).collect());
-                let ret = t1(mb.iter().map(|&i| returns[i]).collect());
-                let adv_t = t1(normalised(mb.iter().map(|&i| adv[i]).collect()));
-
-                let (logp, entropy) = model.log_prob_and_entropy(x.clone(), &stored, device);
-                let ratio = (logp - old_logp).exp();
-                let surr1 = ratio.clone() * adv_t.clone();
-                let surr2 = ratio.clamp(1.0 - cfg.clip, 1.0 + cfg.clip) * adv_t;
-                let policy_loss = surr1.min_pair(surr2).mean().neg();
-                let value = model.value(x);
-                let value_loss = (value - ret).square().mean().mul_scalar(0.5);
-                let loss = (policy_loss.clone() - entropy.clone().mul_scalar(cfg.entropy_coef))
-                    .mul_scalar(self.actor_weight)
-                    + value_loss.clone().mul_scalar(cfg.value_coef);
-                let mut grads = GradientsParams::from_grads(loss.backward(), &model);
-                clip_grad_norm(&model, &mut grads, cfg.max_grad_norm);
-                model = optim.step(self.lr, model, grads);
-                pl = policy_loss.into_scalar::<f32>();
-                vl = value_loss.into_scalar::<f32>();
-                en = entropy.into_scalar::<f32>();
-            }
-        }
-        (model, (pl, vl, en))
-    }
-}
-
-/// A minibatch's advantages normalised to mean 0 and (sample) standard deviation 1.
-fn normalised(mut adv: Vec<f32>) -> Vec<f32> {
-    let m = adv.len() as f32;
-    let mean = adv.iter().sum::<f32>() / m;
-    let std = (adv.iter().map(|a| (a - mean).powi(2)).sum::<f32>() / (m - 1.0).max(1.0)).sqrt();
-    adv.iter_mut().for_each(|a| *a = (*a - mean) / (std + 1e-8));
-    adv
 }
 
 #[cfg(test)]
