@@ -9,6 +9,7 @@ use rand_chacha::ChaCha8Rng;
 use std::hint::black_box;
 use std::time::Instant;
 
+mod canned;
 pub mod cluster;
 pub mod local_cluster;
 mod service;
@@ -192,13 +193,14 @@ pub fn fit_bench(all: Vec<crate::policy::Skill>, repeats: usize) -> anyhow::Resu
 }
 
 /// PPO env steps/s at SB3's rl-zoo MiniGrid configuration and at firl's skill configuration
-/// (`firl bench ppo`), on the one-door red task, no periodic evaluation.
-pub fn ppo_bench(steps: u64) {
+/// (`firl bench ppo`), on the one-door red task, no periodic evaluation; with `sb3` (a
+/// Python), SB3's own figure at the same configuration right after, and the ratio.
+pub fn ppo_bench(steps: u64, sb3: Option<&std::path::Path>) -> anyhow::Result<()> {
     use crate::learn::ppo::{PpoConfig, train};
     let task = TaskSpec::open_one_door(Color::Red);
     // rl-zoo's MiniGrid PPO: 8 envs × 128 steps, minibatches of 64 (16 per update), 10 epochs,
     // a plain 147→64→64 tanh MLP, lr 2.5e-4, no entropy bonus.
-    let sb3 = PpoConfig {
+    let sb3_config = PpoConfig {
         total_steps: steps,
         n_envs: 8,
         n_steps: 128,
@@ -222,10 +224,11 @@ pub fn ppo_bench(steps: u64) {
         ..PpoConfig::default()
     };
     println!("PPO on OpenOneDoor(red), {steps} env steps per run, one after the other:");
+    let mut at_sb3_config = 0.0;
     for (label, cfg) in [
         (
             "SB3 rl-zoo MiniGrid config (147-64-64 MLP, 8 envs, 10 epochs)",
-            sb3,
+            sb3_config,
         ),
         (
             "firl skill config (per-cell layer 20, 64-64, 16 envs, 4 epochs)",
@@ -233,13 +236,57 @@ pub fn ppo_bench(steps: u64) {
         ),
     ] {
         let out = train(&[(0, task.clone())], &task, &cfg, &mut |_| {});
+        let rate = out.env_steps as f64 / out.wall_seconds;
+        if at_sb3_config == 0.0 {
+            at_sb3_config = rate;
+        }
         println!(
-            "  {label:<66} {:>8.0} env steps/s ({:.1} s)",
-            out.env_steps as f64 / out.wall_seconds,
+            "  {label:<66} {rate:>8.0} env steps/s ({:.1} s)",
             out.wall_seconds
         );
     }
+    let Some(python) = sb3 else {
+        println!(
+            "  SB3 not measured: pass --sb3 <python with SB3 and Minigrid> (scripts/sb3_ppo_bench.py)"
+        );
+        return Ok(());
+    };
+    let sb3_rate = sb3_steps_per_s(python, steps)?;
     println!(
-        "  SB3 2.x measured on this 2-core machine at the rl-zoo config: 1466 env steps/s (goal: 10x)"
+        "  {:<66} {sb3_rate:>8.0} env steps/s\n  firl at SB3's config: {:.1}x SB3 (goal: 10x)",
+        "SB3 itself at that config (scripts/sb3_ppo_bench.py, same task in Minigrid)",
+        at_sb3_config / sb3_rate
     );
+    Ok(())
+}
+
+/// scripts/sb3_ppo_bench.py (built into the binary) run by `python` for `steps` env steps:
+/// its env steps/s.
+fn sb3_steps_per_s(python: &std::path::Path, steps: u64) -> anyhow::Result<f64> {
+    use anyhow::Context;
+    let script = std::env::temp_dir().join(format!("firl-sb3-bench-{}.py", std::process::id()));
+    std::fs::write(&script, include_str!("../scripts/sb3_ppo_bench.py"))?;
+    let out = std::process::Command::new(python)
+        .arg(&script)
+        .args(["--steps", &steps.to_string(), "--json"])
+        .output()
+        .with_context(|| format!("--sb3: running {}", python.display()));
+    let _ = std::fs::remove_file(&script);
+    let out = out?;
+    anyhow::ensure!(
+        out.status.success(),
+        "--sb3: scripts/sb3_ppo_bench.py failed ({}): {}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr).trim()
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let figures: serde_json::Value = stdout
+        .lines()
+        .rev()
+        .find_map(|l| serde_json::from_str(l).ok())
+        .context("--sb3: the script printed no JSON line")?;
+    println!("  {}", stdout.lines().next().unwrap_or_default());
+    figures["steps_per_s"]
+        .as_f64()
+        .context("--sb3: no steps_per_s in the script's JSON")
 }

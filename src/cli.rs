@@ -118,8 +118,10 @@ pub fn run(cli: Cli) -> Result<()> {
         return serve::run(args);
     }
     // `firl teach` owns the terminal: log lines on stderr would tear its screen.
-    if !matches!(cli.command, Command::Teach(_)) {
-        crate::telemetry::init_tracing(false);
+    match cli.command {
+        Command::Teach(_) => {}
+        Command::Bench(_) => crate::telemetry::init_tracing_with(false, "warn"),
+        _ => crate::telemetry::init_tracing(false),
     }
     match cli.command {
         Command::Serve(_) => unreachable!("handled above"),

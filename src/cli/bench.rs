@@ -14,18 +14,17 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 21)]
         repeats: usize,
     },
-    /// gRPC Act/ActStream latency next to an empty RPC, Act throughput with 1/8/64 clients,
-    /// and fit latency, against an in-process server on loopback.
+    /// gRPC latency against an in-process server on loopback, side by side in one run over
+    /// a plain connection, with bearer tokens, and with TLS and tokens: Ping (the floor), Act
+    /// answered by a canned reply (tonic alone), Act, ActStream, ActBatch per observation,
+    /// ActSkill, and Act's throughput with 8 clients beside Ping's; then where the acting
+    /// work goes, Act while fits run, Act throughput with 1 and 64 clients, and fit latency.
     Service {
         #[arg(long, default_value_t = 2000)]
         requests: usize,
         /// Seconds per throughput measurement.
         #[arg(long, default_value_t = 2.0)]
         seconds: f64,
-        /// Require bearer tokens (the client sends an operator's): the figures then include
-        /// the token check.
-        #[arg(long)]
-        auth: bool,
     },
     /// Replicas sharing one library through etcd, all on loopback as child processes:
     /// propagation of a new controller from one replica to another's next Act (p50, p99), a
@@ -64,21 +63,21 @@ pub enum BenchCommand {
         /// Env steps per run.
         #[arg(long, default_value_t = 32_768)]
         steps: u64,
+        /// A Python with Stable-Baselines3 and Minigrid (scripts/sb3_requirements.txt plus
+        /// minigrid): SB3's PPO is then measured right after, at the same configuration on the
+        /// same task rebuilt in Minigrid (scripts/sb3_ppo_bench.py), and the ratio printed.
+        #[arg(long, value_name = "PYTHON")]
+        sb3: Option<std::path::PathBuf>,
     },
 }
 
 pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
         BenchCommand::Fit { skills, repeats } => crate::bench::fit_bench(skills.load()?, repeats),
-        BenchCommand::Service {
-            requests,
-            seconds,
-            auth,
-        } => crate::bench::service_bench(requests, seconds, auth),
-        BenchCommand::Ppo { steps } => {
-            crate::bench::ppo_bench(steps);
-            Ok(())
+        BenchCommand::Service { requests, seconds } => {
+            crate::bench::service_bench(requests, seconds)
         }
+        BenchCommand::Ppo { steps, sb3 } => crate::bench::ppo_bench(steps, sb3.as_deref()),
         BenchCommand::Cluster {
             replicas,
             members,

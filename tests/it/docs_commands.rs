@@ -162,8 +162,14 @@ const BENCH_SERVICE_LINES: &[&str] = &[
     "Ping (gRPC floor, unary)",
     "Act (unary)",
     "ActStream (per step)",
+    "Act, canned reply (tonic)",
+    "Act, canned reply, 8 concurrent clients",
+    "ActBatch (16), per observation",
+    "ActSkill (unary)",
     "ratios to the floor",
     "Act throughput,  8 concurrent clients",
+    "== bearer tokens (--auth) ==",
+    "== TLS and bearer tokens ==",
     "fit latency",
 ];
 
@@ -219,6 +225,27 @@ static PLANS: &[Planned] = &[
         "cargo run --release -- bench ppo",
         Short("firl bench ppo --steps 2048"),
         &["env steps/s"],
+    ),
+    p(
+        BENCH,
+        "cargo run --release -- bench ppo --sb3 .venv-sb3/bin/python",
+        NotRunnable(
+            "needs Stable-Baselines3 and torch from PyPI (no network in the Rust tests); \
+             `bench ppo --steps 2048` runs here without --sb3",
+        ),
+    ),
+    p(
+        BENCH,
+        "python3 -m venv .venv-sb3 && .venv-sb3/bin/pip install -r scripts/sb3_requirements.txt minigrid==3.2.0",
+        NotRunnable("installs from PyPI (no network in the Rust tests)"),
+    ),
+    p(
+        BENCH,
+        "cargo test --release --lib exact_tanh -- --ignored",
+        NotRunnable(
+            "the exhaustive check over every f32 takes minutes in release; `cargo test` runs \
+             its sampled form (matches_glibc_tanhf_on_a_sample_of_every_range)",
+        ),
     ),
     p(
         BENCH,
@@ -453,11 +480,6 @@ static PLANS: &[Planned] = &[
             "needs docker and an image built from deploy/Dockerfile; `firl token create` runs \
              here and tests/it/deploy.rs checks the Dockerfile's configuration",
         ),
-    ),
-    p(
-        OPS,
-        "firl bench service --auth",
-        Short("firl bench service --auth --requests 20 --seconds 0.05"),
     ),
     p(OPS, "firl serve --metrics-listen 127.0.0.1:9464", Serve),
     pe(
