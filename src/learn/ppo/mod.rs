@@ -68,8 +68,9 @@ pub trait ActorCritic: Module {
     type EnvAction: Copy;
     /// One value of a sampled action as the rollout stores it (`action_width` per action).
     type Stored: Copy + Default;
-    /// The frozen copy that samples a rollout.
-    type Sampler;
+    /// The frozen copy that samples a rollout (shared with the thread that computes the
+    /// critic's values meanwhile).
+    type Sampler: Sync;
 
     fn action_width(&self) -> usize;
     fn sampler(&self) -> Self::Sampler;
@@ -353,32 +354,57 @@ fn rollout<M: ActorCritic>(
     // The first row is already observed (the last row of the previous rollout).
     let last = t_len * n * obs_len;
     buf.obs.copy_within(last..last + n * obs_len, 0);
-    for t in 0..t_len {
-        let rows = &buf.obs[t * n * obs_len..(t + 1) * n * obs_len];
-        let v = M::values(&sampler, rows, n, device);
-        buf.values[t * n..(t + 1) * n].copy_from_slice(&v);
-        M::sample(
-            &sampler,
-            rows,
-            n,
-            device,
-            rng,
-            &mut buf.stored[t * n * width..(t + 1) * n * width],
-            &mut env_actions,
-            &mut buf.logps[t * n..(t + 1) * n],
-        );
-        envs.step(&env_actions, &mut out);
-        for (k, s) in out.iter().enumerate() {
-            buf.rewards[t * n + k] = s.reward;
-            buf.dones[t * n + k] = s.done;
-            if let Some(end) = s.finished {
-                stats.returns.push(end.task_return as f64);
-                stats.successes += end.success as usize;
+    // The critic's values of each step's observations are computed on a second thread while
+    // the actor samples and the environments step: the same calls, so the same bits.
+    let sampler = &sampler;
+    std::thread::scope(|scope| {
+        let (rows_tx, rows_rx) = std::sync::mpsc::channel::<Vec<f32>>();
+        let (values_tx, values_rx) = std::sync::mpsc::channel::<Vec<f32>>();
+        scope.spawn(move || {
+            for rows in rows_rx {
+                if values_tx
+                    .send(M::values(sampler, &rows, n, device))
+                    .is_err()
+                {
+                    return;
+                }
             }
+        });
+        let values_of = |t: usize, buf: &mut Rollout<M::Stored>| {
+            let v = values_rx
+                .recv()
+                .expect("the critic's thread answers every step");
+            buf.values[t * n..(t + 1) * n].copy_from_slice(&v);
+        };
+        for t in 0..t_len {
+            let rows = &buf.obs[t * n * obs_len..(t + 1) * n * obs_len];
+            rows_tx
+                .send(rows.to_vec())
+                .expect("the critic's thread runs until the rollout ends");
+            M::sample(
+                sampler,
+                rows,
+                n,
+                device,
+                rng,
+                &mut buf.stored[t * n * width..(t + 1) * n * width],
+                &mut env_actions,
+                &mut buf.logps[t * n..(t + 1) * n],
+            );
+            envs.step(&env_actions, &mut out);
+            for (k, s) in out.iter().enumerate() {
+                buf.rewards[t * n + k] = s.reward;
+                buf.dones[t * n + k] = s.done;
+                if let Some(end) = s.finished {
+                    stats.returns.push(end.task_return as f64);
+                    stats.successes += end.success as usize;
+                }
+            }
+            envs.observe(&mut buf.obs[(t + 1) * n * obs_len..(t + 2) * n * obs_len]);
+            values_of(t, buf);
         }
-        envs.observe(&mut buf.obs[(t + 1) * n * obs_len..(t + 2) * n * obs_len]);
-    }
-    let v = M::values(&sampler, &buf.obs[last..], n, device);
+    });
+    let v = M::values(sampler, &buf.obs[last..], n, device);
     buf.values[t_len * n..].copy_from_slice(&v);
     stats
 }
