@@ -110,12 +110,14 @@ impl Minibatches<'_> {
             }
             model
         });
-        let (pl, vl, en) = last.expect("at least one minibatch");
-        let stats = (
-            pl.into_scalar::<f32>(),
-            vl.into_scalar::<f32>(),
-            en.into_scalar::<f32>(),
-        );
+        // No epochs (or an empty rollout): nothing was trained, and the losses read 0.
+        let stats = last.map_or((0.0, 0.0, 0.0), |(pl, vl, en)| {
+            (
+                pl.into_scalar::<f32>(),
+                vl.into_scalar::<f32>(),
+                en.into_scalar::<f32>(),
+            )
+        });
         (model, stats)
     }
 }
