@@ -5,14 +5,17 @@ OpenOneDoor(red) task rebuilt in the real Farama Minigrid: the figure `firl benc
 
 The task is firl's: a 9x9 room, the red door and 2-5 other doors (each other one open with
 probability 1/2) on random interior cells, the agent on another random cell facing a random
-way; opening the red door ends the episode with reward 1 - 0.9 * steps / 21; 21 steps at
+way; opening the red door ends the episode with reward 1 - 0.9 * steps / 21 (firl's speed
+shaping, on in its training), opening any other door ends it with reward -1; 21 steps at
 most. The observation is Minigrid's 7x7x3 egocentric image, flattened to 147 values
 (ImgObsWrapper, FlattenObservation). No Minigrid code is copied here; it is imported.
 
 The PPO configuration is rl-zoo's for MiniGrid (hyperparams/ppo.yml, the MiniGrid entries):
 8 envs (DummyVecEnv), n_steps 128, batch_size 64, n_epochs 10, gamma 0.99, gae_lambda 0.95,
 learning_rate 2.5e-4, clip_range 0.2, ent_coef 0.0, and SB3's default MlpPolicy (two hidden
-layers of 64, tanh). The CPU only; torch's intra-op threads as torch picks them (all cores)
+layers of 64, tanh). rl-zoo's entries also wrap the env in FlatObsWrapper (the mission text
+too) and VecNormalize; here the observation is firl's 147 values, not normalised, so both
+sides learn from the same inputs (VecNormalize would only add work to SB3's side). The CPU only; torch's intra-op threads as torch picks them (all cores)
 unless --threads is given.
 
 How to run (from the repository root):
@@ -79,9 +82,14 @@ class OpenOneDoor(MiniGridEnv):
         self.mission = "open the red door"
 
     def step(self, action):
+        front = self.grid.get(*self.front_pos)
+        was_open = isinstance(front, Door) and front.is_open
         obs, reward, terminated, truncated, info = super().step(action)
         if self.target.is_open:
             reward, terminated = self._reward(), True
+        elif isinstance(front, Door) and front.is_open and not was_open:
+            # Opening any other door fails the episode, as in firl.
+            reward, terminated = -1.0, True
         return obs, reward, terminated, truncated, info
 
     def _reward(self):

@@ -23,7 +23,7 @@ impl Transport {
     fn label(self) -> &'static str {
         match self {
             Transport::Plain => "plain (no tokens, no TLS)",
-            Transport::Tokens => "bearer tokens (--auth)",
+            Transport::Tokens => "bearer tokens",
             Transport::TlsTokens => "TLS and bearer tokens",
         }
     }
@@ -40,10 +40,7 @@ pub fn service_bench(requests: usize, seconds: f64) -> anyhow::Result<()> {
         .build()?;
     println!(
         "in-process server and client on loopback, one tokio runtime ({} worker threads on {} cores)",
-        tokio::runtime::Handle::try_current().map_or_else(
-            |_| std::thread::available_parallelism().map_or(1, |n| n.get()),
-            |h| h.metrics().num_workers()
-        ),
+        rt.metrics().num_workers(),
         std::thread::available_parallelism().map_or(1, |n| n.get())
     );
     rt.block_on(async move {

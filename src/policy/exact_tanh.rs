@@ -18,13 +18,14 @@ const LN2_HI: f32 = f32::from_bits(0x3f31_7180);
 const LN2_LO: f32 = f32::from_bits(0x3717_f7d1);
 /// 1 / ln 2 rounded to f32.
 const INV_LN2: f32 = f32::from_bits(0x3fb8_aa3b);
-/// The expm1 correction's polynomial in `x²/2`.
+/// The expm1 correction's polynomial in `x²/2`: fdlibm's Q1..Q5 (−3.3333335072e-2,
+/// 1.5873016091e-3, −7.9365076090e-5, 4.0082177293e-6, −2.0109921195e-7), bit for bit.
 const Q: [f32; 5] = [
-    -3.333_333_5e-2,
-    1.587_301_6e-3,
-    -7.936_508e-5,
-    4.008_217_7e-6,
-    -2.010_992_1e-7,
+    f32::from_bits(0xbd08_8889),
+    f32::from_bits(0x3ad0_0d01),
+    f32::from_bits(0xb8a6_70cd),
+    f32::from_bits(0x3686_7e54),
+    f32::from_bits(0xb457_edbb),
 ];
 
 /// `tanh` of every value, in place.
@@ -51,8 +52,9 @@ fn tanh_in_place_avx2(values: &mut [f32]) {
 pub fn tanh(x: f32) -> f32 {
     let ix = x.to_bits() & 0x7fff_ffff;
     let above_one = ix >= 0x3f80_0000;
-    // Beyond 22 the result is ±1; clamping keeps the unused lanes' arithmetic in range.
-    let a = f32::from_bits(ix).min(22.0);
+    // Beyond 22 the result is ±1; clamping keeps the unused lanes' arithmetic in range. On
+    // the bits, so a NaN clamps too (0x41b0_0000 is 22.0).
+    let a = f32::from_bits(ix.min(0x41b0_0000));
     let t = expm1_of_tanh_argument(if above_one { 2.0 * a } else { -2.0 * a });
     let z = if above_one {
         1.0 - 2.0 / (t + 2.0)

@@ -168,7 +168,7 @@ const BENCH_SERVICE_LINES: &[&str] = &[
     "ActSkill (unary)",
     "ratios to the floor",
     "Act throughput,  8 concurrent clients",
-    "== bearer tokens (--auth) ==",
+    "== bearer tokens ==",
     "== TLS and bearer tokens ==",
     "fit latency",
 ];
