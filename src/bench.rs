@@ -12,6 +12,7 @@ use std::time::Instant;
 mod canned;
 pub mod cluster;
 pub mod local_cluster;
+pub mod scale;
 mod service;
 pub use service::service_bench;
 

@@ -233,6 +233,23 @@ impl Replica {
         Ok(Replica { child, addr })
     }
 
+    /// The child's process id (its memory is read from /proc).
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// SIGTERM (a clean shutdown, which firl bounds); waits until it is gone.
+    pub fn terminate(&mut self) -> Result<()> {
+        let status = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status()?;
+        if !status.success() {
+            bail!("kill -TERM {} failed", self.child.id());
+        }
+        self.child.wait()?;
+        Ok(())
+    }
+
     /// SIGKILL (a crash); waits until it is gone and returns how it ended.
     pub fn kill(&mut self) -> Option<std::process::ExitStatus> {
         let _ = self.child.kill();

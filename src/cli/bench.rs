@@ -1,4 +1,4 @@
-//! `firl bench fit|service|env|ppo|cluster`: the benchmarks' flags.
+//! `firl bench fit|service|scale|env|ppo|cluster`: the benchmarks' flags.
 
 use anyhow::Result;
 use clap::Subcommand;
@@ -51,6 +51,17 @@ pub enum BenchCommand {
         #[arg(long)]
         etcd: Option<std::path::PathBuf>,
     },
+    /// How costs grow with the work, against a `firl serve` child process on loopback: fit
+    /// time and Act p50/p99 against pool size (6, 60, 600 skills), ListSkills, GetTask,
+    /// startup time and server memory against library size (100, 1,000, 10,000 skill
+    /// versions beside 1,000 tasks), memory per session and step latency with 10, 100, 1,000
+    /// ActStream sessions stepping at once, and upload and fit time with 1, 10, 100
+    /// demonstrations. Linux (memory is read from /proc).
+    Scale {
+        /// Each table's smaller rows only (a smoke test of a minute or two).
+        #[arg(long)]
+        quick: bool,
+    },
     /// Environment steps per second (step, step + observation, reset, vectorised).
     Env {
         #[arg(long, default_value_t = 2_000_000)]
@@ -77,6 +88,10 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
         BenchCommand::Service { requests, seconds } => {
             crate::bench::service_bench(requests, seconds)
         }
+        BenchCommand::Scale { quick } => crate::bench::scale::scale_bench(&match quick {
+            true => crate::bench::scale::ScaleBench::quick(),
+            false => crate::bench::scale::ScaleBench::full(),
+        }),
         BenchCommand::Ppo { steps, sb3 } => crate::bench::ppo_bench(steps, sb3.as_deref()),
         BenchCommand::Cluster {
             replicas,

@@ -215,7 +215,8 @@ impl Library {
                     "steps[0].minimal: empty; the task's controller reads the minimal observation s^m, so send it with every step",
                 ));
             }
-            if let Some(stored) = self.demos(&task.name)?.first() {
+            // The first alone: every stored one was checked against it when it came.
+            if let Some(stored) = self.store.first_demo(&task.name)?.as_ref() {
                 let have = self
                     .demo_steps(stored)?
                     .first()

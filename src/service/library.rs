@@ -52,7 +52,7 @@ impl Default for Limits {
         Limits {
             max_weights_bytes: 64 * 1024 * 1024,
             max_demo_steps: 100_000,
-            max_pool_size: 64,
+            max_pool_size: 1024,
             max_batch: 4096,
             max_fit_memory_bytes: 1 << 30,
             max_reply_bytes: 16 * 1024 * 1024,

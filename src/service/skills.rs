@@ -322,9 +322,14 @@ impl Library {
         page: Page,
     ) -> ServiceResult<(Vec<SkillVersionRecord>, Option<String>)> {
         let current = self.store.skill_heads_after(page.after).filter_map(|head| {
+            // The head names the latest version: when it is not deprecated it is the current
+            // one, read alone (not every version, which made a page cost its versions).
             let latest = head.map_err(ServiceError::from).and_then(|head| {
-                self.skill_version(&head.name, 0)
-                    .or_else(|_| self.skill_version(&head.name, head.latest))
+                let last = self.skill_version(&head.name, head.latest)?;
+                match last.deprecated {
+                    false => Ok(last),
+                    true => self.skill_version(&head.name, 0).or(Ok(last)),
+                }
             });
             match latest {
                 Ok(l) if !labels.iter().all(|(k, v)| l.labels.get(k) == Some(v)) => None,

@@ -37,6 +37,11 @@ impl Store {
         self.scan(&keys::prefix(task))
     }
 
+    /// A task's first demonstration (the lowest id), reading no other.
+    pub fn first_demo(&self, task: &str) -> Result<Option<DemoRecord>> {
+        self.scan_first(&keys::prefix(task))
+    }
+
     /// Removes a demonstration; `false` when there was none.
     pub fn remove_demo(&self, task: &str, id: u64) -> Result<bool> {
         self.backend.remove(Tree::Demos, &keys::demo(task, id))

@@ -360,6 +360,18 @@ impl Store {
             .collect()
     }
 
+    /// The first record of `T`'s kind under `prefix` in key order, decoding no other.
+    fn scan_first<T: Record>(&self, prefix: &[u8]) -> Result<Option<T>> {
+        self.backend
+            .scan_prefix(Tree::of(T::KIND), prefix)
+            .next()
+            .map(|kv| {
+                let (k, v) = kv?;
+                Ok(T::decode(&k, &v)?)
+            })
+            .transpose()
+    }
+
     /// Every stored record of `T`'s kind in key order, each decoded on its own, so one that
     /// does not decode is reported beside the others (`firl admin verify`).
     pub fn audit<T: Record>(&self) -> Result<Vec<Audited<T>>> {

@@ -267,6 +267,21 @@ static PLANS: &[Planned] = &[
         Short(BENCH_SERVICE),
         BENCH_SERVICE_LINES,
     ),
+    pe(
+        BENCH,
+        "cargo run --release -- bench scale",
+        Short("firl bench scale --quick"),
+        &[
+            "== pool size",
+            "refit ms",
+            "== library size",
+            "ListSkills ms",
+            "== open sessions",
+            "KiB per session",
+            "== demonstrations",
+            "fit µs per step",
+        ],
+    ),
     // docs/firl.md
     pe(
         FIRL,

@@ -314,3 +314,61 @@ fn leave_one_out_skips_a_demonstration_whose_others_cannot_be_fitted() {
     assert!((0.0..=1.0).contains(&second_loo));
     assert_eq!(q.leave_one_out_agreement, Some(second_loo));
 }
+
+/// Fits run per `fit_model` call (each starts at epoch 0) and the report it gives, for
+/// `count` instructor demonstrations of the 3-door task.
+fn fits_and_report(count: usize) -> (usize, firl::learn::firl::quality::FitQuality) {
+    use firl::learn::firl::{FirlOptions, agent::fit_model_with};
+    use firl::policy::Skill;
+    let pool: Vec<Skill> = firl::server::builtin::BuiltinPool::UnseenCells
+        .packages()
+        .unwrap()
+        .into_iter()
+        .map(|p| Skill::new(p).unwrap())
+        .collect();
+    let refs: Vec<&Skill> = pool.iter().collect();
+    let spec = TaskSpec::open_doors(vec![Color::Red, Color::Blue, Color::Yellow]);
+    let demos = firl::demo::record_with_instructor(&spec, count, 7).demonstrations;
+    let steps: Vec<&[firl::demo::DemoStep]> = demos.iter().map(|d| d.steps.as_slice()).collect();
+    let mut fits = 0;
+    let model = fit_model_with(&refs, &steps, &FirlOptions::default(), &mut |p| {
+        fits += usize::from(p.epoch == 0);
+        true
+    })
+    .unwrap();
+    (fits, model.quality)
+}
+
+/// Up to five demonstrations each is held out alone (n + 1 fits); beyond five, in five folds
+/// (6 fits), so a task's fit costs a bounded number of passes over its steps. Every
+/// demonstration still gets its held-out figure, and the overall one is their step-weighted
+/// mean.
+#[test]
+fn held_out_fits_are_leave_one_out_up_to_five_demonstrations_then_five_folds() {
+    let (fits, q) = fits_and_report(3);
+    assert_eq!(fits, 4);
+    assert!(q.demos.iter().all(|d| d.leave_one_out_agreement.is_some()));
+    let (fits, q) = fits_and_report(12);
+    assert_eq!(
+        fits,
+        6,
+        "1 fit and {} held-out folds",
+        firl::learn::firl::agent::MAX_HELD_OUT_FOLDS
+    );
+    assert_eq!(q.demos.len(), 12);
+    let (mut agree, mut steps) = (0.0, 0.0);
+    for d in &q.demos {
+        let a = d
+            .leave_one_out_agreement
+            .expect("every demonstration is held out once");
+        assert!((0.0..=1.0).contains(&a), "{a}");
+        agree += a * f64::from(d.steps);
+        steps += f64::from(d.steps);
+    }
+    let overall = q.leave_one_out_agreement.unwrap();
+    assert!(
+        (overall - agree / steps).abs() < 1e-9,
+        "{overall} vs {}",
+        agree / steps
+    );
+}

@@ -269,6 +269,12 @@ pub fn fit_model_with(
     fit_model_for(pool, demos, &ids, opts, on_epoch)
 }
 
+/// Held-out refits a fit runs at most: up to this many demonstrations each is left out alone
+/// (leave-one-out); beyond it, demonstration `d` is left out with the others of fold
+/// `d mod 5`, so a fit costs at most 6 fits over its steps however many demonstrations the
+/// task holds (leave-one-out over n made it n + 1: 100 demonstrations took 51× the time of 10).
+pub const MAX_HELD_OUT_FOLDS: usize = 5;
+
 /// [`fit_model_with`] naming the demonstrations by `demo_ids` in the report.
 pub fn fit_model_for(
     pool: &[&Skill],
@@ -301,25 +307,29 @@ pub fn fit_model_for(
         chosen: &chosen,
     });
     if demos.len() >= 2 {
-        let (mut agree, mut total) = (0usize, 0usize);
-        let mut start = 0;
-        for held in 0..demos.len() {
+        let offsets: Vec<usize> = lengths
+            .iter()
+            .scan(0, |at, &n| {
+                let first = *at;
+                *at += n;
+                Some(first)
+            })
+            .collect();
+        let folds = demos.len().min(MAX_HELD_OUT_FOLDS);
+        let mut agreement = vec![None; demos.len()];
+        for fold in 0..folds {
+            let held = |d: usize| d % folds == fold;
             let rest: Vec<&[DemoStep]> = (0..demos.len())
-                .filter(|&d| d != held)
+                .filter(|&d| !held(d))
                 .map(|d| demos[d])
                 .collect();
-            let mut rows = Vec::new();
-            for d in 0..demos.len() {
-                if d != held {
-                    let offset: usize = lengths[..d].iter().sum();
-                    rows.extend(offset..offset + lengths[d]);
-                }
-            }
+            let rows: Vec<usize> = (0..demos.len())
+                .filter(|&d| !held(d))
+                .flat_map(|d| offsets[d]..offsets[d] + lengths[d])
+                .collect();
             let rest_table = matches.select_steps(&rows);
-            let offset = start;
-            start += lengths[held];
-            // The others alone may have nothing to fit on (no reward for L'): that
-            // demonstration then has no leave-one-out figure, and the fit goes on.
+            // The others alone may have nothing to fit on (no reward for L'): the held-out
+            // demonstrations then have no figure, and the fit goes on.
             let without = match fit_on_table(rest_table, &rest, opts, on_epoch) {
                 Ok(m) => m,
                 Err(e) if e.downcast_ref::<FitError>() == Some(&FitError::Cancelled) => {
@@ -327,15 +337,23 @@ pub fn fit_model_for(
                 }
                 Err(_) => continue,
             };
-            let picks = without.greedy_choices(&demos[held..=held]);
-            let hits = picks
-                .iter()
-                .enumerate()
-                .filter(|&(t, &i)| matches.is_match(offset + t, i))
-                .count();
-            quality.demos[held].leave_one_out_agreement =
-                Some(hits as f64 / lengths[held].max(1) as f64);
-            (agree, total) = (agree + hits, total + lengths[held]);
+            for d in (0..demos.len()).filter(|&d| held(d)) {
+                let picks = without.greedy_choices(&demos[d..=d]);
+                let hits = picks
+                    .iter()
+                    .enumerate()
+                    .filter(|&(t, &i)| matches.is_match(offsets[d] + t, i))
+                    .count();
+                agreement[d] = Some(hits);
+            }
+        }
+        let (mut agree, mut total) = (0usize, 0usize);
+        for (d, hits) in agreement.iter().enumerate() {
+            if let Some(hits) = *hits {
+                quality.demos[d].leave_one_out_agreement =
+                    Some(hits as f64 / lengths[d].max(1) as f64);
+                (agree, total) = (agree + hits, total + lengths[d]);
+            }
         }
         quality.leave_one_out_agreement = (total > 0).then(|| agree as f64 / total as f64);
         quality.overall.leave_one_out_agreement = quality.leave_one_out_agreement;

@@ -52,7 +52,9 @@ pub struct FitQuality {
     /// demonstrated action there.
     pub decisive_misses: Vec<UnmatchedRun>,
     /// With two or more demonstrations: the agreement on each demonstration of a controller
-    /// fitted without it, over all their steps (None with one demonstration).
+    /// fitted without it (and without the rest of its fold beyond
+    /// [`super::agent::MAX_HELD_OUT_FOLDS`] demonstrations), over all their steps (None with
+    /// one demonstration).
     pub leave_one_out_agreement: Option<f64>,
     pub gate: GateVerdict,
 }
@@ -70,7 +72,8 @@ pub struct DemoQuality {
     pub agreement: f64,
     /// Fraction of decisive steps (module docs) where it does.
     pub decisive_agreement: f64,
-    /// The agreement on this demonstration of a controller fitted without it.
+    /// The agreement on this demonstration of a controller fitted without it (and without
+    /// the rest of its fold beyond [`super::agent::MAX_HELD_OUT_FOLDS`] demonstrations).
     pub leave_one_out_agreement: Option<f64>,
 }
 
