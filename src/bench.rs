@@ -97,6 +97,23 @@ pub fn env_bench(iters: usize) -> Vec<(String, f64)> {
     });
     rows.push(("step + observation".to_string(), step_obs));
 
+    // What a Minigrid step computes: the world, the task's reward and the observation, with
+    // no agent records (those are firl's, for the policies that read them).
+    let mut bare = spec.generate(0);
+    bare.track(MemoryInputs::None);
+    let bare_obs = best_ns(5, iters, || {
+        if bare.is_done() {
+            seed += 1;
+            bare = spec.generate(seed);
+            bare.track(MemoryInputs::None);
+        }
+        black_box(bare.step(actions[k % actions.len()]));
+        bare.observe_into(&mut obs);
+        black_box(&obs);
+        k += 1;
+    });
+    rows.push((BARE_STEP_OBS.to_string(), bare_obs));
+
     let reset = best_ns(5, iters / 10, || {
         seed += 1;
         black_box(spec.generate(seed));
@@ -147,12 +164,40 @@ pub fn env_bench(iters: usize) -> Vec<(String, f64)> {
     rows
 }
 
-pub fn print_env_bench(iters: usize) {
+/// The row Minigrid's own step is compared with.
+const BARE_STEP_OBS: &str = "step + observation, tracking nothing (what a Minigrid step computes)";
+
+/// `firl bench env`: the rows, and with `minigrid` (a Python with Minigrid) Minigrid's own
+/// steps/s on the same task right after (scripts/minigrid_env_bench.py) and the ratios.
+pub fn print_env_bench(iters: usize, minigrid: Option<&std::path::Path>) -> anyhow::Result<()> {
     println!("environment: OpenDoors(red, blue, yellow) 9x9, random actions, one core");
     println!("{:<72} {:>10} {:>14}", "operation", "ns/op", "steps/s");
-    for (name, ns) in env_bench(iters) {
+    let rows = env_bench(iters);
+    for (name, ns) in &rows {
         println!("{name:<72} {ns:>10.1} {:>14.0}", 1e9 / ns);
     }
+    let Some(python) = minigrid else {
+        return Ok(());
+    };
+    println!("Farama Minigrid on the same task (scripts/minigrid_env_bench.py), right after:");
+    let theirs = script_steps_per_s(
+        "--minigrid",
+        python,
+        (
+            "minigrid_env_bench.py",
+            include_str!("../scripts/minigrid_env_bench.py"),
+        ),
+        &["--steps".into(), "50000".into()],
+    )?;
+    let ns_of = |label: &str| rows.iter().find(|(n, _)| n == label).map(|(_, ns)| *ns);
+    for label in [BARE_STEP_OBS, "step + observation"] {
+        let ns = ns_of(label).expect("env_bench measures the row");
+        println!(
+            "  {label}: {:.0}x Minigrid's {theirs:.0} steps/s",
+            1e9 / ns / theirs
+        );
+    }
+    Ok(())
 }
 
 /// FIRL fit latency from one demonstration, skill queries included (`firl bench fit`).
@@ -264,19 +309,40 @@ pub fn ppo_bench(steps: u64, sb3: Option<&std::path::Path>) -> anyhow::Result<()
 /// scripts/sb3_ppo_bench.py (built into the binary) run by `python` for `steps` env steps:
 /// its env steps/s.
 fn sb3_steps_per_s(python: &std::path::Path, steps: u64) -> anyhow::Result<f64> {
+    script_steps_per_s(
+        "--sb3",
+        python,
+        (
+            "sb3_ppo_bench.py",
+            include_str!("../scripts/sb3_ppo_bench.py"),
+        ),
+        &["--steps".into(), steps.to_string()],
+    )
+}
+
+/// Runs a committed Python script (`script`: its name in scripts/ and its text, compiled in,
+/// written to a fresh temp file) with `python` and `args` and `--json`; prints the script's
+/// first line and returns the `steps_per_s` of its JSON line. `flag` names the option in errors.
+fn script_steps_per_s(
+    flag: &str,
+    python: &std::path::Path,
+    script: (&str, &str),
+    args: &[String],
+) -> anyhow::Result<f64> {
     use anyhow::Context;
-    let script = std::env::temp_dir().join(format!("firl-sb3-bench-{}.py", std::process::id()));
-    std::fs::write(&script, include_str!("../scripts/sb3_ppo_bench.py"))?;
+    use std::io::Write;
+    let (name, text) = script;
+    let mut file = tempfile::Builder::new().suffix(".py").tempfile()?;
+    file.write_all(text.as_bytes())?;
     let out = std::process::Command::new(python)
-        .arg(&script)
-        .args(["--steps", &steps.to_string(), "--json"])
+        .arg(file.path())
+        .args(args)
+        .arg("--json")
         .output()
-        .with_context(|| format!("--sb3: running {}", python.display()));
-    let _ = std::fs::remove_file(&script);
-    let out = out?;
+        .with_context(|| format!("{flag}: running {}", python.display()))?;
     anyhow::ensure!(
         out.status.success(),
-        "--sb3: scripts/sb3_ppo_bench.py failed ({}): {}",
+        "{flag}: scripts/{name} failed ({}): {}",
         out.status,
         String::from_utf8_lossy(&out.stderr).trim()
     );
@@ -285,9 +351,9 @@ fn sb3_steps_per_s(python: &std::path::Path, steps: u64) -> anyhow::Result<f64> 
         .lines()
         .rev()
         .find_map(|l| serde_json::from_str(l).ok())
-        .context("--sb3: the script printed no JSON line")?;
+        .with_context(|| format!("{flag}: scripts/{name} printed no JSON line"))?;
     println!("  {}", stdout.lines().next().unwrap_or_default());
     figures["steps_per_s"]
         .as_f64()
-        .context("--sb3: no steps_per_s in the script's JSON")
+        .with_context(|| format!("{flag}: no steps_per_s in the JSON of scripts/{name}"))
 }

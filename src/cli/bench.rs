@@ -66,6 +66,11 @@ pub enum BenchCommand {
     Env {
         #[arg(long, default_value_t = 2_000_000)]
         iters: usize,
+        /// A Python with Farama Minigrid (scripts/requirements-golden.txt): Minigrid's own
+        /// steps/s on the same task is then measured right after (scripts/minigrid_env_bench.py)
+        /// and the ratios printed.
+        #[arg(long, value_name = "PYTHON")]
+        minigrid: Option<std::path::PathBuf>,
     },
     /// PPO training speed in env steps/s at Stable-Baselines3's rl-zoo MiniGrid configuration
     /// (MLP 147→64→64 tanh, 8 envs, n_steps 128, batch 64, 10 epochs) beside firl's own
@@ -108,9 +113,8 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             seconds,
             etcd,
         }),
-        BenchCommand::Env { iters } => {
-            crate::bench::print_env_bench(iters);
-            Ok(())
+        BenchCommand::Env { iters, minigrid } => {
+            crate::bench::print_env_bench(iters, minigrid.as_deref())
         }
     }
 }

@@ -48,7 +48,7 @@
 //! shows for it (a `$ ` command's following lines) or elsewhere in its file; `stdout:X` means
 //! the whole of stdout is X (the `; echo $?` lines).
 //!
-//! `firl bench env|fit|service|ppo` (docs/benchmarks.md) run here in their short forms; this
+//! `firl bench env|fit|service|scale|ppo` (docs/benchmarks.md) run here in their short forms; this
 //! file replaced tests/it/benches.rs, which ran the same forms.
 
 use super::ops_cli::Live;
@@ -218,7 +218,18 @@ static PLANS: &[Planned] = &[
         BENCH,
         "cargo run --release -- bench env",
         Short("firl bench env --iters 20000"),
-        &["steps/s"],
+        &[
+            "steps/s",
+            "tracking nothing (what a Minigrid step computes)",
+        ],
+    ),
+    p(
+        BENCH,
+        "cargo run --release -- bench env --minigrid .venv/bin/python",
+        NotRunnable(
+            "needs Minigrid from PyPI (no network in the Rust tests); .ci/run runs \
+             `bench env --iters 20000 --minigrid` with the Python client's venv, which has it",
+        ),
     ),
     pe(
         BENCH,
