@@ -281,6 +281,16 @@ async fn a_pool_without_a_stage_skill_is_refused_and_the_live_controller_stays()
     server.stop().await.unwrap();
 }
 
+/// The committed unseen-cell pool, loaded.
+fn unseen_cell_skills() -> Vec<firl::policy::Skill> {
+    firl::server::builtin::BuiltinPool::UnseenCells
+        .packages()
+        .unwrap()
+        .into_iter()
+        .map(|p| firl::policy::Skill::new(p).unwrap())
+        .collect()
+}
+
 /// Two demonstrations, the second without a reward: the paper's `L'` fits on both, but not
 /// on the second alone, so only the first gets a leave-one-out figure (the second's fit
 /// without the first has nothing to learn from), and the fit itself succeeds.
@@ -288,12 +298,7 @@ async fn a_pool_without_a_stage_skill_is_refused_and_the_live_controller_stays()
 fn leave_one_out_skips_a_demonstration_whose_others_cannot_be_fitted() {
     use firl::learn::firl::{FirlOptions, agent::fit_model};
     use firl::policy::Skill;
-    let pool: Vec<Skill> = firl::server::builtin::BuiltinPool::UnseenCells
-        .packages()
-        .unwrap()
-        .into_iter()
-        .map(|p| Skill::new(p).unwrap())
-        .collect();
+    let pool = unseen_cell_skills();
     let refs: Vec<&Skill> = pool.iter().collect();
     let spec = TaskSpec::open_doors(vec![Color::Red, Color::Blue, Color::Yellow]);
     let demos = firl::demo::record_with_instructor(&spec, 2, 2_000_000_000).demonstrations;
@@ -320,12 +325,7 @@ fn leave_one_out_skips_a_demonstration_whose_others_cannot_be_fitted() {
 fn fits_and_report(count: usize) -> (usize, firl::learn::firl::quality::FitQuality) {
     use firl::learn::firl::{FirlOptions, agent::fit_model_with};
     use firl::policy::Skill;
-    let pool: Vec<Skill> = firl::server::builtin::BuiltinPool::UnseenCells
-        .packages()
-        .unwrap()
-        .into_iter()
-        .map(|p| Skill::new(p).unwrap())
-        .collect();
+    let pool = unseen_cell_skills();
     let refs: Vec<&Skill> = pool.iter().collect();
     let spec = TaskSpec::open_doors(vec![Color::Red, Color::Blue, Color::Yellow]);
     let demos = firl::demo::record_with_instructor(&spec, count, 7).demonstrations;
