@@ -332,10 +332,13 @@ fn script_steps_per_s(
     use anyhow::Context;
     use std::io::Write;
     let (name, text) = script;
-    let mut file = tempfile::Builder::new().suffix(".py").tempfile()?;
-    file.write_all(text.as_bytes())?;
+    // In a private directory (0700): Python imports from the script's own directory first, so
+    // in the shared temp dir anyone's numpy.py would be imported.
+    let dir = tempfile::tempdir()?;
+    let path = dir.path().join(name);
+    std::fs::File::create(&path)?.write_all(text.as_bytes())?;
     let out = std::process::Command::new(python)
-        .arg(file.path())
+        .arg(&path)
         .args(args)
         .arg("--json")
         .output()
@@ -347,11 +350,11 @@ fn script_steps_per_s(
         String::from_utf8_lossy(&out.stderr).trim()
     );
     let stdout = String::from_utf8_lossy(&out.stdout);
-    let figures: serde_json::Value = stdout
+    let figures = stdout
         .lines()
         .rev()
-        .find_map(|l| serde_json::from_str(l).ok())
-        .with_context(|| format!("{flag}: scripts/{name} printed no JSON line"))?;
+        .find_map(|l| serde_json::from_str::<serde_json::Map<String, serde_json::Value>>(l).ok())
+        .with_context(|| format!("{flag}: scripts/{name} printed no JSON object line"))?;
     println!("  {}", stdout.lines().next().unwrap_or_default());
     figures["steps_per_s"]
         .as_f64()

@@ -11,7 +11,7 @@ use crate::policy::{LayerWeights, SkillPackage};
 use anyhow::{Context, Result, bail};
 use rand::{Rng, SeedableRng};
 use std::path::Path;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 /// The sizes of each table's rows.
 #[derive(Clone, Debug)]
@@ -59,6 +59,9 @@ const UPLOADERS: usize = 8;
 const SESSIONS_PER_CONNECTION: usize = 100;
 
 pub fn scale_bench(bench: &ScaleBench) -> Result<()> {
+    if bench.requests == 0 || bench.tasks == 0 || bench.sessions.contains(&0) {
+        bail!("bench scale: requests, tasks and every session count must be at least 1");
+    }
     let binary = std::env::current_exe().context("finding the firl binary")?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
@@ -93,8 +96,11 @@ fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
 
-/// p50 and p99 of `lat`, sorted in place.
+/// p50 and p99 of `lat`, sorted in place (NaN when empty).
 fn p50_p99(lat: &mut [f64]) -> (f64, f64) {
+    if lat.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
     lat.sort_by(f64::total_cmp);
     let at = |q: f64| lat[((lat.len() - 1) as f64 * q).round() as usize];
     (at(0.5), at(0.99))
@@ -175,14 +181,15 @@ async fn create_task(client: &mut Client, name: &str, pool: &[String]) -> Result
     Ok(())
 }
 
-/// A fit of `task` followed to its end, in ms; an error unless it succeeded.
-async fn fit(client: &mut Client, task: &str) -> Result<f64> {
+/// A fit of `task` followed to its end: its ms and the epochs its early stopping took (the
+/// fit proper's, not the held-out fits'); an error unless it succeeded.
+async fn fit(client: &mut Client, task: &str) -> Result<(f64, u32)> {
     let t = Instant::now();
     let job = client.fit(task).await?;
     if job.state != pb::JobState::Succeeded as i32 {
         bail!("the fit of {task} ended {:?}: {}", job.state(), job.error);
     }
-    Ok(ms(t))
+    Ok((ms(t), job.epoch))
 }
 
 fn door_task() -> TaskSpec {
@@ -233,8 +240,8 @@ async fn pool_table(binary: &Path, bench: &ScaleBench) -> Result<()> {
         demo.steps.len()
     );
     println!(
-        "{:>6} {:>10} {:>10} {:>12} {:>12} {:>14}",
-        "skills", "fit ms", "refit ms", "Act p50 µs", "Act p99 µs", "server MiB"
+        "{:>6} {:>10} {:>10} {:>7} {:>12} {:>12} {:>14}",
+        "skills", "fit ms", "refit ms", "epochs", "Act p50 µs", "Act p99 µs", "server MiB"
     );
     let mut names: Vec<String> = seeds.iter().map(|p| p.meta.name.clone()).collect();
     for &k in &bench.pools {
@@ -252,13 +259,13 @@ async fn pool_table(binary: &Path, bench: &ScaleBench) -> Result<()> {
         let task = format!("pool-{k}");
         create_task(&mut client, &task, &names[..k]).await?;
         client.upload_demo(&task, &demo, 64).await?;
-        let fit_ms = fit(&mut client, &task).await?;
-        let refit_ms = fit(&mut client, &task).await?;
+        let (fit_ms, _) = fit(&mut client, &task).await?;
+        let (refit_ms, epochs) = fit(&mut client, &task).await?;
         let request = act_request(&task)?;
         act_latencies(&mut client, &request, 10).await?;
         let (p50, p99) = p50_p99(&mut act_latencies(&mut client, &request, bench.requests).await?);
         println!(
-            "{k:>6} {fit_ms:>10.0} {refit_ms:>10.0} {p50:>12.1} {p99:>12.1} {:>14.1}",
+            "{k:>6} {fit_ms:>10.0} {refit_ms:>10.0} {epochs:>7} {p50:>12.1} {p99:>12.1} {:>14.1}",
             rss_mib(replica.pid())?
         );
     }
@@ -342,11 +349,9 @@ async fn library_table(binary: &Path, bench: &ScaleBench) -> Result<()> {
             let t = Instant::now();
             let listed = list_all(&mut client).await?;
             list.push(ms(t));
-            if listed < versions / VERSIONS_PER_SKILL {
-                bail!(
-                    "ListSkills gave {listed} skills, fewer than the {} stored",
-                    versions / VERSIONS_PER_SKILL
-                );
+            let stored = versions / VERSIONS_PER_SKILL + seeds.len();
+            if listed != stored {
+                bail!("ListSkills gave {listed} skills, not the {stored} stored");
             }
         }
         let mut get = Vec::new();
@@ -399,18 +404,6 @@ async fn list_all(client: &mut Client) -> Result<usize> {
 
 /// Memory per open ActStream session and step latency with every session stepping at once.
 async fn session_table(binary: &Path, bench: &ScaleBench) -> Result<()> {
-    let dir = tempfile::tempdir()?;
-    let (replica, mut client) = server(binary, dir.path()).await?;
-    let seeds: Vec<String> = seed_packages()?
-        .iter()
-        .map(|p| p.meta.name.clone())
-        .collect();
-    create_task(&mut client, "sessions", &seeds).await?;
-    let demo = crate::demo::record_with_instructor(&door_task(), 1, 42)
-        .demonstrations
-        .remove(0);
-    client.upload_demo("sessions", &demo, 64).await?;
-    fit(&mut client, "sessions").await?;
     let observation = act_request("sessions")?.observation;
     let step = move |k: usize| pb::ActStreamRequest {
         task: "sessions".into(),
@@ -427,6 +420,13 @@ async fn session_table(binary: &Path, bench: &ScaleBench) -> Result<()> {
         "sessions", "KiB per session", "step p50 µs", "step p99 µs", "steps/s"
     );
     for &n in &bench.sessions {
+        // A fresh server a row, its controller loaded by one Act first: memory earlier rows
+        // freed is not there to reuse, and the difference is the sessions' (with their share
+        // of their connection).
+        let dir = tempfile::tempdir()?;
+        let (replica, mut client) = server(binary, dir.path()).await?;
+        fitted_task(&mut client, "sessions").await?;
+        client.acting.act(act_request("sessions")?).await?;
         let before = rss_mib(replica.pid())?;
         let mut connections = Vec::new();
         for _ in 0..n.div_ceil(SESSIONS_PER_CONNECTION) {
@@ -449,6 +449,7 @@ async fn session_table(binary: &Path, bench: &ScaleBench) -> Result<()> {
             replies.message().await?;
         }
         let open = rss_mib(replica.pid())?;
+        let began = Instant::now();
         let start = std::sync::Arc::new(tokio::sync::Barrier::new(n));
         let mut stepping = Vec::new();
         for (tx, mut replies) in sessions {
@@ -465,7 +466,6 @@ async fn session_table(binary: &Path, bench: &ScaleBench) -> Result<()> {
                 Ok::<Vec<f64>, anyhow::Error>(lat)
             }));
         }
-        let began = Instant::now();
         let mut lat = Vec::new();
         for s in stepping {
             lat.extend(s.await??);
@@ -476,9 +476,22 @@ async fn session_table(binary: &Path, bench: &ScaleBench) -> Result<()> {
             "{n:>8} {:>18.1} {p50:>12.1} {p99:>12.1} {rate:>10.0}",
             (open - before) * 1024.0 / n as f64
         );
-        drop(connections);
-        tokio::time::sleep(Duration::from_millis(200)).await;
     }
+    Ok(())
+}
+
+/// A task named `task` over the seeded pool, fitted from one instructor demonstration.
+async fn fitted_task(client: &mut Client, task: &str) -> Result<()> {
+    let seeds: Vec<String> = seed_packages()?
+        .iter()
+        .map(|p| p.meta.name.clone())
+        .collect();
+    create_task(client, task, &seeds).await?;
+    let demo = crate::demo::record_with_instructor(&door_task(), 1, 42)
+        .demonstrations
+        .remove(0);
+    client.upload_demo(task, &demo, 64).await?;
+    fit(client, task).await?;
     Ok(())
 }
 
@@ -505,7 +518,7 @@ async fn demo_table(binary: &Path, bench: &ScaleBench) -> Result<()> {
             client.upload_demo(&task, d, 64).await?;
         }
         let upload = ms(t);
-        let fit_ms = fit(&mut client, &task).await?;
+        let (fit_ms, _) = fit(&mut client, &task).await?;
         println!(
             "{n:>6} {steps:>8} {upload:>12.0} {fit_ms:>10.0} {:>16.1}",
             fit_ms * 1e3 / steps as f64

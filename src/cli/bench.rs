@@ -52,7 +52,7 @@ pub enum BenchCommand {
         etcd: Option<std::path::PathBuf>,
     },
     /// How costs grow with the work, against a `firl serve` child process on loopback: fit
-    /// time and Act p50/p99 against pool size (6, 60, 600 skills), ListSkills, GetTask,
+    /// time and Act p50/p99 against pool size (6, 60, 600, 1,024 skills), ListSkills, GetTask,
     /// startup time and server memory against library size (100, 1,000, 10,000 skill
     /// versions beside 1,000 tasks), memory per session and step latency with 10, 100, 1,000
     /// ActStream sessions stepping at once, and upload and fit time with 1, 10, 100
