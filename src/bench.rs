@@ -16,6 +16,27 @@ pub mod scale;
 mod service;
 pub use service::service_bench;
 
+/// The `q`-quantile (0..=1) of `sorted`, the nearest index; `sorted` is not empty.
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+/// Latencies (µs) of `n` sequential unary Acts of `request` (`firl bench service` and
+/// `firl bench scale`).
+async fn act_latencies(
+    client: &mut crate::client::Client,
+    request: &crate::api::v1::ActRequest,
+    n: usize,
+) -> anyhow::Result<Vec<f64>> {
+    let mut lat = Vec::with_capacity(n);
+    for _ in 0..n {
+        let t = Instant::now();
+        client.acting.act(request.clone()).await?;
+        lat.push(t.elapsed().as_secs_f64() * 1e6);
+    }
+    Ok(lat)
+}
+
 /// Best of `rounds` timings of `f` run `iters` times, in nanoseconds per iteration.
 fn best_ns(rounds: usize, iters: usize, mut f: impl FnMut()) -> f64 {
     (0..rounds)

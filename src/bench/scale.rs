@@ -4,6 +4,7 @@
 //! and upload → controller against the demonstrations a task holds.
 
 use super::local_cluster::Replica;
+use super::{act_latencies, percentile};
 use crate::api::v1 as pb;
 use crate::client::Client;
 use crate::env::{Color, TaskSpec};
@@ -102,8 +103,7 @@ fn p50_p99(lat: &mut [f64]) -> (f64, f64) {
         return (f64::NAN, f64::NAN);
     }
     lat.sort_by(f64::total_cmp);
-    let at = |q: f64| lat[((lat.len() - 1) as f64 * q).round() as usize];
-    (at(0.5), at(0.99))
+    (percentile(lat, 0.5), percentile(lat, 0.99))
 }
 
 async fn server(binary: &Path, dir: &Path) -> Result<(Replica, Client)> {
@@ -115,6 +115,14 @@ async fn server(binary: &Path, dir: &Path) -> Result<(Replica, Client)> {
 /// The seeded pool's six packages (what `firl serve` stores at first start).
 fn seed_packages() -> Result<Vec<SkillPackage>> {
     crate::policy::builtin::BuiltinPool::default().packages()
+}
+
+/// The seeded skills' names: the built-in pool's, which `firl serve` seeds.
+fn seed_names() -> Vec<String> {
+    crate::client::builtin_pool()
+        .into_iter()
+        .map(|r| r.name)
+        .collect()
 }
 
 /// `PutSkill` of `package` under `name`, its weights as stored.
@@ -210,21 +218,6 @@ fn act_request(task: &str) -> Result<pb::ActRequest> {
     })
 }
 
-/// Latencies (µs) of `n` sequential unary Acts.
-async fn act_latencies(
-    client: &mut Client,
-    request: &pb::ActRequest,
-    n: usize,
-) -> Result<Vec<f64>> {
-    let mut lat = Vec::with_capacity(n);
-    for _ in 0..n {
-        let t = Instant::now();
-        client.acting.act(request.clone()).await?;
-        lat.push(t.elapsed().as_secs_f64() * 1e6);
-    }
-    Ok(lat)
-}
-
 /// Act and fit against the task's pool size; the pools are the six seeded skills and copies
 /// of them under other names, so every skill is a real network of the seeded size. The first
 /// fit loads the skills no earlier row loaded; the refit finds them all loaded.
@@ -308,7 +301,7 @@ async fn library_table(binary: &Path, bench: &ScaleBench) -> Result<()> {
     let dir = tempfile::tempdir()?;
     let (mut replica, mut client) = server(binary, dir.path()).await?;
     let seeds = seed_packages()?;
-    let seed_names: Vec<String> = seeds.iter().map(|p| p.meta.name.clone()).collect();
+    let seed_names = seed_names();
     let tasks: Vec<String> = (0..bench.tasks).map(|i| format!("task-{i:05}")).collect();
     for chunk in tasks.chunks(UPLOADERS) {
         let mut calls = Vec::new();
@@ -482,10 +475,7 @@ async fn session_table(binary: &Path, bench: &ScaleBench) -> Result<()> {
 
 /// A task named `task` over the seeded pool, fitted from one instructor demonstration.
 async fn fitted_task(client: &mut Client, task: &str) -> Result<()> {
-    let seeds: Vec<String> = seed_packages()?
-        .iter()
-        .map(|p| p.meta.name.clone())
-        .collect();
+    let seeds = seed_names();
     create_task(client, task, &seeds).await?;
     let demo = crate::demo::record_with_instructor(&door_task(), 1, 42)
         .demonstrations
@@ -499,10 +489,7 @@ async fn fitted_task(client: &mut Client, task: &str) -> Result<()> {
 async fn demo_table(binary: &Path, bench: &ScaleBench) -> Result<()> {
     let dir = tempfile::tempdir()?;
     let (_replica, mut client) = server(binary, dir.path()).await?;
-    let seeds: Vec<String> = seed_packages()?
-        .iter()
-        .map(|p| p.meta.name.clone())
-        .collect();
+    let seeds = seed_names();
     println!("\n== demonstrations (a task's fit over all it holds) ==");
     println!(
         "{:>6} {:>8} {:>12} {:>10} {:>16}",

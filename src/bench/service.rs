@@ -1,13 +1,10 @@
 //! `firl bench service`: gRPC Act, ActStream and fit latency beside an empty RPC, and Act
 //! throughput, against an in-process server on loopback.
 
+use super::percentile;
 use crate::env::{Color, TaskSpec};
 use std::hint::black_box;
 use std::time::Instant;
-
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
-}
 
 /// How the bench's client reaches the server.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -408,13 +405,7 @@ async fn act_latencies(
     obs: &crate::api::v1::Observation,
     n: usize,
 ) -> anyhow::Result<Vec<f64>> {
-    let mut lat = Vec::with_capacity(n);
-    for _ in 0..n {
-        let t = Instant::now();
-        client.acting.act(act_request(obs)).await?;
-        lat.push(t.elapsed().as_secs_f64() * 1e6);
-    }
-    Ok(lat)
+    super::act_latencies(client, &act_request(obs), n).await
 }
 
 /// Observations per ActBatch call.
