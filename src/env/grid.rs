@@ -2,9 +2,10 @@
 //!
 //! Indices, door states, action effects and the 7×7×3 view (rotation, out-of-grid walls,
 //! `process_vis` occlusion, the carried object at the agent's cell) follow Farama Minigrid
-//! exactly; `tests/golden.rs` replays observations recorded from the real package.
+//! exactly; `tests/it/golden.rs` replays observations recorded from the real package. The
+//! visibility pass, on bit rows, is `sight.rs` (tested against MiniGrid's loops as written).
 //!
-//! One file (~500 lines): MiniGrid's semantics in one place, to compare line by line with the
+//! One file (~600 lines): MiniGrid's semantics in one place, to compare line by line with the
 //! real package.
 
 use serde::{Deserialize, Serialize};
@@ -179,6 +180,32 @@ impl Cell {
         }
     }
 
+    /// The cell as the world stores it: `encode()` in the low three bytes and `see_behind()`
+    /// in bit 24, so the view reads a cell's code and its occlusion with no branch on its kind.
+    #[inline]
+    fn code(self) -> u32 {
+        let [kind, color, state] = self.encode();
+        u32::from_le_bytes([kind, color, state, u8::from(self.see_behind())])
+    }
+
+    /// The cell of a [`Cell::code`].
+    #[inline]
+    fn from_code(code: u32) -> Cell {
+        let [kind, color, state, _] = code.to_le_bytes();
+        let color = Color::ALL[usize::from(color)];
+        match kind {
+            1 => Cell::Empty,
+            2 => Cell::Wall,
+            4 => Cell::Door {
+                color,
+                state: [DoorState::Open, DoorState::Closed, DoorState::Locked][usize::from(state)],
+            },
+            5 => Cell::Key(color),
+            6 => Cell::Ball(color),
+            _ => unreachable!("cell code {code:#x} was not made by Cell::code"),
+        }
+    }
+
     /// Whether the agent may stand here (`None` or `can_overlap`: only open doors).
     #[inline]
     pub fn walkable(self) -> bool {
@@ -225,11 +252,18 @@ pub struct VisibleCells {
     pub cells: Vec<((usize, usize), Cell)>,
 }
 
+/// Wall cells stored around the grid on each side: the 7×7 view reaches at most `VIEW − 1`
+/// cells from the agent, so it reads them without bounds checks, and Minigrid shows cells
+/// outside the grid as walls.
+const PAD: usize = VIEW - 1;
+
 /// A square MiniGrid world with its agent.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct World {
     size: usize,
-    cells: Vec<Cell>,
+    /// Each cell's [`Cell::code`], row-major, `size + 2·PAD` a side: the grid at (PAD, PAD),
+    /// walls around it.
+    codes: Vec<u32>,
     pub agent_pos: (usize, usize),
     pub agent_dir: u8,
     pub carrying: Option<Cell>,
@@ -240,16 +274,15 @@ impl World {
     /// An empty `size`×`size` room with MiniGrid's outer wall border.
     pub fn new(size: usize, see_through_walls: bool) -> World {
         assert!(size >= 3, "a grid needs at least 3 cells per side");
-        let mut cells = vec![Cell::Empty; size * size];
-        for i in 0..size {
-            cells[i] = Cell::Wall;
-            cells[(size - 1) * size + i] = Cell::Wall;
-            cells[i * size] = Cell::Wall;
-            cells[i * size + size - 1] = Cell::Wall;
+        let stride = size + 2 * PAD;
+        let mut codes = vec![Cell::Wall.code(); stride * stride];
+        for y in 1..size - 1 {
+            let row = (y + PAD) * stride + PAD;
+            codes[row + 1..row + size - 1].fill(Cell::Empty.code());
         }
         World {
             size,
-            cells,
+            codes,
             agent_pos: (1, 1),
             agent_dir: 0,
             carrying: None,
@@ -267,27 +300,42 @@ impl World {
     pub fn state_key(&self) -> u64 {
         const K: u64 = 0x517c_c1b7_2722_0a95;
         let mix = |h: u64, v: u64| (h.rotate_left(5) ^ v).wrapping_mul(K);
-        let pack = |c: Cell| {
-            let [a, b, s] = c.encode();
-            u64::from(a) | u64::from(b) << 8 | u64::from(s) << 16
-        };
+        let pack = |c: Cell| u64::from(c.code() & 0xff_ffff);
         let agent = self.agent_pos.0 as u64
             | (self.agent_pos.1 as u64) << 16
             | u64::from(self.agent_dir) << 32
             | self.carrying.map_or(0, |c| pack(c) | 1 << 24) << 40;
-        self.cells
-            .iter()
-            .fold(mix(0, agent), |h, &c| mix(h, pack(c)))
+        self.grid_rows()
+            .flatten()
+            .fold(mix(0, agent), |h, &c| mix(h, u64::from(c & 0xff_ffff)))
+    }
+
+    /// The grid's rows of codes, top to bottom, without the padding.
+    fn grid_rows(&self) -> impl Iterator<Item = &[u32]> {
+        let stride = self.size + 2 * PAD;
+        (0..self.size).map(move |y| &self.codes[(y + PAD) * stride + PAD..][..self.size])
+    }
+
+    /// Index in `cells` of grid position (x, y).
+    #[inline]
+    fn index(&self, x: usize, y: usize) -> usize {
+        assert!(
+            x < self.size && y < self.size,
+            "({x}, {y}) is outside the {0}x{0} grid",
+            self.size
+        );
+        (y + PAD) * (self.size + 2 * PAD) + x + PAD
     }
 
     #[inline]
     pub fn get(&self, x: usize, y: usize) -> Cell {
-        self.cells[y * self.size + x]
+        Cell::from_code(self.codes[self.index(x, y)])
     }
 
     #[inline]
     pub fn set(&mut self, x: usize, y: usize, cell: Cell) {
-        self.cells[y * self.size + x] = cell;
+        let k = self.index(x, y);
+        self.codes[k] = cell.code();
     }
 
     /// The cell in front of the agent (MiniGrid's `front_pos`), if it is inside the grid.
@@ -373,47 +421,53 @@ impl World {
         )
     }
 
-    /// The 7×7 view as cells, indexed `[i][j]`; outside the grid reads as wall.
+    /// The 7×7 view's cell codes, indexed `[i][j]` (outside the grid reads as wall), and which
+    /// cells are seen: bit i of row j (MiniGrid's `process_vis`, unless walls are transparent).
     #[inline]
-    fn view_cells(&self) -> [[Cell; VIEW]; VIEW] {
-        let mut view = [[Cell::Wall; VIEW]; VIEW];
-        let n = self.size as i32;
+    fn view(&self) -> ([[u32; VIEW]; VIEW], [u8; VIEW]) {
+        let stride = (self.size + 2 * PAD) as isize;
+        let (fx, fy) = DIR_TO_VEC[self.agent_dir as usize];
+        let (rx, ry) = DIR_TO_VEC[(self.agent_dir as usize + 1) % 4];
+        let (forward, right) = (
+            (fx as isize) + (fy as isize) * stride,
+            (rx as isize) + (ry as isize) * stride,
+        );
+        // View cell (0, 0): VIEW − 1 cells ahead, VIEW / 2 to the left; i steps right, j back.
+        let agent = self.index(self.agent_pos.0, self.agent_pos.1) as isize;
+        let origin = agent + (VIEW as isize - 1) * forward - (VIEW as isize / 2) * right;
+        let mut view = [[0; VIEW]; VIEW];
+        let mut see_behind = [0u8; VIEW];
         for (i, column) in view.iter_mut().enumerate() {
-            for (j, cell) in column.iter_mut().enumerate() {
-                let (x, y) = self.view_to_world(i, j);
-                if x >= 0 && y >= 0 && x < n && y < n {
-                    *cell = self.get(x as usize, y as usize);
-                }
+            let top = origin + i as isize * right;
+            for (j, code) in column.iter_mut().enumerate() {
+                *code = self.codes[(top - j as isize * forward) as usize];
+                see_behind[j] |= ((*code >> 24) as u8) << i;
             }
         }
-        view
+        let seen = match self.see_through_walls {
+            true => [(1 << VIEW) - 1; VIEW],
+            false => super::sight::process_vis(see_behind),
+        };
+        (view, seen)
     }
 
     /// Writes MiniGrid's `gen_obs()["image"]`, flattened as `(i * 7 + j) * 3 + channel`.
     pub fn observe_into(&self, out: &mut [u8]) {
-        assert_eq!(
-            out.len(),
-            OBS_LEN,
-            "observation buffer must hold 147 values"
-        );
-        let view = self.view_cells();
-        let visible = if self.see_through_walls {
-            [[true; VIEW]; VIEW]
-        } else {
-            process_vis(&view)
-        };
-        for i in 0..VIEW {
-            for j in 0..VIEW {
-                let code = if !visible[i][j] {
-                    [0, 0, 0]
-                } else if i == VIEW / 2 && j == VIEW - 1 {
-                    self.carrying.unwrap_or(Cell::Empty).encode()
-                } else {
-                    view[i][j].encode()
-                };
-                out[(i * VIEW + j) * 3..(i * VIEW + j) * 3 + 3].copy_from_slice(&code);
+        let out: &mut [u8; OBS_LEN] = out
+            .try_into()
+            .expect("observation buffer must hold 147 values");
+        let (view, seen) = self.view();
+        for (i, column) in view.iter().enumerate() {
+            for (j, &code) in column.iter().enumerate() {
+                // All ones for a seen cell, else zero: unseen cells encode as (0, 0, 0).
+                let keep = 0u32.wrapping_sub(u32::from(seen[j] >> i & 1));
+                let [kind, color, state, _] = (code & keep).to_le_bytes();
+                out[(i * VIEW + j) * 3..][..3].copy_from_slice(&[kind, color, state]);
             }
         }
+        // The agent's own cell, always seen, shows what it carries.
+        let agent = (VIEW / 2 * VIEW + VIEW - 1) * 3;
+        out[agent..agent + 3].copy_from_slice(&self.carrying.unwrap_or(Cell::Empty).encode());
     }
 
     pub fn observe(&self) -> [u8; OBS_LEN] {
@@ -425,19 +479,14 @@ impl World {
     /// The grid cells the observation shows (inside the 7×7 view and not occluded), with
     /// their world positions; cells of the view outside the grid are left out.
     pub fn visible_cells(&self) -> VisibleCells {
-        let view = self.view_cells();
-        let visible = if self.see_through_walls {
-            [[true; VIEW]; VIEW]
-        } else {
-            process_vis(&view)
-        };
+        let (view, seen) = self.view();
         let n = self.size as i32;
         let mut cells = Vec::with_capacity(VIEW * VIEW);
         for (i, column) in view.iter().enumerate() {
-            for (j, &cell) in column.iter().enumerate() {
+            for (j, &code) in column.iter().enumerate() {
                 let (x, y) = self.view_to_world(i, j);
-                if visible[i][j] && x >= 0 && y >= 0 && x < n && y < n {
-                    cells.push(((x as usize, y as usize), cell));
+                if seen[j] >> i & 1 == 1 && x >= 0 && y >= 0 && x < n && y < n {
+                    cells.push(((x as usize, y as usize), Cell::from_code(code)));
                 }
             }
         }
@@ -465,41 +514,15 @@ impl World {
 
     /// All doors in row-major order.
     pub fn doors(&self) -> impl Iterator<Item = ((usize, usize), Color, DoorState)> + '_ {
-        self.cells.iter().enumerate().filter_map(|(k, c)| match *c {
-            Cell::Door { color, state } => Some(((k % self.size, k / self.size), color, state)),
-            _ => None,
+        self.grid_rows().enumerate().flat_map(|(y, row)| {
+            row.iter()
+                .enumerate()
+                .filter_map(move |(x, &c)| match Cell::from_code(c) {
+                    Cell::Door { color, state } => Some(((x, y), color, state)),
+                    _ => None,
+                })
         })
     }
-}
-
-/// MiniGrid's `Grid.process_vis`: sight spreads from the agent's cell forward and sideways,
-/// stopped by cells that cannot be seen behind.
-fn process_vis(view: &[[Cell; VIEW]; VIEW]) -> [[bool; VIEW]; VIEW] {
-    let mut mask = [[false; VIEW]; VIEW];
-    mask[VIEW / 2][VIEW - 1] = true;
-    for j in (0..VIEW).rev() {
-        for i in 0..VIEW - 1 {
-            if !mask[i][j] || !view[i][j].see_behind() {
-                continue;
-            }
-            mask[i + 1][j] = true;
-            if j > 0 {
-                mask[i + 1][j - 1] = true;
-                mask[i][j - 1] = true;
-            }
-        }
-        for i in (1..VIEW).rev() {
-            if !mask[i][j] || !view[i][j].see_behind() {
-                continue;
-            }
-            mask[i - 1][j] = true;
-            if j > 0 {
-                mask[i - 1][j - 1] = true;
-                mask[i][j - 1] = true;
-            }
-        }
-    }
-    mask
 }
 
 #[cfg(test)]

@@ -7,6 +7,7 @@ pub mod instructor;
 pub mod layout;
 pub mod memory;
 pub mod render;
+mod sight;
 pub mod task;
 pub mod vec_env;
 
