@@ -12,8 +12,10 @@ use std::time::Instant;
 mod canned;
 pub mod cluster;
 pub mod local_cluster;
+mod ppo;
 pub mod scale;
 mod service;
+pub use ppo::{buttons_ppo_bench, grid_ppo_bench};
 pub use service::service_bench;
 
 /// The `q`-quantile (0..=1) of `sorted`, the nearest index; `sorted` is not empty.
@@ -50,35 +52,29 @@ fn best_ns(rounds: usize, iters: usize, mut f: impl FnMut()) -> f64 {
         .fold(f64::INFINITY, f64::min)
 }
 
+/// The benchmark's seeded stream of random actions.
+fn random_actions() -> Vec<Action> {
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    (0..4096).map(|_| random_action(&mut rng)).collect()
+}
+
 /// Single-core environment throughput on the 3-door 9×9 task with random actions.
 // Over 100 lines: the rows are measured side by side in one run on shared state (the
 // episode, the action list), which is the point of the comparison.
 pub fn env_bench(iters: usize) -> Vec<(String, f64)> {
     let spec = TaskSpec::open_doors(vec![Color::Red, Color::Blue, Color::Yellow]);
-    let actions: Vec<Action> = {
-        let mut rng = ChaCha8Rng::seed_from_u64(7);
-        (0..4096).map(|_| random_action(&mut rng)).collect()
-    };
+    let actions = random_actions();
     let mut rows = Vec::new();
 
-    let mut ep = spec.generate(0);
-    let (mut k, mut seed) = (0usize, 0u64);
-    let step_only = best_ns(5, iters, || {
-        if ep.is_done() {
-            seed += 1;
-            ep = spec.generate(seed);
-        }
-        black_box(ep.step(actions[k % actions.len()]));
-        k += 1;
-    });
     rows.push((
         "step (no observation; door memory and explored cells recorded)".to_string(),
-        step_only,
+        episode_step_ns(&spec, &actions, iters, MemoryInputs::DoorsAndUnseen, false),
     ));
 
     // The world's dynamics alone: the rest of an episode step is the task's scoring and the
     // updates of the door memory and the explored cells.
     let mut world = spec.generate(0).world;
+    let mut k = 0;
     let world_only = best_ns(5, iters, || {
         black_box(world.step(actions[k % actions.len()]));
         k += 1;
@@ -89,52 +85,23 @@ pub fn env_bench(iters: usize) -> Vec<(String, f64)> {
     ));
 
     // What a memoryless policy's episode pays: no records are kept.
-    let mut bare = spec.generate(0);
-    bare.track(MemoryInputs::None);
-    let bare_step = best_ns(5, iters, || {
-        if bare.is_done() {
-            seed += 1;
-            bare = spec.generate(seed);
-            bare.track(MemoryInputs::None);
-        }
-        black_box(bare.step(actions[k % actions.len()]));
-        k += 1;
-    });
     rows.push((
         "  the same tracking nothing (a memoryless policy's episode)".to_string(),
-        bare_step,
+        episode_step_ns(&spec, &actions, iters, MemoryInputs::None, false),
     ));
 
-    let mut obs = [0u8; OBS_LEN];
-    let step_obs = best_ns(5, iters, || {
-        if ep.is_done() {
-            seed += 1;
-            ep = spec.generate(seed);
-        }
-        black_box(ep.step(actions[k % actions.len()]));
-        ep.observe_into(&mut obs);
-        black_box(&obs);
-        k += 1;
-    });
-    rows.push(("step + observation".to_string(), step_obs));
-
+    rows.push((
+        "step + observation".to_string(),
+        episode_step_ns(&spec, &actions, iters, MemoryInputs::DoorsAndUnseen, true),
+    ));
     // What a Minigrid step computes: the world, the task's reward and the observation, with
     // no agent records (those are firl's, for the policies that read them).
-    let mut bare = spec.generate(0);
-    bare.track(MemoryInputs::None);
-    let bare_obs = best_ns(5, iters, || {
-        if bare.is_done() {
-            seed += 1;
-            bare = spec.generate(seed);
-            bare.track(MemoryInputs::None);
-        }
-        black_box(bare.step(actions[k % actions.len()]));
-        bare.observe_into(&mut obs);
-        black_box(&obs);
-        k += 1;
-    });
-    rows.push((BARE_STEP_OBS.to_string(), bare_obs));
+    rows.push((
+        BARE_STEP_OBS.to_string(),
+        episode_step_ns(&spec, &actions, iters, MemoryInputs::None, true),
+    ));
 
+    let mut seed = 0;
     let reset = best_ns(5, iters / 10, || {
         seed += 1;
         black_box(spec.generate(seed));
@@ -185,6 +152,41 @@ pub fn env_bench(iters: usize) -> Vec<(String, f64)> {
     rows
 }
 
+/// Best-of-5 ns of a step (and its observation with `observe`) on `spec`'s episodes (seeds 0,
+/// 1, … as they end, resets included), `actions` in turn, the episodes keeping the records
+/// `tracks` names.
+fn episode_step_ns(
+    spec: &TaskSpec,
+    actions: &[Action],
+    iters: usize,
+    tracks: MemoryInputs,
+    observe: bool,
+) -> f64 {
+    let new_episode = |seed: u64| {
+        let mut ep = spec.generate(seed);
+        ep.track(tracks);
+        ep
+    };
+    let (mut seed, mut k) = (0, 0);
+    let mut ep = new_episode(seed);
+    let mut obs = [0u8; OBS_LEN];
+    best_ns(5, iters, || {
+        if ep.is_done() {
+            seed += 1;
+            ep = new_episode(seed);
+        }
+        black_box(ep.step(actions[k % actions.len()]));
+        if observe {
+            ep.observe_into(&mut obs);
+            black_box(&obs);
+        }
+        k += 1;
+    })
+}
+
+/// Rounds of Minigrid's timing, each right after firl's two step + observation rows.
+const MINIGRID_ROUNDS: usize = 3;
+
 /// The row Minigrid's own step is compared with.
 const BARE_STEP_OBS: &str = "step + observation, tracking nothing (what a Minigrid step computes)";
 
@@ -200,21 +202,39 @@ pub fn print_env_bench(iters: usize, minigrid: Option<&std::path::Path>) -> anyh
     let Some(python) = minigrid else {
         return Ok(());
     };
-    println!("Farama Minigrid on the same task (scripts/minigrid_env_bench.py), right after:");
-    let theirs = script_steps_per_s(
-        "--minigrid",
-        python,
-        (
-            "minigrid_env_bench.py",
-            include_str!("../scripts/minigrid_env_bench.py"),
-        ),
-        &["--steps".into(), "50000".into()],
-    )?;
-    let ns_of = |label: &str| rows.iter().find(|(n, _)| n == label).map(|(_, ns)| *ns);
-    for label in [BARE_STEP_OBS, "step + observation"] {
-        let ns = ns_of(label).expect("env_bench measures the row");
+    // Alternated, so that both sides see the machine's good and bad moments; each side's best
+    // round is compared.
+    println!(
+        "Farama Minigrid on the same task (scripts/minigrid_env_bench.py, 50000 steps a round), \
+         alternated with firl's step + observation rows, {MINIGRID_ROUNDS} rounds:"
+    );
+    let spec = TaskSpec::open_doors(vec![Color::Red, Color::Blue, Color::Yellow]);
+    let actions = random_actions();
+    let (mut bare, mut full, mut theirs) = (f64::INFINITY, f64::INFINITY, 0f64);
+    for round in 1..=MINIGRID_ROUNDS {
+        let b = episode_step_ns(&spec, &actions, iters, MemoryInputs::None, true);
+        let f = episode_step_ns(&spec, &actions, iters, MemoryInputs::DoorsAndUnseen, true);
+        println!("  round {round}: firl {b:.1} ns tracking nothing, {f:.1} ns with its records");
+        let t = script_steps_per_s(
+            "--minigrid",
+            python,
+            (
+                "minigrid_env_bench.py",
+                include_str!("../scripts/minigrid_env_bench.py"),
+            ),
+            &[
+                "--steps".into(),
+                "50000".into(),
+                "--rounds".into(),
+                "1".into(),
+            ],
+        )?;
+        (bare, full, theirs) = (bare.min(b), full.min(f), theirs.max(t));
+    }
+    println!("  each side's best round:");
+    for (label, ns) in [(BARE_STEP_OBS, bare), ("step + observation", full)] {
         println!(
-            "  {label}: {:.0}x Minigrid's {theirs:.0} steps/s",
+            "  {label}: {ns:.1} ns, {:.0}x Minigrid's {theirs:.0} steps/s",
             1e9 / ns / theirs
         );
     }
@@ -259,92 +279,10 @@ pub fn fit_bench(all: Vec<crate::policy::Skill>, repeats: usize) -> anyhow::Resu
     Ok(())
 }
 
-/// PPO env steps/s at SB3's rl-zoo MiniGrid configuration and at firl's skill configuration
-/// (`firl bench ppo`), on the one-door red task, no periodic evaluation; with `sb3` (a
-/// Python), SB3's own figure at the same configuration right after, and the ratio.
-pub fn ppo_bench(steps: u64, sb3: Option<&std::path::Path>) -> anyhow::Result<()> {
-    use crate::learn::ppo::{PpoConfig, train};
-    let task = TaskSpec::open_one_door(Color::Red);
-    // rl-zoo's MiniGrid PPO: 8 envs × 128 steps, minibatches of 64 (16 per update), 10 epochs,
-    // a plain 147→64→64 tanh MLP, lr 2.5e-4, no entropy bonus.
-    let sb3_config = PpoConfig {
-        total_steps: steps,
-        n_envs: 8,
-        n_steps: 128,
-        epochs: 10,
-        minibatches: 16,
-        learning_rate: 2.5e-4,
-        entropy_coef: 0.0,
-        hidden: vec![64, 64],
-        cell_embed: 0,
-        cell_detectors: false,
-        eval_every: u64::MAX,
-        eval_episodes: 0,
-        keep_best: false,
-        ..PpoConfig::default()
-    };
-    let firl = PpoConfig {
-        total_steps: steps,
-        eval_every: u64::MAX,
-        eval_episodes: 0,
-        keep_best: false,
-        ..PpoConfig::default()
-    };
-    println!("PPO on OpenOneDoor(red), {steps} env steps per run, one after the other:");
-    let mut at_sb3_config = 0.0;
-    for (label, cfg) in [
-        (
-            "SB3 rl-zoo MiniGrid config (147-64-64 MLP, 8 envs, 10 epochs)",
-            sb3_config,
-        ),
-        (
-            "firl skill config (per-cell layer 20, 64-64, 16 envs, 4 epochs)",
-            firl,
-        ),
-    ] {
-        let out = train(&[(0, task.clone())], &task, &cfg, &mut |_| {});
-        let rate = out.env_steps as f64 / out.wall_seconds;
-        if at_sb3_config == 0.0 {
-            at_sb3_config = rate;
-        }
-        println!(
-            "  {label:<66} {rate:>8.0} env steps/s ({:.1} s)",
-            out.wall_seconds
-        );
-    }
-    let Some(python) = sb3 else {
-        println!(
-            "  SB3 not measured: pass --sb3 <python with SB3 and Minigrid> (scripts/sb3_ppo_bench.py)"
-        );
-        return Ok(());
-    };
-    let sb3_rate = sb3_steps_per_s(python, steps)?;
-    println!(
-        "  {:<66} {sb3_rate:>8.0} env steps/s\n  firl at SB3's config: {:.1}x SB3 (goal: 10x)",
-        "SB3 itself at that config (scripts/sb3_ppo_bench.py, same task in Minigrid)",
-        at_sb3_config / sb3_rate
-    );
-    Ok(())
-}
-
-/// scripts/sb3_ppo_bench.py (built into the binary) run by `python` for `steps` env steps:
-/// its env steps/s.
-fn sb3_steps_per_s(python: &std::path::Path, steps: u64) -> anyhow::Result<f64> {
-    script_steps_per_s(
-        "--sb3",
-        python,
-        (
-            "sb3_ppo_bench.py",
-            include_str!("../scripts/sb3_ppo_bench.py"),
-        ),
-        &["--steps".into(), steps.to_string()],
-    )
-}
-
 /// Runs a committed Python script (`script`: its name in scripts/ and its text, compiled in,
 /// written to a fresh temp file) with `python` and `args` and `--json`; prints the script's
 /// first line and returns the `steps_per_s` of its JSON line. `flag` names the option in errors.
-fn script_steps_per_s(
+pub(crate) fn script_steps_per_s(
     flag: &str,
     python: &std::path::Path,
     script: (&str, &str),

@@ -1,5 +1,6 @@
 //! `firl bench fit|service|scale|env|ppo|cluster`: the benchmarks' flags.
 
+use crate::cli::task_args::World;
 use anyhow::Result;
 use clap::Subcommand;
 
@@ -72,16 +73,23 @@ pub enum BenchCommand {
         #[arg(long, value_name = "PYTHON")]
         minigrid: Option<std::path::PathBuf>,
     },
-    /// PPO training speed in env steps/s at Stable-Baselines3's rl-zoo MiniGrid configuration
-    /// (MLP 147→64→64 tanh, 8 envs, n_steps 128, batch 64, 10 epochs) beside firl's own
-    /// skill-training configuration, one run after the other.
+    /// PPO training speed in env steps/s. Grid world (default): at Stable-Baselines3's rl-zoo
+    /// MiniGrid configuration (MLP 147→64→64 tanh, 8 envs, n_steps 128, batch 64, 10 epochs)
+    /// beside firl's own skill-training configuration, one run after the other. Buttons world:
+    /// the Gaussian PPO at firl's skill configuration (16 envs × 128 steps, 5 epochs of 8
+    /// minibatches, 34→64→64 tanh actor and critic) on PressOne(red).
     Ppo {
         /// Env steps per run.
         #[arg(long, default_value_t = 32_768)]
         steps: u64,
-        /// A Python with Stable-Baselines3 and Minigrid (scripts/sb3_requirements.txt plus
+        /// Which world's PPO: the grid world's categorical one (opendoors) or the buttons
+        /// world's Gaussian one.
+        #[arg(long, value_enum, default_value = "opendoors")]
+        world: World,
+        /// A Python with Stable-Baselines3 (scripts/sb3_requirements.txt; for opendoors also
         /// minigrid): SB3's PPO is then measured right after, at the same configuration on the
-        /// same task rebuilt in Minigrid (scripts/sb3_ppo_bench.py), and the ratio printed.
+        /// same task (rebuilt in Minigrid, scripts/sb3_ppo_bench.py; the buttons world ported
+        /// to Python, scripts/sb3_buttons_bench.py), and the ratio printed.
         #[arg(long, value_name = "PYTHON")]
         sb3: Option<std::path::PathBuf>,
     },
@@ -97,7 +105,10 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             true => crate::bench::scale::ScaleBench::quick(),
             false => crate::bench::scale::ScaleBench::full(),
         }),
-        BenchCommand::Ppo { steps, sb3 } => crate::bench::ppo_bench(steps, sb3.as_deref()),
+        BenchCommand::Ppo { steps, world, sb3 } => match world {
+            World::Opendoors => crate::bench::grid_ppo_bench(steps, sb3.as_deref()),
+            World::Buttons => crate::bench::buttons_ppo_bench(steps, sb3.as_deref()),
+        },
         BenchCommand::Cluster {
             replicas,
             members,

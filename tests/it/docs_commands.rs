@@ -245,6 +245,28 @@ static PLANS: &[Planned] = &[
              `bench ppo --steps 2048` runs here without --sb3",
         ),
     ),
+    pe(
+        BENCH,
+        "cargo run --release -- bench ppo --world buttons",
+        Short("firl bench ppo --world buttons --steps 2048"),
+        &["env steps/s", "PressOne(red)"],
+    ),
+    p(
+        BENCH,
+        "cargo run --release -- bench ppo --world buttons --sb3 .venv-sb3/bin/python",
+        NotRunnable(
+            "needs Stable-Baselines3 and torch from PyPI (no network in the Rust tests); \
+             `bench ppo --world buttons --steps 2048` runs here without --sb3",
+        ),
+    ),
+    p(
+        BENCH,
+        "python3 scripts/sb3_buttons_bench.py --check tests/fixtures/buttons_port.json",
+        NotRunnable(
+            "needs numpy and gymnasium from PyPI (no network in the Rust tests); .ci/run runs \
+             it with the Python client's venv, and tests/it/buttons_port.rs checks the fixture",
+        ),
+    ),
     p(
         BENCH,
         "python3 -m venv .venv-sb3 && .venv-sb3/bin/pip install -r scripts/sb3_requirements.txt minigrid==3.2.0",

@@ -2,6 +2,7 @@ mod access;
 mod act_skill;
 mod bin;
 mod buttons;
+mod buttons_port;
 mod cli;
 mod cli_defects;
 mod corrections;
