@@ -12,8 +12,7 @@ use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::str::FromStr;
 
-/// Side of the square egocentric view (MiniGrid's default `agent_view_size`).
-pub const VIEW: usize = 7;
+pub use super::sight::VIEW;
 /// Length of a flattened observation: 7 × 7 × 3.
 pub const OBS_LEN: usize = VIEW * VIEW * 3;
 /// MiniGrid's maxima per channel (object, colour, state), used to scale observations to [0, 1].

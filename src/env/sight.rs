@@ -2,7 +2,8 @@
 //! cells the agent sees, given which cells can be seen behind. The grid world's observation
 //! and its explored-cell records run it on every step, so it is branch-free.
 
-use super::grid::VIEW;
+/// Side of the square egocentric view (MiniGrid's default `agent_view_size`).
+pub const VIEW: usize = 7;
 
 /// MiniGrid's `Grid.process_vis` on bit rows: bit i of `see_behind[j]` says whether view cell
 /// (i, j) can be seen behind, bit i of the result's row j whether it is seen. Sight starts at
