@@ -91,7 +91,10 @@ How to run (from the repository root):
     .venv-sb3/bin/python scripts/sb3_buttons_bench.py --check tests/fixtures/buttons_port.json
 
 It prints one line, `sb3 <steps/s> env steps/s (<steps> steps in <s> s, SB3 <v>, torch <v>,
-<n> threads)`, then the same as JSON on the next line with --json.
+<n> threads; the port alone <steps/s> env steps/s)`, then the same as JSON on the next line
+with --json. "The port alone" steps the 16 environments with random actions, resets
+included, right after the training: the part of SB3's time that is this Python port's (firl's
+Rust world steps in microseconds), so the ratio firl prints depends on this port's speed.
 """
 
 from __future__ import annotations
@@ -818,6 +821,21 @@ def make_env(seed: int):
     return thunk
 
 
+def env_steps_per_s(n_envs: int, steps: int, seed: int) -> float:
+    """The port alone: `n_envs` environments stepped in turn with seeded uniform random
+    actions for `steps` env steps, resets (and their distance fields) included, as
+    DummyVecEnv steps them."""
+    rng = np.random.default_rng(seed)
+    envs = [make_env(seed + i)() for i in range(n_envs)]
+    actions = rng.uniform(-1.0, 1.0, (steps // n_envs + 1, n_envs, 3)).astype(np.float32)
+    start = time.perf_counter()
+    for t in range(steps // n_envs):
+        for k, env in enumerate(envs):
+            if env.step(actions[t, k])[2]:
+                env.reset()
+    return (steps // n_envs) * n_envs / (time.perf_counter() - start)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=32_768, help="env steps to train")
@@ -878,6 +896,8 @@ def main() -> None:
     start = time.perf_counter()
     model.learn(total_timesteps=total, callback=episode_log(episodes))
     seconds = time.perf_counter() - start
+    # After the training, so that its figure is not taken in a different moment of the machine.
+    port_alone = env_steps_per_s(n_envs, min(total, 8192), args.seed)
     steps = model.num_timesteps
     last = episodes[-200:]
     figures = {
@@ -890,10 +910,12 @@ def main() -> None:
         "episodes": len(episodes),
         "last_200_success_rate": sum(s for _, s in last) / max(len(last), 1),
         "last_200_mean_task_return": sum(r for r, _ in last) / max(len(last), 1),
+        "port_alone_steps_per_s": port_alone,
     }
     print(
         f"sb3 {figures['steps_per_s']:.0f} env steps/s ({steps} steps in {seconds:.1f} s, "
-        f"SB3 {figures['sb3']}, torch {figures['torch']}, {figures['threads']} threads)"
+        f"SB3 {figures['sb3']}, torch {figures['torch']}, {figures['threads']} threads; "
+        f"the port alone {port_alone:.0f} env steps/s)"
     )
     if args.json:
         print(json.dumps(figures))

@@ -68,7 +68,13 @@ pub fn env_bench(iters: usize) -> Vec<(String, f64)> {
 
     rows.push((
         "step (no observation; door memory and explored cells recorded)".to_string(),
-        episode_step_ns(&spec, &actions, iters, MemoryInputs::DoorsAndUnseen, false),
+        episode_step_ns(
+            &spec,
+            &actions,
+            (5, iters),
+            MemoryInputs::DoorsAndUnseen,
+            false,
+        ),
     ));
 
     // The world's dynamics alone: the rest of an episode step is the task's scoring and the
@@ -87,18 +93,24 @@ pub fn env_bench(iters: usize) -> Vec<(String, f64)> {
     // What a memoryless policy's episode pays: no records are kept.
     rows.push((
         "  the same tracking nothing (a memoryless policy's episode)".to_string(),
-        episode_step_ns(&spec, &actions, iters, MemoryInputs::None, false),
+        episode_step_ns(&spec, &actions, (5, iters), MemoryInputs::None, false),
     ));
 
     rows.push((
         "step + observation".to_string(),
-        episode_step_ns(&spec, &actions, iters, MemoryInputs::DoorsAndUnseen, true),
+        episode_step_ns(
+            &spec,
+            &actions,
+            (5, iters),
+            MemoryInputs::DoorsAndUnseen,
+            true,
+        ),
     ));
     // What a Minigrid step computes: the world, the task's reward and the observation, with
     // no agent records (those are firl's, for the policies that read them).
     rows.push((
         BARE_STEP_OBS.to_string(),
-        episode_step_ns(&spec, &actions, iters, MemoryInputs::None, true),
+        episode_step_ns(&spec, &actions, (5, iters), MemoryInputs::None, true),
     ));
 
     let mut seed = 0;
@@ -152,13 +164,13 @@ pub fn env_bench(iters: usize) -> Vec<(String, f64)> {
     rows
 }
 
-/// Best-of-5 ns of a step (and its observation with `observe`) on `spec`'s episodes (seeds 0,
-/// 1, … as they end, resets included), `actions` in turn, the episodes keeping the records
-/// `tracks` names.
+/// Best of `rounds` windows of `iters` steps: ns of a step (and its observation with
+/// `observe`) on `spec`'s episodes (seeds 0, 1, … as they end, resets included), `actions` in
+/// turn, the episodes keeping the records `tracks` names.
 fn episode_step_ns(
     spec: &TaskSpec,
     actions: &[Action],
-    iters: usize,
+    (rounds, iters): (usize, usize),
     tracks: MemoryInputs,
     observe: bool,
 ) -> f64 {
@@ -170,7 +182,7 @@ fn episode_step_ns(
     let (mut seed, mut k) = (0, 0);
     let mut ep = new_episode(seed);
     let mut obs = [0u8; OBS_LEN];
-    best_ns(5, iters, || {
+    best_ns(rounds, iters, || {
         if ep.is_done() {
             seed += 1;
             ep = new_episode(seed);
@@ -184,14 +196,16 @@ fn episode_step_ns(
     })
 }
 
-/// Rounds of Minigrid's timing, each right after firl's two step + observation rows.
+/// Rounds of Minigrid's timing, each right after one window of each of firl's two step +
+/// observation rows.
 const MINIGRID_ROUNDS: usize = 3;
 
 /// The row Minigrid's own step is compared with.
 const BARE_STEP_OBS: &str = "step + observation, tracking nothing (what a Minigrid step computes)";
 
-/// `firl bench env`: the rows, and with `minigrid` (a Python with Minigrid) Minigrid's own
-/// steps/s on the same task right after (scripts/minigrid_env_bench.py) and the ratios.
+/// `firl bench env`: the rows, and with `minigrid` (a Python with Minigrid) rounds of
+/// Minigrid's own steps/s on the same task (scripts/minigrid_env_bench.py), each after a
+/// window of firl's step + observation rows, and the ratios.
 pub fn print_env_bench(iters: usize, minigrid: Option<&std::path::Path>) -> anyhow::Result<()> {
     println!("environment: OpenDoors(red, blue, yellow) 9x9, random actions, one core");
     println!("{:<72} {:>10} {:>14}", "operation", "ns/op", "steps/s");
@@ -202,20 +216,21 @@ pub fn print_env_bench(iters: usize, minigrid: Option<&std::path::Path>) -> anyh
     let Some(python) = minigrid else {
         return Ok(());
     };
-    // Alternated, so that both sides see the machine's good and bad moments; each side's best
-    // round is compared.
+    // The machine's speed moves by up to 2x within a minute: each round times one window of
+    // each side, next to each other, and the rounds' ratios are reported with their median.
     println!(
-        "Farama Minigrid on the same task (scripts/minigrid_env_bench.py, 50000 steps a round), \
-         alternated with firl's step + observation rows, {MINIGRID_ROUNDS} rounds:"
+        "Farama Minigrid on the same task (scripts/minigrid_env_bench.py), {MINIGRID_ROUNDS} \
+         rounds, each one window of {} firl steps a row and then 50000 Minigrid steps:",
+        5 * iters
     );
     let spec = TaskSpec::open_doors(vec![Color::Red, Color::Blue, Color::Yellow]);
     let actions = random_actions();
-    let (mut bare, mut full, mut theirs) = (f64::INFINITY, f64::INFINITY, 0f64);
+    let (mut bare, mut full) = (Vec::new(), Vec::new());
     for round in 1..=MINIGRID_ROUNDS {
-        let b = episode_step_ns(&spec, &actions, iters, MemoryInputs::None, true);
-        let f = episode_step_ns(&spec, &actions, iters, MemoryInputs::DoorsAndUnseen, true);
-        println!("  round {round}: firl {b:.1} ns tracking nothing, {f:.1} ns with its records");
-        let t = script_steps_per_s(
+        let window = (1, 5 * iters);
+        let b = episode_step_ns(&spec, &actions, window, MemoryInputs::None, true);
+        let f = episode_step_ns(&spec, &actions, window, MemoryInputs::DoorsAndUnseen, true);
+        let theirs = script_steps_per_s(
             "--minigrid",
             python,
             (
@@ -229,14 +244,21 @@ pub fn print_env_bench(iters: usize, minigrid: Option<&std::path::Path>) -> anyh
                 "1".into(),
             ],
         )?;
-        (bare, full, theirs) = (bare.min(b), full.min(f), theirs.max(t));
-    }
-    println!("  each side's best round:");
-    for (label, ns) in [(BARE_STEP_OBS, bare), ("step + observation", full)] {
+        let (rb, rf) = (1e9 / b / theirs, 1e9 / f / theirs);
         println!(
-            "  {label}: {ns:.1} ns, {:.0}x Minigrid's {theirs:.0} steps/s",
-            1e9 / ns / theirs
+            "  round {round}: firl {b:.1} ns tracking nothing ({rb:.0}x), {f:.1} ns with its \
+             records ({rf:.0}x)"
         );
+        bare.push(rb);
+        full.push(rf);
+    }
+    let median = |mut r: Vec<f64>| {
+        r.sort_by(f64::total_cmp);
+        r[r.len() / 2]
+    };
+    println!("  the median round:");
+    for (label, ratios) in [(BARE_STEP_OBS, bare), ("step + observation", full)] {
+        println!("  {label}: {:.0}x Minigrid", median(ratios));
     }
     Ok(())
 }

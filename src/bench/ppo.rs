@@ -62,18 +62,27 @@ pub fn grid_ppo_bench(steps: u64, sb3: Option<&Path>) -> anyhow::Result<()> {
             out.wall_seconds
         );
     }
-    sb3_beside(
-        at_sb3_config,
-        sb3,
+    let Some(python) = sb3 else {
+        println!(
+            "  SB3 not measured: pass --sb3 <python with SB3 and Minigrid> (scripts/sb3_ppo_bench.py)"
+        );
+        return Ok(());
+    };
+    let sb3_rate = script_steps_per_s(
+        "--sb3",
+        python,
         (
             "sb3_ppo_bench.py",
             include_str!("../../scripts/sb3_ppo_bench.py"),
         ),
-        steps,
+        &["--steps".into(), steps.to_string()],
+    )?;
+    println!(
+        "  {:<66} {sb3_rate:>8.0} env steps/s\n  firl at SB3's config: {:.1}x SB3 (goal: 10x)",
         "SB3 itself at that config (scripts/sb3_ppo_bench.py, same task in Minigrid)",
-        "SB3 and Minigrid",
-        " (goal: 10x)",
-    )
+        at_sb3_config / sb3_rate
+    );
+    Ok(())
 }
 
 /// The buttons world: firl's Gaussian PPO at its skill configuration (`skill_config`: 16 envs
@@ -81,68 +90,54 @@ pub fn grid_ppo_bench(steps: u64, sb3: Option<&Path>) -> anyhow::Result<()> {
 /// with the training shaping, `steps` env steps, no periodic evaluation; with `sb3`, the figure
 /// of scripts/sb3_buttons_bench.py at
 /// the same configuration on the task ported to Python (checked against the Rust world by
-/// tests/it/buttons_port.rs and the script's --check), and the ratio.
+/// tests/it/buttons_port.rs and the script's --check) and firl's run again after it, and the
+/// ratios.
 pub fn buttons_ppo_bench(steps: u64, sb3: Option<&Path>) -> anyhow::Result<()> {
     use crate::learn::buttons::skills::skill_config;
-    anyhow::ensure!(steps > 0, "--steps must be at least 1");
     use crate::learn::buttons::vec_env::{RobotEnvs, Shaping};
     use crate::learn::ppo::gaussian::{GaussianPpoConfig, train};
-    let spec = crate::robot::TaskSpec::press_one(Color::Red);
+    anyhow::ensure!(steps > 0, "--steps must be at least 1");
     let cfg = GaussianPpoConfig {
         eval_every: 0,
         keep_best: false,
         ..skill_config(0, steps)
     };
-    println!("Gaussian PPO on PressOne(red) (buttons world), {steps} env steps:");
-    let mut envs = RobotEnvs::new(spec, cfg.n_envs, cfg.seed, Shaping::default());
-    let out = train(&mut envs, &cfg, None, &mut |_| {});
-    let rate = out.env_steps as f64 / out.wall_seconds;
-    println!(
-        "  {:<66} {rate:>8.0} env steps/s ({:.1} s)",
-        "firl skill config (34-64-64 actor and critic, 16 envs, 5 epochs)", out.wall_seconds
-    );
-    sb3_beside(
-        rate,
-        sb3,
-        (
-            "sb3_buttons_bench.py",
-            include_str!("../../scripts/sb3_buttons_bench.py"),
-        ),
-        steps,
-        "SB3 at that config (scripts/sb3_buttons_bench.py, the Python port)",
-        "SB3",
-        "",
-    )
-}
-
-/// With `sb3`, runs `script` for `steps` env steps and prints its figure as `label` and firl's
-/// `firl_rate` over it (and `goal` after it); without, says how to measure it (`needs`: what
-/// that Python must have).
-fn sb3_beside(
-    firl_rate: f64,
-    sb3: Option<&Path>,
-    script: (&str, &str),
-    steps: u64,
-    label: &str,
-    needs: &str,
-    goal: &str,
-) -> anyhow::Result<()> {
-    let Some(python) = sb3 else {
+    let firl_run = || {
+        let spec = crate::robot::TaskSpec::press_one(Color::Red);
+        let mut envs = RobotEnvs::new(spec, cfg.n_envs, cfg.seed, Shaping::default());
+        let out = train(&mut envs, &cfg, None, &mut |_| {});
+        let rate = out.env_steps as f64 / out.wall_seconds;
         println!(
-            "  SB3 not measured: pass --sb3 <python with {needs}> (scripts/{})",
-            script.0
+            "  {:<66} {rate:>8.0} env steps/s ({:.1} s)",
+            "firl skill config (34-64-64 actor and critic, 16 envs, 5 epochs)", out.wall_seconds
         );
+        rate
+    };
+    println!("Gaussian PPO on PressOne(red) (buttons world), {steps} env steps a run:");
+    let before = firl_run();
+    let Some(python) = sb3 else {
+        println!("  SB3 not measured: pass --sb3 <python with SB3> (scripts/sb3_buttons_bench.py)");
         return Ok(());
     };
     let sb3_rate = script_steps_per_s(
         "--sb3",
         python,
-        script,
+        (
+            "sb3_buttons_bench.py",
+            include_str!("../../scripts/sb3_buttons_bench.py"),
+        ),
         &["--steps".into(), steps.to_string()],
     )?;
     println!(
-        "  {label:<66} {sb3_rate:>8.0} env steps/s\n  firl at SB3's config: {:.1}x SB3{goal}",
-        firl_rate / sb3_rate
+        "  {:<66} {sb3_rate:>8.0} env steps/s",
+        "SB3 at that config (scripts/sb3_buttons_bench.py, the Python port)"
+    );
+    // firl again after SB3, so that a moment of the machine's does not decide the ratio.
+    let after = firl_run();
+    println!(
+        "  firl over SB3 at the same config: {:.1}x and {:.1}x (firl's runs before and after)",
+        before / sb3_rate,
+        after / sb3_rate
     );
     Ok(())
 }

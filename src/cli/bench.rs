@@ -67,9 +67,10 @@ pub enum BenchCommand {
     Env {
         #[arg(long, default_value_t = 2_000_000)]
         iters: usize,
-        /// A Python with Farama Minigrid (scripts/requirements-golden.txt): Minigrid's own
-        /// steps/s on the same task is then measured right after (scripts/minigrid_env_bench.py)
-        /// and the ratios printed.
+        /// A Python with Farama Minigrid (scripts/requirements-golden.txt): then 3 rounds, each a
+        /// window of firl's two step + observation rows (5 × --iters steps) and 50,000 steps of
+        /// Minigrid's own on the same task (scripts/minigrid_env_bench.py), with each round's
+        /// ratios and their median.
         #[arg(long, value_name = "PYTHON")]
         minigrid: Option<std::path::PathBuf>,
     },

@@ -315,7 +315,7 @@ impl World {
         (0..self.size).map(move |y| &self.codes[(y + PAD) * stride + PAD..][..self.size])
     }
 
-    /// Index in `cells` of grid position (x, y).
+    /// Index in `codes` of grid position (x, y); panics outside the grid.
     #[inline]
     fn index(&self, x: usize, y: usize) -> usize {
         assert!(
@@ -527,6 +527,104 @@ impl World {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::env::sight::tests::minigrid_process_vis;
+    use rand::{Rng, SeedableRng};
+
+    type Seen = ((usize, usize), Cell);
+
+    /// The observation and the visible cells as MiniGrid computes them, cell by cell: each
+    /// view cell's world position, walls outside the grid, MiniGrid's visibility loops as
+    /// written, the carried object at the agent's cell (what 1fcfe76's world did before the
+    /// cells were stored as codes in a padded grid).
+    fn reference_view(w: &World) -> ([u8; OBS_LEN], Vec<Seen>) {
+        let n = w.size() as i32;
+        let inside = |(x, y): (i32, i32)| x >= 0 && y >= 0 && x < n && y < n;
+        let cell = |i, j| {
+            let (x, y) = w.view_to_world(i, j);
+            match inside((x, y)) {
+                true => w.get(x as usize, y as usize),
+                false => Cell::Wall,
+            }
+        };
+        let visible = match w.see_through_walls {
+            true => [[true; VIEW]; VIEW],
+            false => minigrid_process_vis(std::array::from_fn(|i| {
+                std::array::from_fn(|j| cell(i, j).see_behind())
+            })),
+        };
+        let (mut obs, mut cells) = ([0u8; OBS_LEN], Vec::new());
+        for i in 0..VIEW {
+            for j in 0..VIEW {
+                if !visible[i][j] {
+                    continue;
+                }
+                let code = match (i, j) == (VIEW / 2, VIEW - 1) {
+                    true => w.carrying.unwrap_or(Cell::Empty).encode(),
+                    false => cell(i, j).encode(),
+                };
+                obs[(i * VIEW + j) * 3..][..3].copy_from_slice(&code);
+                let (x, y) = w.view_to_world(i, j);
+                if inside((x, y)) {
+                    cells.push(((x as usize, y as usize), cell(i, j)));
+                }
+            }
+        }
+        (obs, cells)
+    }
+
+    fn random_cell(rng: &mut impl Rng) -> Cell {
+        let color = Color::ALL[rng.random_range(0..Color::ALL.len())];
+        let state = [DoorState::Open, DoorState::Closed, DoorState::Locked][rng.random_range(0..3)];
+        match rng.random_range(0..10) {
+            0..=3 => Cell::Empty,
+            4 | 5 => Cell::Wall,
+            6 | 7 => Cell::Door { color, state },
+            8 => Cell::Key(color),
+            _ => Cell::Ball(color),
+        }
+    }
+
+    #[test]
+    fn observation_and_visible_cells_are_minigrids_cell_by_cell() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for case in 0..30_000 {
+            // Every size up to 12, and the largest a task allows.
+            let size = if case % 50 == 0 { 32 } else { 3 + case % 10 };
+            let mut w = World::new(size, rng.random_bool(0.2));
+            for y in 0..size {
+                for x in 0..size {
+                    if rng.random_bool(0.5) {
+                        w.set(x, y, random_cell(&mut rng));
+                    }
+                }
+            }
+            // Anywhere in the grid, the border too, facing any way, carrying anything.
+            w.agent_pos = (rng.random_range(0..size), rng.random_range(0..size));
+            w.agent_dir = rng.random_range(0..4);
+            w.carrying = rng.random_bool(0.3).then(|| random_cell(&mut rng));
+            let (obs, cells) = reference_view(&w);
+            assert_eq!(w.observe(), obs, "case {case}: {w:?}");
+            assert_eq!(w.visible_cells().cells, cells, "case {case}");
+        }
+    }
+
+    #[test]
+    fn every_cell_round_trips_through_its_code() {
+        for color in Color::ALL {
+            for state in [DoorState::Open, DoorState::Closed, DoorState::Locked] {
+                for cell in [
+                    Cell::Empty,
+                    Cell::Wall,
+                    Cell::Door { color, state },
+                    Cell::Key(color),
+                    Cell::Ball(color),
+                ] {
+                    assert_eq!(Cell::from_code(cell.code()), cell);
+                    assert_eq!(cell.code() >> 24 == 1, cell.see_behind());
+                }
+            }
+        }
+    }
 
     #[test]
     fn agent_cell_shows_carried_object() {

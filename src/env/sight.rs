@@ -56,12 +56,14 @@ fn fill_down(mut seen: u8, mut passers: u8) -> u8 {
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
 
     /// MiniGrid's `Grid.process_vis` loops as written there, on a view's see-behind flags.
-    fn minigrid_process_vis(see_behind: [[bool; VIEW]; VIEW]) -> [[bool; VIEW]; VIEW] {
+    pub(in crate::env) fn minigrid_process_vis(
+        see_behind: [[bool; VIEW]; VIEW],
+    ) -> [[bool; VIEW]; VIEW] {
         let mut mask = [[false; VIEW]; VIEW];
         mask[VIEW / 2][VIEW - 1] = true;
         for j in (0..VIEW).rev() {
