@@ -313,8 +313,11 @@ async fn a_long_fit_ends_at_its_time_limit_or_cancel_and_the_queue_moves_on() {
         max_epochs: 100_000,
         ..Default::default()
     };
-    // The slow task's 2,000 steps share one input but alternate the demonstrated action, so
-    // its loss has a floor above the target and only the time limit (or a cancel) ends it.
+    // The slow task's 2,000 steps share one input, alternate the demonstrated action and are
+    // all rewarded, so its loss has a floor (0.25) far above the target; it could end only at a
+    // plateau, 50 epochs of ~2,000 x 1024 x 1024 on from its start (far past the time limit on
+    // any machine), so only the time limit (or a cancel) ends it. With one rewarded step, the
+    // target was reached in two epochs and the test raced the limit.
     for (task, fit, steps) in [("slow", Some(slow), 2000), ("small", None, 14)] {
         client
             .tasks
@@ -326,7 +329,11 @@ async fn a_long_fit_ends_at_its_time_limit_or_cancel_and_the_queue_moves_on() {
         let steps = (0..steps)
             .map(|i| pb::DemoStep {
                 action: if steps > 14 { i % 2 } else { 0 },
-                ..box_step(if i == steps - 1 { 1.0 } else { 0.0 })
+                ..box_step(if steps > 14 || i == steps - 1 {
+                    1.0
+                } else {
+                    0.0
+                })
             })
             .collect();
         upload(&mut client, task, Vec::new(), steps).await.unwrap();
