@@ -1,6 +1,7 @@
 //! `firl admin …`: operator commands on a data directory (the server must not be running:
 //! the database allows one process at a time, and a command that opens it refuses to run
-//! beside a server) or, for verify and backup, on an etcd store (replicas may keep serving).
+//! beside a server) or, for verify, backup and rotate-session-key, on an etcd store
+//! (replicas may keep serving).
 
 use anyhow::{Result, bail};
 use clap::Subcommand;
@@ -33,14 +34,14 @@ pub enum AdminCommand {
         #[arg(long)]
         data_dir: PathBuf,
     },
-    /// Put a new key first in the data directory's session-keys file, keeping the current one
-    /// as the previous: unary Act's session_state sealed with either still opens; with the
-    /// one before, it is refused. A server reads the file at start: restart it to use the new
-    /// key.
+    /// Put a new session key first, keeping the current one as the previous: unary Act's
+    /// session_state sealed with either still opens; with the one before, it is refused. A
+    /// data directory's server reads its session-keys file at start: restart it to use the new
+    /// key. An etcd store's replicas reload the keys as the rotation happens, each at its
+    /// watch's next change, and keep serving.
     RotateSessionKey {
-        /// The data directory (`firl serve --data-dir`).
-        #[arg(long)]
-        data_dir: PathBuf,
+        #[command(flatten)]
+        library: Library,
     },
     /// Copy a sled library (a stopped server's data directory, checked first) into a new,
     /// empty etcd prefix, where replicas share it: every blob, every record as its bytes and
@@ -164,18 +165,7 @@ pub fn run(cmd: AdminCommand) -> Result<()> {
             );
             verify(&data_dir)
         }
-        AdminCommand::RotateSessionKey { data_dir } => {
-            if !data_dir.is_dir() {
-                bail!("{} is not a directory", data_dir.display());
-            }
-            let id = crate::service::session_keys::SessionKeys::rotate(&data_dir)?;
-            println!(
-                "firl admin rotate-session-key {}: key {id} is current; states sealed with key {} still open; restart the server to use it",
-                data_dir.display(),
-                id - 1
-            );
-            Ok(())
-        }
+        AdminCommand::RotateSessionKey { library } => rotate_session_key(&library),
         AdminCommand::Restore { from, data_dir } => {
             let summary = crate::store::backup::restore(&from, &data_dir)?;
             println!(
@@ -187,6 +177,31 @@ pub fn run(cmd: AdminCommand) -> Result<()> {
             verify(&data_dir)
         }
     }
+}
+
+fn rotate_session_key(library: &Library) -> Result<()> {
+    use crate::service::session_keys::SessionKeys;
+    let (id, after) = match &library.data_dir {
+        Some(dir) => {
+            if !dir.is_dir() {
+                bail!("--data-dir: {} is not a directory", dir.display());
+            }
+            (SessionKeys::rotate(dir)?, "restart the server to use it")
+        }
+        None => (
+            SessionKeys::rotate_shared(&library.open()?)?,
+            "the replicas reload the keys as their watches report the change",
+        ),
+    };
+    let previous = match id {
+        1 => "there was no key before it".to_string(),
+        _ => format!("states sealed with key {} still open", id - 1),
+    };
+    println!(
+        "firl admin rotate-session-key {}: key {id} is current; {previous}; {after}",
+        library.name()
+    );
+    Ok(())
 }
 
 fn verify(data_dir: &Path) -> Result<()> {

@@ -52,6 +52,12 @@ fn best_ns(rounds: usize, iters: usize, mut f: impl FnMut()) -> f64 {
         .fold(f64::INFINITY, f64::min)
 }
 
+/// The env and fit benchmarks' task: the paper's three doors on 9×9 (scripts/minigrid_env_bench.py
+/// builds the same).
+fn bench_task() -> TaskSpec {
+    TaskSpec::open_doors(vec![Color::Red, Color::Blue, Color::Yellow])
+}
+
 /// The benchmark's seeded stream of random actions.
 fn random_actions() -> Vec<Action> {
     let mut rng = ChaCha8Rng::seed_from_u64(7);
@@ -62,7 +68,7 @@ fn random_actions() -> Vec<Action> {
 // Over 100 lines: the rows are measured side by side in one run on shared state (the
 // episode, the action list), which is the point of the comparison.
 pub fn env_bench(iters: usize) -> Vec<(String, f64)> {
-    let spec = TaskSpec::open_doors(vec![Color::Red, Color::Blue, Color::Yellow]);
+    let spec = bench_task();
     let actions = random_actions();
     let mut rows = Vec::new();
 
@@ -223,7 +229,7 @@ pub fn print_env_bench(iters: usize, minigrid: Option<&std::path::Path>) -> anyh
          rounds, each one window of {} firl steps a row and then 50000 Minigrid steps:",
         5 * iters
     );
-    let spec = TaskSpec::open_doors(vec![Color::Red, Color::Blue, Color::Yellow]);
+    let spec = bench_task();
     let actions = random_actions();
     let (mut bare, mut full) = (Vec::new(), Vec::new());
     for round in 1..=MINIGRID_ROUNDS {
@@ -266,7 +272,7 @@ pub fn print_env_bench(iters: usize, minigrid: Option<&std::path::Path>) -> anyh
 /// FIRL fit latency from one demonstration, skill queries included (`firl bench fit`).
 pub fn fit_bench(all: Vec<crate::policy::Skill>, repeats: usize) -> anyhow::Result<()> {
     use crate::learn::firl::{FirlOptions, fit_model};
-    let spec = TaskSpec::open_doors(vec![Color::Red, Color::Blue, Color::Yellow]);
+    let spec = bench_task();
     let demo = crate::demo::record_with_instructor(&spec, 1, crate::reproduce::DEMO_SEED)
         .demonstrations
         .remove(0);

@@ -299,14 +299,15 @@ impl World {
     pub fn state_key(&self) -> u64 {
         const K: u64 = 0x517c_c1b7_2722_0a95;
         let mix = |h: u64, v: u64| (h.rotate_left(5) ^ v).wrapping_mul(K);
-        let pack = |c: Cell| u64::from(c.code() & 0xff_ffff);
+        // A cell's Minigrid bytes, without the see-behind flag (it follows from the kind).
+        let pack = |code: u32| u64::from(code & 0xff_ffff);
         let agent = self.agent_pos.0 as u64
             | (self.agent_pos.1 as u64) << 16
             | u64::from(self.agent_dir) << 32
-            | self.carrying.map_or(0, |c| pack(c) | 1 << 24) << 40;
+            | self.carrying.map_or(0, |c| pack(c.code()) | 1 << 24) << 40;
         self.grid_rows()
             .flatten()
-            .fold(mix(0, agent), |h, &c| mix(h, u64::from(c & 0xff_ffff)))
+            .fold(mix(0, agent), |h, &c| mix(h, pack(c)))
     }
 
     /// The grid's rows of codes, top to bottom, without the padding.

@@ -83,8 +83,22 @@ pub async fn start_with_shutdown(
     let lib = open_library(cfg).await?;
     let jobs = start_jobs(cfg, &lib, &metrics).await?;
     let (tree, closing) = shutdown::Shutdown::new();
-    replica::follow(&lib, &jobs, reporter.clone(), tree.draining())?;
-    let api = api(cfg, &lib, jobs.clone(), closing, metrics.clone()).await?;
+    let session_keys = Arc::new(session_keys(cfg, &lib).await?);
+    replica::follow(
+        &lib,
+        &jobs,
+        &session_keys,
+        reporter.clone(),
+        tree.draining(),
+    )?;
+    let api = api(
+        cfg,
+        &lib,
+        jobs.clone(),
+        session_keys,
+        closing,
+        metrics.clone(),
+    );
     let transport = Transport {
         listener: bound.listener,
         tokens: bound.tokens,
@@ -237,37 +251,41 @@ async fn start_jobs(
     Ok(jobs)
 }
 
+/// The keys unary Act seals `session_state` with: the data directory's, or a shared
+/// library's (which its replicas follow).
+async fn session_keys(cfg: &ServeConfig, lib: &Arc<Library>) -> Result<SessionKeys> {
+    let (dir, lib) = (cfg.data_dir.clone(), lib.clone());
+    tokio::task::spawn_blocking(move || match lib.store.is_shared() {
+        true => SessionKeys::load_or_create_shared(&lib.store),
+        false => SessionKeys::load_or_create(&dir),
+    })
+    .await?
+}
+
 /// The adapters' shared state: the library, the session keys, the fit runner, the acting
 /// slots and the reply budget.
-async fn api(
+fn api(
     cfg: &ServeConfig,
     lib: &Arc<Library>,
     jobs: Arc<Jobs>,
+    session_keys: Arc<SessionKeys>,
     closing: shutdown::Closing,
     metrics: Arc<metrics::Metrics>,
-) -> Result<Api> {
+) -> Api {
     let act_workers = if cfg.act_workers == 0 {
         std::thread::available_parallelism().map_or(2, |n| n.get())
     } else {
         cfg.act_workers
     };
-    let session_keys = {
-        let (dir, lib) = (cfg.data_dir.clone(), lib.clone());
-        tokio::task::spawn_blocking(move || match lib.store.is_shared() {
-            true => SessionKeys::load_or_create_shared(&lib.store),
-            false => SessionKeys::load_or_create(&dir),
-        })
-        .await??
-    };
-    Ok(Api {
-        session_keys: Arc::new(session_keys),
+    Api {
+        session_keys,
         sending_weights: Arc::new(grpc::SendBudget::new(cfg.max_sending_weights_bytes)),
         lib: lib.clone(),
         jobs,
         act_slots: Arc::new(load::ActSlots::new(act_workers, cfg.max_pending_acts)),
         closing,
         metrics,
-    })
+    }
 }
 
 /// The bound listener and what guards its connections.

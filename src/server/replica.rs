@@ -7,8 +7,9 @@
 
 use crate::service::Library;
 use crate::service::jobs::Jobs;
-use crate::store::Change;
+use crate::service::session_keys::SessionKeys;
 use crate::store::backend::Tree;
+use crate::store::{Change, Store};
 use std::sync::{Arc, Weak};
 use std::time::Duration;
 
@@ -29,6 +30,7 @@ pub const ADOPT_PERIOD: Duration = Duration::from_secs(3);
 pub fn follow(
     lib: &Arc<Library>,
     jobs: &Arc<Jobs>,
+    session_keys: &Arc<SessionKeys>,
     health: tonic_health::server::HealthReporter,
     stopping: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<()> {
@@ -49,6 +51,7 @@ pub fn follow(
     tokio::task::spawn_blocking(move || warm.follow(&Change::Resync));
     let follower = weak.clone();
     let runner = Arc::downgrade(jobs);
+    let keys = session_keys.clone();
     let mut stop = stop_rx.clone();
     tokio::spawn(async move {
         loop {
@@ -60,8 +63,22 @@ pub fn follow(
                 return;
             };
             let followed = change.clone();
+            let keys = keys.clone();
             // One change at a time, in order; each reads the store.
-            let _ = tokio::task::spawn_blocking(move || lib.follow(&followed)).await;
+            let _ = tokio::task::spawn_blocking(move || {
+                // A rotation (`firl admin rotate-session-key --store`), or changes missed.
+                if (Store::is_session_keys_change(&followed) || followed == Change::Resync)
+                    && let Err(e) = keys.reload_shared(&lib.store).map(|changed| {
+                        if changed {
+                            tracing::info!(keys = ?keys.ids(), "session keys reloaded");
+                        }
+                    })
+                {
+                    tracing::warn!(error = %format!("{e:#}"), "reloading the session keys");
+                }
+                lib.follow(&followed)
+            })
+            .await;
             if let Change::Key {
                 tree: Tree::Jobs,
                 key,

@@ -8,6 +8,11 @@
 //! on first start; `firl admin rotate-session-key` puts a new key first and keeps the one
 //! before, and a server reads the file at start.
 //!
+//! A shared (etcd) library keeps the same text in the library, so every replica seals and
+//! opens with the same keys. A rotation there reaches the replicas as it happens: each reloads
+//! the keys when its watch reports the change, and a replica handed a state sealed with a key
+//! it does not hold yet reloads them before it answers.
+//!
 //! Sealed layout: `[2] [key id: u32 BE] [controller version: u32 BE] [postcard record]
 //! [tag: 32 bytes]`, the tag over a domain label, the task name and every byte before it.
 
@@ -17,6 +22,8 @@ use anyhow::{Context, Result, bail};
 use hmac::{Hmac, Mac};
 use sha2::Sha256;
 use std::path::Path;
+use std::sync::{Mutex, RwLock};
+use std::time::{Duration, Instant};
 
 pub const FILE: &str = "session-keys";
 const FORMAT: u8 = 2;
@@ -25,19 +32,25 @@ const HEADER_BYTES: usize = 1 + 4 + 4;
 /// Encoded states are a few hundred bytes; anything far larger is not one of ours.
 const MAX_STATE_BYTES: usize = 8 * 1024;
 const DOMAIN: &[u8] = b"firl.v1 session_state\0";
+/// A replica handed states sealed with keys it does not hold reloads the shared keys at most
+/// this often, so made-up key ids cannot turn requests into store reads.
+const RELOAD_AT_MOST_EVERY: Duration = Duration::from_secs(1);
 
 /// (id, key) pairs, the current one first.
 type Keys = Vec<(u32, [u8; 32])>;
 
-#[derive(Clone)]
 pub struct SessionKeys {
-    keys: Keys,
+    /// Replaced whole when a shared library's keys are reloaded.
+    keys: RwLock<Keys>,
+    /// When the shared keys were last reloaded for a state sealed with an unknown key.
+    reloaded_for_unknown: Mutex<Option<Instant>>,
 }
 
 impl std::fmt::Debug for SessionKeys {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let ids: Vec<u32> = self.keys.iter().map(|(id, _)| *id).collect();
-        f.debug_struct("SessionKeys").field("ids", &ids).finish()
+        f.debug_struct("SessionKeys")
+            .field("ids", &self.ids())
+            .finish()
     }
 }
 
@@ -107,15 +120,62 @@ fn parse_keys(text: &str, source: &str) -> Result<Keys> {
     Ok(keys)
 }
 
+/// Puts a new key first and keeps the current one as the previous; returns the new id.
+fn rotated(keys: &mut Keys) -> Result<u32> {
+    let id = keys.iter().map(|(id, _)| *id).max().unwrap_or(0) + 1;
+    keys.truncate(1);
+    keys.insert(0, (id, fresh_key()?));
+    Ok(id)
+}
+
+fn shared_keys(store: &crate::store::Store) -> Result<Keys> {
+    let text = store
+        .shared_session_keys()?
+        .context("the library's session keys vanished")?;
+    parse_keys(
+        &String::from_utf8_lossy(&text),
+        "the library's session keys",
+    )
+}
+
+/// The id of the key a sealed state names, if it has our layout's header.
+fn sealed_key_id(state: &[u8]) -> Option<u32> {
+    match state {
+        [FORMAT, id @ ..]
+            if state.len() >= HEADER_BYTES + TAG_BYTES && state.len() <= MAX_STATE_BYTES =>
+        {
+            Some(u32::from_be_bytes(id[..4].try_into().expect("4 bytes")))
+        }
+        _ => None,
+    }
+}
+
 impl SessionKeys {
     /// The data directory's keys, creating the file with one new key when there is none.
     pub fn load_or_create(dir: &Path) -> Result<SessionKeys> {
         if let Some(keys) = read_keys(dir)? {
-            return Ok(SessionKeys { keys });
+            return Ok(Self::holding(keys));
         }
         let keys = vec![(1, fresh_key()?)];
         write_keys(dir, &keys)?;
-        Ok(SessionKeys { keys })
+        Ok(Self::holding(keys))
+    }
+
+    fn holding(keys: Keys) -> SessionKeys {
+        SessionKeys {
+            keys: RwLock::new(keys),
+            reloaded_for_unknown: Mutex::new(None),
+        }
+    }
+
+    /// The ids of the keys held, the current one first.
+    pub fn ids(&self) -> Vec<u32> {
+        self.keys
+            .read()
+            .expect("lock")
+            .iter()
+            .map(|(id, _)| *id)
+            .collect()
     }
 
     /// The keys every replica of a shared library seals with (so any replica opens what
@@ -126,14 +186,58 @@ impl SessionKeys {
             // Another replica may create them first; theirs are the keys then.
             store.create_shared_session_keys(text.into_bytes())?;
         }
-        let text = store
-            .shared_session_keys()?
-            .context("the library's session keys vanished")?;
-        let keys = parse_keys(
-            &String::from_utf8_lossy(&text),
-            "the library's session keys",
-        )?;
-        Ok(SessionKeys { keys })
+        Ok(Self::holding(shared_keys(store)?))
+    }
+
+    /// Reads a shared library's keys again (a rotation); returns whether they changed.
+    pub fn reload_shared(&self, store: &crate::store::Store) -> Result<bool> {
+        let keys = shared_keys(store)?;
+        let mut held = self.keys.write().expect("lock");
+        let changed = *held != keys;
+        *held = keys;
+        Ok(changed)
+    }
+
+    /// Whether `state` (a client's session_state) was sealed with a key this server does not
+    /// hold and may find by reloading a shared library's keys: true at most once every
+    /// [`RELOAD_AT_MOST_EVERY`], so the caller reloads then.
+    pub fn should_reload_for(&self, state: &[u8]) -> bool {
+        let Some(id) = sealed_key_id(state) else {
+            return false;
+        };
+        if self
+            .keys
+            .read()
+            .expect("lock")
+            .iter()
+            .any(|(k, _)| *k == id)
+        {
+            return false;
+        }
+        let mut last = self.reloaded_for_unknown.lock().expect("lock");
+        if last.is_some_and(|t| t.elapsed() < RELOAD_AT_MOST_EVERY) {
+            return false;
+        }
+        *last = Some(Instant::now());
+        true
+    }
+
+    /// Puts a new key first in a shared library's keys and keeps the current one as the
+    /// previous (`firl admin rotate-session-key --store`); returns the new key's id. Each
+    /// replica reloads them when its watch reports the change.
+    pub fn rotate_shared(store: &crate::store::Store) -> Result<u32> {
+        loop {
+            let old = store.shared_session_keys()?.context(
+                "the library holds no session keys yet: a replica creates them at its first start",
+            )?;
+            let mut keys =
+                parse_keys(&String::from_utf8_lossy(&old), "the library's session keys")?;
+            let id = rotated(&mut keys)?;
+            // Another rotation in between: do it again on top of that one.
+            if store.replace_shared_session_keys(&old, keys_text(&keys).into_bytes())? {
+                return Ok(id);
+            }
+        }
     }
 
     /// Puts a new key first and keeps the current one as the previous (`firl admin
@@ -141,18 +245,14 @@ impl SessionKeys {
     /// it restarts.
     pub fn rotate(dir: &Path) -> Result<u32> {
         let mut keys = read_keys(dir)?.unwrap_or_default();
-        let id = keys.iter().map(|(id, _)| *id).max().unwrap_or(0) + 1;
-        keys.truncate(1);
-        keys.insert(0, (id, fresh_key()?));
+        let id = rotated(&mut keys)?;
         write_keys(dir, &keys)?;
         Ok(id)
     }
 
     /// Keys made here for a server without a data directory of its own (tests, benches).
     pub fn ephemeral() -> Result<SessionKeys> {
-        Ok(SessionKeys {
-            keys: vec![(1, fresh_key()?)],
-        })
+        Ok(Self::holding(vec![(1, fresh_key()?)]))
     }
 
     fn mac(key: &[u8; 32], task: &str, body: &[u8]) -> Hmac<Sha256> {
@@ -166,12 +266,12 @@ impl SessionKeys {
 
     /// `record` sealed for `task` as acted on by controller `version`.
     pub fn seal(&self, task: &str, version: u32, record: &EpisodeRecord) -> Vec<u8> {
-        let (id, key) = &self.keys[0];
+        let (id, key) = self.keys.read().expect("lock")[0];
         let mut out = vec![FORMAT];
         out.extend(id.to_be_bytes());
         out.extend(version.to_be_bytes());
         out.extend(postcard::to_stdvec(record).expect("an episode record always encodes"));
-        let tag = Self::mac(key, task, &out).finalize().into_bytes();
+        let tag = Self::mac(&key, task, &out).finalize().into_bytes();
         out.extend(tag);
         out
     }
@@ -197,13 +297,20 @@ impl SessionKeys {
         }
         let (body, tag) = bytes.split_at(bytes.len() - TAG_BYTES);
         let id = u32::from_be_bytes(body[1..5].try_into().expect("4 bytes"));
-        let Some((_, key)) = self.keys.iter().find(|(k, _)| *k == id) else {
+        let key = self
+            .keys
+            .read()
+            .expect("lock")
+            .iter()
+            .find(|(k, _)| *k == id)
+            .map(|(_, key)| *key);
+        let Some(key) = key else {
             return Err(bad(&format!(
-                "sealed with key {id}, which this server no longer holds (keys rotated twice since)"
+                "sealed with key {id}, which this server does not hold (keys rotated twice since, or not sealed by this library)"
             )));
         };
         // verify_slice compares in constant time.
-        if Self::mac(key, task, body).verify_slice(tag).is_err() {
+        if Self::mac(&key, task, body).verify_slice(tag).is_err() {
             return Err(bad(&format!(
                 "not sealed by this server for task {task:?} (tampered, or from another task or server)"
             )));
@@ -251,7 +358,7 @@ mod tests {
         let third = SessionKeys::load_or_create(dir.path()).unwrap();
         assert!(third.open("t", &newer).is_ok());
         let err = third.open("t", &old).unwrap_err().to_string();
-        assert!(err.contains("no longer holds"), "{err}");
+        assert!(err.contains("does not hold"), "{err}");
         #[cfg(unix)]
         {
             use std::os::unix::fs::PermissionsExt;
@@ -261,5 +368,60 @@ mod tests {
                 .mode();
             assert_eq!(mode & 0o777, 0o600);
         }
+    }
+
+    /// A shared library's keys (here on the sled backend, which stores the shared key text as
+    /// etcd does): a rotation is picked up by a reload, a replica handed a state sealed with a
+    /// key it does not hold asks to reload (at most once a second), and two rotations drop the
+    /// key before.
+    #[test]
+    fn shared_keys_rotate_and_replicas_reload_for_unknown_keys() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = crate::store::Store::open(dir.path()).unwrap();
+        let (a, b) = (
+            SessionKeys::load_or_create_shared(&store).unwrap(),
+            SessionKeys::load_or_create_shared(&store).unwrap(),
+        );
+        assert_eq!((a.ids(), b.ids()), (vec![1], vec![1]), "one set of keys");
+        let record = EpisodeRecord::start(0).unwrap();
+        let old = a.seal("t", 1, &record);
+        assert!(!b.should_reload_for(&old), "key 1 is held");
+
+        assert_eq!(SessionKeys::rotate_shared(&store).unwrap(), 2);
+        assert!(
+            a.reload_shared(&store).unwrap(),
+            "the rotation changed the keys"
+        );
+        assert!(!a.reload_shared(&store).unwrap(), "nothing changed since");
+        assert_eq!(a.ids(), vec![2, 1]);
+        let newer = a.seal("t", 1, &record);
+        assert_eq!(sealed_key_id(&newer), Some(2));
+        // B has not reloaded: it refuses until it does, and asks to.
+        assert!(b.open("t", &newer).is_err());
+        assert!(b.should_reload_for(&newer));
+        b.reload_shared(&store).unwrap();
+        assert!(b.open("t", &newer).is_ok() && b.open("t", &old).is_ok());
+        // Made-up key ids: a reload at most once a second, and none for what is not a state.
+        let mut made_up = newer.clone();
+        made_up[1..5].copy_from_slice(&77u32.to_be_bytes());
+        assert!(
+            !b.should_reload_for(&made_up),
+            "reloaded under a second ago"
+        );
+        assert!(!a.should_reload_for(&[9, 9, 9]));
+        assert!(
+            a.should_reload_for(&made_up),
+            "A has not reloaded for a state yet"
+        );
+
+        assert_eq!(SessionKeys::rotate_shared(&store).unwrap(), 3);
+        b.reload_shared(&store).unwrap();
+        assert_eq!(b.ids(), vec![3, 2]);
+        assert!(b.open("t", &newer).is_ok());
+        let err = b.open("t", &old).unwrap_err().to_string();
+        assert!(
+            err.contains("key 1, which this server does not hold"),
+            "{err}"
+        );
     }
 }

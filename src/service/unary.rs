@@ -53,7 +53,7 @@ impl Library {
     /// threads; its errors are the caller's `E`), and seals the record again.
     pub async fn act<E, F, Fut>(
         &self,
-        keys: &SessionKeys,
+        keys: &Arc<SessionKeys>,
         step: ActStep<'_>,
         decide: F,
     ) -> Result<Acted, E>
@@ -65,6 +65,17 @@ impl Library {
         let sealed = if step.session_state.is_empty() {
             None
         } else {
+            if self.store.is_shared() && keys.should_reload_for(step.session_state) {
+                // Sealed by a replica that saw a rotation before this one did.
+                let (keys, store) = (keys.clone(), self.store.clone());
+                match tokio::task::spawn_blocking(move || keys.reload_shared(&store)).await {
+                    Ok(Ok(_)) => {}
+                    Ok(Err(e)) => {
+                        tracing::warn!(error = %format!("{e:#}"), "reloading the session keys")
+                    }
+                    Err(e) => tracing::warn!(error = %e, "reloading the session keys"),
+                }
+            }
             Some(keys.open(step.task, step.session_state)?)
         };
         let live = self.act_controller(&step, sealed.as_ref().map(|(v, _)| *v))?;

@@ -417,6 +417,18 @@ impl Store {
             .compare_and_swap(Tree::Meta, SESSION_KEYS, None, Some(text))
     }
 
+    /// Replaces the shared library's session keys if they are still `old` (a rotation);
+    /// returns whether they were. Every replica's watch sees the change.
+    pub fn replace_shared_session_keys(&self, old: &[u8], new: Vec<u8>) -> Result<bool> {
+        self.backend
+            .compare_and_swap(Tree::Meta, SESSION_KEYS, Some(old), Some(new))
+    }
+
+    /// Whether a change a watch reported is to the shared session keys.
+    pub fn is_session_keys_change(change: &Change) -> bool {
+        matches!(change, Change::Key { tree: Tree::Meta, key } if key == SESSION_KEYS)
+    }
+
     /// A monotonically increasing counter in `meta` (job ids, demonstration ids).
     fn next_id(&self, name: &str) -> Result<u64> {
         self.backend

@@ -402,6 +402,14 @@ static PLANS: &[Planned] = &[
     ),
     p(
         OPS,
+        "firl admin rotate-session-key --store etcd://10.0.0.1:2379/firl",
+        Covered(&[(
+            "tests/it/key_rotation.rs",
+            "[\"admin\", \"rotate-session-key\", \"--store\", url]",
+        )]),
+    ),
+    p(
+        OPS,
         "kubectl apply -k deploy/k8s-cluster",
         NotRunnable(
             "needs a Kubernetes cluster; .ci/run validates the manifests offline against \

@@ -21,6 +21,7 @@ mod golden;
 mod hostile;
 mod hostile_load;
 mod jobs;
+mod key_rotation;
 mod layers;
 mod learning;
 mod library;

@@ -334,6 +334,6 @@ async fn session_state_is_authenticated_and_bound_to_its_task_and_version() {
         .await
         .unwrap_err();
     refused(status.clone());
-    assert!(status.message().contains("no longer holds"), "{status:?}");
+    assert!(status.message().contains("does not hold"), "{status:?}");
     server.stop().await.unwrap();
 }
