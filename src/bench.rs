@@ -39,8 +39,11 @@ async fn act_latencies(
     Ok(lat)
 }
 
-/// Best of `rounds` timings of `f` run `iters` times, in nanoseconds per iteration.
+/// Best of `rounds` timings of `f` run `iters` times (at least once), in nanoseconds per
+/// iteration.
 fn best_ns(rounds: usize, iters: usize, mut f: impl FnMut()) -> f64 {
+    // Rows that run a share of --iters (resets, per-env steps) run at least once.
+    let iters = iters.max(1);
     (0..rounds)
         .map(|_| {
             let t = Instant::now();

@@ -7,6 +7,7 @@ pub mod access;
 pub mod bench;
 pub mod env;
 pub mod pools;
+pub mod ranges;
 pub mod reproduce;
 pub mod serve;
 pub use bench::BenchCommand;

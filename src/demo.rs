@@ -209,12 +209,16 @@ impl<W: World> DemoFile<W> {
     }
 
     pub fn load(path: &std::path::Path) -> anyhow::Result<DemoFile<W>> {
-        load_versioned(path, W::DEMO_FORMAT, DEMO_VERSION)
+        let bytes = std::fs::read(path)
+            .map_err(|e| anyhow::anyhow!("reading demonstrations {}: {e}", path.display()))?;
+        Self::parse(&bytes, &path.display().to_string())
     }
 
     /// A demonstrations file from its bytes (`origin` names it in errors).
     pub fn parse(bytes: &[u8], origin: &str) -> anyhow::Result<DemoFile<W>> {
-        parse_versioned(bytes, origin, W::DEMO_FORMAT, DEMO_VERSION)
+        let file: DemoFile<W> = parse_versioned(bytes, origin, W::DEMO_FORMAT, DEMO_VERSION)?;
+        W::validate_task(&file.task).map_err(|e| anyhow::anyhow!("{origin}: task: {e}"))?;
+        Ok(file)
     }
 
     pub fn save(&self, path: &std::path::Path) -> anyhow::Result<()> {
@@ -222,19 +226,8 @@ impl<W: World> DemoFile<W> {
     }
 }
 
-/// Reads a JSON file of demonstrations whose `format` must be `format` and whose `version`
-/// must be at most `version`.
-fn load_versioned<T: serde::de::DeserializeOwned>(
-    path: &std::path::Path,
-    format: &str,
-    version: u32,
-) -> anyhow::Result<T> {
-    let text = std::fs::read(path)
-        .map_err(|e| anyhow::anyhow!("reading demonstrations {}: {e}", path.display()))?;
-    parse_versioned(&text, &path.display().to_string(), format, version)
-}
-
-/// [`load_versioned`] on a file's bytes; `origin` names it in errors. The header is checked
+/// A demonstrations file's JSON, whose `format` must be `format` and whose `version` at most
+/// `version`; `origin` names it in errors. The header is checked
 /// first, so another world's file is named by its format rather than by its first field
 /// this world does not know.
 fn parse_versioned<T: serde::de::DeserializeOwned>(

@@ -12,7 +12,7 @@ pub enum BenchCommand {
         /// unseen-cells) or a folder of packages.
         #[arg(long, default_value = crate::learn::skill_pool::SkillPool::MEMORYLESS)]
         skills: crate::learn::skill_pool::SkillPool,
-        #[arg(long, default_value_t = 21)]
+        #[arg(long, value_parser = super::ranges::count::<usize>, default_value_t = 21)]
         repeats: usize,
     },
     /// gRPC latency against an in-process server on loopback, side by side in one run over
@@ -21,10 +21,10 @@ pub enum BenchCommand {
     /// ActSkill, and Act's throughput with 8 clients beside Ping's; then where the acting
     /// work goes, Act while fits run, Act throughput with 1 and 64 clients, and fit latency.
     Service {
-        #[arg(long, default_value_t = 2000)]
+        #[arg(long, value_parser = super::ranges::count::<usize>, default_value_t = 2000)]
         requests: usize,
         /// Seconds per throughput measurement.
-        #[arg(long, default_value_t = 2.0)]
+        #[arg(long, value_parser = super::ranges::positive::<f64>, default_value_t = 2.0)]
         seconds: f64,
     },
     /// Replicas sharing one library through etcd, all on loopback as child processes:
@@ -37,16 +37,16 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 3)]
         replicas: usize,
         /// etcd members.
-        #[arg(long, default_value_t = 3)]
+        #[arg(long, value_parser = super::ranges::count::<usize>, default_value_t = 3)]
         members: usize,
         /// Refits whose propagation is timed.
-        #[arg(long, default_value_t = 20)]
+        #[arg(long, value_parser = super::ranges::count::<usize>, default_value_t = 20)]
         updates: usize,
         /// Whole-etcd kill/restart cycles under writes.
-        #[arg(long, default_value_t = 3)]
+        #[arg(long, value_parser = super::ranges::count::<usize>, default_value_t = 3)]
         cycles: usize,
         /// Seconds per throughput measurement.
-        #[arg(long, default_value_t = 2.0)]
+        #[arg(long, value_parser = super::ranges::positive::<f64>, default_value_t = 2.0)]
         seconds: f64,
         /// The etcd binary [default: FIRL_ETCD, else etcd on PATH].
         #[arg(long)]
@@ -65,7 +65,7 @@ pub enum BenchCommand {
     },
     /// Environment steps per second (step, step + observation, reset, vectorised).
     Env {
-        #[arg(long, default_value_t = 2_000_000)]
+        #[arg(long, value_parser = super::ranges::count::<usize>, default_value_t = 2_000_000)]
         iters: usize,
         /// A Python with Farama Minigrid (scripts/requirements-golden.txt): then 3 rounds, each a
         /// window of firl's two step + observation rows (5 × --iters steps) and 50,000 steps of

@@ -24,11 +24,11 @@ pub enum ButtonsCommand {
     FlatPpo {
         #[command(flatten)]
         task: TaskArgs,
-        #[arg(long, default_value_t = 1_000_000)]
+        #[arg(long, value_parser = super::ranges::count::<u64>, default_value_t = 1_000_000)]
         steps: u64,
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        #[arg(long, default_value_t = 1000)]
+        #[arg(long, value_parser = super::ranges::count::<usize>, default_value_t = 1000)]
         episodes: usize,
     },
     /// FIRL from instructor demonstrations over the six press skills: prints the match table
@@ -40,13 +40,13 @@ pub enum ButtonsCommand {
         /// Folder with the six press skills (`<dir>/<colour>/`).
         #[arg(long, default_value = "skills/robot")]
         skills: std::path::PathBuf,
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, value_parser = super::ranges::count::<usize>, default_value_t = 1)]
         demos: usize,
         #[arg(long, default_value_t = 1000)]
         seed: u64,
         /// Match radius ε (in units of each action dimension's range) [default: the
         /// service's automatic rule, chosen from the demonstrations and the pool].
-        #[arg(long)]
+        #[arg(long, value_parser = super::ranges::positive::<f32>)]
         epsilon: Option<f32>,
         /// Match indicator: threshold (1 within ε, the paper's) or graded (1 − d/ε within ε)
         /// [default: graded with the automatic ε, threshold with --epsilon].
@@ -55,7 +55,7 @@ pub enum ButtonsCommand {
         /// Loss: return-to-go (γ 0.9), plain (L) or reward (the paper's L').
         #[arg(long, default_value = "return-to-go")]
         loss: String,
-        #[arg(long, default_value_t = 200)]
+        #[arg(long, value_parser = super::ranges::count::<usize>, default_value_t = 200)]
         episodes: usize,
     },
     /// Baseline: behaviour cloning of instructor demonstrations (MSE on the actions from the
@@ -64,13 +64,13 @@ pub enum ButtonsCommand {
         #[command(flatten)]
         task: TaskArgs,
         /// Demonstrations to learn from (seeds `seed`, `seed + 1`, …).
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, value_parser = super::ranges::count::<usize>, default_value_t = 1)]
         demos: usize,
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        #[arg(long, default_value_t = 200)]
+        #[arg(long, value_parser = super::ranges::count::<usize>, default_value_t = 200)]
         epochs: usize,
-        #[arg(long, default_value_t = 1000)]
+        #[arg(long, value_parser = super::ranges::count::<usize>, default_value_t = 1000)]
         episodes: usize,
     },
 }

@@ -361,7 +361,7 @@ pub enum DemoCommand {
         world: WorldName,
         #[command(flatten)]
         task: TaskArgs,
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, value_parser = super::ranges::count::<usize>, default_value_t = 1)]
         episodes: usize,
         /// Base seed; episode i uses seed + i.
         #[arg(long, default_value_t = 0)]

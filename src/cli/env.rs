@@ -179,8 +179,12 @@ fn stats(task: &TaskArgs, episodes: usize, seed: u64, json: bool) -> Result<()> 
 pub fn parse_actions(items: &[String]) -> Result<Vec<Action>> {
     items
         .iter()
-        .filter(|s| !s.trim().is_empty())
-        .map(|s| s.parse::<Action>().map_err(anyhow::Error::msg))
+        .enumerate()
+        .map(|(k, s)| match s.trim() {
+            // A doubled comma is a typo, not a step to drop silently.
+            "" => Err(anyhow::anyhow!("item {} is empty", k + 1)),
+            s => s.parse::<Action>().map_err(anyhow::Error::msg),
+        })
         .collect::<Result<_>>()
         .context("--actions")
 }

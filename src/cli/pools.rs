@@ -15,7 +15,7 @@ pub struct EvalPoolArgs {
     pub skills: SkillPool,
     #[command(flatten)]
     pub task: TaskArgs,
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, value_parser = super::ranges::count::<usize>, default_value_t = 1000)]
     pub episodes: usize,
     /// Seed of the first episode (default: a range no training, demonstration or
     /// reproduce evaluation uses).
@@ -40,10 +40,10 @@ pub struct GateCheckArgs {
     #[arg(long, value_delimiter = ',', default_value = "3,4")]
     pub doors: Vec<usize>,
     /// Demonstrations per door count.
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, value_parser = super::ranges::count::<usize>, default_value_t = 8)]
     pub demos: usize,
     /// Held-out episodes each fitted controller plays.
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, value_parser = super::ranges::count::<usize>, default_value_t = 50)]
     pub episodes: usize,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,

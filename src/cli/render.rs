@@ -149,7 +149,9 @@ fn grid_spec(args: &RenderArgs) -> Result<crate::env::TaskSpec> {
 fn grid_skill(name: &str) -> Result<Skill> {
     let dir = Path::new(name);
     if dir.is_dir() {
-        return Skill::new(SkillPackage::load(dir).with_context(|| format!("--skill {name}"))?);
+        let package = SkillPackage::load(dir).with_context(|| format!("--skill {name}"))?;
+        crate::cli::World::Opendoors.require(&package, "--skill")?;
+        return Skill::new(package);
     }
     let packages = crate::policy::builtin::packages()?;
     let wanted = match name.parse::<Color>() {
@@ -202,7 +204,9 @@ fn buttons_frames(args: &RenderArgs) -> Result<Vec<Frame>> {
     if let Some(name) = &args.skill {
         let dir = Path::new(name);
         let package = if dir.is_dir() {
-            crate::learn::buttons::skills::load_skill(dir)?.0
+            let package = crate::learn::buttons::skills::load_skill(dir)?.0;
+            crate::cli::World::Buttons.require(&package, "--skill")?;
+            package
         } else {
             // A colour (or the path a built-in skill was compiled from) names the embedded
             // press skill of that colour.

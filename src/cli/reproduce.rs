@@ -1,7 +1,7 @@
 //! `firl reproduce`: either world's tables through the one driver (`reproduce::report`).
 
 use super::World;
-use anyhow::{Result, bail};
+use anyhow::Result;
 use clap::Args;
 use std::path::PathBuf;
 
@@ -28,19 +28,19 @@ pub struct ReproduceArgs {
     #[arg(long)]
     pub quick: bool,
     /// Seeds per configuration (default 5; 2 with --quick).
-    #[arg(long)]
+    #[arg(long, value_parser = super::ranges::count::<usize>)]
     pub seeds: Option<usize>,
     /// Held-out evaluation episodes per seed (default 200; 50 with --quick).
-    #[arg(long)]
+    #[arg(long, value_parser = super::ranges::count::<usize>)]
     pub episodes: Option<usize>,
     /// Flat PPO environment steps per seed (default 300000, as in the paper).
-    #[arg(long)]
+    #[arg(long, value_parser = super::ranges::count::<u64>)]
     pub ppo_steps: Option<u64>,
     /// APEX-DQN environment steps per seed (default 2400000, as in the paper).
-    #[arg(long)]
+    #[arg(long, value_parser = super::ranges::count::<u64>)]
     pub apex_steps: Option<u64>,
     /// Largest number of demonstrations in the ablation (default 5).
-    #[arg(long)]
+    #[arg(long, value_parser = super::ranges::count::<usize>)]
     pub max_demos: Option<usize>,
 }
 
@@ -54,9 +54,6 @@ fn reproduce_buttons(args: ReproduceArgs) -> Result<crate::reproduce::Reproducti
     cfg.seeds = args.seeds.unwrap_or(cfg.seeds);
     cfg.episodes = args.episodes.unwrap_or(cfg.episodes);
     cfg.ppo_steps = args.ppo_steps.unwrap_or(cfg.ppo_steps);
-    if cfg.seeds == 0 || cfg.episodes == 0 {
-        bail!("--seeds and --episodes must be at least 1");
-    }
     crate::reproduce::buttons::reproduce(&cfg, &mut |table| println!("{}", table.markdown()))
 }
 
@@ -104,8 +101,5 @@ fn reproduce_grid(args: ReproduceArgs) -> Result<crate::reproduce::Reproduction>
     cfg.ppo_steps = args.ppo_steps.unwrap_or(cfg.ppo_steps);
     cfg.apex_steps = args.apex_steps.unwrap_or(cfg.apex_steps);
     cfg.max_demos = args.max_demos.unwrap_or(cfg.max_demos);
-    if cfg.seeds == 0 || cfg.episodes == 0 || cfg.max_demos == 0 {
-        bail!("--seeds, --episodes and --max-demos must be at least 1");
-    }
     run(&cfg, &mut |table| println!("{}", table.markdown()))
 }

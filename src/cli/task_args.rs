@@ -160,3 +160,50 @@ pub enum World {
     Opendoors,
     Buttons,
 }
+
+impl World {
+    /// The built-in world a package's skill acts in, told from what it reads and does: the
+    /// grid world's image (with or without memory) and one of its actions, or the buttons
+    /// world's observation vector and continuous action. `None`: a skill of neither (an
+    /// environment firl does not simulate).
+    pub fn of_package(package: &crate::policy::SkillPackage) -> Option<World> {
+        use crate::learn::buttons::skills as buttons;
+        let meta = &package.meta;
+        if meta.observation == buttons::observation_spec() && meta.action == buttons::action_spec()
+        {
+            Some(World::Buttons)
+        } else if package.acts_in_grid_world() {
+            Some(World::Opendoors)
+        } else {
+            None
+        }
+    }
+
+    /// The world as its `--world` value spells it.
+    pub fn name(self) -> String {
+        use clap::ValueEnum;
+        self.to_possible_value()
+            .expect("every world is a --world value")
+            .get_name()
+            .to_string()
+    }
+
+    /// Refuses `package` (given by `flag`) unless it plays this world.
+    pub fn require(self, package: &crate::policy::SkillPackage, flag: &str) -> Result<()> {
+        let meta = &package.meta;
+        match World::of_package(package) {
+            Some(own) if own == self => Ok(()),
+            own => bail!(
+                "{flag}: {} is not a skill of the {} world (it reads {:?} observations and acts {:?}{})",
+                meta.name,
+                self.name(),
+                meta.observation.kind,
+                meta.action,
+                own.map_or(String::new(), |w| format!(
+                    "; it plays the {} world",
+                    w.name()
+                ))
+            ),
+        }
+    }
+}

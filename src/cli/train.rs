@@ -27,39 +27,40 @@ pub struct TrainSkillArgs {
     pub out: PathBuf,
     /// Environment steps to train for (the run stops earlier with --stop-at) [default:
     /// 3000000; buttons: 1000000].
-    #[arg(long)]
+    #[arg(long, value_parser = super::ranges::count::<u64>)]
     pub steps: Option<u64>,
     /// [default: 0; buttons: 1]
     #[arg(long)]
     pub seed: Option<u64>,
     /// Stop once a periodic greedy evaluation (--val-episodes episodes) reaches this success rate.
-    #[arg(long)]
+    #[arg(long, value_parser = super::ranges::target_rate)]
     pub stop_at: Option<f64>,
     /// Episodes of each periodic greedy evaluation (their own seeds; used to keep the best
     /// checkpoint) [default: 500; buttons: 200].
-    #[arg(long)]
+    #[arg(long, value_parser = super::ranges::count::<usize>)]
     pub val_episodes: Option<usize>,
-    /// Env steps between periodic greedy evaluations [default: 50000; buttons: 100000].
+    /// Env steps between periodic greedy evaluations (0: none, so the final weights are kept
+    /// and --stop-at cannot be given) [default: 50000; buttons: 100000].
     #[arg(long)]
     pub eval_every: Option<u64>,
     /// Final greedy evaluation episodes (held-out seeds).
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, value_parser = super::ranges::count::<usize>, default_value_t = 1000)]
     pub eval_episodes: usize,
     /// Parallel environments per rollout [default: 32; buttons: 16].
-    #[arg(long)]
+    #[arg(long, value_parser = super::ranges::count::<usize>)]
     pub envs: Option<usize>,
     /// Adam learning rate (annealed linearly to 0).
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, value_parser = super::ranges::positive::<f64>, default_value_t = 1e-3)]
     pub lr: f64,
     /// Entropy bonus coefficient [default: 0.01; buttons: 0].
-    #[arg(long)]
+    #[arg(long, value_parser = super::ranges::non_negative::<f32>)]
     pub entropy_coef: Option<f32>,
     /// Discount factor. In the grid world the only reward is +1 for the door, so the discount
     /// alone makes a detour cost: a step loses 1 − gamma of the return (1% at 0.99, 5% at 0.95).
-    #[arg(long, default_value_t = 0.99)]
+    #[arg(long, value_parser = super::ranges::share::<f32>, default_value_t = 0.99)]
     pub gamma: f32,
     /// Hidden layer widths.
-    #[arg(long, value_delimiter = ',', default_value = "64,64")]
+    #[arg(long, value_parser = super::ranges::width, value_delimiter = ',', default_value = "64,64")]
     pub hidden: Vec<usize>,
     /// Do not print the learning curve.
     #[arg(long)]
@@ -74,7 +75,7 @@ pub struct TrainSkillArgs {
 #[derive(Args, Debug)]
 pub struct GridTraining {
     /// Features per view cell of the shared first layer (0: plain MLP) [default: 20].
-    #[arg(long)]
+    #[arg(long, value_parser = super::ranges::width_or_none)]
     pub cell_embed: Option<usize>,
     /// Start the shared layer with random units only, not the 17 value-threshold detectors.
     #[arg(long)]
@@ -85,12 +86,12 @@ pub struct GridTraining {
     /// Shaping for training only: subtracted from each step's reward when it returns to a state
     /// already visited in the episode (a greedy memoryless policy that does so loops forever)
     /// [default: 0].
-    #[arg(long)]
+    #[arg(long, value_parser = super::ranges::non_negative::<f32>)]
     pub revisit_penalty: Option<f32>,
     /// Share of training episodes redrawn until the target door starts out of the agent's view
     /// (0 to 1), to train the search for a door it cannot see; evaluation is unchanged
     /// [default: 0].
-    #[arg(long)]
+    #[arg(long, value_parser = super::ranges::share::<f64>)]
     pub hidden_starts: Option<f64>,
     /// The skill also reads the episode's door memory (where each door colour was last seen,
     /// relative to the agent; see docs/worlds.md "Door memory"). With --init from a skill without
@@ -100,7 +101,7 @@ pub struct GridTraining {
     /// With --door-memory, training only: each door of a training episode counts as seen
     /// before the start with this probability (0 to 1), as on a later stage of a multi-door
     /// task [default: 0].
-    #[arg(long, requires = "door_memory")]
+    #[arg(long, value_parser = super::ranges::share::<f64>, requires = "door_memory")]
     pub prior_sightings: Option<f64>,
     /// With --door-memory: the skill also reads the unseen-cell counts (never-seen cells of the
     /// room ahead, right, behind and left of the agent; see docs/worlds.md "Unseen cells"). With
@@ -110,7 +111,7 @@ pub struct GridTraining {
     /// With --door-memory, training only: a training episode starts after the views from 1 to
     /// 4 random poses (their cells explored, their doors remembered) with this probability,
     /// as a later stage of a multi-door task starts after the earlier stages' views [default: 0].
-    #[arg(long, requires = "door_memory")]
+    #[arg(long, value_parser = super::ranges::share::<f64>, requires = "door_memory")]
     pub prior_views: Option<f64>,
     /// Store the final weights rather than those of the best periodic greedy evaluation (whose
     /// episodes start without prior sightings, so they do not measure the use of the memory).
@@ -157,10 +158,10 @@ impl GridTraining {
 #[derive(Args, Debug)]
 pub struct ButtonsTraining {
     /// Starting log standard deviation of the Gaussian policy [default: -0.5].
-    #[arg(long, allow_negative_numbers = true)]
+    #[arg(long, value_parser = super::ranges::log_std, allow_negative_numbers = true)]
     pub init_log_std: Option<f32>,
     /// Training-only shaping: reward per metre of progress toward the button [default: 1].
-    #[arg(long)]
+    #[arg(long, value_parser = super::ranges::non_negative::<f32>)]
     pub progress: Option<f32>,
 }
 
@@ -189,6 +190,9 @@ pub fn train_skill(args: TrainSkillArgs) -> Result<()> {
     };
     if !own.is_empty() {
         bail!("{}: the {other}", own.join(", "));
+    }
+    if args.eval_every == Some(0) && args.stop_at.is_some() {
+        bail!("--stop-at: it stops at a periodic evaluation, and --eval-every 0 runs none");
     }
     match args.world {
         World::Opendoors => train_grid_skill(args),
@@ -396,7 +400,7 @@ pub struct EvalSkillArgs {
     /// skill of the other world is refused].
     #[arg(long, value_enum)]
     pub world: Option<World>,
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, value_parser = super::ranges::count::<usize>, default_value_t = 1000)]
     pub episodes: usize,
     /// Seed of the first episode [default: the held-out evaluation seeds used at training
     /// time: 1000000000; buttons: 3000000000].
@@ -407,46 +411,14 @@ pub struct EvalSkillArgs {
     pub order: Option<Vec<Color>>,
 }
 
-/// The built-in world a package's skill acts in, told from what it reads and does: the
-/// grid world's image (with or without memory) and one of its actions, or the buttons world's
-/// observation vector and continuous action. `None`: a skill of neither (an environment
-/// firl does not simulate).
-fn package_world(package: &SkillPackage) -> Option<World> {
-    use crate::policy::{ActionSpec, ObservationKind};
-    let meta = &package.meta;
-    match (&meta.observation.kind, &meta.action) {
-        (ObservationKind::Box, _)
-            if meta.observation == buttons::observation_spec()
-                && meta.action == buttons::action_spec() =>
-        {
-            Some(World::Buttons)
-        }
-        (ObservationKind::Box, _) => None,
-        (_, ActionSpec::Discrete { n }) if *n <= crate::env::Action::COUNT => {
-            Some(World::Opendoors)
-        }
-        _ => None,
-    }
-}
-
-/// A world as its `--world` value spells it.
-fn world_name(world: World) -> String {
-    use clap::ValueEnum;
-    world
-        .to_possible_value()
-        .expect("every world is a --world value")
-        .get_name()
-        .to_string()
-}
-
 pub fn eval_skill(args: EvalSkillArgs) -> Result<()> {
     let package = SkillPackage::load(&args.skill)?;
-    let world = match (package_world(&package), args.world) {
+    let world = match (World::of_package(&package), args.world) {
         (Some(own), Some(asked)) if own != asked => bail!(
             "--world {}: {} is a skill of the {} world (it reads {:?} observations and acts {:?})",
-            world_name(asked),
+            asked.name(),
             package.meta.name,
-            world_name(own),
+            own.name(),
             package.meta.observation.kind,
             package.meta.action
         ),
@@ -477,6 +449,8 @@ fn eval_grid_skill(package: SkillPackage, args: &EvalSkillArgs) -> Result<()> {
             "the skill has no evaluation task in its metadata; pass --order to choose one",
         )?,
     };
+    spec.validate()
+        .map_err(|e| anyhow::anyhow!("--order: {e}"))?;
     let seed = args.seed.unwrap_or(crate::learn::skills::EVAL_SEED);
     let mut agent = Skill::new(package)?;
     let r = crate::learn::eval::evaluate(&mut agent, &spec, args.episodes, seed);

@@ -21,8 +21,25 @@ impl SkillPool {
     /// memoryless skills, the paper's setting.
     pub const MEMORYLESS: &str = "memoryless";
 
-    /// The six skills, in the order of `Color::ALL`.
+    /// The six skills, in the order of `Color::ALL`: grid-world skills (the commands that
+    /// read a pool play door episodes), anything else refused naming the skill.
     pub fn load(&self) -> Result<Vec<Skill>> {
+        let skills = self.load_any()?;
+        if let Some(skill) = skills.iter().find(|s| !s.package.acts_in_grid_world()) {
+            let meta = &skill.package.meta;
+            anyhow::bail!(
+                "--skills: {} is not a grid-world skill (it reads a {:?} observation and acts \
+                 {:?}); this command plays door episodes (the buttons world's commands are \
+                 under `firl buttons`)",
+                meta.name,
+                meta.observation.kind,
+                meta.action
+            );
+        }
+        Ok(skills)
+    }
+
+    fn load_any(&self) -> Result<Vec<Skill>> {
         match self {
             SkillPool::Builtin(pool) => pool
                 .packages()

@@ -45,6 +45,9 @@ pub struct LayerWeights {
 /// small policy nets, and each layer costs a matrix product on every Act).
 pub const MAX_LAYERS: usize = 32;
 
+/// The widest layer of one network.
+pub const MAX_WIDTH: usize = 65_536;
+
 impl MlpConfig {
     pub fn validate(&self) -> Result<(), String> {
         if self.sizes.len() < 2 {
@@ -57,9 +60,9 @@ impl MlpConfig {
                 self.sizes.len() - 1
             ));
         }
-        if let Some(k) = self.sizes.iter().position(|&s| s == 0 || s > 65_536) {
+        if let Some(k) = self.sizes.iter().position(|&s| s == 0 || s > MAX_WIDTH) {
             return Err(format!(
-                "layer size sizes[{k}] = {} must be 1..=65536",
+                "layer size sizes[{k}] = {} must be 1..={MAX_WIDTH}",
                 self.sizes[k]
             ));
         }

@@ -202,6 +202,13 @@ pub fn weights_from_safetensors(bytes: &[u8]) -> Result<Vec<LayerWeights>> {
 }
 
 impl SkillPackage {
+    /// Whether it can play the grid world: it reads a MiniGrid image (with or without the
+    /// records) and picks one of MiniGrid's actions.
+    pub fn acts_in_grid_world(&self) -> bool {
+        self.meta.observation.kind != super::observation::ObservationKind::Box
+            && matches!(self.meta.action, super::action::ActionSpec::Discrete { n } if n <= Action::COUNT)
+    }
+
     /// Checks that metadata, config and weights agree.
     pub fn validate(&self) -> Result<()> {
         ensure!(

@@ -79,12 +79,25 @@ pub struct TaskSpec {
 
 impl TaskSpec {
     pub fn turn_valves(order: Vec<Color>) -> TaskSpec {
-        assert!(!order.is_empty(), "a task turns at least one valve");
-        for (k, c) in order.iter().enumerate() {
-            valve_index(*c);
-            assert!(!order[..k].contains(c), "{c} appears twice in the order");
+        let spec = TaskSpec { order };
+        spec.validate().expect("a valid valves task");
+        spec
+    }
+
+    /// At least one valve, each one the world has, none twice.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.order.is_empty() {
+            return Err("a task turns at least one valve".into());
         }
-        TaskSpec { order }
+        for (k, c) in self.order.iter().enumerate() {
+            if !VALVES.contains(c) {
+                return Err(format!("the valves world has no {c} valve"));
+            }
+            if self.order[..k].contains(c) {
+                return Err(format!("{c} appears twice in the order"));
+            }
+        }
+        Ok(())
     }
 
     pub fn turn_one(color: Color) -> TaskSpec {

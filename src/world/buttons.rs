@@ -70,6 +70,10 @@ impl World for Buttons {
     type Episode = robot::Episode;
     type Start = Start;
 
+    fn validate_task(task: &TaskSpec) -> Result<(), String> {
+        task.validate()
+    }
+
     fn generate(task: &TaskSpec, seed: u64) -> robot::Episode {
         task.generate(seed)
     }

@@ -55,6 +55,10 @@ impl World for Grid {
     type Episode = env::Episode;
     type Start = Start;
 
+    fn validate_task(task: &TaskSpec) -> Result<(), String> {
+        task.validate()
+    }
+
     fn generate(task: &TaskSpec, seed: u64) -> env::Episode {
         task.generate(seed)
     }

@@ -55,6 +55,9 @@ pub trait World: 'static {
     /// What replays an episode exactly (stored with each demonstration).
     type Start: Clone + Debug + PartialEq + Serialize + DeserializeOwned;
 
+    /// Whether `task` is one this world can generate (a task read from a file is checked
+    /// before anything plays it).
+    fn validate_task(task: &Self::Task) -> Result<(), String>;
     /// Episode `seed` of `task`.
     fn generate(task: &Self::Task, seed: u64) -> Self::Episode;
     /// The state an episode starts from.

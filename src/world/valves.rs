@@ -70,6 +70,10 @@ impl World for Valves {
     type Episode = valves::Episode;
     type Start = Start;
 
+    fn validate_task(task: &TaskSpec) -> Result<(), String> {
+        task.validate()
+    }
+
     fn generate(task: &TaskSpec, seed: u64) -> valves::Episode {
         task.generate(seed)
     }

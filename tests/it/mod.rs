@@ -1,5 +1,6 @@
 mod access;
 mod act_skill;
+mod bad_flags;
 mod bin;
 mod buttons;
 mod buttons_port;
