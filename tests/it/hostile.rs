@@ -361,6 +361,7 @@ async fn rapid_resets_do_not_hurt_other_clients() {
     let dir = tempfile::tempdir().unwrap();
     let server = start(&idle_server(dir.path(), 1000)).await.unwrap();
     let (rss0, fds0) = rss_and_fds();
+    let held0 = sockets_on_port(server.addr.port());
     let mut conn = RawConn::open(server.addr).await;
     let block = request_headers(server.addr, "/firl.v1.Acting/Ping");
     let started = Instant::now();
@@ -377,8 +378,9 @@ async fn rapid_resets_do_not_hurt_other_clients() {
     tokio::time::sleep(Duration::from_millis(300)).await;
     let served = ping_ok(server.addr).await;
     let peak = rss_and_fds();
+    let held = sockets_on_port(server.addr.port());
     println!(
-        "rapid reset: {sent} streams opened and reset in {:?}; connection closed: {}, GOAWAY {:?}; a good client served: {served}; RSS {rss0:.0} -> {:.0} MB, fds {fds0} -> {}",
+        "rapid reset: {sent} streams opened and reset in {:?}; connection closed: {}, GOAWAY {:?}; a good client served: {served}; RSS {rss0:.0} -> {:.0} MB, fds {fds0} -> {} (the process's), server's sockets {held0} -> {held}",
         started.elapsed(),
         conn.closed(),
         conn.goaway(),
@@ -386,6 +388,6 @@ async fn rapid_resets_do_not_hurt_other_clients() {
         peak.1
     );
     assert!(served);
-    assert!(peak.1 < fds0 + 20, "descriptors: {fds0} -> {}", peak.1);
+    assert!(held < held0 + 20, "the server's sockets: {held0} -> {held}");
     server.stop().await.unwrap();
 }

@@ -57,6 +57,7 @@ async fn continuation_floods_are_cut_off_and_bounded() {
     cfg.seed_builtin_skills = false;
     let server = start(&cfg).await.unwrap();
     let (rss0, fds0) = rss_and_fds();
+    let held0 = sockets_on_port(server.addr.port());
     let n = 20 * scale();
     let mut results = Vec::new();
     let started = Instant::now();
@@ -67,11 +68,12 @@ async fn continuation_floods_are_cut_off_and_bounded() {
         results.push((sent, conn.closed(), conn.goaway()));
     }
     let peak = rss_and_fds();
+    let held = sockets_on_port(server.addr.port());
     assert!(ping_ok(server.addr).await, "a good client is served");
     let closed = results.iter().filter(|r| r.1).count();
     let most = results.iter().map(|r| r.0).max().unwrap_or(0);
     println!(
-        "{n} CONTINUATION floods: {closed} closed by the server, at most {most} header bytes sent (into socket buffers) of a 64 MB budget before the close, GOAWAY {:?}; in {:?}; RSS {rss0:.0} -> {:.0} MB, fds {fds0} -> {}",
+        "{n} CONTINUATION floods: {closed} closed by the server, at most {most} header bytes sent (into socket buffers) of a 64 MB budget before the close, GOAWAY {:?}; in {:?}; RSS {rss0:.0} -> {:.0} MB, fds {fds0} -> {} (the process's), server's sockets {held0} -> {held}",
         results[0].2,
         started.elapsed(),
         peak.0,
@@ -80,7 +82,7 @@ async fn continuation_floods_are_cut_off_and_bounded() {
     assert_eq!(closed, n, "every flood ends its connection");
     assert!(most < 16 << 20, "{most} bytes of one header block went out");
     assert!(peak.0 < rss0 + 64.0, "RSS {rss0} -> {}", peak.0);
-    assert!(peak.1 < fds0 + 20, "descriptors: {fds0} -> {}", peak.1);
+    assert!(held < held0 + 20, "the server's sockets: {held0} -> {held}");
     server.stop().await.unwrap();
 }
 
@@ -181,6 +183,7 @@ async fn a_good_client_is_served_while_every_abuse_runs_at_once() {
     let calls = 300 * scale();
     act_latencies(&mut client, 50).await; // warm up
     let (rss0, fds0) = rss_and_fds();
+    let held0 = sockets_on_port(server.addr.port());
     let alone = act_latencies(&mut client, calls).await;
     let stop = Arc::new(AtomicBool::new(false));
     let abusers = abuse(server.addr, stop.clone());
@@ -194,8 +197,9 @@ async fn a_good_client_is_served_while_every_abuse_runs_at_once() {
     }
     tokio::time::sleep(Duration::from_millis(500)).await;
     let after = rss_and_fds();
+    let held = sockets_on_port(server.addr.port());
     println!(
-        "good client, {calls} Acts each: alone p50 {} µs p99 {} µs; under abuse ({opened} abusive connections) p50 {} µs p99 {} µs ({:.1}×); RSS {rss0:.0} -> peak {:.0} -> after {:.0} MB; fds {fds0} -> peak {} -> after {}",
+        "good client, {calls} Acts each: alone p50 {} µs p99 {} µs; under abuse ({opened} abusive connections) p50 {} µs p99 {} µs ({:.1}×); RSS {rss0:.0} -> peak {:.0} -> after {:.0} MB; fds {fds0} -> peak {} -> after {} (the process's); server's sockets {held0} -> after {held}",
         percentile(&alone, 0.5),
         percentile(&alone, 0.99),
         percentile(&under, 0.5),
@@ -207,7 +211,7 @@ async fn a_good_client_is_served_while_every_abuse_runs_at_once() {
         after.1
     );
     assert!(peak.0 < rss0 + 256.0, "RSS {rss0} -> {}", peak.0);
-    assert!(after.1 < fds0 + 20, "descriptors: {fds0} -> {}", after.1);
+    assert!(held < held0 + 20, "the server's sockets: {held0} -> {held}");
     server.stop().await.unwrap();
     let (clean, report) = super::trust::verify(dir.path());
     assert!(clean, "{report}");

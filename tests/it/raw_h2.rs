@@ -30,6 +30,38 @@ pub(super) fn rss_and_fds() -> (f64, usize) {
     (kb / 1024.0, fds)
 }
 
+/// This process's TCP sockets whose local port is `port`: a server's listener and its ends of
+/// its connections. Unlike the descriptor count, it does not move with what tests running
+/// beside this one open.
+pub(super) fn sockets_on_port(port: u16) -> usize {
+    let ours: std::collections::HashSet<String> = std::fs::read_dir("/proc/self/fd")
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|fd| std::fs::read_link(fd.path()).ok())
+        .filter_map(|target| {
+            let t = target.to_string_lossy();
+            Some(t.strip_prefix("socket:[")?.strip_suffix(']')?.to_string())
+        })
+        .collect();
+    ["/proc/net/tcp", "/proc/net/tcp6"]
+        .iter()
+        .filter_map(|table| std::fs::read_to_string(table).ok())
+        .flat_map(|text| {
+            text.lines()
+                .skip(1)
+                .filter_map(|line| {
+                    let fields: Vec<&str> = line.split_whitespace().collect();
+                    let local_port = fields.get(1)?.rsplit(':').next()?;
+                    let local_port = u16::from_str_radix(local_port, 16).ok()?;
+                    Some((local_port, fields.get(9)?.to_string()))
+                })
+                .collect::<Vec<_>>()
+        })
+        .filter(|(p, inode)| *p == port && ours.contains(inode))
+        .count()
+}
+
 pub(super) const PREFACE: &[u8] = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n";
 
 pub(super) fn frame(kind: u8, flags: u8, stream: u32, payload: &[u8]) -> Vec<u8> {

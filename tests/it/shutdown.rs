@@ -85,28 +85,6 @@ async fn stop_ends_open_streams_and_requeues_the_fit_within_the_grace_period() {
     let mut client = connect(server.addr).await;
     slow_task(&mut client).await;
 
-    // A WatchJob on the fit, once it runs.
-    let job = client
-        .fits
-        .start_fit(pb::StartFitRequest {
-            task: "slow".into(),
-            force: false,
-        })
-        .await
-        .unwrap()
-        .into_inner();
-    let mut watch = client
-        .fits
-        .watch_job(pb::GetJobRequest { id: job.id.clone() })
-        .await
-        .unwrap()
-        .into_inner();
-    while let Some(j) = watch.message().await.unwrap() {
-        if j.state != pb::JobState::Queued as i32 {
-            assert_eq!(j.state, pb::JobState::Running as i32, "{j:?}");
-            break;
-        }
-    }
     // An idle ActStream, on a connection of its own.
     let (_act_tx, mut act_replies) = idle_act_stream(&mut connect(server.addr).await).await;
     // A half-sent upload: the header and one chunk of steps, then nothing more.
@@ -138,6 +116,29 @@ async fn stop_ends_open_streams_and_requeues_the_fit_within_the_grace_period() {
     });
     // Let the upload's first message reach its handler.
     tokio::time::sleep(Duration::from_millis(300)).await;
+    // Then the fit, stopped as soon as it runs (a fast machine ends it within a second), with
+    // a WatchJob on it.
+    let job = client
+        .fits
+        .start_fit(pb::StartFitRequest {
+            task: "slow".into(),
+            force: false,
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    let mut watch = client
+        .fits
+        .watch_job(pb::GetJobRequest { id: job.id.clone() })
+        .await
+        .unwrap()
+        .into_inner();
+    while let Some(j) = watch.message().await.unwrap() {
+        if j.state != pb::JobState::Queued as i32 {
+            assert_eq!(j.state, pb::JobState::Running as i32, "{j:?}");
+            break;
+        }
+    }
 
     let t0 = Instant::now();
     // Bounded here too, so a server held open fails the test instead of hanging it.
