@@ -76,7 +76,7 @@ pub fn eval_pool(args: EvalPoolArgs) -> Result<()> {
     println!(
         "{spec} with {who}, {} episodes (seeds {seed}..{}):",
         c.episodes,
-        seed + episodes as u64
+        seed.wrapping_add(episodes as u64)
     );
     println!(
         "  success {:.1}% (instructor's optimum {:.1}%; {:.1}% of it), mean length {:.2} (optimum {:.2} on the same episodes)",

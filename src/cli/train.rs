@@ -460,7 +460,7 @@ fn eval_grid_skill(package: SkillPackage, args: &EvalSkillArgs) -> Result<()> {
         100.0 * r.success_rate,
         r.episodes,
         seed,
-        seed + args.episodes as u64,
+        seed.wrapping_add(args.episodes as u64),
         r.mean_return,
         r.std_return,
         r.mean_length
