@@ -11,7 +11,9 @@ use std::path::{Path, PathBuf};
 pub enum AdminCommand {
     /// Check a data directory: every blob hashes to its name, every record decodes, and every
     /// blob or skill version a record points to is present and intact. Prints a summary and a
-    /// table of the problems; exits non-zero when there is any. Changes nothing.
+    /// table of the problems; exits non-zero when there is any. Lists blob writes that never
+    /// finished (a crash's temp files, etcd chunks without a manifest), which only take space.
+    /// Changes nothing.
     Verify {
         #[command(flatten)]
         library: Library,
@@ -181,7 +183,7 @@ pub fn run(cmd: AdminCommand) -> Result<()> {
 
 fn rotate_session_key(library: &Library) -> Result<()> {
     use crate::service::session_keys::SessionKeys;
-    let (id, after) = match &library.data_dir {
+    let (rotation, after) = match &library.data_dir {
         Some(dir) => {
             if !dir.is_dir() {
                 bail!("--data-dir: {} is not a directory", dir.display());
@@ -193,13 +195,14 @@ fn rotate_session_key(library: &Library) -> Result<()> {
             "the replicas reload the keys as their watches report the change",
         ),
     };
-    let previous = match id {
-        1 => "there was no key before it".to_string(),
-        _ => format!("states sealed with key {} still open", id - 1),
+    let previous = match rotation.previous {
+        None => "there was no key before it".to_string(),
+        Some(id) => format!("states sealed with key {id} still open"),
     };
     println!(
-        "firl admin rotate-session-key {}: key {id} is current; {previous}; {after}",
-        library.name()
+        "firl admin rotate-session-key {}: key {} is current; {previous}; {after}",
+        library.name(),
+        rotation.current
     );
     Ok(())
 }

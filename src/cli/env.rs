@@ -177,6 +177,10 @@ fn stats(task: &TaskArgs, episodes: usize, seed: u64, json: bool) -> Result<()> 
 }
 
 pub fn parse_actions(items: &[String]) -> Result<Vec<Action>> {
+    // The flag left out (its default is one empty item) or given empty: no actions.
+    if items.iter().all(|s| s.trim().is_empty()) {
+        return Ok(Vec::new());
+    }
     items
         .iter()
         .enumerate()

@@ -449,8 +449,12 @@ fn eval_grid_skill(package: SkillPackage, args: &EvalSkillArgs) -> Result<()> {
             "the skill has no evaluation task in its metadata; pass --order to choose one",
         )?,
     };
+    let source = match args.order {
+        Some(_) => "--order",
+        None => "the skill's evaluation task",
+    };
     spec.validate()
-        .map_err(|e| anyhow::anyhow!("--order: {e}"))?;
+        .map_err(|e| anyhow::anyhow!("{source}: {e}"))?;
     let seed = args.seed.unwrap_or(crate::learn::skills::EVAL_SEED);
     let mut agent = Skill::new(package)?;
     let r = crate::learn::eval::evaluate(&mut agent, &spec, args.episodes, seed);

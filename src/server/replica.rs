@@ -47,8 +47,14 @@ pub fn follow(
     // Every task's routing loaded now, not at its first Act: a replica that started while
     // the store answers acts from memory when it stops answering. What was cached before the
     // watch began (while jobs resumed) may be stale, so it is all read again.
-    let warm = lib.clone();
-    tokio::task::spawn_blocking(move || warm.follow(&Change::Resync));
+    let (warm, warm_keys) = (lib.clone(), session_keys.clone());
+    tokio::task::spawn_blocking(move || {
+        // Keys rotated between their load at start and the watch's first revision.
+        if let Err(e) = warm_keys.reload_shared(&warm.store) {
+            tracing::warn!(error = %format!("{e:#}"), "reloading the session keys");
+        }
+        warm.follow(&Change::Resync)
+    });
     let follower = weak.clone();
     let runner = Arc::downgrade(jobs);
     let keys = session_keys.clone();

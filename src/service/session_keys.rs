@@ -11,7 +11,10 @@
 //! A shared (etcd) library keeps the same text in the library, so every replica seals and
 //! opens with the same keys. A rotation there reaches the replicas as it happens: each reloads
 //! the keys when its watch reports the change, and a replica handed a state sealed with a key
-//! it does not hold yet reloads them before it answers.
+//! newer than any it holds (another replica's watch was faster) reloads them before it
+//! answers: one reload at a time, at most one a second, the requests over that waiting for the
+//! next rather than refused, so made-up key ids cost store reads at that pace and never refuse
+//! another client's valid state. Key ids only grow, so a reload never installs older keys.
 //!
 //! Sealed layout: `[2] [key id: u32 BE] [controller version: u32 BE] [postcard record]
 //! [tag: 32 bytes]`, the tag over a domain label, the task name and every byte before it.
@@ -22,7 +25,8 @@ use anyhow::{Context, Result, bail};
 use hmac::{Hmac, Mac};
 use sha2::Sha256;
 use std::path::Path;
-use std::sync::{Mutex, RwLock};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, RwLock};
 use std::time::{Duration, Instant};
 
 pub const FILE: &str = "session-keys";
@@ -32,8 +36,8 @@ const HEADER_BYTES: usize = 1 + 4 + 4;
 /// Encoded states are a few hundred bytes; anything far larger is not one of ours.
 const MAX_STATE_BYTES: usize = 8 * 1024;
 const DOMAIN: &[u8] = b"firl.v1 session_state\0";
-/// A replica handed states sealed with keys it does not hold reloads the shared keys at most
-/// this often, so made-up key ids cannot turn requests into store reads.
+/// A replica handed states sealed with keys newer than it holds reloads the shared keys at
+/// most this often, so made-up key ids cannot turn every request into a store read.
 const RELOAD_AT_MOST_EVERY: Duration = Duration::from_secs(1);
 
 /// (id, key) pairs, the current one first.
@@ -42,8 +46,18 @@ type Keys = Vec<(u32, [u8; 32])>;
 pub struct SessionKeys {
     /// Replaced whole when a shared library's keys are reloaded.
     keys: RwLock<Keys>,
-    /// When the shared keys were last reloaded for a state sealed with an unknown key.
-    reloaded_for_unknown: Mutex<Option<Instant>>,
+    /// Held by the request reloading a shared library's keys for a state sealed with a newer
+    /// key: when the last such reload started.
+    request_reload: tokio::sync::Mutex<Option<Instant>>,
+    /// How many reloads requests made.
+    request_reloads: AtomicU64,
+}
+
+/// What a rotation did: the new key's id and the one kept as the previous.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Rotation {
+    pub current: u32,
+    pub previous: Option<u32>,
 }
 
 impl std::fmt::Debug for SessionKeys {
@@ -120,12 +134,13 @@ fn parse_keys(text: &str, source: &str) -> Result<Keys> {
     Ok(keys)
 }
 
-/// Puts a new key first and keeps the current one as the previous; returns the new id.
-fn rotated(keys: &mut Keys) -> Result<u32> {
-    let id = keys.iter().map(|(id, _)| *id).max().unwrap_or(0) + 1;
+/// Puts a new key first and keeps the current one as the previous.
+fn rotated(keys: &mut Keys) -> Result<Rotation> {
+    let current = keys.iter().map(|(id, _)| *id).max().unwrap_or(0) + 1;
+    let previous = keys.first().map(|(id, _)| *id);
     keys.truncate(1);
-    keys.insert(0, (id, fresh_key()?));
-    Ok(id)
+    keys.insert(0, (current, fresh_key()?));
+    Ok(Rotation { current, previous })
 }
 
 fn shared_keys(store: &crate::store::Store) -> Result<Keys> {
@@ -164,8 +179,14 @@ impl SessionKeys {
     fn holding(keys: Keys) -> SessionKeys {
         SessionKeys {
             keys: RwLock::new(keys),
-            reloaded_for_unknown: Mutex::new(None),
+            request_reload: tokio::sync::Mutex::new(None),
+            request_reloads: AtomicU64::new(0),
         }
+    }
+
+    /// How many reloads requests have made (states sealed with keys newer than held).
+    pub fn request_reloads(&self) -> u64 {
+        self.request_reloads.load(Ordering::Relaxed)
     }
 
     /// The ids of the keys held, the current one first.
@@ -189,65 +210,85 @@ impl SessionKeys {
         Ok(Self::holding(shared_keys(store)?))
     }
 
-    /// Reads a shared library's keys again (a rotation); returns whether they changed.
+    /// Reads a shared library's keys again (a rotation); returns whether they changed. Keys
+    /// older than those held (a reload that read before another that already installed) are
+    /// not installed: ids only grow.
     pub fn reload_shared(&self, store: &crate::store::Store) -> Result<bool> {
         let keys = shared_keys(store)?;
         let mut held = self.keys.write().expect("lock");
-        let changed = *held != keys;
+        if keys[0].0 < held[0].0 || *held == keys {
+            return Ok(false);
+        }
         *held = keys;
-        Ok(changed)
+        Ok(true)
     }
 
-    /// Whether `state` (a client's session_state) was sealed with a key this server does not
-    /// hold and may find by reloading a shared library's keys: true at most once every
-    /// [`RELOAD_AT_MOST_EVERY`], so the caller reloads then.
-    pub fn should_reload_for(&self, state: &[u8]) -> bool {
-        let Some(id) = sealed_key_id(state) else {
-            return false;
-        };
-        if self
-            .keys
-            .read()
-            .expect("lock")
-            .iter()
-            .any(|(k, _)| *k == id)
-        {
-            return false;
+    /// The id of the key `state` was sealed with when it is newer than every key held: only
+    /// such a key can be found by reloading (ids only grow).
+    fn newer_key_in(&self, state: &[u8]) -> Option<u32> {
+        let id = sealed_key_id(state)?;
+        let newest = self.keys.read().expect("lock")[0].0;
+        (id > newest).then_some(id)
+    }
+
+    /// [`SessionKeys::open`] on a shared library: a state sealed with a key newer than any held
+    /// reloads the keys first (one reload at a time, at most one every
+    /// [`RELOAD_AT_MOST_EVERY`]; a request skips its own when one started after it arrived).
+    pub async fn open_shared(
+        self: &Arc<Self>,
+        store: &crate::store::Store,
+        task: &str,
+        state: &[u8],
+    ) -> ServiceResult<(u32, EpisodeRecord)> {
+        if self.newer_key_in(state).is_some() {
+            let arrived = Instant::now();
+            let mut last = self.request_reload.lock().await;
+            let read_since = last.is_some_and(|started| started >= arrived);
+            if !read_since && self.newer_key_in(state).is_some() {
+                if let Some(started) = *last {
+                    tokio::time::sleep(RELOAD_AT_MOST_EVERY.saturating_sub(started.elapsed()))
+                        .await;
+                }
+                *last = Some(Instant::now());
+                self.request_reloads.fetch_add(1, Ordering::Relaxed);
+                let (keys, store) = (self.clone(), store.clone());
+                match tokio::task::spawn_blocking(move || keys.reload_shared(&store)).await {
+                    Ok(Ok(_)) => {}
+                    Ok(Err(e)) => {
+                        tracing::warn!(error = %format!("{e:#}"), "reloading the session keys")
+                    }
+                    Err(e) => tracing::warn!(error = %e, "reloading the session keys"),
+                }
+            }
         }
-        let mut last = self.reloaded_for_unknown.lock().expect("lock");
-        if last.is_some_and(|t| t.elapsed() < RELOAD_AT_MOST_EVERY) {
-            return false;
-        }
-        *last = Some(Instant::now());
-        true
+        self.open(task, state)
     }
 
     /// Puts a new key first in a shared library's keys and keeps the current one as the
-    /// previous (`firl admin rotate-session-key --store`); returns the new key's id. Each
-    /// replica reloads them when its watch reports the change.
-    pub fn rotate_shared(store: &crate::store::Store) -> Result<u32> {
+    /// previous (`firl admin rotate-session-key --store`). Each replica reloads them when its
+    /// watch reports the change.
+    pub fn rotate_shared(store: &crate::store::Store) -> Result<Rotation> {
         loop {
             let old = store.shared_session_keys()?.context(
                 "the library holds no session keys yet: a replica creates them at its first start",
             )?;
             let mut keys =
                 parse_keys(&String::from_utf8_lossy(&old), "the library's session keys")?;
-            let id = rotated(&mut keys)?;
+            let rotation = rotated(&mut keys)?;
             // Another rotation in between: do it again on top of that one.
             if store.replace_shared_session_keys(&old, keys_text(&keys).into_bytes())? {
-                return Ok(id);
+                return Ok(rotation);
             }
         }
     }
 
     /// Puts a new key first and keeps the current one as the previous (`firl admin
-    /// rotate-session-key`); returns the new key's id. A running server keeps its keys until
-    /// it restarts.
-    pub fn rotate(dir: &Path) -> Result<u32> {
+    /// rotate-session-key`). A running server keeps its keys until it restarts.
+    pub fn rotate(dir: &Path) -> Result<Rotation> {
         let mut keys = read_keys(dir)?.unwrap_or_default();
-        let id = rotated(&mut keys)?;
+        let rotation = rotated(&mut keys)?;
         write_keys(dir, &keys)?;
-        Ok(id)
+        Ok(rotation)
     }
 
     /// Keys made here for a server without a data directory of its own (tests, benches).
@@ -347,7 +388,14 @@ mod tests {
         let first = SessionKeys::load_or_create(dir.path()).unwrap();
         let record = EpisodeRecord::start(0).unwrap();
         let old = first.seal("t", 1, &record);
-        assert_eq!(SessionKeys::rotate(dir.path()).unwrap(), 2);
+        let rotation = SessionKeys::rotate(dir.path()).unwrap();
+        assert_eq!(
+            rotation,
+            Rotation {
+                current: 2,
+                previous: Some(1)
+            }
+        );
         let second = SessionKeys::load_or_create(dir.path()).unwrap();
         assert!(
             second.open("t", &old).is_ok(),
@@ -371,23 +419,25 @@ mod tests {
     }
 
     /// A shared library's keys (here on the sled backend, which stores the shared key text as
-    /// etcd does): a rotation is picked up by a reload, a replica handed a state sealed with a
-    /// key it does not hold asks to reload (at most once a second), and two rotations drop the
-    /// key before.
-    #[test]
-    fn shared_keys_rotate_and_replicas_reload_for_unknown_keys() {
+    /// etcd does): a rotation is picked up by a reload, never undone by an older read; a
+    /// replica handed a state sealed with a newer key than it holds reloads before it answers
+    /// (no watch runs here, so only that reload can find the key); states of dropped keys and
+    /// made-up ids cost at most one reload a second and refuse nobody else.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn shared_keys_rotate_and_requests_reload_for_newer_keys() {
         let dir = tempfile::tempdir().unwrap();
         let store = crate::store::Store::open(dir.path()).unwrap();
         let (a, b) = (
-            SessionKeys::load_or_create_shared(&store).unwrap(),
-            SessionKeys::load_or_create_shared(&store).unwrap(),
+            Arc::new(SessionKeys::load_or_create_shared(&store).unwrap()),
+            Arc::new(SessionKeys::load_or_create_shared(&store).unwrap()),
         );
         assert_eq!((a.ids(), b.ids()), (vec![1], vec![1]), "one set of keys");
         let record = EpisodeRecord::start(0).unwrap();
         let old = a.seal("t", 1, &record);
-        assert!(!b.should_reload_for(&old), "key 1 is held");
 
-        assert_eq!(SessionKeys::rotate_shared(&store).unwrap(), 2);
+        let rotation = SessionKeys::rotate_shared(&store).unwrap();
+        assert_eq!((rotation.current, rotation.previous), (2, Some(1)));
+        let before = store.shared_session_keys().unwrap().unwrap();
         assert!(
             a.reload_shared(&store).unwrap(),
             "the rotation changed the keys"
@@ -396,32 +446,65 @@ mod tests {
         assert_eq!(a.ids(), vec![2, 1]);
         let newer = a.seal("t", 1, &record);
         assert_eq!(sealed_key_id(&newer), Some(2));
-        // B has not reloaded: it refuses until it does, and asks to.
+
+        // B has not reloaded: open refuses, open_shared reloads first, once.
         assert!(b.open("t", &newer).is_err());
-        assert!(b.should_reload_for(&newer));
-        b.reload_shared(&store).unwrap();
-        assert!(b.open("t", &newer).is_ok() && b.open("t", &old).is_ok());
-        // Made-up key ids: a reload at most once a second, and none for what is not a state.
+        assert!(b.open_shared(&store, "t", &newer).await.is_ok());
+        assert_eq!((b.ids(), b.request_reloads()), (vec![2, 1], 1));
+        assert!(b.open_shared(&store, "t", &old).await.is_ok());
+        assert_eq!(b.request_reloads(), 1, "key 1 is held: no reload");
+
+        // Made-up newer ids from 20 requests at once: all refused, two reloads at most (each
+        // request skips its own when one started after it arrived), and a valid state sent
+        // meanwhile opens.
         let mut made_up = newer.clone();
         made_up[1..5].copy_from_slice(&77u32.to_be_bytes());
-        assert!(
-            !b.should_reload_for(&made_up),
-            "reloaded under a second ago"
+        let started = Instant::now();
+        let floods: Vec<_> = (0..20)
+            .map(|_| {
+                let (b, store, made_up) = (b.clone(), store.clone(), made_up.clone());
+                tokio::spawn(async move { b.open_shared(&store, "t", &made_up).await })
+            })
+            .collect();
+        assert!(b.open_shared(&store, "t", &newer).await.is_ok());
+        for flood in floods {
+            let err = flood.await.unwrap().unwrap_err().to_string();
+            assert!(err.contains("sealed with key 77"), "{err}");
+        }
+        let reloads = b.request_reloads() - 1;
+        println!(
+            "20 made-up ids: {reloads} reload(s) in {:?}",
+            started.elapsed()
         );
-        assert!(!a.should_reload_for(&[9, 9, 9]));
-        assert!(
-            a.should_reload_for(&made_up),
-            "A has not reloaded for a state yet"
-        );
+        assert!((1..=2).contains(&reloads), "{reloads} reloads");
+        assert!(b.open_shared(&store, "t", &[9, 9, 9]).await.is_err());
+        assert_eq!(b.request_reloads() - 1, reloads, "not a state: no reload");
 
-        assert_eq!(SessionKeys::rotate_shared(&store).unwrap(), 3);
+        // A second rotation drops key 1; its states are refused without a reload.
+        assert_eq!(SessionKeys::rotate_shared(&store).unwrap().current, 3);
         b.reload_shared(&store).unwrap();
         assert_eq!(b.ids(), vec![3, 2]);
-        assert!(b.open("t", &newer).is_ok());
-        let err = b.open("t", &old).unwrap_err().to_string();
+        let at = b.request_reloads();
+        let err = b
+            .open_shared(&store, "t", &old)
+            .await
+            .unwrap_err()
+            .to_string();
         assert!(
             err.contains("key 1, which this server does not hold"),
             "{err}"
         );
+        assert!(b.open_shared(&store, "t", &newer).await.is_ok());
+        assert_eq!(
+            b.request_reloads(),
+            at,
+            "older keys are never found by a reload"
+        );
+
+        // A read older than what is held (keys 2 and 1) is not installed.
+        let now = store.shared_session_keys().unwrap().unwrap();
+        assert!(store.replace_shared_session_keys(&now, before).unwrap());
+        assert!(!b.reload_shared(&store).unwrap());
+        assert_eq!(b.ids(), vec![3, 2]);
     }
 }

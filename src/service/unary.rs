@@ -62,21 +62,13 @@ impl Library {
         F: FnOnce(Arc<LiveController>, Vec<ActInput>) -> Fut,
         Fut: Future<Output = Result<Vec<Decision>, E>>,
     {
-        let sealed = if step.session_state.is_empty() {
-            None
-        } else {
-            if self.store.is_shared() && keys.should_reload_for(step.session_state) {
-                // Sealed by a replica that saw a rotation before this one did.
-                let (keys, store) = (keys.clone(), self.store.clone());
-                match tokio::task::spawn_blocking(move || keys.reload_shared(&store)).await {
-                    Ok(Ok(_)) => {}
-                    Ok(Err(e)) => {
-                        tracing::warn!(error = %format!("{e:#}"), "reloading the session keys")
-                    }
-                    Err(e) => tracing::warn!(error = %e, "reloading the session keys"),
-                }
+        let sealed = match step.session_state {
+            [] => None,
+            // A replica that saw a rotation before this one may have sealed it.
+            state if self.store.is_shared() => {
+                Some(keys.open_shared(&self.store, step.task, state).await?)
             }
-            Some(keys.open(step.task, step.session_state)?)
+            state => Some(keys.open(step.task, state)?),
         };
         let live = self.act_controller(&step, sealed.as_ref().map(|(v, _)| *v))?;
         let mut record = act_record(&live, &step, sealed.map(|(_, record)| record))?;

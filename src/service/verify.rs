@@ -23,6 +23,10 @@ pub struct Report {
     /// Records checked per kind, in check order.
     pub records: Vec<(&'static str, usize)>,
     pub problems: Vec<Problem>,
+    /// Blob writes that never completed (`BlobStore::unfinished`): not problems (nothing reads
+    /// them, and on a shared library one may be in progress), but space an operator may want
+    /// back.
+    pub unfinished: Vec<String>,
 }
 
 /// Checks the whole store; only reads.
@@ -30,6 +34,7 @@ pub fn verify(store: &Store) -> Result<Report> {
     let mut r = Report::default();
     let names = store.blobs.list()?;
     r.blobs = names.len();
+    r.unfinished = store.blobs.unfinished()?;
     for name in names {
         let problem = match store.blobs.check(&name) {
             Ok(BlobState::Good) => continue,
@@ -166,6 +171,17 @@ impl fmt::Display for Report {
             self.blobs,
             per_tree.join(", ")
         )?;
+        if !self.unfinished.is_empty() {
+            writeln!(
+                f,
+                "{} unfinished blob write(s), cut short by a crash or a full store (or in progress \
+                 now); nothing reads them:",
+                self.unfinished.len()
+            )?;
+            for u in &self.unfinished {
+                writeln!(f, "  {u}")?;
+            }
+        }
         if self.problems.is_empty() {
             return writeln!(f, "no problems found");
         }

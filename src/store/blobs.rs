@@ -149,6 +149,41 @@ impl BlobStore {
         Ok((names.len(), bytes))
     }
 
+    /// Writes that never became blobs, one line each: a crash's temp files (the file store), or
+    /// chunks without a manifest (etcd: a write cut short by a crash or a full database, or
+    /// one in progress now). Nothing reads them; they only take space.
+    pub fn unfinished(&self) -> Result<Vec<String>> {
+        let root = match &self.place {
+            Place::Etcd(b) => {
+                return Ok(etcd::blobs::unfinished(b)?
+                    .into_iter()
+                    .map(|(digest, n)| format!("{digest}: {n} chunk(s) and no manifest"))
+                    .collect());
+            }
+            Place::Dir(root) => root,
+        };
+        let mut out = Vec::new();
+        for shard in std::fs::read_dir(root)? {
+            let shard = shard?;
+            if !shard.file_type()?.is_dir() {
+                continue;
+            }
+            for f in std::fs::read_dir(shard.path())? {
+                let f = f?;
+                let name = f.file_name().to_string_lossy().into_owned();
+                if name.starts_with('.') {
+                    let bytes = f.metadata().map_or(0, |m| m.len());
+                    out.push(format!(
+                        "{}: a temp file of {bytes} bytes",
+                        f.path().display()
+                    ));
+                }
+            }
+        }
+        out.sort();
+        Ok(out)
+    }
+
     /// The names of every blob (temp files left by a crash are not blobs), sorted.
     pub fn list(&self) -> Result<Vec<String>> {
         let root = match &self.place {

@@ -223,3 +223,13 @@ fn a_demonstrations_file_with_an_impossible_task_is_refused_on_reading() {
         "{stderr}"
     );
 }
+
+/// List flags left out still mean "none": `env show` and `env replay` default `--actions` to
+/// one empty item, which the empty-item check above must not refuse.
+#[test]
+fn list_flags_left_out_mean_none() {
+    let shown = output_in(None, &["env", "show"]);
+    assert!(shown.status.success(), "{shown:?}");
+    let shown = output_in(None, &["env", "show", "--actions", ""]);
+    assert!(shown.status.success(), "{shown:?}");
+}

@@ -72,6 +72,43 @@ async fn a_blob_past_max_blob_bytes_is_refused_and_nothing_is_stored() {
     assert_eq!(store.blobs.list().unwrap().len(), 1);
     let report = firl::service::verify::verify(&store).unwrap();
     assert!(report.problems.is_empty(), "{report}");
+    assert!(
+        report.unfinished.is_empty(),
+        "refused before a chunk: {report}"
+    );
+}
+
+/// A blob write cut short leaves chunks without a manifest: verify lists them (they only take
+/// space; nothing reads them) and finds no problem.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn verify_lists_chunks_a_cut_short_write_left() {
+    let place = Place::new(Backend::Etcd);
+    let store = place.open().unwrap();
+    let kept = store.blobs.put(b"a whole blob").unwrap();
+    let options = place.etcd.as_ref().unwrap();
+    let mut etcd = etcd_client::Client::connect(options.endpoints.clone(), None)
+        .await
+        .unwrap();
+    let digest = firl::policy::skill::sha256_hex(b"never finished");
+    for chunk in 0..2 {
+        let key = format!("{}/chunks/{digest}/{chunk:08x}", options.prefix);
+        etcd.put(key, b"half".to_vec(), None).await.unwrap();
+    }
+    let report = tokio::task::spawn_blocking(move || firl::service::verify::verify(&store))
+        .await
+        .unwrap()
+        .unwrap();
+    println!("{report}");
+    assert!(report.problems.is_empty(), "{report}");
+    assert_eq!(
+        report.unfinished,
+        [format!("{digest}: 2 chunk(s) and no manifest")],
+        "{report} (kept: {kept})"
+    );
+    assert!(
+        report.to_string().contains("1 unfinished blob write(s)"),
+        "{report}"
+    );
 }
 
 /// The server is a child process: the test binary's memory (other tests measure it) stays
@@ -84,8 +121,12 @@ async fn past_etcds_quota_writes_are_refused_reads_go_on_and_nothing_is_half_wri
     let dir = tempfile::tempdir().unwrap();
     let server = ServerProcess::start_with(dir.path(), &["--store", &url, "--no-seed"]);
     let mut client = connect(server.addr.parse().unwrap()).await;
+    // Opened while there is room: opening takes a lease, a write a full etcd refuses.
+    let options = firl::store::etcd::EtcdOptions::from_url(&url).unwrap();
+    let scratch = tempfile::tempdir().unwrap();
+    let store = firl::store::Store::open_etcd_existing(scratch.path(), &options).unwrap();
     let mut stored = Vec::new();
-    let mut refused = None;
+    let (mut refused, mut refused_digest) = (None, String::new());
     for i in 0..40 {
         // 2.4 MiB each, distinct content.
         let (mut manifest, mut bytes) = wide_skill(&format!("s{i}"), 1000, 600);
@@ -94,10 +135,11 @@ async fn past_etcds_quota_writes_are_refused_reads_go_on_and_nothing_is_half_wri
         bytes[n - 1] = 0x3c;
         bytes[n - 2] = i as u8;
         manifest.weights_sha256 = firl::policy::skill::sha256_hex(&bytes);
+        let digest = manifest.weights_sha256.clone();
         match super::service::put_skill(&mut client, manifest, &bytes).await {
             Ok(_) => stored.push(format!("s{i}")),
             Err(e) => {
-                refused = Some(e);
+                (refused, refused_digest) = (Some(e), digest);
                 break;
             }
         }
@@ -119,6 +161,16 @@ async fn past_etcds_quota_writes_are_refused_reads_go_on_and_nothing_is_half_wri
     let mut listed = names(&mut client).await;
     listed.sort();
     assert_eq!(listed, stored);
+    // The refused blob's chunks written before the quota answered (if any) are the only
+    // unfinished write verify lists: every stored blob has its manifest.
+    let unfinished = store.blobs.unfinished().unwrap();
+    println!("unfinished after the refusal: {unfinished:?}");
+    assert!(
+        unfinished
+            .iter()
+            .all(|u| u.starts_with(&format!("{refused_digest}: "))),
+        "{unfinished:?}"
+    );
 }
 
 #[test]

@@ -198,8 +198,24 @@ async fn admin_verify_reports_bad_blobs_and_records() {
     assert!(ok, "{text}");
     assert!(text.contains("checked 3 blobs"), "{text}");
     assert!(text.contains("no problems found"), "{text}");
+    assert!(!text.contains("unfinished"), "{text}");
 
+    // A temp file a crash left mid-write is listed, and is not a problem.
     let flipped = blob_path(dir.path(), &stored[0]);
+    let left = flipped
+        .parent()
+        .unwrap()
+        .join(format!(".{}.x1y2z3.tmp", digest_of(&stored[0])));
+    std::fs::write(&left, b"half a blob").unwrap();
+    let (ok, text) = verify(dir.path());
+    assert!(ok, "{text}");
+    assert!(
+        text.contains("1 unfinished blob write(s)")
+            && text.contains(&format!("{}: a temp file of 11 bytes", left.display())),
+        "{text}"
+    );
+    std::fs::remove_file(&left).unwrap();
+
     flip_a_byte(&flipped);
     let deleted = blob_path(dir.path(), &stored[1]);
     std::fs::remove_file(&deleted).unwrap();
@@ -216,7 +232,7 @@ async fn admin_verify_reports_bad_blobs_and_records() {
     let before = std::fs::read(&flipped).unwrap();
     let (ok, text) = verify(dir.path());
     assert!(!ok, "{text}");
-    let digest = |b: &[u8]| firl::policy::skill::sha256_hex(b);
+    let digest = digest_of;
     let line = |needles: &[&str]| text.lines().any(|l| needles.iter().all(|n| l.contains(n)));
     assert!(line(&["blob", &digest(&stored[0]), "corrupt"]), "{text}");
     assert!(line(&["skill version", "flipped/1", "corrupt"]), "{text}");
@@ -233,4 +249,8 @@ async fn admin_verify_reports_bad_blobs_and_records() {
         "verify changes nothing"
     );
     assert!(!deleted.exists());
+}
+
+fn digest_of(bytes: &[u8]) -> String {
+    firl::policy::skill::sha256_hex(bytes)
 }

@@ -161,3 +161,23 @@ pub fn list(b: &EtcdBackend) -> Result<Vec<(String, u64)>> {
         })
         .collect()
 }
+
+/// Writes cut short (a crash, etcd's quota) or in progress now: the digests that have chunks
+/// but no manifest, with how many chunks each. Nothing reads them; a put of the same bytes
+/// writes them again and completes the blob.
+pub fn unfinished(b: &EtcdBackend) -> Result<Vec<(String, u32)>> {
+    let manifests: std::collections::HashSet<String> =
+        list(b)?.into_iter().map(|(digest, _)| digest).collect();
+    let root = b.under("chunks/");
+    let end = prefix_end(&root);
+    let mut chunks = std::collections::BTreeMap::<String, u32>::new();
+    for kv in super::Scan::keys(b.clone(), root.clone(), root, end) {
+        let (key, _) = kv?;
+        let key = String::from_utf8_lossy(&key);
+        let digest = key.split('/').next().unwrap_or_default();
+        if !manifests.contains(digest) {
+            *chunks.entry(digest.to_string()).or_default() += 1;
+        }
+    }
+    Ok(chunks.into_iter().collect())
+}

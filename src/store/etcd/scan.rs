@@ -22,6 +22,8 @@ pub struct Scan {
     revision: i64,
     page: VecDeque<(Vec<u8>, Vec<u8>)>,
     done: bool,
+    /// Keys only: each entry's value is left empty (etcd sends none).
+    keys_only: bool,
 }
 
 impl Scan {
@@ -34,17 +36,30 @@ impl Scan {
             revision: 0,
             page: VecDeque::new(),
             done: false,
+            keys_only: false,
+        }
+    }
+
+    /// The same scan of the keys alone (for ranges of large values, e.g. blob chunks).
+    pub(super) fn keys(backend: EtcdBackend, root: Vec<u8>, start: Vec<u8>, end: Vec<u8>) -> Scan {
+        Scan {
+            keys_only: true,
+            ..Scan::new(backend, root, start, end)
         }
     }
 
     fn fetch(&mut self) -> Result<()> {
         let (start, end, revision) = (self.next.clone(), self.end.clone(), self.revision);
+        let keys_only = self.keys_only;
         let (kvs, more, at) = self.backend.call(|c| {
             let (end, start) = (end.clone(), start.clone());
             async move {
                 let mut options = GetOptions::new().with_range(end).with_limit(PAGE);
                 if revision > 0 {
                     options = options.with_revision(revision);
+                }
+                if keys_only {
+                    options = options.with_keys_only();
                 }
                 let mut r = super::kv(&c).get(start, Some(options)).await?;
                 let at = r.header().map_or(0, |h| h.revision());
@@ -88,6 +103,9 @@ impl Iterator for Scan {
             return Some(Err(e));
         }
         let (key, stored) = self.page.pop_front()?;
+        if self.keys_only {
+            return Some(Ok((key[self.root_len..].to_vec(), Vec::new())));
+        }
         Some(
             self.backend
                 .resolve(stored)
