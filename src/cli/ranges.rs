@@ -38,55 +38,35 @@ pub fn width_or_none(s: &str) -> Result<usize, String> {
     }
 }
 
-fn finite<T>(s: &str) -> Result<T, String>
-where
-    T: FromStr + Copy + Into<f64>,
-    T::Err: std::fmt::Display,
-{
+/// A number type a flag takes (f32 or f64).
+pub trait Real: FromStr<Err: std::fmt::Display> + Copy + Into<f64> {}
+impl<T: FromStr<Err: std::fmt::Display> + Copy + Into<f64>> Real for T {}
+
+/// A finite number for which `ok` holds, else the value and `not` ("is below 0").
+fn finite_where<T: Real>(s: &str, ok: impl Fn(f64) -> bool, not: &str) -> Result<T, String> {
     let x: T = s.trim().parse().map_err(|e| format!("{e}"))?;
     if !x.into().is_finite() {
         return Err(format!("{s} is not a finite number"));
+    }
+    if !ok(x.into()) {
+        return Err(format!("{s} {not}"));
     }
     Ok(x)
 }
 
 /// A finite number above 0 (a learning rate, a distance threshold).
-pub fn positive<T>(s: &str) -> Result<T, String>
-where
-    T: FromStr + Copy + Into<f64>,
-    T::Err: std::fmt::Display,
-{
-    let x: T = finite(s)?;
-    if x.into() <= 0.0 {
-        return Err(format!("{s} is not above 0"));
-    }
-    Ok(x)
+pub fn positive<T: Real>(s: &str) -> Result<T, String> {
+    finite_where(s, |x| x > 0.0, "is not above 0")
 }
 
 /// A finite number of at least 0 (a coefficient, a penalty).
-pub fn non_negative<T>(s: &str) -> Result<T, String>
-where
-    T: FromStr + Copy + Into<f64>,
-    T::Err: std::fmt::Display,
-{
-    let x: T = finite(s)?;
-    if x.into() < 0.0 {
-        return Err(format!("{s} is below 0"));
-    }
-    Ok(x)
+pub fn non_negative<T: Real>(s: &str) -> Result<T, String> {
+    finite_where(s, |x| x >= 0.0, "is below 0")
 }
 
 /// A share or a discount: a number in [0, 1].
-pub fn share<T>(s: &str) -> Result<T, String>
-where
-    T: FromStr + Copy + Into<f64>,
-    T::Err: std::fmt::Display,
-{
-    let x: T = finite(s)?;
-    if !(0.0..=1.0).contains(&x.into()) {
-        return Err(format!("{s} is not in [0, 1]"));
-    }
-    Ok(x)
+pub fn share<T: Real>(s: &str) -> Result<T, String> {
+    finite_where(s, |x| (0.0..=1.0).contains(&x), "is not in [0, 1]")
 }
 
 /// A success rate to reach: in (0, 1] (0 would be reached before any training).
@@ -100,11 +80,7 @@ pub fn target_rate(s: &str) -> Result<f64, String> {
 
 /// A natural log of a standard deviation: in [-20, 5] (e^-20 to e^5, about 1e-9 to 148).
 pub fn log_std(s: &str) -> Result<f32, String> {
-    let x: f32 = finite(s)?;
-    if !(-20.0..=5.0).contains(&x) {
-        return Err(format!("{s} is not in [-20, 5]"));
-    }
-    Ok(x)
+    finite_where(s, |x| (-20.0..=5.0).contains(&x), "is not in [-20, 5]")
 }
 
 #[cfg(test)]

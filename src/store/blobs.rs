@@ -163,21 +163,14 @@ impl BlobStore {
             Place::Dir(root) => root,
         };
         let mut out = Vec::new();
-        for shard in std::fs::read_dir(root)? {
-            let shard = shard?;
-            if !shard.file_type()?.is_dir() {
-                continue;
-            }
-            for f in std::fs::read_dir(shard.path())? {
-                let f = f?;
-                let name = f.file_name().to_string_lossy().into_owned();
-                if name.starts_with('.') {
-                    let bytes = f.metadata().map_or(0, |m| m.len());
-                    out.push(format!(
-                        "{}: a temp file of {bytes} bytes",
-                        f.path().display()
-                    ));
-                }
+        for f in shard_files(root)? {
+            let name = f.file_name().to_string_lossy().into_owned();
+            if name.starts_with('.') {
+                let bytes = f.metadata().map_or(0, |m| m.len());
+                out.push(format!(
+                    "{}: a temp file of {bytes} bytes",
+                    f.path().display()
+                ));
             }
         }
         out.sort();
@@ -193,16 +186,10 @@ impl BlobStore {
             Place::Dir(root) => root,
         };
         let mut out = Vec::new();
-        for shard in std::fs::read_dir(root)? {
-            let shard = shard?;
-            if !shard.file_type()?.is_dir() {
-                continue;
-            }
-            for f in std::fs::read_dir(shard.path())? {
-                let name = f?.file_name().to_string_lossy().into_owned();
-                if !name.starts_with('.') {
-                    out.push(name);
-                }
+        for f in shard_files(root)? {
+            let name = f.file_name().to_string_lossy().into_owned();
+            if !name.starts_with('.') {
+                out.push(name);
             }
         }
         out.sort();
@@ -215,4 +202,18 @@ fn check_digest(digest: &str) -> Result<()> {
         bail!("invalid blob digest {digest:?}");
     }
     Ok(())
+}
+
+/// Every file in the store's shard folders (`<root>/<2 hex>/…`): blobs and temp files.
+fn shard_files(root: &Path) -> Result<Vec<std::fs::DirEntry>> {
+    let mut files = Vec::new();
+    for shard in std::fs::read_dir(root)? {
+        let shard = shard?;
+        if shard.file_type()?.is_dir() {
+            for f in std::fs::read_dir(shard.path())? {
+                files.push(f?);
+            }
+        }
+    }
+    Ok(files)
 }
