@@ -99,7 +99,7 @@ impl Library {
                 let options = crate::store::etcd::EtcdOptions::from_url(url)?;
                 // What stays per process (nothing, for these commands) goes to a temp dir.
                 let scratch = tempfile::tempdir()?;
-                crate::store::Store::open_etcd_existing(scratch.path(), &options)
+                crate::store::Store::open_etcd_to_inspect(scratch.path(), &options)
             }
             (None, None) => unreachable!("clap requires one"),
         }
@@ -156,7 +156,7 @@ pub fn run(cmd: AdminCommand) -> Result<()> {
             println!("firl admin migrate {} → {to}", from.display());
             print!("{copied}");
             let scratch = tempfile::tempdir()?;
-            let target = crate::store::Store::open_etcd_existing(scratch.path(), &options)?;
+            let target = crate::store::Store::open_etcd_to_inspect(scratch.path(), &options)?;
             verify_store(&target, &to)
         }
         AdminCommand::AcceptDatabase { data_dir } => {

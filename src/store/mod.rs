@@ -132,19 +132,31 @@ impl Store {
     /// Connects to the library in etcd (creating it at this binary's schema version when its
     /// prefix holds nothing). `dir` keeps what stays per replica (the session keys).
     pub fn open_etcd(dir: &Path, options: &etcd::EtcdOptions) -> Result<Store> {
-        Self::open_etcd_at(dir, options, true)
+        Self::open_etcd_at(dir, options, true, etcd::EtcdBackend::connect)
+    }
+
+    /// [`Store::open_etcd_existing`] without a session lease, so it opens a full etcd too (a
+    /// lease grant is a write): for the admin commands, which read (`verify`, `backup`) or
+    /// compare-and-swap one key (`rotate-session-key`) and take no lock or claim.
+    pub fn open_etcd_to_inspect(dir: &Path, options: &etcd::EtcdOptions) -> Result<Store> {
+        Self::open_etcd_at(dir, options, false, etcd::EtcdBackend::connect_to_inspect)
     }
 
     /// Connects to an existing library in etcd to check or copy it (`firl admin verify`,
     /// `backup`): refuses a prefix that holds none instead of creating one.
     pub fn open_etcd_existing(dir: &Path, options: &etcd::EtcdOptions) -> Result<Store> {
-        Self::open_etcd_at(dir, options, false)
+        Self::open_etcd_at(dir, options, false, etcd::EtcdBackend::connect)
     }
 
-    fn open_etcd_at(dir: &Path, options: &etcd::EtcdOptions, create: bool) -> Result<Store> {
+    fn open_etcd_at(
+        dir: &Path,
+        options: &etcd::EtcdOptions,
+        create: bool,
+        connect: fn(&etcd::EtcdOptions) -> Result<etcd::EtcdBackend>,
+    ) -> Result<Store> {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("creating data directory {}", dir.display()))?;
-        let backend = etcd::EtcdBackend::connect(options)?;
+        let backend = connect(options)?;
         let blobs = match &options.blobs_dir {
             Some(shared) => BlobStore::open(shared)?,
             None => BlobStore::in_etcd(backend.clone()),

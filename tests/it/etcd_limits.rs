@@ -121,12 +121,8 @@ async fn past_etcds_quota_writes_are_refused_reads_go_on_and_nothing_is_half_wri
     let dir = tempfile::tempdir().unwrap();
     let server = ServerProcess::start_with(dir.path(), &["--store", &url, "--no-seed"]);
     let mut client = connect(server.addr.parse().unwrap()).await;
-    // Opened while there is room: opening takes a lease, a write a full etcd refuses.
-    let options = firl::store::etcd::EtcdOptions::from_url(&url).unwrap();
-    let scratch = tempfile::tempdir().unwrap();
-    let store = firl::store::Store::open_etcd_existing(scratch.path(), &options).unwrap();
     let mut stored = Vec::new();
-    let (mut refused, mut refused_digest) = (None, String::new());
+    let mut refused = None;
     for i in 0..40 {
         // 2.4 MiB each, distinct content.
         let (mut manifest, mut bytes) = wide_skill(&format!("s{i}"), 1000, 600);
@@ -135,11 +131,10 @@ async fn past_etcds_quota_writes_are_refused_reads_go_on_and_nothing_is_half_wri
         bytes[n - 1] = 0x3c;
         bytes[n - 2] = i as u8;
         manifest.weights_sha256 = firl::policy::skill::sha256_hex(&bytes);
-        let digest = manifest.weights_sha256.clone();
         match super::service::put_skill(&mut client, manifest, &bytes).await {
             Ok(_) => stored.push(format!("s{i}")),
             Err(e) => {
-                (refused, refused_digest) = (Some(e), digest);
+                refused = Some(e);
                 break;
             }
         }
@@ -161,14 +156,31 @@ async fn past_etcds_quota_writes_are_refused_reads_go_on_and_nothing_is_half_wri
     let mut listed = names(&mut client).await;
     listed.sort();
     assert_eq!(listed, stored);
-    // The refused blob's chunks written before the quota answered (if any) are the only
-    // unfinished write verify lists: every stored blob has its manifest.
+    // The admin commands open the full etcd (a replica's open takes a lease, a write it
+    // refuses), and verify finds it clean.
+    let options = firl::store::etcd::EtcdOptions::from_url(&url).unwrap();
+    let scratch = tempfile::tempdir().unwrap();
+    assert!(firl::store::Store::open_etcd_existing(scratch.path(), &options).is_err());
+    let store = firl::store::Store::open_etcd_to_inspect(scratch.path(), &options).unwrap();
+    let verified = super::bin::output_async(
+        ["admin", "verify", "--store", &url]
+            .map(String::from)
+            .to_vec(),
+    )
+    .await;
+    let text = String::from_utf8_lossy(&verified.stdout);
+    assert!(verified.status.success(), "{verified:?}");
+    assert!(text.contains("no problems found"), "{text}");
+    // The refused upload's chunks written before the quota answered (if any) are the only
+    // unfinished write verify lists: every stored blob has its manifest. (Its digest is the
+    // stored weights', which the server encodes itself, so it is not compared.)
     let unfinished = store.blobs.unfinished().unwrap();
     println!("unfinished after the refusal: {unfinished:?}");
+    assert!(unfinished.len() <= 1, "{unfinished:?}");
     assert!(
         unfinished
             .iter()
-            .all(|u| u.starts_with(&format!("{refused_digest}: "))),
+            .all(|u| u.ends_with("chunk(s) and no manifest")),
         "{unfinished:?}"
     );
 }

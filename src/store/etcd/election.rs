@@ -47,6 +47,10 @@ impl EtcdBackend {
         }
         let leadership = Leadership::default();
         *started = Some(leadership.clone());
+        if self.session_lease().is_err() {
+            // An inspecting backend never leads.
+            return leadership;
+        }
         let (client, lease, name) = (
             self.client(),
             self.inner.lease.clone(),

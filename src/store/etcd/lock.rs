@@ -63,7 +63,9 @@ impl EtcdBackend {
     /// leadership, fit claims, the task lock) goes at once, and it is not renewed.
     pub fn leave(&self) {
         self.inner.left.store(true, Ordering::SeqCst);
-        let lease = self.inner.lease.load(Ordering::SeqCst);
+        let Ok(lease) = self.session_lease() else {
+            return;
+        };
         if let Err(e) = self.call(|mut c| async move {
             c.lease_revoke(lease).await?;
             Ok(())
@@ -83,7 +85,7 @@ impl EtcdBackend {
     /// Waits for the library's task lock (another replica may hold it).
     pub fn lock_tasks(&self) -> Result<TaskLock> {
         let name = self.under("locks/tasks");
-        let lease = self.inner.lease.load(Ordering::SeqCst);
+        let lease = self.session_lease()?;
         let key = self.call(|mut c| {
             let name = name.clone();
             async move {
@@ -134,7 +136,7 @@ impl EtcdBackend {
     /// Claims job `job` unless a live replica holds it.
     pub fn claim_job(&self, job: u64) -> Result<Option<JobClaim>> {
         let key = self.claim_key(job);
-        let lease = self.inner.lease.load(Ordering::SeqCst);
+        let lease = self.session_lease()?;
         let (k, holder) = (key.clone(), format!("pid {}", std::process::id()));
         let claimed = self.call(|mut c| {
             let (k, holder) = (k.clone(), holder.clone());

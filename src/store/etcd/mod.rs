@@ -32,7 +32,7 @@ use call::wait_on;
 pub use watch::Change;
 
 use super::kv::{Entry, Tree};
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use etcd_client::{Client, Compare, CompareOp, GetOptions, SortOrder, SortTarget, Txn, TxnOp};
 use std::sync::Arc;
 
@@ -104,9 +104,33 @@ pub(crate) fn prefix_end(prefix: &[u8]) -> Vec<u8> {
     vec![0]
 }
 
+/// The lease id of a backend that holds none (etcd never grants lease 0).
+const NO_LEASE: i64 = 0;
+
 impl EtcdBackend {
+    /// The session lease locks, claims and leadership are held under.
+    fn session_lease(&self) -> Result<i64> {
+        match self.inner.lease.load(std::sync::atomic::Ordering::SeqCst) {
+            NO_LEASE => bail!(
+                "this etcd store was opened to inspect the library (no session lease): it takes no task lock, fit claim or leadership"
+            ),
+            id => Ok(id),
+        }
+    }
+
     /// Connects to the cluster, checks it answers, and takes a session lease.
     pub fn connect(options: &EtcdOptions) -> Result<EtcdBackend> {
+        Self::connect_with(options, true)
+    }
+
+    /// Connects without a session lease, to inspect a library (`firl admin verify`, `backup`,
+    /// `rotate-session-key`): granting one is a write, which a full etcd refuses. Such a
+    /// backend takes no task lock, fit claim or leadership.
+    pub fn connect_to_inspect(options: &EtcdOptions) -> Result<EtcdBackend> {
+        Self::connect_with(options, false)
+    }
+
+    fn connect_with(options: &EtcdOptions, with_lease: bool) -> Result<EtcdBackend> {
         options.check()?;
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(2)
@@ -120,7 +144,10 @@ impl EtcdBackend {
             let mut client = Client::connect(endpoints, Some(connect)).await?;
             // A request that must reach the leader: connecting alone proves nothing.
             client.status().await?;
-            let lease = client.lease_grant(lock::LEASE_TTL_S, None).await?.id();
+            let lease = match with_lease {
+                true => client.lease_grant(lock::LEASE_TTL_S, None).await?.id(),
+                false => NO_LEASE,
+            };
             Ok((client, lease))
         });
         let (client, lease) = match connected {
@@ -152,7 +179,9 @@ impl EtcdBackend {
                 left: Arc::default(),
             }),
         };
-        lock::keep_lease_alive(&backend);
+        if with_lease {
+            lock::keep_lease_alive(&backend);
+        }
         Ok(backend)
     }
 
