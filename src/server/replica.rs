@@ -50,9 +50,7 @@ pub fn follow(
     let (warm, warm_keys) = (lib.clone(), session_keys.clone());
     tokio::task::spawn_blocking(move || {
         // Keys rotated between their load at start and the watch's first revision.
-        if let Err(e) = warm_keys.reload_shared(&warm.store) {
-            tracing::warn!(error = %format!("{e:#}"), "reloading the session keys");
-        }
+        warm_keys.follow_shared(&warm.store);
         warm.follow(&Change::Resync)
     });
     let follower = weak.clone();
@@ -73,14 +71,8 @@ pub fn follow(
             // One change at a time, in order; each reads the store.
             let _ = tokio::task::spawn_blocking(move || {
                 // A rotation (`firl admin rotate-session-key --store`), or changes missed.
-                if (Store::is_session_keys_change(&followed) || followed == Change::Resync)
-                    && let Err(e) = keys.reload_shared(&lib.store).map(|changed| {
-                        if changed {
-                            tracing::info!(keys = ?keys.ids(), "session keys reloaded");
-                        }
-                    })
-                {
-                    tracing::warn!(error = %format!("{e:#}"), "reloading the session keys");
+                if Store::is_session_keys_change(&followed) || followed == Change::Resync {
+                    keys.follow_shared(&lib.store);
                 }
                 lib.follow(&followed)
             })

@@ -223,6 +223,16 @@ impl SessionKeys {
         Ok(true)
     }
 
+    /// [`SessionKeys::reload_shared`] for a replica following its library: a change is
+    /// logged with the ids now held, a failure logged and the keys held kept.
+    pub fn follow_shared(&self, store: &crate::store::Store) {
+        match self.reload_shared(store) {
+            Ok(true) => tracing::info!(keys = ?self.ids(), "session keys reloaded"),
+            Ok(false) => {}
+            Err(e) => tracing::warn!(error = %format!("{e:#}"), "reloading the session keys"),
+        }
+    }
+
     /// The id of the key `state` was sealed with when it is newer than every key held: only
     /// such a key can be found by reloading (ids only grow).
     fn newer_key_in(&self, state: &[u8]) -> Option<u32> {
@@ -252,12 +262,10 @@ impl SessionKeys {
                 *last = Some(Instant::now());
                 self.request_reloads.fetch_add(1, Ordering::Relaxed);
                 let (keys, store) = (self.clone(), store.clone());
-                match tokio::task::spawn_blocking(move || keys.reload_shared(&store)).await {
-                    Ok(Ok(_)) => {}
-                    Ok(Err(e)) => {
-                        tracing::warn!(error = %format!("{e:#}"), "reloading the session keys")
-                    }
-                    Err(e) => tracing::warn!(error = %e, "reloading the session keys"),
+                if let Err(e) =
+                    tokio::task::spawn_blocking(move || keys.follow_shared(&store)).await
+                {
+                    tracing::warn!(error = %e, "reloading the session keys");
                 }
             }
         }
